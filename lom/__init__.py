@@ -1,0 +1,1 @@
+"""Pure domain of the LOM server: the six models of a node, their rules, no I/O."""

@@ -1,0 +1,88 @@
+"""Domain errors.
+
+Every error the domain or a service raises on purpose is one of these, so the
+API maps them to responses in one place (``api/errors.py``)::
+
+    LomError
+    ├── NotFound                 a node, device type, artefact, tag ... does not exist
+    ├── Invalid                  a value breaks a rule the schema alone cannot express
+    │   ├── LimitExceeded        more network variables than the device type allows
+    │   └── UnresolvedReference  an edge, connection or perf:// reference points nowhere
+    ├── Conflict                 the request clashes with what is stored
+    │   ├── Duplicate            an id, neuron id, feature guid or version already taken
+    │   ├── ReadOnly             an output network variable, a released artefact
+    │   └── InUse                deleting a node that other nodes still point to
+    └── PreconditionFailed       If-Match or a body ``revision`` is stale
+
+Each error carries one or more :class:`Issue` values naming the offending
+field as a path into the request body, e.g. ``("lom", "adjacency", "edges", 2, "to")``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+Loc = tuple[str | int, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class Issue:
+    """One offending field: where it is and what is wrong with it."""
+
+    loc: Loc
+    message: str
+
+
+class LomError(Exception):
+    """Base of every deliberate domain error."""
+
+    title = "LOM error"
+
+    def __init__(self, message: str, *, loc: Loc = (), issues: Sequence[Issue] = ()) -> None:
+        super().__init__(message)
+        self.message = message
+        self.issues: tuple[Issue, ...] = tuple(issues) or ((Issue(loc, message),) if loc else ())
+
+    def at(self, prefix: Loc) -> LomError:
+        """The same error with every issue's path under ``prefix`` (a list item, say)."""
+        moved = [Issue((*prefix, *i.loc), i.message) for i in self.issues] or [
+            Issue(prefix, self.message)
+        ]
+        return type(self)(self.message, issues=moved)
+
+
+class NotFound(LomError):
+    title = "Not found"
+
+
+class Invalid(LomError):
+    title = "Invalid value"
+
+
+class LimitExceeded(Invalid):
+    title = "Limit exceeded"
+
+
+class UnresolvedReference(Invalid):
+    title = "Unresolved reference"
+
+
+class Conflict(LomError):
+    title = "Conflict"
+
+
+class Duplicate(Conflict):
+    title = "Already exists"
+
+
+class ReadOnly(Conflict):
+    title = "Read-only"
+
+
+class InUse(Conflict):
+    title = "In use"
+
+
+class PreconditionFailed(LomError):
+    title = "Precondition failed"

@@ -1,0 +1,87 @@
+"""Localisation model: the node's physical surroundings and where it stands.
+
+Representations serve different audiences: a 3D mesh for viewers, a floor
+plan for robots and maps, a spoken description for people.  The node's pose
+places its frame relative to a parent frame (another node, or a named frame
+such as ``site``); a mesh's own pose is relative to the node's frame.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import Field, model_validator
+
+from lom.types import Finite, Label, LongText, Model, ShortText, Vec3
+
+QUATERNION_NORM_TOL = 1e-3
+"""How far from 1 a rotation's norm may be; within it the quaternion is renormalised."""
+
+Units = Literal["m", "cm", "mm", "in", "ft"]
+
+
+class Quaternion(Model):
+    """Unit rotation quaternion; ``w`` is the scalar part."""
+
+    w: Finite = 1.0
+    x: Finite = 0.0
+    y: Finite = 0.0
+    z: Finite = 0.0
+
+    @model_validator(mode="after")
+    def _unit(self) -> Quaternion:
+        norm = math.sqrt(self.w**2 + self.x**2 + self.y**2 + self.z**2)
+        if abs(norm - 1.0) > QUATERNION_NORM_TOL:
+            raise ValueError(f"rotation must be a unit quaternion (norm is {norm:.6g})")
+        self.w, self.x, self.y, self.z = (c / norm for c in (self.w, self.x, self.y, self.z))
+        return self
+
+
+class Pose(Model):
+    """A frame: translation (metres) and rotation relative to ``parent``."""
+
+    parent: Annotated[
+        ShortText | None,
+        Field(description="Parent frame: a node id or a named frame; None for the world"),
+    ] = None
+    translation: Vec3 = (0.0, 0.0, 0.0)
+    rotation: Quaternion = Quaternion()
+
+
+class MeshRepresentation(Model):
+    kind: Literal["mesh"] = "mesh"
+    uri: Annotated[str, Field(min_length=1, max_length=2000, description="Where the mesh is")]
+    media_type: Annotated[str, Field(max_length=100)] = "model/gltf-binary"
+    units: Units = "m"
+    pose: Pose = Pose()
+    label: Label | None = None
+
+
+class FloorPlanRepresentation(Model):
+    kind: Literal["floor_plan"] = "floor_plan"
+    uri: Annotated[str, Field(min_length=1, max_length=2000)]
+    media_type: Annotated[str, Field(max_length=100)] = "image/png"
+    floor: ShortText | None = None
+    metres_per_pixel: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 0.01
+    origin: Annotated[
+        tuple[Finite, Finite], Field(description="Pixel at the node frame's origin")
+    ] = (0.0, 0.0)
+    label: Label | None = None
+
+
+class SpeechRepresentation(Model):
+    kind: Literal["speech"] = "speech"
+    text: Annotated[LongText, Field(min_length=1)]
+    language: Annotated[str, Field(pattern=r"^[a-z]{2,3}(-[A-Za-z0-9]{2,8})*$")] = "en"
+
+
+Representation = Annotated[
+    MeshRepresentation | FloorPlanRepresentation | SpeechRepresentation,
+    Field(discriminator="kind"),
+]
+
+
+class LocalisationModel(Model):
+    representations: Annotated[list[Representation], Field(max_length=64)] = []
+    pose: Annotated[Pose | None, Field(description="Current pose; the simulation moves it")] = None

@@ -1,0 +1,37 @@
+"""JSON merge patch (RFC 7396): apply one, or compute the one between two documents."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def apply(target: Any, patch: Any) -> Any:
+    """Return ``target`` with ``patch`` merged in; neither argument is changed."""
+    if not isinstance(patch, dict):
+        return patch
+    merged = dict(target) if isinstance(target, dict) else {}
+    for key, value in patch.items():
+        if value is None:
+            merged.pop(key, None)
+        else:
+            merged[key] = apply(merged.get(key), value)
+    return merged
+
+
+def diff(old: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
+    """The merge patch that turns ``old`` into ``new`` (arrays are replaced whole)."""
+    patch: dict[str, Any] = {}
+    for key in old.keys() - new.keys():
+        patch[key] = None
+    for key, value in new.items():
+        before = old.get(key, _MISSING)
+        if before == value:
+            continue
+        if isinstance(before, dict) and isinstance(value, dict):
+            patch[key] = diff(before, value)
+        else:
+            patch[key] = value
+    return patch
+
+
+_MISSING = object()

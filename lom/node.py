@@ -1,0 +1,97 @@
+"""Node: identity, device type, location, revision and its whole LOM.
+
+Schema family: ``NodeCreate`` is what ``POST /nodes`` and ``PUT`` take (the
+same shape ``GET`` returns, with the server-managed fields optional and
+read-only), ``NodeUpdate`` documents a JSON merge patch, ``NodePublic`` is
+what the server returns and ``NodeSummary`` is one row of a listing.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any
+
+from pydantic import Field
+
+from lom.lom import LocalObjectModel
+from lom.types import Finite, Label, Model, NeuronId, NodeId, ShortText, Slug, Version
+
+
+class Location(Model):
+    site: ShortText | None = None
+    building: ShortText | None = None
+    floor: ShortText | None = None
+    room: ShortText | None = None
+    x: Annotated[Finite | None, Field(description="metres")] = None
+    y: Annotated[Finite | None, Field(description="metres")] = None
+    z: Annotated[Finite | None, Field(description="metres")] = None
+
+
+class NodeBase(Model):
+    id: NodeId
+    neuron_id: NeuronId | None = None
+    name: Label
+    kind: Annotated[Slug | None, Field(examples=["access", "leg", "room-light"])] = None
+    device_type: Slug | None = None
+    device_type_version: Version | None = None
+    location: Location = Location()
+
+
+_READ_ONLY: dict[str, Any] = {"readOnly": True}
+
+
+class NodeCreate(NodeBase):
+    """A node as written; models left out come from the device type's template."""
+
+    lom: LocalObjectModel = LocalObjectModel()
+    revision: Annotated[
+        int | None,
+        Field(ge=1, json_schema_extra=_READ_ONLY, description="On PUT, must match if given"),
+    ] = None
+    created_at: Annotated[datetime | None, Field(json_schema_extra=_READ_ONLY)] = None
+    updated_at: Annotated[datetime | None, Field(json_schema_extra=_READ_ONLY)] = None
+
+
+class NodePublic(NodeBase):
+    revision: int
+    created_at: datetime
+    updated_at: datetime
+    lom: LocalObjectModel
+
+
+class NodeSummary(NodeBase):
+    revision: int
+    updated_at: datetime
+
+
+class NodePage(Model):
+    items: list[NodeSummary]
+    next_cursor: str | None = None
+
+
+class NodeUpdate(Model):
+    """JSON merge patch (RFC 7396) of a node: send only what changes; null deletes."""
+
+    neuron_id: NeuronId | None = None
+    name: Label | None = None
+    kind: Slug | None = None
+    device_type: Slug | None = None
+    device_type_version: Version | None = None
+    location: dict[str, Any] | None = None
+    lom: dict[str, Any] | None = None
+    revision: int | None = None
+
+
+SERVER_FIELDS = frozenset({"revision", "created_at", "updated_at"})
+
+
+class HistoryEntry(Model):
+    revision: int
+    at: datetime
+    model: Annotated[str, Field(description="The model changed, or 'node' for several")]
+    change: Annotated[dict[str, Any], Field(description="Merge patch from the previous revision")]
+
+
+class HistoryPage(Model):
+    items: list[HistoryEntry]
+    next_after: Annotated[int | None, Field(description="Pass back as after= for more")] = None

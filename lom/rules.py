@@ -1,0 +1,93 @@
+"""Rules that span several fields of one node, reported with exact paths.
+
+Pydantic checks each field on its own; the rules here need the whole node
+(a performance block naming a variable of the control model, an edge back to
+the node itself).  Rules that need other nodes live in the storage services.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+from lom.control import FunctionalBlock
+from lom.errors import Invalid, Issue, LimitExceeded, Loc
+from lom.node import NodeCreate
+
+LOM: Loc = ("lom",)
+
+
+def check_node(node: NodeCreate, *, nv_limit: int) -> None:
+    """Raise :class:`Invalid` listing every broken rule, or return."""
+    issues = [*_control(node), *_performance(node), *_features(node), *_adjacency(node)]
+    if issues:
+        raise Invalid(issues[0].message, issues=issues)
+    count = len(node.lom.control.variables())
+    if count > nv_limit:
+        raise LimitExceeded(
+            f"{count} network variables, but this device allows at most {nv_limit}",
+            loc=(*LOM, "control"),
+        )
+
+
+def _control(node: NodeCreate) -> Iterator[Issue]:
+    blocks: set[str] = set()
+    variables: set[str] = set()
+    control = node.lom.control
+    located: list[tuple[Loc, FunctionalBlock]] = [
+        ((*LOM, "control", "blocks", i), b) for i, b in enumerate(control.blocks)
+    ]
+    if control.node_object is not None:
+        located.insert(0, ((*LOM, "control", "node_object"), control.node_object))
+    for loc, block in located:
+        if block.name in blocks:
+            yield Issue((*loc, "name"), f"two functional blocks are named {block.name!r}")
+        blocks.add(block.name)
+        for j, nv in enumerate(block.network_variables):
+            nv_loc = (*loc, "network_variables", j)
+            if nv.name in variables:
+                yield Issue((*nv_loc, "name"), f"two network variables are named {nv.name!r}")
+            variables.add(nv.name)
+            for k, target in enumerate(nv.connections):
+                if target.node == node.id and target.nv == nv.name:
+                    yield Issue((*nv_loc, "connections", k), "a variable cannot feed itself")
+
+
+def _performance(node: NodeCreate) -> Iterator[Issue]:
+    names = {nv.name for nv in node.lom.control.variables()}
+    for i, block in enumerate(node.lom.performance.blocks):
+        for side in ("inputs", "outputs"):
+            for j, name in enumerate(getattr(block, side)):
+                if name not in names:
+                    yield Issue(
+                        (*LOM, "performance", "blocks", i, side, j),
+                        f"{name!r} is not a network variable of this node's control model",
+                    )
+
+
+def _features(node: NodeCreate) -> Iterator[Issue]:
+    guids: set[str] = set()
+    for i, feature in enumerate(node.lom.static_features.features):
+        if feature.guid in guids:
+            yield Issue(
+                (*LOM, "static_features", "features", i, "guid"),
+                f"guid {feature.guid!r} appears twice",
+            )
+        guids.add(feature.guid)
+    tags: set[str] = set()
+    for i, tag in enumerate(node.lom.dynamic_features.tags):
+        if tag.tag in tags:
+            yield Issue(
+                (*LOM, "dynamic_features", "tags", i, "tag"), f"tag {tag.tag!r} appears twice"
+            )
+        tags.add(tag.tag)
+
+
+def _adjacency(node: NodeCreate) -> Iterator[Issue]:
+    seen: set[tuple[str, str]] = set()
+    for i, edge in enumerate(node.lom.adjacency.edges):
+        loc = (*LOM, "adjacency", "edges", i)
+        if edge.to == node.id:
+            yield Issue((*loc, "to"), "a node cannot be adjacent to itself")
+        if (edge.to, edge.kind) in seen:
+            yield Issue(loc, f"two {edge.kind!r} edges lead to {edge.to!r}")
+        seen.add((edge.to, edge.kind))
