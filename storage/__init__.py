@@ -1,0 +1,1 @@
+"""Persistence: SQLAlchemy 2 ORM, migrations and the services that own the rules needing I/O."""

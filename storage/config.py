@@ -1,0 +1,33 @@
+"""Settings, read from ``LOM_*`` environment variables (and a ``.env`` file)."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+DEFAULT_DB_PATH = Path("var") / "lom.db"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="LOM_", env_file=".env", extra="ignore")
+
+    database_url: Annotated[
+        str, Field(description="Any SQLAlchemy URL; SQLite in WAL mode by default")
+    ] = f"sqlite:///{DEFAULT_DB_PATH}"
+    host: str = "127.0.0.1"
+    port: Annotated[int, Field(ge=1, le=65535)] = 8000
+    page_size: Annotated[int, Field(ge=1, le=1000)] = 50
+    max_page_size: Annotated[int, Field(ge=1, le=10_000)] = 1000
+    max_body_bytes: Annotated[int, Field(ge=1024)] = 256 * 1024 * 1024
+    sqlite_busy_timeout_ms: Annotated[int, Field(ge=0)] = 5000
+    db_pool_size: Annotated[int, Field(ge=1)] = 10
+    log_level: str = "info"
+
+
+@lru_cache
+def get_settings() -> Settings:
+    return Settings()

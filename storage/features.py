@@ -1,0 +1,80 @@
+"""Lookups across nodes: a static feature by guid or kind, a tag and where it has been."""
+
+from __future__ import annotations
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from lom.errors import NotFound
+from lom.features import LocatedFeature, LocatedTag, Sighting
+from storage import orm
+
+
+def static_feature(session: Session, guid: str) -> LocatedFeature:
+    row = session.execute(
+        select(orm.StaticFeature, orm.Node.id)
+        .join(orm.Node, orm.Node.pk == orm.StaticFeature.node_pk)
+        .where(orm.StaticFeature.guid == guid)
+    ).one_or_none()
+    if row is None:
+        raise NotFound(f"no static feature {guid!r}", loc=("guid",))
+    return _feature(row[0], row[1])
+
+
+def static_features(session: Session, *, kind: str | None, limit: int) -> list[LocatedFeature]:
+    query = select(orm.StaticFeature, orm.Node.id).join(
+        orm.Node, orm.Node.pk == orm.StaticFeature.node_pk
+    )
+    if kind is not None:
+        query = query.where(orm.StaticFeature.kind == kind)
+    found = session.execute(query.order_by(orm.StaticFeature.guid).limit(limit)).all()
+    return [_feature(f, node) for f, node in found]
+
+
+def _feature(f: orm.StaticFeature, node_id: str) -> LocatedFeature:
+    position = None if f.x is None or f.y is None or f.z is None else (f.x, f.y, f.z)
+    return LocatedFeature(guid=f.guid, kind=f.kind, label=f.label, position=position, node=node_id)
+
+
+def tag_location(session: Session, tag: str, *, sightings: int) -> LocatedTag:
+    """Which node's domain holds ``tag`` now, and its latest sightings."""
+    row = session.execute(
+        select(orm.Tag, orm.Node.id)
+        .join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
+        .where(orm.Tag.tag == tag)
+    ).one_or_none()
+    if row is None:
+        raise NotFound(f"tag {tag!r} is in no node's domain", loc=("tag",))
+    located = _tag(row[0], row[1])
+    located.sightings = tag_sightings(session, tag, limit=sightings)
+    return located
+
+
+def tags(session: Session, *, kind: str | None, limit: int) -> list[LocatedTag]:
+    query = select(orm.Tag, orm.Node.id).join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
+    if kind is not None:
+        query = query.where(orm.Tag.kind == kind)
+    return [_tag(t, n) for t, n in session.execute(query.order_by(orm.Tag.tag).limit(limit)).all()]
+
+
+def tag_sightings(session: Session, tag: str, *, limit: int) -> list[Sighting]:
+    found = session.scalars(
+        select(orm.Sighting)
+        .where(orm.Sighting.tag == tag)
+        .order_by(orm.Sighting.seen_at.desc(), orm.Sighting.pk.desc())
+        .limit(limit)
+    ).all()
+    return [Sighting(node=s.node_id, reader=s.reader, seen_at=s.seen_at) for s in found]
+
+
+def _tag(t: orm.Tag, node_id: str) -> LocatedTag:
+    return LocatedTag.model_validate(
+        {
+            "tag": t.tag,
+            "kind": t.kind,
+            "label": t.label,
+            "reader": t.reader,
+            "last_seen": t.last_seen,
+            "node": node_id,
+        }
+    )

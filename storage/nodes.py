@@ -1,0 +1,770 @@
+"""Node service: reading, writing and deleting nodes and their models.
+
+Every write, whatever its route (POST, PUT, PATCH, one model, a network
+variable, a tag moving away), ends in :func:`save`, which checks the rules,
+writes the rows, bumps the revision, re-renders the cached document and
+appends to the history.  Functions take the caller's session and never
+commit: the request owns the transaction.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from collections.abc import Iterable
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+from pydantic import TypeAdapter
+from sqlalchemy import Row, delete, func, insert, select, update
+from sqlalchemy.orm import Session
+
+from lom import merge_patch, rules
+from lom.control import NEURON_NV_LIMIT
+from lom.errors import (
+    Duplicate,
+    InUse,
+    Invalid,
+    Issue,
+    NotFound,
+    PreconditionFailed,
+    UnresolvedReference,
+)
+from lom.lom import MODEL_PATHS, MODEL_TYPES
+from lom.node import (
+    SERVER_FIELDS,
+    HistoryEntry,
+    HistoryPage,
+    NodeCreate,
+    NodePage,
+    NodePublic,
+    NodeSummary,
+)
+from lom.types import Model
+from storage import orm, registry, rows
+from storage.types import utcnow
+
+ANY = "*"
+_DATETIME = TypeAdapter(datetime)
+
+
+@dataclass(frozen=True, slots=True)
+class NodeFilters:
+    device_type: str | None = None
+    device_type_version: str | None = None
+    kind: str | None = None
+    site: str | None = None
+    building: str | None = None
+    floor: str | None = None
+    room: str | None = None
+    name_prefix: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Stored:
+    """The few columns a write needs from the row it replaces."""
+
+    pk: int
+    id: str
+    revision: int
+    created_at: datetime
+    document: bytes
+
+    @property
+    def etag(self) -> str:
+        return etag(self.revision, self.created_at)
+
+    def doc(self) -> dict[str, Any]:
+        return dict(json.loads(self.document))
+
+
+def etag(revision: int, created_at: datetime) -> str:
+    """Opaque strong validator: a node deleted and made again never repeats one."""
+    return f"{revision}.{int(created_at.timestamp() * 1000):x}"
+
+
+# -- reads --------------------------------------------------------------------------------
+
+
+def get_document(session: Session, node_id: str) -> tuple[bytes, str]:
+    """The node's JSON document and its ETag, in one index probe."""
+    row = session.execute(
+        select(orm.Node.document, orm.Node.revision, orm.Node.created_at).where(
+            orm.Node.id == node_id
+        )
+    ).one_or_none()
+    if row is None:
+        raise NotFound(f"no node {node_id!r}", loc=("id",))
+    return row.document, etag(row.revision, row.created_at)
+
+
+def get_lom(session: Session, node_id: str) -> tuple[bytes, str]:
+    """The node's whole LOM as JSON, sliced from the cached document."""
+    row = session.execute(
+        select(
+            orm.Node.document, orm.Node.lom_offset, orm.Node.revision, orm.Node.created_at
+        ).where(orm.Node.id == node_id)
+    ).one_or_none()
+    if row is None:
+        raise NotFound(f"no node {node_id!r}", loc=("id",))
+    return rows.lom_slice(row.document, row.lom_offset), etag(row.revision, row.created_at)
+
+
+def get_node(session: Session, node_id: str) -> NodePublic:
+    document, _ = get_document(session, node_id)
+    return NodePublic.model_validate_json(document)
+
+
+def list_nodes(
+    session: Session, filters: NodeFilters, *, limit: int, cursor: str | None
+) -> NodePage:
+    """One page of nodes ordered by id; ``next_cursor`` continues after it."""
+    node = orm.Node
+    query = select(
+        node.id,
+        node.neuron_id,
+        node.name,
+        node.kind,
+        node.device_type,
+        node.device_type_version,
+        node.site,
+        node.building,
+        node.floor,
+        node.room,
+        node.x,
+        node.y,
+        node.z,
+        node.revision,
+        node.updated_at,
+    )
+    for column, value in (
+        (node.device_type, filters.device_type),
+        (node.device_type_version, filters.device_type_version),
+        (node.kind, filters.kind),
+        (node.site, filters.site),
+        (node.building, filters.building),
+        (node.floor, filters.floor),
+        (node.room, filters.room),
+    ):
+        if value is not None:
+            query = query.where(column == value)
+    if filters.name_prefix:
+        low = rows.name_key(filters.name_prefix)
+        query = query.where(node.name_key >= low, node.name_key < low + "\U0010ffff")
+    if cursor is not None:
+        query = query.where(node.id > decode_cursor(cursor))
+    found = session.execute(query.order_by(node.id).limit(limit + 1)).all()
+    items = [
+        NodeSummary.model_validate(
+            {
+                "id": r.id,
+                "neuron_id": r.neuron_id,
+                "name": r.name,
+                "kind": r.kind,
+                "device_type": r.device_type,
+                "device_type_version": r.device_type_version,
+                "location": {
+                    "site": r.site,
+                    "building": r.building,
+                    "floor": r.floor,
+                    "room": r.room,
+                    "x": r.x,
+                    "y": r.y,
+                    "z": r.z,
+                },
+                "revision": r.revision,
+                "updated_at": r.updated_at,
+            }
+        )
+        for r in found[:limit]
+    ]
+    more = len(found) > limit
+    return NodePage(items=items, next_cursor=encode_cursor(items[-1].id) if more else None)
+
+
+def encode_cursor(last_id: str) -> str:
+    return base64.urlsafe_b64encode(last_id.encode()).decode().rstrip("=")
+
+
+def decode_cursor(cursor: str) -> str:
+    try:
+        return base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise Invalid("not a cursor this server issued", loc=("cursor",)) from exc
+
+
+def history(session: Session, node_id: str, *, after: int | None, limit: int) -> HistoryPage:
+    """History entries oldest first, and the revision to continue after (if any)."""
+    stored = _stored(session, node_id)
+    query = select(orm.HistoryEntry).where(orm.HistoryEntry.node_pk == stored.pk)
+    if after is not None:
+        query = query.where(orm.HistoryEntry.revision > after)
+    found = session.scalars(query.order_by(orm.HistoryEntry.revision).limit(limit + 1)).all()
+    entries = [
+        HistoryEntry(revision=h.revision, at=h.at, model=h.model, change=h.change)
+        for h in found[:limit]
+    ]
+    more = len(found) > limit
+    return HistoryPage(items=entries, next_after=entries[-1].revision if more else None)
+
+
+# -- writes -------------------------------------------------------------------------------
+
+
+def create_node(
+    session: Session, data: NodeCreate, *, keep_server_fields: bool = False
+) -> NodePublic:
+    if session.scalar(select(orm.Node.pk).where(orm.Node.id == data.id)) is not None:
+        raise Duplicate(f"node {data.id!r} already exists", loc=("id",))
+    return save(session, None, instantiate(session, data), keep_server_fields=keep_server_fields)
+
+
+def replace_node(
+    session: Session, node_id: str, data: NodeCreate, *, if_match: frozenset[str] | None
+) -> NodePublic:
+    stored = lock(session, node_id)
+    check_precondition(stored, if_match, data.revision)
+    if data.id != node_id:
+        raise Invalid(f"id is {node_id!r} in the URL; a node's id never changes", loc=("id",))
+    return save(session, stored, data)
+
+
+def patch_node(
+    session: Session, node_id: str, patch: dict[str, Any], *, if_match: frozenset[str] | None
+) -> NodePublic:
+    stored = lock(session, node_id)
+    check_precondition(stored, if_match, patch.get("revision"))
+    content = editable(stored.doc())
+    merged = merge_patch.apply(content, {k: v for k, v in patch.items() if k not in SERVER_FIELDS})
+    data = NodeCreate.model_validate(merged)
+    if data.id != node_id:
+        raise Invalid("a node's id never changes", loc=("id",))
+    return save(session, stored, data)
+
+
+def get_model(session: Session, node_id: str, path: str) -> tuple[dict[str, Any], str]:
+    document, tag = get_document(session, node_id)
+    return json.loads(document)["lom"][MODEL_PATHS[path]], tag
+
+
+def replace_model(
+    session: Session, node_id: str, path: str, value: Model, *, if_match: frozenset[str] | None
+) -> dict[str, Any]:
+    key = MODEL_PATHS[path]
+    stored = lock(session, node_id)
+    check_precondition(stored, if_match, None)
+    content = editable(stored.doc())
+    content["lom"][key] = value.model_dump(mode="json", exclude_unset=False)
+    public = save(session, stored, NodeCreate.model_validate(content), label=key)
+    return dict(public.lom.model_dump(mode="json")[key])
+
+
+def patch_model(
+    session: Session,
+    node_id: str,
+    path: str,
+    patch: dict[str, Any],
+    *,
+    if_match: frozenset[str] | None,
+) -> dict[str, Any]:
+    key = MODEL_PATHS[path]
+    stored = lock(session, node_id)
+    check_precondition(stored, if_match, None)
+    content = editable(stored.doc())
+    merged = merge_patch.apply(content["lom"][key], patch)
+    MODEL_TYPES[key].model_validate(merged)  # errors name fields relative to the patch
+    content["lom"][key] = merged
+    public = save(session, stored, NodeCreate.model_validate(content), label=key)
+    return dict(public.lom.model_dump(mode="json")[key])
+
+
+def delete_node(
+    session: Session, node_id: str, *, if_match: frozenset[str] | None, detach: bool
+) -> None:
+    stored = lock(session, node_id)
+    check_precondition(stored, if_match, None)
+    referrers = referring_nodes(session, node_id)
+    if referrers and not detach:
+        names = ", ".join(sorted(referrers)[:10])
+        raise InUse(
+            f"{len(referrers)} node(s) point to {node_id!r} ({names}); "
+            "delete with detach=true to remove those edges and connections too",
+            loc=("id",),
+        )
+    for other in sorted(referrers):
+        _detach(session, other, node_id)
+    session.execute(delete(orm.Node).where(orm.Node.pk == stored.pk))
+
+
+def referring_nodes(session: Session, node_id: str) -> set[str]:
+    """Ids of other nodes whose edges or connections point at ``node_id``."""
+    by_edge = (
+        select(orm.Node.id)
+        .join(orm.Edge, orm.Edge.src_pk == orm.Node.pk)
+        .where(orm.Edge.dst_id == node_id)
+    )
+    by_link = (
+        select(orm.Node.id)
+        .join(orm.NetworkVariable, orm.NetworkVariable.node_pk == orm.Node.pk)
+        .join(orm.Connection, orm.Connection.nv_pk == orm.NetworkVariable.pk)
+        .where(orm.Connection.target_node == node_id)
+    )
+    return (set(session.scalars(by_edge)) | set(session.scalars(by_link))) - {node_id}
+
+
+def _detach(session: Session, other_id: str, gone: str) -> None:
+    stored = lock(session, other_id)
+    content = editable(stored.doc())
+    lom = content["lom"]
+    lom["adjacency"]["edges"] = [e for e in lom["adjacency"]["edges"] if e["to"] != gone]
+    for block in rows.blocks_of(lom["control"]):
+        for nv in block["network_variables"]:
+            nv["connections"] = [c for c in nv["connections"] if c["node"] != gone]
+    save(session, stored, NodeCreate.model_validate(content))
+
+
+def instantiate(session: Session, data: NodeCreate) -> NodeCreate:
+    """Fill what a new node leaves out from its device type's template."""
+    if data.device_type is None:
+        return data
+    dt = registry.find_for_node(session, data.device_type, data.device_type_version)
+    given = data.lom.model_fields_set if "lom" in data.model_fields_set else set()
+    template = dt.template
+    lom = data.lom.model_copy(
+        update={
+            key: MODEL_TYPES[key].model_validate(template[key])
+            for key in ("performance", "control", "localisation")
+            if key not in given and key in template
+        }
+    )
+    update: dict[str, Any] = {"lom": lom, "device_type_version": dt.version}
+    if data.kind is None and dt.node_kind is not None:
+        update["kind"] = dt.node_kind
+    return data.model_copy(update=update)
+
+
+def save(
+    session: Session,
+    stored: Stored | None,
+    data: NodeCreate,
+    *,
+    label: str | None = None,
+    keep_server_fields: bool = False,
+) -> NodePublic:
+    """Write ``data`` as the node's new state (``stored`` is None for a new node)."""
+    now = utcnow()
+    old = stored.doc() if stored is not None else None
+    if (
+        old is not None
+        and data.device_type == old["device_type"]
+        and data.device_type_version is None
+    ):
+        data = data.model_copy(update={"device_type_version": old["device_type_version"]})
+    nv_limit = NEURON_NV_LIMIT
+    if data.device_type is not None:
+        dt = registry.find_for_node(session, data.device_type, data.device_type_version)
+        nv_limit = dt.max_network_variables
+        data = data.model_copy(update={"device_type_version": dt.version})
+    rules.check_node(data, nv_limit=nv_limit)
+    check_unique(session, data, own_pk=stored.pk if stored else None)
+    check_references(session, data)
+    data, sighted = _stamp(old, data, now)
+    if old is not None:
+        _check_incoming_connections(session, data)
+        _release_tags(session, data, own_pk=stored.pk if stored else None)
+    elif data.lom.dynamic_features.tags:
+        _release_tags(session, data, own_pk=None)
+
+    if stored is None:
+        revision = data.revision if keep_server_fields and data.revision else 1
+        created = data.created_at if keep_server_fields and data.created_at else now
+        updated = data.updated_at if keep_server_fields and data.updated_at else now
+    else:
+        revision, created, updated = stored.revision + 1, stored.created_at, now
+    public = NodePublic.model_validate(
+        {
+            **data.model_dump(exclude=set(SERVER_FIELDS)),
+            "revision": revision,
+            "created_at": created,
+            "updated_at": updated,
+        }
+    )
+    document, lom_offset = rows.render(public)
+    columns = rows.node_columns(data)
+    if stored is None:
+        pk = session.execute(
+            insert(orm.Node).returning(orm.Node.pk),
+            [
+                {
+                    **columns,
+                    "revision": revision,
+                    "created_at": created,
+                    "updated_at": updated,
+                    "document": document,
+                    "lom_offset": lom_offset,
+                }
+            ],
+        ).scalar_one()
+        changed = set(rows.CHILD_MODELS)
+    else:
+        pk = stored.pk
+        done = session.execute(
+            update(orm.Node)
+            .where(orm.Node.pk == pk, orm.Node.revision == stored.revision)
+            .values(
+                **columns,
+                revision=revision,
+                updated_at=updated,
+                document=document,
+                lom_offset=lom_offset,
+            )
+            .execution_options(synchronize_session=False)
+        )
+        if done.rowcount != 1:  # type: ignore[attr-defined]
+            raise PreconditionFailed(f"node {data.id!r} changed while this request ran")
+        new_lom = public.lom.model_dump(mode="json")
+        old_lom = old["lom"] if old is not None else {}
+        changed = {m for m in rows.CHILD_MODELS if old_lom[m] != new_lom[m]}
+    write_children(session, data, pk, changed, replace=stored is not None)
+    if sighted:
+        session.execute(
+            insert(orm.Sighting),
+            [
+                {
+                    "tag": t.tag,
+                    "node_id": data.id,
+                    "reader": t.reader,
+                    "seen_at": t.last_seen or now,
+                }
+                for t in sighted
+            ],
+        )
+    new_content = editable(public.model_dump(mode="json"))
+    change = merge_patch.diff(editable(old) if old else {}, new_content)
+    session.execute(
+        insert(orm.HistoryEntry),
+        [
+            {
+                "node_pk": pk,
+                "revision": revision,
+                "at": now,
+                "model": label or _label(change),
+                "change": change,
+            }
+        ],
+    )
+    return public
+
+
+def write_children(
+    session: Session, data: NodeCreate, pk: int, changed: Iterable[str], *, replace: bool
+) -> None:
+    """Write the child rows of the models in ``changed`` (deleting the old ones first)."""
+    changed = set(changed)
+    plan: list[tuple[str, type[orm.Base], Any, list[dict[str, Any]]]] = [
+        ("adjacency", orm.Edge, orm.Edge.src_pk, rows.edge_rows(data, pk)),
+        (
+            "static_features",
+            orm.StaticFeature,
+            orm.StaticFeature.node_pk,
+            rows.feature_rows(data, pk),
+        ),
+        ("dynamic_features", orm.Tag, orm.Tag.node_pk, rows.tag_rows(data, pk)),
+    ]
+    for model, table, key, new_rows in plan:
+        if model not in changed:
+            continue
+        if replace:
+            session.execute(
+                delete(table).where(key == pk).execution_options(synchronize_session=False)
+            )
+        if new_rows:
+            session.execute(insert(table), new_rows)
+    if "control" in changed:
+        if replace:
+            session.execute(
+                delete(orm.NetworkVariable)
+                .where(orm.NetworkVariable.node_pk == pk)
+                .execution_options(synchronize_session=False)
+            )
+        insert_variables(session, [rows.variable_rows(data, pk)])
+
+
+def insert_variables(
+    session: Session, per_node: list[list[tuple[dict[str, Any], list[dict[str, Any]]]]]
+) -> None:
+    variables = [pair for node in per_node for pair in node]
+    if not variables:
+        return
+    pks = (
+        session.execute(
+            insert(orm.NetworkVariable).returning(
+                orm.NetworkVariable.pk, sort_by_parameter_order=True
+            ),
+            [row for row, _ in variables],
+        )
+        .scalars()
+        .all()
+    )
+    links = [
+        {**link, "nv_pk": nv_pk}
+        for nv_pk, (_, ls) in zip(pks, variables, strict=True)
+        for link in ls
+    ]
+    if links:
+        session.execute(insert(orm.Connection), links)
+
+
+# -- rules that need other nodes ----------------------------------------------------------
+
+
+def check_unique(session: Session, data: NodeCreate, *, own_pk: int | None) -> None:
+    """Neuron ids and static-feature guids are unique across the server."""
+    if data.neuron_id is not None:
+        holder = session.scalar(
+            select(orm.Node.id).where(
+                orm.Node.neuron_id == data.neuron_id, _not_pk(orm.Node.pk, own_pk)
+            )
+        )
+        if holder is not None:
+            raise Duplicate(f"neuron id {data.neuron_id} belongs to {holder!r}", loc=("neuron_id",))
+    guids = [f.guid for f in data.lom.static_features.features]
+    if guids:
+        taken = dict(
+            session.execute(
+                select(orm.StaticFeature.guid, orm.Node.id)
+                .join(orm.Node, orm.Node.pk == orm.StaticFeature.node_pk)
+                .where(
+                    orm.StaticFeature.guid.in_(guids), _not_pk(orm.StaticFeature.node_pk, own_pk)
+                )
+            )
+            .tuples()
+            .all()
+        )
+        issues = [
+            Issue(
+                ("lom", "static_features", "features", i, "guid"),
+                f"guid {g!r} belongs to a feature of {taken[g]!r}",
+            )
+            for i, g in enumerate(guids)
+            if g in taken
+        ]
+        if issues:
+            raise Duplicate(issues[0].message, issues=issues)
+
+
+def _not_pk(column: Any, pk: int | None) -> Any:
+    return column != pk if pk is not None else column.is_not(None)
+
+
+def check_references(session: Session, data: NodeCreate) -> None:
+    """Edges and connections lead to nodes (and variables) that exist; perf:// resolves."""
+    issues: list[Issue] = []
+    targets = {e.to for e in data.lom.adjacency.edges}
+    links = _connections(data)
+    targets |= {c.node for _, c in links if c.node != data.id}
+    known = (
+        set(session.scalars(select(orm.Node.id).where(orm.Node.id.in_(targets))))
+        if targets
+        else set()
+    )
+    for i, edge in enumerate(data.lom.adjacency.edges):
+        if edge.to not in known:
+            issues.append(Issue(("lom", "adjacency", "edges", i, "to"), f"no node {edge.to!r}"))
+    if links:
+        remote = _remote_inputs(session, {c.node for _, c in links if c.node != data.id})
+        local = {nv.name: (nv.direction, nv.type) for nv in data.lom.control.variables()}
+        for loc, c in links:
+            if c.node != data.id and c.node not in known:
+                issues.append(Issue((*loc, "node"), f"no node {c.node!r}"))
+                continue
+            found = local.get(c.nv) if c.node == data.id else remote.get((c.node, c.nv))
+            source_type = _source_type(data, loc)
+            if found is None:
+                issues.append(Issue((*loc, "nv"), f"{c.node!r} has no network variable {c.nv!r}"))
+            elif found[0] != "in":
+                issues.append(
+                    Issue((*loc, "nv"), f"{c.node}/{c.nv} is an output; connect to inputs")
+                )
+            elif found[1] != source_type:
+                issues.append(
+                    Issue((*loc, "nv"), f"{c.node}/{c.nv} is {found[1]}, not {source_type}")
+                )
+    if issues:
+        raise UnresolvedReference(issues[0].message, issues=issues)
+    reference = data.lom.performance.reference
+    if reference is not None:
+        registry.check_reference(session, reference, loc=("lom", "performance"))
+
+
+def _connections(data: NodeCreate) -> list[tuple[tuple[str | int, ...], Any]]:
+    out = []
+    control = data.lom.control
+    located: list[tuple[tuple[str | int, ...], Any]] = [
+        (("lom", "control", "blocks", i), b) for i, b in enumerate(control.blocks)
+    ]
+    if control.node_object is not None:
+        located.insert(0, (("lom", "control", "node_object"), control.node_object))
+    for loc, block in located:
+        for j, nv in enumerate(block.network_variables):
+            for k, c in enumerate(nv.connections):
+                out.append(((*loc, "network_variables", j, "connections", k), c))
+    return out
+
+
+def _source_type(data: NodeCreate, loc: tuple[str | int, ...]) -> str:
+    control = data.lom.control
+    block = control.node_object if loc[2] == "node_object" else control.blocks[int(loc[3])]
+    assert block is not None
+    index = loc.index("network_variables") + 1
+    return block.network_variables[int(loc[index])].type
+
+
+def _remote_inputs(session: Session, node_ids: set[str]) -> dict[tuple[str, str], tuple[str, str]]:
+    if not node_ids:
+        return {}
+    found = session.execute(
+        select(
+            orm.Node.id,
+            orm.NetworkVariable.name,
+            orm.NetworkVariable.direction,
+            orm.NetworkVariable.type,
+        )
+        .join(orm.Node, orm.Node.pk == orm.NetworkVariable.node_pk)
+        .where(orm.Node.id.in_(node_ids))
+    ).all()
+    return {(r[0], r[1]): (r[2], r[3]) for r in found}
+
+
+def _check_incoming_connections(session: Session, data: NodeCreate) -> None:
+    """Variables other nodes feed must keep their name, direction and type."""
+    incoming = session.execute(
+        select(orm.Node.id, orm.Connection.target_nv, orm.NetworkVariable.type)
+        .join(orm.NetworkVariable, orm.NetworkVariable.pk == orm.Connection.nv_pk)
+        .join(orm.Node, orm.Node.pk == orm.NetworkVariable.node_pk)
+        .where(orm.Connection.target_node == data.id, orm.Node.id != data.id)
+    ).all()
+    mine = {nv.name: nv for nv in data.lom.control.variables()}
+    for source, name, source_type in incoming:
+        nv = mine.get(name)
+        if nv is None or nv.direction != "in" or nv.type != source_type:
+            raise InUse(
+                f"{source!r} is connected to {data.id}/{name} ({source_type} input); "
+                "remove that connection first",
+                loc=("lom", "control"),
+            )
+
+
+def _release_tags(session: Session, data: NodeCreate, *, own_pk: int | None) -> None:
+    """A tag entering this node's domain leaves the one that held it."""
+    tags = [t.tag for t in data.lom.dynamic_features.tags]
+    if not tags:
+        return
+    holders = session.execute(
+        select(orm.Node.id, orm.Tag.tag)
+        .join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
+        .where(orm.Tag.tag.in_(tags), _not_pk(orm.Tag.node_pk, own_pk))
+    ).all()
+    leaving: dict[str, set[str]] = {}
+    for holder, tag in holders:
+        leaving.setdefault(holder, set()).add(tag)
+    for holder, gone in sorted(leaving.items()):
+        stored = lock(session, holder)
+        content = editable(stored.doc())
+        dyn = content["lom"]["dynamic_features"]
+        dyn["tags"] = [t for t in dyn["tags"] if t["tag"] not in gone]
+        save(session, stored, NodeCreate.model_validate(content), label="dynamic_features")
+
+
+def _stamp(
+    old: dict[str, Any] | None, data: NodeCreate, now: datetime
+) -> tuple[NodeCreate, list[Any]]:
+    """Time-stamp variables whose value changed and tags that were seen; list the sightings."""
+    old_nvs: dict[str, dict[str, Any]] = {}
+    old_tags: dict[str, dict[str, Any]] = {}
+    if old is not None:
+        for block in rows.blocks_of(old["lom"]["control"]):
+            for nv in block["network_variables"]:
+                old_nvs[nv["name"]] = nv
+        old_tags = {t["tag"]: t for t in old["lom"]["dynamic_features"]["tags"]}
+    lom = data.lom.model_copy(deep=True)
+    for nv in lom.control.variables():
+        before = old_nvs.get(nv.name)
+        if before is None or (
+            nv.updated_at is not None and _iso(nv.updated_at) != before["updated_at"]
+        ):
+            continue
+        if before["value"] != nv.value:
+            nv.updated_at = now
+    sighted = []
+    for tag in lom.dynamic_features.tags:
+        before = old_tags.get(tag.tag)
+        seen_changed = before is None or _iso(tag.last_seen) != before["last_seen"]
+        if before is not None and tag.reader != before["reader"] and not seen_changed:
+            tag.last_seen, seen_changed = now, True
+        if before is None and tag.last_seen is None:
+            tag.last_seen = now
+        if seen_changed:
+            sighted.append(tag)
+    return data.model_copy(update={"lom": lom}), sighted
+
+
+def _iso(value: datetime | None) -> str | None:
+    return None if value is None else str(_DATETIME.dump_python(value, mode="json"))
+
+
+def lock(session: Session, node_id: str) -> Stored:
+    row = session.execute(
+        select(orm.Node.pk, orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document)
+        .where(orm.Node.id == node_id)
+        .with_for_update()
+    ).one_or_none()
+    if row is None:
+        raise NotFound(f"no node {node_id!r}", loc=("id",))
+    return _as_stored(row)
+
+
+def _stored(session: Session, node_id: str) -> Stored:
+    row = session.execute(
+        select(
+            orm.Node.pk, orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document
+        ).where(orm.Node.id == node_id)
+    ).one_or_none()
+    if row is None:
+        raise NotFound(f"no node {node_id!r}", loc=("id",))
+    return _as_stored(row)
+
+
+def _as_stored(row: Row[int, str, int, datetime, bytes]) -> Stored:
+    return Stored(row.pk, row.id, row.revision, row.created_at, row.document)
+
+
+def check_precondition(stored: Stored, if_match: frozenset[str] | None, body_revision: Any) -> None:
+    if if_match is not None and ANY not in if_match and stored.etag not in if_match:
+        raise PreconditionFailed(
+            f'If-Match does not match the node\'s current ETag "{stored.etag}"',
+            loc=("If-Match",),
+        )
+    if body_revision is not None and body_revision != stored.revision:
+        raise PreconditionFailed(
+            f"revision {body_revision} is stale; the node is at revision {stored.revision}",
+            loc=("revision",),
+        )
+
+
+def editable(doc: dict[str, Any] | None) -> dict[str, Any]:
+    assert doc is not None
+    return {k: v for k, v in doc.items() if k not in SERVER_FIELDS}
+
+
+def _label(change: dict[str, Any]) -> str:
+    lom = change.get("lom")
+    top = set(change) - {"lom"}
+    if not top and isinstance(lom, dict) and len(lom) == 1:
+        return str(next(iter(lom)))
+    return "node"
+
+
+def count(session: Session) -> int:
+    return int(session.scalar(select(func.count()).select_from(orm.Node)) or 0)

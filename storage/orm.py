@@ -1,0 +1,292 @@
+"""ORM classes.
+
+A node's edges, network variables, connections, static features and tags
+are indexed rows, so a lookup by neighbour, variable, guid, kind or tag is an
+index probe.  The parts nothing searches by (performance blocks, the shape of
+the control model, localisation) are JSON columns.  ``Node.document`` caches
+the node's rendered JSON at its current revision: it is written in the same
+transaction as the rows it is rendered from, so reads cost one probe.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any
+
+from sqlalchemy import (
+    Float,
+    ForeignKey,
+    ForeignKeyConstraint,
+    Index,
+    Integer,
+    String,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
+
+from storage.types import Bytes, Json, UTCDateTime
+
+intpk = Annotated[int, mapped_column(Integer, primary_key=True, autoincrement=True)]
+str64 = Annotated[str, mapped_column(String(64))]
+str128 = Annotated[str, mapped_column(String(128))]
+str200 = Annotated[str, mapped_column(String(200))]
+node_fk = Annotated[int, mapped_column(ForeignKey("nodes.pk", ondelete="CASCADE"), index=True)]
+
+
+class Base(DeclarativeBase):
+    type_annotation_map = {
+        datetime: UTCDateTime(),
+        dict[str, Any]: Json,
+        Any: Json,
+        bytes: Bytes,
+        float: Float(),
+    }
+
+
+class Node(Base):
+    __tablename__ = "nodes"
+    __table_args__ = (
+        Index("ix_nodes_place", "site", "building", "floor", "room"),
+        Index("ix_nodes_device_type", "device_type", "device_type_version"),
+        ForeignKeyConstraint(
+            ["device_type", "device_type_version"],
+            ["device_types.name", "device_types.version"],
+            name="fk_nodes_device_type",
+        ),
+    )
+
+    pk: Mapped[intpk]
+    id: Mapped[str128] = mapped_column(unique=True)
+    neuron_id: Mapped[str | None] = mapped_column(String(12), unique=True)
+    name: Mapped[str200]
+    # casefolded name under byte-wise collation, so a name-prefix filter is a range scan
+    name_key: Mapped[str] = mapped_column(
+        String(200).with_variant(String(200, collation="C"), "postgresql"), index=True
+    )
+    kind: Mapped[str | None] = mapped_column(String(64), index=True)
+    device_type: Mapped[str | None] = mapped_column(String(64))
+    device_type_version: Mapped[str | None] = mapped_column(String(64))
+    site: Mapped[str | None] = mapped_column(String(200))
+    building: Mapped[str | None] = mapped_column(String(200))
+    floor: Mapped[str | None] = mapped_column(String(200))
+    room: Mapped[str | None] = mapped_column(String(200))
+    x: Mapped[float | None]
+    y: Mapped[float | None]
+    z: Mapped[float | None]
+    performance: Mapped[dict[str, Any]]
+    control: Mapped[dict[str, Any]]
+    localisation: Mapped[dict[str, Any]]
+    revision: Mapped[int]
+    created_at: Mapped[datetime]
+    updated_at: Mapped[datetime]
+    document: Mapped[bytes]
+    lom_offset: Mapped[int]
+
+    edges: Mapped[list[Edge]] = relationship(
+        back_populates="source",
+        order_by="Edge.position",
+        cascade="all, delete-orphan",
+        foreign_keys="Edge.src_pk",
+    )
+    variables: Mapped[list[NetworkVariable]] = relationship(
+        back_populates="node",
+        order_by="NetworkVariable.position",
+        cascade="all, delete-orphan",
+    )
+    features: Mapped[list[StaticFeature]] = relationship(
+        back_populates="node",
+        order_by="StaticFeature.position",
+        cascade="all, delete-orphan",
+    )
+    tags: Mapped[list[Tag]] = relationship(
+        back_populates="node",
+        order_by="Tag.position",
+        cascade="all, delete-orphan",
+    )
+
+    def __repr__(self) -> str:
+        return f"Node(id={self.id!r}, revision={self.revision})"
+
+
+class Edge(Base):
+    __tablename__ = "edges"
+
+    pk: Mapped[intpk]
+    src_pk: Mapped[node_fk]
+    position: Mapped[int]
+    dst_id: Mapped[str128] = mapped_column(ForeignKey("nodes.id"), index=True)
+    difficulty: Mapped[float]
+    kind: Mapped[str64] = mapped_column(index=True)
+    step_free: Mapped[bool]
+    direction: Mapped[str] = mapped_column(String(16))
+    label: Mapped[str | None] = mapped_column(String(200))
+
+    source: Mapped[Node] = relationship(back_populates="edges", foreign_keys="Edge.src_pk")
+
+    def __repr__(self) -> str:
+        return f"Edge({self.src_pk} -> {self.dst_id!r}, {self.kind}, {self.difficulty})"
+
+
+class NetworkVariable(Base):
+    __tablename__ = "network_variables"
+    __table_args__ = (UniqueConstraint("node_pk", "name", name="uq_nv_node_name"),)
+
+    pk: Mapped[intpk]
+    node_pk: Mapped[node_fk]
+    position: Mapped[int]
+    block: Mapped[str64]
+    name: Mapped[str64]
+    direction: Mapped[str] = mapped_column(String(3))
+    type: Mapped[str64] = mapped_column(index=True)
+    type_number: Mapped[int | None]
+    value: Mapped[Any] = mapped_column(nullable=True)
+    updated_at: Mapped[datetime | None]
+    service: Mapped[str] = mapped_column(String(16))
+    description: Mapped[str200]
+
+    node: Mapped[Node] = relationship(back_populates="variables")
+    connections: Mapped[list[Connection]] = relationship(
+        back_populates="source",
+        order_by="Connection.position",
+        cascade="all, delete-orphan",
+    )
+
+    def __repr__(self) -> str:
+        return f"NetworkVariable({self.name!r}, {self.direction}, {self.type})"
+
+
+class Connection(Base):
+    """An update of ``source`` reaches ``target_node``'s ``target_nv``."""
+
+    __tablename__ = "nv_connections"
+    __table_args__ = (Index("ix_nv_connections_target", "target_node", "target_nv"),)
+
+    pk: Mapped[intpk]
+    nv_pk: Mapped[int] = mapped_column(
+        ForeignKey("network_variables.pk", ondelete="CASCADE"), index=True
+    )
+    position: Mapped[int]
+    target_node: Mapped[str128] = mapped_column(ForeignKey("nodes.id"))
+    target_nv: Mapped[str64]
+
+    source: Mapped[NetworkVariable] = relationship(back_populates="connections")
+
+    def __repr__(self) -> str:
+        return f"Connection({self.nv_pk} -> {self.target_node}/{self.target_nv})"
+
+
+class StaticFeature(Base):
+    __tablename__ = "static_features"
+
+    pk: Mapped[intpk]
+    guid: Mapped[str128] = mapped_column(unique=True)
+    node_pk: Mapped[node_fk]
+    position: Mapped[int]
+    kind: Mapped[str64] = mapped_column(index=True)
+    label: Mapped[str200]
+    x: Mapped[float | None]
+    y: Mapped[float | None]
+    z: Mapped[float | None]
+
+    node: Mapped[Node] = relationship(back_populates="features")
+
+    def __repr__(self) -> str:
+        return f"StaticFeature({self.guid!r}, {self.kind})"
+
+
+class Tag(Base):
+    """A tag in one node's domain; ``tag`` is unique, so it is in one domain at a time."""
+
+    __tablename__ = "tags"
+
+    pk: Mapped[intpk]
+    tag: Mapped[str64] = mapped_column(unique=True)
+    node_pk: Mapped[node_fk]
+    position: Mapped[int]
+    kind: Mapped[str] = mapped_column(String(16), index=True)
+    label: Mapped[str | None] = mapped_column(String(200))
+    reader: Mapped[str | None] = mapped_column(String(200))
+    last_seen: Mapped[datetime | None]
+
+    node: Mapped[Node] = relationship(back_populates="tags")
+
+    def __repr__(self) -> str:
+        return f"Tag({self.tag!r} in {self.node_pk})"
+
+
+class Sighting(Base):
+    """Append-only: where a tag was seen.  Outlives the tag and the node."""
+
+    __tablename__ = "tag_sightings"
+    __table_args__ = (Index("ix_tag_sightings_tag_time", "tag", "seen_at"),)
+
+    pk: Mapped[intpk]
+    tag: Mapped[str64]
+    node_id: Mapped[str128]
+    reader: Mapped[str | None] = mapped_column(String(200))
+    seen_at: Mapped[datetime]
+
+    def __repr__(self) -> str:
+        return f"Sighting({self.tag!r} at {self.node_id!r}, {self.seen_at:%Y-%m-%dT%H:%M:%S})"
+
+
+class HistoryEntry(Base):
+    """Append-only: one row per node revision, with the merge patch that made it."""
+
+    __tablename__ = "node_history"
+    __table_args__ = (UniqueConstraint("node_pk", "revision", name="uq_history_node_revision"),)
+
+    pk: Mapped[intpk]
+    node_pk: Mapped[int] = mapped_column(ForeignKey("nodes.pk", ondelete="CASCADE"))
+    revision: Mapped[int]
+    at: Mapped[datetime]
+    model: Mapped[str] = mapped_column(String(32))
+    change: Mapped[dict[str, Any]]
+
+    def __repr__(self) -> str:
+        return f"HistoryEntry({self.node_pk}, r{self.revision}, {self.model})"
+
+
+class DeviceType(Base):
+    __tablename__ = "device_types"
+    __table_args__ = (UniqueConstraint("name", "version", name="uq_device_type_version"),)
+
+    pk: Mapped[intpk]
+    name: Mapped[str64]
+    version: Mapped[str64]
+    state: Mapped[str] = mapped_column(String(16))
+    label: Mapped[str | None] = mapped_column(String(200))
+    description: Mapped[str]
+    node_kind: Mapped[str | None] = mapped_column(String(64))
+    max_network_variables: Mapped[int]
+    template: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime]
+    released_at: Mapped[datetime | None]
+    deprecated_at: Mapped[datetime | None]
+
+    def __repr__(self) -> str:
+        return f"DeviceType({self.name}@{self.version}, {self.state})"
+
+
+class PerformanceArtefact(Base):
+    __tablename__ = "performance_artefacts"
+    __table_args__ = (
+        UniqueConstraint("device_type", "model", "version", name="uq_artefact_version"),
+    )
+
+    pk: Mapped[intpk]
+    device_type: Mapped[str64]
+    model: Mapped[str64]
+    version: Mapped[str64]
+    state: Mapped[str] = mapped_column(String(16))
+    media_type: Mapped[str] = mapped_column(String(100))
+    description: Mapped[str]
+    sha256: Mapped[str] = mapped_column(String(64), index=True)
+    size: Mapped[int]
+    content: Mapped[bytes]
+    created_at: Mapped[datetime]
+    released_at: Mapped[datetime | None]
+    deprecated_at: Mapped[datetime | None]
+
+    def __repr__(self) -> str:
+        return f"PerformanceArtefact(perf://{self.device_type}/{self.model}@{self.version})"

@@ -1,0 +1,243 @@
+"""Turning a node document into rows, and rows back into a document.
+
+Both the one-node write path and the bulk import build rows here, so the two
+cannot drift apart; :func:`document_from_rows` is the inverse, used to check
+that the cached document says what the rows say.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from lom.node import NodeCreate, NodePublic
+from storage import orm
+
+CHILD_MODELS = ("control", "static_features", "dynamic_features", "adjacency")
+"""Models whose content lives (partly) in child rows."""
+
+
+def name_key(name: str) -> str:
+    return name.casefold()
+
+
+def render(node: NodePublic) -> tuple[bytes, int]:
+    """The node's JSON document as ``GET /nodes/{id}`` returns it, and where its LOM starts.
+
+    The LOM is written last, so ``document[offset:-1]`` is exactly what
+    ``GET /nodes/{id}/lom`` returns, with no parsing on the read path.
+    """
+    head = node.model_dump_json(exclude={"lom"}).encode()
+    lom = node.lom.model_dump_json().encode()
+    prefix = head[:-1] + b',"lom":'
+    return prefix + lom + b"}", len(prefix)
+
+
+def lom_slice(document: bytes, offset: int) -> bytes:
+    return document[offset:-1]
+
+
+def node_columns(node: NodeCreate) -> dict[str, Any]:
+    """Columns of the ``nodes`` row, except pk, revision, timestamps and document."""
+    loc = node.location
+    control = node.lom.control.model_dump(mode="json")
+    for block in blocks_of(control):
+        block.pop("network_variables", None)
+    return {
+        "id": node.id,
+        "neuron_id": node.neuron_id,
+        "name": node.name,
+        "name_key": name_key(node.name),
+        "kind": node.kind,
+        "device_type": node.device_type,
+        "device_type_version": node.device_type_version,
+        "site": loc.site,
+        "building": loc.building,
+        "floor": loc.floor,
+        "room": loc.room,
+        "x": loc.x,
+        "y": loc.y,
+        "z": loc.z,
+        "performance": node.lom.performance.model_dump(mode="json"),
+        "control": control,
+        "localisation": node.lom.localisation.model_dump(mode="json"),
+    }
+
+
+def blocks_of(control: dict[str, Any]) -> list[dict[str, Any]]:
+    """The node object (if any) and the blocks of a dumped control model."""
+    blocks: list[dict[str, Any]] = list(control["blocks"])
+    return [control["node_object"], *blocks] if control.get("node_object") else blocks
+
+
+def edge_rows(node: NodeCreate, node_pk: int) -> list[dict[str, Any]]:
+    return [
+        {
+            "src_pk": node_pk,
+            "position": i,
+            "dst_id": e.to,
+            "difficulty": e.difficulty,
+            "kind": e.kind,
+            "step_free": bool(e.step_free),
+            "direction": e.direction,
+            "label": e.label,
+        }
+        for i, e in enumerate(node.lom.adjacency.edges)
+    ]
+
+
+def feature_rows(node: NodeCreate, node_pk: int) -> list[dict[str, Any]]:
+    rows = []
+    for i, f in enumerate(node.lom.static_features.features):
+        x, y, z = f.position if f.position is not None else (None, None, None)
+        rows.append(
+            {
+                "guid": f.guid,
+                "node_pk": node_pk,
+                "position": i,
+                "kind": f.kind,
+                "label": f.label,
+                "x": x,
+                "y": y,
+                "z": z,
+            }
+        )
+    return rows
+
+
+def tag_rows(node: NodeCreate, node_pk: int) -> list[dict[str, Any]]:
+    return [
+        {
+            "tag": t.tag,
+            "node_pk": node_pk,
+            "position": i,
+            "kind": t.kind,
+            "label": t.label,
+            "reader": t.reader,
+            "last_seen": t.last_seen,
+        }
+        for i, t in enumerate(node.lom.dynamic_features.tags)
+    ]
+
+
+def variable_rows(
+    node: NodeCreate, node_pk: int
+) -> list[tuple[dict[str, Any], list[dict[str, Any]]]]:
+    """Each network variable's row, with its connection rows (``nv_pk`` still missing)."""
+    out = []
+    position = 0
+    for block in node.lom.control.all_blocks():
+        for nv in block.network_variables:
+            row = {
+                "node_pk": node_pk,
+                "position": position,
+                "block": block.name,
+                "name": nv.name,
+                "direction": nv.direction,
+                "type": nv.type,
+                "type_number": nv.type_number,
+                "value": nv.value,
+                "updated_at": nv.updated_at,
+                "service": nv.service,
+                "description": nv.description,
+            }
+            links = [
+                {"position": k, "target_node": c.node, "target_nv": c.nv}
+                for k, c in enumerate(nv.connections)
+            ]
+            out.append((row, links))
+            position += 1
+    return out
+
+
+def document_from_rows(session: Session, node: orm.Node) -> dict[str, Any]:
+    """Rebuild the node's document from its rows alone (the cache is not read)."""
+    variables = session.scalars(
+        select(orm.NetworkVariable)
+        .where(orm.NetworkVariable.node_pk == node.pk)
+        .order_by(orm.NetworkVariable.position)
+    ).all()
+    by_block: dict[str, list[dict[str, Any]]] = {}
+    for nv in variables:
+        by_block.setdefault(nv.block, []).append(
+            {
+                "name": nv.name,
+                "direction": nv.direction,
+                "type": nv.type,
+                "type_number": nv.type_number,
+                "value": nv.value,
+                "updated_at": _iso(nv.updated_at),
+                "service": nv.service,
+                "connections": [{"node": c.target_node, "nv": c.target_nv} for c in nv.connections],
+                "description": nv.description,
+            }
+        )
+    control = dict(node.control)
+    for block in blocks_of(control):
+        block["network_variables"] = by_block.get(block["name"], [])
+    edges = [
+        {
+            "to": e.dst_id,
+            "difficulty": e.difficulty,
+            "kind": e.kind,
+            "step_free": e.step_free,
+            "direction": e.direction,
+            "label": e.label,
+        }
+        for e in node.edges
+    ]
+    features = [
+        {
+            "guid": f.guid,
+            "kind": f.kind,
+            "label": f.label,
+            "position": None if f.x is None else [f.x, f.y, f.z],
+        }
+        for f in node.features
+    ]
+    tags = [
+        {
+            "tag": t.tag,
+            "kind": t.kind,
+            "label": t.label,
+            "reader": t.reader,
+            "last_seen": _iso(t.last_seen),
+        }
+        for t in node.tags
+    ]
+    doc = {
+        "id": node.id,
+        "neuron_id": node.neuron_id,
+        "name": node.name,
+        "kind": node.kind,
+        "device_type": node.device_type,
+        "device_type_version": node.device_type_version,
+        "location": {
+            "site": node.site,
+            "building": node.building,
+            "floor": node.floor,
+            "room": node.room,
+            "x": node.x,
+            "y": node.y,
+            "z": node.z,
+        },
+        "revision": node.revision,
+        "created_at": node.created_at,
+        "updated_at": node.updated_at,
+        "lom": {
+            "performance": node.performance,
+            "control": control,
+            "localisation": node.localisation,
+            "static_features": {"features": features},
+            "dynamic_features": {"tags": tags},
+            "adjacency": {"edges": edges},
+        },
+    }
+    return NodePublic.model_validate(doc).model_dump(mode="json")
+
+
+def _iso(value: datetime | None) -> str | None:
+    return None if value is None else value.isoformat()
