@@ -1,0 +1,1 @@
+"""HTTP interface: FastAPI application, routes and the ``lom`` command line."""

@@ -1,0 +1,135 @@
+"""Every error becomes a problem+json response here, and nowhere else.
+
+Domain errors map by class (most specific first, through the MRO);
+validation errors from FastAPI and pydantic keep the path of the offending
+field.  Paths are relative to the request body: a route that validates a
+sub-document of the node sets ``request.state.loc_root`` and the prefix is
+stripped.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from http import HTTPStatus
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
+
+from api.problems import field_name, problem
+from lom import errors
+from lom.errors import Issue, Loc
+
+STATUS: dict[type[errors.LomError], int] = {
+    errors.NotFound: 404,
+    errors.Invalid: 422,
+    errors.Conflict: 409,
+    errors.PreconditionFailed: 412,
+}
+_REQUEST_PARTS = {"body", "query", "path", "header", "cookie"}
+
+
+def status_for(exc: errors.LomError) -> int:
+    for cls in type(exc).__mro__:
+        if cls in STATUS:
+            return STATUS[cls]
+    return 500
+
+
+def _relative(request: Request, loc: Loc) -> Loc:
+    root: Loc = getattr(request.state, "loc_root", ())
+    if root and loc[: len(root)] == root:
+        return loc[len(root) :]
+    return loc
+
+
+async def lom_error(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, errors.LomError)
+    issues = [Issue(_relative(request, i.loc), i.message) for i in exc.issues]
+    return problem(
+        status_for(exc), exc.title, exc.message, issues=issues, instance=request.url.path
+    )
+
+
+def _issues(request: Request, details: Sequence[Any], *, strip_part: bool) -> list[Issue]:
+    out = []
+    for d in details:
+        loc = tuple(d.get("loc", ()))
+        if strip_part and loc and loc[0] in _REQUEST_PARTS:
+            loc = loc[1:]
+        out.append(Issue(_relative(request, loc), d.get("msg", "invalid")))
+    return out
+
+
+async def request_validation_error(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, RequestValidationError)
+    details = list(exc.errors())
+    if any(d.get("type") == "json_invalid" for d in details):
+        ctx = details[0].get("ctx", {})
+        return problem(
+            400,
+            "Malformed JSON",
+            f"the body is not JSON: {ctx.get('error', '')}".strip(),
+            instance=request.url.path,
+        )
+    issues = _issues(request, details, strip_part=True)
+    where = {d.get("loc", ("body",))[0] for d in details}
+    return problem(
+        422,
+        "Invalid request",
+        _detail(issues, where, "invalid request"),
+        issues=issues,
+        instance=request.url.path,
+    )
+
+
+async def validation_error(request: Request, exc: Exception) -> Response:
+    """A document assembled by a service (after a merge patch, say) failed validation."""
+    assert isinstance(exc, ValidationError)
+    issues = _issues(request, exc.errors(), strip_part=False)
+    return problem(
+        422,
+        "Invalid value",
+        _detail(issues, {"body"}, "invalid value"),
+        issues=issues,
+        instance=request.url.path,
+    )
+
+
+def _detail(issues: Sequence[Issue], where: set[Any], fallback: str) -> str:
+    if not issues:
+        return fallback
+    first = issues[0]
+    name = field_name(first.loc) or next(iter(where), "body")
+    more = f" (and {len(issues) - 1} more)" if len(issues) > 1 else ""
+    return f"{name}: {first.message}{more}"
+
+
+async def http_error(request: Request, exc: Exception) -> Response:
+    assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code == 304:
+        return Response(status_code=304, headers=dict(exc.headers or {}))
+    return problem(
+        exc.status_code,
+        _title(exc.status_code),
+        str(exc.detail),
+        instance=request.url.path,
+        headers=dict(exc.headers or {}) or None,
+    )
+
+
+def _title(status: int) -> str:
+    try:
+        return HTTPStatus(status).phrase
+    except ValueError:
+        return "Error"
+
+
+def register(app: FastAPI) -> None:
+    app.add_exception_handler(errors.LomError, lom_error)
+    app.add_exception_handler(RequestValidationError, request_validation_error)
+    app.add_exception_handler(ValidationError, validation_error)
+    app.add_exception_handler(StarletteHTTPException, http_error)

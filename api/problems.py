@@ -1,0 +1,55 @@
+"""RFC 9457 problem details: the one body every error response carries."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from typing import Any
+
+from starlette.responses import Response
+
+from lom.errors import Issue, Loc
+
+PROBLEM_JSON = "application/problem+json"
+
+
+def field_name(loc: Loc) -> str:
+    """``("lom", "adjacency", "edges", 2, "to")`` -> ``lom.adjacency.edges[2].to``."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += f".{part}" if out else str(part)
+    return out
+
+
+def pointer(loc: Loc) -> str:
+    """RFC 6901 JSON pointer into the request body, as RFC 9457's examples use."""
+    return "#/" + "/".join(str(p).replace("~", "~0").replace("/", "~1") for p in loc)
+
+
+def problem(
+    status: int,
+    title: str,
+    detail: str,
+    *,
+    issues: Sequence[Issue] = (),
+    type_: str = "about:blank",
+    instance: str | None = None,
+    headers: dict[str, str] | None = None,
+    **extra: Any,
+) -> Response:
+    body: dict[str, Any] = {"type": type_, "title": title, "status": status, "detail": detail}
+    if instance is not None:
+        body["instance"] = instance
+    if issues:
+        body["field"] = field_name(issues[0].loc)
+        body["errors"] = [
+            {"field": field_name(i.loc), "pointer": pointer(i.loc), "detail": i.message}
+            for i in issues
+        ]
+    body.update(extra)
+    return Response(
+        json.dumps(body).encode(), status_code=status, media_type=PROBLEM_JSON, headers=headers
+    )

@@ -1,0 +1,35 @@
+"""Responses that carry an already-rendered JSON document and its validator."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from starlette.responses import Response
+
+JSON = "application/json"
+
+
+def document(
+    body: bytes, tag: str | None = None, *, status: int = 200, headers: dict[str, str] | None = None
+) -> Response:
+    all_headers = dict(headers or {})
+    if tag is not None:
+        all_headers["ETag"] = f'"{tag}"'
+    return Response(body, status_code=status, media_type=JSON, headers=all_headers)
+
+
+def json_body(
+    value: Any, tag: str | None = None, *, status: int = 200, headers: dict[str, str] | None = None
+) -> Response:
+    return document(
+        json.dumps(value, separators=(",", ":")).encode(), tag, status=status, headers=headers
+    )
+
+
+def not_modified(tag: str) -> Response:
+    return Response(status_code=304, headers={"ETag": f'"{tag}"'})
+
+
+def matches(tag: str, candidates: frozenset[str] | None) -> bool:
+    return candidates is not None and ("*" in candidates or tag in candidates)

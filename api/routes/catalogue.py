@@ -1,0 +1,52 @@
+"""Read-only catalogues: standard network-variable types, perf:// resolution, health."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query
+from sqlalchemy import text
+
+from api.deps import DatabaseDep, SessionDep
+from lom import snvt
+from lom.device_types import ArtefactPublic
+from lom.errors import NotFound
+from storage import migrate, registry
+
+router = APIRouter()
+
+
+@router.get("/snvt", tags=["catalogue"])
+def list_standard_types() -> list[dict[str, Any]]:
+    """The standard network-variable types this server checks values against."""
+    return [t.describe() for t in sorted(snvt.CATALOGUE.values(), key=lambda t: t.number)]
+
+
+@router.get("/snvt/{name}", tags=["catalogue"])
+def get_standard_type(name: str) -> dict[str, Any]:
+    """One standard type: number, size on the wire, fields, units and ranges."""
+    found = snvt.lookup(name)
+    if found is None:
+        raise NotFound(f"no standard type {name!r}", loc=("name",))
+    return found.describe()
+
+
+@router.get("/resolve", tags=["device types"])
+def resolve(
+    session: SessionDep,
+    ref: Annotated[str, Query(max_length=300, examples=["perf://elma-leg/leg-afsm@1.0.0"])],
+) -> ArtefactPublic:
+    """Resolve a virtual performance-model reference to its artefact and where to fetch it."""
+    return registry.resolve(session, ref)
+
+
+@router.get("/health", tags=["health"])
+def health(database: DatabaseDep) -> dict[str, Any]:
+    """Liveness and the database's schema revision."""
+    with database.read() as session:
+        session.execute(text("SELECT 1"))
+    return {
+        "status": "ok",
+        "database": database.engine.dialect.name,
+        "schema_revision": migrate.current(database.engine),
+    }

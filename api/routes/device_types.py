@@ -1,0 +1,137 @@
+"""Device-type registry: versions with templates, performance artefacts, life cycle."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Request, Response
+
+from api.deps import SessionDep
+from api.routes.patching import MERGE_PATCH, merge_patch_body
+from lom.device_types import (
+    ArtefactCreate,
+    ArtefactPublic,
+    DeviceTypeCreate,
+    DeviceTypePublic,
+    DeviceTypeSummary,
+    DeviceTypeUpdate,
+)
+from lom.types import Slug, Version
+from storage import registry
+
+router = APIRouter(prefix="/device-types", tags=["device types"])
+ARTEFACT = "/{name}/performance-models/{model}/versions/{version}"
+
+
+@router.get("")
+def list_device_types(session: SessionDep) -> list[DeviceTypeSummary]:
+    """Every device type with its versions and their states."""
+    return registry.list_device_types(session)
+
+
+@router.post("", status_code=201)
+def create_device_type(
+    session: SessionDep, body: DeviceTypeCreate, response: Response
+) -> DeviceTypePublic:
+    """Register a new version of a device type, as a draft."""
+    created = registry.create_device_type(session, body)
+    response.headers["Location"] = f"/api/v1/device-types/{created.name}/versions/{created.version}"
+    return created
+
+
+@router.get("/{name}")
+def device_type_versions(session: SessionDep, name: Slug) -> list[DeviceTypePublic]:
+    """All versions of a device type, oldest first."""
+    return registry.device_type_versions(session, name)
+
+
+@router.get("/{name}/versions/{version}")
+def get_device_type(session: SessionDep, name: Slug, version: Version) -> DeviceTypePublic:
+    """One version of a device type, with its template LOM."""
+    return registry.get_device_type(session, name, version)
+
+
+@router.patch(
+    "/{name}/versions/{version}",
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {MERGE_PATCH: {"schema": DeviceTypeUpdate.model_json_schema()}},
+        }
+    },
+)
+def patch_device_type(
+    request: Request,
+    session: SessionDep,
+    name: Slug,
+    version: Version,
+    patch: Annotated[dict[str, Any], Body(media_type=MERGE_PATCH)],
+) -> DeviceTypePublic:
+    """Change a draft version (merge patch); released versions never change."""
+    merge_patch_body(request, patch)
+    return registry.update_device_type(session, name, version, patch)
+
+
+@router.post("/{name}/versions/{version}/release")
+def release_device_type(session: SessionDep, name: Slug, version: Version) -> DeviceTypePublic:
+    """Freeze a draft: from now on the version is immutable."""
+    return registry.release_device_type(session, name, version)
+
+
+@router.post("/{name}/versions/{version}/deprecate")
+def deprecate_device_type(session: SessionDep, name: Slug, version: Version) -> DeviceTypePublic:
+    """Flag a released version as not for new designs (it still resolves)."""
+    return registry.deprecate_device_type(session, name, version)
+
+
+@router.get("/{name}/performance-models")
+def list_artefacts(session: SessionDep, name: Slug) -> list[ArtefactPublic]:
+    """The performance-model artefacts registered for a device type."""
+    return registry.list_artefacts(session, name)
+
+
+@router.post("/{name}/performance-models", status_code=201)
+def create_artefact(
+    session: SessionDep, name: Slug, body: ArtefactCreate, response: Response
+) -> ArtefactPublic:
+    """Register a performance-model artefact (a draft) under ``perf://name/model@version``."""
+    created = registry.create_artefact(session, name, body)
+    response.headers["Location"] = created.href.removesuffix("/content")
+    return created
+
+
+@router.get(ARTEFACT)
+def get_artefact(session: SessionDep, name: Slug, model: Slug, version: Version) -> ArtefactPublic:
+    """An artefact's metadata: sha256, size, media type, state and where its bytes are."""
+    return registry.get_artefact(session, name, model, version)
+
+
+@router.put(ARTEFACT)
+def replace_artefact(
+    session: SessionDep, name: Slug, model: Slug, version: Version, body: ArtefactCreate
+) -> ArtefactPublic:
+    """Replace a draft artefact's content."""
+    return registry.replace_artefact(session, name, model, version, body)
+
+
+@router.get(ARTEFACT + "/content")
+def artefact_content(session: SessionDep, name: Slug, model: Slug, version: Version) -> Response:
+    """The artefact's bytes."""
+    content, media_type, sha256 = registry.artefact_content(session, name, model, version)
+    return Response(content, media_type=media_type, headers={"ETag": f'"{sha256}"'})
+
+
+@router.post(ARTEFACT + "/release")
+def release_artefact(
+    session: SessionDep, name: Slug, model: Slug, version: Version
+) -> ArtefactPublic:
+    """Freeze a draft artefact."""
+    return registry.release_artefact(session, name, model, version)
+
+
+@router.post(ARTEFACT + "/deprecate")
+def deprecate_artefact(
+    session: SessionDep, name: Slug, model: Slug, version: Version
+) -> ArtefactPublic:
+    """Flag a released artefact as superseded."""
+    return registry.deprecate_artefact(session, name, model, version)

@@ -1,0 +1,59 @@
+"""Static features by guid or kind; tagged people and things, and where they are."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+
+from api.deps import SessionDep
+from lom.features import (
+    FeaturePage,
+    LocatedFeature,
+    LocatedTag,
+    SightingPage,
+    TagId,
+    TagKind,
+    TagPage,
+)
+from lom.types import Guid, Slug
+from storage import features
+
+router = APIRouter(prefix="/features", tags=["features"])
+
+
+@router.get("/static")
+def list_static(
+    session: SessionDep,
+    kind: Annotated[Slug | None, Query()] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> FeaturePage:
+    """Static features, optionally of one kind (telephone, door, lift ...)."""
+    return FeaturePage(items=features.static_features(session, kind=kind, limit=limit))
+
+
+@router.get("/static/{guid}")
+def get_static(session: SessionDep, guid: Guid) -> LocatedFeature:
+    """A static feature by its globally unique id, with the node that holds it."""
+    return features.static_feature(session, guid)
+
+
+@router.get("/dynamic")
+def find_dynamic(
+    session: SessionDep,
+    tag: Annotated[TagId | None, Query(description="Which node's domain holds this tag")] = None,
+    kind: Annotated[TagKind | None, Query()] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> LocatedTag | TagPage:
+    """With ``tag``: the node that holds it now and its latest sightings; else all tags."""
+    if tag is not None:
+        return features.tag_location(session, tag, sightings=10)
+    return TagPage(items=features.tags(session, kind=kind, limit=limit))
+
+
+@router.get("/dynamic/{tag}/sightings")
+def sightings(
+    session: SessionDep, tag: TagId, limit: Annotated[int, Query(ge=1, le=1000)] = 100
+) -> SightingPage:
+    """Where the tag has been seen, newest first."""
+    return SightingPage(items=features.tag_sightings(session, tag, limit=limit))

@@ -1,0 +1,101 @@
+"""The LOM of a node, whole or one model at a time."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body, Request, Response
+
+from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
+from api.responses import document, json_body, matches, not_modified
+from api.routes.patching import MERGE_PATCH, merge_patch_body
+from lom.lom import MODEL_PATHS, MODEL_TYPES, LocalObjectModel
+from lom.types import Model, NodeId
+from storage import nodes
+
+router = APIRouter(prefix="/nodes/{node_id}/lom", tags=["lom"])
+
+
+@router.get("", responses={200: {"model": LocalObjectModel}})
+def get_lom(session: SessionDep, node_id: NodeId, if_none_match: IfNoneMatchDep) -> Response:
+    """The whole LOM: performance, control, localisation, features and adjacency."""
+    body, tag = nodes.get_lom(session, node_id)
+    if matches(tag, if_none_match):
+        return not_modified(tag)
+    return document(body, tag)
+
+
+def _model_routes(path: str, model: type[Model]) -> None:
+    key = MODEL_PATHS[path]
+    ok: dict[int | str, dict[str, Any]] = {200: {"model": model}}
+
+    def read(session: SessionDep, node_id: NodeId, if_none_match: IfNoneMatchDep) -> Response:
+        value, tag = nodes.get_model(session, node_id, path)
+        if matches(tag, if_none_match):
+            return not_modified(tag)
+        return json_body(value, tag)
+
+    def replace(
+        request: Request,
+        session: SessionDep,
+        node_id: NodeId,
+        if_match: IfMatchDep,
+        value: Annotated[model, Body()],  # type: ignore[valid-type]
+    ) -> Response:
+        request.state.loc_root = ("lom", key)
+        return _written(
+            session, node_id, nodes.replace_model(session, node_id, path, value, if_match=if_match)
+        )
+
+    def patch(
+        request: Request,
+        session: SessionDep,
+        node_id: NodeId,
+        if_match: IfMatchDep,
+        body: Annotated[dict[str, Any], Body(media_type=MERGE_PATCH)],
+    ) -> Response:
+        merge_patch_body(request, body)
+        request.state.loc_root = ("lom", key)
+        return _written(
+            session, node_id, nodes.patch_model(session, node_id, path, body, if_match=if_match)
+        )
+
+    name = key.replace("_", " ")
+    _route("GET", path, read, f"The node's {name} model.", ok)
+    _route("PUT", path, replace, f"Replace the node's {name} model.", ok)
+    _route(
+        "PATCH",
+        path,
+        patch,
+        f"Merge-patch (RFC 7396) the node's {name} model.",
+        ok,
+        openapi_extra={
+            "requestBody": {
+                "required": True,
+                "content": {MERGE_PATCH: {"schema": model.model_json_schema()}},
+            }
+        },
+    )
+
+
+def _route(
+    method: str,
+    path: str,
+    endpoint: Callable[..., Response],
+    doc: str,
+    responses: dict[int | str, dict[str, Any]],
+    **kwargs: Any,
+) -> None:
+    endpoint.__doc__ = doc
+    endpoint.__name__ = f"{method.lower()}_{path.replace('-', '_')}_model"
+    router.add_api_route(f"/{path}", endpoint, methods=[method], responses=responses, **kwargs)
+
+
+def _written(session: SessionDep, node_id: str, value: dict[str, Any]) -> Response:
+    _, tag = nodes.get_document(session, node_id)
+    return json_body(value, tag)
+
+
+for _path, _key in MODEL_PATHS.items():
+    _model_routes(_path, MODEL_TYPES[_key])

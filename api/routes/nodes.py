@@ -1,0 +1,132 @@
+"""Nodes: list, create, read, replace, merge-patch, delete, history."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+from urllib.parse import urlencode
+
+from fastapi import APIRouter, Body, Query, Request, Response
+
+from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
+from api.responses import document, matches, not_modified
+from api.routes.patching import MERGE_PATCH, merge_patch_body
+from lom.node import HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
+from lom.types import NodeId
+from storage import nodes, rows
+
+router = APIRouter(prefix="/nodes", tags=["nodes"])
+
+NodeIdPath = Annotated[NodeId, "node id"]
+DOCUMENT: dict[int | str, dict[str, Any]] = {
+    200: {"model": NodePublic, "description": "The node with its whole LOM"}
+}
+
+
+@router.get("", response_model=NodePage)
+def list_nodes(
+    request: Request,
+    session: SessionDep,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+    cursor: Annotated[str | None, Query(max_length=400)] = None,
+    device_type: Annotated[str | None, Query(max_length=64)] = None,
+    device_type_version: Annotated[str | None, Query(max_length=64)] = None,
+    kind: Annotated[str | None, Query(max_length=64)] = None,
+    site: Annotated[str | None, Query(max_length=200)] = None,
+    building: Annotated[str | None, Query(max_length=200)] = None,
+    floor: Annotated[str | None, Query(max_length=200)] = None,
+    room: Annotated[str | None, Query(max_length=200)] = None,
+    name_prefix: Annotated[str | None, Query(max_length=200)] = None,
+) -> Response:
+    """Nodes ordered by id, a page at a time; pass ``next_cursor`` back as ``cursor``."""
+    filters = nodes.NodeFilters(
+        device_type=device_type,
+        device_type_version=device_type_version,
+        kind=kind,
+        site=site,
+        building=building,
+        floor=floor,
+        room=room,
+        name_prefix=name_prefix,
+    )
+    page = nodes.list_nodes(session, filters, limit=limit, cursor=cursor)
+    headers = {}
+    if page.next_cursor:
+        params = {**request.query_params, "cursor": page.next_cursor}
+        headers["Link"] = f'<{request.url.path}?{urlencode(params)}>; rel="next"'
+    return document(page.model_dump_json().encode(), headers=headers)
+
+
+@router.post("", status_code=201, responses={201: DOCUMENT[200]})
+def create_node(session: SessionDep, node: NodeCreate) -> Response:
+    """Create a node; LOM models left out come from its device type's template."""
+    public = nodes.create_node(session, node)
+    body, _ = rows.render(public)
+    tag = nodes.etag(public.revision, public.created_at)
+    return document(body, tag, status=201, headers={"Location": f"/api/v1/nodes/{public.id}"})
+
+
+@router.get("/{node_id}", responses=DOCUMENT)
+def get_node(session: SessionDep, node_id: NodeIdPath, if_none_match: IfNoneMatchDep) -> Response:
+    """The node and its whole LOM."""
+    body, tag = nodes.get_document(session, node_id)
+    if matches(tag, if_none_match):
+        return not_modified(tag)
+    return document(body, tag)
+
+
+@router.put("/{node_id}", responses=DOCUMENT)
+def replace_node(
+    session: SessionDep, node_id: NodeIdPath, node: NodeCreate, if_match: IfMatchDep
+) -> Response:
+    """Replace the node with the document given (the shape GET returns)."""
+    return _written(nodes.replace_node(session, node_id, node, if_match=if_match))
+
+
+@router.patch(
+    "/{node_id}",
+    responses=DOCUMENT,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {MERGE_PATCH: {"schema": NodeUpdate.model_json_schema()}},
+        }
+    },
+)
+def patch_node(
+    request: Request,
+    session: SessionDep,
+    node_id: NodeIdPath,
+    if_match: IfMatchDep,
+    patch: Annotated[dict[str, Any], Body(media_type=MERGE_PATCH)],
+) -> Response:
+    """Change part of the node with a JSON merge patch (RFC 7396)."""
+    merge_patch_body(request, patch)
+    return _written(nodes.patch_node(session, node_id, patch, if_match=if_match))
+
+
+@router.delete("/{node_id}", status_code=204)
+def delete_node(
+    session: SessionDep,
+    node_id: NodeIdPath,
+    if_match: IfMatchDep,
+    detach: Annotated[bool, Query(description="Also remove edges and connections to it")] = False,
+) -> Response:
+    """Delete the node; refused while other nodes point to it, unless ``detach``."""
+    nodes.delete_node(session, node_id, if_match=if_match, detach=detach)
+    return Response(status_code=204)
+
+
+@router.get("/{node_id}/history")
+def node_history(
+    session: SessionDep,
+    node_id: NodeIdPath,
+    after: Annotated[int | None, Query(ge=0, description="Continue after this revision")] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> HistoryPage:
+    """Every revision of the node, oldest first, with the merge patch that made it."""
+    return nodes.history(session, node_id, after=after, limit=limit)
+
+
+def _written(public: NodePublic) -> Response:
+    body, _ = rows.render(public)
+    return document(body, nodes.etag(public.revision, public.created_at))

@@ -1,0 +1,48 @@
+"""Network variables of a node: read any, write inputs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Response
+
+from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
+from api.responses import json_body, matches, not_modified
+from lom.types import Identifier, Model, NodeId
+from storage import nodes, variables
+
+router = APIRouter(prefix="/nodes/{node_id}/nv", tags=["network variables"])
+
+
+class ValueWrite(Model):
+    value: Any
+
+
+@router.get("")
+def list_variables(session: SessionDep, node_id: NodeId, if_none_match: IfNoneMatchDep) -> Response:
+    """Every network variable of the node, with the block that owns it."""
+    found, tag = variables.list_variables(session, node_id)
+    if matches(tag, if_none_match):
+        return not_modified(tag)
+    return json_body({"items": found}, tag)
+
+
+@router.get("/{name}")
+def get_variable(
+    session: SessionDep, node_id: NodeId, name: Identifier, if_none_match: IfNoneMatchDep
+) -> Response:
+    """One network variable: type, value and time of its last update."""
+    found, tag = variables.get_variable(session, node_id, name)
+    if matches(tag, if_none_match):
+        return not_modified(tag)
+    return json_body(found, tag)
+
+
+@router.put("/{name}")
+def write_variable(
+    session: SessionDep, node_id: NodeId, name: Identifier, body: ValueWrite, if_match: IfMatchDep
+) -> Response:
+    """Write an input variable; the value is checked against its type and passed along."""
+    written = variables.write_input(session, node_id, name, body.value, if_match=if_match)
+    _, tag = nodes.get_document(session, node_id)
+    return json_body(written, tag)
