@@ -23,6 +23,7 @@ from lom.node import SERVER_FIELDS, NodeCreate, NodePublic
 from lom.performance import VirtualReference
 from lom.transfer import Bundle, ImportReport
 from storage import nodes, orm, registry, rows
+from storage.db import Database
 from storage.types import utcnow
 
 Mode = Literal["create", "upsert"]
@@ -252,7 +253,7 @@ def _held_elsewhere(
         query = select(column, holder).where(column.in_(chunk))
         if join is not None:
             query = query.join(orm.Node, orm.Node.pk == join)
-        out += [(v, h) for v, h in session.execute(query).tuples() if h not in replaced]
+        out += [(v, h) for v, h in session.execute(query) if h not in replaced]
     return out
 
 
@@ -270,7 +271,7 @@ def _remote_variables(
             )
             .join(orm.Node, orm.Node.pk == orm.NetworkVariable.node_pk)
             .where(orm.Node.id.in_(chunk))
-        ).tuples()
+        )
         out.update({(n, v): (d, t) for n, v, d, t in found})
     return out
 
@@ -379,7 +380,7 @@ def _release_foreign_tags(session: Session, fresh: Iterable[NodeCreate]) -> None
             select(orm.Node.id, orm.Tag.tag)
             .join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
             .where(orm.Tag.tag.in_(chunk))
-        ).tuples():
+        ):
             holders.setdefault(holder, set()).add(tag)
     for holder, gone in sorted(holders.items()):
         stored = nodes.lock(session, holder)
@@ -407,7 +408,30 @@ def export_batch(session: Session, *, after: str | None, limit: int) -> list[tup
     query = select(orm.Node.id, orm.Node.document).order_by(orm.Node.id).limit(limit)
     if after is not None:
         query = query.where(orm.Node.id > after)
-    return [(i, d) for i, d in session.execute(query).tuples()]
+    return [(i, d) for i, d in session.execute(query)]
 
 
 EXPORT_TAIL = b"]}"
+EXPORT_BATCH = 1000
+
+
+def export_stream(database: Database, *, batch: int = EXPORT_BATCH) -> Iterator[bytes]:
+    """The whole export document, piece by piece.
+
+    One short read transaction per batch, so a long export never pins
+    SQLite's WAL; nodes written during an export may or may not appear.
+    """
+    with database.read() as session:
+        yield export_head(session)
+    after: str | None = None
+    first = True
+    while True:
+        with database.read() as session:
+            found = export_batch(session, after=after, limit=batch)
+        if not found:
+            break
+        for _, document in found:
+            yield document if first else b"," + document
+            first = False
+        after = found[-1][0]
+    yield EXPORT_TAIL

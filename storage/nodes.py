@@ -189,8 +189,9 @@ def encode_cursor(last_id: str) -> str:
 
 def decode_cursor(cursor: str) -> str:
     try:
-        return base64.urlsafe_b64decode(cursor + "=" * (-len(cursor) % 4)).decode()
-    except (ValueError, UnicodeDecodeError) as exc:
+        padded = cursor + "=" * (-len(cursor) % 4)
+        return base64.b64decode(padded, altchars=b"-_", validate=True).decode()
+    except ValueError as exc:  # binascii.Error and UnicodeDecodeError are ValueErrors
         raise Invalid("not a cursor this server issued", loc=("cursor",)) from exc
 
 
@@ -538,9 +539,7 @@ def check_unique(session: Session, data: NodeCreate, *, own_pk: int | None) -> N
                 .where(
                     orm.StaticFeature.guid.in_(guids), _not_pk(orm.StaticFeature.node_pk, own_pk)
                 )
-            )
-            .tuples()
-            .all()
+            ).all()
         )
         issues = [
             Issue(

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Request, Response
+from fastapi import APIRouter, Body, Response
 
 from api.deps import SessionDep
-from api.routes.patching import MERGE_PATCH, merge_patch_body
+from api.routes.patching import MERGE_PATCH, MERGE_PATCH_ONLY
 from lom.device_types import (
     ArtefactCreate,
     ArtefactPublic,
@@ -53,6 +53,7 @@ def get_device_type(session: SessionDep, name: Slug, version: Version) -> Device
 
 @router.patch(
     "/{name}/versions/{version}",
+    dependencies=MERGE_PATCH_ONLY,
     openapi_extra={
         "requestBody": {
             "required": True,
@@ -61,14 +62,12 @@ def get_device_type(session: SessionDep, name: Slug, version: Version) -> Device
     },
 )
 def patch_device_type(
-    request: Request,
     session: SessionDep,
     name: Slug,
     version: Version,
     patch: Annotated[dict[str, Any], Body(media_type=MERGE_PATCH)],
 ) -> DeviceTypePublic:
     """Change a draft version (merge patch); released versions never change."""
-    merge_patch_body(request, patch)
     return registry.update_device_type(session, name, version, patch)
 
 

@@ -1,6 +1,8 @@
-"""The LOM of a node, whole or one model at a time."""
+"""The LOM of a node, whole or one model at a time.
 
-from __future__ import annotations
+No ``from __future__ import annotations`` here: the model routes are made in a
+loop, and FastAPI must see each body type itself, not a string naming a local.
+"""
 
 from collections.abc import Callable
 from typing import Annotated, Any
@@ -9,7 +11,7 @@ from fastapi import APIRouter, Body, Request, Response
 
 from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
 from api.responses import document, json_body, matches, not_modified
-from api.routes.patching import MERGE_PATCH, merge_patch_body
+from api.routes.patching import MERGE_PATCH, MERGE_PATCH_ONLY
 from lom.lom import MODEL_PATHS, MODEL_TYPES, LocalObjectModel
 from lom.types import Model, NodeId
 from storage import nodes
@@ -55,7 +57,6 @@ def _model_routes(path: str, model: type[Model]) -> None:
         if_match: IfMatchDep,
         body: Annotated[dict[str, Any], Body(media_type=MERGE_PATCH)],
     ) -> Response:
-        merge_patch_body(request, body)
         request.state.loc_root = ("lom", key)
         return _written(
             session, node_id, nodes.patch_model(session, node_id, path, body, if_match=if_match)
@@ -70,6 +71,7 @@ def _model_routes(path: str, model: type[Model]) -> None:
         patch,
         f"Merge-patch (RFC 7396) the node's {name} model.",
         ok,
+        dependencies=MERGE_PATCH_ONLY,
         openapi_extra={
             "requestBody": {
                 "required": True,

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Body, Query, Request, Response
 
 from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
 from api.responses import document, matches, not_modified
-from api.routes.patching import MERGE_PATCH, merge_patch_body
+from api.routes.patching import MERGE_PATCH, MERGE_PATCH_ONLY
 from lom.node import HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
 from lom.types import NodeId
 from storage import nodes, rows
@@ -85,6 +85,7 @@ def replace_node(
 @router.patch(
     "/{node_id}",
     responses=DOCUMENT,
+    dependencies=MERGE_PATCH_ONLY,
     openapi_extra={
         "requestBody": {
             "required": True,
@@ -93,14 +94,12 @@ def replace_node(
     },
 )
 def patch_node(
-    request: Request,
     session: SessionDep,
     node_id: NodeIdPath,
     if_match: IfMatchDep,
     patch: Annotated[dict[str, Any], Body(media_type=MERGE_PATCH)],
 ) -> Response:
     """Change part of the node with a JSON merge patch (RFC 7396)."""
-    merge_patch_body(request, patch)
     return _written(nodes.patch_node(session, node_id, patch, if_match=if_match))
 
 

@@ -1,0 +1,187 @@
+"""The ``lom`` command: serve, migrate, seed, import, export and look at nodes."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from rich.table import Table
+
+from api.problems import field_name
+from lom.errors import LomError
+from lom.transfer import Bundle
+from storage import bundle, migrate, nodes
+from storage.config import get_settings
+from storage.db import Database, make_engine
+
+app = typer.Typer(
+    help="LOM server: Local Object Models of control-network nodes.", no_args_is_help=True
+)
+db_app = typer.Typer(help="Database schema.", no_args_is_help=True)
+seed_app = typer.Typer(help="Demo data.", no_args_is_help=True)
+nodes_app = typer.Typer(help="Look at nodes.", no_args_is_help=True)
+app.add_typer(db_app, name="db")
+app.add_typer(seed_app, name="seed")
+app.add_typer(nodes_app, name="nodes")
+err = Console(stderr=True)
+
+
+def _database() -> Database:
+    return Database(make_engine(get_settings()))
+
+
+def _fail(exc: LomError) -> None:
+    err.print(f"[red]error:[/red] {exc.message}")
+    for issue in exc.issues[:20]:
+        err.print(f"  {field_name(issue.loc)}: {issue.message}")
+    raise typer.Exit(1)
+
+
+@app.command()
+def serve(
+    host: Annotated[str | None, typer.Option(help="Defaults to LOM_HOST")] = None,
+    port: Annotated[int | None, typer.Option(help="Defaults to LOM_PORT")] = None,
+    workers: Annotated[int, typer.Option(min=1)] = 1,
+) -> None:
+    """Serve the API (OpenAPI docs at /docs)."""
+    import uvicorn
+
+    settings = get_settings()
+    uvicorn.run(
+        "api.main:create_app",
+        factory=True,
+        host=host or settings.host,
+        port=port or settings.port,
+        workers=workers,
+        log_level=settings.log_level,
+    )
+
+
+@db_app.command("upgrade")
+def db_upgrade(revision: Annotated[str, typer.Argument()] = "head") -> None:
+    """Apply the migrations up to REVISION (the newest by default)."""
+    database = _database()
+    migrate.upgrade(database.engine, revision)
+    err.print(f"database at revision {migrate.current(database.engine)}")
+    database.dispose()
+
+
+@seed_app.command("elma")
+def seed_elma(
+    force: Annotated[bool, typer.Option(help="Seed even if the database holds nodes")] = False,
+) -> None:
+    """Register ELMA's device types and nodes and the laboratory building (empty database only)."""
+    from sim_bridge.seed import seed
+
+    database = _database()
+    try:
+        with database.write() as session:
+            report = seed(session, only_if_empty=not force)
+    except LomError as exc:
+        _fail(exc)
+    if report is None:
+        err.print("database already holds nodes; nothing seeded")
+    else:
+        err.print(
+            f"seeded {report.nodes_created} nodes and {report.device_type_versions} device types"
+        )
+    database.dispose()
+
+
+@app.command("import")
+def import_file(
+    file: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="A JSON bundle")],
+    upsert: Annotated[
+        bool, typer.Option(help="Replace nodes that exist instead of failing")
+    ] = False,
+) -> None:
+    """Import a bundle {"nodes": [...], "device_types": [...]}, all or nothing."""
+    raw = file.read_bytes()
+    try:
+        data = Bundle.model_validate_json(raw)
+    except ValueError as exc:
+        err.print(f"[red]error:[/red] {file} is not a valid bundle:\n{exc}")
+        raise typer.Exit(1) from exc
+    del raw
+    database = _database()
+    columns = [
+        *Progress.get_default_columns()[:1],
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    ]
+    try:
+        with Progress(*columns, console=err, transient=False) as progress:
+            task = progress.add_task("importing nodes", total=len(data.nodes))
+            with database.write() as session:
+                report = bundle.import_bundle(
+                    session,
+                    data,
+                    mode="upsert" if upsert else "create",
+                    progress=lambda n: progress.advance(task, n),
+                )
+    except LomError as exc:
+        _fail(exc)
+    err.print(report.model_dump_json(indent=2))
+    database.dispose()
+
+
+@app.command("export")
+def export(
+    output: Annotated[
+        Path | None, typer.Option("--output", "-o", help="File; stdout if left out")
+    ] = None,
+) -> None:
+    """Write every device type and node as one JSON document."""
+    database = _database()
+    target = output.open("wb") if output else sys.stdout.buffer
+    try:
+        for chunk in bundle.export_stream(database):
+            target.write(chunk)
+    finally:
+        if output:
+            target.close()
+        database.dispose()
+
+
+@nodes_app.command("list")
+def nodes_list(
+    limit: Annotated[int, typer.Option(min=1, max=1000)] = 50,
+    kind: Annotated[str | None, typer.Option()] = None,
+    device_type: Annotated[str | None, typer.Option()] = None,
+    name_prefix: Annotated[str | None, typer.Option()] = None,
+) -> None:
+    """A table of nodes."""
+    database = _database()
+    with database.read() as session:
+        page = nodes.list_nodes(
+            session,
+            nodes.NodeFilters(kind=kind, device_type=device_type, name_prefix=name_prefix),
+            limit=limit,
+            cursor=None,
+        )
+    table = Table("id", "name", "kind", "device type", "revision")
+    for n in page.items:
+        dt = f"{n.device_type}@{n.device_type_version}" if n.device_type else ""
+        table.add_row(n.id, n.name, n.kind or "", dt, str(n.revision))
+    Console().print(table)
+    database.dispose()
+
+
+@nodes_app.command("show")
+def nodes_show(node_id: str) -> None:
+    """One node's document, as GET /api/v1/nodes/ID returns it."""
+    database = _database()
+    try:
+        with database.read() as session:
+            document, _ = nodes.get_document(session, node_id)
+    except LomError as exc:
+        _fail(exc)
+    finally:
+        database.dispose()
+    typer.echo(json.dumps(json.loads(document), indent=2))

@@ -1,0 +1,176 @@
+"""Fixtures: one suite, run against SQLite and PostgreSQL.
+
+Each backend gets a freshly migrated database for the session (a temporary
+SQLite file; a throw-away schema in PostgreSQL's ``test`` database).  Each
+test runs inside an outer transaction that is rolled back at the end; the
+app's own ``with session.begin()`` becomes a savepoint (SQLAlchemy's
+"joining a session into an external transaction" recipe).
+
+PostgreSQL tests skip when the server is unreachable, unless
+``LOM_REQUIRE_POSTGRES=1`` (as in CI), which makes that an error.
+"""
+
+from __future__ import annotations
+
+import os
+import secrets
+from collections.abc import AsyncIterator, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from sqlalchemy import Connection, Engine, create_engine, text
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import InterfaceError, OperationalError
+from sqlalchemy.orm import Session
+
+from api.deps import get_database
+from api.main import create_app
+from storage import orm
+from storage.config import Settings
+from storage.db import Database, make_engine
+from storage.migrate import upgrade
+
+PG_ADMIN_URL = os.environ.get(
+    "LOM_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+)
+REQUIRE_PG = os.environ.get("LOM_REQUIRE_POSTGRES") == "1"
+BACKENDS = ["sqlite", "postgresql"]
+
+
+def _postgres_reachable() -> str | None:
+    engine = create_engine(PG_ADMIN_URL)
+    try:
+        with engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+    except (OperationalError, InterfaceError) as exc:
+        return f"{type(exc).__name__}: {exc}"
+    finally:
+        engine.dispose()
+    return None
+
+
+@contextmanager
+def fresh_database_url(backend: str, tmp: Path) -> Iterator[str]:
+    """A migrated, empty database for ``backend``; removed afterwards."""
+    if backend == "sqlite":
+        url = f"sqlite:///{tmp / 'lom.db'}"
+        engine = make_engine(Settings(database_url=url))
+        upgrade(engine)
+        engine.dispose()
+        yield url
+        return
+    problem = _postgres_reachable()
+    if problem is not None:
+        if REQUIRE_PG:
+            pytest.fail(f"PostgreSQL is required (LOM_REQUIRE_POSTGRES=1) but: {problem}")
+        pytest.skip(f"PostgreSQL not reachable: {problem}")
+    schema = f"lom_test_{secrets.token_hex(4)}"
+    admin = create_engine(PG_ADMIN_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(text(f'CREATE SCHEMA "{schema}"'))
+    url = make_url(PG_ADMIN_URL).update_query_dict({"options": f"-csearch_path={schema}"})
+    rendered = url.render_as_string(hide_password=False)
+    engine = make_engine(Settings(database_url=rendered))
+    upgrade(engine)
+    engine.dispose()
+    try:
+        yield rendered
+    finally:
+        with admin.connect() as conn:
+            conn.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
+        admin.dispose()
+
+
+@pytest.fixture(scope="session", params=BACKENDS)
+def backend(request: pytest.FixtureRequest) -> str:
+    return str(request.param)
+
+
+@pytest.fixture(scope="session")
+def database_url(backend: str, tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    with fresh_database_url(backend, tmp_path_factory.mktemp(backend)) as url:
+        yield url
+
+
+@pytest.fixture(scope="session")
+def engine(database_url: str) -> Iterator[Engine]:
+    engine = make_engine(Settings(database_url=database_url))
+    yield engine
+    engine.dispose()
+
+
+class RollbackDatabase(Database):
+    """Every session joins one outer transaction, rolled back when the test ends."""
+
+    def __init__(self, engine: Engine, connection: Connection) -> None:
+        super().__init__(engine)
+        self.connection = connection
+
+    @contextmanager
+    def _session(self) -> Iterator[Session]:
+        with (
+            Session(
+                bind=self.connection,
+                join_transaction_mode="create_savepoint",
+                expire_on_commit=False,
+            ) as session,
+            session.begin(),
+        ):
+            yield session
+
+    read = _session  # type: ignore[assignment]
+    write = _session  # type: ignore[assignment]
+
+
+@pytest.fixture
+def database(engine: Engine) -> Iterator[RollbackDatabase]:
+    connection = engine.connect()
+    outer = connection.begin()
+    try:
+        yield RollbackDatabase(engine, connection)
+    finally:
+        outer.rollback()
+        connection.close()
+
+
+@pytest.fixture
+def session(database: RollbackDatabase) -> Iterator[Session]:
+    with database.write() as session:
+        yield session
+
+
+@pytest.fixture
+def app(database: RollbackDatabase, database_url: str) -> Any:
+    application = create_app(Settings(database_url=database_url), database=database)
+    application.dependency_overrides[get_database] = lambda: database
+    return application
+
+
+@pytest.fixture
+def anyio_backend() -> str:
+    return "asyncio"
+
+
+@pytest.fixture
+async def client(app: Any) -> AsyncIterator[httpx.AsyncClient]:
+    transport = httpx.ASGITransport(app=app)
+    async with httpx.AsyncClient(transport=transport, base_url="http://lom.test/api/v1") as c:
+        yield c
+
+
+@pytest.fixture
+def snapshot(database: RollbackDatabase) -> Any:
+    """A callable returning every row of every table, to prove a failed request changed nothing."""
+
+    def take() -> dict[str, list[tuple[Any, ...]]]:
+        out = {}
+        with database.read() as s:
+            for table in orm.Base.metadata.sorted_tables:
+                rows = s.execute(table.select()).all()
+                out[table.name] = sorted((tuple(r) for r in rows), key=repr)
+        return out
+
+    return take
