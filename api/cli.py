@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import typer
 from rich.console import Console
@@ -31,11 +33,16 @@ app.add_typer(nodes_app, name="nodes")
 err = Console(stderr=True)
 
 
-def _database() -> Database:
-    return Database(make_engine(get_settings()))
+@contextmanager
+def _database() -> Iterator[Database]:
+    database = Database(make_engine(get_settings()))
+    try:
+        yield database
+    finally:
+        database.dispose()
 
 
-def _fail(exc: LomError) -> None:
+def _fail(exc: LomError) -> NoReturn:
     err.print(f"[red]error:[/red] {exc.message}")
     for issue in exc.issues[:20]:
         err.print(f"  {field_name(issue.loc)}: {issue.message}")
@@ -65,10 +72,9 @@ def serve(
 @db_app.command("upgrade")
 def db_upgrade(revision: Annotated[str, typer.Argument()] = "head") -> None:
     """Apply the migrations up to REVISION (the newest by default)."""
-    database = _database()
-    migrate.upgrade(database.engine, revision)
-    err.print(f"database at revision {migrate.current(database.engine)}")
-    database.dispose()
+    with _database() as database:
+        migrate.upgrade(database.engine, revision)
+        err.print(f"database at revision {migrate.current(database.engine)}")
 
 
 @seed_app.command("elma")
@@ -78,9 +84,8 @@ def seed_elma(
     """Register ELMA's device types and nodes and the laboratory building (empty database only)."""
     from sim_bridge.seed import seed
 
-    database = _database()
     try:
-        with database.write() as session:
+        with _database() as database, database.write() as session:
             report = seed(session, only_if_empty=not force)
     except LomError as exc:
         _fail(exc)
@@ -90,7 +95,6 @@ def seed_elma(
         err.print(
             f"seeded {report.nodes_created} nodes and {report.device_type_versions} device types"
         )
-    database.dispose()
 
 
 @app.command("import")
@@ -108,7 +112,6 @@ def import_file(
         err.print(f"[red]error:[/red] {file} is not a valid bundle:\n{exc}")
         raise typer.Exit(1) from exc
     del raw
-    database = _database()
     columns = [
         *Progress.get_default_columns()[:1],
         BarColumn(),
@@ -118,7 +121,7 @@ def import_file(
     try:
         with Progress(*columns, console=err, transient=False) as progress:
             task = progress.add_task("importing nodes", total=len(data.nodes))
-            with database.write() as session:
+            with _database() as database, database.write() as session:
                 report = bundle.import_bundle(
                     session,
                     data,
@@ -128,7 +131,6 @@ def import_file(
     except LomError as exc:
         _fail(exc)
     err.print(report.model_dump_json(indent=2))
-    database.dispose()
 
 
 @app.command("export")
@@ -138,15 +140,14 @@ def export(
     ] = None,
 ) -> None:
     """Write every device type and node as one JSON document."""
-    database = _database()
     target = output.open("wb") if output else sys.stdout.buffer
     try:
-        for chunk in bundle.export_stream(database):
-            target.write(chunk)
+        with _database() as database:
+            for chunk in bundle.export_stream(database):
+                target.write(chunk)
     finally:
         if output:
             target.close()
-        database.dispose()
 
 
 @nodes_app.command("list")
@@ -157,8 +158,7 @@ def nodes_list(
     name_prefix: Annotated[str | None, typer.Option()] = None,
 ) -> None:
     """A table of nodes."""
-    database = _database()
-    with database.read() as session:
+    with _database() as database, database.read() as session:
         page = nodes.list_nodes(
             session,
             nodes.NodeFilters(kind=kind, device_type=device_type, name_prefix=name_prefix),
@@ -170,18 +170,14 @@ def nodes_list(
         dt = f"{n.device_type}@{n.device_type_version}" if n.device_type else ""
         table.add_row(n.id, n.name, n.kind or "", dt, str(n.revision))
     Console().print(table)
-    database.dispose()
 
 
 @nodes_app.command("show")
 def nodes_show(node_id: str) -> None:
     """One node's document, as GET /api/v1/nodes/ID returns it."""
-    database = _database()
     try:
-        with database.read() as session:
+        with _database() as database, database.read() as session:
             document, _ = nodes.get_document(session, node_id)
     except LomError as exc:
         _fail(exc)
-    finally:
-        database.dispose()
     typer.echo(json.dumps(json.loads(document), indent=2))

@@ -301,7 +301,7 @@ def _insert_new(
         node_rows = []
         for _, node in batch:
             public = NodePublic.model_construct(
-                **{k: getattr(node, k) for k in node.model_fields if k not in SERVER_FIELDS},
+                **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
                 revision=node.revision or 1,
                 created_at=node.created_at or now,
                 updated_at=node.updated_at or now,

@@ -1,0 +1,138 @@
+"""A real uvicorn on a free loopback port, spoken to over HTTP."""
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import httpx
+import pytest
+from typer.testing import CliRunner
+
+from api.cli import app as cli
+from storage.config import get_settings
+from tests.conftest import fresh_database_url
+
+pytestmark = pytest.mark.e2e
+STARTUP_SECONDS = 30
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def server(backend, tmp_path_factory):
+    with fresh_database_url(backend, tmp_path_factory.mktemp("e2e")) as url:
+        env = {**os.environ, "LOM_DATABASE_URL": url}
+        os.environ["LOM_DATABASE_URL"] = url
+        get_settings.cache_clear()
+        try:
+            assert CliRunner().invoke(cli, ["seed", "elma"]).exit_code == 0
+        finally:
+            del os.environ["LOM_DATABASE_URL"]
+            get_settings.cache_clear()
+        port = _free_port()
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "uvicorn",
+                "api.main:create_app",
+                "--factory",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                "--log-level",
+                "warning",
+            ],
+            env=env,
+        )
+        base = f"http://127.0.0.1:{port}"
+        try:
+            deadline = time.monotonic() + STARTUP_SECONDS
+            while True:
+                try:
+                    if httpx.get(f"{base}/api/v1/health").status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    pytest.fail("uvicorn did not come up")
+                time.sleep(0.1)
+            yield base
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
+
+
+def test_health_docs_and_openapi(server):
+    health = httpx.get(f"{server}/api/v1/health").json()
+    assert health["status"] == "ok"
+    assert health["schema_revision"] == "0001"
+    assert httpx.get(f"{server}/docs").status_code == 200
+    spec = httpx.get(f"{server}/openapi.json").json()
+    assert "/api/v1/nodes/{node_id}/lom" in spec["paths"]
+
+
+def test_read_lom_and_revalidate(server):
+    with httpx.Client(base_url=f"{server}/api/v1") as c:
+        first = c.get("/nodes/elma-leg-l1/lom")
+        assert first.status_code == 200
+        assert "nvoAlphaPos" in first.text
+        again = c.get("/nodes/elma-leg-l1/lom", headers={"If-None-Match": first.headers["etag"]})
+        assert again.status_code == 304
+
+
+def test_two_writers_with_the_same_if_match_one_wins(server):
+    with httpx.Client(base_url=f"{server}/api/v1") as c:
+        tag = c.get("/nodes/lab-store").headers["etag"]
+
+    def write(name: str) -> int:
+        with httpx.Client(base_url=f"{server}/api/v1") as c:
+            return c.patch(
+                "/nodes/lab-store",
+                json={"name": name},
+                headers={"If-Match": tag, "content-type": "application/json"},
+            ).status_code
+
+    with ThreadPoolExecutor(2) as pool:
+        statuses = sorted(pool.map(write, ["first", "second"]))
+    assert statuses == [200, 412]
+
+
+def test_many_concurrent_writers_lose_no_update(server):
+    with httpx.Client(base_url=f"{server}/api/v1") as c:
+        start = c.get("/nodes/seminar-room").json()["revision"]
+
+    def writes(worker: int) -> list[int]:
+        with httpx.Client(base_url=f"{server}/api/v1", timeout=30) as c:
+            return [
+                c.patch(
+                    "/nodes/seminar-room",
+                    json={"location": {"x": worker + i / 10}},
+                    headers={"content-type": "application/json"},
+                ).status_code
+                for i in range(5)
+            ]
+
+    with ThreadPoolExecutor(6) as pool:
+        statuses = [s for batch in pool.map(writes, range(6)) for s in batch]
+    assert statuses == [200] * 30
+    with httpx.Client(base_url=f"{server}/api/v1") as c:
+        assert c.get("/nodes/seminar-room").json()["revision"] == start + 30
+        history = c.get("/nodes/seminar-room/history", params={"limit": 1000}).json()["items"]
+        assert [h["revision"] for h in history] == list(range(1, start + 31))
+
+
+def test_bad_input_over_http_is_problem_json(server):
+    response = httpx.post(
+        f"{server}/api/v1/nodes", content=b"{", headers={"content-type": "application/json"}
+    )
+    assert response.status_code == 400
+    assert response.headers["content-type"] == "application/problem+json"

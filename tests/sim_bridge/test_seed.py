@@ -1,0 +1,86 @@
+"""The demo: ELMA's seven nodes and the laboratory."""
+
+import json
+
+import pytest
+from sqlalchemy import select
+
+from models3d import elma as geometry
+from sim_bridge.seed import seed
+from storage import nodes, orm, rows
+
+pytestmark = pytest.mark.anyio
+LEG_VARIABLES = {
+    "nviAlphaCmd",
+    "nviBetaCmd",
+    "nvoAlphaPos",
+    "nvoBetaPos",
+    "nvoGroundContact",
+    "nviGroundOvr",
+    "nviLegTrigger",
+    "nviSeqCount",
+    "nviHeartbeat",
+    "nvoLegState",
+}
+
+
+@pytest.fixture
+def seeded(database):
+    with database.write() as s:
+        report = seed(s)
+    return report
+
+
+async def test_seed_writes_the_robot_and_the_lab_once(database, seeded):
+    assert seeded.nodes_created == 19
+    with database.write() as s:
+        assert seed(s) is None
+
+
+async def test_each_leg_has_the_variables_the_simulation_drives(client, seeded):
+    for leg in geometry.LEGS:
+        names = {v["name"] for v in (await client.get(f"/nodes/elma-leg-{leg}/nv")).json()["items"]}
+        assert names >= LEG_VARIABLES
+        perf = (await client.get(f"/nodes/elma-leg-{leg}/lom/performance")).json()
+        resolved = await client.get("/resolve", params={"ref": perf["reference"]["ref"]})
+        assert resolved.json()["sha256"] == perf["reference"]["sha256"]
+        pose = (await client.get(f"/nodes/elma-leg-{leg}/lom/localisation")).json()["pose"]
+        assert pose["parent"] == "elma-head"
+        assert tuple(pose["translation"]) == pytest.approx(geometry.hip_translation(leg))
+
+
+async def test_brain_commands_reach_every_leg(client, seeded):
+    head = (await client.get("/nodes/elma-head/nv")).json()["items"]
+    targets = {c["node"] for v in head for c in v["connections"]}
+    assert targets == {f"elma-leg-{leg}" for leg in geometry.LEGS}
+    assert len(head) <= 63
+
+
+async def test_a_lesion_is_a_write_to_the_ground_override(client, seeded):
+    response = await client.put(
+        "/nodes/elma-leg-l2/nv/nviGroundOvr", json={"value": {"value": 0, "state": 0}}
+    )
+    assert response.status_code == 200, response.text
+
+
+async def test_the_laboratory_access_node_has_five_neighbours_and_features(client, seeded):
+    access = (await client.get("/nodes/lab-access")).json()
+    assert len(access["lom"]["adjacency"]["edges"]) == 5
+    phone = (await client.get("/features/static", params={"kind": "telephone"})).json()["items"]
+    assert [p["node"] for p in phone] == ["lab-office"]
+    people = (await client.get("/features/dynamic", params={"kind": "person"})).json()["items"]
+    assert len(people) == 2
+    lights = await client.put(
+        "/nodes/lab-access/nv/nviLights", json={"value": {"value": 100, "state": 1}}
+    )
+    assert lights.json()["delivered_to"] == [{"node": "lab-light-1", "nv": "nviLamp"}]
+
+
+async def test_cached_documents_agree_with_the_rows(database, seeded):
+    with database.read() as s:
+        for node in s.scalars(select(orm.Node)):
+            assert rows.document_from_rows(s, node) == json.loads(node.document), node.id
+            assert (
+                nodes.get_lom(s, node.id)[0]
+                == json.dumps(json.loads(node.document)["lom"], separators=(",", ":")).encode()
+            )

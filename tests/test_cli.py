@@ -1,0 +1,58 @@
+"""The lom command, against a real database of each kind."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from api.cli import app
+from storage.config import get_settings
+from tests.conftest import fresh_database_url
+
+runner = CliRunner()
+
+
+@pytest.fixture
+def cli_db(backend, tmp_path, monkeypatch):
+    with fresh_database_url(backend, tmp_path) as url:
+        monkeypatch.setenv("LOM_DATABASE_URL", url)
+        get_settings.cache_clear()
+        yield url
+    get_settings.cache_clear()
+
+
+def run(*args):
+    result = runner.invoke(app, list(args))
+    return result
+
+
+def test_upgrade_seed_list_show_export_import(cli_db, tmp_path):
+    assert run("db", "upgrade").exit_code == 0
+    seeded = run("seed", "elma")
+    assert seeded.exit_code == 0, seeded.output
+    assert "seeded 19 nodes" in seeded.output
+    again = run("seed", "elma")
+    assert "nothing seeded" in again.output
+    listed = run("nodes", "list", "--limit", "100")
+    assert "elma-leg-r3" in listed.output
+    shown = run("nodes", "show", "elma-head")
+    assert json.loads(shown.output)["id"] == "elma-head"
+    out = tmp_path / "site.json"
+    assert run("export", "-o", str(out)).exit_code == 0
+    exported = json.loads(out.read_text())
+    assert len(exported["nodes"]) == 19
+    refused = run("import", str(out))
+    assert refused.exit_code == 1
+    assert "already exists" in refused.output
+    upserted = run("import", str(out), "--upsert")
+    assert upserted.exit_code == 0, upserted.output
+    assert '"nodes_replaced": 19' in upserted.output
+
+
+def test_missing_node_and_bad_file_fail_cleanly(cli_db, tmp_path):
+    assert run("nodes", "show", "nobody").exit_code == 1
+    broken = tmp_path / "broken.json"
+    broken.write_text('{"nodes": [{"id": "Bad Id"}]}')
+    result = run("import", str(broken))
+    assert result.exit_code == 1
+    assert "not a valid bundle" in result.output
