@@ -11,13 +11,14 @@ from typing import Annotated, NoReturn
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from rich.markup import escape
+from rich.progress import MofNCompleteColumn, Progress, SpinnerColumn, TimeElapsedColumn
 from rich.table import Table
 
 from api.problems import field_name
 from lom.errors import LomError
-from lom.transfer import Bundle
 from storage import bundle, migrate, nodes
+from storage.bundle_reader import read_bundle
 from storage.config import get_settings
 from storage.db import Database, make_engine
 
@@ -43,9 +44,9 @@ def _database() -> Iterator[Database]:
 
 
 def _fail(exc: LomError) -> NoReturn:
-    err.print(f"[red]error:[/red] {exc.message}")
+    err.print(f"[red]error:[/red] {escape(exc.message)}")
     for issue in exc.issues[:20]:
-        err.print(f"  {field_name(issue.loc)}: {issue.message}")
+        err.print(f"  {escape(field_name(issue.loc))}: {escape(issue.message)}")
     raise typer.Exit(1)
 
 
@@ -105,29 +106,28 @@ def import_file(
     ] = False,
 ) -> None:
     """Import a bundle {"nodes": [...], "device_types": [...]}, all or nothing."""
-    raw = file.read_bytes()
-    try:
-        data = Bundle.model_validate_json(raw)
-    except ValueError as exc:
-        err.print(f"[red]error:[/red] {file} is not a valid bundle:\n{exc}")
-        raise typer.Exit(1) from exc
-    del raw
     columns = [
+        SpinnerColumn(),
         *Progress.get_default_columns()[:1],
-        BarColumn(),
         MofNCompleteColumn(),
         TimeElapsedColumn(),
     ]
     try:
-        with Progress(*columns, console=err, transient=False) as progress:
-            task = progress.add_task("importing nodes", total=len(data.nodes))
-            with _database() as database, database.write() as session:
-                report = bundle.import_bundle(
-                    session,
-                    data,
-                    mode="upsert" if upsert else "create",
-                    progress=lambda n: progress.advance(task, n),
-                )
+        with (
+            file.open("rb") as source,
+            Progress(*columns, console=err) as progress,
+            _database() as database,
+            database.write() as session,
+        ):
+            task = progress.add_task(f"importing {file.name}", total=None)
+            device_types, items = read_bundle(source)
+            report = bundle.import_bundle(
+                session,
+                device_types,
+                items,
+                mode="upsert" if upsert else "create",
+                progress=lambda n: progress.advance(task, n),
+            )
     except LomError as exc:
         _fail(exc)
     err.print(report.model_dump_json(indent=2))

@@ -24,6 +24,7 @@ from lom import errors
 from lom.errors import Issue, Loc
 
 STATUS: dict[type[errors.LomError], int] = {
+    errors.Malformed: 400,
     errors.NotFound: 404,
     errors.Invalid: 422,
     errors.Conflict: 409,

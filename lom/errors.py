@@ -6,6 +6,7 @@ API maps them to responses in one place (``api/errors.py``)::
     LomError
     ├── NotFound                 a node, device type, artefact, tag ... does not exist
     ├── Invalid                  a value breaks a rule the schema alone cannot express
+    │   ├── Malformed            the body is not JSON at all
     │   ├── LimitExceeded        more network variables than the device type allows
     │   └── UnresolvedReference  an edge, connection or perf:// reference points nowhere
     ├── Conflict                 the request clashes with what is stored
@@ -22,6 +23,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+
+from pydantic import ValidationError
 
 Loc = tuple[str | int, ...]
 
@@ -52,12 +55,22 @@ class LomError(Exception):
         return type(self)(self.message, issues=moved)
 
 
+def from_validation(exc: ValidationError, prefix: Loc = ()) -> Invalid:
+    """A pydantic error as an :class:`Invalid` whose paths start at ``prefix``."""
+    issues = [Issue((*prefix, *e["loc"]), e["msg"]) for e in exc.errors()]
+    return Invalid(issues[0].message if issues else str(exc), issues=issues)
+
+
 class NotFound(LomError):
     title = "Not found"
 
 
 class Invalid(LomError):
     title = "Invalid value"
+
+
+class Malformed(Invalid):
+    title = "Malformed JSON"
 
 
 class LimitExceeded(Invalid):

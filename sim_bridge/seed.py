@@ -21,4 +21,5 @@ def seed(session: Session, *, only_if_empty: bool = True) -> ImportReport | None
     """Write the demo; with ``only_if_empty`` a database that holds any node is left alone."""
     if only_if_empty and nodes.count(session) > 0:
         return None
-    return bundle.import_bundle(session, demo_bundle(), mode="create")
+    demo = demo_bundle()
+    return bundle.import_bundle(session, demo.device_types, demo.nodes, mode="create")

@@ -9,103 +9,321 @@ are replaced one by one through :func:`storage.nodes.save` when ``upsert``.
 
 from __future__ import annotations
 
+import gc
 import json
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from typing import Any, Literal, TypeVar
+from contextlib import contextmanager
+from typing import Any, Literal
 
-from sqlalchemy import insert, select
+import orjson
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from lom import merge_patch, rules
+from lom import rules
 from lom.control import NEURON_NV_LIMIT
-from lom.errors import Duplicate, Issue, LomError, UnresolvedReference
+from lom.device_types import DeviceTypeExport
+from lom.errors import Duplicate, Issue, Loc, LomError, UnresolvedReference
 from lom.node import SERVER_FIELDS, NodeCreate, NodePublic
 from lom.performance import VirtualReference
-from lom.transfer import Bundle, ImportReport
+from lom.transfer import ImportReport
 from storage import nodes, orm, registry, rows
 from storage.db import Database
 from storage.types import utcnow
 
 Mode = Literal["create", "upsert"]
-CHUNK = 5000
-"""Rows per statement: well under SQLite's 32,766 bound parameters."""
-
-T = TypeVar("T")
+BATCH = 2000
+"""Nodes validated and written per round trip."""
 
 
-def _chunks(items: Sequence[T], size: int = CHUNK) -> Iterator[Sequence[T]]:
-    for start in range(0, len(items), size):
-        yield items[start : start + size]
+@contextmanager
+def collector_paused() -> Iterator[None]:
+    """Pause the cyclic garbage collector for a bulk load.
+
+    An import builds millions of small objects that all live until the
+    commit; each collection would scan them all again, which doubled the
+    import time in bench/import.py.  Nothing here makes reference cycles
+    that need collecting before the end.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def import_bundle(
     session: Session,
-    bundle: Bundle,
+    device_types: Sequence[DeviceTypeExport],
+    items: Iterable[NodeCreate],
     *,
     mode: Mode = "create",
     progress: Callable[[int], None] | None = None,
 ) -> ImportReport:
-    versions, artefacts = registry.import_all(session, bundle.device_types, loc=("device_types",))
-    ids = _unique_ids(bundle.nodes)
-    existing = _existing(session, orm.Node.id, list(ids))
-    if mode == "create" and existing:
-        first = min(ids[i] for i in existing)
-        raise Duplicate(
-            f"node {bundle.nodes[first].id!r} already exists",
-            issues=[
-                Issue(("nodes", ids[i], "id"), f"node {i!r} already exists")
-                for i in sorted(existing, key=ids.__getitem__)
-            ],
-        )
-    prepared = [
-        _prepare(session, i, node, node.id in existing) for i, node in enumerate(bundle.nodes)
-    ]
-    fresh = [(i, node) for i, node in enumerate(prepared) if node.id not in existing]
-    _check_bundle(session, prepared, ids, existing)
-    edges = _insert_new(session, fresh, progress)
-    for i, node in enumerate(prepared):
-        if node.id in existing:
-            try:
-                stored = nodes.lock(session, node.id)
-                nodes.save(session, stored, node)
-            except LomError as exc:
-                raise exc.at(("nodes", i)) from exc
-            edges += len(node.lom.adjacency.edges)
-            if progress:
-                progress(1)
+    """Import device types, then nodes as they stream in, all in the caller's transaction."""
+    with collector_paused():
+        versions, artefacts = registry.import_all(session, device_types, loc=("device_types",))
+        stream = _Stream(session, mode, progress)
+        batch: list[tuple[int, NodeCreate]] = []
+        for i, node in enumerate(items):
+            batch.append((i, node))
+            if len(batch) == BATCH:
+                stream.add(batch)
+                batch = []
+        stream.add(batch)
+        stream.finish()
     return ImportReport(
-        device_types=len(bundle.device_types),
+        device_types=len(device_types),
         device_type_versions=versions,
         performance_models=artefacts,
-        nodes_created=len(fresh),
-        nodes_replaced=len(prepared) - len(fresh),
-        edges=edges,
+        nodes_created=stream.created,
+        nodes_replaced=len(stream.replaced),
+        edges=stream.edge_count,
     )
 
 
-def _unique_ids(items: Sequence[NodeCreate]) -> dict[str, int]:
-    ids: dict[str, int] = {}
-    issues = []
-    for i, node in enumerate(items):
-        if node.id in ids:
-            issues.append(Issue(("nodes", i, "id"), f"node {node.id!r} appears twice"))
-        ids.setdefault(node.id, i)
+class _Stream:
+    """New nodes are written batch by batch; what needs the whole bundle waits for finish().
+
+    Within the bundle, ids, neuron ids, guids and tags are checked against
+    what came before; against the store, per batch.  Edges are written
+    last, once every node they may lead to exists, and connections are
+    checked then too.  Nodes that already exist (``upsert``) are replaced
+    one by one through :func:`storage.nodes.save` at the end.
+    """
+
+    def __init__(self, session: Session, mode: Mode, progress: Callable[[int], None] | None):
+        self.session = session
+        self.mode = mode
+        self.progress = progress
+        self.now = utcnow()
+        self.ids: set[str] = set()
+        self.neuron: dict[str, int] = {}
+        self.guids: dict[str, int] = {}
+        self.tags: dict[str, int] = {}
+        self.replaced: list[tuple[int, NodeCreate]] = []
+        self.edges: list[tuple[int, int, dict[str, Any]]] = []
+        self.links: list[tuple[Loc, str, str, str]] = []
+        self.references: dict[tuple[str, str], LomError | None] = {}
+        self.created = 0
+
+    @property
+    def edge_count(self) -> int:
+        return len(self.edges) + sum(len(n.lom.adjacency.edges) for _, n in self.replaced)
+
+    def add(self, batch: list[tuple[int, NodeCreate]]) -> None:
+        if not batch:
+            return
+        issues: list[Issue] = []
+        for i, node in batch:
+            if node.id in self.ids:
+                issues.append(Issue(("nodes", i, "id"), f"node {node.id!r} appears twice"))
+            self.ids.add(node.id)
+        _raise(Duplicate, issues)
+        existing = _existing(self.session, orm.Node.id, [n.id for _, n in batch])
+        fresh = []
+        for i, node in batch:
+            if node.id in existing:
+                if self.mode == "create":
+                    issues.append(Issue(("nodes", i, "id"), f"node {node.id!r} already exists"))
+                self.replaced.append((i, node))
+            else:
+                fresh.append((i, _prepare(self.session, i, node)))
+        _raise(Duplicate, issues)
+        self._unique(fresh)
+        self._references(fresh)
+        _release_foreign_tags(self.session, [n for _, n in fresh])
+        self._write(fresh)
+        if self.progress:
+            self.progress(len(batch))
+
+    def _unique(self, fresh: list[tuple[int, NodeCreate]]) -> None:
+        """Neuron ids, guids and tags: unique in the bundle and against the store."""
+        issues: list[Issue] = []
+        wanted: dict[str, list[tuple[Loc, str]]] = {"neuron": [], "guid": []}
+        for i, node in fresh:
+            found: list[tuple[dict[str, int], str, Loc, str]] = []
+            if node.neuron_id is not None:
+                found.append((self.neuron, node.neuron_id, ("nodes", i, "neuron_id"), "neuron"))
+            for j, f in enumerate(node.lom.static_features.features):
+                here: Loc = ("nodes", i, "lom", "static_features", "features", j, "guid")
+                found.append((self.guids, f.guid, here, "guid"))
+            for j, t in enumerate(node.lom.dynamic_features.tags):
+                found.append(
+                    (
+                        self.tags,
+                        t.tag,
+                        ("nodes", i, "lom", "dynamic_features", "tags", j, "tag"),
+                        "tag",
+                    )
+                )
+            for seen, value, loc, kind in found:
+                if value in seen:
+                    issues.append(Issue(loc, f"{kind} {value!r} appears twice"))
+                seen[value] = i
+                if kind in wanted:
+                    wanted[kind].append((loc, value))
+        _raise(Duplicate, issues)
+        for kind, column, holder_join in (
+            ("neuron", orm.Node.neuron_id, None),
+            ("guid", orm.StaticFeature.guid, orm.StaticFeature.node_pk),
+        ):
+            values = [v for _, v in wanted[kind]]
+            held = dict(_held(self.session, column, values, join=holder_join))
+            issues += [
+                Issue(loc, f"{kind} {v!r} belongs to {held[v]!r}")
+                for loc, v in wanted[kind]
+                if v in held
+            ]
+        _raise(Duplicate, issues)
+
+    def _references(self, fresh: list[tuple[int, NodeCreate]]) -> None:
+        for i, node in fresh:
+            ref = node.lom.performance.reference
+            if ref is None:
+                continue
+            key = (ref.ref, ref.sha256)
+            if key not in self.references:
+                self.references[key] = _reference_error(self.session, ref)
+            error = self.references[key]
+            if error is not None:
+                raise error.at(("nodes", i))
+
+    def _write(self, fresh: list[tuple[int, NodeCreate]]) -> None:
+        node_rows = []
+        for _, node in fresh:
+            public = NodePublic.model_construct(
+                **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
+                revision=node.revision or 1,
+                created_at=node.created_at or self.now,
+                updated_at=node.updated_at or self.now,
+            )
+            document, offset = rows.render(public)
+            node_rows.append(
+                {
+                    **rows.node_columns(node),
+                    "revision": public.revision,
+                    "created_at": public.created_at,
+                    "updated_at": public.updated_at,
+                    "document": document,
+                    "lom_offset": offset,
+                }
+            )
+        pks = rows.allocate_pks(self.session, orm.Node, len(node_rows))
+        children: dict[type[orm.Base], list[dict[str, Any]]] = {
+            orm.Node: node_rows,
+            orm.StaticFeature: [],
+            orm.Tag: [],
+            orm.NetworkVariable: [],
+            orm.Connection: [],
+            orm.HistoryEntry: [],
+            orm.Sighting: [],
+        }
+        for pk, (i, node), row in zip(pks, fresh, node_rows, strict=True):
+            row["pk"] = pk
+            children[orm.StaticFeature] += rows.feature_rows(node, pk)
+            children[orm.Tag] += rows.tag_rows(node, pk)
+            variables, links = rows.variable_rows(node, pk)
+            children[orm.NetworkVariable] += variables
+            children[orm.Connection] += links
+            self.edges += [(i, j, e) for j, e in enumerate(rows.edge_rows(node, pk))]
+            self.links += [
+                (("nodes", i, *loc), c.node, c.nv, nv_type) for loc, nv_type, c in _links(node)
+            ]
+            children[orm.HistoryEntry].append(
+                {
+                    "node_pk": pk,
+                    "revision": row["revision"],
+                    "at": self.now,
+                    "model": "import",
+                    "change": nodes.editable(orjson.loads(row["document"])),
+                }
+            )
+            children[orm.Sighting] += [
+                {
+                    "tag": t.tag,
+                    "node_id": node.id,
+                    "reader": t.reader,
+                    "seen_at": t.last_seen or self.now,
+                }
+                for t in node.lom.dynamic_features.tags
+            ]
+        for table, new_rows in children.items():
+            rows.insert_rows(self.session, table, new_rows)
+        self.created += len(fresh)
+
+    def finish(self) -> None:
+        for i, node in self.replaced:
+            try:
+                nodes.save(self.session, nodes.lock(self.session, node.id), node)
+            except LomError as exc:
+                raise exc.at(("nodes", i)) from exc
+            if self.progress:
+                self.progress(0)
+        self._check_edges()
+        self._check_links()
+        rows.insert_rows(self.session, orm.Edge, [e for _, _, e in self.edges])
+
+    def _check_edges(self) -> None:
+        targets = sorted({e["dst_id"] for _, _, e in self.edges})
+        known = _existing(self.session, orm.Node.id, targets)
+        issues = [
+            Issue(("nodes", i, "lom", "adjacency", "edges", j, "to"), f"no node {e['dst_id']!r}")
+            for i, j, e in self.edges
+            if e["dst_id"] not in known
+        ]
+        _raise(UnresolvedReference, issues)
+
+    def _check_links(self) -> None:
+        if not self.links:
+            return
+        found = _remote_variables(self.session, sorted({node for _, node, _, _ in self.links}))
+        known = _existing(self.session, orm.Node.id, sorted({n for _, n, _, _ in self.links}))
+        issues = []
+        for loc, node, nv, nv_type in self.links:
+            target = found.get((node, nv))
+            if node not in known:
+                issues.append(Issue((*loc, "node"), f"no node {node!r}"))
+            elif target is None:
+                issues.append(Issue((*loc, "nv"), f"{node!r} has no network variable {nv!r}"))
+            elif target[0] != "in":
+                issues.append(Issue((*loc, "nv"), f"{node}/{nv} is an output; connect to inputs"))
+            elif target[1] != nv_type:
+                issues.append(Issue((*loc, "nv"), f"{node}/{nv} is {target[1]}, not {nv_type}"))
+        _raise(UnresolvedReference, issues)
+
+
+MAX_ISSUES = 100
+"""A broken bundle reports at most this many problems."""
+
+
+def _raise(kind: type[LomError], issues: list[Issue]) -> None:
     if issues:
-        raise Duplicate(issues[0].message, issues=issues)
-    return ids
+        raise kind(issues[0].message, issues=issues[:MAX_ISSUES])
 
 
 def _existing(session: Session, column: Any, values: list[Any]) -> set[Any]:
     found: set[Any] = set()
-    for chunk in _chunks(values):
+    for chunk in rows.chunks(values):
         found.update(session.scalars(select(column).where(column.in_(chunk))))
     return found
 
 
-def _prepare(session: Session, i: int, node: NodeCreate, replacing: bool) -> NodeCreate:
+def _held(session: Session, column: Any, values: list[str], *, join: Any) -> list[tuple[str, str]]:
+    """(value, holder node id) for each value some stored node already has."""
+    out: list[tuple[str, str]] = []
+    for chunk in rows.chunks(values):
+        query = select(column, orm.Node.id).where(column.in_(chunk))
+        if join is not None:
+            query = query.join(orm.Node, orm.Node.pk == join)
+        out += [(v, h) for v, h in session.execute(query)]
+    return out
+
+
+def _prepare(session: Session, i: int, node: NodeCreate) -> NodeCreate:
     try:
-        if not replacing:
-            node = nodes.instantiate(session, node)
+        node = nodes.instantiate(session, node)
         limit = NEURON_NV_LIMIT
         if node.device_type is not None:
             limit = registry.find_for_node(
@@ -117,120 +335,6 @@ def _prepare(session: Session, i: int, node: NodeCreate, replacing: bool) -> Nod
     return node
 
 
-def _check_bundle(
-    session: Session, prepared: list[NodeCreate], ids: dict[str, int], existing: set[str]
-) -> None:
-    """Rules across nodes, for the bundle and the store together."""
-    issues: list[Issue] = []
-    dup: list[Issue] = []
-    # neuron ids and guids: unique within the bundle and against nodes not being replaced
-    seen_neuron: dict[str, int] = {}
-    seen_guid: dict[str, int] = {}
-    seen_tag: dict[str, int] = {}
-    for i, node in enumerate(prepared):
-        if node.neuron_id is not None:
-            if node.neuron_id in seen_neuron:
-                dup.append(
-                    Issue(("nodes", i, "neuron_id"), f"neuron id {node.neuron_id} appears twice")
-                )
-            seen_neuron[node.neuron_id] = i
-        for j, f in enumerate(node.lom.static_features.features):
-            if f.guid in seen_guid:
-                dup.append(
-                    Issue(
-                        ("nodes", i, "lom", "static_features", "features", j, "guid"),
-                        f"guid {f.guid!r} appears twice",
-                    )
-                )
-            seen_guid[f.guid] = i
-        for j, t in enumerate(node.lom.dynamic_features.tags):
-            if t.tag in seen_tag:
-                dup.append(
-                    Issue(
-                        ("nodes", i, "lom", "dynamic_features", "tags", j, "tag"),
-                        f"tag {t.tag!r} appears twice",
-                    )
-                )
-            seen_tag[t.tag] = i
-    for value, holder in _held_elsewhere(
-        session, orm.Node.neuron_id, orm.Node.id, list(seen_neuron), existing
-    ):
-        dup.append(
-            Issue(
-                ("nodes", seen_neuron[value], "neuron_id"),
-                f"neuron id {value} belongs to {holder!r}",
-            )
-        )
-    for value, holder in _held_elsewhere(
-        session,
-        orm.StaticFeature.guid,
-        orm.Node.id,
-        list(seen_guid),
-        existing,
-        join=orm.StaticFeature.node_pk,
-    ):
-        i = seen_guid[value]
-        j = [f.guid for f in prepared[i].lom.static_features.features].index(value)
-        dup.append(
-            Issue(
-                ("nodes", i, "lom", "static_features", "features", j, "guid"),
-                f"guid {value!r} belongs to a feature of {holder!r}",
-            )
-        )
-    if dup:
-        raise Duplicate(dup[0].message, issues=dup)
-
-    # edges and connections: to nodes (and input variables) in the bundle or the store
-    targets = {e.to for n in prepared for e in n.lom.adjacency.edges}
-    targets |= {
-        c.node for n in prepared for nv in n.lom.control.variables() for c in nv.connections
-    }
-    outside = sorted(targets - ids.keys())
-    known = _existing(session, orm.Node.id, outside)
-    remote = _remote_variables(session, [t for t in outside if t in known])
-    local = {
-        (n.id, nv.name): (nv.direction, nv.type)
-        for n in prepared
-        for nv in n.lom.control.variables()
-    }
-    for i, node in enumerate(prepared):
-        for j, edge in enumerate(node.lom.adjacency.edges):
-            if edge.to not in ids and edge.to not in known:
-                issues.append(
-                    Issue(
-                        ("nodes", i, "lom", "adjacency", "edges", j, "to"), f"no node {edge.to!r}"
-                    )
-                )
-        for loc, nv_type, c in _links(node):
-            here = ("nodes", i, *loc)
-            if c.node not in ids and c.node not in known:
-                issues.append(Issue((*here, "node"), f"no node {c.node!r}"))
-                continue
-            found = local.get((c.node, c.nv)) if c.node in ids else remote.get((c.node, c.nv))
-            if found is None:
-                issues.append(Issue((*here, "nv"), f"{c.node!r} has no network variable {c.nv!r}"))
-            elif found[0] != "in":
-                issues.append(
-                    Issue((*here, "nv"), f"{c.node}/{c.nv} is an output; connect to inputs")
-                )
-            elif found[1] != nv_type:
-                issues.append(Issue((*here, "nv"), f"{c.node}/{c.nv} is {found[1]}, not {nv_type}"))
-    if issues:
-        raise UnresolvedReference(issues[0].message, issues=issues)
-
-    checked: dict[tuple[str, str], LomError | None] = {}
-    for i, node in enumerate(prepared):
-        ref = node.lom.performance.reference
-        if ref is None:
-            continue
-        key = (ref.ref, ref.sha256)
-        if key not in checked:
-            checked[key] = _reference_error(session, ref)
-        error = checked[key]
-        if error is not None:
-            raise error.at(("nodes", i))
-
-
 def _reference_error(session: Session, ref: VirtualReference) -> LomError | None:
     try:
         registry.check_reference(session, ref, loc=("lom", "performance"))
@@ -239,29 +343,11 @@ def _reference_error(session: Session, ref: VirtualReference) -> LomError | None
     return None
 
 
-def _held_elsewhere(
-    session: Session,
-    column: Any,
-    holder: Any,
-    values: list[str],
-    replaced: set[str],
-    *,
-    join: Any = None,
-) -> list[tuple[str, str]]:
-    out = []
-    for chunk in _chunks(values):
-        query = select(column, holder).where(column.in_(chunk))
-        if join is not None:
-            query = query.join(orm.Node, orm.Node.pk == join)
-        out += [(v, h) for v, h in session.execute(query) if h not in replaced]
-    return out
-
-
 def _remote_variables(
     session: Session, node_ids: list[str]
 ) -> dict[tuple[str, str], tuple[str, str]]:
     out: dict[tuple[str, str], tuple[str, str]] = {}
-    for chunk in _chunks(node_ids):
+    for chunk in rows.chunks(node_ids):
         found = session.execute(
             select(
                 orm.Node.id,
@@ -276,9 +362,9 @@ def _remote_variables(
     return out
 
 
-def _links(node: NodeCreate) -> Iterator[tuple[tuple[str | int, ...], str, Any]]:
+def _links(node: NodeCreate) -> Iterator[tuple[Loc, str, Any]]:
     control = node.lom.control
-    located: list[tuple[tuple[str | int, ...], Any]] = [
+    located: list[tuple[Loc, Any]] = [
         (("lom", "control", "blocks", b), block) for b, block in enumerate(control.blocks)
     ]
     if control.node_object is not None:
@@ -289,93 +375,13 @@ def _links(node: NodeCreate) -> Iterator[tuple[tuple[str | int, ...], str, Any]]
                 yield (*loc, "network_variables", j, "connections", k), nv.type, c
 
 
-def _insert_new(
-    session: Session, fresh: list[tuple[int, NodeCreate]], progress: Callable[[int], None] | None
-) -> int:
-    """Write the new nodes in bulk; return how many edges they brought."""
-    now = utcnow()
-    _release_foreign_tags(session, [n for _, n in fresh])
-    edges: list[dict[str, Any]] = []
-    for batch in _chunks(fresh, 2000):
-        publics = []
-        node_rows = []
-        for _, node in batch:
-            public = NodePublic.model_construct(
-                **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
-                revision=node.revision or 1,
-                created_at=node.created_at or now,
-                updated_at=node.updated_at or now,
-            )
-            document, offset = rows.render(public)
-            publics.append(public)
-            node_rows.append(
-                {
-                    **rows.node_columns(node),
-                    "revision": public.revision,
-                    "created_at": public.created_at,
-                    "updated_at": public.updated_at,
-                    "document": document,
-                    "lom_offset": offset,
-                }
-            )
-        pks = (
-            session.execute(
-                insert(orm.Node).returning(orm.Node.pk, sort_by_parameter_order=True), node_rows
-            )
-            .scalars()
-            .all()
-        )
-        children: dict[type[orm.Base], list[dict[str, Any]]] = {orm.StaticFeature: [], orm.Tag: []}
-        variables = []
-        history = []
-        sightings = []
-        for pk, (_, node), public in zip(pks, batch, publics, strict=True):
-            children[orm.StaticFeature] += rows.feature_rows(node, pk)
-            children[orm.Tag] += rows.tag_rows(node, pk)
-            variables.append(rows.variable_rows(node, pk))
-            content = nodes.editable(public.model_dump(mode="json"))
-            history.append(
-                {
-                    "node_pk": pk,
-                    "revision": public.revision,
-                    "at": now,
-                    "model": "import",
-                    "change": merge_patch.diff({}, content),
-                }
-            )
-            sightings += [
-                {
-                    "tag": t.tag,
-                    "node_id": node.id,
-                    "reader": t.reader,
-                    "seen_at": t.last_seen or now,
-                }
-                for t in node.lom.dynamic_features.tags
-            ]
-        for table, new_rows in children.items():
-            for chunk in _chunks(new_rows):
-                session.execute(insert(table), list(chunk))
-        nodes.insert_variables(session, variables)
-        session.execute(insert(orm.HistoryEntry), history)
-        if sightings:
-            session.execute(insert(orm.Sighting), sightings)
-        for pk, (_, node) in zip(pks, batch, strict=True):
-            edges += rows.edge_rows(node, pk)
-        if progress:
-            progress(len(batch))
-    # edges last: every node they may lead to is in place by now
-    for chunk in _chunks(edges):
-        session.execute(insert(orm.Edge), list(chunk))
-    return len(edges)
-
-
 def _release_foreign_tags(session: Session, fresh: Iterable[NodeCreate]) -> None:
     """Tags of new nodes that an existing node holds leave that node first."""
     wanted = [t.tag for n in fresh for t in n.lom.dynamic_features.tags]
     if not wanted:
         return
     holders: dict[str, set[str]] = {}
-    for chunk in _chunks(wanted):
+    for chunk in rows.chunks(wanted):
         for holder, tag in session.execute(
             select(orm.Node.id, orm.Tag.tag)
             .join(orm.Node, orm.Node.pk == orm.Tag.node_pk)

@@ -13,6 +13,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import orjson
 from sqlalchemy import Connection, Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session
@@ -23,9 +24,24 @@ WRITE = "lom_write"
 """Execution option marking a connection whose transaction will write."""
 
 
+def _json_dumps(value: Any) -> str:
+    return orjson.dumps(value).decode()
+
+
+def _json_loads(value: Any) -> Any:
+    # SQLite gives a JSON column NUMERIC affinity, so a bare number comes back as one
+    return orjson.loads(value) if isinstance(value, str | bytes) else value
+
+
 def make_engine(settings: Settings, **kwargs: Any) -> Engine:
-    """Create the engine for ``settings.database_url``."""
+    """Create the engine for ``settings.database_url``.
+
+    JSON columns go through orjson: bulk imports spend much of their time
+    serialising column values, and orjson does it several times faster.
+    """
     url = make_url(settings.database_url)
+    kwargs.setdefault("json_serializer", _json_dumps)
+    kwargs.setdefault("json_deserializer", _json_loads)
     if url.get_backend_name() != "sqlite":
         kwargs.setdefault("pool_size", settings.db_pool_size)
         kwargs.setdefault("pool_pre_ping", True)

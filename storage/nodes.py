@@ -307,8 +307,7 @@ def referring_nodes(session: Session, node_id: str) -> set[str]:
     )
     by_link = (
         select(orm.Node.id)
-        .join(orm.NetworkVariable, orm.NetworkVariable.node_pk == orm.Node.pk)
-        .join(orm.Connection, orm.Connection.nv_pk == orm.NetworkVariable.pk)
+        .join(orm.Connection, orm.Connection.node_pk == orm.Node.pk)
         .where(orm.Connection.target_node == node_id)
     )
     return (set(session.scalars(by_edge)) | set(session.scalars(by_link))) - {node_id}
@@ -462,59 +461,26 @@ def write_children(
     session: Session, data: NodeCreate, pk: int, changed: Iterable[str], *, replace: bool
 ) -> None:
     """Write the child rows of the models in ``changed`` (deleting the old ones first)."""
-    changed = set(changed)
-    plan: list[tuple[str, type[orm.Base], Any, list[dict[str, Any]]]] = [
-        ("adjacency", orm.Edge, orm.Edge.src_pk, rows.edge_rows(data, pk)),
-        (
-            "static_features",
-            orm.StaticFeature,
-            orm.StaticFeature.node_pk,
-            rows.feature_rows(data, pk),
-        ),
-        ("dynamic_features", orm.Tag, orm.Tag.node_pk, rows.tag_rows(data, pk)),
-    ]
-    for model, table, key, new_rows in plan:
-        if model not in changed:
-            continue
+    variables, links = rows.variable_rows(data, pk)
+    plan: dict[str, list[tuple[type[orm.Base], Any, list[dict[str, Any]]]]] = {
+        "adjacency": [(orm.Edge, orm.Edge.src_pk, rows.edge_rows(data, pk))],
+        "static_features": [
+            (orm.StaticFeature, orm.StaticFeature.node_pk, rows.feature_rows(data, pk))
+        ],
+        "dynamic_features": [(orm.Tag, orm.Tag.node_pk, rows.tag_rows(data, pk))],
+        # connections hang off variables: out first, in last
+        "control": [
+            (orm.Connection, orm.Connection.node_pk, links),
+            (orm.NetworkVariable, orm.NetworkVariable.node_pk, variables),
+        ],
+    }
+    for model in changed:
+        steps = plan[model]
         if replace:
-            session.execute(
-                delete(table).where(key == pk).execution_options(synchronize_session=False)
-            )
-        if new_rows:
-            session.execute(insert(table), new_rows)
-    if "control" in changed:
-        if replace:
-            session.execute(
-                delete(orm.NetworkVariable)
-                .where(orm.NetworkVariable.node_pk == pk)
-                .execution_options(synchronize_session=False)
-            )
-        insert_variables(session, [rows.variable_rows(data, pk)])
-
-
-def insert_variables(
-    session: Session, per_node: list[list[tuple[dict[str, Any], list[dict[str, Any]]]]]
-) -> None:
-    variables = [pair for node in per_node for pair in node]
-    if not variables:
-        return
-    pks = (
-        session.execute(
-            insert(orm.NetworkVariable).returning(
-                orm.NetworkVariable.pk, sort_by_parameter_order=True
-            ),
-            [row for row, _ in variables],
-        )
-        .scalars()
-        .all()
-    )
-    links = [
-        {**link, "nv_pk": nv_pk}
-        for nv_pk, (_, ls) in zip(pks, variables, strict=True)
-        for link in ls
-    ]
-    if links:
-        session.execute(insert(orm.Connection), links)
+            for table, key, _ in steps:
+                session.execute(delete(rows.table_of(table)).where(key == pk))
+        for table, _, new_rows in reversed(steps):
+            rows.insert_rows(session, table, new_rows)
 
 
 # -- rules that need other nodes ----------------------------------------------------------
@@ -640,8 +606,12 @@ def _check_incoming_connections(session: Session, data: NodeCreate) -> None:
     """Variables other nodes feed must keep their name, direction and type."""
     incoming = session.execute(
         select(orm.Node.id, orm.Connection.target_nv, orm.NetworkVariable.type)
-        .join(orm.NetworkVariable, orm.NetworkVariable.pk == orm.Connection.nv_pk)
-        .join(orm.Node, orm.Node.pk == orm.NetworkVariable.node_pk)
+        .join(
+            orm.NetworkVariable,
+            (orm.NetworkVariable.node_pk == orm.Connection.node_pk)
+            & (orm.NetworkVariable.name == orm.Connection.source_nv),
+        )
+        .join(orm.Node, orm.Node.pk == orm.Connection.node_pk)
         .where(orm.Connection.target_node == data.id, orm.Node.id != data.id)
     ).all()
     mine = {nv.name: nv for nv in data.lom.control.variables()}

@@ -145,34 +145,34 @@ class NetworkVariable(Base):
     description: Mapped[str200]
 
     node: Mapped[Node] = relationship(back_populates="variables")
-    connections: Mapped[list[Connection]] = relationship(
-        back_populates="source",
-        order_by="Connection.position",
-        cascade="all, delete-orphan",
-    )
 
     def __repr__(self) -> str:
         return f"NetworkVariable({self.name!r}, {self.direction}, {self.type})"
 
 
 class Connection(Base):
-    """An update of ``source`` reaches ``target_node``'s ``target_nv``."""
+    """An update of ``source_nv`` on node ``node_pk`` reaches ``target_node``'s ``target_nv``."""
 
     __tablename__ = "nv_connections"
-    __table_args__ = (Index("ix_nv_connections_target", "target_node", "target_nv"),)
+    __table_args__ = (
+        Index("ix_nv_connections_target", "target_node", "target_nv"),
+        ForeignKeyConstraint(
+            ["node_pk", "source_nv"],
+            ["network_variables.node_pk", "network_variables.name"],
+            ondelete="CASCADE",
+            name="fk_connection_source",
+        ),
+    )
 
     pk: Mapped[intpk]
-    nv_pk: Mapped[int] = mapped_column(
-        ForeignKey("network_variables.pk", ondelete="CASCADE"), index=True
-    )
+    node_pk: Mapped[node_fk]
+    source_nv: Mapped[str64]
     position: Mapped[int]
     target_node: Mapped[str128] = mapped_column(ForeignKey("nodes.id"))
     target_nv: Mapped[str64]
 
-    source: Mapped[NetworkVariable] = relationship(back_populates="connections")
-
     def __repr__(self) -> str:
-        return f"Connection({self.nv_pk} -> {self.target_node}/{self.target_nv})"
+        return f"Connection({self.node_pk}/{self.source_nv} -> {self.target_node}/{self.target_nv})"
 
 
 class StaticFeature(Base):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import binascii
 import hashlib
+from collections.abc import Sequence
 from typing import Any
 
 from sqlalchemy import select
@@ -406,7 +407,7 @@ def export_all(session: Session) -> list[DeviceTypeExport]:
 
 
 def import_all(
-    session: Session, bundle: list[DeviceTypeExport], *, loc: tuple[str | int, ...]
+    session: Session, bundle: Sequence[DeviceTypeExport], *, loc: tuple[str | int, ...]
 ) -> tuple[int, int]:
     """Add the bundle's device types and artefacts; identical ones already stored are kept.
 

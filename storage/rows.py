@@ -7,10 +7,11 @@ that the cached document says what the rows say.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from datetime import datetime
-from typing import Any
+from typing import Any, TypeVar, cast
 
-from sqlalchemy import select
+from sqlalchemy import Table, func, insert, select
 from sqlalchemy.orm import Session
 
 from lom.node import NodeCreate, NodePublic
@@ -24,16 +25,61 @@ def name_key(name: str) -> str:
     return name.casefold()
 
 
+LOM_KEY = b',"lom":'
+
+
 def render(node: NodePublic) -> tuple[bytes, int]:
     """The node's JSON document as ``GET /nodes/{id}`` returns it, and where its LOM starts.
 
-    The LOM is written last, so ``document[offset:-1]`` is exactly what
-    ``GET /nodes/{id}/lom`` returns, with no parsing on the read path.
+    ``lom`` is the document's last key, so ``document[offset:-1]`` is exactly
+    what ``GET /nodes/{id}/lom`` returns, with no parsing on the read path.
+    The first ``,"lom":`` is that key: inside strings every quote is escaped,
+    and no key before it is named ``lom``.
     """
-    head = node.model_dump_json(exclude={"lom"}).encode()
-    lom = node.lom.model_dump_json().encode()
-    prefix = head[:-1] + b',"lom":'
-    return prefix + lom + b"}", len(prefix)
+    document = node.model_dump_json().encode()
+    return document, document.index(LOM_KEY) + len(LOM_KEY)
+
+
+CHUNK = 5000
+"""Rows per statement: well under SQLite's 32,766 bound parameters."""
+
+T = TypeVar("T")
+
+
+def chunks(items: Sequence[T], size: int = CHUNK) -> Iterator[Sequence[T]]:
+    for start in range(0, len(items), size):
+        yield items[start : start + size]
+
+
+def table_of(model: type[orm.Base]) -> Table:
+    """The Core table behind an ORM class (for bulk statements that skip the ORM)."""
+    return cast(Table, model.__table__)
+
+
+def allocate_pks(session: Session, model: type[orm.Base], count: int) -> list[int]:
+    """``count`` fresh primary keys for ``model``, so a bulk insert needs no RETURNING.
+
+    PostgreSQL hands them out from the column's sequence, which concurrent
+    writers share; SQLite has one writer at a time (BEGIN IMMEDIATE), so the
+    keys after the largest one are free until this transaction ends.
+    """
+    if count == 0:
+        return []
+    table = table_of(model)
+    if session.get_bind().dialect.name == "postgresql":
+        sequence = func.pg_get_serial_sequence(table.name, "pk")
+        found = session.execute(
+            select(func.nextval(sequence)).select_from(func.generate_series(1, count))
+        ).scalars()
+        return sorted(int(pk) for pk in found)
+    start = int(session.scalar(select(func.coalesce(func.max(table.c.pk), 0))) or 0) + 1
+    return list(range(start, start + count))
+
+
+def insert_rows(session: Session, model: type[orm.Base], values: Sequence[dict[str, Any]]) -> None:
+    """A plain executemany through Core: no ORM bookkeeping for rows nobody holds."""
+    for chunk in chunks(values):
+        session.execute(insert(table_of(model)), list(chunk))
 
 
 def lom_slice(document: bytes, offset: int) -> bytes:
@@ -125,32 +171,40 @@ def tag_rows(node: NodeCreate, node_pk: int) -> list[dict[str, Any]]:
 
 def variable_rows(
     node: NodeCreate, node_pk: int
-) -> list[tuple[dict[str, Any], list[dict[str, Any]]]]:
-    """Each network variable's row, with its connection rows (``nv_pk`` still missing)."""
-    out = []
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Rows of the node's network variables and of their connections."""
+    variables = []
+    links = []
     position = 0
     for block in node.lom.control.all_blocks():
         for nv in block.network_variables:
-            row = {
-                "node_pk": node_pk,
-                "position": position,
-                "block": block.name,
-                "name": nv.name,
-                "direction": nv.direction,
-                "type": nv.type,
-                "type_number": nv.type_number,
-                "value": nv.value,
-                "updated_at": nv.updated_at,
-                "service": nv.service,
-                "description": nv.description,
-            }
-            links = [
-                {"position": k, "target_node": c.node, "target_nv": c.nv}
+            variables.append(
+                {
+                    "node_pk": node_pk,
+                    "position": position,
+                    "block": block.name,
+                    "name": nv.name,
+                    "direction": nv.direction,
+                    "type": nv.type,
+                    "type_number": nv.type_number,
+                    "value": nv.value,
+                    "updated_at": nv.updated_at,
+                    "service": nv.service,
+                    "description": nv.description,
+                }
+            )
+            links += [
+                {
+                    "node_pk": node_pk,
+                    "source_nv": nv.name,
+                    "position": k,
+                    "target_node": c.node,
+                    "target_nv": c.nv,
+                }
                 for k, c in enumerate(nv.connections)
             ]
-            out.append((row, links))
             position += 1
-    return out
+    return variables, links
 
 
 def document_from_rows(session: Session, node: orm.Node) -> dict[str, Any]:
@@ -160,6 +214,15 @@ def document_from_rows(session: Session, node: orm.Node) -> dict[str, Any]:
         .where(orm.NetworkVariable.node_pk == node.pk)
         .order_by(orm.NetworkVariable.position)
     ).all()
+    links: dict[str, list[dict[str, str]]] = {}
+    for link in session.scalars(
+        select(orm.Connection)
+        .where(orm.Connection.node_pk == node.pk)
+        .order_by(orm.Connection.source_nv, orm.Connection.position)
+    ):
+        links.setdefault(link.source_nv, []).append(
+            {"node": link.target_node, "nv": link.target_nv}
+        )
     by_block: dict[str, list[dict[str, Any]]] = {}
     for nv in variables:
         by_block.setdefault(nv.block, []).append(
@@ -171,7 +234,7 @@ def document_from_rows(session: Session, node: orm.Node) -> dict[str, Any]:
                 "value": nv.value,
                 "updated_at": _iso(nv.updated_at),
                 "service": nv.service,
-                "connections": [{"node": c.target_node, "nv": c.target_nv} for c in nv.connections],
+                "connections": links.get(nv.name, []),
                 "description": nv.description,
             }
         )

@@ -55,4 +55,8 @@ def test_missing_node_and_bad_file_fail_cleanly(cli_db, tmp_path):
     broken.write_text('{"nodes": [{"id": "Bad Id"}]}')
     result = run("import", str(broken))
     assert result.exit_code == 1
-    assert "not a valid bundle" in result.output
+    assert "nodes[0].id: String should match pattern" in result.output
+    assert "nodes[0].name: Field required" in result.output
+    not_json = tmp_path / "not.json"
+    not_json.write_text("{nodes")
+    assert run("import", str(not_json)).exit_code == 1

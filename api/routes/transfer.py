@@ -2,34 +2,53 @@
 
 from __future__ import annotations
 
+import io
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import StreamingResponse
 
-from api.deps import DatabaseDep, SessionDep
+from api.deps import DatabaseDep, SessionDep, SettingsDep
 from lom.transfer import Bundle, ImportReport
 from storage import bundle
+from storage.bundle_reader import read_bundle
 
 router = APIRouter(tags=["import/export"])
+BUNDLE_SCHEMA = {"application/json": {"schema": Bundle.model_json_schema()}}
 
 
-@router.post("/import")
+async def raw_json_body(request: Request, settings: SettingsDep) -> bytes:
+    """The body as bytes: the import streams it rather than building one huge model."""
+    media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if media != "application/json":
+        raise HTTPException(415, f"send the bundle as application/json, not {media or 'nothing'}")
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > settings.max_body_bytes:
+        raise HTTPException(413, f"bundles larger than {settings.max_body_bytes} bytes are refused")
+    body = await request.body()
+    if len(body) > settings.max_body_bytes:
+        raise HTTPException(413, f"bundles larger than {settings.max_body_bytes} bytes are refused")
+    return body
+
+
+RawJsonBody = Annotated[bytes, Depends(raw_json_body)]
+
+
+@router.post("/import", openapi_extra={"requestBody": {"required": True, "content": BUNDLE_SCHEMA}})
 def import_bundle(
     session: SessionDep,
-    body: Bundle,
+    body: RawJsonBody,
     mode: Annotated[
         bundle.Mode, Query(description="create: existing ids are an error; upsert: replace them")
     ] = "create",
 ) -> ImportReport:
     """Import nodes and device types, all or nothing."""
-    return bundle.import_bundle(session, body, mode=mode)
+    device_types, items = read_bundle(io.BytesIO(body))
+    return bundle.import_bundle(session, device_types, items, mode=mode)
 
 
 @router.get(
-    "/export",
-    response_class=StreamingResponse,
-    responses={200: {"content": {"application/json": {"schema": Bundle.model_json_schema()}}}},
+    "/export", response_class=StreamingResponse, responses={200: {"content": BUNDLE_SCHEMA}}
 )
 def export_bundle(database: DatabaseDep) -> StreamingResponse:
     """Every device type and node, in the shape ``POST /import`` takes back unchanged."""

@@ -2,7 +2,7 @@
 
 Revision ID: 0001
 Revises:
-Create Date: 2026-12-13 05:26:16.114858
+Create Date: 2026-12-13 05:41:59.494852
 """
 
 from __future__ import annotations
@@ -249,11 +249,18 @@ def upgrade() -> None:
     op.create_table(
         "nv_connections",
         sa.Column("pk", sa.Integer(), autoincrement=True, nullable=False),
-        sa.Column("nv_pk", sa.Integer(), nullable=False),
+        sa.Column("node_pk", sa.Integer(), nullable=False),
+        sa.Column("source_nv", sa.String(length=64), nullable=False),
         sa.Column("position", sa.Integer(), nullable=False),
         sa.Column("target_node", sa.String(length=128), nullable=False),
         sa.Column("target_nv", sa.String(length=64), nullable=False),
-        sa.ForeignKeyConstraint(["nv_pk"], ["network_variables.pk"], ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(
+            ["node_pk", "source_nv"],
+            ["network_variables.node_pk", "network_variables.name"],
+            name="fk_connection_source",
+            ondelete="CASCADE",
+        ),
+        sa.ForeignKeyConstraint(["node_pk"], ["nodes.pk"], ondelete="CASCADE"),
         sa.ForeignKeyConstraint(
             ["target_node"],
             ["nodes.id"],
@@ -261,7 +268,7 @@ def upgrade() -> None:
         sa.PrimaryKeyConstraint("pk"),
     )
     with op.batch_alter_table("nv_connections", schema=None) as batch_op:
-        batch_op.create_index(batch_op.f("ix_nv_connections_nv_pk"), ["nv_pk"], unique=False)
+        batch_op.create_index(batch_op.f("ix_nv_connections_node_pk"), ["node_pk"], unique=False)
         batch_op.create_index(
             "ix_nv_connections_target", ["target_node", "target_nv"], unique=False
         )
@@ -270,7 +277,7 @@ def upgrade() -> None:
 def downgrade() -> None:
     with op.batch_alter_table("nv_connections", schema=None) as batch_op:
         batch_op.drop_index("ix_nv_connections_target")
-        batch_op.drop_index(batch_op.f("ix_nv_connections_nv_pk"))
+        batch_op.drop_index(batch_op.f("ix_nv_connections_node_pk"))
 
     op.drop_table("nv_connections")
     with op.batch_alter_table("tags", schema=None) as batch_op:
