@@ -10,17 +10,34 @@ from sqlalchemy.orm import Session
 
 from storage.config import Settings, get_settings
 from storage.db import Database
+from storage.documents import DocumentReader
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
-def get_database(request: Request) -> Database:
+# Dependencies that never block are ``async def``: a plain ``def`` costs a
+# hand-off to a worker thread on every request.
+
+
+async def get_database(request: Request) -> Database:
     database: Database = request.app.state.database
     return database
 
 
+async def get_documents(request: Request) -> DocumentReader:
+    documents: DocumentReader = request.app.state.documents
+    return documents
+
+
 DatabaseDep = Annotated[Database, Depends(get_database)]
-SettingsDep = Annotated[Settings, Depends(get_settings)]
+DocumentsDep = Annotated[DocumentReader, Depends(get_documents)]
+
+
+async def _settings() -> Settings:
+    return get_settings()
+
+
+SettingsDep = Annotated[Settings, Depends(_settings)]
 
 
 def get_session(request: Request, database: DatabaseDep) -> Iterator[Session]:
@@ -55,13 +72,13 @@ def parse_etags(value: str | None) -> frozenset[str] | None:
     return frozenset(tags)
 
 
-def if_match(
+async def if_match(
     value: Annotated[str | None, Header(alias="If-Match")] = None,
 ) -> frozenset[str] | None:
     return parse_etags(value)
 
 
-def if_none_match(
+async def if_none_match(
     value: Annotated[str | None, Header(alias="If-None-Match")] = None,
 ) -> frozenset[str] | None:
     return parse_etags(value)

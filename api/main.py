@@ -5,12 +5,13 @@ from __future__ import annotations
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
-from fastapi import APIRouter, FastAPI
+from fastapi import FastAPI
 
-from api import errors
+from api import errors, fast_reads
 from api.routes import catalogue, device_types, features, lom, nodes, transfer, variables
 from storage.config import Settings, get_settings
 from storage.db import Database, make_engine
+from storage.documents import DocumentReader
 
 API_PREFIX = "/api/v1"
 
@@ -21,22 +22,27 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         owned = database is None
-        app.state.database = database or Database(make_engine(settings or get_settings()))
+        app.state.database = database or Database(make_engine(config))
+        app.state.documents = DocumentReader.for_database(app.state.database)
         try:
             yield
         finally:
+            app.state.documents.close()
             if owned:
                 app.state.database.dispose()
 
+    config = settings or get_settings()
+    enabled = config.telemetry
     app = FastAPI(
+        telemetry={"tracing": enabled, "metrics": enabled, "logs": enabled},
         title="LOM server",
         version="0.1.0",
         summary="Local Object Models of the nodes of a control network",
         lifespan=lifespan,
     )
-    api = APIRouter(prefix=API_PREFIX)
-    for module in (nodes, lom, variables, features, device_types, transfer, catalogue):
-        api.include_router(module.router)
-    app.include_router(api)
+    # the routes viewers poll come first: matching is a scan in this order
+    for module in (lom, nodes, variables, features, device_types, transfer, catalogue):
+        app.include_router(module.router, prefix=API_PREFIX)
+    fast_reads.install(app, API_PREFIX)
     errors.register(app)
     return app

@@ -26,6 +26,10 @@ class Settings(BaseSettings):
     sqlite_busy_timeout_ms: Annotated[int, Field(ge=0)] = 5000
     db_pool_size: Annotated[int, Field(ge=1)] = 10
     log_level: str = "info"
+    telemetry: Annotated[
+        bool,
+        Field(description="FastAPI's OpenTelemetry spans and metrics (costs ~10 µs a request)"),
+    ] = False
 
 
 @lru_cache

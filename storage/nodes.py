@@ -17,7 +17,7 @@ from datetime import datetime
 from typing import Any
 
 from pydantic import TypeAdapter
-from sqlalchemy import Row, delete, func, insert, select, update
+from sqlalchemy import Row, bindparam, delete, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from lom import merge_patch, rules
@@ -99,16 +99,23 @@ def get_document(session: Session, node_id: str) -> tuple[bytes, str]:
     return row.document, etag(row.revision, row.created_at)
 
 
-def get_lom(session: Session, node_id: str) -> tuple[bytes, str]:
-    """The node's whole LOM as JSON, sliced from the cached document."""
-    row = session.execute(
-        select(
-            orm.Node.document, orm.Node.lom_offset, orm.Node.revision, orm.Node.created_at
-        ).where(orm.Node.id == node_id)
-    ).one_or_none()
+_CACHED = select(
+    orm.Node.document, orm.Node.lom_offset, orm.Node.revision, orm.Node.created_at
+).where(orm.Node.id == bindparam("node_id"))
+
+
+def get_cached(session: Session, node_id: str) -> tuple[bytes, int, str]:
+    """The cached document, where its LOM starts, and its ETag."""
+    row = session.execute(_CACHED, {"node_id": node_id}).one_or_none()
     if row is None:
         raise NotFound(f"no node {node_id!r}", loc=("id",))
-    return rows.lom_slice(row.document, row.lom_offset), etag(row.revision, row.created_at)
+    return row.document, row.lom_offset, etag(row.revision, row.created_at)
+
+
+def get_lom(session: Session, node_id: str) -> tuple[bytes, str]:
+    """The node's whole LOM as JSON, sliced from the cached document."""
+    document, offset, tag = get_cached(session, node_id)
+    return rows.lom_slice(document, offset), tag
 
 
 def get_node(session: Session, node_id: str) -> NodePublic:

@@ -26,11 +26,12 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.exc import InterfaceError, OperationalError
 from sqlalchemy.orm import Session
 
-from api.deps import get_database
+from api.deps import get_database, get_documents
 from api.main import create_app
 from storage import orm
 from storage.config import Settings
 from storage.db import Database, make_engine
+from storage.documents import DocumentReader
 from storage.migrate import upgrade
 
 PG_ADMIN_URL = os.environ.get(
@@ -146,6 +147,11 @@ def session(database: RollbackDatabase) -> Iterator[Session]:
 def app(database: RollbackDatabase, database_url: str) -> Any:
     application = create_app(Settings(database_url=database_url), database=database)
     application.dependency_overrides[get_database] = lambda: database
+    # the test's data is uncommitted, so documents are read through its own connection
+    # (the fast read routes take the reader from app.state, the others by dependency)
+    reader = DocumentReader(database)
+    application.dependency_overrides[get_documents] = lambda: reader
+    application.state.documents = reader
     return application
 
 

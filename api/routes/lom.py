@@ -9,8 +9,9 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Request, Response
 
-from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
-from api.responses import document, json_body, matches, not_modified
+from api import fast_reads
+from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, SessionDep
+from api.responses import json_body, matches, not_modified
 from api.routes.patching import MERGE_PATCH, MERGE_PATCH_ONLY
 from lom.lom import MODEL_PATHS, MODEL_TYPES, LocalObjectModel
 from lom.types import Model, NodeId
@@ -20,12 +21,11 @@ router = APIRouter(prefix="/nodes/{node_id}/lom", tags=["lom"])
 
 
 @router.get("", responses={200: {"model": LocalObjectModel}})
-def get_lom(session: SessionDep, node_id: NodeId, if_none_match: IfNoneMatchDep) -> Response:
+async def get_lom(
+    documents: DocumentsDep, node_id: NodeId, if_none_match: IfNoneMatchDep
+) -> Response:
     """The whole LOM: performance, control, localisation, features and adjacency."""
-    body, tag = nodes.get_lom(session, node_id)
-    if matches(tag, if_none_match):
-        return not_modified(tag)
-    return document(body, tag)
+    return await fast_reads.respond(documents, node_id, if_none_match, "lom")
 
 
 def _model_routes(path: str, model: type[Model]) -> None:

@@ -7,8 +7,9 @@ from urllib.parse import urlencode
 
 from fastapi import APIRouter, Body, Query, Request, Response
 
-from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
-from api.responses import document, matches, not_modified
+from api import fast_reads
+from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, SessionDep
+from api.responses import document
 from api.routes.patching import MERGE_PATCH, MERGE_PATCH_ONLY
 from lom.node import HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
 from lom.types import NodeId
@@ -66,12 +67,11 @@ def create_node(session: SessionDep, node: NodeCreate) -> Response:
 
 
 @router.get("/{node_id}", responses=DOCUMENT)
-def get_node(session: SessionDep, node_id: NodeIdPath, if_none_match: IfNoneMatchDep) -> Response:
+async def get_node(
+    documents: DocumentsDep, node_id: NodeIdPath, if_none_match: IfNoneMatchDep
+) -> Response:
     """The node and its whole LOM."""
-    body, tag = nodes.get_document(session, node_id)
-    if matches(tag, if_none_match):
-        return not_modified(tag)
-    return document(body, tag)
+    return await fast_reads.respond(documents, node_id, if_none_match, "node")
 
 
 @router.put("/{node_id}", responses=DOCUMENT)

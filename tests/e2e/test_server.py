@@ -136,3 +136,24 @@ def test_bad_input_over_http_is_problem_json(server):
     )
     assert response.status_code == 400
     assert response.headers["content-type"] == "application/problem+json"
+
+
+def test_fast_reads_see_every_commit_and_refuse_bad_ids(server):
+    with httpx.Client(base_url=f"{server}/api/v1") as c:
+        before = c.get("/nodes/lab-bench-west")
+        written = c.patch(
+            "/nodes/lab-bench-west",
+            json={"name": "West bench (moved)"},
+            headers={"content-type": "application/json"},
+        )
+        after = c.get("/nodes/lab-bench-west")
+        assert after.json()["name"] == "West bench (moved)"
+        assert after.headers["etag"] == written.headers["etag"] != before.headers["etag"]
+        lom = c.get("/nodes/lab-bench-west/lom", headers={"If-None-Match": before.headers["etag"]})
+        assert lom.status_code == 200
+        missing = c.get("/nodes/nobody/lom")
+        assert missing.status_code == 404
+        assert missing.headers["content-type"] == "application/problem+json"
+        bad = c.get("/nodes/Not_A_Slug")
+        assert bad.status_code == 422
+        assert bad.json()["field"] == "node_id"
