@@ -6,7 +6,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field
+from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 DEFAULT_DB_PATH = Path("var") / "lom.db"
@@ -20,16 +20,23 @@ class Settings(BaseSettings):
     ] = f"sqlite:///{DEFAULT_DB_PATH}"
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=1, le=65535)] = 8000
-    page_size: Annotated[int, Field(ge=1, le=1000)] = 50
-    max_page_size: Annotated[int, Field(ge=1, le=10_000)] = 1000
     max_body_bytes: Annotated[int, Field(ge=1024)] = 256 * 1024 * 1024
     sqlite_busy_timeout_ms: Annotated[int, Field(ge=0)] = 5000
     db_pool_size: Annotated[int, Field(ge=1)] = 10
     log_level: str = "info"
     telemetry: Annotated[
         bool,
-        Field(description="FastAPI's OpenTelemetry spans and metrics (costs ~10 µs a request)"),
+        Field(description="FastAPI's OpenTelemetry spans and metrics (~50 µs a request)"),
     ] = False
+
+    @field_validator("database_url")
+    @classmethod
+    def _psycopg_by_default(cls, url: str) -> str:
+        # a bare postgresql:// would ask SQLAlchemy for psycopg2, which is not installed
+        for bare in ("postgresql://", "postgres://"):
+            if url.startswith(bare):
+                return "postgresql+psycopg://" + url.removeprefix(bare)
+        return url
 
 
 @lru_cache
