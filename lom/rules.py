@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 
-from lom.control import FunctionalBlock
+from lom.control import FunctionalBlock, NvRef
 from lom.errors import Invalid, Issue, LimitExceeded, Loc
 from lom.node import NodeCreate
 
@@ -29,16 +29,45 @@ def check_node(node: NodeCreate, *, nv_limit: int) -> None:
         )
 
 
-def _control(node: NodeCreate) -> Iterator[Issue]:
-    blocks: set[str] = set()
-    variables: set[str] = set()
+def located_blocks(node: NodeCreate) -> list[tuple[Loc, FunctionalBlock]]:
+    """The node object (if any) and the blocks, each with its path in the node document."""
     control = node.lom.control
     located: list[tuple[Loc, FunctionalBlock]] = [
         ((*LOM, "control", "blocks", i), b) for i, b in enumerate(control.blocks)
     ]
     if control.node_object is not None:
         located.insert(0, ((*LOM, "control", "node_object"), control.node_object))
-    for loc, block in located:
+    return located
+
+
+def connections(node: NodeCreate) -> Iterator[tuple[Loc, NvRef, str]]:
+    """Every connection of the node: its path, its target and the source variable's type."""
+    for loc, block in located_blocks(node):
+        for j, nv in enumerate(block.network_variables):
+            for k, target in enumerate(nv.connections):
+                yield (*loc, "network_variables", j, "connections", k), target, nv.type
+
+
+def connection_issue(
+    loc: Loc, target: NvRef, source_type: str, found: tuple[str, str] | None, *, node_known: bool
+) -> Issue | None:
+    """What is wrong with a connection, given the target's (direction, type) if it exists."""
+    if not node_known:
+        return Issue((*loc, "node"), f"no node {target.node!r}")
+    if found is None:
+        return Issue((*loc, "nv"), f"{target.node!r} has no network variable {target.nv!r}")
+    direction, target_type = found
+    if direction != "in":
+        return Issue((*loc, "nv"), f"{target.node}/{target.nv} is an output; connect to inputs")
+    if target_type != source_type:
+        return Issue((*loc, "nv"), f"{target.node}/{target.nv} is {target_type}, not {source_type}")
+    return None
+
+
+def _control(node: NodeCreate) -> Iterator[Issue]:
+    blocks: set[str] = set()
+    variables: set[str] = set()
+    for loc, block in located_blocks(node):
         if block.name in blocks:
             yield Issue((*loc, "name"), f"two functional blocks are named {block.name!r}")
         blocks.add(block.name)

@@ -20,7 +20,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from lom import rules
-from lom.control import NEURON_NV_LIMIT
+from lom.control import NvRef
 from lom.device_types import DeviceTypeExport
 from lom.errors import Duplicate, Issue, Loc, LomError, UnresolvedReference
 from lom.node import SERVER_FIELDS, NodeCreate, NodePublic
@@ -104,7 +104,7 @@ class _Stream:
         self.tags: dict[str, int] = {}
         self.replaced: list[tuple[int, NodeCreate]] = []
         self.edges: list[tuple[int, int, dict[str, Any]]] = []
-        self.links: list[tuple[Loc, str, str, str]] = []
+        self.links: list[tuple[Loc, NvRef, str]] = []
         self.references: dict[tuple[str, str], LomError | None] = {}
         self.created = 0
 
@@ -121,7 +121,7 @@ class _Stream:
                 issues.append(Issue(("nodes", i, "id"), f"node {node.id!r} appears twice"))
             self.ids.add(node.id)
         _raise(Duplicate, issues)
-        existing = _existing(self.session, orm.Node.id, [n.id for _, n in batch])
+        existing = nodes.existing_ids(self.session, [n.id for _, n in batch])
         fresh = []
         for i, node in batch:
             if node.id in existing:
@@ -133,7 +133,11 @@ class _Stream:
         _raise(Duplicate, issues)
         self._unique(fresh)
         self._references(fresh)
-        _release_foreign_tags(self.session, [n for _, n in fresh])
+        nodes.release_tags(
+            self.session,
+            [t.tag for _, n in fresh for t in n.lom.dynamic_features.tags],
+            own_pk=None,
+        )
         self._write(fresh)
         if self.progress:
             self.progress(len(batch))
@@ -229,7 +233,8 @@ class _Stream:
             children[orm.Connection] += links
             self.edges += [(i, j, e) for j, e in enumerate(rows.edge_rows(node, pk))]
             self.links += [
-                (("nodes", i, *loc), c.node, c.nv, nv_type) for loc, nv_type, c in _links(node)
+                (("nodes", i, *loc), target, nv_type)
+                for loc, target, nv_type in rules.connections(node)
             ]
             children[orm.HistoryEntry].append(
                 {
@@ -266,8 +271,7 @@ class _Stream:
         rows.insert_rows(self.session, orm.Edge, [e for _, _, e in self.edges])
 
     def _check_edges(self) -> None:
-        targets = sorted({e["dst_id"] for _, _, e in self.edges})
-        known = _existing(self.session, orm.Node.id, targets)
+        known = nodes.existing_ids(self.session, {e["dst_id"] for _, _, e in self.edges})
         issues = [
             Issue(("nodes", i, "lom", "adjacency", "edges", j, "to"), f"no node {e['dst_id']!r}")
             for i, j, e in self.edges
@@ -276,21 +280,24 @@ class _Stream:
         _raise(UnresolvedReference, issues)
 
     def _check_links(self) -> None:
-        if not self.links:
-            return
-        found = _remote_variables(self.session, sorted({node for _, node, _, _ in self.links}))
-        known = _existing(self.session, orm.Node.id, sorted({n for _, n, _, _ in self.links}))
-        issues = []
-        for loc, node, nv, nv_type in self.links:
-            target = found.get((node, nv))
-            if node not in known:
-                issues.append(Issue((*loc, "node"), f"no node {node!r}"))
-            elif target is None:
-                issues.append(Issue((*loc, "nv"), f"{node!r} has no network variable {nv!r}"))
-            elif target[0] != "in":
-                issues.append(Issue((*loc, "nv"), f"{node}/{nv} is an output; connect to inputs"))
-            elif target[1] != nv_type:
-                issues.append(Issue((*loc, "nv"), f"{node}/{nv} is {target[1]}, not {nv_type}"))
+        """Every node is stored by now, so connections are checked against the store alone."""
+        targets = {t.node for _, t, _ in self.links}
+        known = nodes.existing_ids(self.session, targets)
+        variables = nodes.variable_kinds(self.session, targets)
+        issues = [
+            issue
+            for loc, target, nv_type in self.links
+            if (
+                issue := rules.connection_issue(
+                    loc,
+                    target,
+                    nv_type,
+                    variables.get((target.node, target.nv)),
+                    node_known=target.node in known,
+                )
+            )
+            is not None
+        ]
         _raise(UnresolvedReference, issues)
 
 
@@ -301,13 +308,6 @@ MAX_ISSUES = 100
 def _raise(kind: type[LomError], issues: list[Issue]) -> None:
     if issues:
         raise kind(issues[0].message, issues=issues[:MAX_ISSUES])
-
-
-def _existing(session: Session, column: Any, values: list[Any]) -> set[Any]:
-    found: set[Any] = set()
-    for chunk in rows.chunks(values):
-        found.update(session.scalars(select(column).where(column.in_(chunk))))
-    return found
 
 
 def _held(session: Session, column: Any, values: list[str], *, join: Any) -> list[tuple[str, str]]:
@@ -323,12 +323,7 @@ def _held(session: Session, column: Any, values: list[str], *, join: Any) -> lis
 
 def _prepare(session: Session, i: int, node: NodeCreate) -> NodeCreate:
     try:
-        node = nodes.instantiate(session, node)
-        limit = NEURON_NV_LIMIT
-        if node.device_type is not None:
-            limit = registry.find_for_node(
-                session, node.device_type, node.device_type_version
-            ).max_network_variables
+        node, limit = nodes.pin_device_type(session, nodes.instantiate(session, node))
         rules.check_node(node, nv_limit=limit)
     except LomError as exc:
         raise exc.at(("nodes", i)) from exc
@@ -341,59 +336,6 @@ def _reference_error(session: Session, ref: VirtualReference) -> LomError | None
     except LomError as exc:
         return exc
     return None
-
-
-def _remote_variables(
-    session: Session, node_ids: list[str]
-) -> dict[tuple[str, str], tuple[str, str]]:
-    out: dict[tuple[str, str], tuple[str, str]] = {}
-    for chunk in rows.chunks(node_ids):
-        found = session.execute(
-            select(
-                orm.Node.id,
-                orm.NetworkVariable.name,
-                orm.NetworkVariable.direction,
-                orm.NetworkVariable.type,
-            )
-            .join(orm.Node, orm.Node.pk == orm.NetworkVariable.node_pk)
-            .where(orm.Node.id.in_(chunk))
-        )
-        out.update({(n, v): (d, t) for n, v, d, t in found})
-    return out
-
-
-def _links(node: NodeCreate) -> Iterator[tuple[Loc, str, Any]]:
-    control = node.lom.control
-    located: list[tuple[Loc, Any]] = [
-        (("lom", "control", "blocks", b), block) for b, block in enumerate(control.blocks)
-    ]
-    if control.node_object is not None:
-        located.insert(0, (("lom", "control", "node_object"), control.node_object))
-    for loc, block in located:
-        for j, nv in enumerate(block.network_variables):
-            for k, c in enumerate(nv.connections):
-                yield (*loc, "network_variables", j, "connections", k), nv.type, c
-
-
-def _release_foreign_tags(session: Session, fresh: Iterable[NodeCreate]) -> None:
-    """Tags of new nodes that an existing node holds leave that node first."""
-    wanted = [t.tag for n in fresh for t in n.lom.dynamic_features.tags]
-    if not wanted:
-        return
-    holders: dict[str, set[str]] = {}
-    for chunk in rows.chunks(wanted):
-        for holder, tag in session.execute(
-            select(orm.Node.id, orm.Tag.tag)
-            .join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
-            .where(orm.Tag.tag.in_(chunk))
-        ):
-            holders.setdefault(holder, set()).add(tag)
-    for holder, gone in sorted(holders.items()):
-        stored = nodes.lock(session, holder)
-        content = nodes.editable(stored.doc())
-        dyn = content["lom"]["dynamic_features"]
-        dyn["tags"] = [t for t in dyn["tags"] if t["tag"] not in gone]
-        nodes.save(session, stored, NodeCreate.model_validate(content), label="dynamic_features")
 
 
 # -- export -------------------------------------------------------------------------------

@@ -368,20 +368,18 @@ def save(
         and data.device_type_version is None
     ):
         data = data.model_copy(update={"device_type_version": old["device_type_version"]})
-    nv_limit = NEURON_NV_LIMIT
-    if data.device_type is not None:
-        dt = registry.find_for_node(session, data.device_type, data.device_type_version)
-        nv_limit = dt.max_network_variables
-        data = data.model_copy(update={"device_type_version": dt.version})
+    data, nv_limit = pin_device_type(session, data)
     rules.check_node(data, nv_limit=nv_limit)
     check_unique(session, data, own_pk=stored.pk if stored else None)
     check_references(session, data)
     data, sighted = _stamp(old, data, now)
-    if old is not None:
+    if stored is not None:
         _check_incoming_connections(session, data)
-        _release_tags(session, data, own_pk=stored.pk if stored else None)
-    elif data.lom.dynamic_features.tags:
-        _release_tags(session, data, own_pk=None)
+    release_tags(
+        session,
+        [t.tag for t in data.lom.dynamic_features.tags],
+        own_pk=stored.pk if stored else None,
+    )
 
     if stored is None:
         revision = data.revision if keep_server_fields and data.revision else 1
@@ -533,36 +531,26 @@ def _not_pk(column: Any, pk: int | None) -> Any:
 def check_references(session: Session, data: NodeCreate) -> None:
     """Edges and connections lead to nodes (and variables) that exist; perf:// resolves."""
     issues: list[Issue] = []
-    targets = {e.to for e in data.lom.adjacency.edges}
-    links = _connections(data)
-    targets |= {c.node for _, c in links if c.node != data.id}
-    known = (
-        set(session.scalars(select(orm.Node.id).where(orm.Node.id.in_(targets))))
-        if targets
-        else set()
-    )
+    links = list(rules.connections(data))
+    others = {t.node for _, t, _ in links if t.node != data.id}
+    known = existing_ids(session, {e.to for e in data.lom.adjacency.edges} | others)
     for i, edge in enumerate(data.lom.adjacency.edges):
         if edge.to not in known:
             issues.append(Issue(("lom", "adjacency", "edges", i, "to"), f"no node {edge.to!r}"))
-    if links:
-        remote = _remote_inputs(session, {c.node for _, c in links if c.node != data.id})
-        local = {nv.name: (nv.direction, nv.type) for nv in data.lom.control.variables()}
-        for loc, c in links:
-            if c.node != data.id and c.node not in known:
-                issues.append(Issue((*loc, "node"), f"no node {c.node!r}"))
-                continue
-            found = local.get(c.nv) if c.node == data.id else remote.get((c.node, c.nv))
-            source_type = _source_type(data, loc)
-            if found is None:
-                issues.append(Issue((*loc, "nv"), f"{c.node!r} has no network variable {c.nv!r}"))
-            elif found[0] != "in":
-                issues.append(
-                    Issue((*loc, "nv"), f"{c.node}/{c.nv} is an output; connect to inputs")
-                )
-            elif found[1] != source_type:
-                issues.append(
-                    Issue((*loc, "nv"), f"{c.node}/{c.nv} is {found[1]}, not {source_type}")
-                )
+    variables = variable_kinds(session, others)
+    variables.update(
+        {(data.id, nv.name): (nv.direction, nv.type) for nv in data.lom.control.variables()}
+    )
+    for loc, target, source_type in links:
+        issue = rules.connection_issue(
+            loc,
+            target,
+            source_type,
+            variables.get((target.node, target.nv)),
+            node_known=target.node == data.id or target.node in known,
+        )
+        if issue is not None:
+            issues.append(issue)
     if issues:
         raise UnresolvedReference(issues[0].message, issues=issues)
     reference = data.lom.performance.reference
@@ -570,43 +558,32 @@ def check_references(session: Session, data: NodeCreate) -> None:
         registry.check_reference(session, reference, loc=("lom", "performance"))
 
 
-def _connections(data: NodeCreate) -> list[tuple[tuple[str | int, ...], Any]]:
-    out = []
-    control = data.lom.control
-    located: list[tuple[tuple[str | int, ...], Any]] = [
-        (("lom", "control", "blocks", i), b) for i, b in enumerate(control.blocks)
-    ]
-    if control.node_object is not None:
-        located.insert(0, (("lom", "control", "node_object"), control.node_object))
-    for loc, block in located:
-        for j, nv in enumerate(block.network_variables):
-            for k, c in enumerate(nv.connections):
-                out.append(((*loc, "network_variables", j, "connections", k), c))
-    return out
+def existing_ids(session: Session, node_ids: Iterable[str]) -> set[str]:
+    """Which of ``node_ids`` are stored nodes."""
+    found: set[str] = set()
+    for chunk in rows.chunks(sorted(set(node_ids))):
+        found.update(session.scalars(select(orm.Node.id).where(orm.Node.id.in_(chunk))))
+    return found
 
 
-def _source_type(data: NodeCreate, loc: tuple[str | int, ...]) -> str:
-    control = data.lom.control
-    block = control.node_object if loc[2] == "node_object" else control.blocks[int(loc[3])]
-    assert block is not None
-    index = loc.index("network_variables") + 1
-    return block.network_variables[int(loc[index])].type
-
-
-def _remote_inputs(session: Session, node_ids: set[str]) -> dict[tuple[str, str], tuple[str, str]]:
-    if not node_ids:
-        return {}
-    found = session.execute(
-        select(
-            orm.Node.id,
-            orm.NetworkVariable.name,
-            orm.NetworkVariable.direction,
-            orm.NetworkVariable.type,
+def variable_kinds(
+    session: Session, node_ids: Iterable[str]
+) -> dict[tuple[str, str], tuple[str, str]]:
+    """(node id, variable) -> (direction, type) for every variable of those stored nodes."""
+    out: dict[tuple[str, str], tuple[str, str]] = {}
+    for chunk in rows.chunks(sorted(set(node_ids))):
+        found = session.execute(
+            select(
+                orm.Node.id,
+                orm.NetworkVariable.name,
+                orm.NetworkVariable.direction,
+                orm.NetworkVariable.type,
+            )
+            .join(orm.Node, orm.Node.pk == orm.NetworkVariable.node_pk)
+            .where(orm.Node.id.in_(chunk))
         )
-        .join(orm.Node, orm.Node.pk == orm.NetworkVariable.node_pk)
-        .where(orm.Node.id.in_(node_ids))
-    ).all()
-    return {(r[0], r[1]): (r[2], r[3]) for r in found}
+        out.update({(n, v): (d, t) for n, v, d, t in found})
+    return out
 
 
 def _check_incoming_connections(session: Session, data: NodeCreate) -> None:
@@ -632,25 +609,30 @@ def _check_incoming_connections(session: Session, data: NodeCreate) -> None:
             )
 
 
-def _release_tags(session: Session, data: NodeCreate, *, own_pk: int | None) -> None:
-    """A tag entering this node's domain leaves the one that held it."""
-    tags = [t.tag for t in data.lom.dynamic_features.tags]
-    if not tags:
-        return
-    holders = session.execute(
-        select(orm.Node.id, orm.Tag.tag)
-        .join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
-        .where(orm.Tag.tag.in_(tags), _not_pk(orm.Tag.node_pk, own_pk))
-    ).all()
+def release_tags(session: Session, tags: list[str], *, own_pk: int | None) -> None:
+    """Tags entering a node's domain (``own_pk``; None for a new node) leave their holders."""
     leaving: dict[str, set[str]] = {}
-    for holder, tag in holders:
-        leaving.setdefault(holder, set()).add(tag)
+    for chunk in rows.chunks(tags):
+        for holder, tag in session.execute(
+            select(orm.Node.id, orm.Tag.tag)
+            .join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
+            .where(orm.Tag.tag.in_(chunk), _not_pk(orm.Tag.node_pk, own_pk))
+        ):
+            leaving.setdefault(holder, set()).add(tag)
     for holder, gone in sorted(leaving.items()):
         stored = lock(session, holder)
         content = editable(stored.doc())
         dyn = content["lom"]["dynamic_features"]
         dyn["tags"] = [t for t in dyn["tags"] if t["tag"] not in gone]
         save(session, stored, NodeCreate.model_validate(content), label="dynamic_features")
+
+
+def pin_device_type(session: Session, data: NodeCreate) -> tuple[NodeCreate, int]:
+    """``data`` with its device-type version resolved, and the NV limit that type sets."""
+    if data.device_type is None:
+        return data, NEURON_NV_LIMIT
+    dt = registry.find_for_node(session, data.device_type, data.device_type_version)
+    return data.model_copy(update={"device_type_version": dt.version}), dt.max_network_variables
 
 
 def _stamp(

@@ -10,6 +10,7 @@ import base64
 import binascii
 import hashlib
 from collections.abc import Sequence
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import select
@@ -93,17 +94,7 @@ def create_device_type(session: Session, data: DeviceTypeCreate) -> DeviceTypePu
             f"device type {data.name!r} already has version {data.version!r}", loc=("version",)
         )
     _check_template(session, data)
-    row = orm.DeviceType(
-        name=data.name,
-        version=data.version,
-        state=State.DRAFT,
-        label=data.label,
-        description=data.description,
-        node_kind=data.node_kind,
-        max_network_variables=data.max_network_variables,
-        template=data.template.model_dump(mode="json"),
-        created_at=utcnow(),
-    )
+    row = _new_type(data, state=State.DRAFT, created_at=utcnow())
     session.add(row)
     session.flush()
     return _public(row)
@@ -163,6 +154,55 @@ def _check_template(session: Session, data: DeviceTypeCreate) -> None:
         check_reference(session, template.performance.reference, loc=("template", "performance"))
 
 
+def _new_type(
+    data: DeviceTypeCreate,
+    *,
+    state: State,
+    created_at: datetime,
+    released_at: datetime | None = None,
+    deprecated_at: datetime | None = None,
+) -> orm.DeviceType:
+    return orm.DeviceType(
+        name=data.name,
+        version=data.version,
+        state=state,
+        label=data.label,
+        description=data.description,
+        node_kind=data.node_kind,
+        max_network_variables=data.max_network_variables,
+        template=data.template.model_dump(mode="json"),
+        created_at=created_at,
+        released_at=released_at,
+        deprecated_at=deprecated_at,
+    )
+
+
+def _new_artefact(
+    device_type: str,
+    data: ArtefactCreate,
+    *,
+    state: State,
+    created_at: datetime,
+    released_at: datetime | None = None,
+    deprecated_at: datetime | None = None,
+) -> orm.PerformanceArtefact:
+    content = decode_content(data.content_base64)
+    return orm.PerformanceArtefact(
+        device_type=device_type,
+        model=data.model,
+        version=data.version,
+        state=state,
+        media_type=data.media_type,
+        description=data.description,
+        sha256=hashlib.sha256(content).hexdigest(),
+        size=len(content),
+        content=content,
+        created_at=created_at,
+        released_at=released_at,
+        deprecated_at=deprecated_at,
+    )
+
+
 def _lookup(session: Session, name: str, version: str) -> orm.DeviceType | None:
     return session.scalars(
         select(orm.DeviceType).where(orm.DeviceType.name == name, orm.DeviceType.version == version)
@@ -219,19 +259,7 @@ def create_artefact(session: Session, device_type: str, data: ArtefactCreate) ->
         raise Duplicate(
             f"perf://{device_type}/{data.model}@{data.version} already exists", loc=("version",)
         )
-    content = decode_content(data.content_base64)
-    row = orm.PerformanceArtefact(
-        device_type=device_type,
-        model=data.model,
-        version=data.version,
-        state=State.DRAFT,
-        media_type=data.media_type,
-        description=data.description,
-        sha256=hashlib.sha256(content).hexdigest(),
-        size=len(content),
-        content=content,
-        created_at=utcnow(),
-    )
+    row = _new_artefact(device_type, data, state=State.DRAFT, created_at=utcnow())
     session.add(row)
     session.flush()
     return artefact_public(row)
@@ -429,19 +457,12 @@ def import_all(
                         f"{_ref(existing)} exists with other content", loc=(*here, "version")
                     )
                 continue
-            now = utcnow()
             session.add(
-                orm.PerformanceArtefact(
-                    device_type=dt.name,
-                    model=art.model,
-                    version=art.version,
+                _new_artefact(
+                    dt.name,
+                    art,
                     state=art.state,
-                    media_type=art.media_type,
-                    description=art.description,
-                    sha256=digest,
-                    size=len(content),
-                    content=content,
-                    created_at=art.created_at or now,
+                    created_at=art.created_at or utcnow(),
                     released_at=art.released_at,
                     deprecated_at=art.deprecated_at,
                 )
@@ -470,15 +491,9 @@ def import_all(
             except Invalid as exc:
                 raise exc.at(here) from exc
             session.add(
-                orm.DeviceType(
-                    name=dt.name,
-                    version=ver.version,
+                _new_type(
+                    create,
                     state=ver.state,
-                    label=ver.label,
-                    description=ver.description,
-                    node_kind=ver.node_kind,
-                    max_network_variables=ver.max_network_variables,
-                    template=template,
                     created_at=ver.created_at or utcnow(),
                     released_at=ver.released_at,
                     deprecated_at=ver.deprecated_at,
