@@ -54,19 +54,26 @@ def get_session(request: Request, database: DatabaseDep) -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 
 
-def parse_etags(value: str | None) -> frozenset[str] | None:
-    """Entity tags of an If-Match / If-None-Match header; ``*`` stays ``*``."""
+def parse_etags(value: str | None, *, weak: bool) -> frozenset[str] | None:
+    """Entity tags of an If-Match / If-None-Match header; ``*`` stays ``*``.
+
+    If-None-Match compares weakly, so ``W/"7.x"`` matches ``"7.x"`` (a proxy
+    that compresses turns strong tags weak); If-Match compares strongly, so
+    a weak tag there matches nothing (RFC 9110, 13.1.1 and 13.1.2).
+    """
     if value is None:
         return None
     tags = set()
     for part in value.split(","):
         part = part.strip()
+        if part.startswith("W/"):
+            if not weak:
+                continue
+            part = part[2:]
         if part == "*":
             tags.add("*")
-        elif part.startswith('"') and part.endswith('"') and len(part) >= 2:
+        elif len(part) >= 2 and part.startswith('"') and part.endswith('"'):
             tags.add(part[1:-1])
-        elif part.startswith('W/"'):
-            continue  # weak tags never match a strong comparison (RFC 9110 13.1.1)
         elif part:
             tags.add(part)
     return frozenset(tags)
@@ -75,13 +82,13 @@ def parse_etags(value: str | None) -> frozenset[str] | None:
 async def if_match(
     value: Annotated[str | None, Header(alias="If-Match")] = None,
 ) -> frozenset[str] | None:
-    return parse_etags(value)
+    return parse_etags(value, weak=False)
 
 
 async def if_none_match(
     value: Annotated[str | None, Header(alias="If-None-Match")] = None,
 ) -> frozenset[str] | None:
-    return parse_etags(value)
+    return parse_etags(value, weak=True)
 
 
 IfMatchDep = Annotated[frozenset[str] | None, Depends(if_match)]

@@ -16,6 +16,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
+from sqlalchemy.exc import DataError, IntegrityError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 
@@ -129,8 +130,69 @@ def _title(status: int) -> str:
         return "Error"
 
 
+# Constraint (PostgreSQL name, or SQLite "table.column") -> the field it guards.
+CONSTRAINT_FIELDS = {
+    "nodes_id_key": "id",
+    "nodes.id": "id",
+    "nodes_neuron_id_key": "neuron_id",
+    "nodes.neuron_id": "neuron_id",
+    "static_features_guid_key": "guid",
+    "static_features.guid": "guid",
+    "tags_tag_key": "tag",
+    "tags.tag": "tag",
+}
+
+
+async def integrity_error(request: Request, exc: Exception) -> Response:
+    """A uniqueness or reference rule the checks passed was broken by a concurrent write."""
+    assert isinstance(exc, IntegrityError)
+    constraint = getattr(getattr(exc.orig, "diag", None), "constraint_name", None) or ""
+    message = str(exc.orig)
+    field = CONSTRAINT_FIELDS.get(constraint) or next(
+        (f for key, f in CONSTRAINT_FIELDS.items() if "." in key and message.endswith(key)), None
+    )
+    detail = (
+        "another request wrote a conflicting change at the same moment; "
+        "read the current state and try again"
+    )
+    issues = [Issue((field,), detail)] if field else []
+    return problem(409, "Conflict", detail, issues=issues, instance=request.url.path)
+
+
+async def unavailable(request: Request, exc: Exception) -> Response:
+    """The database is locked, deadlocked, busy or gone: a retry later may well succeed."""
+    return problem(
+        503,
+        "Service Unavailable",
+        f"the database could not serve this request now ({type(exc).__name__}); retry",
+        instance=request.url.path,
+        headers={"Retry-After": "1"},
+    )
+
+
+async def unstorable(request: Request, exc: Exception) -> Response:
+    """A value the database refuses (it slipped past validation)."""
+    return problem(
+        422, "Invalid value", "a value in the request cannot be stored", instance=request.url.path
+    )
+
+
+async def internal_error(request: Request, exc: Exception) -> Response:
+    """Anything else is a bug: say so in the same shape; the server log has the traceback."""
+    return problem(
+        500,
+        "Internal Server Error",
+        "the server failed to handle this request",
+        instance=request.url.path,
+    )
+
+
 def register(app: FastAPI) -> None:
     app.add_exception_handler(errors.LomError, lom_error)
     app.add_exception_handler(RequestValidationError, request_validation_error)
     app.add_exception_handler(ValidationError, validation_error)
     app.add_exception_handler(StarletteHTTPException, http_error)
+    app.add_exception_handler(IntegrityError, integrity_error)
+    app.add_exception_handler(DataError, unstorable)
+    app.add_exception_handler(OperationalError, unavailable)
+    app.add_exception_handler(Exception, internal_error)

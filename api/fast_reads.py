@@ -41,10 +41,10 @@ async def respond(
 def _endpoint(part: Part):  # type: ignore[no-untyped-def]
     async def endpoint(request: Request) -> Response:
         node_id = request.path_params["node_id"]
-        if not _NODE_ID.match(node_id):
+        if not _NODE_ID.fullmatch(node_id):
             raise Invalid(f"String should match pattern '{NODE_ID_PATTERN}'", loc=("node_id",))
         documents: DocumentReader = request.app.state.documents
-        etags = parse_etags(request.headers.get("if-none-match"))
+        etags = parse_etags(request.headers.get("if-none-match"), weak=True)
         return await respond(documents, node_id, etags, part)
 
     return endpoint

@@ -8,14 +8,13 @@ an update of the source reaches every target.
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from pydantic import Field, ValidationInfo, field_validator
 
 from lom import snvt
 from lom.errors import Invalid
-from lom.types import Identifier, Label, Model, NodeId, ShortText
+from lom.types import Identifier, JsonValue, Label, Model, NodeId, ShortText, UtcDatetime
 
 NEURON_NV_LIMIT = 63
 """Network variables a Neuron-hosted node can declare (the usual device-type limit)."""
@@ -46,8 +45,8 @@ class NetworkVariable(Model):
         int | None,
         Field(ge=0, le=65535, description="Catalogue number; filled in if left out"),
     ] = Field(default=None, validate_default=True)
-    value: Any = Field(default=None, validate_default=True)
-    updated_at: datetime | None = None
+    value: JsonValue = Field(default=None, validate_default=True)
+    updated_at: UtcDatetime | None = None
     service: Service = "unacknowledged"
     connections: Annotated[list[NvRef], Field(max_length=256)] = []
     description: ShortText = ""
@@ -86,7 +85,7 @@ class NetworkVariable(Model):
 class ConfigurationProperty(Model):
     name: Identifier
     type: Annotated[str, Field(pattern=r"^(SCPT|UCPT|SNVT|UNVT)_[A-Za-z0-9_]{1,40}$")]
-    value: Any = None
+    value: JsonValue = None
     description: ShortText = ""
 
 

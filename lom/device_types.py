@@ -6,7 +6,6 @@ and may be deprecated (still resolvable, flagged for new designs).
 
 from __future__ import annotations
 
-from datetime import datetime
 from enum import StrEnum
 from typing import Annotated
 
@@ -15,7 +14,7 @@ from pydantic import Field
 from lom.control import NEURON_NV_LIMIT
 from lom.lom import LomTemplate
 from lom.performance import Sha256
-from lom.types import Label, LongText, Model, Slug, Version
+from lom.types import Label, LongText, Model, Slug, UtcDatetime, Version
 
 MAX_NV_LIMIT = 4096
 """Host-based LonWorks nodes may declare up to this many network variables."""
@@ -52,9 +51,9 @@ class DeviceTypeUpdate(Model):
 
 class DeviceTypePublic(DeviceTypeCreate):
     state: State
-    created_at: datetime
-    released_at: datetime | None = None
-    deprecated_at: datetime | None = None
+    created_at: UtcDatetime
+    released_at: UtcDatetime | None = None
+    deprecated_at: UtcDatetime | None = None
 
 
 class DeviceTypeSummary(Model):
@@ -82,26 +81,26 @@ class ArtefactPublic(Model):
     media_type: str
     description: str
     state: State
-    created_at: datetime
-    released_at: datetime | None = None
-    deprecated_at: datetime | None = None
+    created_at: UtcDatetime
+    released_at: UtcDatetime | None = None
+    deprecated_at: UtcDatetime | None = None
     href: Annotated[str, Field(description="Where to fetch the artefact's bytes")]
 
 
 class ArtefactExport(ArtefactCreate):
     state: State = State.DRAFT
     sha256: Sha256 | None = None
-    created_at: datetime | None = None
-    released_at: datetime | None = None
-    deprecated_at: datetime | None = None
+    created_at: UtcDatetime | None = None
+    released_at: UtcDatetime | None = None
+    deprecated_at: UtcDatetime | None = None
 
 
 class DeviceTypeVersionExport(DeviceTypeBase):
     version: Version
     state: State = State.DRAFT
-    created_at: datetime | None = None
-    released_at: datetime | None = None
-    deprecated_at: datetime | None = None
+    created_at: UtcDatetime | None = None
+    released_at: UtcDatetime | None = None
+    deprecated_at: UtcDatetime | None = None
 
 
 class DeviceTypeExport(Model):

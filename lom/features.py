@@ -8,12 +8,11 @@ exactly one domain at a time.
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Literal
 
 from pydantic import Field, StringConstraints
 
-from lom.types import Guid, Label, Model, ShortText, Slug, Vec3
+from lom.types import Guid, Label, Model, ShortText, Slug, UtcDatetime, Vec3
 
 TagId = Annotated[
     str, StringConstraints(pattern=r"^[A-Za-z0-9](?:[A-Za-z0-9._:-]{0,62}[A-Za-z0-9])?$")
@@ -37,7 +36,7 @@ class Tag(Model):
     kind: TagKind
     label: Label | None = None
     reader: Annotated[ShortText | None, Field(description="Reader that saw the tag")] = None
-    last_seen: datetime | None = None
+    last_seen: UtcDatetime | None = None
 
 
 class DynamicFeatureModel(Model):
@@ -51,7 +50,7 @@ class LocatedFeature(StaticFeature):
 class Sighting(Model):
     node: str
     reader: str | None = None
-    seen_at: datetime
+    seen_at: UtcDatetime
 
 
 class LocatedTag(Tag):

@@ -31,7 +31,7 @@ class Quaternion(Model):
 
     @model_validator(mode="after")
     def _unit(self) -> Quaternion:
-        norm = math.sqrt(self.w**2 + self.x**2 + self.y**2 + self.z**2)
+        norm = math.hypot(self.w, self.x, self.y, self.z)  # no overflow for huge parts
         if abs(norm - 1.0) > QUATERNION_NORM_TOL:
             raise ValueError(f"rotation must be a unit quaternion (norm is {norm:.6g})")
         self.w, self.x, self.y, self.z = (c / norm for c in (self.w, self.x, self.y, self.z))

@@ -25,13 +25,24 @@ def diff(old: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
         patch[key] = None
     for key, value in new.items():
         before = old.get(key, _MISSING)
-        if before == value:
+        if same(before, value):
             continue
         if isinstance(before, dict) and isinstance(value, dict):
             patch[key] = diff(before, value)
         else:
             patch[key] = value
     return patch
+
+
+def same(a: Any, b: Any) -> bool:
+    """JSON equality: unlike ``==``, ``true`` is not ``1`` and ``1`` is not ``1.0``."""
+    if type(a) is not type(b):
+        return False
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, list):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
+    return bool(a == b)
 
 
 _MISSING = object()

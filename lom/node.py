@@ -8,13 +8,12 @@ what the server returns and ``NodeSummary`` is one row of a listing.
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Annotated, Any
 
 from pydantic import Field
 
 from lom.lom import LocalObjectModel
-from lom.types import Finite, Label, Model, NeuronId, NodeId, ShortText, Slug, Version
+from lom.types import Finite, Label, Model, NeuronId, NodeId, ShortText, Slug, UtcDatetime, Version
 
 
 class Location(Model):
@@ -38,6 +37,8 @@ class NodeBase(Model):
 
 
 _READ_ONLY: dict[str, Any] = {"readOnly": True}
+MAX_REVISION = 2**31 - 1
+"""Revisions are 32-bit integers in the database."""
 
 
 class NodeCreate(NodeBase):
@@ -46,22 +47,27 @@ class NodeCreate(NodeBase):
     lom: LocalObjectModel = LocalObjectModel()
     revision: Annotated[
         int | None,
-        Field(ge=1, json_schema_extra=_READ_ONLY, description="On PUT, must match if given"),
+        Field(
+            ge=1,
+            le=MAX_REVISION,
+            json_schema_extra=_READ_ONLY,
+            description="On PUT, must match if given",
+        ),
     ] = None
-    created_at: Annotated[datetime | None, Field(json_schema_extra=_READ_ONLY)] = None
-    updated_at: Annotated[datetime | None, Field(json_schema_extra=_READ_ONLY)] = None
+    created_at: Annotated[UtcDatetime | None, Field(json_schema_extra=_READ_ONLY)] = None
+    updated_at: Annotated[UtcDatetime | None, Field(json_schema_extra=_READ_ONLY)] = None
 
 
 class NodePublic(NodeBase):
     revision: int
-    created_at: datetime
-    updated_at: datetime
+    created_at: UtcDatetime
+    updated_at: UtcDatetime
     lom: LocalObjectModel
 
 
 class NodeSummary(NodeBase):
     revision: int
-    updated_at: datetime
+    updated_at: UtcDatetime
 
 
 class NodePage(Model):
@@ -87,7 +93,7 @@ SERVER_FIELDS = frozenset({"revision", "created_at", "updated_at"})
 
 class HistoryEntry(Model):
     revision: int
-    at: datetime
+    at: UtcDatetime
     model: Annotated[str, Field(description="The model changed, or 'node' for several")]
     change: Annotated[dict[str, Any], Field(description="Merge patch from the previous revision")]
 

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated
 
 from pydantic import Field, StringConstraints
 
-from lom.types import NAME_PATTERN, VERSION_PATTERN, Identifier, Label, Model, Slug
+from lom.types import NAME_PATTERN, VERSION_PATTERN, Identifier, JsonValue, Label, Model, Slug
 
 _NAME = NAME_PATTERN.strip("^$")
 _VERSION = VERSION_PATTERN.strip("^$")
@@ -65,7 +65,7 @@ class PerformanceBlock(Model):
     outputs: Annotated[
         list[Identifier], Field(max_length=64, description="Network variable names")
     ] = []
-    parameters: Annotated[dict[str, Any], Field(max_length=128)] = {}
+    parameters: Annotated[dict[str, JsonValue], Field(max_length=128)] = {}
 
 
 class PerformanceModel(Model):

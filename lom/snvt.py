@@ -36,8 +36,9 @@ class Number:
     def coerce(self, value: Any, loc: Loc) -> float | int:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise Invalid(f"{self.name} must be a number", loc=loc)
-        if not math.isfinite(value):
+        if isinstance(value, float) and not math.isfinite(value):
             raise Invalid(f"{self.name} must be finite", loc=loc)
+        # compared as given: a 400-digit integer is simply out of range, never an overflow
         if not self.minimum <= value <= self.maximum:
             raise Invalid(
                 f"{self.name} must lie in [{self.minimum}, {self.maximum}] {self.unit}".rstrip(),

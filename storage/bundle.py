@@ -197,6 +197,9 @@ class _Stream:
     def _write(self, fresh: list[tuple[int, NodeCreate]]) -> None:
         node_rows = []
         for _, node in fresh:
+            for tag in node.lom.dynamic_features.tags:
+                # as for a single write: a tag entering a domain was seen now
+                tag.last_seen = tag.last_seen or self.now
             public = NodePublic.model_construct(
                 **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
                 revision=node.revision or 1,
@@ -271,7 +274,9 @@ class _Stream:
         rows.insert_rows(self.session, orm.Edge, [e for _, _, e in self.edges])
 
     def _check_edges(self) -> None:
-        known = nodes.existing_ids(self.session, {e["dst_id"] for _, _, e in self.edges})
+        known = nodes.existing_ids(
+            self.session, {e["dst_id"] for _, _, e in self.edges}, share=True
+        )
         issues = [
             Issue(("nodes", i, "lom", "adjacency", "edges", j, "to"), f"no node {e['dst_id']!r}")
             for i, j, e in self.edges
@@ -282,7 +287,7 @@ class _Stream:
     def _check_links(self) -> None:
         """Every node is stored by now, so connections are checked against the store alone."""
         targets = {t.node for _, t, _ in self.links}
-        known = nodes.existing_ids(self.session, targets)
+        known = nodes.existing_ids(self.session, targets, share=True)
         variables = nodes.variable_kinds(self.session, targets)
         issues = [
             issue

@@ -14,8 +14,9 @@ import ijson
 from pydantic import TypeAdapter, ValidationError
 
 from lom.device_types import DeviceTypeExport
-from lom.errors import Invalid, Malformed, from_validation
+from lom.errors import Invalid, LimitExceeded, Malformed, from_validation
 from lom.node import NodeCreate
+from lom.transfer import MAX_IMPORT_NODES
 
 TOP_LEVEL = frozenset({"device_types", "nodes"})
 _DEVICE_TYPES = TypeAdapter(list[DeviceTypeExport])
@@ -34,6 +35,7 @@ def _first_pass(source: BinaryIO) -> tuple[list[DeviceTypeExport], bool]:
     builder: Any = None
     found: list[Any] | None = None
     has_nodes = False
+    seen: set[str] = set()
     events = ijson.parse(source, use_float=True)
     try:
         first = next(events, None)
@@ -43,6 +45,9 @@ def _first_pass(source: BinaryIO) -> tuple[list[DeviceTypeExport], bool]:
             if prefix == "" and event == "map_key":
                 if value not in TOP_LEVEL:
                     raise Invalid("Extra inputs are not permitted", loc=(value,))
+                if value in seen:
+                    raise Invalid(f"{value!r} appears twice", loc=(value,))
+                seen.add(value)
                 continue
             if prefix == "nodes" and event in (
                 "start_array",
@@ -82,6 +87,10 @@ def _first_pass(source: BinaryIO) -> tuple[list[DeviceTypeExport], bool]:
 
 def _nodes(source: BinaryIO) -> Iterator[NodeCreate]:
     for i, item in enumerate(ijson.items(source, "nodes.item", use_float=True)):
+        if i >= MAX_IMPORT_NODES:
+            raise LimitExceeded(
+                f"a bundle holds at most {MAX_IMPORT_NODES:,} nodes", loc=("nodes",)
+            )
         try:
             yield NodeCreate.model_validate(item)
         except ValidationError as exc:

@@ -14,7 +14,7 @@ import sqlite3
 from dataclasses import dataclass
 from datetime import UTC, datetime
 
-from starlette.concurrency import run_in_threadpool
+from anyio import to_thread
 
 from lom.errors import NotFound
 from storage import nodes, rows
@@ -41,7 +41,7 @@ class DocumentReader:
         self.database = database
 
     async def get(self, node_id: str) -> Document:
-        return await run_in_threadpool(self._get, node_id)
+        return await to_thread.run_sync(self._get, node_id)
 
     def _get(self, node_id: str) -> Document:
         with self.database.read() as session:

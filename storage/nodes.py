@@ -112,12 +112,6 @@ def get_cached(session: Session, node_id: str) -> tuple[bytes, int, str]:
     return row.document, row.lom_offset, etag(row.revision, row.created_at)
 
 
-def get_lom(session: Session, node_id: str) -> tuple[bytes, str]:
-    """The node's whole LOM as JSON, sliced from the cached document."""
-    document, offset, tag = get_cached(session, node_id)
-    return rows.lom_slice(document, offset), tag
-
-
 def get_node(session: Session, node_id: str) -> NodePublic:
     document, _ = get_document(session, node_id)
     return NodePublic.model_validate_json(document)
@@ -197,15 +191,20 @@ def encode_cursor(last_id: str) -> str:
 def decode_cursor(cursor: str) -> str:
     try:
         padded = cursor + "=" * (-len(cursor) % 4)
-        return base64.b64decode(padded, altchars=b"-_", validate=True).decode()
+        after = base64.b64decode(padded, altchars=b"-_", validate=True).decode()
     except ValueError as exc:  # binascii.Error and UnicodeDecodeError are ValueErrors
         raise Invalid("not a cursor this server issued", loc=("cursor",)) from exc
+    if "\x00" in after:
+        raise Invalid("not a cursor this server issued", loc=("cursor",))
+    return after
 
 
 def history(session: Session, node_id: str, *, after: int | None, limit: int) -> HistoryPage:
     """History entries oldest first, and the revision to continue after (if any)."""
-    stored = _stored(session, node_id)
-    query = select(orm.HistoryEntry).where(orm.HistoryEntry.node_pk == stored.pk)
+    pk = session.scalar(select(orm.Node.pk).where(orm.Node.id == node_id))
+    if pk is None:
+        raise NotFound(f"no node {node_id!r}", loc=("id",))
+    query = select(orm.HistoryEntry).where(orm.HistoryEntry.node_pk == pk)
     if after is not None:
         query = query.where(orm.HistoryEntry.revision > after)
     found = session.scalars(query.order_by(orm.HistoryEntry.revision).limit(limit + 1)).all()
@@ -231,7 +230,7 @@ def create_node(
 def replace_node(
     session: Session, node_id: str, data: NodeCreate, *, if_match: frozenset[str] | None
 ) -> NodePublic:
-    stored = lock(session, node_id)
+    stored = lock_for_write(session, node_id, if_match)
     check_precondition(stored, if_match, data.revision)
     if data.id != node_id:
         raise Invalid(f"id is {node_id!r} in the URL; a node's id never changes", loc=("id",))
@@ -241,7 +240,7 @@ def replace_node(
 def patch_node(
     session: Session, node_id: str, patch: dict[str, Any], *, if_match: frozenset[str] | None
 ) -> NodePublic:
-    stored = lock(session, node_id)
+    stored = lock_for_write(session, node_id, if_match)
     check_precondition(stored, if_match, patch.get("revision"))
     content = editable(stored.doc())
     merged = merge_patch.apply(content, {k: v for k, v in patch.items() if k not in SERVER_FIELDS})
@@ -258,14 +257,14 @@ def get_model(session: Session, node_id: str, path: str) -> tuple[dict[str, Any]
 
 def replace_model(
     session: Session, node_id: str, path: str, value: Model, *, if_match: frozenset[str] | None
-) -> dict[str, Any]:
+) -> tuple[dict[str, Any], str]:
     key = MODEL_PATHS[path]
-    stored = lock(session, node_id)
+    stored = lock_for_write(session, node_id, if_match)
     check_precondition(stored, if_match, None)
     content = editable(stored.doc())
     content["lom"][key] = value.model_dump(mode="json", exclude_unset=False)
     public = save(session, stored, NodeCreate.model_validate(content), label=key)
-    return dict(public.lom.model_dump(mode="json")[key])
+    return dict(public.lom.model_dump(mode="json")[key]), etag(public.revision, public.created_at)
 
 
 def patch_model(
@@ -275,22 +274,22 @@ def patch_model(
     patch: dict[str, Any],
     *,
     if_match: frozenset[str] | None,
-) -> dict[str, Any]:
+) -> tuple[dict[str, Any], str]:
     key = MODEL_PATHS[path]
-    stored = lock(session, node_id)
+    stored = lock_for_write(session, node_id, if_match)
     check_precondition(stored, if_match, None)
     content = editable(stored.doc())
     merged = merge_patch.apply(content["lom"][key], patch)
     MODEL_TYPES[key].model_validate(merged)  # errors name fields relative to the patch
     content["lom"][key] = merged
     public = save(session, stored, NodeCreate.model_validate(content), label=key)
-    return dict(public.lom.model_dump(mode="json")[key])
+    return dict(public.lom.model_dump(mode="json")[key]), etag(public.revision, public.created_at)
 
 
 def delete_node(
     session: Session, node_id: str, *, if_match: frozenset[str] | None, detach: bool
 ) -> None:
-    stored = lock(session, node_id)
+    stored = lock_for_write(session, node_id, if_match)
     check_precondition(stored, if_match, None)
     referrers = referring_nodes(session, node_id)
     if referrers and not detach:
@@ -430,7 +429,7 @@ def save(
             raise PreconditionFailed(f"node {data.id!r} changed while this request ran")
         new_lom = public.lom.model_dump(mode="json")
         old_lom = old["lom"] if old is not None else {}
-        changed = {m for m in rows.CHILD_MODELS if old_lom[m] != new_lom[m]}
+        changed = {m for m in rows.CHILD_MODELS if not merge_patch.same(old_lom[m], new_lom[m])}
     write_children(session, data, pk, changed, replace=stored is not None)
     if sighted:
         session.execute(
@@ -533,7 +532,7 @@ def check_references(session: Session, data: NodeCreate) -> None:
     issues: list[Issue] = []
     links = list(rules.connections(data))
     others = {t.node for _, t, _ in links if t.node != data.id}
-    known = existing_ids(session, {e.to for e in data.lom.adjacency.edges} | others)
+    known = existing_ids(session, {e.to for e in data.lom.adjacency.edges} | others, share=True)
     for i, edge in enumerate(data.lom.adjacency.edges):
         if edge.to not in known:
             issues.append(Issue(("lom", "adjacency", "edges", i, "to"), f"no node {edge.to!r}"))
@@ -558,11 +557,20 @@ def check_references(session: Session, data: NodeCreate) -> None:
         registry.check_reference(session, reference, loc=("lom", "performance"))
 
 
-def existing_ids(session: Session, node_ids: Iterable[str]) -> set[str]:
-    """Which of ``node_ids`` are stored nodes."""
+def existing_ids(session: Session, node_ids: Iterable[str], *, share: bool = False) -> set[str]:
+    """Which of ``node_ids`` are stored nodes.
+
+    With ``share`` their rows are locked FOR SHARE until the transaction
+    ends, so a node this write points at cannot be deleted, or have its
+    variables changed, before it commits (PostgreSQL; SQLite's writers take
+    turns anyway).
+    """
     found: set[str] = set()
     for chunk in rows.chunks(sorted(set(node_ids))):
-        found.update(session.scalars(select(orm.Node.id).where(orm.Node.id.in_(chunk))))
+        query = select(orm.Node.id).where(orm.Node.id.in_(chunk)).order_by(orm.Node.id)
+        if share:
+            query = query.with_for_update(read=True)
+        found.update(session.scalars(query))
     return found
 
 
@@ -653,7 +661,7 @@ def _stamp(
             nv.updated_at is not None and _iso(nv.updated_at) != before["updated_at"]
         ):
             continue
-        if before["value"] != nv.value:
+        if not merge_patch.same(before["value"], nv.value):
             nv.updated_at = now
     sighted = []
     for tag in lom.dynamic_features.tags:
@@ -672,23 +680,29 @@ def _iso(value: datetime | None) -> str | None:
     return None if value is None else str(_DATETIME.dump_python(value, mode="json"))
 
 
+def lock_for_write(session: Session, node_id: str, if_match: frozenset[str] | None) -> Stored:
+    """Lock the node a request writes; with If-Match, a missing node fails the precondition."""
+    try:
+        stored = lock(session, node_id)
+    except NotFound:
+        if if_match is None:
+            raise
+        raise PreconditionFailed(
+            f"If-Match was given but there is no node {node_id!r}", loc=("If-Match",)
+        ) from None
+    return stored
+
+
 def lock(session: Session, node_id: str) -> Stored:
-    row = session.execute(
-        select(orm.Node.pk, orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document)
-        .where(orm.Node.id == node_id)
-        .with_for_update()
-    ).one_or_none()
-    if row is None:
-        raise NotFound(f"no node {node_id!r}", loc=("id",))
-    return _as_stored(row)
+    """The node's row, locked FOR UPDATE until the transaction ends."""
+    return _stored(session, node_id, for_update=True)
 
 
-def _stored(session: Session, node_id: str) -> Stored:
-    row = session.execute(
-        select(
-            orm.Node.pk, orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document
-        ).where(orm.Node.id == node_id)
-    ).one_or_none()
+def _stored(session: Session, node_id: str, *, for_update: bool = False) -> Stored:
+    query = select(
+        orm.Node.pk, orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document
+    ).where(orm.Node.id == node_id)
+    row = session.execute(query.with_for_update() if for_update else query).one_or_none()
     if row is None:
         raise NotFound(f"no node {node_id!r}", loc=("id",))
     return _as_stored(row)
@@ -704,6 +718,10 @@ def check_precondition(stored: Stored, if_match: frozenset[str] | None, body_rev
             f'If-Match does not match the node\'s current ETag "{stored.etag}"',
             loc=("If-Match",),
         )
+    if body_revision is not None and (
+        isinstance(body_revision, bool) or not isinstance(body_revision, int)
+    ):
+        raise Invalid("revision must be an integer", loc=("revision",))
     if body_revision is not None and body_revision != stored.revision:
         raise PreconditionFailed(
             f"revision {body_revision} is stale; the node is at revision {stored.revision}",

@@ -74,6 +74,8 @@ class Node(Base):
     y: Mapped[float | None]
     z: Mapped[float | None]
     performance: Mapped[dict[str, Any]]
+    # the perf:// reference, indexed so an artefact knows who pins it
+    perf_ref: Mapped[str | None] = mapped_column(String(300), index=True)
     control: Mapped[dict[str, Any]]
     localisation: Mapped[dict[str, Any]]
     revision: Mapped[int]

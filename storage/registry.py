@@ -11,9 +11,9 @@ import binascii
 import hashlib
 from collections.abc import Sequence
 from datetime import datetime
-from typing import Any
+from typing import Any, Literal
 
-from sqlalchemy import select
+from sqlalchemy import Select, select
 from sqlalchemy.orm import Session
 
 from lom import merge_patch, rules, versions
@@ -29,7 +29,15 @@ from lom.device_types import (
     DeviceTypeVersionExport,
     State,
 )
-from lom.errors import Conflict, Duplicate, Invalid, NotFound, ReadOnly, UnresolvedReference
+from lom.errors import (
+    Conflict,
+    Duplicate,
+    InUse,
+    Invalid,
+    NotFound,
+    ReadOnly,
+    UnresolvedReference,
+)
 from lom.lom import LocalObjectModel
 from lom.node import NodeCreate
 from lom.performance import PerfRef, VirtualReference
@@ -63,7 +71,7 @@ def list_device_types(session: Session) -> list[DeviceTypeSummary]:
 def device_type_versions(session: Session, name: str) -> list[DeviceTypePublic]:
     rows = session.scalars(select(orm.DeviceType).where(orm.DeviceType.name == name)).all()
     if not rows:
-        raise NotFound(f"no device type {name!r}")
+        raise NotFound(f"no device type {name!r}", loc=("name",))
     return sorted((_public(r) for r in rows), key=lambda d: versions.sort_key(d.version))
 
 
@@ -74,13 +82,15 @@ def get_device_type(session: Session, name: str, version: str) -> DeviceTypePubl
 def find_for_node(session: Session, name: str, version: str | None) -> orm.DeviceType:
     """The version a node is made from; the latest released one when none is named."""
     if version is not None:
-        row = _lookup(session, name, version)
+        row = _lookup(session, name, version, lock="share")
         if row is None:
             raise UnresolvedReference(
                 f"device type {name!r} has no version {version!r}", loc=("device_type_version",)
             )
         return row
-    rows = session.scalars(select(orm.DeviceType).where(orm.DeviceType.name == name)).all()
+    rows: list[orm.DeviceType] = list(
+        session.scalars(_locked(select(orm.DeviceType).where(orm.DeviceType.name == name), "share"))
+    )
     released = [r for r in rows if r.state == State.RELEASED]
     if not released:
         what = "no released version" if rows else "not registered"
@@ -103,9 +113,9 @@ def create_device_type(session: Session, data: DeviceTypeCreate) -> DeviceTypePu
 def update_device_type(
     session: Session, name: str, version: str, patch: dict[str, Any]
 ) -> DeviceTypePublic:
-    row = _row(session, name, version)
+    row = _row(session, name, version, lock="update")
     if row.state != State.DRAFT:
-        raise ReadOnly(f"{name}@{version} is {row.state}; only drafts change")
+        raise ReadOnly(f"{name}@{version} is {row.state}; only drafts change", loc=("version",))
     DeviceTypeUpdate.model_validate(patch)
     current = _public(row).model_dump(mode="json", include=set(DeviceTypeUpdate.model_fields))
     merged = DeviceTypeCreate.model_validate(
@@ -122,13 +132,13 @@ def update_device_type(
 
 
 def release_device_type(session: Session, name: str, version: str) -> DeviceTypePublic:
-    row = _row(session, name, version)
+    row = _row(session, name, version, lock="update")
     _advance(row, State.DRAFT, State.RELEASED, f"{name}@{version}")
     return _public(row)
 
 
 def deprecate_device_type(session: Session, name: str, version: str) -> DeviceTypePublic:
-    row = _row(session, name, version)
+    row = _row(session, name, version, lock="update")
     _advance(row, State.RELEASED, State.DEPRECATED, f"{name}@{version}")
     return _public(row)
 
@@ -203,16 +213,29 @@ def _new_artefact(
     )
 
 
-def _lookup(session: Session, name: str, version: str) -> orm.DeviceType | None:
-    return session.scalars(
-        select(orm.DeviceType).where(orm.DeviceType.name == name, orm.DeviceType.version == version)
-    ).one_or_none()
+Lock = Literal["update", "share"] | None
+"""Row lock a lookup takes: writers lock what they check, so a concurrent
+release or replacement cannot slip between the check and the commit
+(PostgreSQL; SQLite has one writer at a time anyway)."""
 
 
-def _row(session: Session, name: str, version: str) -> orm.DeviceType:
-    row = _lookup(session, name, version)
+def _locked(query: Select[Any], lock: Lock) -> Select[Any]:
+    return query if lock is None else query.with_for_update(read=lock == "share")
+
+
+def _lookup(
+    session: Session, name: str, version: str, *, lock: Lock = None
+) -> orm.DeviceType | None:
+    query = select(orm.DeviceType).where(
+        orm.DeviceType.name == name, orm.DeviceType.version == version
+    )
+    return session.scalars(_locked(query, lock)).one_or_none()
+
+
+def _row(session: Session, name: str, version: str, *, lock: Lock = None) -> orm.DeviceType:
+    row = _lookup(session, name, version, lock=lock)
     if row is None:
-        raise NotFound(f"no device type {name}@{version}")
+        raise NotFound(f"no device type {name}@{version}", loc=("version",))
     return row
 
 
@@ -238,7 +261,9 @@ def _advance(
     row: orm.DeviceType | orm.PerformanceArtefact, src: State, dst: State, what: str
 ) -> None:
     if row.state != src:
-        raise Conflict(f"{what} is {row.state}; only a {src} version can become {dst}")
+        raise Conflict(
+            f"{what} is {row.state}; only a {src} version can become {dst}", loc=("state",)
+        )
     row.state = dst
     if dst == State.RELEASED:
         row.released_at = utcnow()
@@ -254,7 +279,7 @@ def create_artefact(session: Session, device_type: str, data: ArtefactCreate) ->
         session.scalar(select(orm.DeviceType.pk).where(orm.DeviceType.name == device_type).limit(1))
         is None
     ):
-        raise NotFound(f"no device type {device_type!r}")
+        raise NotFound(f"no device type {device_type!r}", loc=("name",))
     if _artefact(session, device_type, data.model, data.version) is not None:
         raise Duplicate(
             f"perf://{device_type}/{data.model}@{data.version} already exists", loc=("version",)
@@ -268,11 +293,20 @@ def create_artefact(session: Session, device_type: str, data: ArtefactCreate) ->
 def replace_artefact(
     session: Session, device_type: str, model: str, version: str, data: ArtefactCreate
 ) -> ArtefactPublic:
-    row = _artefact_row(session, device_type, model, version)
+    row = _artefact_row(session, device_type, model, version, lock="update")
     if (data.model, data.version) != (model, version):
         raise Invalid("model and version must match the URL", loc=("version",))
     if row.state != State.DRAFT:
-        raise ReadOnly(f"{_ref(row)} is {row.state}; released artefacts never change")
+        raise ReadOnly(
+            f"{_ref(row)} is {row.state}; released artefacts never change", loc=("version",)
+        )
+    users = referrers(session, _ref(row))
+    if users:
+        raise InUse(
+            f"{_ref(row)} is referenced by {', '.join(users[:10])}; its sha256 is pinned there, "
+            "so register a new version instead",
+            loc=("version",),
+        )
     content = decode_content(data.content_base64)
     row.content = content
     row.sha256 = hashlib.sha256(content).hexdigest()
@@ -307,7 +341,7 @@ def artefact_content(
 def release_artefact(
     session: Session, device_type: str, model: str, version: str
 ) -> ArtefactPublic:
-    row = _artefact_row(session, device_type, model, version)
+    row = _artefact_row(session, device_type, model, version, lock="update")
     _advance(row, State.DRAFT, State.RELEASED, _ref(row))
     return artefact_public(row)
 
@@ -315,9 +349,24 @@ def release_artefact(
 def deprecate_artefact(
     session: Session, device_type: str, model: str, version: str
 ) -> ArtefactPublic:
-    row = _artefact_row(session, device_type, model, version)
+    row = _artefact_row(session, device_type, model, version, lock="update")
     _advance(row, State.RELEASED, State.DEPRECATED, _ref(row))
     return artefact_public(row)
+
+
+def referrers(session: Session, ref: str) -> list[str]:
+    """Nodes and device-type versions whose performance model points at ``ref``."""
+    found = [
+        f"node {n}"
+        for n in session.scalars(
+            select(orm.Node.id).where(orm.Node.perf_ref == ref).order_by(orm.Node.id).limit(10)
+        )
+    ]
+    for dt in session.scalars(select(orm.DeviceType).order_by(orm.DeviceType.name)):
+        reference = (dt.template.get("performance") or {}).get("reference") or {}
+        if reference.get("ref") == ref:
+            found.append(f"device type {dt.name}@{dt.version}")
+    return found
 
 
 def resolve(session: Session, ref: str) -> ArtefactPublic:
@@ -327,14 +376,14 @@ def resolve(session: Session, ref: str) -> ArtefactPublic:
         raise Invalid(str(exc), loc=("ref",)) from exc
     row = _artefact(session, parsed.device_type, parsed.model, parsed.version)
     if row is None:
-        raise NotFound(f"{ref} is not in the registry")
+        raise NotFound(f"{ref} is not in the registry", loc=("ref",))
     return artefact_public(row)
 
 
 def check_reference(session: Session, reference: VirtualReference, *, loc: tuple[str, ...]) -> None:
     """Raise unless ``reference`` names a registered artefact with that sha256."""
     parsed = reference.parsed
-    row = _artefact(session, parsed.device_type, parsed.model, parsed.version)
+    row = _artefact(session, parsed.device_type, parsed.model, parsed.version, lock="share")
     if row is None:
         raise UnresolvedReference(
             f"{reference.ref} is not in the registry", loc=(*loc, "reference", "ref")
@@ -380,23 +429,22 @@ def _ref(row: orm.PerformanceArtefact) -> str:
 
 
 def _artefact(
-    session: Session, device_type: str, model: str, version: str
+    session: Session, device_type: str, model: str, version: str, *, lock: Lock = None
 ) -> orm.PerformanceArtefact | None:
-    return session.scalars(
-        select(orm.PerformanceArtefact).where(
-            orm.PerformanceArtefact.device_type == device_type,
-            orm.PerformanceArtefact.model == model,
-            orm.PerformanceArtefact.version == version,
-        )
-    ).one_or_none()
+    query = select(orm.PerformanceArtefact).where(
+        orm.PerformanceArtefact.device_type == device_type,
+        orm.PerformanceArtefact.model == model,
+        orm.PerformanceArtefact.version == version,
+    )
+    return session.scalars(_locked(query, lock)).one_or_none()
 
 
 def _artefact_row(
-    session: Session, device_type: str, model: str, version: str
+    session: Session, device_type: str, model: str, version: str, *, lock: Lock = None
 ) -> orm.PerformanceArtefact:
-    row = _artefact(session, device_type, model, version)
+    row = _artefact(session, device_type, model, version, lock=lock)
     if row is None:
-        raise NotFound(f"no perf://{device_type}/{model}@{version}")
+        raise NotFound(f"no perf://{device_type}/{model}@{version}", loc=("version",))
     return row
 
 
@@ -443,6 +491,7 @@ def import_all(
     exists with different content is a conflict: released ones never change.
     """
     added_versions = added_artefacts = 0
+    # every artefact first: a template may reference another type's artefact
     for i, dt in enumerate(bundle):
         for j, art in enumerate(dt.performance_models):
             here = (*loc, i, "performance_models", j)
@@ -468,7 +517,8 @@ def import_all(
                 )
             )
             added_artefacts += 1
-        session.flush()
+    session.flush()
+    for i, dt in enumerate(bundle):
         for j, ver in enumerate(dt.versions):
             here = (*loc, i, "versions", j)
             template = ver.template.model_dump(mode="json")

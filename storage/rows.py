@@ -108,6 +108,7 @@ def node_columns(node: NodeCreate) -> dict[str, Any]:
         "y": loc.y,
         "z": loc.z,
         "performance": node.lom.performance.model_dump(mode="json"),
+        "perf_ref": reference.ref if (reference := node.lom.performance.reference) else None,
         "control": control,
         "localisation": node.lom.localisation.model_dump(mode="json"),
     }

@@ -45,10 +45,11 @@ def get_variable(session: Session, node_id: str, name: str) -> tuple[dict[str, A
 
 def write_input(
     session: Session, node_id: str, name: str, value: Any, *, if_match: frozenset[str] | None
-) -> dict[str, Any]:
+) -> tuple[dict[str, Any], str]:
     """Set input ``name`` of ``node_id`` and deliver it along its connections.
 
-    Returns the variable as stored and the list of variables the value reached.
+    Returns the variable as stored, with the variables the value reached, and
+    the node's new ETag.
     """
     nv, _ = get_variable(session, node_id, name)
     if nv["direction"] != "in":
@@ -61,29 +62,33 @@ def write_input(
     queue = deque([(node_id, name, 0)])
     seen: set[tuple[str, str]] = set()
     stored_nv: dict[str, Any] = {}
+    tag = ""
     while queue:
         target_node, target_nv, hops = queue.popleft()
         if (target_node, target_nv) in seen:
             continue
         if hops > MAX_HOPS:
-            raise Invalid(f"connections from {node_id}/{name} go deeper than {MAX_HOPS} hops")
+            raise Invalid(
+                f"connections from {node_id}/{name} go deeper than {MAX_HOPS} hops",
+                loc=("name",),
+            )
         seen.add((target_node, target_nv))
-        written = _set_value(
+        written, written_tag = _set_value(
             session, target_node, target_nv, checked, if_match=if_match if hops == 0 else None
         )
         if hops == 0:
-            stored_nv = written
+            stored_nv, tag = written, written_tag
         else:
             delivered.append({"node": target_node, "nv": target_nv})
         for link in written["connections"]:
             queue.append((link["node"], link["nv"], hops + 1))
-    return {**stored_nv, "delivered_to": delivered}
+    return {**stored_nv, "delivered_to": delivered}, tag
 
 
 def _set_value(
     session: Session, node_id: str, name: str, value: Any, *, if_match: frozenset[str] | None
-) -> dict[str, Any]:
-    stored = nodes.lock(session, node_id)
+) -> tuple[dict[str, Any], str]:
+    stored = nodes.lock_for_write(session, node_id, if_match)
     nodes.check_precondition(stored, if_match, None)
     content = nodes.editable(stored.doc())
     now = utcnow()
@@ -97,7 +102,8 @@ def _set_value(
     public = nodes.save(session, stored, NodeCreate.model_validate(content), label="control")
     for nv in public.lom.control.variables():
         if nv.name == name:
-            return {**nv.model_dump(mode="json"), "block": _block_of(public, name)}
+            written = {**nv.model_dump(mode="json"), "block": _block_of(public, name)}
+            return written, nodes.etag(public.revision, public.created_at)
     raise AssertionError("the variable just written is gone")
 
 

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, Response
 
 from api.deps import SessionDep
-from api.routes.patching import MERGE_PATCH, MERGE_PATCH_ONLY
+from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from lom.device_types import (
     ArtefactCreate,
     ArtefactPublic,
@@ -19,7 +19,7 @@ from lom.device_types import (
 from lom.types import Slug, Version
 from storage import registry
 
-router = APIRouter(prefix="/device-types", tags=["device types"])
+router = APIRouter(prefix="/device-types", tags=["device types"], dependencies=JSON_ONLY)
 ARTEFACT = "/{name}/performance-models/{model}/versions/{version}"
 
 

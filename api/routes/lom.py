@@ -11,13 +11,13 @@ from fastapi import APIRouter, Body, Request, Response
 
 from api import fast_reads
 from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, SessionDep
+from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.responses import json_body, matches, not_modified
-from api.routes.patching import MERGE_PATCH, MERGE_PATCH_ONLY
 from lom.lom import MODEL_PATHS, MODEL_TYPES, LocalObjectModel
 from lom.types import Model, NodeId
 from storage import nodes
 
-router = APIRouter(prefix="/nodes/{node_id}/lom", tags=["lom"])
+router = APIRouter(prefix="/nodes/{node_id}/lom", tags=["lom"], dependencies=JSON_ONLY)
 
 
 @router.get("", responses={200: {"model": LocalObjectModel}})
@@ -46,9 +46,7 @@ def _model_routes(path: str, model: type[Model]) -> None:
         value: Annotated[model, Body()],  # type: ignore[valid-type]
     ) -> Response:
         request.state.loc_root = ("lom", key)
-        return _written(
-            session, node_id, nodes.replace_model(session, node_id, path, value, if_match=if_match)
-        )
+        return _written(nodes.replace_model(session, node_id, path, value, if_match=if_match))
 
     def patch(
         request: Request,
@@ -58,9 +56,7 @@ def _model_routes(path: str, model: type[Model]) -> None:
         body: Annotated[dict[str, Any], Body(media_type=MERGE_PATCH)],
     ) -> Response:
         request.state.loc_root = ("lom", key)
-        return _written(
-            session, node_id, nodes.patch_model(session, node_id, path, body, if_match=if_match)
-        )
+        return _written(nodes.patch_model(session, node_id, path, body, if_match=if_match))
 
     name = key.replace("_", " ")
     _route("GET", path, read, f"The node's {name} model.", ok)
@@ -94,8 +90,8 @@ def _route(
     router.add_api_route(f"/{path}", endpoint, methods=[method], responses=responses, **kwargs)
 
 
-def _written(session: SessionDep, node_id: str, value: dict[str, Any]) -> Response:
-    _, tag = nodes.get_document(session, node_id)
+def _written(written: tuple[dict[str, Any], str]) -> Response:
+    value, tag = written
     return json_body(value, tag)
 
 

@@ -9,13 +9,13 @@ from fastapi import APIRouter, Body, Query, Request, Response
 
 from api import fast_reads
 from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, SessionDep
+from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.responses import document
-from api.routes.patching import MERGE_PATCH, MERGE_PATCH_ONLY
-from lom.node import HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
-from lom.types import NodeId
+from lom.node import MAX_REVISION, HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
+from lom.types import NO_NUL, NodeId
 from storage import nodes, rows
 
-router = APIRouter(prefix="/nodes", tags=["nodes"])
+router = APIRouter(prefix="/nodes", tags=["nodes"], dependencies=JSON_ONLY)
 
 NodeIdPath = Annotated[NodeId, "node id"]
 DOCUMENT: dict[int | str, dict[str, Any]] = {
@@ -28,15 +28,15 @@ def list_nodes(
     request: Request,
     session: SessionDep,
     limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-    cursor: Annotated[str | None, Query(max_length=400)] = None,
-    device_type: Annotated[str | None, Query(max_length=64)] = None,
-    device_type_version: Annotated[str | None, Query(max_length=64)] = None,
-    kind: Annotated[str | None, Query(max_length=64)] = None,
-    site: Annotated[str | None, Query(max_length=200)] = None,
-    building: Annotated[str | None, Query(max_length=200)] = None,
-    floor: Annotated[str | None, Query(max_length=200)] = None,
-    room: Annotated[str | None, Query(max_length=200)] = None,
-    name_prefix: Annotated[str | None, Query(max_length=200)] = None,
+    cursor: Annotated[str | None, Query(max_length=400, pattern=NO_NUL)] = None,
+    device_type: Annotated[str | None, Query(max_length=64, pattern=NO_NUL)] = None,
+    device_type_version: Annotated[str | None, Query(max_length=64, pattern=NO_NUL)] = None,
+    kind: Annotated[str | None, Query(max_length=64, pattern=NO_NUL)] = None,
+    site: Annotated[str | None, Query(max_length=200, pattern=NO_NUL)] = None,
+    building: Annotated[str | None, Query(max_length=200, pattern=NO_NUL)] = None,
+    floor: Annotated[str | None, Query(max_length=200, pattern=NO_NUL)] = None,
+    room: Annotated[str | None, Query(max_length=200, pattern=NO_NUL)] = None,
+    name_prefix: Annotated[str | None, Query(max_length=200, pattern=NO_NUL)] = None,
 ) -> Response:
     """Nodes ordered by id, a page at a time; pass ``next_cursor`` back as ``cursor``."""
     filters = nodes.NodeFilters(
@@ -119,7 +119,9 @@ def delete_node(
 def node_history(
     session: SessionDep,
     node_id: NodeIdPath,
-    after: Annotated[int | None, Query(ge=0, description="Continue after this revision")] = None,
+    after: Annotated[
+        int | None, Query(ge=0, le=MAX_REVISION, description="Continue after this revision")
+    ] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> HistoryPage:
     """Every revision of the node, oldest first, with the merge patch that made it."""

@@ -7,11 +7,12 @@ from typing import Any
 from fastapi import APIRouter, Response
 
 from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
+from api.media import JSON_ONLY
 from api.responses import json_body, matches, not_modified
 from lom.types import Identifier, Model, NodeId
-from storage import nodes, variables
+from storage import variables
 
-router = APIRouter(prefix="/nodes/{node_id}/nv", tags=["network variables"])
+router = APIRouter(prefix="/nodes/{node_id}/nv", tags=["network variables"], dependencies=JSON_ONLY)
 
 
 class ValueWrite(Model):
@@ -43,6 +44,5 @@ def write_variable(
     session: SessionDep, node_id: NodeId, name: Identifier, body: ValueWrite, if_match: IfMatchDep
 ) -> Response:
     """Write an input variable; the value is checked against its type and passed along."""
-    written = variables.write_input(session, node_id, name, body.value, if_match=if_match)
-    _, tag = nodes.get_document(session, node_id)
+    written, tag = variables.write_input(session, node_id, name, body.value, if_match=if_match)
     return json_body(written, tag)

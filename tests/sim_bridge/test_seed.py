@@ -80,7 +80,6 @@ async def test_cached_documents_agree_with_the_rows(database, seeded):
     with database.read() as s:
         for node in s.scalars(select(orm.Node)):
             assert rows.document_from_rows(s, node) == json.loads(node.document), node.id
-            assert (
-                nodes.get_lom(s, node.id)[0]
-                == json.dumps(json.loads(node.document)["lom"], separators=(",", ":")).encode()
-            )
+            document, offset, _ = nodes.get_cached(s, node.id)
+            lom = json.dumps(json.loads(node.document)["lom"], separators=(",", ":")).encode()
+            assert rows.lom_slice(document, offset) == lom

@@ -2,7 +2,7 @@
 
 Revision ID: 0001
 Revises:
-Create Date: 2026-12-13 05:41:59.494852
+Create Date: 2026-12-13 06:08:31.897737
 """
 
 from __future__ import annotations
@@ -108,6 +108,7 @@ def upgrade() -> None:
             sa.JSON().with_variant(postgresql.JSONB(astext_type=sa.Text()), "postgresql"),
             nullable=False,
         ),
+        sa.Column("perf_ref", sa.String(length=300), nullable=True),
         sa.Column(
             "control",
             sa.JSON().with_variant(postgresql.JSONB(astext_type=sa.Text()), "postgresql"),
@@ -142,6 +143,7 @@ def upgrade() -> None:
         )
         batch_op.create_index(batch_op.f("ix_nodes_kind"), ["kind"], unique=False)
         batch_op.create_index(batch_op.f("ix_nodes_name_key"), ["name_key"], unique=False)
+        batch_op.create_index(batch_op.f("ix_nodes_perf_ref"), ["perf_ref"], unique=False)
         batch_op.create_index("ix_nodes_place", ["site", "building", "floor", "room"], unique=False)
 
     op.create_table(
@@ -304,6 +306,7 @@ def downgrade() -> None:
     op.drop_table("edges")
     with op.batch_alter_table("nodes", schema=None) as batch_op:
         batch_op.drop_index("ix_nodes_place")
+        batch_op.drop_index(batch_op.f("ix_nodes_perf_ref"))
         batch_op.drop_index(batch_op.f("ix_nodes_name_key"))
         batch_op.drop_index(batch_op.f("ix_nodes_kind"))
         batch_op.drop_index("ix_nodes_device_type")
