@@ -60,10 +60,12 @@ class LocatedTag(Tag):
 
 class FeaturePage(Model):
     items: list[LocatedFeature]
+    next_after: Annotated[str | None, Field(description="Pass back as after= for more")] = None
 
 
 class TagPage(Model):
     items: list[LocatedTag]
+    next_after: Annotated[str | None, Field(description="Pass back as after= for more")] = None
 
 
 class SightingPage(Model):

@@ -369,22 +369,14 @@ EXPORT_BATCH = 1000
 
 
 def export_stream(database: Database, *, batch: int = EXPORT_BATCH) -> Iterator[bytes]:
-    """The whole export document, piece by piece.
-
-    One short read transaction per batch, so a long export never pins
-    SQLite's WAL; nodes written during an export may or may not appear.
-    """
-    with database.read() as session:
+    """The whole export document, piece by piece, from one consistent snapshot."""
+    with database.snapshot() as session:
         yield export_head(session)
-    after: str | None = None
-    first = True
-    while True:
-        with database.read() as session:
-            found = export_batch(session, after=after, limit=batch)
-        if not found:
-            break
-        for _, document in found:
-            yield document if first else b"," + document
-            first = False
-        after = found[-1][0]
+        after: str | None = None
+        first = True
+        while found := export_batch(session, after=after, limit=batch):
+            for _, document in found:
+                yield document if first else b"," + document
+                first = False
+            after = found[-1][0]
     yield EXPORT_TAIL

@@ -90,5 +90,19 @@ class Database:
         with Session(self._writer, expire_on_commit=False) as session, session.begin():
             yield session
 
+    @contextmanager
+    def snapshot(self) -> Iterator[Session]:
+        """A read transaction that sees one consistent state for as long as it lasts.
+
+        SQLite's WAL gives a deferred transaction that from its first read;
+        PostgreSQL needs REPEATABLE READ (READ COMMITTED would let an export
+        mix states and produce a document that does not import back).
+        """
+        bind = self.engine
+        if self.engine.dialect.name == "postgresql":
+            bind = self.engine.execution_options(isolation_level="REPEATABLE READ")
+        with Session(bind, expire_on_commit=False) as session, session.begin():
+            yield session
+
     def dispose(self) -> None:
         self.engine.dispose()

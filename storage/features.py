@@ -6,7 +6,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from lom.errors import NotFound
-from lom.features import LocatedFeature, LocatedTag, Sighting
+from lom.features import FeaturePage, LocatedFeature, LocatedTag, Sighting, TagPage
 from storage import orm
 
 
@@ -21,14 +21,20 @@ def static_feature(session: Session, guid: str) -> LocatedFeature:
     return _feature(row[0], row[1])
 
 
-def static_features(session: Session, *, kind: str | None, limit: int) -> list[LocatedFeature]:
+def static_features(
+    session: Session, *, kind: str | None, after: str | None, limit: int
+) -> FeaturePage:
+    """Static features in guid order, a page at a time."""
     query = select(orm.StaticFeature, orm.Node.id).join(
         orm.Node, orm.Node.pk == orm.StaticFeature.node_pk
     )
     if kind is not None:
         query = query.where(orm.StaticFeature.kind == kind)
-    found = session.execute(query.order_by(orm.StaticFeature.guid).limit(limit)).all()
-    return [_feature(f, node) for f, node in found]
+    if after is not None:
+        query = query.where(orm.StaticFeature.guid > after)
+    found = session.execute(query.order_by(orm.StaticFeature.guid).limit(limit + 1)).all()
+    items = [_feature(f, node) for f, node in found[:limit]]
+    return FeaturePage(items=items, next_after=items[-1].guid if len(found) > limit else None)
 
 
 def _feature(f: orm.StaticFeature, node_id: str) -> LocatedFeature:
@@ -50,11 +56,16 @@ def tag_location(session: Session, tag: str, *, sightings: int) -> LocatedTag:
     return located
 
 
-def tags(session: Session, *, kind: str | None, limit: int) -> list[LocatedTag]:
+def tags(session: Session, *, kind: str | None, after: str | None, limit: int) -> TagPage:
+    """Tags in id order, a page at a time, with the node holding each."""
     query = select(orm.Tag, orm.Node.id).join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
     if kind is not None:
         query = query.where(orm.Tag.kind == kind)
-    return [_tag(t, n) for t, n in session.execute(query.order_by(orm.Tag.tag).limit(limit)).all()]
+    if after is not None:
+        query = query.where(orm.Tag.tag > after)
+    found = session.execute(query.order_by(orm.Tag.tag).limit(limit + 1)).all()
+    items = [_tag(t, n) for t, n in found[:limit]]
+    return TagPage(items=items, next_after=items[-1].tag if len(found) > limit else None)
 
 
 def tag_sightings(session: Session, tag: str, *, limit: int) -> list[Sighting]:

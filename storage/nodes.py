@@ -23,10 +23,12 @@ from sqlalchemy.orm import Session
 from lom import merge_patch, rules
 from lom.control import NEURON_NV_LIMIT
 from lom.errors import (
+    Conflict,
     Duplicate,
     InUse,
     Invalid,
     Issue,
+    LomError,
     NotFound,
     PreconditionFailed,
     UnresolvedReference,
@@ -632,7 +634,14 @@ def release_tags(session: Session, tags: list[str], *, own_pk: int | None) -> No
         content = editable(stored.doc())
         dyn = content["lom"]["dynamic_features"]
         dyn["tags"] = [t for t in dyn["tags"] if t["tag"] not in gone]
-        save(session, stored, NodeCreate.model_validate(content), label="dynamic_features")
+        try:
+            save(session, stored, NodeCreate.model_validate(content), label="dynamic_features")
+        except LomError as exc:
+            # the holder's own state is at fault, not this request's fields: say whose
+            raise Conflict(
+                f"tag {sorted(gone)[0]!r} cannot leave {holder!r}: {exc.message}",
+                loc=("lom", "dynamic_features", "tags"),
+            ) from exc
 
 
 def pin_device_type(session: Session, data: NodeCreate) -> tuple[NodeCreate, int]:

@@ -124,6 +124,7 @@ class RollbackDatabase(Database):
 
     read = _session  # type: ignore[assignment]
     write = _session  # type: ignore[assignment]
+    snapshot = _session  # type: ignore[assignment]
 
 
 @pytest.fixture

@@ -26,10 +26,11 @@ router = APIRouter(prefix="/features", tags=["features"])
 def list_static(
     session: SessionDep,
     kind: Annotated[Slug | None, Query()] = None,
+    after: Annotated[Guid | None, Query(description="Continue after this guid")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> FeaturePage:
     """Static features, optionally of one kind (telephone, door, lift ...)."""
-    return FeaturePage(items=features.static_features(session, kind=kind, limit=limit))
+    return features.static_features(session, kind=kind, after=after, limit=limit)
 
 
 @router.get("/static/{guid}")
@@ -43,12 +44,13 @@ def find_dynamic(
     session: SessionDep,
     tag: Annotated[TagId | None, Query(description="Which node's domain holds this tag")] = None,
     kind: Annotated[TagKind | None, Query()] = None,
+    after: Annotated[TagId | None, Query(description="Continue after this tag")] = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> LocatedTag | TagPage:
     """With ``tag``: the node that holds it now and its latest sightings; else all tags."""
     if tag is not None:
         return features.tag_location(session, tag, sightings=10)
-    return TagPage(items=features.tags(session, kind=kind, limit=limit))
+    return features.tags(session, kind=kind, after=after, limit=limit)
 
 
 @router.get("/dynamic/{tag}/sightings")

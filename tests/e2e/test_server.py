@@ -157,3 +157,83 @@ def test_fast_reads_see_every_commit_and_refuse_bad_ids(server):
         bad = c.get("/nodes/Not_A_Slug")
         assert bad.status_code == 422
         assert bad.json()["field"] == "node_id"
+
+
+def test_a_connection_and_a_rename_of_its_target_never_both_win(server):
+    """Checked and written under row locks: one of the two racing writes must lose."""
+    api = f"{server}/api/v1"
+    switch = {"type": "SNVT_switch"}
+    for i in range(8):
+        target = f"race-lamp-{i}"
+        with httpx.Client(base_url=api) as c:
+            assert (
+                c.post(
+                    "/nodes",
+                    json={
+                        "id": target,
+                        "name": "lamp",
+                        "lom": {
+                            "control": {
+                                "blocks": [
+                                    {
+                                        "name": "lamp",
+                                        "network_variables": [
+                                            {"name": "nviLamp", "direction": "in", **switch}
+                                        ],
+                                    }
+                                ]
+                            }
+                        },
+                    },
+                ).status_code
+                == 201
+            )
+
+        def rename(target: str = target) -> int:
+            with httpx.Client(base_url=api, timeout=30) as c:
+                return c.put(
+                    f"/nodes/{target}/lom/control",
+                    json={
+                        "blocks": [
+                            {
+                                "name": "lamp",
+                                "network_variables": [
+                                    {"name": "nviOther", "direction": "in", **switch}
+                                ],
+                            }
+                        ]
+                    },
+                ).status_code
+
+        def connect(target: str = target, i: int = i) -> int:
+            with httpx.Client(base_url=api, timeout=30) as c:
+                return c.post(
+                    "/nodes",
+                    json={
+                        "id": f"race-switch-{i}",
+                        "name": "switch",
+                        "lom": {
+                            "control": {
+                                "blocks": [
+                                    {
+                                        "name": "panel",
+                                        "network_variables": [
+                                            {
+                                                "name": "nvoOut",
+                                                "direction": "out",
+                                                **switch,
+                                                "connections": [{"node": target, "nv": "nviLamp"}],
+                                            }
+                                        ],
+                                    }
+                                ]
+                            }
+                        },
+                    },
+                ).status_code
+
+        with ThreadPoolExecutor(2) as pool:
+            renamed, connected = pool.submit(rename), pool.submit(connect)
+            statuses = (renamed.result(), connected.result())
+        assert not (statuses[0] == 200 and statuses[1] == 201), statuses
+        assert all(s in (200, 201, 409, 422) for s in statuses), statuses
