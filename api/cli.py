@@ -114,13 +114,12 @@ def import_file(
     ]
     try:
         with (
-            file.open("rb") as source,
             Progress(*columns, console=err) as progress,
             _database() as database,
             database.write() as session,
         ):
             task = progress.add_task(f"importing {file.name}", total=None)
-            device_types, items = read_bundle(source)
+            device_types, items = read_bundle(file.read_bytes())
             report = bundle.import_bundle(
                 session,
                 device_types,

@@ -50,4 +50,4 @@ class Edge(Model):
 
 
 class AdjacencyModel(Model):
-    edges: Annotated[list[Edge], Field(max_length=1024)] = []
+    edges: Annotated[list[Edge], Field(max_length=1024)] = Field(default_factory=list)

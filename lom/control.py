@@ -48,7 +48,7 @@ class NetworkVariable(Model):
     value: JsonValue = Field(default=None, validate_default=True)
     updated_at: UtcDatetime | None = None
     service: Service = "unacknowledged"
-    connections: Annotated[list[NvRef], Field(max_length=256)] = []
+    connections: Annotated[list[NvRef], Field(max_length=256)] = Field(default_factory=list)
     description: ShortText = ""
 
     @field_validator("type")
@@ -96,13 +96,17 @@ class FunctionalBlock(Model):
     ] = ""
     profile_number: Annotated[int | None, Field(ge=0, le=65535)] = None
     label: Label | None = None
-    network_variables: Annotated[list[NetworkVariable], Field(max_length=4096)] = []
-    configuration_properties: Annotated[list[ConfigurationProperty], Field(max_length=1024)] = []
+    network_variables: Annotated[list[NetworkVariable], Field(max_length=4096)] = Field(
+        default_factory=list
+    )
+    configuration_properties: Annotated[list[ConfigurationProperty], Field(max_length=1024)] = (
+        Field(default_factory=list)
+    )
 
 
 class ControlModel(Model):
     node_object: FunctionalBlock | None = None
-    blocks: Annotated[list[FunctionalBlock], Field(max_length=1024)] = []
+    blocks: Annotated[list[FunctionalBlock], Field(max_length=1024)] = Field(default_factory=list)
 
     def all_blocks(self) -> list[FunctionalBlock]:
         return ([self.node_object] if self.node_object else []) + self.blocks

@@ -31,7 +31,7 @@ class DeviceTypeBase(Model):
     description: LongText = ""
     node_kind: Annotated[Slug | None, Field(description="Kind given to nodes made from it")] = None
     max_network_variables: Annotated[int, Field(ge=1, le=MAX_NV_LIMIT)] = NEURON_NV_LIMIT
-    template: LomTemplate = LomTemplate()
+    template: LomTemplate = Field(default_factory=LomTemplate)
 
 
 class DeviceTypeCreate(DeviceTypeBase):
@@ -107,5 +107,5 @@ class DeviceTypeExport(Model):
     """One device type as exported: its versions and its artefacts, so an import is whole."""
 
     name: Slug
-    versions: list[DeviceTypeVersionExport] = []
-    performance_models: list[ArtefactExport] = []
+    versions: list[DeviceTypeVersionExport] = Field(default_factory=list)
+    performance_models: list[ArtefactExport] = Field(default_factory=list)

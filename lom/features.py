@@ -28,7 +28,7 @@ class StaticFeature(Model):
 
 
 class StaticFeatureModel(Model):
-    features: Annotated[list[StaticFeature], Field(max_length=1024)] = []
+    features: Annotated[list[StaticFeature], Field(max_length=1024)] = Field(default_factory=list)
 
 
 class Tag(Model):
@@ -40,7 +40,7 @@ class Tag(Model):
 
 
 class DynamicFeatureModel(Model):
-    tags: Annotated[list[Tag], Field(max_length=4096)] = []
+    tags: Annotated[list[Tag], Field(max_length=4096)] = Field(default_factory=list)
 
 
 class LocatedFeature(StaticFeature):
@@ -55,7 +55,7 @@ class Sighting(Model):
 
 class LocatedTag(Tag):
     node: Annotated[str, Field(description="Node whose domain holds the tag now")]
-    sightings: list[Sighting] = []
+    sightings: list[Sighting] = Field(default_factory=list)
 
 
 class FeaturePage(Model):

@@ -46,7 +46,7 @@ class Pose(Model):
         Field(description="Parent frame: a node id or a named frame; None for the world"),
     ] = None
     translation: Vec3 = (0.0, 0.0, 0.0)
-    rotation: Quaternion = Quaternion()
+    rotation: Quaternion = Field(default_factory=Quaternion)
 
 
 class MeshRepresentation(Model):
@@ -54,7 +54,7 @@ class MeshRepresentation(Model):
     uri: Annotated[str, Field(min_length=1, max_length=2000, description="Where the mesh is")]
     media_type: Annotated[str, Field(max_length=100)] = "model/gltf-binary"
     units: Units = "m"
-    pose: Pose = Pose()
+    pose: Pose = Field(default_factory=Pose)
     label: Label | None = None
 
 
@@ -83,5 +83,7 @@ Representation = Annotated[
 
 
 class LocalisationModel(Model):
-    representations: Annotated[list[Representation], Field(max_length=64)] = []
+    representations: Annotated[list[Representation], Field(max_length=64)] = Field(
+        default_factory=list
+    )
     pose: Annotated[Pose | None, Field(description="Current pose; the simulation moves it")] = None

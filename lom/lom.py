@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Final
 
+from pydantic import Field
+
 from lom.adjacency import AdjacencyModel
 from lom.control import ControlModel
 from lom.features import DynamicFeatureModel, StaticFeatureModel
@@ -34,12 +36,12 @@ MODEL_TYPES: Final[dict[str, type[Model]]] = {
 class LocalObjectModel(Model):
     """Every model defaults to empty, so a plain graph (adjacency only) is a valid LOM."""
 
-    performance: PerformanceModel = PerformanceModel()
-    control: ControlModel = ControlModel()
-    localisation: LocalisationModel = LocalisationModel()
-    static_features: StaticFeatureModel = StaticFeatureModel()
-    dynamic_features: DynamicFeatureModel = DynamicFeatureModel()
-    adjacency: AdjacencyModel = AdjacencyModel()
+    performance: PerformanceModel = Field(default_factory=PerformanceModel)
+    control: ControlModel = Field(default_factory=ControlModel)
+    localisation: LocalisationModel = Field(default_factory=LocalisationModel)
+    static_features: StaticFeatureModel = Field(default_factory=StaticFeatureModel)
+    dynamic_features: DynamicFeatureModel = Field(default_factory=DynamicFeatureModel)
+    adjacency: AdjacencyModel = Field(default_factory=AdjacencyModel)
 
 
 class LomTemplate(Model):
@@ -50,6 +52,6 @@ class LomTemplate(Model):
     second node made from it.
     """
 
-    performance: PerformanceModel = PerformanceModel()
-    control: ControlModel = ControlModel()
-    localisation: LocalisationModel = LocalisationModel()
+    performance: PerformanceModel = Field(default_factory=PerformanceModel)
+    control: ControlModel = Field(default_factory=ControlModel)
+    localisation: LocalisationModel = Field(default_factory=LocalisationModel)

@@ -33,7 +33,7 @@ class NodeBase(Model):
     kind: Annotated[Slug | None, Field(examples=["access", "leg", "room-light"])] = None
     device_type: Slug | None = None
     device_type_version: Version | None = None
-    location: Location = Location()
+    location: Location = Field(default_factory=Location)
 
 
 _READ_ONLY: dict[str, Any] = {"readOnly": True}
@@ -44,7 +44,7 @@ MAX_REVISION = 2**31 - 1
 class NodeCreate(NodeBase):
     """A node as written; models left out come from the device type's template."""
 
-    lom: LocalObjectModel = LocalObjectModel()
+    lom: LocalObjectModel = Field(default_factory=LocalObjectModel)
     revision: Annotated[
         int | None,
         Field(

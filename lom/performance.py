@@ -61,13 +61,13 @@ class PerformanceBlock(Model):
     label: Label | None = None
     inputs: Annotated[
         list[Identifier], Field(max_length=64, description="Network variable names")
-    ] = []
+    ] = Field(default_factory=list)
     outputs: Annotated[
         list[Identifier], Field(max_length=64, description="Network variable names")
-    ] = []
-    parameters: Annotated[dict[str, JsonValue], Field(max_length=128)] = {}
+    ] = Field(default_factory=list)
+    parameters: Annotated[dict[str, JsonValue], Field(max_length=128)] = Field(default_factory=dict)
 
 
 class PerformanceModel(Model):
     reference: VirtualReference | None = None
-    blocks: Annotated[list[PerformanceBlock], Field(max_length=256)] = []
+    blocks: Annotated[list[PerformanceBlock], Field(max_length=256)] = Field(default_factory=list)

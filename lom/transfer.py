@@ -16,8 +16,10 @@ MAX_IMPORT_NODES = 1_000_000
 class Bundle(Model):
     """Either list may be left out; each node has the shape ``GET /nodes/{id}`` returns."""
 
-    device_types: list[DeviceTypeExport] = []
-    nodes: Annotated[list[NodeCreate], Field(max_length=MAX_IMPORT_NODES)] = []
+    device_types: list[DeviceTypeExport] = Field(default_factory=list)
+    nodes: Annotated[list[NodeCreate], Field(max_length=MAX_IMPORT_NODES)] = Field(
+        default_factory=list
+    )
 
 
 class ImportReport(Model):

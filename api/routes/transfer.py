@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
@@ -43,7 +42,7 @@ def import_bundle(
     ] = "create",
 ) -> ImportReport:
     """Import nodes and device types, all or nothing."""
-    device_types, items = read_bundle(io.BytesIO(body))
+    device_types, items = read_bundle(body)
     return bundle.import_bundle(session, device_types, items, mode=mode)
 
 
