@@ -7,7 +7,8 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from api import errors, fast_reads
+from api import errors
+from api.fast_reads import FastReads
 from api.routes import catalogue, device_types, features, lom, nodes, transfer, variables
 from storage.config import Settings, get_settings
 from storage.db import Database, make_engine
@@ -16,8 +17,14 @@ from storage.documents import DocumentReader
 API_PREFIX = "/api/v1"
 
 
-def create_app(settings: Settings | None = None, database: Database | None = None) -> FastAPI:
-    """Build the app; ``database`` lets a caller (a test) hand in one it owns."""
+def create_app(
+    settings: Settings | None = None, database: Database | None = None, *, fast_reads: bool = True
+) -> FastAPI:
+    """Build the app; ``database`` lets a caller (a test) hand in one it owns.
+
+    ``fast_reads=False`` leaves the two hot reads to their FastAPI routes
+    (the same answers, five times the overhead); tests compare the two.
+    """
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -43,6 +50,7 @@ def create_app(settings: Settings | None = None, database: Database | None = Non
     # the routes viewers poll come first: matching is a scan in this order
     for module in (lom, nodes, variables, features, device_types, transfer, catalogue):
         app.include_router(module.router, prefix=API_PREFIX)
-    fast_reads.install(app, API_PREFIX)
+    if fast_reads:
+        app.add_middleware(FastReads, prefix=API_PREFIX)
     errors.register(app)
     return app
