@@ -13,6 +13,7 @@ from __future__ import annotations
 import sqlite3
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from pathlib import Path
 
 from anyio import to_thread
 
@@ -70,7 +71,7 @@ class SqliteDocumentReader(DocumentReader):
     async def get(self, node_id: str) -> Document:
         if self._connection is None:
             self._connection = sqlite3.connect(
-                f"file:{self.path}?mode=ro",
+                Path(self.path).resolve().as_uri() + "?mode=ro",
                 uri=True,
                 isolation_level=None,
                 check_same_thread=False,
