@@ -114,11 +114,6 @@ def get_cached(session: Session, node_id: str) -> tuple[bytes, int, str]:
     return row.document, row.lom_offset, etag(row.revision, row.created_at)
 
 
-def get_node(session: Session, node_id: str) -> NodePublic:
-    document, _ = get_document(session, node_id)
-    return NodePublic.model_validate_json(document)
-
-
 def list_nodes(
     session: Session, filters: NodeFilters, *, limit: int, cursor: str | None
 ) -> NodePage:
