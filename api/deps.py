@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import Depends, Header, Request
 from sqlalchemy.orm import Session
 
+from storage.blobs import BlobStore
 from storage.config import Settings, get_settings
 from storage.db import Database
 from storage.documents import DocumentReader
@@ -29,7 +30,13 @@ async def get_documents(request: Request) -> DocumentReader:
     return documents
 
 
+async def get_blobs(request: Request) -> BlobStore:
+    blobs: BlobStore = request.app.state.blobs
+    return blobs
+
+
 DatabaseDep = Annotated[Database, Depends(get_database)]
+BlobsDep = Annotated[BlobStore, Depends(get_blobs)]
 DocumentsDep = Annotated[DocumentReader, Depends(get_documents)]
 
 

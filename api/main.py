@@ -9,7 +9,17 @@ from fastapi import FastAPI
 
 from api import errors
 from api.fast_reads import FastReads
-from api.routes import catalogue, device_types, features, lom, nodes, transfer, variables
+from api.routes import (
+    catalogue,
+    device_types,
+    features,
+    files,
+    lom,
+    nodes,
+    transfer,
+    variables,
+)
+from storage.blobs import BlobStore
 from storage.config import Settings, get_settings
 from storage.db import Database, make_engine
 from storage.documents import DocumentReader
@@ -31,6 +41,7 @@ def create_app(
         owned = database is None
         app.state.database = database or Database(make_engine(config))
         app.state.documents = DocumentReader.for_database(app.state.database)
+        app.state.blobs = BlobStore.from_settings(config)
         try:
             yield
         finally:
@@ -48,7 +59,7 @@ def create_app(
         lifespan=lifespan,
     )
     # the routes viewers poll come first: matching is a scan in this order
-    for module in (lom, nodes, variables, features, device_types, transfer, catalogue):
+    for module in (lom, nodes, variables, files, features, device_types, transfer, catalogue):
         app.include_router(module.router, prefix=API_PREFIX)
     if fast_reads:
         app.add_middleware(FastReads, prefix=API_PREFIX)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -24,6 +24,15 @@ class Settings(BaseSettings):
     sqlite_busy_timeout_ms: Annotated[int, Field(ge=0)] = 5000
     db_pool_size: Annotated[int, Field(ge=1)] = 10
     log_level: str = "info"
+    blob_backend: Annotated[
+        Literal["database", "filesystem"],
+        Field(description="Where file contents live; the database lets every process see them"),
+    ] = "database"
+    blob_dir: Annotated[Path, Field(description="Root of the filesystem backend")] = (
+        Path("var") / "blobs"
+    )
+    blob_chunk_bytes: Annotated[int, Field(ge=1024, le=16 * 1024 * 1024)] = 64 * 1024
+    max_file_bytes: Annotated[int, Field(ge=1)] = 64 * 1024 * 1024
     telemetry: Annotated[
         bool,
         Field(description="FastAPI's OpenTelemetry spans and metrics (~50 µs a request)"),

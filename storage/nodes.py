@@ -697,6 +697,11 @@ def lock_for_write(session: Session, node_id: str, if_match: frozenset[str] | No
     return stored
 
 
+def find(session: Session, node_id: str) -> Stored:
+    """The node's row (not locked)."""
+    return _stored(session, node_id)
+
+
 def lock(session: Session, node_id: str) -> Stored:
     """The node's row, locked FOR UPDATE until the transaction ends."""
     return _stored(session, node_id, for_update=True)

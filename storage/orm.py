@@ -14,6 +14,7 @@ from datetime import datetime
 from typing import Annotated, Any
 
 from sqlalchemy import (
+    BigInteger,
     Float,
     ForeignKey,
     ForeignKeyConstraint,
@@ -292,3 +293,50 @@ class PerformanceArtefact(Base):
 
     def __repr__(self) -> str:
         return f"PerformanceArtefact(perf://{self.device_type}/{self.model}@{self.version})"
+
+
+class Blob(Base):
+    """Content stored once per sha256, whatever files point at it."""
+
+    __tablename__ = "blobs"
+
+    sha256: Mapped[str] = mapped_column(String(64), primary_key=True)
+    size: Mapped[int] = mapped_column(BigInteger)
+    created_at: Mapped[datetime]
+
+    def __repr__(self) -> str:
+        return f"Blob({self.sha256[:12]}, {self.size} bytes)"
+
+
+class BlobChunk(Base):
+    """A blob's bytes in fixed-size rows, so a range reads only the rows it covers."""
+
+    __tablename__ = "blob_chunks"
+
+    sha256: Mapped[str] = mapped_column(
+        ForeignKey("blobs.sha256", ondelete="CASCADE"), primary_key=True
+    )
+    seq: Mapped[int] = mapped_column(primary_key=True)
+    data: Mapped[bytes]
+
+    def __repr__(self) -> str:
+        return f"BlobChunk({self.sha256[:12]}#{self.seq})"
+
+
+class NodeFile(Base):
+    """Index -> file on a node's virtual disk."""
+
+    __tablename__ = "node_files"
+    __table_args__ = (UniqueConstraint("node_pk", "idx", name="uq_node_file_index"),)
+
+    pk: Mapped[intpk]
+    node_pk: Mapped[node_fk]
+    idx: Mapped[int]
+    name: Mapped[str] = mapped_column(String(16))
+    media_type: Mapped[str] = mapped_column(String(100))
+    sha256: Mapped[str] = mapped_column(ForeignKey("blobs.sha256"), index=True)
+    size: Mapped[int] = mapped_column(BigInteger)
+    created_at: Mapped[datetime]
+
+    def __repr__(self) -> str:
+        return f"NodeFile({self.node_pk}#{self.idx} {self.name!r})"

@@ -29,6 +29,7 @@ from sqlalchemy.orm import Session
 from api.deps import get_database, get_documents
 from api.main import create_app
 from storage import orm
+from storage.blobs import DatabaseBlobs
 from storage.config import Settings
 from storage.db import Database, make_engine
 from storage.documents import DocumentReader
@@ -153,6 +154,7 @@ def app(database: RollbackDatabase, database_url: str) -> Any:
     reader = DocumentReader(database)
     application.dependency_overrides[get_documents] = lambda: reader
     application.state.documents = reader
+    application.state.blobs = DatabaseBlobs(chunk_bytes=64)  # tiny chunks: ranges cross rows
     return application
 
 

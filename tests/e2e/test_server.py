@@ -1,80 +1,24 @@
 """A real uvicorn on a free loopback port, spoken to over HTTP."""
 
-import os
-import socket
-import subprocess
-import sys
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 import httpx
 import pytest
-from typer.testing import CliRunner
+from alembic.script import ScriptDirectory
 
-from api.cli import app as cli
-from storage.config import get_settings
-from tests.conftest import fresh_database_url
+from storage.migrate import alembic_config
 
 pytestmark = pytest.mark.e2e
 STARTUP_SECONDS = 30
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture(scope="module")
-def server(backend, tmp_path_factory):
-    with fresh_database_url(backend, tmp_path_factory.mktemp("e2e")) as url:
-        env = {**os.environ, "LOM_DATABASE_URL": url}
-        os.environ["LOM_DATABASE_URL"] = url
-        get_settings.cache_clear()
-        try:
-            assert CliRunner().invoke(cli, ["seed", "elma"]).exit_code == 0
-        finally:
-            del os.environ["LOM_DATABASE_URL"]
-            get_settings.cache_clear()
-        port = _free_port()
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "uvicorn",
-                "api.main:create_app",
-                "--factory",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(port),
-                "--log-level",
-                "warning",
-            ],
-            env=env,
-        )
-        base = f"http://127.0.0.1:{port}"
-        try:
-            deadline = time.monotonic() + STARTUP_SECONDS
-            while True:
-                try:
-                    if httpx.get(f"{base}/api/v1/health").status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail("uvicorn did not come up")
-                time.sleep(0.1)
-            yield base
-        finally:
-            proc.terminate()
-            proc.wait(timeout=10)
-
-
 def test_health_docs_and_openapi(server):
     health = httpx.get(f"{server}/api/v1/health").json()
     assert health["status"] == "ok"
-    assert health["schema_revision"] == "0001"
+    assert (
+        health["schema_revision"]
+        == ScriptDirectory.from_config(alembic_config()).get_current_head()
+    )
     assert httpx.get(f"{server}/docs").status_code == 200
     spec = httpx.get(f"{server}/openapi.json").json()
     assert "/api/v1/nodes/{node_id}/lom" in spec["paths"]

@@ -1,0 +1,79 @@
+"""A node's files, kept like a LonWorks node's virtual disk: index -> file.
+
+Indexes 0 and 1 are the configuration-property template and values,
+generated from the control model; further indexes hold meshes, performance
+artefacts and uploads.  A file's ``file_info`` name is at most 16
+characters, as in SNVT_file_status.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Final
+
+from pydantic import Field
+
+from lom.errors import Invalid
+from lom.types import Model
+
+NAME_LENGTH: Final = 16
+"""SNVT_file_status carries the file_info name in char[16]."""
+CP_TEMPLATE: Final = 0
+CP_VALUES: Final = 1
+FIRST_FREE: Final = 2
+MAX_INDEX: Final = 65535
+"""SNVT_file_req addresses files by an unsigned 16-bit index."""
+
+MEDIA_TYPES: Final = {
+    "glb": "model/gltf-binary",
+    "gltf": "model/gltf+json",
+    "stl": "model/stl",
+    "obj": "model/obj",
+    "ply": "application/ply",
+    "json": "application/json",
+    "png": "image/png",
+    "jpg": "image/jpeg",
+    "txt": "text/plain",
+}
+MESH_EXTENSIONS: Final = frozenset({"glb", "gltf", "stl", "obj", "ply"})
+MESH_MEDIA: Final = {MEDIA_TYPES[e]: e for e in MESH_EXTENSIONS}
+
+
+def check_name(name: str) -> str:
+    """A file_info name: 1 to 16 printable characters, no path separators."""
+    if not 1 <= len(name) <= NAME_LENGTH:
+        raise Invalid(f"a file name has 1 to {NAME_LENGTH} characters", loc=("name",))
+    if any(c in "/\\" or not c.isprintable() for c in name) or name in (".", ".."):
+        raise Invalid("a file name has no path separators or control characters", loc=("name",))
+    return name
+
+
+def extension(name: str) -> str:
+    return name.rpartition(".")[2].lower() if "." in name else ""
+
+
+def mesh_format(name: str, media_type: str) -> str | None:
+    """The mesh format a file claims by its name or media type, if any."""
+    ext = extension(name)
+    if ext in MESH_EXTENSIONS:
+        return ext
+    return MESH_MEDIA.get(media_type)
+
+
+class FileInfo(Model):
+    """One directory entry, as ``GET /nodes/{id}/files`` lists it."""
+
+    index: Annotated[int, Field(ge=0, le=MAX_INDEX)]
+    name: str
+    media_type: str
+    size: int
+    sha256: str
+    etag: str
+    created_at: datetime
+    generated: Annotated[bool, Field(description="Derived from the control model")] = False
+    href: str
+
+
+class Directory(Model):
+    node: str
+    files: list[FileInfo]

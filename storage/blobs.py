@@ -1,0 +1,106 @@
+"""Content-addressed blob store: identical bytes are stored once, under their sha256.
+
+Two backends share one interface.  The database backend (the default) keeps
+the bytes in fixed-size rows of ``blob_chunks``, so every server process
+sees the same files and a range reads only the rows it covers; the
+filesystem backend keeps one file per blob under a directory and seeks.
+Either way the ``blobs`` row is written in the caller's transaction, so a
+file is published with the directory entry that points at it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from storage import orm
+from storage.config import Settings
+from storage.types import utcnow
+
+
+class BlobStore:
+    """Puts and reads blobs; subclasses decide where the bytes live."""
+
+    def __init__(self, chunk_bytes: int) -> None:
+        self.chunk_bytes = chunk_bytes
+
+    def put(self, session: Session, data: bytes) -> str:
+        """Store ``data`` (once per content) and return its sha256."""
+        digest = hashlib.sha256(data).hexdigest()
+        if session.get(orm.Blob, digest) is None:
+            session.add(orm.Blob(sha256=digest, size=len(data), created_at=utcnow()))
+            session.flush()
+            self._write(session, digest, data)
+        return digest
+
+    def read(self, session: Session, digest: str, start: int, stop: int) -> Iterator[bytes]:
+        """Bytes ``start`` to ``stop`` (exclusive), a chunk at a time."""
+        raise NotImplementedError
+
+    def _write(self, session: Session, digest: str, data: bytes) -> None:
+        raise NotImplementedError
+
+    @staticmethod
+    def from_settings(settings: Settings) -> BlobStore:
+        if settings.blob_backend == "filesystem":
+            return FilesystemBlobs(settings.blob_dir, settings.blob_chunk_bytes)
+        return DatabaseBlobs(settings.blob_chunk_bytes)
+
+
+class DatabaseBlobs(BlobStore):
+    def _write(self, session: Session, digest: str, data: bytes) -> None:
+        size = self.chunk_bytes
+        session.add_all(
+            orm.BlobChunk(sha256=digest, seq=seq, data=data[offset : offset + size])
+            for seq, offset in enumerate(range(0, len(data), size))
+        )
+        session.flush()
+
+    def read(self, session: Session, digest: str, start: int, stop: int) -> Iterator[bytes]:
+        size = self.chunk_bytes
+        for seq in range(start // size, (stop - 1) // size + 1 if stop > start else 0):
+            data = session.scalar(
+                select(orm.BlobChunk.data).where(
+                    orm.BlobChunk.sha256 == digest, orm.BlobChunk.seq == seq
+                )
+            )
+            if data is None:
+                raise LookupError(f"blob {digest} lacks chunk {seq}")
+            base = seq * size
+            yield bytes(data[max(start - base, 0) : min(stop - base, len(data))])
+
+
+class FilesystemBlobs(BlobStore):
+    def __init__(self, root: Path, chunk_bytes: int) -> None:
+        super().__init__(chunk_bytes)
+        self.root = root
+
+    def path(self, digest: str) -> Path:
+        return self.root / digest[:2] / digest[2:4] / digest
+
+    def _write(self, session: Session, digest: str, data: bytes) -> None:
+        target = self.path(digest)
+        if target.exists():
+            return
+        target.parent.mkdir(parents=True, exist_ok=True)
+        # write aside and rename: a reader never sees half a blob
+        with tempfile.NamedTemporaryFile(dir=target.parent, delete=False) as handle:
+            handle.write(data)
+        os.replace(handle.name, target)
+
+    def read(self, session: Session, digest: str, start: int, stop: int) -> Iterator[bytes]:
+        with self.path(digest).open("rb") as handle:
+            handle.seek(start)
+            left = stop - start
+            while left > 0:
+                data = handle.read(min(self.chunk_bytes, left))
+                if not data:
+                    raise LookupError(f"blob {digest} is shorter than its record")
+                left -= len(data)
+                yield data

@@ -1,0 +1,198 @@
+"""Node files service: the directory, reading a file's bytes, writing and deleting files.
+
+Functions take the caller's session and never commit.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import delete, select
+from sqlalchemy.orm import Session
+
+from lom import files
+from lom.errors import Invalid, NotFound, ReadOnly
+from lom.files import Directory, FileInfo
+from storage import nodes, orm, rows
+from storage.blobs import BlobStore
+from storage.types import utcnow
+
+API = "/api/v1"
+GENERATED = {files.CP_TEMPLATE: "cp-template", files.CP_VALUES: "cp-values"}
+
+
+@dataclass(frozen=True, slots=True)
+class Stored:
+    """What a download needs: the entry, and its bytes when they are generated."""
+
+    info: FileInfo
+    content: bytes | None = None
+
+    @property
+    def size(self) -> int:
+        return self.info.size
+
+
+def etag(digest: str) -> str:
+    return f"sha256:{digest}"
+
+
+def directory(session: Session, node_id: str) -> Directory:
+    """The node's files by index, the two generated ones first."""
+    pk, document = _node(session, node_id)
+    entries = [_generated(node_id, index, document).info for index in GENERATED]
+    found = session.scalars(
+        select(orm.NodeFile).where(orm.NodeFile.node_pk == pk).order_by(orm.NodeFile.idx)
+    )
+    entries += [_info(node_id, f) for f in found]
+    return Directory(node=node_id, files=entries)
+
+
+def get(session: Session, node_id: str, index: int) -> Stored:
+    pk, document = _node(session, node_id)
+    if index in GENERATED:
+        return _generated(node_id, index, document)
+    found = session.scalars(
+        select(orm.NodeFile).where(orm.NodeFile.node_pk == pk, orm.NodeFile.idx == index)
+    ).one_or_none()
+    if found is None:
+        raise NotFound(f"node {node_id!r} has no file {index}", loc=("index",))
+    return Stored(_info(node_id, found))
+
+
+def read(
+    session: Session, blobs: BlobStore, stored: Stored, start: int, stop: int
+) -> Iterator[bytes]:
+    """The file's bytes from ``start`` to ``stop`` (exclusive)."""
+    if stored.content is not None:
+        yield stored.content[start:stop]
+        return
+    yield from blobs.read(session, stored.info.sha256, start, stop)
+
+
+def put(
+    session: Session,
+    blobs: BlobStore,
+    node_id: str,
+    index: int,
+    *,
+    name: str,
+    media_type: str,
+    data: bytes,
+) -> FileInfo:
+    """Store ``data`` as file ``index`` of the node, replacing what was there."""
+    if index in GENERATED:
+        raise ReadOnly(f"file {index} is generated from the control model", loc=("index",))
+    if not files.FIRST_FREE <= index <= files.MAX_INDEX:
+        raise Invalid(f"file indexes run from 0 to {files.MAX_INDEX}", loc=("index",))
+    files.check_name(name)
+    pk, _ = _node(session, node_id)
+    digest = blobs.put(session, data)
+    session.execute(
+        delete(orm.NodeFile).where(orm.NodeFile.node_pk == pk, orm.NodeFile.idx == index)
+    )
+    entry = orm.NodeFile(
+        node_pk=pk,
+        idx=index,
+        name=name,
+        media_type=media_type,
+        sha256=digest,
+        size=len(data),
+        created_at=utcnow(),
+    )
+    session.add(entry)
+    session.flush()
+    return _info(node_id, entry)
+
+
+def next_free_index(session: Session, node_id: str) -> int:
+    pk, _ = _node(session, node_id)
+    used = set(session.scalars(select(orm.NodeFile.idx).where(orm.NodeFile.node_pk == pk)))
+    index = files.FIRST_FREE
+    while index in used:
+        index += 1
+    if index > files.MAX_INDEX:
+        raise Invalid(f"node {node_id!r} has no free file index", loc=("index",))
+    return index
+
+
+def remove(session: Session, node_id: str, index: int) -> None:
+    if index in GENERATED:
+        raise ReadOnly(f"file {index} is generated from the control model", loc=("index",))
+    pk, _ = _node(session, node_id)
+    done = session.execute(
+        delete(orm.NodeFile).where(orm.NodeFile.node_pk == pk, orm.NodeFile.idx == index)
+    )
+    if done.rowcount == 0:  # type: ignore[attr-defined]
+        raise NotFound(f"node {node_id!r} has no file {index}", loc=("index",))
+
+
+def _node(session: Session, node_id: str) -> tuple[int, dict[str, object]]:
+    stored = nodes.find(session, node_id)
+    return stored.pk, stored.doc()
+
+
+def _info(node_id: str, entry: orm.NodeFile) -> FileInfo:
+    return FileInfo(
+        index=entry.idx,
+        name=entry.name,
+        media_type=entry.media_type,
+        size=entry.size,
+        sha256=entry.sha256,
+        etag=etag(entry.sha256),
+        created_at=entry.created_at,
+        href=f"{API}/nodes/{node_id}/files/{entry.idx}",
+    )
+
+
+def _generated(node_id: str, index: int, document: dict[str, object]) -> Stored:
+    """Index 0 lists the configuration properties, index 1 their values (JSON)."""
+    lom = document["lom"]
+    assert isinstance(lom, dict)
+    properties = [
+        (block["name"], cp)
+        for block in rows.blocks_of(lom["control"])
+        for cp in block["configuration_properties"]
+    ]
+    body: dict[str, Any]
+    if index == files.CP_TEMPLATE:
+        body = {
+            "node": node_id,
+            "format": "lom-cp-template/1",
+            "properties": [
+                {
+                    "block": b,
+                    "name": cp["name"],
+                    "type": cp["type"],
+                    "description": cp["description"],
+                }
+                for b, cp in properties
+            ],
+        }
+    else:
+        body = {
+            "node": node_id,
+            "format": "lom-cp-values/1",
+            "values": {f"{b}.{cp['name']}": cp["value"] for b, cp in properties},
+        }
+    content = json.dumps(body, indent=1).encode()
+    digest = hashlib.sha256(content).hexdigest()
+    updated = document["updated_at"]
+    assert isinstance(updated, str)
+    info = FileInfo(
+        index=index,
+        name=GENERATED[index],
+        media_type="application/json",
+        size=len(content),
+        sha256=digest,
+        etag=etag(digest),
+        created_at=datetime.fromisoformat(updated),
+        generated=True,
+        href=f"{API}/nodes/{node_id}/files/{index}",
+    )
+    return Stored(info, content)

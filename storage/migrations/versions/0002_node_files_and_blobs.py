@@ -1,0 +1,72 @@
+"""node files and blobs
+
+Revision ID: 0002
+Revises: 0001
+Create Date: 2026-12-13 06:41:37.261682
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import sqlalchemy as sa
+from alembic import op
+from sqlalchemy.dialects import postgresql
+
+import storage.types
+
+revision: str = "0002"
+down_revision: str | None = "0001"
+branch_labels: str | Sequence[str] | None = None
+depends_on: str | Sequence[str] | None = None
+
+
+def upgrade() -> None:
+    op.create_table(
+        "blobs",
+        sa.Column("sha256", sa.String(length=64), nullable=False),
+        sa.Column("size", sa.BigInteger(), nullable=False),
+        sa.Column("created_at", storage.types.UTCDateTime(timezone=True), nullable=False),
+        sa.PrimaryKeyConstraint("sha256"),
+    )
+    op.create_table(
+        "blob_chunks",
+        sa.Column("sha256", sa.String(length=64), nullable=False),
+        sa.Column("seq", sa.Integer(), nullable=False),
+        sa.Column(
+            "data", sa.LargeBinary().with_variant(postgresql.BYTEA(), "postgresql"), nullable=False
+        ),
+        sa.ForeignKeyConstraint(["sha256"], ["blobs.sha256"], ondelete="CASCADE"),
+        sa.PrimaryKeyConstraint("sha256", "seq"),
+    )
+    op.create_table(
+        "node_files",
+        sa.Column("pk", sa.Integer(), autoincrement=True, nullable=False),
+        sa.Column("node_pk", sa.Integer(), nullable=False),
+        sa.Column("idx", sa.Integer(), nullable=False),
+        sa.Column("name", sa.String(length=16), nullable=False),
+        sa.Column("media_type", sa.String(length=100), nullable=False),
+        sa.Column("sha256", sa.String(length=64), nullable=False),
+        sa.Column("size", sa.BigInteger(), nullable=False),
+        sa.Column("created_at", storage.types.UTCDateTime(timezone=True), nullable=False),
+        sa.ForeignKeyConstraint(["node_pk"], ["nodes.pk"], ondelete="CASCADE"),
+        sa.ForeignKeyConstraint(
+            ["sha256"],
+            ["blobs.sha256"],
+        ),
+        sa.PrimaryKeyConstraint("pk"),
+        sa.UniqueConstraint("node_pk", "idx", name="uq_node_file_index"),
+    )
+    with op.batch_alter_table("node_files", schema=None) as batch_op:
+        batch_op.create_index(batch_op.f("ix_node_files_node_pk"), ["node_pk"], unique=False)
+        batch_op.create_index(batch_op.f("ix_node_files_sha256"), ["sha256"], unique=False)
+
+
+def downgrade() -> None:
+    with op.batch_alter_table("node_files", schema=None) as batch_op:
+        batch_op.drop_index(batch_op.f("ix_node_files_sha256"))
+        batch_op.drop_index(batch_op.f("ix_node_files_node_pk"))
+
+    op.drop_table("node_files")
+    op.drop_table("blob_chunks")
+    op.drop_table("blobs")

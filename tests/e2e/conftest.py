@@ -1,0 +1,69 @@
+"""A real uvicorn, started once per test module, on a free loopback port."""
+
+import os
+import socket
+import subprocess
+import sys
+import time
+
+import httpx
+import pytest
+from typer.testing import CliRunner
+
+from api.cli import app as cli
+from storage.config import get_settings
+from tests.conftest import fresh_database_url
+
+STARTUP_SECONDS = 30
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="module")
+def server(backend, tmp_path_factory):
+    with fresh_database_url(backend, tmp_path_factory.mktemp("e2e")) as url:
+        env = {**os.environ, "LOM_DATABASE_URL": url}
+        os.environ["LOM_DATABASE_URL"] = url
+        get_settings.cache_clear()
+        try:
+            assert CliRunner().invoke(cli, ["seed", "elma"]).exit_code == 0
+        finally:
+            del os.environ["LOM_DATABASE_URL"]
+            get_settings.cache_clear()
+        port = _free_port()
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "uvicorn",
+                "api.main:create_app",
+                "--factory",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                "--log-level",
+                "warning",
+            ],
+            env=env,
+        )
+        base = f"http://127.0.0.1:{port}"
+        try:
+            deadline = time.monotonic() + STARTUP_SECONDS
+            while True:
+                try:
+                    if httpx.get(f"{base}/api/v1/health").status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    pytest.fail("uvicorn did not come up")
+                time.sleep(0.1)
+            yield base
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
