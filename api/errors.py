@@ -30,6 +30,9 @@ STATUS: dict[type[errors.LomError], int] = {
     errors.Invalid: 422,
     errors.Conflict: 409,
     errors.PreconditionFailed: 412,
+    errors.Gone: 410,
+    errors.OutOfRange: 416,
+    errors.TooLarge: 413,
 }
 _REQUEST_PARTS = {"body", "query", "path", "header", "cookie"}
 
@@ -52,7 +55,12 @@ async def lom_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, errors.LomError)
     issues = [Issue(_relative(request, i.loc), i.message) for i in exc.issues]
     return problem(
-        status_for(exc), exc.title, exc.message, issues=issues, instance=request.url.path
+        status_for(exc),
+        exc.title,
+        exc.message,
+        issues=issues,
+        instance=request.url.path,
+        **exc.extra,
     )
 
 

@@ -17,6 +17,7 @@ from api.routes import (
     lom,
     nodes,
     transfer,
+    transfers,
     variables,
 )
 from storage.blobs import BlobStore
@@ -59,7 +60,17 @@ def create_app(
         lifespan=lifespan,
     )
     # the routes viewers poll come first: matching is a scan in this order
-    for module in (lom, nodes, variables, files, features, device_types, transfer, catalogue):
+    for module in (
+        lom,
+        nodes,
+        variables,
+        files,
+        transfers,
+        features,
+        device_types,
+        transfer,
+        catalogue,
+    ):
         app.include_router(module.router, prefix=API_PREFIX)
     if fast_reads:
         app.add_middleware(FastReads, prefix=API_PREFIX)

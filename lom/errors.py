@@ -13,7 +13,10 @@ API maps them to responses in one place (``api/errors.py``)::
     │   ├── Duplicate            an id, neuron id, feature guid or version already taken
     │   ├── ReadOnly             an output network variable, a released artefact
     │   └── InUse                deleting a node that other nodes still point to
-    └── PreconditionFailed       If-Match or a body ``revision`` is stale
+    ├── PreconditionFailed       If-Match or a body ``revision`` is stale
+    ├── Gone                     a transfer session timed out
+    ├── OutOfRange               a seek or slice past the end of a file
+    └── TooLarge                 a slice or file over its limit
 
 Each error carries one or more :class:`Issue` values naming the offending
 field as a path into the request body, e.g. ``("lom", "adjacency", "edges", 2, "to")``.
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from pydantic import ValidationError
 
@@ -42,10 +46,19 @@ class LomError(Exception):
 
     title = "LOM error"
 
-    def __init__(self, message: str, *, loc: Loc = (), issues: Sequence[Issue] = ()) -> None:
+    def __init__(
+        self,
+        message: str,
+        *,
+        loc: Loc = (),
+        issues: Sequence[Issue] = (),
+        extra: dict[str, Any] | None = None,
+    ) -> None:
         super().__init__(message)
         self.message = message
         self.issues: tuple[Issue, ...] = tuple(issues) or ((Issue(loc, message),) if loc else ())
+        self.extra: dict[str, Any] = extra or {}
+        """Further members for the problem body (a LonMark file status, an expected offset)."""
 
     def at(self, prefix: Loc) -> LomError:
         """The same error with every issue's path under ``prefix`` (a list item, say)."""
@@ -99,3 +112,15 @@ class InUse(Conflict):
 
 class PreconditionFailed(LomError):
     title = "Precondition failed"
+
+
+class Gone(LomError):
+    title = "Gone"
+
+
+class OutOfRange(LomError):
+    title = "Range not satisfiable"
+
+
+class TooLarge(LomError):
+    title = "Content too large"

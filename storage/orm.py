@@ -340,3 +340,47 @@ class NodeFile(Base):
 
     def __repr__(self) -> str:
         return f"NodeFile({self.node_pk}#{self.idx} {self.name!r})"
+
+
+class TransferSession(Base):
+    """A LonMark-style file transfer in progress, kept so any process can serve its next slice."""
+
+    __tablename__ = "transfer_sessions"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    node_pk: Mapped[node_fk]
+    file_index: Mapped[int]
+    request: Mapped[str] = mapped_column(String(32))
+    status: Mapped[str] = mapped_column(String(32))
+    slice_size: Mapped[int]
+    window: Mapped[int]
+    receive_timeout_ms: Mapped[int]
+    sha256: Mapped[str | None] = mapped_column(String(64))
+    size: Mapped[int] = mapped_column(BigInteger)
+    rw_ptr: Mapped[int] = mapped_column(BigInteger)
+    rw_length: Mapped[int] = mapped_column(BigInteger)
+    acked_window: Mapped[int]
+    next_slice: Mapped[int]
+    ended: Mapped[bool]
+    name: Mapped[str | None] = mapped_column(String(16))
+    media_type: Mapped[str | None] = mapped_column(String(100))
+    created_at: Mapped[datetime]
+    expires_at: Mapped[datetime]
+
+    def __repr__(self) -> str:
+        return f"TransferSession({self.id}, {self.request}, {self.status})"
+
+
+class TransferSlice(Base):
+    """A slice written in a receive session, held until the session closes."""
+
+    __tablename__ = "transfer_slices"
+
+    session_id: Mapped[str] = mapped_column(
+        ForeignKey("transfer_sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    seq: Mapped[int] = mapped_column(primary_key=True)
+    data: Mapped[bytes]
+
+    def __repr__(self) -> str:
+        return f"TransferSlice({self.session_id}#{self.seq})"

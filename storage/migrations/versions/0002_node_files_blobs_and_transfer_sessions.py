@@ -1,8 +1,8 @@
-"""node files and blobs
+"""node files, blobs and transfer sessions
 
 Revision ID: 0002
 Revises: 0001
-Create Date: 2026-12-13 06:41:37.261682
+Create Date: 2026-12-13 06:45:51.423944
 """
 
 from __future__ import annotations
@@ -61,8 +61,51 @@ def upgrade() -> None:
         batch_op.create_index(batch_op.f("ix_node_files_node_pk"), ["node_pk"], unique=False)
         batch_op.create_index(batch_op.f("ix_node_files_sha256"), ["sha256"], unique=False)
 
+    op.create_table(
+        "transfer_sessions",
+        sa.Column("id", sa.String(length=32), nullable=False),
+        sa.Column("node_pk", sa.Integer(), nullable=False),
+        sa.Column("file_index", sa.Integer(), nullable=False),
+        sa.Column("request", sa.String(length=32), nullable=False),
+        sa.Column("status", sa.String(length=32), nullable=False),
+        sa.Column("slice_size", sa.Integer(), nullable=False),
+        sa.Column("window", sa.Integer(), nullable=False),
+        sa.Column("receive_timeout_ms", sa.Integer(), nullable=False),
+        sa.Column("sha256", sa.String(length=64), nullable=True),
+        sa.Column("size", sa.BigInteger(), nullable=False),
+        sa.Column("rw_ptr", sa.BigInteger(), nullable=False),
+        sa.Column("rw_length", sa.BigInteger(), nullable=False),
+        sa.Column("acked_window", sa.Integer(), nullable=False),
+        sa.Column("next_slice", sa.Integer(), nullable=False),
+        sa.Column("ended", sa.Boolean(), nullable=False),
+        sa.Column("name", sa.String(length=16), nullable=True),
+        sa.Column("media_type", sa.String(length=100), nullable=True),
+        sa.Column("created_at", storage.types.UTCDateTime(timezone=True), nullable=False),
+        sa.Column("expires_at", storage.types.UTCDateTime(timezone=True), nullable=False),
+        sa.ForeignKeyConstraint(["node_pk"], ["nodes.pk"], ondelete="CASCADE"),
+        sa.PrimaryKeyConstraint("id"),
+    )
+    with op.batch_alter_table("transfer_sessions", schema=None) as batch_op:
+        batch_op.create_index(batch_op.f("ix_transfer_sessions_node_pk"), ["node_pk"], unique=False)
+
+    op.create_table(
+        "transfer_slices",
+        sa.Column("session_id", sa.String(length=32), nullable=False),
+        sa.Column("seq", sa.Integer(), nullable=False),
+        sa.Column(
+            "data", sa.LargeBinary().with_variant(postgresql.BYTEA(), "postgresql"), nullable=False
+        ),
+        sa.ForeignKeyConstraint(["session_id"], ["transfer_sessions.id"], ondelete="CASCADE"),
+        sa.PrimaryKeyConstraint("session_id", "seq"),
+    )
+
 
 def downgrade() -> None:
+    op.drop_table("transfer_slices")
+    with op.batch_alter_table("transfer_sessions", schema=None) as batch_op:
+        batch_op.drop_index(batch_op.f("ix_transfer_sessions_node_pk"))
+
+    op.drop_table("transfer_sessions")
     with op.batch_alter_table("node_files", schema=None) as batch_op:
         batch_op.drop_index(batch_op.f("ix_node_files_sha256"))
         batch_op.drop_index(batch_op.f("ix_node_files_node_pk"))

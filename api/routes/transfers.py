@@ -1,0 +1,141 @@
+"""LonMark-style file transfer sessions: open, slices by number, window acks, close."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response
+
+from api.deps import BlobsDep, SessionDep, SettingsDep
+from api.responses import json_body
+from lom import files as lom_files
+from lom.file_transfer import MAX_SLICE, Ack, FileRequest, FileStatusBody, Position, SessionOpen
+from lom.types import NodeId
+from storage import transfers
+from storage.types import utcnow
+
+router = APIRouter(prefix="/nodes/{node_id}/files/{index}/sessions", tags=["file transfer"])
+Index = Annotated[int, Path(ge=0, le=lom_files.MAX_INDEX)]
+SessionId = Annotated[str, Path(pattern=r"^[0-9a-f]{32}$")]
+SliceNumber = Annotated[int, Path(ge=0, le=2**31 - 1)]
+NO_STORE = {"Cache-Control": "no-store"}
+
+
+async def slice_body(request: Request) -> bytes:
+    """A written slice: application/octet-stream, refused early when far too large."""
+    media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if media != "application/octet-stream":
+        raise HTTPException(415, "send slices as application/octet-stream")
+    body = await request.body()
+    if len(body) > MAX_SLICE:
+        raise HTTPException(413, f"a slice is at most {MAX_SLICE} bytes")
+    return body
+
+
+def _status(
+    body: FileStatusBody, status: int = 200, headers: dict[str, str] | None = None
+) -> Response:
+    return json_body(
+        body.model_dump(mode="json"), status=status, headers={**NO_STORE, **(headers or {})}
+    )
+
+
+@router.post(
+    "", status_code=201, responses={200: {"model": FileStatusBody}, 201: {"model": FileStatusBody}}
+)
+def open_session(
+    request: Request,
+    session: SessionDep,
+    blobs: BlobsDep,
+    node_id: NodeId,
+    index: Index,
+    body: SessionOpen,
+) -> Response:
+    """Open a transfer (or look a file up): the answer is the file status, and the session URL."""
+    if body.request == FileRequest.DIRECTORY_LOOKUP:
+        return _status(transfers.lookup(session, node_id, index))
+    opened = transfers.open_session(session, blobs, node_id, index, body, utcnow())
+    return _status(opened, 201, {"Location": f"{request.url.path}/{opened.session}"})
+
+
+@router.get("/{sid}", response_model=FileStatusBody)
+def session_status(session: SessionDep, node_id: NodeId, index: Index, sid: SessionId) -> Response:
+    """The session's file status (the nvoFileStatus a LonWorks initiator polls)."""
+    return _status(transfers.status(session, node_id, index, sid, utcnow()))
+
+
+@router.put("/{sid}/position", response_model=FileStatusBody)
+def set_position(
+    session: SessionDep, node_id: NodeId, index: Index, sid: SessionId, body: Position
+) -> Response:
+    """SNVT_file_pos for a random-access read."""
+    return _status(transfers.set_position(session, node_id, index, sid, body, utcnow()))
+
+
+@router.get(
+    "/{sid}/slices/{n}",
+    response_class=Response,
+    responses={200: {"content": {"application/octet-stream": {}}}},
+)
+def read_slice(
+    session: SessionDep,
+    blobs: BlobsDep,
+    node_id: NodeId,
+    index: Index,
+    sid: SessionId,
+    n: SliceNumber,
+) -> Response:
+    """Slice ``n``; shorter than the slice size (or empty) when it is the last."""
+    data, headers = transfers.read_slice(session, blobs, node_id, index, sid, n, utcnow())
+    return Response(data, media_type="application/octet-stream", headers={**NO_STORE, **headers})
+
+
+@router.put(
+    "/{sid}/slices/{n}",
+    response_model=FileStatusBody,
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+            },
+        }
+    },
+)
+def write_slice(
+    session: SessionDep,
+    settings: SettingsDep,
+    node_id: NodeId,
+    index: Index,
+    sid: SessionId,
+    n: SliceNumber,
+    data: Annotated[bytes, Depends(slice_body)],
+) -> Response:
+    """Write slice ``n`` of a receive session; a short slice ends the file."""
+    body, headers = transfers.write_slice(
+        session, node_id, index, sid, n, data, utcnow(), settings.max_file_bytes
+    )
+    return _status(body, headers=headers)
+
+
+@router.post("/{sid}/ack", response_model=FileStatusBody)
+def acknowledge(
+    session: SessionDep, node_id: NodeId, index: Index, sid: SessionId, body: Ack
+) -> Response:
+    """The receiver acknowledges a window (next_packet = window size) or asks for a resend."""
+    return _status(
+        transfers.acknowledge(session, node_id, index, sid, body.window, body.next_packet, utcnow())
+    )
+
+
+@router.delete("/{sid}", response_model=FileStatusBody)
+def close(
+    session: SessionDep,
+    blobs: BlobsDep,
+    node_id: NodeId,
+    index: Index,
+    sid: SessionId,
+    discard: Annotated[bool, Query(description="FR_CLOSE_DELETE_FILE")] = False,
+) -> Response:
+    """Close: a written file is published atomically with its new ETag, or discarded."""
+    return _status(transfers.close(session, blobs, node_id, index, sid, utcnow(), discard=discard))
