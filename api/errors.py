@@ -26,6 +26,7 @@ from lom.errors import Issue, Loc
 
 STATUS: dict[type[errors.LomError], int] = {
     errors.Malformed: 400,
+    errors.BadRequest: 400,
     errors.NotFound: 404,
     errors.Invalid: 422,
     errors.Conflict: 409,
@@ -33,6 +34,7 @@ STATUS: dict[type[errors.LomError], int] = {
     errors.Gone: 410,
     errors.OutOfRange: 416,
     errors.TooLarge: 413,
+    errors.ChecksumMismatch: 460,  # tus 1.0.0, checksum extension
 }
 _REQUEST_PARTS = {"body", "query", "path", "header", "cookie"}
 
@@ -135,7 +137,7 @@ def _title(status: int) -> str:
     try:
         return HTTPStatus(status).phrase
     except ValueError:
-        return "Error"
+        return "Checksum Mismatch" if status == 460 else "Error"
 
 
 # Constraint (PostgreSQL name, or SQLite "table.column") -> the field it guards.

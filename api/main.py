@@ -18,6 +18,7 @@ from api.routes import (
     nodes,
     transfer,
     transfers,
+    uploads,
     variables,
 )
 from storage.blobs import BlobStore
@@ -66,6 +67,7 @@ def create_app(
         variables,
         files,
         transfers,
+        uploads,
         features,
         device_types,
         transfer,

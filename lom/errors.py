@@ -7,6 +7,7 @@ API maps them to responses in one place (``api/errors.py``)::
     ├── NotFound                 a node, device type, artefact, tag ... does not exist
     ├── Invalid                  a value breaks a rule the schema alone cannot express
     │   ├── Malformed            the body is not JSON at all
+    │   ├── BadRequest           a protocol header that cannot be used (tus: 400)
     │   ├── LimitExceeded        more network variables than the device type allows
     │   └── UnresolvedReference  an edge, connection or perf:// reference points nowhere
     ├── Conflict                 the request clashes with what is stored
@@ -16,7 +17,8 @@ API maps them to responses in one place (``api/errors.py``)::
     ├── PreconditionFailed       If-Match or a body ``revision`` is stale
     ├── Gone                     a transfer session timed out
     ├── OutOfRange               a seek or slice past the end of a file
-    └── TooLarge                 a slice or file over its limit
+    ├── TooLarge                 a slice or file over its limit
+    └── ChecksumMismatch         a tus chunk whose Upload-Checksum does not match
 
 Each error carries one or more :class:`Issue` values naming the offending
 field as a path into the request body, e.g. ``("lom", "adjacency", "edges", 2, "to")``.
@@ -86,6 +88,10 @@ class Malformed(Invalid):
     title = "Malformed JSON"
 
 
+class BadRequest(Invalid):
+    title = "Bad request"
+
+
 class LimitExceeded(Invalid):
     title = "Limit exceeded"
 
@@ -124,3 +130,7 @@ class OutOfRange(LomError):
 
 class TooLarge(LomError):
     title = "Content too large"
+
+
+class ChecksumMismatch(LomError):
+    title = "Checksum mismatch"

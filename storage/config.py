@@ -33,6 +33,9 @@ class Settings(BaseSettings):
     )
     blob_chunk_bytes: Annotated[int, Field(ge=1024, le=16 * 1024 * 1024)] = 64 * 1024
     max_file_bytes: Annotated[int, Field(ge=1)] = 64 * 1024 * 1024
+    upload_expires_s: Annotated[
+        int, Field(ge=1, description="How long an unfinished tus upload is kept")
+    ] = 24 * 3600
     telemetry: Annotated[
         bool,
         Field(description="FastAPI's OpenTelemetry spans and metrics (~50 µs a request)"),

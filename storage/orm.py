@@ -384,3 +384,37 @@ class TransferSlice(Base):
 
     def __repr__(self) -> str:
         return f"TransferSlice({self.session_id}#{self.seq})"
+
+
+class Upload(Base):
+    """A tus upload in progress: declared length, bytes received so far, where it goes."""
+
+    __tablename__ = "uploads"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    node_pk: Mapped[node_fk]
+    file_index: Mapped[int]
+    name: Mapped[str] = mapped_column(String(16))
+    media_type: Mapped[str] = mapped_column(String(100))
+    metadata_header: Mapped[str] = mapped_column(String(2000))
+    length: Mapped[int] = mapped_column(BigInteger)
+    offset: Mapped[int] = mapped_column(BigInteger)
+    chunks: Mapped[int]
+    created_at: Mapped[datetime]
+    expires_at: Mapped[datetime]
+
+    def __repr__(self) -> str:
+        return f"Upload({self.id}, {self.offset}/{self.length})"
+
+
+class UploadChunk(Base):
+    __tablename__ = "upload_chunks"
+
+    upload_id: Mapped[str] = mapped_column(
+        ForeignKey("uploads.id", ondelete="CASCADE"), primary_key=True
+    )
+    seq: Mapped[int] = mapped_column(primary_key=True)
+    data: Mapped[bytes]
+
+    def __repr__(self) -> str:
+        return f"UploadChunk({self.upload_id}#{self.seq})"

@@ -1,8 +1,8 @@
-"""node files, blobs and transfer sessions
+"""node files, blobs, transfer sessions and uploads
 
 Revision ID: 0002
 Revises: 0001
-Create Date: 2026-12-13 06:45:51.423944
+Create Date: 2026-12-13 06:49:27.682810
 """
 
 from __future__ import annotations
@@ -89,6 +89,25 @@ def upgrade() -> None:
         batch_op.create_index(batch_op.f("ix_transfer_sessions_node_pk"), ["node_pk"], unique=False)
 
     op.create_table(
+        "uploads",
+        sa.Column("id", sa.String(length=32), nullable=False),
+        sa.Column("node_pk", sa.Integer(), nullable=False),
+        sa.Column("file_index", sa.Integer(), nullable=False),
+        sa.Column("name", sa.String(length=16), nullable=False),
+        sa.Column("media_type", sa.String(length=100), nullable=False),
+        sa.Column("metadata_header", sa.String(length=2000), nullable=False),
+        sa.Column("length", sa.BigInteger(), nullable=False),
+        sa.Column("offset", sa.BigInteger(), nullable=False),
+        sa.Column("chunks", sa.Integer(), nullable=False),
+        sa.Column("created_at", storage.types.UTCDateTime(timezone=True), nullable=False),
+        sa.Column("expires_at", storage.types.UTCDateTime(timezone=True), nullable=False),
+        sa.ForeignKeyConstraint(["node_pk"], ["nodes.pk"], ondelete="CASCADE"),
+        sa.PrimaryKeyConstraint("id"),
+    )
+    with op.batch_alter_table("uploads", schema=None) as batch_op:
+        batch_op.create_index(batch_op.f("ix_uploads_node_pk"), ["node_pk"], unique=False)
+
+    op.create_table(
         "transfer_slices",
         sa.Column("session_id", sa.String(length=32), nullable=False),
         sa.Column("seq", sa.Integer(), nullable=False),
@@ -98,10 +117,25 @@ def upgrade() -> None:
         sa.ForeignKeyConstraint(["session_id"], ["transfer_sessions.id"], ondelete="CASCADE"),
         sa.PrimaryKeyConstraint("session_id", "seq"),
     )
+    op.create_table(
+        "upload_chunks",
+        sa.Column("upload_id", sa.String(length=32), nullable=False),
+        sa.Column("seq", sa.Integer(), nullable=False),
+        sa.Column(
+            "data", sa.LargeBinary().with_variant(postgresql.BYTEA(), "postgresql"), nullable=False
+        ),
+        sa.ForeignKeyConstraint(["upload_id"], ["uploads.id"], ondelete="CASCADE"),
+        sa.PrimaryKeyConstraint("upload_id", "seq"),
+    )
 
 
 def downgrade() -> None:
+    op.drop_table("upload_chunks")
     op.drop_table("transfer_slices")
+    with op.batch_alter_table("uploads", schema=None) as batch_op:
+        batch_op.drop_index(batch_op.f("ix_uploads_node_pk"))
+
+    op.drop_table("uploads")
     with op.batch_alter_table("transfer_sessions", schema=None) as batch_op:
         batch_op.drop_index(batch_op.f("ix_transfer_sessions_node_pk"))
 

@@ -1,0 +1,169 @@
+"""tus 1.0.0 resumable uploads (core, creation, checksum, termination, expiration)."""
+
+from __future__ import annotations
+
+from email.utils import format_datetime
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Header, HTTPException, Path, Request, Response
+
+from api.deps import BlobsDep, SessionDep, SettingsDep
+from api.problems import problem
+from lom import files as lom_files
+from lom.errors import BadRequest
+from lom.types import NodeId
+from models3d.validate import check_mesh
+from storage import uploads
+from storage.types import utcnow
+
+TUS_VERSION = "1.0.0"
+EXTENSIONS = "creation,checksum,termination,expiration"
+OFFSET_STREAM = "application/offset+octet-stream"
+UploadId = Annotated[str, Path(pattern=r"^[0-9a-f]{32}$")]
+
+
+async def tus_resumable(request: Request) -> None:
+    """Every request but OPTIONS names the protocol version it speaks (412 otherwise)."""
+    if request.method != "OPTIONS" and request.headers.get("tus-resumable") != TUS_VERSION:
+        raise HTTPException(
+            412, f"this server speaks tus {TUS_VERSION}", headers={"Tus-Version": TUS_VERSION}
+        )
+
+
+router = APIRouter(
+    prefix="/nodes/{node_id}/uploads", tags=["uploads (tus)"], dependencies=[Depends(tus_resumable)]
+)
+
+
+def _headers(**extra: str) -> dict[str, str]:
+    return {"Tus-Resumable": TUS_VERSION, **extra}
+
+
+def _check(data: bytes, name: str, media_type: str) -> None:
+    mesh = lom_files.mesh_format(name, media_type)
+    if mesh is not None:
+        check_mesh(data, mesh)
+
+
+@router.options("", status_code=204)
+def capabilities(settings: SettingsDep, node_id: NodeId) -> Response:
+    """What this tus server offers."""
+    return Response(
+        status_code=204,
+        headers=_headers(
+            **{
+                "Tus-Version": TUS_VERSION,
+                "Tus-Extension": EXTENSIONS,
+                "Tus-Max-Size": str(settings.max_file_bytes),
+                "Tus-Checksum-Algorithm": ",".join(uploads.CHECKSUMS),
+            }
+        ),
+    )
+
+
+@router.post("", status_code=201)
+def create(
+    request: Request,
+    session: SessionDep,
+    settings: SettingsDep,
+    node_id: NodeId,
+    upload_length: Annotated[str | None, Header(alias="Upload-Length")] = None,
+    upload_metadata: Annotated[str, Header(alias="Upload-Metadata", max_length=2000)] = "",
+) -> Response:
+    """Start an upload; ``Upload-Metadata`` carries ``filename`` and optionally ``index``."""
+    if upload_length is None or not upload_length.isdigit():
+        raise BadRequest("Upload-Length is a whole number of bytes", loc=("Upload-Length",))
+    row = uploads.create(
+        session,
+        node_id,
+        length=int(upload_length),
+        metadata_header=upload_metadata,
+        now=utcnow(),
+        max_bytes=settings.max_file_bytes,
+        expires_s=settings.upload_expires_s,
+    )
+    return Response(
+        status_code=201,
+        headers=_headers(
+            **{
+                "Location": f"{request.url.path}/{row.id}",
+                "Upload-Expires": format_datetime(row.expires_at, usegmt=True),
+                "Lom-File-Index": str(row.file_index),
+            }
+        ),
+    )
+
+
+@router.head("/{uid}")
+def offset(session: SessionDep, node_id: NodeId, uid: UploadId) -> Response:
+    """How much has arrived: the client resumes from ``Upload-Offset``."""
+    row = uploads.get(session, node_id, uid, utcnow())
+    return Response(
+        status_code=200,
+        headers=_headers(
+            **{
+                "Upload-Offset": str(row.offset),
+                "Upload-Length": str(row.length),
+                "Upload-Metadata": row.metadata_header,
+                "Cache-Control": "no-store",
+                "Upload-Expires": format_datetime(row.expires_at, usegmt=True),
+            }
+        ),
+    )
+
+
+async def chunk_body(request: Request, settings: SettingsDep) -> bytes:
+    """A tus chunk: application/offset+octet-stream, no larger than a file may be."""
+    media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if media != OFFSET_STREAM:
+        raise HTTPException(415, f"send chunks as {OFFSET_STREAM}")
+    body = bytearray()
+    async for piece in request.stream():
+        body += piece
+        if len(body) > settings.max_file_bytes:
+            raise HTTPException(413, f"files are at most {settings.max_file_bytes} bytes")
+    return bytes(body)
+
+
+@router.patch("/{uid}")
+def append(
+    request: Request,
+    session: SessionDep,
+    blobs: BlobsDep,
+    node_id: NodeId,
+    uid: UploadId,
+    data: Annotated[bytes, Depends(chunk_body)],
+    upload_offset: Annotated[str, Header(alias="Upload-Offset")] = "",
+    upload_checksum: Annotated[str | None, Header(alias="Upload-Checksum")] = None,
+) -> Response:
+    """Append a chunk at ``Upload-Offset``; the last one publishes the file."""
+    if not upload_offset.isdigit():
+        raise BadRequest("Upload-Offset is a whole number", loc=("Upload-Offset",))
+    done = uploads.append(
+        session,
+        blobs,
+        node_id,
+        uid,
+        offset=int(upload_offset),
+        data=data,
+        checksum=upload_checksum,
+        now=utcnow(),
+        check=_check,
+    )
+    if done.refused is not None:
+        # returned, not raised: the upload's removal must commit with this answer
+        return problem(
+            422,
+            "Not a valid mesh",
+            done.refused.message,
+            instance=request.url.path,
+            headers=_headers(),
+        )
+    return Response(status_code=204, headers=_headers(**{"Upload-Offset": str(done.offset)}))
+
+
+@router.delete("/{uid}", status_code=204)
+def terminate(session: SessionDep, node_id: NodeId, uid: UploadId) -> Response:
+    """Abandon the upload and what it received."""
+    uploads.terminate(session, node_id, uid, utcnow())
+    return Response(status_code=204, headers=_headers())

@@ -1,0 +1,209 @@
+"""tus 1.0.0 uploads into a node's files: creation, resumable appends, checksums, expiry.
+
+An upload is a row and its received chunks; nothing reaches the node's
+directory until the last byte has arrived (and, for a mesh, it loaded), when
+it is published atomically like any file.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import hashlib
+import secrets
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+
+from sqlalchemy import delete, select
+from sqlalchemy.orm import Session
+
+from lom import files as lom_files
+from lom.errors import (
+    BadRequest,
+    ChecksumMismatch,
+    Conflict,
+    Gone,
+    Invalid,
+    NotFound,
+    ReadOnly,
+    TooLarge,
+)
+from storage import files, nodes, orm
+from storage.blobs import BlobStore
+
+CHECKSUMS = {"sha1": hashlib.sha1, "sha256": hashlib.sha256}
+MeshCheck = Callable[[bytes, str, str], None]
+"""(data, name, media type) -> None, raising Invalid for an unreadable mesh."""
+
+
+@dataclass(frozen=True, slots=True)
+class Appended:
+    offset: int
+    done: bool
+    refused: Invalid | None = None
+    """Set when the finished upload failed its check; it has been discarded."""
+
+
+def parse_metadata(header: str) -> dict[str, str]:
+    """``Upload-Metadata``: comma-separated ``key base64value`` pairs."""
+    out: dict[str, str] = {}
+    for pair in filter(None, (p.strip() for p in header.split(","))):
+        key, _, value = pair.partition(" ")
+        try:
+            out[key] = base64.b64decode(value.strip(), validate=True).decode() if value else ""
+        except (binascii.Error, UnicodeDecodeError) as exc:
+            raise Invalid(
+                f"Upload-Metadata {key!r} is not base64 text", loc=("Upload-Metadata", key)
+            ) from exc
+    return out
+
+
+def create(
+    session: Session,
+    node_id: str,
+    *,
+    length: int,
+    metadata_header: str,
+    now: datetime,
+    max_bytes: int,
+    expires_s: int,
+) -> orm.Upload:
+    if length > max_bytes:
+        raise TooLarge(f"files are at most {max_bytes} bytes", loc=("Upload-Length",))
+    metadata = parse_metadata(metadata_header)
+    name = metadata.get("filename")
+    if not name:
+        raise Invalid("Upload-Metadata needs a filename", loc=("Upload-Metadata", "filename"))
+    try:
+        lom_files.check_name(name)
+    except Invalid as exc:
+        raise Invalid(exc.message, loc=("Upload-Metadata", "filename")) from exc
+    node = nodes.find(session, node_id)
+    if "index" in metadata:
+        try:
+            index = int(metadata["index"])
+        except ValueError as exc:
+            raise Invalid("index is a whole number", loc=("Upload-Metadata", "index")) from exc
+        if index in files.GENERATED:
+            raise ReadOnly(f"file {index} is generated", loc=("Upload-Metadata", "index"))
+        if not lom_files.FIRST_FREE <= index <= lom_files.MAX_INDEX:
+            raise Invalid(
+                f"file indexes run to {lom_files.MAX_INDEX}", loc=("Upload-Metadata", "index")
+            )
+    else:
+        index = files.next_free_index(session, node_id)
+    media = metadata.get("filetype") or lom_files.MEDIA_TYPES.get(
+        lom_files.extension(name), "application/octet-stream"
+    )
+    row = orm.Upload(
+        id=secrets.token_hex(16),
+        node_pk=node.pk,
+        file_index=index,
+        name=name,
+        media_type=media[:100],
+        metadata_header=metadata_header[:2000],
+        length=length,
+        offset=0,
+        chunks=0,
+        created_at=now,
+        expires_at=now + timedelta(seconds=expires_s),
+    )
+    session.add(row)
+    session.flush()
+    return row
+
+
+def get(
+    session: Session, node_id: str, uid: str, now: datetime, *, lock: bool = False
+) -> orm.Upload:
+    node = nodes.find(session, node_id)
+    query = select(orm.Upload).where(orm.Upload.id == uid, orm.Upload.node_pk == node.pk)
+    row = session.scalars(query.with_for_update() if lock else query).one_or_none()
+    if row is None:
+        raise NotFound(f"no upload {uid!r}", loc=("upload",))
+    if now > row.expires_at:
+        raise Gone(f"upload {uid} expired at {row.expires_at.isoformat()}", loc=("upload",))
+    return row
+
+
+def append(
+    session: Session,
+    blobs: BlobStore,
+    node_id: str,
+    uid: str,
+    *,
+    offset: int,
+    data: bytes,
+    checksum: str | None,
+    now: datetime,
+    check: MeshCheck,
+) -> Appended:
+    row = get(session, node_id, uid, now, lock=True)
+    if offset != row.offset:
+        raise Conflict(
+            f"Upload-Offset is {row.offset}, not {offset}",
+            loc=("Upload-Offset",),
+            extra={"upload_offset": row.offset},
+        )
+    if row.offset + len(data) > row.length:
+        raise TooLarge(f"the upload is {row.length} bytes long", loc=("body",))
+    if checksum is not None:
+        _verify(checksum, data)
+    session.add(orm.UploadChunk(upload_id=row.id, seq=row.chunks, data=data))
+    row.chunks += 1
+    row.offset += len(data)
+    if row.offset < row.length:
+        session.flush()
+        return Appended(row.offset, done=False)
+    content = b"".join(
+        session.scalars(
+            select(orm.UploadChunk.data)
+            .where(orm.UploadChunk.upload_id == row.id)
+            .order_by(orm.UploadChunk.seq)
+        )
+    )
+    try:
+        check(content, row.name, row.media_type)
+    except Invalid as exc:
+        _discard(session, row.id)
+        return Appended(row.offset, done=True, refused=exc)
+    files.put(
+        session,
+        blobs,
+        node_id,
+        row.file_index,
+        name=row.name,
+        media_type=row.media_type,
+        data=content,
+    )
+    _discard(session, row.id)
+    return Appended(row.offset, done=True)
+
+
+def terminate(session: Session, node_id: str, uid: str, now: datetime) -> None:
+    row = get(session, node_id, uid, now, lock=True)
+    _discard(session, row.id)
+
+
+def _verify(header: str, data: bytes) -> None:
+    algorithm, _, encoded = header.strip().partition(" ")
+    digest = CHECKSUMS.get(algorithm.lower())
+    if digest is None:
+        raise BadRequest(
+            f"unsupported checksum algorithm {algorithm!r}; use sha1 or sha256",
+            loc=("Upload-Checksum",),
+        )
+    try:
+        expected = base64.b64decode(encoded.strip(), validate=True)
+    except binascii.Error as exc:
+        raise BadRequest("Upload-Checksum is not base64", loc=("Upload-Checksum",)) from exc
+    if digest(data).digest() != expected:
+        raise ChecksumMismatch(
+            "the chunk does not match its Upload-Checksum; it was discarded",
+            loc=("Upload-Checksum",),
+        )
+
+
+def _discard(session: Session, uid: str) -> None:
+    session.execute(delete(orm.Upload).where(orm.Upload.id == uid))
