@@ -15,6 +15,7 @@ from rich.markup import escape
 from rich.progress import MofNCompleteColumn, Progress, SpinnerColumn, TimeElapsedColumn
 from rich.table import Table
 
+from api.cli_files import app as files_app
 from api.problems import field_name
 from lom.errors import LomError
 from storage import bundle, migrate, nodes
@@ -31,6 +32,7 @@ nodes_app = typer.Typer(help="Look at nodes.", no_args_is_help=True)
 app.add_typer(db_app, name="db")
 app.add_typer(seed_app, name="seed")
 app.add_typer(nodes_app, name="nodes")
+app.add_typer(files_app, name="files")
 err = Console(stderr=True)
 
 
