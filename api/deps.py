@@ -61,6 +61,15 @@ def get_session(request: Request, database: DatabaseDep) -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(get_session, scope="function")]
 
 
+def get_write_session(database: DatabaseDep) -> Iterator[Session]:
+    """A writing transaction whatever the method: for a GET that moves state on."""
+    with database.write() as session:
+        yield session
+
+
+WriteSessionDep = Annotated[Session, Depends(get_write_session, scope="function")]
+
+
 def parse_etags(value: str | None, *, weak: bool) -> frozenset[str] | None:
     """Entity tags of an If-Match / If-None-Match header; ``*`` stays ``*``.
 

@@ -6,6 +6,7 @@ import secrets
 from collections.abc import Iterator
 from email.utils import format_datetime, parsedate_to_datetime
 
+from sqlalchemy.orm import Session
 from starlette.datastructures import Headers
 from starlette.responses import Response, StreamingResponse
 
@@ -17,6 +18,9 @@ from lom.files import FileInfo
 from storage import files
 from storage.blobs import BlobStore
 from storage.db import Database
+
+EAGER_BYTES = 1024 * 1024
+"""A single range up to this size is read at once and sent whole, not streamed."""
 
 
 def respond(
@@ -30,6 +34,18 @@ def respond(
 ) -> Response:
     with database.read() as session:
         stored = files.get(session, node_id, index)
+        return _respond(database, blobs, stored, session, method, headers, path)
+
+
+def _respond(
+    database: Database,
+    blobs: BlobStore,
+    stored: files.Stored,
+    session: Session,
+    method: str,
+    headers: Headers,
+    path: str,
+) -> Response:
     info = stored.info
     size = info.size
     common = {
@@ -66,6 +82,15 @@ def respond(
         )
     if len(wanted) == 1:
         (only,) = wanted
+        if only.length <= EAGER_BYTES:
+            # one read in the transaction already open: a small range costs no streaming
+            data = b"".join(files.read(session, blobs, stored, only.start, only.stop))
+            return Response(
+                data,
+                status_code=206,
+                media_type=info.media_type,
+                headers={**common, "Content-Range": only.content_range(size)},
+            )
         return StreamingResponse(
             _stream(database, blobs, stored, wanted),
             status_code=206,

@@ -62,18 +62,26 @@ class DatabaseBlobs(BlobStore):
         )
         session.flush()
 
+    READ_AHEAD = 16
+    """Chunk rows fetched per query: few round trips, bounded memory."""
+
     def read(self, session: Session, digest: str, start: int, stop: int) -> Iterator[bytes]:
+        if stop <= start:
+            return
         size = self.chunk_bytes
-        for seq in range(start // size, (stop - 1) // size + 1 if stop > start else 0):
-            data = session.scalar(
-                select(orm.BlobChunk.data).where(
-                    orm.BlobChunk.sha256 == digest, orm.BlobChunk.seq == seq
-                )
-            )
-            if data is None:
-                raise LookupError(f"blob {digest} lacks chunk {seq}")
-            base = seq * size
-            yield bytes(data[max(start - base, 0) : min(stop - base, len(data))])
+        first, last = start // size, (stop - 1) // size
+        for low in range(first, last + 1, self.READ_AHEAD):
+            high = min(low + self.READ_AHEAD - 1, last)
+            found = session.execute(
+                select(orm.BlobChunk.seq, orm.BlobChunk.data)
+                .where(orm.BlobChunk.sha256 == digest, orm.BlobChunk.seq.between(low, high))
+                .order_by(orm.BlobChunk.seq)
+            ).all()
+            if [seq for seq, _ in found] != list(range(low, high + 1)):
+                raise LookupError(f"blob {digest} lacks chunks in {low}..{high}")
+            for seq, data in found:
+                base = seq * size
+                yield bytes(data[max(start - base, 0) : min(stop - base, len(data))])
 
 
 class FilesystemBlobs(BlobStore):

@@ -304,8 +304,10 @@ def _session(
             loc=("session",),
             extra={"file_status": FileStatus.TIMEOUT_ERR},
         )
-    if refresh:
-        row.expires_at = now + timedelta(milliseconds=row.receive_timeout_ms)
+    timeout = timedelta(milliseconds=row.receive_timeout_ms)
+    # refresh only once half the timeout has gone: most slices then write nothing
+    if refresh and row.expires_at - now < timeout / 2:
+        row.expires_at = now + timeout
     return row
 
 
