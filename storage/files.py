@@ -54,15 +54,22 @@ def directory(session: Session, node_id: str) -> Directory:
 
 
 def get(session: Session, node_id: str, index: int) -> Stored:
-    pk, document = _node(session, node_id)
     if index in GENERATED:
+        _, document = _node(session, node_id)
         return _generated(node_id, index, document)
-    found = session.scalars(
-        select(orm.NodeFile).where(orm.NodeFile.node_pk == pk, orm.NodeFile.idx == index)
+    # one probe for node and entry: a download should not load the node's document
+    found = session.execute(
+        select(orm.Node.pk, orm.NodeFile)
+        .outerjoin(
+            orm.NodeFile, (orm.NodeFile.node_pk == orm.Node.pk) & (orm.NodeFile.idx == index)
+        )
+        .where(orm.Node.id == node_id)
     ).one_or_none()
     if found is None:
+        raise NotFound(f"no node {node_id!r}", loc=("id",))
+    if found[1] is None:
         raise NotFound(f"node {node_id!r} has no file {index}", loc=("index",))
-    return Stored(_info(node_id, found))
+    return Stored(_info(node_id, found[1]))
 
 
 def read(
