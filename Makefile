@@ -30,6 +30,7 @@ bench: $(STAMP)  ## bench/import.py, then bench/lom_read.py (wrk for the load wh
 		&& apt-get install -y -q wrk >/dev/null; } || echo "no wrk: lom_read uses its asyncio client"
 	$(BIN)/python bench/import.py
 	$(BIN)/python bench/lom_read.py
+	$(BIN)/python bench/transfer.py
 
 clean:
 	rm -rf $(VENV) var .pytest_cache .mypy_cache .ruff_cache *.egg-info
