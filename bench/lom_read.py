@@ -17,17 +17,15 @@ import os
 import random
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import httpx
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from bench._servers import start  # noqa: E402
 from bench._site import OUT, node_id, site_file  # noqa: E402
 
 BIN = Path(sys.executable).parent
@@ -47,43 +45,6 @@ def database(nodes: int) -> Path:
         subprocess.run([str(BIN / "lom"), "db", "upgrade"], env=env, check=True)
         subprocess.run([str(BIN / "lom"), "import", str(site_file(nodes))], env=env, check=True)
     return db
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def serve(target: list[str], env: dict[str, str]) -> tuple[subprocess.Popen[bytes], str]:
-    port = free_port()
-    proc = subprocess.Popen(
-        [
-            str(BIN / "uvicorn"),
-            *target,
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--workers",
-            "1",
-            "--no-access-log",
-            "--log-level",
-            "warning",
-        ],
-        env={**os.environ, **env},
-        cwd=ROOT,
-    )
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        try:
-            httpx.get(f"{base}/api/v1/nodes/{node_id(0)}/lom", timeout=5)
-            return proc, base
-        except httpx.TransportError:
-            time.sleep(0.2)
-    proc.kill()
-    raise SystemExit(f"{target} did not start")
 
 
 def wrk(base: str, nodes: int, seconds: int, connections: int) -> tuple[float, float, float]:
@@ -160,7 +121,7 @@ def main() -> None:
         ),
         ("bare Starlette", ["bench._bare:app"], {"BENCH_DB": str(db)}),
     ):
-        proc, base = serve(target, env)
+        proc, base = start(target, env, f"/api/v1/nodes/{node_id(0)}/lom")
         try:
             load(base, args.nodes, 2, args.connections)  # warm up
             results[name] = load(base, args.nodes, args.seconds, args.connections)

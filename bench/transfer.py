@@ -31,8 +31,8 @@ import httpx
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from bench._servers import start  # noqa: E402
 from bench._site import OUT  # noqa: E402
-from bench.lom_read import free_port  # noqa: E402
 
 BIN = Path(sys.executable).parent
 SMALL = 5 * 2**20
@@ -56,36 +56,6 @@ async def serve(request):
     return FileResponse(os.path.join(DIR, request.path_params["name"]))
 app = Starlette(routes=[Route("/files/{name}", serve)])
 """
-
-
-def start(args: list[str], env: dict[str, str], probe: str) -> tuple[subprocess.Popen[bytes], str]:
-    port = free_port()
-    proc = subprocess.Popen(
-        [
-            str(BIN / "uvicorn"),
-            *args,
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--workers",
-            "1",
-            "--no-access-log",
-            "--log-level",
-            "warning",
-        ],
-        env={**os.environ, **env},
-        cwd=ROOT,
-    )
-    base = f"http://127.0.0.1:{port}"
-    for _ in range(600):
-        try:
-            httpx.get(base + probe, timeout=5)
-            return proc, base
-        except httpx.TransportError:
-            time.sleep(0.1)
-    proc.kill()
-    raise SystemExit(f"{args} did not start")
 
 
 def rss_mib(pid: int) -> float:
