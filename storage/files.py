@@ -98,7 +98,7 @@ def put(
     if not files.FIRST_FREE <= index <= files.MAX_INDEX:
         raise Invalid(f"file indexes run from 0 to {files.MAX_INDEX}", loc=("index",))
     files.check_name(name)
-    pk, _ = _node(session, node_id)
+    pk = nodes.pk_of(session, node_id)
     digest = blobs.put(session, data)
     session.execute(
         delete(orm.NodeFile).where(orm.NodeFile.node_pk == pk, orm.NodeFile.idx == index)
@@ -118,7 +118,7 @@ def put(
 
 
 def next_free_index(session: Session, node_id: str) -> int:
-    pk, _ = _node(session, node_id)
+    pk = nodes.pk_of(session, node_id)
     used = set(session.scalars(select(orm.NodeFile.idx).where(orm.NodeFile.node_pk == pk)))
     index = files.FIRST_FREE
     while index in used:
@@ -131,7 +131,7 @@ def next_free_index(session: Session, node_id: str) -> int:
 def remove(session: Session, node_id: str, index: int) -> None:
     if index in GENERATED:
         raise ReadOnly(f"file {index} is generated from the control model", loc=("index",))
-    pk, _ = _node(session, node_id)
+    pk = nodes.pk_of(session, node_id)
     done = session.execute(
         delete(orm.NodeFile).where(orm.NodeFile.node_pk == pk, orm.NodeFile.idx == index)
     )

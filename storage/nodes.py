@@ -198,10 +198,7 @@ def decode_cursor(cursor: str) -> str:
 
 def history(session: Session, node_id: str, *, after: int | None, limit: int) -> HistoryPage:
     """History entries oldest first, and the revision to continue after (if any)."""
-    pk = session.scalar(select(orm.Node.pk).where(orm.Node.id == node_id))
-    if pk is None:
-        raise NotFound(f"no node {node_id!r}", loc=("id",))
-    query = select(orm.HistoryEntry).where(orm.HistoryEntry.node_pk == pk)
+    query = select(orm.HistoryEntry).where(orm.HistoryEntry.node_pk == pk_of(session, node_id))
     if after is not None:
         query = query.where(orm.HistoryEntry.revision > after)
     found = session.scalars(query.order_by(orm.HistoryEntry.revision).limit(limit + 1)).all()
@@ -700,6 +697,14 @@ def lock_for_write(session: Session, node_id: str, if_match: frozenset[str] | No
 def find(session: Session, node_id: str) -> Stored:
     """The node's row (not locked)."""
     return _stored(session, node_id)
+
+
+def pk_of(session: Session, node_id: str) -> int:
+    """The node's primary key alone: for callers that need no document."""
+    pk = session.scalar(select(orm.Node.pk).where(orm.Node.id == node_id))
+    if pk is None:
+        raise NotFound(f"no node {node_id!r}", loc=("id",))
+    return int(pk)
 
 
 def lock(session: Session, node_id: str) -> Stored:

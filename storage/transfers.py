@@ -63,11 +63,11 @@ def open_session(
             loc=("request",),
             extra={"file_status": FileStatus.ACCESS_UNAVAIL},
         )
-    node = nodes.find(session, node_id)
+    node_pk = nodes.pk_of(session, node_id)
     timeout = request.receive_timeout_ms or DEFAULT_TIMEOUT_MS
     row = orm.TransferSession(
         id=secrets.token_hex(16),
-        node_pk=node.pk,
+        node_pk=node_pk,
         file_index=index,
         request=request.request.value,
         slice_size=request.slice_size,
@@ -284,21 +284,20 @@ def close(
 def _session(
     session: Session, node_id: str, index: int, sid: str, now: datetime, *, refresh: bool = True
 ) -> orm.TransferSession:
-    node = nodes.find(session, node_id)
+    node_pk = nodes.pk_of(session, node_id)
     row = session.scalars(
         select(orm.TransferSession)
         .where(
             orm.TransferSession.id == sid,
-            orm.TransferSession.node_pk == node.pk,
+            orm.TransferSession.node_pk == node_pk,
             orm.TransferSession.file_index == index,
         )
         .with_for_update()
     ).one_or_none()
     if row is None:
         raise NotFound(f"no transfer session {sid!r}", loc=("session",))
-    if row.status == FileStatus.TIMEOUT_ERR or now > row.expires_at:
-        row.status = FileStatus.TIMEOUT_ERR.value
-        session.execute(delete(orm.TransferSlice).where(orm.TransferSlice.session_id == row.id))
+    if now > row.expires_at:
+        # the request rolls back on this error, so the row stays as it was: expired by its time
         raise Gone(
             f"session {sid} timed out after {row.receive_timeout_ms} ms",
             loc=("session",),

@@ -79,7 +79,7 @@ def create(
         lom_files.check_name(name)
     except Invalid as exc:
         raise Invalid(exc.message, loc=("Upload-Metadata", "filename")) from exc
-    node = nodes.find(session, node_id)
+    node_pk = nodes.pk_of(session, node_id)
     if "index" in metadata:
         try:
             index = int(metadata["index"])
@@ -98,7 +98,7 @@ def create(
     )
     row = orm.Upload(
         id=secrets.token_hex(16),
-        node_pk=node.pk,
+        node_pk=node_pk,
         file_index=index,
         name=name,
         media_type=media[:100],
@@ -117,8 +117,8 @@ def create(
 def get(
     session: Session, node_id: str, uid: str, now: datetime, *, lock: bool = False
 ) -> orm.Upload:
-    node = nodes.find(session, node_id)
-    query = select(orm.Upload).where(orm.Upload.id == uid, orm.Upload.node_pk == node.pk)
+    node_pk = nodes.pk_of(session, node_id)
+    query = select(orm.Upload).where(orm.Upload.id == uid, orm.Upload.node_pk == node_pk)
     row = session.scalars(query.with_for_update() if lock else query).one_or_none()
     if row is None:
         raise NotFound(f"no upload {uid!r}", loc=("upload",))
