@@ -21,7 +21,7 @@ from lom.errors import LomError
 from storage import bundle, migrate, nodes
 from storage.bundle_reader import read_bundle
 from storage.config import get_settings
-from storage.db import Database, make_engine
+from storage.db import Database
 
 app = typer.Typer(
     help="LOM server: Local Object Models of control-network nodes.", no_args_is_help=True
@@ -38,7 +38,7 @@ err = Console(stderr=True)
 
 @contextmanager
 def _database() -> Iterator[Database]:
-    database = Database(make_engine(get_settings()))
+    database = Database.open(get_settings())
     try:
         yield database
     finally:

@@ -8,10 +8,12 @@ from typing import Annotated
 from fastapi import Depends, Header, Request
 from sqlalchemy.orm import Session
 
+from storage.acks import Acks
 from storage.blobs import BlobStore
 from storage.config import Settings, get_settings
 from storage.db import Database
 from storage.documents import DocumentReader
+from storage.file_reads import FileReads
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
@@ -35,7 +37,19 @@ async def get_blobs(request: Request) -> BlobStore:
     return blobs
 
 
+async def get_file_reads(request: Request) -> FileReads:
+    reads: FileReads = request.app.state.file_reads
+    return reads
+
+
+async def get_acks(request: Request) -> Acks:
+    acks: Acks = request.app.state.acks
+    return acks
+
+
 DatabaseDep = Annotated[Database, Depends(get_database)]
+FileReadsDep = Annotated[FileReads, Depends(get_file_reads)]
+AcksDep = Annotated[Acks, Depends(get_acks)]
 BlobsDep = Annotated[BlobStore, Depends(get_blobs)]
 DocumentsDep = Annotated[DocumentReader, Depends(get_documents)]
 

@@ -1,51 +1,51 @@
-"""Serving a node file as RFC 9110 says: validators, conditional requests and byte ranges."""
+"""Serving a node file's bytes: downloads as RFC 9110 says (validators, conditional
+requests, byte ranges), and the slices of transfer sessions with their acknowledgements."""
 
 from __future__ import annotations
 
 import secrets
 from collections.abc import Iterator
+from datetime import datetime
 from email.utils import format_datetime, parsedate_to_datetime
 
-from sqlalchemy.orm import Session
 from starlette.datastructures import Headers
 from starlette.responses import Response, StreamingResponse
 
 from api import ranges
 from api.deps import parse_etags
 from api.problems import problem
-from api.responses import matches
+from api.responses import file_status, matches
+from lom.file_transfer import Ack
 from lom.files import FileInfo
 from storage import files
-from storage.blobs import BlobStore
-from storage.db import Database
+from storage.acks import Acks
+from storage.file_reads import FileReads
 
 EAGER_BYTES = 1024 * 1024
-"""A single range up to this size is read at once and sent whole, not streamed."""
+"""A body (one range, or the whole file) up to this size is read at once, not streamed."""
 
 
-def respond(
-    database: Database,
-    blobs: BlobStore,
-    node_id: str,
-    index: int,
-    method: str,
-    headers: Headers,
-    path: str,
+async def slice_response(
+    reads: FileReads, node_id: str, index: int, sid: str, n: int, now: datetime
 ) -> Response:
-    with database.read() as session:
-        stored = files.get(session, node_id, index)
-        return _respond(database, blobs, stored, session, method, headers, path)
+    """Slice ``n`` of a send session; never cached, since a session is one client's."""
+    data, headers = await reads.slice(node_id, index, sid, n, now)
+    headers["Cache-Control"] = "no-store"
+    return Response(data, media_type="application/octet-stream", headers=headers)
 
 
-def _respond(
-    database: Database,
-    blobs: BlobStore,
-    stored: files.Stored,
-    session: Session,
-    method: str,
-    headers: Headers,
-    path: str,
+async def ack_response(
+    acks: Acks, node_id: str, index: int, sid: str, ack: Ack, now: datetime
 ) -> Response:
+    """The receiver's acknowledgement of a window, in a writing transaction of its own."""
+    body = await acks.acknowledge(node_id, index, sid, ack.window, ack.next_packet, now)
+    return file_status(body)
+
+
+async def respond(
+    reads: FileReads, node_id: str, index: int, method: str, headers: Headers, path: str
+) -> Response:
+    stored = await reads.find(node_id, index)
     info = stored.info
     size = info.size
     common = {
@@ -76,15 +76,17 @@ def _respond(
             headers={**common, "Content-Length": str(size)},
         )
     if wanted is None:
-        body = _stream(database, blobs, stored, [ranges.ByteRange(0, size)])
+        if size <= EAGER_BYTES:
+            data = await reads.read(stored, 0, size)
+            return Response(data, media_type=info.media_type, headers=common)
+        body = _stream(reads, stored, [ranges.ByteRange(0, size)])
         return StreamingResponse(
             body, media_type=info.media_type, headers={**common, "Content-Length": str(size)}
         )
     if len(wanted) == 1:
         (only,) = wanted
         if only.length <= EAGER_BYTES:
-            # one read in the transaction already open: a small range costs no streaming
-            data = b"".join(files.read(session, blobs, stored, only.start, only.stop))
+            data = await reads.read(stored, only.start, only.stop)
             return Response(
                 data,
                 status_code=206,
@@ -92,7 +94,7 @@ def _respond(
                 headers={**common, "Content-Range": only.content_range(size)},
             )
         return StreamingResponse(
-            _stream(database, blobs, stored, wanted),
+            _stream(reads, stored, wanted),
             status_code=206,
             media_type=info.media_type,
             headers={
@@ -104,7 +106,7 @@ def _respond(
     boundary = secrets.token_hex(12)
     length = ranges.multipart_length(boundary, info.media_type, wanted, size)
     return StreamingResponse(
-        _multipart(database, blobs, stored, wanted, boundary),
+        _multipart(reads, stored, wanted, boundary),
         status_code=206,
         media_type=f"multipart/byteranges; boundary={boundary}",
         headers={**common, "Content-Length": str(length)},
@@ -128,24 +130,20 @@ def _if_range_holds(headers: Headers, tag: str, info: FileInfo) -> bool:
 
 
 def _stream(
-    database: Database, blobs: BlobStore, stored: files.Stored, wanted: list[ranges.ByteRange]
+    reads: FileReads, stored: files.Stored, wanted: list[ranges.ByteRange]
 ) -> Iterator[bytes]:
-    with database.read() as session:
+    with reads.reading() as read:
         for r in wanted:
-            yield from files.read(session, blobs, stored, r.start, r.stop)
+            yield from read(stored, r.start, r.stop)
 
 
 def _multipart(
-    database: Database,
-    blobs: BlobStore,
-    stored: files.Stored,
-    wanted: list[ranges.ByteRange],
-    boundary: str,
+    reads: FileReads, stored: files.Stored, wanted: list[ranges.ByteRange], boundary: str
 ) -> Iterator[bytes]:
     media, size = stored.info.media_type, stored.size
-    with database.read() as session:
+    with reads.reading() as read:
         for r in wanted:
             yield ranges.part_header(boundary, media, r, size)
-            yield from files.read(session, blobs, stored, r.start, r.stop)
+            yield from read(stored, r.start, r.stop)
             yield b"\r\n"
     yield ranges.closing(boundary)

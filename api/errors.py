@@ -9,7 +9,7 @@ stripped.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from http import HTTPStatus
 from typing import Any
 
@@ -197,12 +197,29 @@ async def internal_error(request: Request, exc: Exception) -> Response:
     )
 
 
+Handler = Callable[[Request, Exception], Awaitable[Response]]
+HANDLERS: tuple[tuple[type[Exception], Handler], ...] = (
+    (errors.LomError, lom_error),
+    (RequestValidationError, request_validation_error),
+    (ValidationError, validation_error),
+    (StarletteHTTPException, http_error),
+    (IntegrityError, integrity_error),
+    (DataError, unstorable),
+    (OperationalError, unavailable),
+)
+HANDLED = tuple(kind for kind, _ in HANDLERS)
+"""The exceptions that have a response of their own; anything else is a 500."""
+
+
+async def handle(request: Request, exc: Exception) -> Response:
+    """The response for ``exc``, for code that answers ahead of the app (``api.fast_paths``)."""
+    for kind, handler in HANDLERS:
+        if isinstance(exc, kind):
+            return await handler(request, exc)
+    return await internal_error(request, exc)
+
+
 def register(app: FastAPI) -> None:
-    app.add_exception_handler(errors.LomError, lom_error)
-    app.add_exception_handler(RequestValidationError, request_validation_error)
-    app.add_exception_handler(ValidationError, validation_error)
-    app.add_exception_handler(StarletteHTTPException, http_error)
-    app.add_exception_handler(IntegrityError, integrity_error)
-    app.add_exception_handler(DataError, unstorable)
-    app.add_exception_handler(OperationalError, unavailable)
+    for kind, handler in HANDLERS:
+        app.add_exception_handler(kind, handler)
     app.add_exception_handler(Exception, internal_error)

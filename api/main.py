@@ -8,7 +8,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from api import errors
-from api.fast_reads import FastReads
+from api.fast_paths import FastPaths
 from api.routes import (
     catalogue,
     device_types,
@@ -21,32 +21,39 @@ from api.routes import (
     uploads,
     variables,
 )
+from storage.acks import Acks
 from storage.blobs import BlobStore
 from storage.config import Settings, get_settings
-from storage.db import Database, make_engine
+from storage.db import Database
 from storage.documents import DocumentReader
+from storage.file_reads import FileReads
 
 API_PREFIX = "/api/v1"
 
 
 def create_app(
-    settings: Settings | None = None, database: Database | None = None, *, fast_reads: bool = True
+    settings: Settings | None = None, database: Database | None = None, *, fast_paths: bool = True
 ) -> FastAPI:
     """Build the app; ``database`` lets a caller (a test) hand in one it owns.
 
-    ``fast_reads=False`` leaves the two hot reads to their FastAPI routes
-    (the same answers, five times the overhead); tests compare the two.
+    ``fast_paths=False`` leaves the hot reads (documents, file downloads,
+    transfer slices) to their FastAPI routes: the same answers, several
+    times the overhead; tests compare the two.
     """
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         owned = database is None
-        app.state.database = database or Database(make_engine(config))
+        app.state.database = database or Database.open(config)
         app.state.documents = DocumentReader.for_database(app.state.database)
         app.state.blobs = BlobStore.from_settings(config)
+        app.state.file_reads = FileReads.for_database(app.state.database, app.state.blobs)
+        app.state.acks = Acks.for_database(app.state.database)
         try:
             yield
         finally:
+            app.state.acks.close()
+            app.state.file_reads.close()
             app.state.documents.close()
             if owned:
                 app.state.database.dispose()
@@ -74,7 +81,7 @@ def create_app(
         catalogue,
     ):
         app.include_router(module.router, prefix=API_PREFIX)
-    if fast_reads:
-        app.add_middleware(FastReads, prefix=API_PREFIX)
+    if fast_paths:
+        app.add_middleware(FastPaths, prefix=API_PREFIX)
     errors.register(app)
     return app

@@ -7,6 +7,8 @@ from typing import Any
 
 from starlette.responses import Response
 
+from lom.file_transfer import FileStatusBody
+
 JSON = "application/json"
 
 
@@ -24,6 +26,17 @@ def json_body(
 ) -> Response:
     return document(
         json.dumps(value, separators=(",", ":")).encode(), tag, status=status, headers=headers
+    )
+
+
+def file_status(
+    body: FileStatusBody, status: int = 200, headers: dict[str, str] | None = None
+) -> Response:
+    """A transfer session's status: one client's state, never cached."""
+    return json_body(
+        body.model_dump(mode="json"),
+        status=status,
+        headers={"Cache-Control": "no-store", **(headers or {})},
     )
 
 

@@ -9,12 +9,14 @@ the slice size, empty when the length is an exact multiple, ends the file.
 
 from __future__ import annotations
 
-from datetime import datetime
+from dataclasses import dataclass
+from datetime import datetime, timedelta
 from enum import StrEnum
 from typing import Annotated, Final
 
 from pydantic import Field
 
+from lom.errors import Conflict, Gone, Invalid, OutOfRange
 from lom.files import NAME_LENGTH
 from lom.types import Model
 
@@ -90,3 +92,134 @@ class FileStatusBody(Model):
     rw_ptr: int | None = None
     rw_length: int | None = None
     expires_at: datetime | None = None
+
+
+READS: Final = frozenset({FileRequest.OPEN_TO_SEND, FileRequest.OPEN_TO_SEND_RA})
+
+
+@dataclass(frozen=True, slots=True)
+class SessionState:
+    """What a slice read needs of a session: the stored row, without the storage."""
+
+    id: str
+    request: FileRequest
+    status: FileStatus
+    slice_size: int
+    window: int
+    acked_window: int
+    next_slice: int
+    rw_ptr: int
+    rw_length: int
+    receive_timeout_ms: int
+    expires_at: datetime
+
+
+@dataclass(frozen=True, slots=True)
+class SliceSpan:
+    """Bytes ``start`` to ``stop`` of the file, and the headers that place them."""
+
+    start: int
+    stop: int
+    number: int
+    window: int
+    packet: int
+
+    def headers(self, length: int, slice_size: int) -> dict[str, str]:
+        out = {
+            "Slice-Offset": str(self.start),
+            "Slice-Window": str(self.window),
+            "Slice-Packet": str(self.packet),
+        }
+        if length < slice_size:
+            out["Slice-Final"] = "?1"
+        return out
+
+
+def check_alive(state: SessionState, now: datetime) -> None:
+    if now > state.expires_at:
+        raise Gone(
+            f"session {state.id} timed out after {state.receive_timeout_ms} ms",
+            loc=("session",),
+            extra={"file_status": FileStatus.TIMEOUT_ERR},
+        )
+
+
+def renewed_expiry(state: SessionState, now: datetime) -> datetime | None:
+    """The new expiry when the receiver was heard from, or None when the old one will do.
+
+    It moves only once half the timeout has gone, so most messages write nothing.
+    """
+    timeout = timedelta(milliseconds=state.receive_timeout_ms)
+    if state.expires_at - now < timeout / 2:
+        return now + timeout
+    return None
+
+
+def acknowledgement(
+    state: SessionState, window: int, next_packet: int, now: datetime
+) -> dict[str, int | datetime]:
+    """The columns a receiver's acknowledgement changes (none for a resend of the window).
+
+    ``next_packet`` equal to the window size says the whole window arrived
+    and moves the session on to the next; a smaller one asks for the window
+    again from that packet.  Either way the receiver was heard from, so the
+    timeout may restart.
+    """
+    check_alive(state, now)
+    if window != state.acked_window:
+        raise window_error(state, f"window {window} is not the current one")
+    if not 0 <= next_packet <= state.window:
+        raise Invalid(f"next_packet runs from 0 to {state.window}", loc=("next_packet",))
+    changes: dict[str, int | datetime] = {}
+    if next_packet == state.window:
+        changes["acked_window"] = state.acked_window + 1
+    renewed = renewed_expiry(state, now)
+    if renewed is not None:
+        changes["expires_at"] = renewed
+    return changes
+
+
+def slice_span(state: SessionState, n: int) -> SliceSpan:
+    """Where slice ``n`` of a send session lies, or why it may not be read now.
+
+    Slices of the current (unacknowledged) window can be read any number of
+    times, which is how a receiver gets a lost one again.
+    """
+    if state.request not in READS:
+        raise Conflict(
+            "this session receives; it has no slices to read",
+            loc=("n",),
+            extra={"file_status": FileStatus.ACCESS_UNAVAIL},
+        )
+    if state.status == FileStatus.SEEK_WAIT:
+        raise Conflict(
+            "set the position first (PUT .../position)",
+            loc=("n",),
+            extra={"file_status": FileStatus.SEEK_WAIT},
+        )
+    final = state.rw_length // state.slice_size
+    if n > final:
+        raise OutOfRange(
+            f"slice {n} is past the end; the last is {final}",
+            loc=("n",),
+            extra={"file_status": FileStatus.SEEK_INVALID, "last_slice": final},
+        )
+    if n // state.window != state.acked_window:
+        raise window_error(state, f"slice {n} is outside the current window")
+    start = state.rw_ptr + n * state.slice_size
+    stop = min(start + state.slice_size, state.rw_ptr + state.rw_length)
+    return SliceSpan(start, stop, n, n // state.window, n % state.window)
+
+
+def window_error(state: SessionState, message: str) -> Conflict:
+    """FS_WINDOW_ERR, naming the slice (and byte) the session expects next."""
+    expected = state.next_slice if state.request not in READS else state.acked_window * state.window
+    return Conflict(
+        f"{message}; expected slice {expected}",
+        loc=("n",),
+        extra={
+            "file_status": FileStatus.WINDOW_ERR,
+            "expected_slice": expected,
+            "expected_offset": state.rw_ptr + expected * state.slice_size,
+        },
+    )

@@ -1,25 +1,21 @@
 """The read path of ``GET /nodes/{id}`` and ``GET /nodes/{id}/lom``: one indexed probe.
 
 Viewers poll these two, so they skip the ORM session.  For a SQLite file a
-dedicated read-only connection in autocommit mode answers in microseconds
-(each SELECT is its own snapshot under WAL, so it sees the latest commit of
-any process); that is less than handing the call to a worker thread would
-cost, so it runs on the event loop.  Any other database reads in a worker
-thread through the request-style session.  bench/lom_read.py measures it.
+read-only connection answers on the event loop (``storage.sqlite_loop``);
+any other database reads in a worker thread through the request-style
+session.  bench/lom_read.py measures it.
 """
 
 from __future__ import annotations
 
-import sqlite3
 from dataclasses import dataclass
-from datetime import UTC, datetime
-from pathlib import Path
 
 from anyio import to_thread
 
 from lom.errors import NotFound
 from storage import nodes, rows
 from storage.db import Database
+from storage.sqlite_loop import LoopConnection, sqlite_path, stored_datetime
 
 _SQLITE_BY_ID = "SELECT document, lom_offset, revision, created_at FROM nodes WHERE id = ?"
 
@@ -54,36 +50,23 @@ class DocumentReader:
 
     @staticmethod
     def for_database(database: Database) -> DocumentReader:
-        url = database.engine.url
-        if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
-            return SqliteDocumentReader(database, str(url.database))
-        return DocumentReader(database)
+        path = sqlite_path(database)
+        return DocumentReader(database) if path is None else SqliteDocumentReader(database, path)
 
 
 class SqliteDocumentReader(DocumentReader):
-    """A read-only connection of its own, used only from the event loop's thread."""
+    """Reads through a read-only connection of its own, on the event loop."""
 
     def __init__(self, database: Database, path: str) -> None:
         super().__init__(database)
-        self.path = path
-        self._connection: sqlite3.Connection | None = None
+        self.connection = LoopConnection(path)
 
     async def get(self, node_id: str) -> Document:
-        if self._connection is None:
-            self._connection = sqlite3.connect(
-                Path(self.path).resolve().as_uri() + "?mode=ro",
-                uri=True,
-                isolation_level=None,
-                check_same_thread=False,
-            )
-        found = self._connection.execute(_SQLITE_BY_ID, (node_id,)).fetchone()
+        found = self.connection.get().execute(_SQLITE_BY_ID, (node_id,)).fetchone()
         if found is None:
             raise NotFound(f"no node {node_id!r}", loc=("id",))
         body, offset, revision, created = found
-        stamp = datetime.fromisoformat(created).replace(tzinfo=UTC)
-        return Document(bytes(body), offset, nodes.etag(revision, stamp))
+        return Document(bytes(body), offset, nodes.etag(revision, stored_datetime(created)))
 
     def close(self) -> None:
-        if self._connection is not None:
-            self._connection.close()
-            self._connection = None
+        self.connection.close()

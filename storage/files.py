@@ -145,15 +145,30 @@ def _node(session: Session, node_id: str) -> tuple[int, dict[str, object]]:
 
 
 def _info(node_id: str, entry: orm.NodeFile) -> FileInfo:
+    return info(
+        node_id, entry.idx, entry.name, entry.media_type, entry.sha256, entry.size, entry.created_at
+    )
+
+
+def info(
+    node_id: str,
+    index: int,
+    name: str,
+    media_type: str,
+    digest: str,
+    size: int,
+    created_at: datetime,
+) -> FileInfo:
+    """A directory entry from its stored columns."""
     return FileInfo(
-        index=entry.idx,
-        name=entry.name,
-        media_type=entry.media_type,
-        size=entry.size,
-        sha256=entry.sha256,
-        etag=etag(entry.sha256),
-        created_at=entry.created_at,
-        href=f"{API}/nodes/{node_id}/files/{entry.idx}",
+        index=index,
+        name=name,
+        media_type=media_type,
+        size=size,
+        sha256=digest,
+        etag=etag(digest),
+        created_at=created_at,
+        href=f"{API}/nodes/{node_id}/files/{index}",
     )
 
 

@@ -11,25 +11,35 @@ asking for one answers FS_ACCESS_UNAVAIL.
 from __future__ import annotations
 
 import secrets
+from collections.abc import Mapping
 from datetime import datetime, timedelta
+from typing import Any
 
-from sqlalchemy import delete, func, select
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
-from lom.errors import Conflict, Gone, Invalid, NotFound, OutOfRange, TooLarge
+from lom.errors import Conflict, Invalid, NotFound, OutOfRange, TooLarge
 from lom.file_transfer import (
     DEFAULT_TIMEOUT_MS,
+    READS,
     FileRequest,
     FileStatus,
     FileStatusBody,
     Position,
     SessionOpen,
+    SessionState,
+    acknowledgement,
+    check_alive,
+    renewed_expiry,
+    slice_span,
+    window_error,
 )
 from lom.files import FIRST_FREE, check_name
 from storage import files, nodes, orm
 from storage.blobs import BlobStore
 
-READS = {FileRequest.OPEN_TO_SEND, FileRequest.OPEN_TO_SEND_RA}
+_SESSIONS = orm.TransferSession.__table__
+_NODES = orm.Node.__table__
 
 
 def lookup(session: Session, node_id: str, index: int) -> FileStatusBody:
@@ -115,12 +125,12 @@ def open_session(
         row.status = FileStatus.XFER_UNDERWAY.value
     session.add(row)
     session.flush()
-    return _body(session, node_id, row)
+    return _body(session, row)
 
 
 def status(session: Session, node_id: str, index: int, sid: str, now: datetime) -> FileStatusBody:
     row = _session(session, node_id, index, sid, now, refresh=False)
-    return _body(session, node_id, row)
+    return _body(session, row)
 
 
 def set_position(
@@ -144,47 +154,22 @@ def set_position(
     row.rw_length = min(position.rw_length, row.size - position.rw_ptr)
     row.acked_window = row.next_slice = 0
     row.status = FileStatus.XFER_UNDERWAY.value
-    return _body(session, node_id, row)
+    return _body(session, row)
 
 
 def read_slice(
     session: Session, blobs: BlobStore, node_id: str, index: int, sid: str, n: int, now: datetime
 ) -> tuple[bytes, dict[str, str]]:
-    """Slice ``n`` of the transfer and the headers that place it."""
-    row = _session(session, node_id, index, sid, now)
-    if row.request not in READS:
-        raise Conflict(
-            "this session receives; it has no slices to read",
-            loc=("n",),
-            extra={"file_status": FileStatus.ACCESS_UNAVAIL},
-        )
-    if row.status == FileStatus.SEEK_WAIT:
-        raise Conflict(
-            "set the position first (PUT .../position)",
-            loc=("n",),
-            extra={"file_status": FileStatus.SEEK_WAIT},
-        )
-    final = row.rw_length // row.slice_size
-    if n > final:
-        raise OutOfRange(
-            f"slice {n} is past the end; the last is {final}",
-            loc=("n",),
-            extra={"file_status": FileStatus.SEEK_INVALID, "last_slice": final},
-        )
-    if n // row.window != row.acked_window:
-        raise _window_error(row, f"slice {n} is outside the current window")
-    start = row.rw_ptr + n * row.slice_size
-    stop = min(start + row.slice_size, row.rw_ptr + row.rw_length)
+    """Slice ``n`` of the transfer and the headers that place it.
+
+    A read writes nothing: as on LonWorks, the receive timeout runs from the
+    receiver's last word (open, position, ack), not from each slice sent.
+    """
+    row = _session(session, node_id, index, sid, now, refresh=False, lock=False)
+    span = slice_span(state_of(_values(row)), n)
     assert row.sha256 is not None
-    data = b"".join(blobs.read(session, row.sha256, start, stop)) if stop > start else b""
-    headers = {
-        "Slice-Offset": str(start),
-        "Slice-Window": str(n // row.window),
-        "Slice-Packet": str(n % row.window),
-    }
-    if len(data) < row.slice_size:
-        headers["Slice-Final"] = "?1"
-    return data, headers
+    data = b"".join(blobs.read(session, row.sha256, span.start, span.stop))
+    return data, span.headers(len(data), row.slice_size)
 
 
 def acknowledge(
@@ -196,15 +181,31 @@ def acknowledge(
     next_packet: int,
     now: datetime,
 ) -> FileStatusBody:
-    """The receiver's word on a window: all of it (next_packet = window size) or resend from P."""
-    row = _session(session, node_id, index, sid, now)
-    if window != row.acked_window:
-        raise _window_error(row, f"window {window} is not the current one")
-    if not 0 <= next_packet <= row.window:
-        raise Invalid(f"next_packet runs from 0 to {row.window}", loc=("next_packet",))
-    if next_packet == row.window:
-        row.acked_window += 1
-    return _body(session, node_id, row)
+    """The receiver's word on a window: all of it (next_packet = window size) or resend from P.
+
+    Core statements rather than the ORM: an acknowledgement comes with every
+    window, and this way it costs half as much.
+    """
+    found = session.execute(
+        select(_SESSIONS)
+        .join(_NODES, _NODES.c.pk == _SESSIONS.c.node_pk)
+        .where(_SESSIONS.c.id == sid, _NODES.c.id == node_id, _SESSIONS.c.file_index == index)
+        .with_for_update()
+    ).one_or_none()
+    if found is None:
+        nodes.pk_of(session, node_id)  # a missing node says so
+        raise NotFound(f"no transfer session {sid!r}", loc=("session",))
+    values = dict(found._mapping)
+    changes = acknowledgement(state_of(values), window, next_packet, now)
+    if changes:
+        session.execute(
+            update(orm.TransferSession)
+            .where(orm.TransferSession.id == sid)
+            .values(**changes)
+            .execution_options(synchronize_session=False)
+        )
+        values.update(changes)
+    return _body(session, values)
 
 
 def write_slice(
@@ -227,7 +228,7 @@ def write_slice(
     if len(data) > row.slice_size:
         raise TooLarge(f"a slice is at most {row.slice_size} bytes", loc=("body",))
     if row.ended or n != row.next_slice:
-        raise _window_error(row, f"slice {n} is out of sequence")
+        raise window_error(state_of(_values(row)), f"slice {n} is out of sequence")
     if row.size + len(data) > max_bytes:
         raise TooLarge(f"files are at most {max_bytes} bytes", loc=("body",))
     session.add(orm.TransferSlice(session_id=row.id, seq=n, data=data))
@@ -239,7 +240,7 @@ def write_slice(
         row.acked_window = row.next_slice // row.window
         headers["Slice-Ack"] = f"window={n // row.window}; next_packet={n % row.window + 1}"
     session.flush()
-    return _body(session, node_id, row), headers
+    return _body(session, row), headers
 
 
 def close(
@@ -274,7 +275,7 @@ def close(
             data=data,
         )
         etag = info.etag
-    body = _body(session, node_id, row)
+    body = _body(session, row)
     session.execute(delete(orm.TransferSession).where(orm.TransferSession.id == row.id))
     return body.model_copy(
         update={"status": FileStatus.XFER_OK, "etag": etag or body.etag, "session": None}
@@ -282,70 +283,81 @@ def close(
 
 
 def _session(
-    session: Session, node_id: str, index: int, sid: str, now: datetime, *, refresh: bool = True
+    session: Session,
+    node_id: str,
+    index: int,
+    sid: str,
+    now: datetime,
+    *,
+    refresh: bool = True,
+    lock: bool = True,
 ) -> orm.TransferSession:
     node_pk = nodes.pk_of(session, node_id)
-    row = session.scalars(
-        select(orm.TransferSession)
-        .where(
-            orm.TransferSession.id == sid,
-            orm.TransferSession.node_pk == node_pk,
-            orm.TransferSession.file_index == index,
-        )
-        .with_for_update()
-    ).one_or_none()
+    query = select(orm.TransferSession).where(
+        orm.TransferSession.id == sid,
+        orm.TransferSession.node_pk == node_pk,
+        orm.TransferSession.file_index == index,
+    )
+    row = session.scalars(query.with_for_update() if lock else query).one_or_none()
     if row is None:
         raise NotFound(f"no transfer session {sid!r}", loc=("session",))
-    if now > row.expires_at:
-        # the request rolls back on this error, so the row stays as it was: expired by its time
-        raise Gone(
-            f"session {sid} timed out after {row.receive_timeout_ms} ms",
-            loc=("session",),
-            extra={"file_status": FileStatus.TIMEOUT_ERR},
-        )
-    timeout = timedelta(milliseconds=row.receive_timeout_ms)
-    # refresh only once half the timeout has gone: most slices then write nothing
-    if refresh and row.expires_at - now < timeout / 2:
-        row.expires_at = now + timeout
+    state = state_of(_values(row))
+    # the request rolls back on this error, so the row stays as it was: expired by its time
+    check_alive(state, now)
+    renewed = renewed_expiry(state, now) if refresh else None
+    if renewed is not None:
+        row.expires_at = renewed
     return row
 
 
-def _window_error(row: orm.TransferSession, message: str) -> Conflict:
-    expected = row.next_slice if row.request not in READS else row.acked_window * row.window
-    return Conflict(
-        f"{message}; expected slice {expected}",
-        loc=("n",),
-        extra={
-            "file_status": FileStatus.WINDOW_ERR,
-            "expected_slice": expected,
-            "expected_offset": row.rw_ptr + expected * row.slice_size,
-        },
+def _values(row: orm.TransferSession) -> dict[str, Any]:
+    """The row's columns by name, as a Core select gives them."""
+    return {column.key: getattr(row, column.key) for column in _SESSIONS.columns}
+
+
+def state_of(values: Mapping[str, Any]) -> SessionState:
+    return SessionState(
+        id=values["id"],
+        request=FileRequest(values["request"]),
+        status=FileStatus(values["status"]),
+        slice_size=values["slice_size"],
+        window=values["window"],
+        acked_window=values["acked_window"],
+        next_slice=values["next_slice"],
+        rw_ptr=values["rw_ptr"],
+        rw_length=values["rw_length"],
+        receive_timeout_ms=values["receive_timeout_ms"],
+        expires_at=values["expires_at"],
     )
 
 
-def _body(session: Session, node_id: str, row: orm.TransferSession) -> FileStatusBody:
-    count = (
-        session.scalar(
-            select(func.count())
-            .select_from(orm.NodeFile)
-            .where(orm.NodeFile.node_pk == row.node_pk)
-        )
-        or 0
-    )
+def _body(session: Session, row: orm.TransferSession | Mapping[str, Any]) -> FileStatusBody:
+    values = row if isinstance(row, Mapping) else _values(row)
+    files_table = orm.NodeFile.__table__
+    count = session.execute(
+        select(func.count())
+        .select_from(files_table)
+        .where(files_table.c.node_pk == values["node_pk"])
+    ).scalar_one()
+    return status_body(values, int(count))
+
+
+def status_body(v: Mapping[str, Any], stored_files: int) -> FileStatusBody:
+    """The file status of a session row; ``stored_files`` counts the node's stored files."""
     return FileStatusBody(
-        status=FileStatus(row.status),
-        number_of_files=int(count) + len(files.GENERATED),
-        selected_file=row.file_index,
-        name=row.name,
-        size=row.size,
-        etag=files.etag(row.sha256) if row.sha256 else None,
-        session=row.id,
-        request=FileRequest(row.request),
-        slice_size=row.slice_size,
-        window_size=row.window,
-        window=row.acked_window,
-        next_slice=row.next_slice,
-        rw_ptr=row.rw_ptr,
-        rw_length=row.rw_length,
-        expires_at=row.expires_at,
+        status=FileStatus(v["status"]),
+        number_of_files=stored_files + len(files.GENERATED),
+        selected_file=v["file_index"],
+        name=v["name"],
+        size=v["size"],
+        etag=files.etag(v["sha256"]) if v["sha256"] else None,
+        session=v["id"],
+        request=FileRequest(v["request"]),
+        slice_size=v["slice_size"],
+        window_size=v["window"],
+        window=v["acked_window"],
+        next_slice=v["next_slice"],
+        rw_ptr=v["rw_ptr"],
+        rw_length=v["rw_length"],
+        expires_at=v["expires_at"],
     )

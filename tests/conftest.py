@@ -29,10 +29,12 @@ from sqlalchemy.orm import Session
 from api.deps import get_database, get_documents
 from api.main import create_app
 from storage import orm
+from storage.acks import Acks
 from storage.blobs import DatabaseBlobs
 from storage.config import Settings
 from storage.db import Database, make_engine
 from storage.documents import DocumentReader
+from storage.file_reads import FileReads
 from storage.migrate import upgrade
 
 PG_ADMIN_URL = os.environ.get(
@@ -149,12 +151,15 @@ def session(database: RollbackDatabase) -> Iterator[Session]:
 def app(database: RollbackDatabase, database_url: str) -> Any:
     application = create_app(Settings(database_url=database_url), database=database)
     application.dependency_overrides[get_database] = lambda: database
+    application.state.database = database  # for api.fast_paths, which has no dependencies
     # the test's data is uncommitted, so documents are read through its own connection
     # (the fast read routes take the reader from app.state, the others by dependency)
     reader = DocumentReader(database)
     application.dependency_overrides[get_documents] = lambda: reader
     application.state.documents = reader
     application.state.blobs = DatabaseBlobs(chunk_bytes=64)  # tiny chunks: ranges cross rows
+    application.state.file_reads = FileReads(database, application.state.blobs)
+    application.state.acks = Acks(database)
     return application
 
 

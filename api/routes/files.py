@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response
 
 from api import downloads
-from api.deps import BlobsDep, DatabaseDep, SessionDep, SettingsDep
+from api.deps import BlobsDep, FileReadsDep, SessionDep, SettingsDep
 from lom import files as lom_files
 from lom.files import Directory, FileInfo
 from lom.types import NodeId
@@ -51,12 +51,16 @@ def list_files(session: SessionDep, node_id: NodeId) -> Directory:
         416: {"description": "No range lies in the file"},
     },
 )
-def download(
-    request: Request, database: DatabaseDep, blobs: BlobsDep, node_id: NodeId, index: Index
+async def download(
+    request: Request, reads: FileReadsDep, node_id: NodeId, index: Index
 ) -> Response:
-    """The file's bytes, with single and multiple byte ranges, If-Range and If-None-Match."""
-    return downloads.respond(
-        database, blobs, node_id, index, request.method, request.headers, request.url.path
+    """The file's bytes, with single and multiple byte ranges, If-Range and If-None-Match.
+
+    ``api.fast_paths`` answers this route ahead of the router; this declaration
+    documents it and serves the app built without that middleware.
+    """
+    return await downloads.respond(
+        reads, node_id, index, request.method, request.headers, request.url.path
     )
 
 

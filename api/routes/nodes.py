@@ -7,7 +7,7 @@ from urllib.parse import urlencode
 
 from fastapi import APIRouter, Body, Query, Request, Response
 
-from api import fast_reads
+from api import fast_paths
 from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.responses import document
@@ -71,7 +71,7 @@ async def get_node(
     documents: DocumentsDep, node_id: NodeIdPath, if_none_match: IfNoneMatchDep
 ) -> Response:
     """The node and its whole LOM."""
-    return await fast_reads.respond(documents, node_id, if_none_match, "node")
+    return await fast_paths.respond(documents, node_id, if_none_match, "node")
 
 
 @router.put("/{node_id}", responses=DOCUMENT)

@@ -6,8 +6,9 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response
 
-from api.deps import BlobsDep, SessionDep, SettingsDep
-from api.responses import json_body
+from api import downloads
+from api.deps import AcksDep, BlobsDep, FileReadsDep, SessionDep, SettingsDep
+from api.responses import file_status
 from lom import files as lom_files
 from lom.file_transfer import MAX_SLICE, Ack, FileRequest, FileStatusBody, Position, SessionOpen
 from lom.types import NodeId
@@ -18,7 +19,6 @@ router = APIRouter(prefix="/nodes/{node_id}/files/{index}/sessions", tags=["file
 Index = Annotated[int, Path(ge=0, le=lom_files.MAX_INDEX)]
 SessionId = Annotated[str, Path(pattern=r"^[0-9a-f]{32}$")]
 SliceNumber = Annotated[int, Path(ge=0, le=2**31 - 1)]
-NO_STORE = {"Cache-Control": "no-store"}
 
 
 async def slice_body(request: Request) -> bytes:
@@ -30,14 +30,6 @@ async def slice_body(request: Request) -> bytes:
     if len(body) > MAX_SLICE:
         raise HTTPException(413, f"a slice is at most {MAX_SLICE} bytes")
     return body
-
-
-def _status(
-    body: FileStatusBody, status: int = 200, headers: dict[str, str] | None = None
-) -> Response:
-    return json_body(
-        body.model_dump(mode="json"), status=status, headers={**NO_STORE, **(headers or {})}
-    )
 
 
 @router.post(
@@ -53,15 +45,15 @@ def open_session(
 ) -> Response:
     """Open a transfer (or look a file up): the answer is the file status, and the session URL."""
     if body.request == FileRequest.DIRECTORY_LOOKUP:
-        return _status(transfers.lookup(session, node_id, index))
+        return file_status(transfers.lookup(session, node_id, index))
     opened = transfers.open_session(session, blobs, node_id, index, body, utcnow())
-    return _status(opened, 201, {"Location": f"{request.url.path}/{opened.session}"})
+    return file_status(opened, 201, {"Location": f"{request.url.path}/{opened.session}"})
 
 
 @router.get("/{sid}", response_model=FileStatusBody)
 def session_status(session: SessionDep, node_id: NodeId, index: Index, sid: SessionId) -> Response:
     """The session's file status (the nvoFileStatus a LonWorks initiator polls)."""
-    return _status(transfers.status(session, node_id, index, sid, utcnow()))
+    return file_status(transfers.status(session, node_id, index, sid, utcnow()))
 
 
 @router.put("/{sid}/position", response_model=FileStatusBody)
@@ -69,7 +61,7 @@ def set_position(
     session: SessionDep, node_id: NodeId, index: Index, sid: SessionId, body: Position
 ) -> Response:
     """SNVT_file_pos for a random-access read."""
-    return _status(transfers.set_position(session, node_id, index, sid, body, utcnow()))
+    return file_status(transfers.set_position(session, node_id, index, sid, body, utcnow()))
 
 
 @router.get(
@@ -77,17 +69,15 @@ def set_position(
     response_class=Response,
     responses={200: {"content": {"application/octet-stream": {}}}},
 )
-def read_slice(
-    session: SessionDep,
-    blobs: BlobsDep,
-    node_id: NodeId,
-    index: Index,
-    sid: SessionId,
-    n: SliceNumber,
+async def read_slice(
+    reads: FileReadsDep, node_id: NodeId, index: Index, sid: SessionId, n: SliceNumber
 ) -> Response:
-    """Slice ``n``; shorter than the slice size (or empty) when it is the last."""
-    data, headers = transfers.read_slice(session, blobs, node_id, index, sid, n, utcnow())
-    return Response(data, media_type="application/octet-stream", headers={**NO_STORE, **headers})
+    """Slice ``n``; shorter than the slice size (or empty) when it is the last.
+
+    Reading writes nothing: the receive timeout runs from the last open,
+    position or ack.  ``api.fast_paths`` answers this route ahead of the router.
+    """
+    return await downloads.slice_response(reads, node_id, index, sid, n, utcnow())
 
 
 @router.put(
@@ -115,17 +105,19 @@ def write_slice(
     body, headers = transfers.write_slice(
         session, node_id, index, sid, n, data, utcnow(), settings.max_file_bytes
     )
-    return _status(body, headers=headers)
+    return file_status(body, headers=headers)
 
 
 @router.post("/{sid}/ack", response_model=FileStatusBody)
-def acknowledge(
-    session: SessionDep, node_id: NodeId, index: Index, sid: SessionId, body: Ack
+async def acknowledge(
+    acks: AcksDep, node_id: NodeId, index: Index, sid: SessionId, body: Ack
 ) -> Response:
-    """The receiver acknowledges a window (next_packet = window size) or asks for a resend."""
-    return _status(
-        transfers.acknowledge(session, node_id, index, sid, body.window, body.next_packet, utcnow())
-    )
+    """The receiver acknowledges a window (next_packet = window size) or asks for a resend.
+
+    ``api.fast_paths`` answers this route ahead of the router: a window's
+    acknowledgement costs as much as its slices otherwise.
+    """
+    return await downloads.ack_response(acks, node_id, index, sid, body, utcnow())
 
 
 @router.delete("/{sid}", response_model=FileStatusBody)
@@ -138,4 +130,6 @@ def close(
     discard: Annotated[bool, Query(description="FR_CLOSE_DELETE_FILE")] = False,
 ) -> Response:
     """Close: a written file is published atomically with its new ETag, or discarded."""
-    return _status(transfers.close(session, blobs, node_id, index, sid, utcnow(), discard=discard))
+    return file_status(
+        transfers.close(session, blobs, node_id, index, sid, utcnow(), discard=discard)
+    )

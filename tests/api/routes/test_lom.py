@@ -118,35 +118,3 @@ async def test_control_model_round_trips_with_catalogue_numbers(client):
     variables = control["blocks"][0]["network_variables"]
     assert [(v["name"], v["type_number"]) for v in variables] == [("nviLamp", 95), ("nvoLevel", 81)]
     assert variables[0]["value"] == {"value": 0.0, "state": 0}
-
-
-async def test_fastapi_routes_answer_as_the_fast_path_does(app, database, database_url):
-    import httpx
-
-    from api.deps import get_database, get_documents
-    from api.main import create_app
-    from storage.config import Settings
-    from storage.documents import DocumentReader
-
-    plain = create_app(Settings(database_url=database_url), database=database, fast_reads=False)
-    reader = DocumentReader(database)
-    plain.dependency_overrides[get_database] = lambda: database
-    plain.dependency_overrides[get_documents] = lambda: reader
-    fast = httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://t/api/v1")
-    slow = httpx.AsyncClient(transport=httpx.ASGITransport(app=plain), base_url="http://t/api/v1")
-    async with fast, slow:
-        a = await create(fast, edges=[])
-        for url in (f"/nodes/{a['id']}", f"/nodes/{a['id']}/lom", "/nodes/nobody", "/nodes/BAD"):
-            one, two = await fast.get(url), await slow.get(url)
-            assert (one.status_code, one.headers.get("etag")) == (
-                two.status_code,
-                two.headers.get("etag"),
-            )
-            if one.status_code == 200:
-                assert one.content == two.content
-            else:
-                assert one.json()["status"] == two.json()["status"]
-        tag = (await fast.get(f"/nodes/{a['id']}")).headers["etag"]
-        assert (
-            await slow.get(f"/nodes/{a['id']}/lom", headers={"If-None-Match": tag})
-        ).status_code == 304

@@ -1,0 +1,178 @@
+"""The requests clients repeat by the thousand, answered before FastAPI's routing.
+
+Measured with bench/lom_read.py and bench/transfer.py: FastAPI's routing,
+dependency solving and worker-thread hops cost from 100 µs to over 2 ms a
+request, several times the work itself, which held these routes to a
+fraction of a bare Starlette app's rate.  This pure ASGI middleware answers
+
+* ``GET|HEAD /nodes/{id}`` and ``/nodes/{id}/lom`` (node documents),
+* ``GET|HEAD /nodes/{id}/files/{index}`` (downloads, ranges included),
+* ``GET .../files/{index}/sessions/{sid}/slices/{n}`` (transfer slices),
+* ``POST .../files/{index}/sessions/{sid}/ack`` (a window acknowledged)
+
+directly; everything else goes on to the app, and so does any of these
+whose path parameters or body are not well formed, so that the app's own
+validation answers it.  The FastAPI declarations of these routes stay: they
+document them in OpenAPI and call the same functions.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Literal
+
+from pydantic import ValidationError
+from starlette.requests import Request
+from starlette.responses import Response
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from api import downloads, errors
+from api.deps import parse_etags
+from api.responses import document, matches, not_modified
+from lom.errors import Invalid
+from lom.file_transfer import Ack
+from lom.files import MAX_INDEX
+from lom.types import NODE_ID_PATTERN
+from storage.documents import DocumentReader
+from storage.types import utcnow
+
+_NODE_ID = re.compile(NODE_ID_PATTERN)
+_SESSION_ID = re.compile(r"[0-9a-f]{32}")
+_MAX_SLICE_NUMBER = 2**31 - 1
+_MAX_ACK_BYTES = 1024
+"""A longer acknowledgement is left to the app, which applies the body limit."""
+Part = Literal["node", "lom"]
+
+
+async def respond(
+    documents: DocumentReader, node_id: str, if_none_match: frozenset[str] | None, part: Part
+) -> Response:
+    """The node's document (or its LOM), or 304 when the client's copy is current."""
+    found = await documents.get(node_id)
+    if matches(found.etag, if_none_match):
+        return not_modified(found.etag)
+    return document(found.body if part == "node" else found.lom, found.etag)
+
+
+class FastPaths:
+    """ASGI middleware serving the hot reads from ``app.state``."""
+
+    def __init__(self, app: ASGIApp, prefix: str) -> None:
+        self.app = app
+        self.nodes = f"{prefix}/nodes/"
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] not in ("GET", "HEAD", "POST"):
+            await self.app(scope, receive, send)
+            return
+        path: str = scope["path"]
+        if not path.startswith(self.nodes):
+            await self.app(scope, receive, send)
+            return
+        parts = path[len(self.nodes) :].split("/")
+        if scope["method"] == "POST":
+            await self._post(scope, receive, send, parts)
+            return
+        request = Request(scope, receive)
+        try:
+            response = await self._answer(request, parts)
+        except errors.HANDLED as exc:
+            response = await errors.handle(request, exc)
+        if response is None:
+            await self.app(scope, receive, send)
+            return
+        await response(scope, receive, send)
+
+    async def _post(self, scope: Scope, receive: Receive, send: Send, parts: list[str]) -> None:
+        """A window's acknowledgement; any other POST, or one not well formed, goes on."""
+        target = _session_target(parts, "ack", 6)
+        request = Request(scope, receive)
+        media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+        declared = request.headers.get("content-length", "")
+        if target is None or media != "application/json" or not declared.isdigit():
+            await self.app(scope, receive, send)
+            return
+        if int(declared) > _MAX_ACK_BYTES:
+            await self.app(scope, receive, send)
+            return
+        body = await request.body()
+        try:
+            ack = Ack.model_validate_json(body)
+        except ValidationError:
+            ack = None
+        if ack is None:
+            await self.app(scope, _replay(body), send)
+            return
+        node_id, index, sid, _ = target
+        try:
+            response = await downloads.ack_response(
+                request.app.state.acks, node_id, index, sid, ack, utcnow()
+            )
+        except errors.HANDLED as exc:
+            response = await errors.handle(request, exc)
+        await response(scope, receive, send)
+
+    async def _answer(self, request: Request, parts: list[str]) -> Response | None:
+        """The response, or None when the app should answer."""
+        node_id = parts[0]
+        if not node_id:
+            return None
+        if len(parts) <= 2:
+            if len(parts) == 2 and parts[1] != "lom":
+                return None
+            if not _NODE_ID.fullmatch(node_id):
+                raise Invalid(f"String should match pattern '{NODE_ID_PATTERN}'", loc=("node_id",))
+            etags = parse_etags(request.headers.get("if-none-match"), weak=True)
+            part: Part = "node" if len(parts) == 1 else "lom"
+            return await respond(request.app.state.documents, node_id, etags, part)
+        if parts[1] != "files" or not _NODE_ID.fullmatch(node_id):
+            return None
+        index = _number(parts[2], MAX_INDEX)
+        if index is None:
+            return None
+        reads = request.app.state.file_reads
+        if len(parts) == 3:
+            return await downloads.respond(
+                reads, node_id, index, request.method, request.headers, request.url.path
+            )
+        target = _session_target(parts, "slices", 7)
+        if target is None or request.method != "GET":
+            return None
+        _, _, sid, n = target
+        return await downloads.slice_response(reads, node_id, index, sid, n, utcnow())
+
+
+def _session_target(parts: list[str], leaf: str, length: int) -> tuple[str, int, str, int] | None:
+    """Node, file index, session id and slice number of ``.../sessions/{sid}/{leaf}[/{n}]``."""
+    if len(parts) != length or parts[1:4:2] != ["files", "sessions"] or parts[5] != leaf:
+        return None
+    node_id, sid = parts[0], parts[4]
+    index = _number(parts[2], MAX_INDEX)
+    n = _number(parts[6], _MAX_SLICE_NUMBER) if length == 7 else 0
+    if index is None or n is None or not _NODE_ID.fullmatch(node_id):
+        return None
+    if not _SESSION_ID.fullmatch(sid):
+        return None
+    return node_id, index, sid, n
+
+
+def _replay(body: bytes) -> Receive:
+    """A receive channel that hands the app the body this middleware already read."""
+    sent = False
+
+    async def receive() -> Message:
+        nonlocal sent
+        if sent:
+            return {"type": "http.disconnect"}
+        sent = True
+        return {"type": "http.request", "body": body, "more_body": False}
+
+    return receive
+
+
+def _number(text: str, most: int) -> int | None:
+    """A path number as the routes declare it (0 to ``most``, ASCII digits), else None."""
+    if not (text.isascii() and text.isdigit()) or len(text) > 10:
+        return None
+    value = int(text)
+    return value if value <= most else None

@@ -1,0 +1,157 @@
+"""Window acknowledgements, the one write a send session makes.
+
+A receiver acknowledges every window, so with windows of 16 slices the
+acknowledgement cost as much as all the slices of its window together:
+most of it a worker-thread hop and the ORM session around three small
+statements.  On a SQLite file, :class:`SqliteAcks` makes the write on the
+event loop when the database is free at once (this process's writers queue
+on ``Database.write_lock``; other processes hold SQLite's own lock), and
+otherwise waits its turn in a worker thread like any other write.
+bench/transfer.py measures it.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from datetime import datetime
+from typing import Any
+
+from anyio import to_thread
+
+from lom.errors import NotFound
+from lom.file_transfer import FileStatusBody, acknowledgement
+from storage import transfers
+from storage.db import Database
+from storage.sqlite_loop import LoopConnection, sqlite_path, storable_datetime, stored_datetime
+
+
+class Acks:
+    """Acknowledgements through the database's writing transactions, in a worker thread."""
+
+    def __init__(self, database: Database) -> None:
+        self.database = database
+
+    async def acknowledge(
+        self, node_id: str, index: int, sid: str, window: int, next_packet: int, now: datetime
+    ) -> FileStatusBody:
+        return await to_thread.run_sync(self._write, node_id, index, sid, window, next_packet, now)
+
+    def _write(
+        self, node_id: str, index: int, sid: str, window: int, next_packet: int, now: datetime
+    ) -> FileStatusBody:
+        with self.database.write() as session:
+            return transfers.acknowledge(session, node_id, index, sid, window, next_packet, now)
+
+    def close(self) -> None:
+        return None
+
+    @staticmethod
+    def for_database(database: Database) -> Acks:
+        path = sqlite_path(database)
+        return Acks(database) if path is None else SqliteAcks(database, path)
+
+
+_COLUMNS = (
+    "id",
+    "node_pk",
+    "file_index",
+    "request",
+    "status",
+    "slice_size",
+    "window",
+    "receive_timeout_ms",
+    "sha256",
+    "size",
+    "rw_ptr",
+    "rw_length",
+    "acked_window",
+    "next_slice",
+    "name",
+    "expires_at",
+)
+_SESSION = f"""
+SELECT {", ".join(f"s.{c}" for c in _COLUMNS)}
+FROM transfer_sessions AS s JOIN nodes AS n ON n.pk = s.node_pk
+WHERE s.id = ? AND n.id = ? AND s.file_index = ?
+"""
+_NODE = "SELECT 1 FROM nodes WHERE id = ?"
+_FILES = "SELECT count(*) FROM node_files WHERE node_pk = ?"
+_WRITABLE = frozenset({"acked_window", "expires_at"})
+
+
+class SqliteAcks(Acks):
+    """Acknowledgements written on the event loop when nothing else is writing."""
+
+    def __init__(self, database: Database, path: str) -> None:
+        super().__init__(database)
+        self.connection = LoopConnection(path, writable=True)
+
+    async def acknowledge(
+        self, node_id: str, index: int, sid: str, window: int, next_packet: int, now: datetime
+    ) -> FileStatusBody:
+        lock = self.database.write_lock
+        if lock is None or not lock.acquire(blocking=False):
+            return await super().acknowledge(node_id, index, sid, window, next_packet, now)
+        try:
+            connection = self.connection.get()
+            try:
+                connection.execute("BEGIN IMMEDIATE")
+            except sqlite3.OperationalError:
+                pass  # another process is writing: wait for it off the loop
+            else:
+                with _committed(connection):
+                    return self._write_here(
+                        connection, node_id, index, sid, window, next_packet, now
+                    )
+        finally:
+            lock.release()
+        return await super().acknowledge(node_id, index, sid, window, next_packet, now)
+
+    def _write_here(
+        self,
+        connection: sqlite3.Connection,
+        node_id: str,
+        index: int,
+        sid: str,
+        window: int,
+        next_packet: int,
+        now: datetime,
+    ) -> FileStatusBody:
+        found = connection.execute(_SESSION, (sid, node_id, index)).fetchone()
+        if found is None:
+            if connection.execute(_NODE, (node_id,)).fetchone() is None:
+                raise NotFound(f"no node {node_id!r}", loc=("id",))
+            raise NotFound(f"no transfer session {sid!r}", loc=("session",))
+        values: dict[str, Any] = dict(zip(_COLUMNS, found, strict=True))
+        values["expires_at"] = stored_datetime(values["expires_at"])
+        changes = acknowledgement(transfers.state_of(values), window, next_packet, now)
+        if changes:
+            assert changes.keys() <= _WRITABLE
+            stored = {
+                k: storable_datetime(v) if isinstance(v, datetime) else v
+                for k, v in changes.items()
+            }
+            assignments = ", ".join(f"{column} = ?" for column in stored)
+            connection.execute(
+                f"UPDATE transfer_sessions SET {assignments} WHERE id = ?",
+                (*stored.values(), sid),
+            )
+            values.update(changes)
+        (count,) = connection.execute(_FILES, (values["node_pk"],)).fetchone()
+        return transfers.status_body(values, count)
+
+    def close(self) -> None:
+        self.connection.close()
+
+
+@contextmanager
+def _committed(connection: sqlite3.Connection) -> Iterator[None]:
+    """Commit the transaction begun on ``connection``, or roll it back on any error."""
+    try:
+        yield
+    except BaseException:
+        connection.execute("ROLLBACK")
+        raise
+    connection.execute("COMMIT")

@@ -1,0 +1,62 @@
+"""SQLite connections used on the event loop, for work too small to hand to a thread.
+
+Under WAL each statement in autocommit mode is its own snapshot of the
+latest commit (of any process), and an indexed probe takes microseconds,
+while a hop to a worker thread costs 0.3 ms or more here.  Readers open the
+file read-only; a writer never waits on the loop (its busy timeout is 0),
+so a caller that finds the database locked goes to a worker thread instead.
+Only the event loop's thread uses these connections.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from datetime import UTC, datetime
+from pathlib import Path
+
+from storage.db import Database
+
+
+def sqlite_path(database: Database) -> str | None:
+    """The file behind ``database``, or None when it is not a SQLite file."""
+    url = database.engine.url
+    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
+        return str(url.database)
+    return None
+
+
+class LoopConnection:
+    """Opened on first use, closed with the app; autocommit unless a caller says BEGIN."""
+
+    def __init__(self, path: str, *, writable: bool = False) -> None:
+        self.path = path
+        self.writable = writable
+        self._connection: sqlite3.Connection | None = None
+
+    def get(self) -> sqlite3.Connection:
+        if self._connection is None:
+            uri = Path(self.path).resolve().as_uri() + ("" if self.writable else "?mode=ro")
+            connection = sqlite3.connect(
+                uri, uri=True, isolation_level=None, check_same_thread=False, timeout=0
+            )
+            if self.writable:
+                # as storage.db sets for its own connections; these are per connection
+                connection.execute("PRAGMA foreign_keys=ON")
+                connection.execute("PRAGMA synchronous=NORMAL")
+            self._connection = connection
+        return self._connection
+
+    def close(self) -> None:
+        if self._connection is not None:
+            self._connection.close()
+            self._connection = None
+
+
+def stored_datetime(value: str) -> datetime:
+    """A UTC column as SQLAlchemy writes it to SQLite (naive ISO text)."""
+    return datetime.fromisoformat(value).replace(tzinfo=UTC)
+
+
+def storable_datetime(value: datetime) -> str:
+    """The text SQLAlchemy would write for ``value`` in a UTC column."""
+    return value.astimezone(UTC).replace(tzinfo=None).isoformat(sep=" ", timespec="microseconds")

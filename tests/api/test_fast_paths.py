@@ -1,0 +1,184 @@
+"""The fast read paths answer exactly as the FastAPI routes they stand in front of."""
+
+from collections.abc import AsyncIterator
+from typing import Any
+
+import httpx
+import pytest
+
+from api.deps import get_database, get_documents
+from api.main import create_app
+from storage.config import Settings
+from tests.factories import create
+
+pytestmark = pytest.mark.anyio
+OCTETS = {"content-type": "application/octet-stream"}
+COMPARED = ("content-type", "etag", "content-range", "accept-ranges", "cache-control")
+DATA = bytes(range(256)) * 4 + b"tail"  # 1,028 bytes: ranges and slices cross 64-byte chunks
+
+
+@pytest.fixture
+async def clients(app: Any, database: Any, database_url: str) -> AsyncIterator[Any]:
+    plain = create_app(Settings(database_url=database_url), database=database, fast_paths=False)
+    plain.dependency_overrides[get_database] = lambda: database
+    plain.dependency_overrides[get_documents] = lambda: app.state.documents
+    for name in ("database", "documents", "blobs", "file_reads", "acks"):
+        setattr(plain.state, name, getattr(app.state, name))
+    fast = httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://t/api/v1")
+    slow = httpx.AsyncClient(transport=httpx.ASGITransport(app=plain), base_url="http://t/api/v1")
+    async with fast, slow:
+        yield fast, slow
+
+
+async def same(
+    fast, slow, method: str, url: str, content: bytes | None = None, **headers: str
+) -> httpx.Response:
+    one = await fast.request(method, url, headers=headers, content=content)
+    two = await slow.request(method, url, headers=headers, content=content)
+    assert one.status_code == two.status_code, (url, one.text, two.text)
+    for header in COMPARED:
+        mine, theirs = one.headers.get(header), two.headers.get(header)
+        if one.headers.get("content-type", "").startswith("multipart/"):
+            # each answer draws its own boundary: compare the bodies without it
+            mine, theirs = _unbound(one, mine), _unbound(two, theirs)
+        assert mine == theirs, (url, header)
+    if one.status_code < 300:
+        assert _unbound(one, one.content) == _unbound(two, two.content)
+    elif one.status_code >= 400 and method != "HEAD":
+        mine, theirs = one.json(), two.json()
+        assert (mine["status"], mine.get("file_status")) == (
+            theirs["status"],
+            theirs.get("file_status"),
+        )
+    return one
+
+
+def _unbound(response: httpx.Response, value: Any) -> Any:
+    media = response.headers.get("content-type", "")
+    if value is None or "boundary=" not in media:
+        return value
+    boundary = media.split("boundary=")[1]
+    return value.replace(boundary if isinstance(value, str) else boundary.encode(), type(value)())
+
+
+async def test_documents(clients):
+    fast, slow = clients
+    a = await create(fast, edges=[])
+    for url in (f"/nodes/{a['id']}", f"/nodes/{a['id']}/lom", "/nodes/nobody", "/nodes/BAD"):
+        await same(fast, slow, "GET", url)
+    tag = (await fast.get(f"/nodes/{a['id']}")).headers["etag"]
+    assert (
+        await same(fast, slow, "GET", f"/nodes/{a['id']}/lom", **{"if-none-match": tag})
+    ).status_code == 304
+
+
+@pytest.mark.parametrize(
+    ("method", "suffix", "headers"),
+    [
+        ("GET", "/2", {}),
+        ("HEAD", "/2", {}),
+        ("GET", "/2", {"range": "bytes=60-200"}),
+        ("HEAD", "/2", {"range": "bytes=0-9"}),
+        ("GET", "/2", {"range": "bytes=-5"}),
+        ("GET", "/2", {"range": "bytes=0-1,500-600"}),
+        ("GET", "/2", {"range": "bytes=5000-"}),
+        ("GET", "/2", {"range": "bytes=0-9", "if-range": '"stale"'}),
+        ("GET", "/0", {"range": "bytes=0-9"}),
+        ("GET", "/1", {}),
+        ("GET", "/7", {}),
+        ("GET", "/99999", {}),
+        ("GET", "/x", {}),
+        ("GET", "/-1", {}),
+    ],
+)
+async def test_downloads(clients, method, suffix, headers):
+    fast, slow = clients
+    a = await create(fast)
+    put = await fast.put(
+        f"/nodes/{a['id']}/files/2", params={"name": "d.bin"}, content=DATA, headers=OCTETS
+    )
+    assert put.status_code == 200
+    await same(fast, slow, method, f"/nodes/{a['id']}/files{suffix}", **headers)
+    await same(fast, slow, method, f"/nodes/nobody/files{suffix}", **headers)
+
+
+async def _sending(client) -> tuple[dict[str, Any], str]:
+    """A node holding DATA as file 2, and the path of a send session open on it."""
+    a = await create(client)
+    await client.put(
+        f"/nodes/{a['id']}/files/2", params={"name": "d.bin"}, content=DATA, headers=OCTETS
+    )
+    opened = await client.post(
+        f"/nodes/{a['id']}/files/2/sessions", json={"request": "open_to_send"}
+    )
+    return a, opened.headers["location"].removeprefix("/api/v1")
+
+
+async def test_slices(clients):
+    fast, slow = clients
+    a, url = await _sending(fast)
+    for n in (0, 1, 5, 6, 33, 2**31, "x"):
+        await same(fast, slow, "GET", f"{url}/slices/{n}")
+    for window in range(5):
+        await fast.post(f"{url}/ack", json={"window": window, "next_packet": 6})
+    last = await same(fast, slow, "GET", f"{url}/slices/32")
+    assert (last.content, last.headers["slice-final"]) == (DATA[1024:], "?1")
+    wrong = url.replace("/files/2/", "/files/3/")
+    for other in (wrong, url[:-1] + "0", url.replace(a["id"], "nobody"), url[:-1]):
+        await same(fast, slow, "GET", f"{other}/slices/30")
+    receive = await fast.post(
+        f"/nodes/{a['id']}/files/4/sessions", json={"request": "open_to_receive", "name": "w.bin"}
+    )
+    await same(fast, slow, "GET", receive.headers["location"].removeprefix("/api/v1") + "/slices/0")
+
+
+JSON = {"content-type": "application/json"}
+
+
+@pytest.mark.parametrize(
+    ("body", "headers"),
+    [
+        (b'{"window": 1, "next_packet": 6}', JSON),  # not the current window
+        (b'{"window": 0, "next_packet": 7}', JSON),  # more than the window holds
+        (b'{"window": 0, "next_packet": 2}', JSON),  # a resend: the window stays
+        (b'{"window": 0, "next_packet": 2}', {"content-type": "application/json; charset=utf-8"}),
+        (b'{"window": 0}', JSON),
+        (b'{"window": 0, "next_packet": 6, "more": 1}', JSON),
+        (b'{"window": -1, "next_packet": 6}', JSON),
+        (b"{not json", JSON),
+        (b'{"window": 0, "next_packet": 6}', {"content-type": "text/plain"}),
+        (b'{"window": 0, "next_packet": 2' + b" " * 2000 + b"}", JSON),
+    ],
+)
+async def test_acknowledgements_that_change_nothing(clients, snapshot, body, headers):
+    fast, slow = clients
+    _, url = await _sending(fast)
+    before = snapshot()
+    await same(fast, slow, "POST", f"{url}/ack", body, **headers)
+    assert snapshot() == before
+
+
+async def test_acknowledgements_move_the_window(clients):
+    fast, slow = clients
+    a = await create(fast)
+    await fast.put(
+        f"/nodes/{a['id']}/files/2", params={"name": "d.bin"}, content=DATA, headers=OCTETS
+    )
+    urls = []
+    for _ in range(2):
+        opened = await fast.post(
+            f"/nodes/{a['id']}/files/2/sessions", json={"request": "open_to_send"}
+        )
+        urls.append(opened.headers["location"].removeprefix("/api/v1"))
+    for window in range(3):
+        body = b'{"window": %d, "next_packet": 6}' % window
+        one = await fast.post(f"{urls[0]}/ack", content=body, headers=JSON)
+        two = await slow.post(f"{urls[1]}/ack", content=body, headers=JSON)
+        assert one.status_code == two.status_code == 200
+        mine, theirs = one.json(), two.json()
+        for varying in ("session", "expires_at"):
+            del mine[varying], theirs[varying]
+        assert mine == theirs
+        assert mine["window"] == window + 1
+    for url in urls + [url.replace(a["id"], "nobody") for url in urls]:
+        await same(fast, slow, "POST", f"{url}/ack", b'{"window": 9, "next_packet": 6}', **JSON)

@@ -1,0 +1,128 @@
+"""SqliteAcks (written on the event loop) agrees with Acks (a worker thread, SQLAlchemy)."""
+
+import sqlite3
+from collections.abc import Iterator
+from datetime import timedelta
+from types import SimpleNamespace
+from typing import Any
+
+import anyio
+import pytest
+from sqlalchemy import select
+
+from lom.errors import LomError
+from lom.file_transfer import FileRequest, SessionOpen
+from lom.node import NodeCreate
+from storage import files, nodes, orm, transfers
+from storage.acks import Acks, SqliteAcks
+from storage.blobs import DatabaseBlobs
+from storage.config import Settings
+from storage.db import Database
+from storage.types import utcnow
+from tests.conftest import fresh_database_url
+
+pytestmark = pytest.mark.anyio
+DATA = bytes(range(200)) * 5
+
+
+@pytest.fixture
+def database(tmp_path) -> Iterator[Database]:
+    with fresh_database_url("sqlite", tmp_path) as url:
+        database = Database.open(Settings(database_url=url))
+        with database.write() as s:
+            nodes.create_node(s, NodeCreate(id="a", name="A"))
+            files.put(s, DatabaseBlobs(64), "a", 2, name="d.bin", media_type="x/y", data=DATA)
+        yield database
+        database.dispose()
+
+
+@pytest.fixture
+def acks(database) -> Iterator[tuple[Acks, Acks]]:
+    fast = Acks.for_database(database)
+    assert isinstance(fast, SqliteAcks)
+    yield fast, Acks(database)
+    fast.close()
+
+
+def _open(database: Database, timeout_ms: int = 30_000) -> str:
+    body = SessionOpen(request=FileRequest.OPEN_TO_SEND, window=4, receive_timeout_ms=timeout_ms)
+    with database.write() as s:
+        opened = transfers.open_session(s, DatabaseBlobs(64), "a", 2, body, utcnow())
+    assert opened.session is not None
+    return opened.session
+
+
+def _row(database: Database, sid: str) -> Any:
+    """The stored row as the ORM reads it (the raw writer must leave it readable)."""
+    with database.read() as s:
+        row = s.scalars(select(orm.TransferSession).where(orm.TransferSession.id == sid)).one()
+        return SimpleNamespace(acked_window=row.acked_window, expires_at=row.expires_at)
+
+
+async def outcome(call: Any, sid: str = "") -> Any:
+    try:
+        body = await call
+    except LomError as exc:
+        return (type(exc), exc.message.replace(sid, "SID"), len(exc.issues), exc.extra)
+    return body.model_dump(exclude={"session", "expires_at"})
+
+
+async def test_the_same_answers_and_errors(database, acks):
+    fast, slow = acks
+    mine, theirs = _open(database), _open(database)
+    now = utcnow()
+    steps = [
+        ("a", 2, 0, 4),  # the whole window
+        ("a", 2, 1, 2),  # a resend from packet 2
+        ("a", 2, 0, 4),  # not the current window
+        ("a", 2, 1, 5),  # more packets than the window holds
+        ("a", 3, 1, 4),  # another file
+        ("b", 2, 1, 4),  # another node
+        ("a", 2, 1, 4),
+    ]
+    for node_id, index, window, packet in steps:
+        one = await outcome(fast.acknowledge(node_id, index, mine, window, packet, now), mine)
+        two = await outcome(slow.acknowledge(node_id, index, theirs, window, packet, now), theirs)
+        assert one == two, (node_id, index, window, packet)
+    assert _row(database, mine).acked_window == _row(database, theirs).acked_window == 2
+    unknown = "0" * 32
+    assert await outcome(fast.acknowledge("a", 2, unknown, 0, 4, now)) == await outcome(
+        slow.acknowledge("a", 2, unknown, 0, 4, now)
+    )
+
+
+async def test_the_timeout_restarts_and_reads_back_through_the_orm(database, acks):
+    fast, _ = acks
+    sid = _open(database, timeout_ms=1000)
+    opened = _row(database, sid).expires_at
+    later = opened - timedelta(milliseconds=100)  # more than half the timeout gone
+    body = await fast.acknowledge("a", 2, sid, 0, 4, later)
+    stored = _row(database, sid)
+    assert stored.expires_at == body.expires_at == later + timedelta(seconds=1)
+    gone = await outcome(fast.acknowledge("a", 2, sid, 1, 4, stored.expires_at + timedelta(0, 1)))
+    assert gone[3]["file_status"] == "FS_TIMEOUT_ERR"
+    assert _row(database, sid).acked_window == 1  # the failed ack wrote nothing
+
+
+async def test_a_busy_database_sends_the_ack_to_a_worker(database, acks):
+    fast, _ = acks
+    sid = _open(database)
+    lock = database.write_lock
+    assert lock is not None
+    lock.acquire()  # another writer of this process
+    async with anyio.create_task_group() as group:
+        group.start_soon(fast.acknowledge, "a", 2, sid, 0, 4, utcnow())
+        await anyio.sleep(0.05)
+        assert _row(database, sid).acked_window == 0
+        lock.release()
+    assert _row(database, sid).acked_window == 1
+    path = database.engine.url.database
+    assert path is not None
+    other = sqlite3.connect(path, isolation_level=None)  # another process's writer
+    other.execute("BEGIN IMMEDIATE")
+    async with anyio.create_task_group() as group:
+        group.start_soon(fast.acknowledge, "a", 2, sid, 1, 4, utcnow())
+        await anyio.sleep(0.05)
+        other.execute("COMMIT")
+    other.close()
+    assert _row(database, sid).acked_window == 2
