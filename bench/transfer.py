@@ -2,9 +2,11 @@
 
 1. Range GETs of 64 KiB at random offsets of a 5 MiB file (wrk, 8 connections):
    MiB/s, target at least 0.8 of FileResponse's.
-2. 32-byte slices: LonMark-style sessions (8 clients, each reading its own
-   session window by window) against FileResponse answering 32-byte Range
-   requests (8 clients), the same asyncio client for both: target 3 times.
+2. 32-byte slices: LonMark-style sessions (8 wrk connections, each reading
+   its own session in windows of 16 and acknowledging each) against
+   FileResponse answering 32-byte Range requests (8 wrk connections): target
+   3 times.  wrk drives both: an asyncio httpx client tops out near 600
+   requests/s here, below either server, and would hide the difference.
 3. Server memory while 8 clients download a 200 MiB file: target under 64 MiB
    above idle.
 
@@ -14,7 +16,6 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import hashlib
 import json
 import os
@@ -46,6 +47,51 @@ request = function()
   return wrk.format("GET", os.getenv("BENCH_PATH"), {Range = range})
 end
 """
+# each thread knows its number; with one connection per thread, a thread walks its own
+# session (or its own offsets) in order
+NUMBERED_THREADS = """
+local threads = 0
+function setup(thread)
+  threads = threads + 1
+  thread:set("id", threads)
+end
+"""
+SLICES_LUA = """
+function init(args)
+  local urls = {}
+  for u in string.gmatch(os.getenv("BENCH_SESSIONS"), "%S+") do urls[#urls + 1] = u end
+  url = urls[id]
+  window = tonumber(os.getenv("BENCH_WINDOW"))
+  n = 0
+  ack = false
+end
+function request()
+  if ack then
+    ack = false
+    local done = math.floor(n / window) - 1
+    local body = string.format('{"window": %d, "next_packet": %d}', done, window)
+    return wrk.format("POST", url .. "/ack", {["Content-Type"] = "application/json"}, body)
+  end
+  local path = url .. "/slices/" .. n
+  n = n + 1
+  ack = n % window == 0
+  return wrk.format("GET", path)
+end
+"""
+RANGES_LUA = """
+function init(args)
+  n = id * 100000
+  size = tonumber(os.getenv("BENCH_SIZE"))
+end
+function request()
+  local start = (n * 32) % (size - 32)
+  n = n + 1
+  local range = "bytes=" .. start .. "-" .. (start + 31)
+  return wrk.format("GET", os.getenv("BENCH_PATH"), {Range = range})
+end
+"""
+WINDOW = 16
+CONNECTIONS = 8
 PEER_APP = """
 import os
 from starlette.applications import Starlette
@@ -90,61 +136,50 @@ with db.write() as s:
     subprocess.run([sys.executable, "-c", code], env=env, check=True, cwd=ROOT)
 
 
-def wrk_range(base: str, path: str, seconds: int) -> float:
+def wrk(base: str, lua: str, seconds: int, threads: int, env: dict[str, str]) -> str:
     with tempfile.NamedTemporaryFile("w", suffix=".lua", delete=False) as script:
-        script.write(LUA)
+        script.write(NUMBERED_THREADS + lua)
     out = subprocess.run(
-        ["wrk", "-t1", "-c8", f"-d{seconds}s", "-s", script.name, base],
-        env={**os.environ, "BENCH_SIZE": str(SMALL), "BENCH_PATH": path},
+        ["wrk", f"-t{threads}", f"-c{CONNECTIONS}", f"-d{seconds}s", "-s", script.name, base],
+        env={**os.environ, **env},
         capture_output=True,
         text=True,
         check=True,
     ).stdout
     os.unlink(script.name)
+    if "Non-2xx" in out:
+        raise SystemExit(f"wrk saw failed requests:\n{out}")
+    return out
+
+
+def wrk_range(base: str, path: str, seconds: int) -> float:
+    out = wrk(base, LUA, seconds, 1, {"BENCH_SIZE": str(SMALL), "BENCH_PATH": path})
     value, unit = re.search(r"Transfer/sec:\s+([\d.]+)(\w+)", out).groups()  # type: ignore[union-attr]
     return float(value) * {"KB": 1 / 1024, "MB": 1.0, "GB": 1024.0}[unit]
 
 
-async def _slices(base: str, seconds: float, clients: int) -> int:
-    done = 0
-
-    async def one() -> None:
-        nonlocal done
-        async with httpx.AsyncClient(base_url=base, timeout=30) as c:
-            opened = await c.post(
-                "/api/v1/nodes/bench/files/2/sessions",
-                json={"request": "open_to_send", "window": 16, "receive_timeout_ms": 60000},
-            )
-            url = opened.headers["location"]
-            n = 0
-            until = time.perf_counter() + seconds
-            while time.perf_counter() < until:
-                await c.get(f"{url}/slices/{n}")
-                done += 1
-                if (n + 1) % 16 == 0:
-                    await c.post(f"{url}/ack", json={"window": n // 16, "next_packet": 16})
-                n += 1
-
-    await asyncio.gather(*(one() for _ in range(clients)))
-    return done
+def _requests_per_second(out: str) -> float:
+    return float(re.search(r"Requests/sec:\s+([\d.]+)", out).group(1))  # type: ignore[union-attr]
 
 
-async def _ranges(base: str, seconds: float, clients: int) -> int:
-    done = 0
+def session_slices(base: str, seconds: int) -> float:
+    """Slices per second (acknowledgements not counted) through 8 sessions at once."""
+    sessions = []
+    for _ in range(CONNECTIONS):
+        opened = httpx.post(
+            f"{base}/api/v1/nodes/bench/files/2/sessions",
+            json={"request": "open_to_send", "window": WINDOW, "receive_timeout_ms": 60000},
+        )
+        opened.raise_for_status()
+        sessions.append(opened.headers["location"])
+    env = {"BENCH_SESSIONS": " ".join(sessions), "BENCH_WINDOW": str(WINDOW)}
+    out = wrk(base, SLICES_LUA, seconds, CONNECTIONS, env)
+    return _requests_per_second(out) * WINDOW / (WINDOW + 1)
 
-    async def one() -> None:
-        nonlocal done
-        async with httpx.AsyncClient(base_url=base, timeout=30) as c:
-            n = 0
-            until = time.perf_counter() + seconds
-            while time.perf_counter() < until:
-                start = (n * 32) % (SMALL - 32)
-                await c.get("/files/f2.bin", headers={"Range": f"bytes={start}-{start + 31}"})
-                done += 1
-                n += 1
 
-    await asyncio.gather(*(one() for _ in range(clients)))
-    return done
+def fileresponse_ranges(base: str, seconds: int) -> float:
+    env = {"BENCH_SIZE": str(SMALL), "BENCH_PATH": "/files/f2.bin"}
+    return _requests_per_second(wrk(base, RANGES_LUA, seconds, CONNECTIONS, env))
 
 
 def memory_under_downloads(proc: subprocess.Popen[bytes], url: str) -> float:
@@ -193,34 +228,31 @@ def main() -> None:
         "/files/f2.bin",
     )
     try:
-        have_wrk = shutil.which("wrk") is not None
-        if have_wrk:
-            ours_mib = wrk_range(ours_base, "/api/v1/nodes/bench/files/2", args.seconds)
-            peer_mib = wrk_range(peer_base, "/files/f2.bin", args.seconds)
-        slices = asyncio.run(_slices(ours_base, args.seconds, 8)) / args.seconds
-        ranges = asyncio.run(_ranges(peer_base, args.seconds, 8)) / args.seconds
+        if shutil.which("wrk") is None:
+            raise SystemExit("bench/transfer.py needs wrk (apt-get install wrk; make bench does)")
+        ours_mib = wrk_range(ours_base, "/api/v1/nodes/bench/files/2", args.seconds)
+        peer_mib = wrk_range(peer_base, "/files/f2.bin", args.seconds)
+        slices = session_slices(ours_base, args.seconds)
+        ranges = fileresponse_ranges(peer_base, args.seconds)
         memory = memory_under_downloads(ours, f"{ours_base}/api/v1/nodes/bench/files/3")
     finally:
         for proc in (ours, peer):
             proc.terminate()
             proc.wait(timeout=10)
     print("node files vs Starlette FileResponse (same bytes on disk), one uvicorn worker each")
-    if have_wrk:
-        print(
-            f"  64 KiB Range GETs, 5 MiB file, wrk -c8: lom {ours_mib:7.1f} MiB/s, "
-            f"FileResponse {peer_mib:7.1f} MiB/s, ratio {ours_mib / peer_mib:.2f} (target >= 0.8)"
-        )
-    else:
-        print("  64 KiB Range GETs: skipped (install wrk)")
     print(
-        f"  32-byte slices, 8 clients: sessions {slices:7.0f}/s, FileResponse ranges "
-        f"{ranges:7.0f}/s, ratio {slices / ranges:.2f} (target >= 3)"
+        f"  64 KiB Range GETs, 5 MiB file, wrk -c8: lom {ours_mib:7.1f} MiB/s, "
+        f"FileResponse {peer_mib:7.1f} MiB/s, ratio {ours_mib / peer_mib:.2f} (target >= 0.8)"
+    )
+    print(
+        f"  32-byte slices, wrk -c8: sessions {slices:7.0f}/s (window {WINDOW}, acks apart), "
+        f"FileResponse 32-byte ranges {ranges:7.0f}/s, ratio {slices / ranges:.2f} (target >= 3)"
     )
     print(f"  8 clients downloading 200 MiB: server RSS +{memory:.1f} MiB above idle (target < 64)")
     print(
         json.dumps(
             {
-                "range_ratio": ours_mib / peer_mib if have_wrk else None,
+                "range_ratio": ours_mib / peer_mib,
                 "slice_ratio": slices / ranges,
                 "memory_mib": memory,
             }

@@ -5,6 +5,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 
 import httpx
 import pytest
@@ -23,10 +26,48 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-@pytest.fixture(scope="module")
-def server(backend, tmp_path_factory):
-    with fresh_database_url(backend, tmp_path_factory.mktemp("e2e")) as url:
-        env = {**os.environ, "LOM_DATABASE_URL": url}
+@contextmanager
+def serving(url: str) -> Iterator[str]:
+    """A uvicorn process over the database at ``url``; its base URL while it runs."""
+    port = _free_port()
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "api.main:create_app",
+            "--factory",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ],
+        env={**os.environ, "LOM_DATABASE_URL": url},
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + STARTUP_SECONDS
+        while True:
+            try:
+                if httpx.get(f"{base}/api/v1/health").status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                pytest.fail("uvicorn did not come up")
+            time.sleep(0.1)
+        yield base
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+@contextmanager
+def seeded_database(backend: str, tmp: Path) -> Iterator[str]:
+    """A fresh database holding the ELMA demo, seeded through the CLI."""
+    with fresh_database_url(backend, tmp) as url:
         os.environ["LOM_DATABASE_URL"] = url
         get_settings.cache_clear()
         try:
@@ -34,36 +75,21 @@ def server(backend, tmp_path_factory):
         finally:
             del os.environ["LOM_DATABASE_URL"]
             get_settings.cache_clear()
-        port = _free_port()
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "uvicorn",
-                "api.main:create_app",
-                "--factory",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(port),
-                "--log-level",
-                "warning",
-            ],
-            env=env,
-        )
-        base = f"http://127.0.0.1:{port}"
-        try:
-            deadline = time.monotonic() + STARTUP_SECONDS
-            while True:
-                try:
-                    if httpx.get(f"{base}/api/v1/health").status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    pytest.fail("uvicorn did not come up")
-                time.sleep(0.1)
-            yield base
-        finally:
-            proc.terminate()
-            proc.wait(timeout=10)
+        yield url
+
+
+@pytest.fixture(scope="module")
+def server(backend, tmp_path_factory):
+    with seeded_database(backend, tmp_path_factory.mktemp("e2e")) as url, serving(url) as base:
+        yield base
+
+
+@pytest.fixture(scope="module")
+def two_servers(backend, tmp_path_factory):
+    """Two processes over one database, as behind a load balancer."""
+    with (
+        seeded_database(backend, tmp_path_factory.mktemp("e2e2")) as url,
+        serving(url) as one,
+        serving(url) as two,
+    ):
+        yield one, two
