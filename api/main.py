@@ -21,6 +21,7 @@ from api.routes import (
     uploads,
     variables,
 )
+from api.tus import TusResumableHeader
 from storage.acks import Acks
 from storage.blobs import BlobStore
 from storage.config import Settings, get_settings
@@ -81,6 +82,7 @@ def create_app(
         catalogue,
     ):
         app.include_router(module.router, prefix=API_PREFIX)
+    app.add_middleware(TusResumableHeader, prefix=API_PREFIX)
     if fast_paths:
         app.add_middleware(FastPaths, prefix=API_PREFIX)
     errors.register(app)

@@ -365,7 +365,7 @@ class TransferSession(Base):
     name: Mapped[str | None] = mapped_column(String(16))
     media_type: Mapped[str | None] = mapped_column(String(100))
     created_at: Mapped[datetime]
-    expires_at: Mapped[datetime]
+    expires_at: Mapped[datetime] = mapped_column(index=True)
 
     def __repr__(self) -> str:
         return f"TransferSession({self.id}, {self.request}, {self.status})"
@@ -387,7 +387,7 @@ class TransferSlice(Base):
 
 
 class Upload(Base):
-    """A tus upload in progress: declared length, bytes received so far, where it goes."""
+    """A tus upload: declared length, bytes received so far, where it goes."""
 
     __tablename__ = "uploads"
 
@@ -401,7 +401,10 @@ class Upload(Base):
     offset: Mapped[int] = mapped_column(BigInteger)
     chunks: Mapped[int]
     created_at: Mapped[datetime]
-    expires_at: Mapped[datetime]
+    expires_at: Mapped[datetime] = mapped_column(index=True)
+    completed_at: Mapped[datetime | None]
+    """Set when the file was published; the record stays so a client that lost the
+    answer to its last PATCH learns from HEAD that the upload is complete."""
 
     def __repr__(self) -> str:
         return f"Upload({self.id}, {self.offset}/{self.length})"

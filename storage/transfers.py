@@ -5,7 +5,8 @@ row, a client can resume after a dropped connection and any server process
 can serve its next slice.  Reads pin the file's content (its sha256) at
 open; writes collect slices and publish the file atomically at close.
 Random-access writes are not offered (the protocol makes them optional):
-asking for one answers FS_ACCESS_UNAVAIL.
+asking for one answers FS_ACCESS_UNAVAIL.  Sessions long timed out are
+purged when a new one opens.
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ from lom.files import FIRST_FREE, check_name
 from storage import files, nodes, orm
 from storage.blobs import BlobStore
 
+PURGE_AFTER = timedelta(days=1)
+"""How long a timed-out session still answers 410 before it is forgotten (then 404)."""
 _SESSIONS = orm.TransferSession.__table__
 _NODES = orm.Node.__table__
 
@@ -74,6 +77,9 @@ def open_session(
             extra={"file_status": FileStatus.ACCESS_UNAVAIL},
         )
     node_pk = nodes.pk_of(session, node_id)
+    session.execute(
+        delete(orm.TransferSession).where(orm.TransferSession.expires_at < now - PURGE_AFTER)
+    )
     timeout = request.receive_timeout_ms or DEFAULT_TIMEOUT_MS
     row = orm.TransferSession(
         id=secrets.token_hex(16),

@@ -2,7 +2,10 @@
 
 An upload is a row and its received chunks; nothing reaches the node's
 directory until the last byte has arrived (and, for a mesh, it loaded), when
-it is published atomically like any file.
+it is published atomically like any file.  The row then stays, without its
+chunks, until it expires: a client whose answer to the last PATCH was lost
+asks HEAD and learns that the offset is the length, as tus expects.  Rows
+long expired are purged when a new upload is created.
 """
 
 from __future__ import annotations
@@ -59,8 +62,13 @@ def parse_metadata(header: str) -> dict[str, str]:
     return out
 
 
+PURGE_AFTER = timedelta(days=1)
+"""How long an expired upload still answers 410 before it is forgotten (then 404)."""
+
+
 def create(
     session: Session,
+    blobs: BlobStore,
     node_id: str,
     *,
     length: int,
@@ -68,7 +76,9 @@ def create(
     now: datetime,
     max_bytes: int,
     expires_s: int,
-) -> orm.Upload:
+    check: MeshCheck,
+) -> tuple[orm.Upload, Appended | None]:
+    """A new upload; one of no bytes is finished at once (the Appended says how it went)."""
     if length > max_bytes:
         raise TooLarge(f"files are at most {max_bytes} bytes", loc=("Upload-Length",))
     metadata = parse_metadata(metadata_header)
@@ -108,10 +118,14 @@ def create(
         chunks=0,
         created_at=now,
         expires_at=now + timedelta(seconds=expires_s),
+        completed_at=None,
     )
+    session.execute(delete(orm.Upload).where(orm.Upload.expires_at < now - PURGE_AFTER))
     session.add(row)
     session.flush()
-    return row
+    if length == 0:
+        return row, _finish(session, blobs, node_id, row, now, check)
+    return row, None
 
 
 def get(
@@ -150,12 +164,27 @@ def append(
         raise TooLarge(f"the upload is {row.length} bytes long", loc=("body",))
     if checksum is not None:
         _verify(checksum, data)
+    if row.completed_at is not None:
+        return Appended(row.offset, done=True)  # a repeated empty PATCH at the end
     session.add(orm.UploadChunk(upload_id=row.id, seq=row.chunks, data=data))
     row.chunks += 1
     row.offset += len(data)
     if row.offset < row.length:
         session.flush()
         return Appended(row.offset, done=False)
+    return _finish(session, blobs, node_id, row, now, check)
+
+
+def _finish(
+    session: Session,
+    blobs: BlobStore,
+    node_id: str,
+    row: orm.Upload,
+    now: datetime,
+    check: MeshCheck,
+) -> Appended:
+    """Publish the complete upload (a mesh must load first), or discard it."""
+    session.flush()
     content = b"".join(
         session.scalars(
             select(orm.UploadChunk.data)
@@ -177,11 +206,13 @@ def append(
         media_type=row.media_type,
         data=content,
     )
-    _discard(session, row.id)
+    session.execute(delete(orm.UploadChunk).where(orm.UploadChunk.upload_id == row.id))
+    row.completed_at = now
     return Appended(row.offset, done=True)
 
 
 def terminate(session: Session, node_id: str, uid: str, now: datetime) -> None:
+    """Abandon the upload; a finished one is only forgotten (its file stays)."""
     row = get(session, node_id, uid, now, lock=True)
     _discard(session, row.id)
 

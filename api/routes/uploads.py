@@ -9,14 +9,14 @@ from fastapi import APIRouter, Depends, Header, HTTPException, Path, Request, Re
 
 from api.deps import BlobsDep, SessionDep, SettingsDep
 from api.problems import problem
+from api.tus import TUS_VERSION
 from lom import files as lom_files
-from lom.errors import BadRequest
+from lom.errors import BadRequest, Invalid
 from lom.types import NodeId
 from models3d.validate import check_mesh
 from storage import uploads
 from storage.types import utcnow
 
-TUS_VERSION = "1.0.0"
 EXTENSIONS = "creation,checksum,termination,expiration"
 OFFSET_STREAM = "application/offset+octet-stream"
 UploadId = Annotated[str, Path(pattern=r"^[0-9a-f]{32}$")]
@@ -65,38 +65,54 @@ def capabilities(settings: SettingsDep, node_id: NodeId) -> Response:
 def create(
     request: Request,
     session: SessionDep,
+    blobs: BlobsDep,
     settings: SettingsDep,
     node_id: NodeId,
     upload_length: Annotated[str | None, Header(alias="Upload-Length")] = None,
     upload_metadata: Annotated[str, Header(alias="Upload-Metadata", max_length=2000)] = "",
 ) -> Response:
-    """Start an upload; ``Upload-Metadata`` carries ``filename`` and optionally ``index``."""
+    """Start an upload; ``Upload-Metadata`` carries ``filename`` and optionally ``index``.
+
+    An upload of no bytes is published at once.
+    """
     if upload_length is None or not upload_length.isdigit():
         raise BadRequest("Upload-Length is a whole number of bytes", loc=("Upload-Length",))
-    row = uploads.create(
+    row, finished = uploads.create(
         session,
+        blobs,
         node_id,
         length=int(upload_length),
         metadata_header=upload_metadata,
         now=utcnow(),
         max_bytes=settings.max_file_bytes,
         expires_s=settings.upload_expires_s,
+        check=_check,
     )
+    if finished is not None and finished.refused is not None:
+        return _refused(request, finished.refused)
     return Response(
         status_code=201,
         headers=_headers(
             **{
                 "Location": f"{request.url.path}/{row.id}",
                 "Upload-Expires": format_datetime(row.expires_at, usegmt=True),
+                "Upload-Offset": str(row.offset),
                 "Lom-File-Index": str(row.file_index),
             }
         ),
     )
 
 
+def _refused(request: Request, refused: Invalid) -> Response:
+    # returned, not raised: the upload's removal must commit with this answer
+    return problem(
+        422, "Not a valid mesh", refused.message, instance=request.url.path, headers=_headers()
+    )
+
+
 @router.head("/{uid}")
 def offset(session: SessionDep, node_id: NodeId, uid: UploadId) -> Response:
-    """How much has arrived: the client resumes from ``Upload-Offset``."""
+    """How much has arrived: the client resumes from ``Upload-Offset`` (the length when done)."""
     row = uploads.get(session, node_id, uid, utcnow())
     return Response(
         status_code=200,
@@ -151,19 +167,12 @@ def append(
         check=_check,
     )
     if done.refused is not None:
-        # returned, not raised: the upload's removal must commit with this answer
-        return problem(
-            422,
-            "Not a valid mesh",
-            done.refused.message,
-            instance=request.url.path,
-            headers=_headers(),
-        )
+        return _refused(request, done.refused)
     return Response(status_code=204, headers=_headers(**{"Upload-Offset": str(done.offset)}))
 
 
 @router.delete("/{uid}", status_code=204)
 def terminate(session: SessionDep, node_id: NodeId, uid: UploadId) -> Response:
-    """Abandon the upload and what it received."""
+    """Abandon the upload and what it received; a finished one is forgotten, its file kept."""
     uploads.terminate(session, node_id, uid, utcnow())
     return Response(status_code=204, headers=_headers())

@@ -88,8 +88,7 @@ def test_a_tus_upload_resumes_on_the_other_process(two_servers):
         )
         assert patched.status_code == 204, patched.text
         offset += len(chunk)
-        if offset < len(CONTENT):
-            head = httpx.head(f"{two_servers[0]}{location}", headers=TUS)
-            assert head.headers["upload-offset"] == str(offset)
+        head = httpx.head(f"{two_servers[0]}{location}", headers=TUS)
+        assert head.headers["upload-offset"] == str(offset)  # the length, once done
     downloaded = httpx.get(f"{two_servers[1]}/api/v1/nodes/lab-store/files/10")
     assert hashlib.sha256(downloaded.content).digest() == hashlib.sha256(CONTENT).digest()

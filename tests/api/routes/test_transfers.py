@@ -1,5 +1,7 @@
 """LonMark-style transfer sessions: slices, windows, random access, writes, timeouts."""
 
+from datetime import timedelta
+
 import pytest
 from sqlalchemy import update
 
@@ -207,3 +209,19 @@ async def test_generated_files_can_be_read_by_session(client):
     url, _ = await _open(client, a["id"], index=0)
     got, _ = await _download(client, url)
     assert got == direct
+
+
+async def test_long_timed_out_sessions_are_purged_by_the_next_open(client, database):
+    node_id = await _file(client, content(100))
+    old, _ = await _open(client, node_id)
+    recent, _ = await _open(client, node_id)
+    with database.write() as s:
+        for url, days in ((old, 2), (recent, 0)):
+            s.execute(
+                update(orm.TransferSession)
+                .where(orm.TransferSession.id == url.rsplit("/", 1)[1])
+                .values(expires_at=utcnow() - timedelta(days=days, seconds=1))
+            )
+    await _open(client, node_id)
+    assert (await client.get(old)).status_code == 404
+    assert (await client.get(recent)).status_code == 410

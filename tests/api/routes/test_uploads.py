@@ -2,6 +2,7 @@
 
 import base64
 import hashlib
+from datetime import timedelta
 
 import pytest
 import trimesh
@@ -74,7 +75,57 @@ async def test_upload_in_chunks_with_checksums_publishes_the_file(client):
         assert done.headers["upload-offset"] == str(offset + len(piece))
     got = await client.get(f"/nodes/{a['id']}/files/6")
     assert got.content == DATA
-    assert (await client.head(url, headers=TUS)).status_code == 404  # finished uploads go
+
+
+async def test_a_finished_upload_answers_head_until_it_is_forgotten(client, snapshot):
+    a = await create(client)
+    url = (await _create(client, a["id"], filename="d.bin", index="5")).headers["location"]
+    url = url.removeprefix("/api/v1")
+    assert (await _patch(client, url, 0, DATA)).status_code == 204
+    before = snapshot()
+    assert before["upload_chunks"] == []  # the bytes live in the file now
+    # the client lost the answer to its last PATCH: HEAD says the upload is complete
+    head = await client.head(url, headers=TUS)
+    assert (head.status_code, head.headers["upload-offset"]) == (200, str(len(DATA)))
+    again = await _patch(client, url, 0, DATA)
+    assert (again.status_code, again.json()["upload_offset"]) == (409, len(DATA))
+    assert again.headers["tus-resumable"] == "1.0.0"
+    empty = await _patch(client, url, len(DATA), b"")
+    assert (empty.status_code, empty.headers["upload-offset"]) == (204, str(len(DATA)))
+    assert (await _patch(client, url, len(DATA), b"x")).status_code == 413
+    assert snapshot() == before
+    assert (await client.delete(url, headers=TUS)).status_code == 204
+    assert (await client.head(url, headers=TUS)).status_code == 404
+    assert (await client.get(f"/nodes/{a['id']}/files/5")).content == DATA
+
+
+async def test_an_upload_of_no_bytes_is_published_at_creation(client, snapshot):
+    a = await create(client)
+    created = await _create(client, a["id"], length=0, filename="empty.txt", index="4")
+    assert (created.status_code, created.headers["upload-offset"]) == (201, "0")
+    got = await client.get(f"/nodes/{a['id']}/files/4")
+    assert (got.status_code, got.content) == (200, b"")
+    before = snapshot()
+    mesh = await _create(client, a["id"], length=0, filename="empty.glb", index="5")
+    assert mesh.status_code == 422
+    assert mesh.headers["tus-resumable"] == "1.0.0"
+    assert snapshot() == before
+
+
+async def test_long_expired_uploads_are_purged_by_the_next_creation(client, database):
+    a = await create(client)
+    old = (await _create(client, a["id"], filename="old.bin")).headers["location"]
+    recent = (await _create(client, a["id"], filename="new.bin")).headers["location"]
+    with database.write() as s:
+        for url, days in ((old, 2), (recent, 0)):
+            s.execute(
+                update(orm.Upload)
+                .where(orm.Upload.id == url.rsplit("/", 1)[1])
+                .values(expires_at=utcnow() - timedelta(days=days, seconds=1))
+            )
+    await _create(client, a["id"], filename="next.bin")
+    assert (await client.head(old.removeprefix("/api/v1"), headers=TUS)).status_code == 404
+    assert (await client.head(recent.removeprefix("/api/v1"), headers=TUS)).status_code == 410
 
 
 async def test_without_an_index_the_next_free_one_is_used(client):
@@ -107,6 +158,11 @@ async def test_offset_conflicts_and_bad_checksums_leave_the_upload_unchanged(cli
     too_much = await _patch(client, url, 10, b"x" * 200)
     assert too_much.status_code == 413
     assert (await client.head(url, headers=TUS)).headers["upload-offset"] == "10"
+    # tus asks for the header on every response, refusals included
+    for refusal in (stale, wrong, unknown, as_text, too_much):
+        assert refusal.headers["tus-resumable"] == "1.0.0"
+    missing = await client.head(url[:-1] + ("0" if url[-1] != "0" else "1"), headers=TUS)
+    assert (missing.status_code, missing.headers["tus-resumable"]) == (404, "1.0.0")
 
 
 async def test_protocol_and_metadata_errors(client, snapshot):
