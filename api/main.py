@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -50,6 +51,9 @@ def create_app(
         app.state.blobs = BlobStore.from_settings(config)
         app.state.file_reads = FileReads.for_database(app.state.database, app.state.blobs)
         app.state.acks = Acks.for_database(app.state.database)
+        # what start-up built lives as long as the process: keep it out of the
+        # collector's full passes, which otherwise scan it all (tail latency)
+        gc.freeze()
         try:
             yield
         finally:

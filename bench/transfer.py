@@ -114,9 +114,11 @@ def rss_mib(pid: int) -> float:
 def prepare(db: Path, files_dir: Path) -> None:
     """A node holding a 5 MiB and a 200 MiB file, and the same bytes on disk for the peer."""
     env = {**os.environ, "LOM_DATABASE_URL": f"sqlite:///{db}"}
-    if db.exists():
-        return
+    fresh = not db.exists()
+    # a database kept from an earlier run still gets this checkout's migrations
     subprocess.run([str(BIN / "lom"), "db", "upgrade"], env=env, check=True, capture_output=True)
+    if not fresh:
+        return
     code = f"""
 import os
 from storage.config import Settings

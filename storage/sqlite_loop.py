@@ -25,6 +25,13 @@ def sqlite_path(database: Database) -> str | None:
     return None
 
 
+MMAP_BYTES = 1 << 30
+"""How much of the file readers map.  A read then costs no system call per page,
+and a commit by another connection, which empties SQLite's own page cache,
+costs no re-reads: bench/lom_read.py on a 700 MB database went from 0.37-0.42
+of bare Starlette's rate to 0.53-0.55 with it."""
+
+
 class LoopConnection:
     """Opened on first use, closed with the app; autocommit unless a caller says BEGIN."""
 
@@ -43,6 +50,8 @@ class LoopConnection:
                 # as storage.db sets for its own connections; these are per connection
                 connection.execute("PRAGMA foreign_keys=ON")
                 connection.execute("PRAGMA synchronous=NORMAL")
+            else:
+                connection.execute(f"PRAGMA mmap_size={MMAP_BYTES}")
             self._connection = connection
         return self._connection
 
