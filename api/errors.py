@@ -9,6 +9,7 @@ stripped.
 
 from __future__ import annotations
 
+import sqlite3
 from collections.abc import Awaitable, Callable, Sequence
 from http import HTTPStatus
 from typing import Any
@@ -206,6 +207,7 @@ HANDLERS: tuple[tuple[type[Exception], Handler], ...] = (
     (IntegrityError, integrity_error),
     (DataError, unstorable),
     (OperationalError, unavailable),
+    (sqlite3.OperationalError, unavailable),  # from the connections used on the event loop
 )
 HANDLED = tuple(kind for kind, _ in HANDLERS)
 """The exceptions that have a response of their own; anything else is a 500."""

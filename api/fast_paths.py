@@ -29,7 +29,6 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from api import downloads, errors
 from api.deps import parse_etags
 from api.responses import document, matches, not_modified
-from lom.errors import Invalid
 from lom.file_transfer import Ack
 from lom.files import MAX_INDEX
 from lom.types import NODE_ID_PATTERN
@@ -121,7 +120,7 @@ class FastPaths:
             if len(parts) == 2 and parts[1] != "lom":
                 return None
             if not _NODE_ID.fullmatch(node_id):
-                raise Invalid(f"String should match pattern '{NODE_ID_PATTERN}'", loc=("node_id",))
+                return None  # the app's validation says what is wrong
             etags = parse_etags(request.headers.get("if-none-match"), weak=True)
             part: Part = "node" if len(parts) == 1 else "lom"
             return await respond(request.app.state.documents, node_id, etags, part)

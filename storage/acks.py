@@ -4,10 +4,9 @@ A receiver acknowledges every window, so with windows of 16 slices the
 acknowledgement cost as much as all the slices of its window together:
 most of it a worker-thread hop and the ORM session around three small
 statements.  On a SQLite file, :class:`SqliteAcks` makes the write on the
-event loop when the database is free at once (this process's writers queue
-on ``Database.write_lock``; other processes hold SQLite's own lock), and
-otherwise waits its turn in a worker thread like any other write.
-bench/transfer.py measures it.
+event loop when SQLite's write lock is free at once (its connection never
+waits for it), and otherwise waits its turn in a worker thread like any
+other write.  bench/transfer.py measures it.
 """
 
 from __future__ import annotations
@@ -19,6 +18,7 @@ from datetime import datetime
 from typing import Any
 
 from anyio import to_thread
+from sqlalchemy.exc import OperationalError
 
 from lom.errors import NotFound
 from lom.file_transfer import FileStatusBody, acknowledgement
@@ -79,6 +79,7 @@ WHERE s.id = ? AND n.id = ? AND s.file_index = ?
 _NODE = "SELECT 1 FROM nodes WHERE id = ?"
 _FILES = "SELECT count(*) FROM node_files WHERE node_pk = ?"
 _WRITABLE = frozenset({"acked_window", "expires_at"})
+_BUSY = frozenset({"SQLITE_BUSY", "SQLITE_LOCKED"})
 
 
 class SqliteAcks(Acks):
@@ -91,23 +92,34 @@ class SqliteAcks(Acks):
     async def acknowledge(
         self, node_id: str, index: int, sid: str, window: int, next_packet: int, now: datetime
     ) -> FileStatusBody:
-        lock = self.database.write_lock
-        if lock is None or not lock.acquire(blocking=False):
-            return await super().acknowledge(node_id, index, sid, window, next_packet, now)
+        connection = self.connection.get()
         try:
-            connection = self.connection.get()
-            try:
-                connection.execute("BEGIN IMMEDIATE")
-            except sqlite3.OperationalError:
-                pass  # another process is writing: wait for it off the loop
-            else:
-                with _committed(connection):
-                    return self._write_here(
-                        connection, node_id, index, sid, window, next_packet, now
-                    )
-        finally:
-            lock.release()
-        return await super().acknowledge(node_id, index, sid, window, next_packet, now)
+            connection.execute("BEGIN IMMEDIATE")
+        except sqlite3.OperationalError as exc:
+            if exc.sqlite_errorname not in _BUSY:
+                raise OperationalError("BEGIN IMMEDIATE", None, exc) from exc
+            # another writer holds the database: wait for it off the loop
+            return await super().acknowledge(node_id, index, sid, window, next_packet, now)
+        with self._committed(connection):
+            return self._write_here(connection, node_id, index, sid, window, next_packet, now)
+
+    @contextmanager
+    def _committed(self, connection: sqlite3.Connection) -> Iterator[None]:
+        """Commit what the block wrote, or roll it back; a connection that failed is dropped."""
+        try:
+            yield
+        except BaseException:
+            self._end(connection, "ROLLBACK")
+            raise
+        self._end(connection, "COMMIT")
+
+    def _end(self, connection: sqlite3.Connection, statement: str) -> None:
+        try:
+            connection.execute(statement)
+        except sqlite3.Error as exc:
+            # a transaction left open would hold SQLite's write lock for good
+            self.connection.close()
+            raise OperationalError(statement, None, exc) from exc
 
     def _write_here(
         self,
@@ -144,14 +156,3 @@ class SqliteAcks(Acks):
 
     def close(self) -> None:
         self.connection.close()
-
-
-@contextmanager
-def _committed(connection: sqlite3.Connection) -> Iterator[None]:
-    """Commit the transaction begun on ``connection``, or roll it back on any error."""
-    try:
-        yield
-    except BaseException:
-        connection.execute("ROLLBACK")
-        raise
-    connection.execute("COMMIT")

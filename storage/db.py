@@ -4,19 +4,10 @@ SQLite gets WAL, foreign keys and a busy timeout on every connection, and
 transactions that write start with ``BEGIN IMMEDIATE``: a deferred
 transaction that reads first and writes later fails with SQLITE_BUSY when a
 writer got in between, which the busy timeout cannot cure.
-
-Writers of one process also queue on a lock before they begin.  SQLite's
-busy handler polls with sleeps that grow to tens of milliseconds, so eight
-threads contending for the write lock spent most of their time asleep
-(bench/transfer.py's acknowledgements ran at a fifth of their uncontended
-rate); a lock hands the database over the moment the last writer commits.
-The busy timeout still arbitrates between processes.
 """
 
 from __future__ import annotations
 
-import sqlite3
-import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -25,7 +16,6 @@ from typing import Any
 import orjson
 from sqlalchemy import Connection, Engine, create_engine, event
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from storage.config import Settings
@@ -84,22 +74,13 @@ def _configure_sqlite(engine: Engine, busy_timeout_ms: int) -> None:
 class Database:
     """The engine plus the two kinds of transaction a caller may ask for."""
 
-    def __init__(self, engine: Engine, *, write_wait_ms: int = 5000) -> None:
+    def __init__(self, engine: Engine) -> None:
         self.engine = engine
         self._writer = engine.execution_options(**{WRITE: True})
-        # a plain Lock, not an RLock: FastAPI may enter and leave a dependency's
-        # context on different worker threads
-        self._write_lock = threading.Lock() if engine.dialect.name == "sqlite" else None
-        self._write_wait_s = write_wait_ms / 1000
-
-    @property
-    def write_lock(self) -> threading.Lock | None:
-        """The lock this process's SQLite writers queue on (None on PostgreSQL)."""
-        return self._write_lock
 
     @classmethod
     def open(cls, settings: Settings) -> Database:
-        return cls(make_engine(settings), write_wait_ms=settings.sqlite_busy_timeout_ms)
+        return cls(make_engine(settings))
 
     @contextmanager
     def read(self) -> Iterator[Session]:
@@ -114,19 +95,8 @@ class Database:
     @contextmanager
     def write(self) -> Iterator[Session]:
         """A session in a transaction committed on success, rolled back on any error."""
-        lock = self._write_lock
-        if lock is None:
-            with Session(self._writer, expire_on_commit=False) as session, session.begin():
-                yield session
-            return
-        if not lock.acquire(timeout=self._write_wait_s):
-            busy = sqlite3.OperationalError("database is locked by another writer of this process")
-            raise OperationalError("BEGIN IMMEDIATE", None, busy)
-        try:
-            with Session(self._writer, expire_on_commit=False) as session, session.begin():
-                yield session
-        finally:
-            lock.release()
+        with Session(self._writer, expire_on_commit=False) as session, session.begin():
+            yield session
 
     @contextmanager
     def snapshot(self) -> Iterator[Session]:

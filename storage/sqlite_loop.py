@@ -50,6 +50,9 @@ class LoopConnection:
                 # as storage.db sets for its own connections; these are per connection
                 connection.execute("PRAGMA foreign_keys=ON")
                 connection.execute("PRAGMA synchronous=NORMAL")
+                # the automatic checkpoint stays on: without it a long transfer, whose
+                # acks may be the only commits, would grow the WAL without end; one
+                # every 1000 acks copies the few distinct pages they touched
             else:
                 connection.execute(f"PRAGMA mmap_size={MMAP_BYTES}")
             self._connection = connection

@@ -196,7 +196,7 @@ def acknowledge(
         select(_SESSIONS)
         .join(_NODES, _NODES.c.pk == _SESSIONS.c.node_pk)
         .where(_SESSIONS.c.id == sid, _NODES.c.id == node_id, _SESSIONS.c.file_index == index)
-        .with_for_update()
+        .with_for_update(of=_SESSIONS)  # the session's row only, not its node's
     ).one_or_none()
     if found is None:
         nodes.pk_of(session, node_id)  # a missing node says so

@@ -1,4 +1,9 @@
-"""The fast read paths answer exactly as the FastAPI routes they stand in front of."""
+"""The fast paths answer exactly as the FastAPI routes they stand in front of.
+
+Here both apps read through the test's own transaction (the storage classes
+that work on any database); test_fast_paths_on_sqlite.py runs the same tests
+over a SQLite file with the classes that use the event loop's connections.
+"""
 
 from collections.abc import AsyncIterator
 from typing import Any
@@ -45,11 +50,7 @@ async def same(
     if one.status_code < 300:
         assert _unbound(one, one.content) == _unbound(two, two.content)
     elif one.status_code >= 400 and method != "HEAD":
-        mine, theirs = one.json(), two.json()
-        assert (mine["status"], mine.get("file_status")) == (
-            theirs["status"],
-            theirs.get("file_status"),
-        )
+        assert one.json() == two.json(), url  # the whole problem: detail, fields, extras
     return one
 
 

@@ -8,7 +8,8 @@ from typing import Any
 
 import anyio
 import pytest
-from sqlalchemy import select
+from sqlalchemy import select, text
+from sqlalchemy.exc import OperationalError
 
 from lom.errors import LomError
 from lom.file_transfer import FileRequest, SessionOpen
@@ -107,14 +108,13 @@ async def test_the_timeout_restarts_and_reads_back_through_the_orm(database, ack
 async def test_a_busy_database_sends_the_ack_to_a_worker(database, acks):
     fast, _ = acks
     sid = _open(database)
-    lock = database.write_lock
-    assert lock is not None
-    lock.acquire()  # another writer of this process
+    # a writer of this process holds SQLite's lock: the ack waits for it in a worker
     async with anyio.create_task_group() as group:
-        group.start_soon(fast.acknowledge, "a", 2, sid, 0, 4, utcnow())
-        await anyio.sleep(0.05)
-        assert _row(database, sid).acked_window == 0
-        lock.release()
+        with database.write() as s:
+            s.execute(text("UPDATE nodes SET name = 'A!' WHERE id = 'a'"))
+            group.start_soon(fast.acknowledge, "a", 2, sid, 0, 4, utcnow())
+            await anyio.sleep(0.05)
+            assert _row(database, sid).acked_window == 0
     assert _row(database, sid).acked_window == 1
     path = database.engine.url.database
     assert path is not None
@@ -126,3 +126,32 @@ async def test_a_busy_database_sends_the_ack_to_a_worker(database, acks):
         other.execute("COMMIT")
     other.close()
     assert _row(database, sid).acked_window == 2
+
+
+class _FailingCommit:
+    """A connection whose next COMMIT fails, as on a full disk."""
+
+    def __init__(self, real: sqlite3.Connection) -> None:
+        self.real = real
+
+    def execute(self, sql: str, *args: Any) -> Any:
+        if sql == "COMMIT":
+            raise sqlite3.OperationalError("disk I/O error")
+        return self.real.execute(sql, *args)
+
+    def close(self) -> None:
+        self.real.close()
+
+
+async def test_a_failed_commit_loses_the_ack_and_leaves_nobody_locked_out(database, acks):
+    fast, _ = acks
+    assert isinstance(fast, SqliteAcks)
+    sid = _open(database)
+    fast.connection._connection = _FailingCommit(fast.connection.get())  # type: ignore[assignment]
+    with pytest.raises(OperationalError):
+        await fast.acknowledge("a", 2, sid, 0, 4, utcnow())
+    assert _row(database, sid).acked_window == 0
+    with database.write() as s:  # SQLite's write lock was released with the connection
+        s.execute(text("UPDATE nodes SET name = 'A!' WHERE id = 'a'"))
+    body = await fast.acknowledge("a", 2, sid, 0, 4, utcnow())
+    assert body.window == _row(database, sid).acked_window == 1

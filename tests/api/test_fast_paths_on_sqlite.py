@@ -1,0 +1,91 @@
+"""The fast-path tests again, over a SQLite file, with the event loop's connections.
+
+The fast app gets the SQLite readers and acknowledgement writer that
+``create_app``'s lifespan picks for a SQLite file; the plain one the classes
+that go through SQLAlchemy.  The data is committed, so both see it.
+"""
+
+from collections.abc import AsyncIterator, Iterator
+from typing import Any
+
+import httpx
+import pytest
+
+from api.main import create_app
+from storage import orm
+from storage.acks import Acks, SqliteAcks
+from storage.blobs import DatabaseBlobs
+from storage.config import Settings
+from storage.db import Database
+from storage.documents import DocumentReader, SqliteDocumentReader
+from storage.file_reads import FileReads, SqliteFileReads
+from tests.api.test_fast_paths import (  # noqa: F401  (collected here with these fixtures)
+    test_acknowledgements_move_the_window,
+    test_acknowledgements_that_change_nothing,
+    test_documents,
+    test_downloads,
+    test_slices,
+)
+from tests.conftest import fresh_database_url
+
+pytestmark = pytest.mark.anyio
+
+
+@pytest.fixture
+def file_database(tmp_path) -> Iterator[tuple[Database, str]]:
+    with fresh_database_url("sqlite", tmp_path) as url:
+        database = Database.open(Settings(database_url=url))
+        yield database, url
+        database.dispose()
+
+
+@pytest.fixture
+async def clients(file_database) -> AsyncIterator[Any]:
+    database, url = file_database
+    blobs = DatabaseBlobs(64)
+    fast_state = {
+        "database": database,
+        "blobs": blobs,
+        "documents": DocumentReader.for_database(database),
+        "file_reads": FileReads.for_database(database, blobs),
+        "acks": Acks.for_database(database),
+    }
+    assert isinstance(fast_state["documents"], SqliteDocumentReader)
+    assert isinstance(fast_state["file_reads"], SqliteFileReads)
+    assert isinstance(fast_state["acks"], SqliteAcks)
+    plain_state = {
+        "database": database,
+        "blobs": blobs,
+        "documents": DocumentReader(database),
+        "file_reads": FileReads(database, blobs),
+        "acks": Acks(database),
+    }
+    apps = []
+    for state, fast_paths in ((fast_state, True), (plain_state, False)):
+        app = create_app(Settings(database_url=url), database=database, fast_paths=fast_paths)
+        for name, value in state.items():
+            setattr(app.state, name, value)
+        apps.append(app)
+    fast, slow = (
+        httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://t/api/v1")
+        for app in apps
+    )
+    async with fast, slow:
+        yield fast, slow
+    for value in fast_state.values():
+        if hasattr(value, "close"):
+            value.close()
+
+
+@pytest.fixture
+def snapshot(file_database) -> Any:
+    database, _ = file_database
+
+    def take() -> dict[str, list[tuple[Any, ...]]]:
+        with database.read() as s:
+            return {
+                table.name: sorted((tuple(r) for r in s.execute(table.select())), key=repr)
+                for table in orm.Base.metadata.sorted_tables
+            }
+
+    return take
