@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
+NODE_STAMP := node_modules/.package-lock.json
 
 .PHONY: run test lint bench clean
 
@@ -12,12 +13,17 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# the Node tools the tests use (the Khronos glTF validator), pinned by package-lock.json
+$(NODE_STAMP): package.json package-lock.json
+	npm ci --no-audit --no-fund --loglevel=error
+	touch $(NODE_STAMP)
+
 run: $(STAMP)  ## migrate, seed the ELMA demo on an empty database, serve on LOM_HOST:LOM_PORT
 	$(BIN)/lom db upgrade
 	$(BIN)/lom seed elma
 	$(BIN)/lom serve
 
-test: $(STAMP)  ## the whole suite, on SQLite and (when reachable, required in CI) PostgreSQL
+test: $(STAMP) $(NODE_STAMP)  ## the whole suite, on SQLite and (when reachable, required in CI) PostgreSQL
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 lint: $(STAMP)
@@ -33,4 +39,4 @@ bench: $(STAMP)  ## bench/import.py, then bench/lom_read.py (wrk for the load wh
 	$(BIN)/python bench/transfer.py
 
 clean:
-	rm -rf $(VENV) var .pytest_cache .mypy_cache .ruff_cache *.egg-info
+	rm -rf $(VENV) node_modules var .pytest_cache .mypy_cache .ruff_cache *.egg-info

@@ -86,10 +86,12 @@ def seed_elma(
 ) -> None:
     """Register ELMA's device types and nodes and the laboratory building (empty database only)."""
     from sim_bridge.seed import seed
+    from storage.blobs import BlobStore
 
+    blobs = BlobStore.from_settings(get_settings())
     try:
         with _database() as database, database.write() as session:
-            report = seed(session, only_if_empty=not force)
+            report = seed(session, blobs, only_if_empty=not force)
     except LomError as exc:
         _fail(exc)
     if report is None:

@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
-from lom.types import Finite, Label, LongText, Model, ShortText, Vec3
+from lom.types import Finite, Identifier, Label, LongText, Model, ShortText, Slug, Vec3
 
 QUATERNION_NORM_TOL = 1e-3
 """How far from 1 a rotation's norm may be; within it the quaternion is renormalised."""
@@ -82,8 +82,47 @@ Representation = Annotated[
 ]
 
 
+class Joint(Model):
+    """A revolute joint after the node's frame: a turn about one of the frame's axes.
+
+    Joints apply in order, each about the frame the previous ones left, so an
+    ELMA leg is ``pose @ Rz(alpha) @ Ry(beta)``.  ``variable`` names the output
+    network variable (SNVT_angle_deg) that reports the joint's angle.
+    """
+
+    name: Slug
+    axis: Literal["x", "y", "z"]
+    min_deg: Annotated[float, Field(ge=-360, le=360, allow_inf_nan=False)]
+    max_deg: Annotated[float, Field(ge=-360, le=360, allow_inf_nan=False)]
+    neutral_deg: Annotated[float, Field(ge=-360, le=360, allow_inf_nan=False)] = 0.0
+    variable: Annotated[
+        Identifier | None, Field(description="Output network variable giving the angle")
+    ] = None
+    label: Label | None = None
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Joint:
+        if not self.min_deg <= self.neutral_deg <= self.max_deg:
+            raise ValueError("min_deg <= neutral_deg <= max_deg must hold")
+        return self
+
+
+MAX_JOINTS = 8
+
+
 class LocalisationModel(Model):
     representations: Annotated[list[Representation], Field(max_length=64)] = Field(
         default_factory=list
     )
     pose: Annotated[Pose | None, Field(description="Current pose; the simulation moves it")] = None
+    joints: Annotated[
+        list[Joint],
+        Field(max_length=MAX_JOINTS, description="Revolute joints after the pose, in order"),
+    ] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _unique_joints(self) -> LocalisationModel:
+        names = [j.name for j in self.joints]
+        if len(names) != len(set(names)):
+            raise ValueError("joint names must be unique")
+        return self

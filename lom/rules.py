@@ -18,7 +18,13 @@ LOM: Loc = ("lom",)
 
 def check_node(node: NodeCreate, *, nv_limit: int) -> None:
     """Raise :class:`Invalid` listing every broken rule, or return."""
-    issues = [*_control(node), *_performance(node), *_features(node), *_adjacency(node)]
+    issues = [
+        *_control(node),
+        *_performance(node),
+        *_joints(node),
+        *_features(node),
+        *_adjacency(node),
+    ]
     if issues:
         raise Invalid(issues[0].message, issues=issues)
     count = len(node.lom.control.variables())
@@ -91,6 +97,24 @@ def _performance(node: NodeCreate) -> Iterator[Issue]:
                         (*LOM, "performance", "blocks", i, side, j),
                         f"{name!r} is not a network variable of this node's control model",
                     )
+
+
+def _joints(node: NodeCreate) -> Iterator[Issue]:
+    """A joint's variable is an output of the node that carries degrees."""
+    variables = {nv.name: nv for nv in node.lom.control.variables()}
+    for i, joint in enumerate(node.lom.localisation.joints):
+        if joint.variable is None:
+            continue
+        loc = (*LOM, "localisation", "joints", i, "variable")
+        nv = variables.get(joint.variable)
+        if nv is None:
+            yield Issue(loc, f"the node has no network variable {joint.variable!r}")
+        elif nv.direction != "out" or nv.type != "SNVT_angle_deg":
+            yield Issue(
+                loc,
+                f"{joint.variable} must be an output of type SNVT_angle_deg "
+                f"(it is an {nv.direction}put of {nv.type})",
+            )
 
 
 def _features(node: NodeCreate) -> Iterator[Issue]:

@@ -19,6 +19,8 @@ from typing import Any, Final
 from lom.device_types import ArtefactExport, DeviceTypeExport, DeviceTypeVersionExport, State
 from lom.node import NodeCreate
 from models3d import elma as geometry
+from models3d import gltf
+from models3d import meshes as solids
 
 HEAD: Final = "elma-head"
 VERSION: Final = "1.0.0"
@@ -70,6 +72,63 @@ def _nv(
 
 def _switch(on: bool) -> dict[str, Any]:
     return {"value": 100.0 if on else 0.0, "state": 1 if on else 0}
+
+
+MESH_INDEX: Final = 2
+"""The node file holding each ELMA node's localisation mesh (GLB)."""
+MESH_NAMES: Final = {"head": "chassis.glb", "l": "leg-left.glb", "r": "leg-right.glb"}
+
+
+def leg_joints() -> list[dict[str, Any]]:
+    """Alpha then beta, as ``T_body_hip @ Rz(alpha) @ Ry(beta)``; limits are the servos'."""
+    return [
+        {
+            "name": "alpha",
+            "axis": "z",
+            "min_deg": -ALPHA_LIMIT_DEG,
+            "max_deg": ALPHA_LIMIT_DEG,
+            "variable": "nvoAlphaPos",
+            "label": "Swing, forward positive",
+        },
+        {
+            "name": "beta",
+            "axis": "y",
+            "min_deg": -BETA_LIMIT_DEG,
+            "max_deg": BETA_LIMIT_DEG,
+            "variable": "nvoBetaPos",
+            "label": "Lift, up positive",
+        },
+    ]
+
+
+def meshes() -> dict[str, tuple[str, bytes]]:
+    """Each ELMA node's localisation mesh: node id -> (file name, GLB)."""
+
+    def glb(name: str, mesh: Any, colour: tuple[float, float, float, float]) -> bytes:
+        part = gltf.Part(name, mesh, colour)
+        return gltf.SceneTemplate([part], [gltf.Node(name, name)], [name]).glb({})
+
+    out = {HEAD: (MESH_NAMES["head"], glb("chassis", solids.chassis(), CHASSIS_COLOUR))}
+    for side in ("l", "r"):
+        data = glb(f"leg-{side}", solids.mounted_leg(side), LEG_COLOUR)
+        for leg in geometry.LEGS:
+            if leg[0] == side:
+                out[leg_id(leg)] = (MESH_NAMES[side], data)
+    return out
+
+
+CHASSIS_COLOUR: Final = (0.62, 0.64, 0.68, 1.0)
+LEG_COLOUR: Final = (0.16, 0.42, 0.78, 1.0)
+
+
+def mesh_representation(node_id: str, label: str) -> dict[str, Any]:
+    return {
+        "kind": "mesh",
+        "uri": f"/api/v1/nodes/{node_id}/files/{MESH_INDEX}",
+        "media_type": "model/gltf-binary",
+        "units": "m",
+        "label": label,
+    }
 
 
 NO_OVERRIDE: Final = {"value": 0.0, "state": -1}
@@ -388,6 +447,8 @@ def device_types() -> tuple[list[DeviceTypeExport], dict[str, str]]:
                 for b in leg_control("l1")["blocks"]
             ],
         },
+        # the joints and their limits are the type's: every leg made from it has them
+        "localisation": {"joints": leg_joints()},
     }
     types = [
         DeviceTypeExport(
@@ -448,12 +509,13 @@ def nodes(shas: dict[str, str]) -> list[NodeCreate]:
                 "localisation": {
                     "pose": {"parent": "world"},
                     "representations": [
+                        mesh_representation(HEAD, "Chassis: head, body and eight leg brackets"),
                         {
                             "kind": "speech",
                             "language": "en",
                             "text": "ELMA's head: it carries the body and the brackets "
                             "of all six legs.",
-                        }
+                        },
                     ],
                 },
             },
@@ -489,13 +551,15 @@ def nodes(shas: dict[str, str]) -> list[NodeCreate]:
                                 "rotation": {"w": w, "x": x, "y": y, "z": z},
                             },
                             "representations": [
+                                mesh_representation(leg_id(leg), f"Leg {leg.upper()}"),
                                 {
                                     "kind": "speech",
                                     "language": "en",
                                     "text": f"Leg {leg.upper()} of ELMA, "
                                     f"{'left' if leg[0] == 'l' else 'right'} side.",
-                                }
+                                },
                             ],
+                            "joints": leg_joints(),
                         },
                     },
                 }

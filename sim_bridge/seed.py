@@ -6,7 +6,8 @@ from sqlalchemy.orm import Session
 
 from lom.transfer import Bundle, ImportReport
 from sim_bridge import elma, laboratory
-from storage import bundle, nodes
+from storage import bundle, files, nodes
+from storage.blobs import BlobStore
 
 
 def demo_bundle() -> Bundle:
@@ -17,9 +18,21 @@ def demo_bundle() -> Bundle:
     )
 
 
-def seed(session: Session, *, only_if_empty: bool = True) -> ImportReport | None:
-    """Write the demo; with ``only_if_empty`` a database that holds any node is left alone."""
+def seed(session: Session, blobs: BlobStore, *, only_if_empty: bool = True) -> ImportReport | None:
+    """Write the demo, ELMA's meshes with it; a database holding any node is left alone
+    unless ``only_if_empty`` is false."""
     if only_if_empty and nodes.count(session) > 0:
         return None
     demo = demo_bundle()
-    return bundle.import_bundle(session, demo.device_types, demo.nodes, mode="create")
+    report = bundle.import_bundle(session, demo.device_types, demo.nodes, mode="create")
+    for node_id, (name, data) in elma.meshes().items():
+        files.put(
+            session,
+            blobs,
+            node_id,
+            elma.MESH_INDEX,
+            name=name,
+            media_type="model/gltf-binary",
+            data=data,
+        )
+    return report

@@ -25,16 +25,16 @@ LEG_VARIABLES = {
 
 
 @pytest.fixture
-def seeded(database):
+def seeded(database, app):
     with database.write() as s:
-        report = seed(s)
+        report = seed(s, app.state.blobs)
     return report
 
 
-async def test_seed_writes_the_robot_and_the_lab_once(database, seeded):
+async def test_seed_writes_the_robot_and_the_lab_once(database, app, seeded):
     assert seeded.nodes_created == 19
     with database.write() as s:
-        assert seed(s) is None
+        assert seed(s, app.state.blobs) is None
 
 
 async def test_each_leg_has_the_variables_the_simulation_drives(client, seeded):
@@ -83,3 +83,27 @@ async def test_cached_documents_agree_with_the_rows(database, seeded):
             document, offset, _ = nodes.get_cached(s, node.id)
             lom = json.dumps(json.loads(node.document)["lom"], separators=(",", ":")).encode()
             assert rows.lom_slice(document, offset) == lom
+
+
+async def test_each_elma_node_holds_its_mesh_and_the_legs_their_joints(client, seeded):
+    from tests.gltf_validator import assert_valid
+
+    leg_type = (await client.get("/device-types/elma-leg/versions/1.0.0")).json()
+    type_joints = leg_type["template"]["localisation"]["joints"]
+    assert [(j["name"], j["axis"], j["max_deg"]) for j in type_joints] == [
+        ("alpha", "z", 35.0),
+        ("beta", "y", 40.0),
+    ]
+    checked = set()
+    for node_id in ["elma-head", *(f"elma-leg-{leg}" for leg in geometry.LEGS)]:
+        localisation = (await client.get(f"/nodes/{node_id}/lom/localisation")).json()
+        (mesh,) = [r for r in localisation["representations"] if r["kind"] == "mesh"]
+        got = await client.get(mesh["uri"].removeprefix("/api/v1"))
+        assert got.status_code == 200
+        assert got.headers["content-type"] == "model/gltf-binary"
+        if got.headers["etag"] not in checked:
+            assert_valid(got.content)
+            checked.add(got.headers["etag"])
+        if node_id != "elma-head":
+            assert localisation["joints"] == type_joints
+    assert len(checked) == 3  # the chassis, a left leg, a right leg

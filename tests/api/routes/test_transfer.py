@@ -18,9 +18,9 @@ def _wipe(database):
             s.execute(delete(table))
 
 
-async def test_export_imports_back_unchanged(client, database):
+async def test_export_imports_back_unchanged(client, database, app):
     with database.write() as s:
-        seed(s)
+        seed(s, app.state.blobs)
     first = await client.get("/export")
     assert first.status_code == 200
     exported = first.json()
@@ -128,9 +128,9 @@ async def test_import_moves_tags_out_of_existing_domains(client):
     assert (await client.get("/nodes/holder")).json()["lom"]["dynamic_features"]["tags"] == []
 
 
-async def test_device_type_that_differs_from_the_stored_one_conflicts(client, database):
+async def test_device_type_that_differs_from_the_stored_one_conflicts(client, database, app):
     with database.write() as s:
-        seed(s)
+        seed(s, app.state.blobs)
     exported = (await client.get("/export")).json()
     exported["device_types"][0]["versions"][0]["max_network_variables"] = 10
     response = await client.post("/import", json={"device_types": exported["device_types"]})
