@@ -45,7 +45,13 @@ async def ack_response(
 async def respond(
     reads: FileReads, node_id: str, index: int, method: str, headers: Headers, path: str
 ) -> Response:
-    stored = await reads.find(node_id, index)
+    return await serve(reads, await reads.find(node_id, index), method, headers, path)
+
+
+async def serve(
+    reads: FileReads, stored: files.Stored, method: str, headers: Headers, path: str
+) -> Response:
+    """``stored`` (a node file, or bytes made for this request) with validators and ranges."""
     info = stored.info
     size = info.size
     common = {

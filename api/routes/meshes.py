@@ -1,0 +1,125 @@
+"""Posed localisation meshes: one node at its joints' angles, or a whole robot's scene."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Path, Query, Request, Response
+from starlette.concurrency import run_in_threadpool
+
+from api import downloads
+from api.deps import BlobsDep, DatabaseDep, FileReadsDep, parse_etags
+from api.responses import matches, not_modified
+from lom.errors import Invalid
+from lom.files import FileInfo
+from lom.types import NodeId
+from sim_bridge import posing
+from storage import files
+
+router = APIRouter(tags=["meshes"])
+FormatQuery = Annotated[posing.Format, Query(description="glb and gltf keep the scene graph")]
+PoseQuery = Annotated[
+    posing.PoseMode, Query(description="current: the joints' output variables; neutral")
+]
+RESERVED = frozenset({"format", "pose"})
+MESH_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {"content": {"model/gltf-binary": {}, "model/gltf+json": {}, "model/stl": {}}},
+    206: {"description": "The ranges asked for"},
+    304: {"description": "The pose has not moved"},
+}
+
+
+def _given_angles(request: Request) -> dict[str, float]:
+    """Query parameters other than format and pose are joint angles in degrees."""
+    out = {}
+    for key, value in request.query_params.multi_items():
+        if key in RESERVED:
+            continue
+        try:
+            angle = float(value)
+        except ValueError:
+            angle = math.nan
+        if not math.isfinite(angle):
+            raise Invalid(f"{key} is an angle in degrees, not {value!r}", loc=(key,))
+        out[key] = angle
+    return out
+
+
+def _stored(posed: posing.Posed, name: str, path: str) -> files.Stored:
+    info = FileInfo(
+        index=posed.source_index,
+        name=name,
+        media_type=posed.media_type,
+        size=len(posed.data),
+        sha256=hashlib.sha256(posed.data).hexdigest(),
+        etag=posed.etag,
+        created_at=posed.updated_at,
+        href=path,
+    )
+    return files.Stored(info, posed.data)
+
+
+@router.api_route(
+    "/nodes/{node_id}/localisation/mesh",
+    methods=["GET", "HEAD"],
+    response_class=Response,
+    responses=MESH_RESPONSES,
+)
+async def node_mesh(
+    request: Request,
+    database: DatabaseDep,
+    blobs: BlobsDep,
+    reads: FileReadsDep,
+    node_id: NodeId,
+    format: FormatQuery = "glb",
+    pose: PoseQuery = "current",
+) -> Response:
+    """The node's mesh in its own frame, turned by its joints: ``?alpha=10&beta=-5`` gives
+    angles in degrees (checked against the joints' limits); the others follow ``pose``."""
+    given = _given_angles(request)
+
+    def render() -> posing.Posed:
+        with database.read() as session:
+            return posing.node_mesh(session, blobs, node_id, format, pose, given)
+
+    posed = await run_in_threadpool(render)
+    stored = _stored(posed, f"{node_id}.{format}", request.url.path)
+    return await downloads.serve(reads, stored, request.method, request.headers, request.url.path)
+
+
+@router.api_route(
+    "/robots/{robot}/scene.{format}",
+    methods=["GET", "HEAD"],
+    response_class=Response,
+    responses=MESH_RESPONSES,
+)
+async def robot_scene(
+    request: Request,
+    database: DatabaseDep,
+    blobs: BlobsDep,
+    reads: FileReadsDep,
+    robot: Annotated[str, Path(description="The robot's site, e.g. elma")],
+    format: posing.Format,
+    pose: PoseQuery = "current",
+) -> Response:
+    """The robot's members at their poses: in GLB and glTF one node per member carrying its
+    transform (nothing baked); STL, OBJ and PLY bake the transforms into the vertices.
+
+    A viewer polling with ``If-None-Match`` gets 304 until a member or its files change,
+    decided without building the scene."""
+    wanted = parse_etags(request.headers.get("if-none-match"), weak=True)
+
+    def render() -> posing.Posed | str:
+        with database.read() as session:
+            tag = posing.scene_tag(session, robot, format, pose)
+            if matches(tag, wanted):
+                return tag
+            return posing.scene(session, blobs, robot, format, pose)
+
+    posed = await run_in_threadpool(render)
+    if isinstance(posed, str):
+        return not_modified(posed)
+    stored = _stored(posed, f"scene.{format}", request.url.path)
+    return await downloads.serve(reads, stored, request.method, request.headers, request.url.path)

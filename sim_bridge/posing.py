@@ -1,0 +1,314 @@
+"""Posed localisation models: a node's mesh, or a robot's scene, at its joints' angles.
+
+A jointed node (an ELMA leg) is drawn at ``pose @ R_1(q_1) @ R_2(q_2) ...``
+where the angles are ``current`` (the values of the joints' output network
+variables), ``neutral``, or given.  A robot is a site whose nodes' poses
+name each other as parents: its scene is a glTF node per member carrying that
+member's transform (nothing baked), each drawing its own mesh file.  STL,
+OBJ and PLY have no scene graph, so for them the transforms are baked into
+the vertices.
+
+Meshes are read once per content (sha256) and packed into a scene template
+once per robot shape; a request then only computes transforms and writes
+the JSON around the cached buffers (bench/mesh.py measures it).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import re
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Hashable, Iterable, Mapping
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Final, Literal, TypeVar
+
+import numpy as np
+import orjson
+import trimesh
+from numpy.typing import NDArray
+from sqlalchemy.orm import Session
+
+from lom.errors import Invalid, NotFound
+from lom.files import MEDIA_TYPES, mesh_format
+from lom.localisation import Joint, LocalisationModel
+from models3d import gltf, kinematics
+from storage import files, robots
+from storage.blobs import BlobStore
+
+Format = Literal["glb", "gltf", "stl", "obj", "ply"]
+PoseMode = Literal["current", "neutral"]
+SCENE_FORMATS: Final = frozenset({"glb", "gltf"})
+"""Formats that keep the scene graph; the others get the transforms baked in."""
+_NODE_FILE = re.compile(r"^/api/v1/nodes/(?P<node>[^/]+)/files/(?P<index>\d+)$")
+MESH_CACHE = 64
+TEMPLATE_CACHE = 32
+
+K = TypeVar("K", bound=Hashable)
+V = TypeVar("V")
+
+
+class _Lru(OrderedDict[K, V]):
+    """A small LRU shared by the worker threads."""
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        self.size = size
+        self.lock = threading.Lock()
+
+    def get_or_make(self, key: K, make: Callable[[], V]) -> V:
+        with self.lock:
+            if key in self:
+                self.move_to_end(key)
+                return self[key]
+        value = make()
+        with self.lock:
+            self[key] = value
+            while len(self) > self.size:
+                self.popitem(last=False)
+        return value
+
+
+_meshes: _Lru[str, trimesh.Trimesh] = _Lru(MESH_CACHE)
+_templates: _Lru[tuple[Hashable, ...], gltf.SceneTemplate] = _Lru(TEMPLATE_CACHE)
+
+
+@dataclass(frozen=True, slots=True)
+class MeshFile:
+    """Where a node's mesh is stored: a node file, and the mesh's pose in the node's frame."""
+
+    node: str
+    index: int
+    pose: NDArray[np.float64]
+    colour: tuple[float, float, float, float] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Part:
+    """One member of a posed model, as its document describes it."""
+
+    id: str
+    etag: str
+    updated_at: datetime
+    parent: str | None
+    frame: NDArray[np.float64]
+    """``(4, 4) float``: the node's pose in its parent's frame."""
+    joints: tuple[Joint, ...]
+    current: dict[str, float]
+    mesh: MeshFile | None
+
+
+@dataclass(frozen=True, slots=True)
+class Posed:
+    """A rendered model: its bytes, media type, strong validator and provenance."""
+
+    data: bytes
+    media_type: str
+    etag: str
+    updated_at: datetime
+    source_index: int
+
+
+def part_of(member: robots.Member) -> Part:
+    document = orjson.loads(member.document)
+    localisation = LocalisationModel.model_validate(document["lom"]["localisation"])
+    values = {
+        nv["name"]: nv.get("value")
+        for block in _blocks(document["lom"]["control"])
+        for nv in block["network_variables"]
+    }
+    current = {}
+    for joint in localisation.joints:
+        value = values.get(joint.variable) if joint.variable else None
+        current[joint.name] = float(value) if isinstance(value, int | float) else joint.neutral_deg
+    mesh = None
+    for representation in localisation.representations:
+        if representation.kind != "mesh":
+            continue
+        found = _NODE_FILE.match(representation.uri)
+        if found is not None:
+            mesh = MeshFile(
+                found["node"], int(found["index"]), kinematics.pose_matrix(representation.pose)
+            )
+            break
+    pose = localisation.pose
+    return Part(
+        id=member.id,
+        etag=member.etag,
+        updated_at=datetime.fromisoformat(document["updated_at"]),
+        parent=pose.parent if pose is not None else None,
+        frame=kinematics.pose_matrix(pose) if pose is not None else np.eye(4),
+        joints=tuple(localisation.joints),
+        current=current,
+        mesh=mesh,
+    )
+
+
+def _blocks(control: Mapping[str, object]) -> Iterable[Mapping[str, list[dict[str, object]]]]:
+    node_object = control.get("node_object")
+    if isinstance(node_object, dict):
+        yield node_object
+    blocks = control.get("blocks")
+    if isinstance(blocks, list):
+        yield from blocks
+
+
+def angles_for(part: Part, mode: PoseMode, given: Mapping[str, float]) -> dict[str, float]:
+    """The joints' angles: ``given`` ones (checked against the limits), the rest by ``mode``."""
+    base = part.current if mode == "current" else {j.name: j.neutral_deg for j in part.joints}
+    if given:
+        checked = kinematics.check_angles(part.joints, given)
+        return {**base, **{k: checked[k] for k in given}}
+    return base
+
+
+def node_mesh(
+    session: Session,
+    blobs: BlobStore,
+    node_id: str,
+    file_format: Format,
+    mode: PoseMode,
+    given: Mapping[str, float],
+) -> Posed:
+    """The node's mesh in its own frame, turned by its joints."""
+    part = part_of(robots.member(session, node_id))
+    if part.mesh is None:
+        raise NotFound(
+            f"node {node_id!r} has no mesh among its localisation representations",
+            loc=("localisation",),
+        )
+    angles = angles_for(part, mode, given)
+    template, shape = _template(session, blobs, [part], roots=[part.id])
+    transforms = {part.id: gltf.Transform.of(kinematics.joint_matrix(part.joints, angles))}
+    data = _render(template, transforms, file_format)
+    key = f"node|{part.etag}|{shape}|{file_format}|{sorted(angles.items())}"
+    return Posed(data, MEDIA_TYPES[file_format], _tag(key), part.updated_at, part.mesh.index)
+
+
+def scene_tag(session: Session, site: str, file_format: Format, mode: PoseMode) -> str:
+    """The scene's validator, from the members' and their files' versions (no document read)."""
+    found = robots.versions(session, site)
+    if not found:
+        raise NotFound(f"no robot {site!r}", loc=("robot",))
+    return _tag(f"scene|{site}|{found}|{file_format}|{mode}")
+
+
+def scene(
+    session: Session, blobs: BlobStore, site: str, file_format: Format, mode: PoseMode
+) -> Posed:
+    """Every member of the robot at its pose, one glTF node each, parents as their poses say."""
+    members = robots.members(session, site)
+    parts = [part_of(m) for m in members]
+    if not any(p.mesh is not None for p in parts):
+        raise NotFound(f"no robot {site!r}: no node of that site has a mesh", loc=("robot",))
+    ids = {p.id for p in parts}
+    roots = [p.id for p in parts if p.parent not in ids]
+    template, _ = _template(session, blobs, parts, roots)
+    transforms = {
+        p.id: gltf.Transform.of(
+            p.frame @ kinematics.joint_matrix(p.joints, angles_for(p, mode, {}))
+        )
+        for p in parts
+    }
+    data = _render(template, transforms, file_format)
+    index = next(p.mesh.index for p in parts if p.mesh is not None)
+    return Posed(
+        data,
+        MEDIA_TYPES[file_format],
+        scene_tag(session, site, file_format, mode),
+        max(p.updated_at for p in parts),
+        index,
+    )
+
+
+def _render(
+    template: gltf.SceneTemplate, transforms: Mapping[str, gltf.Transform], file_format: Format
+) -> bytes:
+    if file_format == "glb":
+        return template.glb(transforms)
+    if file_format == "gltf":
+        return template.gltf(transforms)
+    return template.export(transforms, file_format)
+
+
+def _tag(key: str) -> str:
+    return "posed:" + hashlib.sha256(key.encode()).hexdigest()[:32]
+
+
+def _template(
+    session: Session, blobs: BlobStore, parts: list[Part], roots: list[str]
+) -> tuple[gltf.SceneTemplate, str]:
+    """The packed scene for these parts (cached by their tree and mesh contents)."""
+    sources = {p.id: _source(session, p.mesh) for p in parts if p.mesh is not None}
+    children: dict[str, list[str]] = {p.id: [] for p in parts}
+    for p in parts:
+        if p.parent in children and p.id not in roots:
+            children[p.parent].append(p.id)
+    shape = tuple((p.id, tuple(children[p.id]), sources.get(p.id, ("", ""))[1]) for p in parts)
+    key = (shape, tuple(roots))
+
+    def make() -> gltf.SceneTemplate:
+        meshes: dict[str, gltf.Part] = {}  # by mesh key, named after the file
+        for p in parts:
+            if p.mesh is not None:
+                stored, mesh_key = sources[p.id]
+                if mesh_key not in meshes:
+                    mesh = _mesh(session, blobs, stored, p.mesh.pose)
+                    name = stored.info.name.rsplit(".", 1)[0] or "mesh"
+                    if any(m.name == name for m in meshes.values()):
+                        name = f"{name}-{len(meshes)}"
+                    meshes[mesh_key] = gltf.Part(name, mesh, _colour(mesh))
+        nodes = [
+            gltf.Node(
+                p.id,
+                meshes[sources[p.id][1]].name if p.id in sources else None,
+                tuple(children[p.id]),
+            )
+            for p in parts
+        ]
+        return gltf.SceneTemplate(list(meshes.values()), nodes, roots)
+
+    return _templates.get_or_make(key, make), hashlib.sha256(repr(key).encode()).hexdigest()[:16]
+
+
+def _source(session: Session, mesh: MeshFile) -> tuple[files.Stored, str]:
+    stored = files.get(session, mesh.node, mesh.index)
+    pose_key = hashlib.sha256(np.round(mesh.pose, 12).tobytes()).hexdigest()[:8]
+    return stored, f"{stored.info.sha256[:24]}{pose_key}"
+
+
+def _mesh(
+    session: Session, blobs: BlobStore, stored: files.Stored, pose: NDArray[np.float64]
+) -> trimesh.Trimesh:
+    def load() -> trimesh.Trimesh:
+        data = b"".join(files.read(session, blobs, stored, 0, stored.size))
+        kind = mesh_format(stored.info.name, stored.info.media_type)
+        if kind is None:
+            raise Invalid(f"file {stored.info.index} is not a mesh", loc=("localisation",))
+        return flatten(trimesh.load(io.BytesIO(data), file_type=kind, process=False))
+
+    mesh = _meshes.get_or_make(stored.info.sha256, load).copy()
+    mesh.apply_transform(pose)
+    return mesh
+
+
+def flatten(loaded: object) -> trimesh.Trimesh:
+    """One mesh in the file's frame: a scene's geometry moved by its node transforms."""
+    mesh = loaded.to_mesh() if isinstance(loaded, trimesh.Scene) else loaded
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise Invalid("the mesh file holds no triangles", loc=("localisation",))
+    return mesh
+
+
+def _colour(mesh: trimesh.Trimesh) -> tuple[float, float, float, float]:
+    """The mesh's own base colour when it has one, else a neutral grey."""
+    visual = getattr(mesh, "visual", None)
+    material = getattr(visual, "material", None)
+    factor = getattr(material, "baseColorFactor", None)
+    if factor is not None and len(factor) == 4:
+        scale = 255.0 if max(factor) > 1 else 1.0
+        r, g, b, a = (float(c) / scale for c in factor)
+        return (r, g, b, a)
+    return (0.7, 0.7, 0.72, 1.0)

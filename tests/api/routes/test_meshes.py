@@ -1,0 +1,140 @@
+"""Posed meshes and robot scenes over the API: valid glTF, the kinematics' transforms, 304s."""
+
+import io
+
+import numpy as np
+import pygltflib
+import pytest
+import trimesh
+
+from models3d import elma, kinematics
+from sim_bridge.seed import seed
+from tests.factories import problem_fields
+from tests.gltf_validator import assert_valid
+
+pytestmark = pytest.mark.anyio
+LEG_NODES = [f"elma-leg-{leg}" for leg in elma.LEGS]
+
+
+@pytest.fixture
+def seeded(database, app):
+    with database.write() as s:
+        seed(s, app.state.blobs)
+
+
+async def _set_angles(client, node_id: str, alpha: float, beta: float) -> None:
+    """The leg's servo positions move (as the simulation will make them)."""
+    control = (await client.get(f"/nodes/{node_id}/lom/control")).json()
+    for block in control["blocks"]:
+        for nv in block["network_variables"]:
+            if nv["name"] == "nvoAlphaPos":
+                nv["value"] = alpha
+            if nv["name"] == "nvoBetaPos":
+                nv["value"] = beta
+    put = await client.put(f"/nodes/{node_id}/lom/control", json=control)
+    assert put.status_code == 200, put.text
+
+
+def _local(node: pygltflib.Node) -> np.ndarray:
+    m = np.eye(4)
+    x, y, z, w = node.rotation or (0.0, 0.0, 0.0, 1.0)
+    m[:3, :3] = trimesh.transformations.quaternion_matrix((w, x, y, z))[:3, :3]
+    m[:3, 3] = node.translation or (0.0, 0.0, 0.0)
+    return m
+
+
+async def test_the_scene_is_the_chassis_with_six_legs_at_their_current_poses(client, seeded):
+    await _set_angles(client, "elma-leg-l1", 20.0, 10.0)
+    await _set_angles(client, "elma-leg-r3", -30.0, -5.0)
+    got = await client.get("/robots/elma/scene.glb")
+    assert got.status_code == 200
+    assert got.headers["content-type"] == "model/gltf-binary"
+    assert_valid(got.content)
+    doc = pygltflib.GLTF2.load_from_bytes(got.content)
+    names = [n.name for n in doc.nodes]
+    head = doc.nodes[names.index("elma-head")]
+    assert doc.scenes[0].nodes == [names.index("elma-head")]
+    assert sorted(names[i] for i in head.children) == LEG_NODES
+    angles = {"l1": (20.0, 10.0), "r3": (-30.0, -5.0)}
+    for leg, name in zip(elma.LEGS, LEG_NODES, strict=True):
+        expected = elma.leg_transform(leg, *angles.get(leg, (0.0, 0.0)))
+        assert np.allclose(_local(doc.nodes[names.index(name)]), expected, atol=1e-9)
+    assert len(doc.meshes) == 3  # chassis, left leg, right leg: the vertices are not baked
+
+
+async def test_a_viewer_polling_gets_304_until_something_moves(client, seeded):
+    first = await client.get("/robots/elma/scene.glb")
+    tag = first.headers["etag"]
+    again = await client.get("/robots/elma/scene.glb", headers={"If-None-Match": tag})
+    assert (again.status_code, again.content) == (304, b"")
+    assert again.headers["etag"] == tag
+    await _set_angles(client, "elma-leg-l2", 5.0, 5.0)
+    moved = await client.get("/robots/elma/scene.glb", headers={"If-None-Match": tag})
+    assert moved.status_code == 200
+    assert moved.headers["etag"] != tag
+    # a mesh file replaced without a revision of its node changes the scene too
+    tag = moved.headers["etag"]
+    box = trimesh.creation.box().export(file_type="glb")
+    put = await client.put(
+        "/nodes/elma-leg-l2/files/2",
+        params={"name": "box.glb"},
+        content=box,
+        headers={"content-type": "model/gltf-binary"},
+    )
+    assert put.status_code == 200
+    assert (
+        await client.get("/robots/elma/scene.glb", headers={"If-None-Match": tag})
+    ).status_code == 200
+
+
+@pytest.mark.parametrize("file_format", ["gltf", "stl", "obj", "ply"])
+async def test_other_formats(client, seeded, file_format):
+    await _set_angles(client, "elma-leg-l1", 35.0, 40.0)
+    got = await client.get(f"/robots/elma/scene.{file_format}")
+    assert got.status_code == 200
+    if file_format == "gltf":
+        assert_valid(got.content, ".gltf")
+        return
+    mesh = trimesh.load(io.BytesIO(got.content), file_type=file_format)
+    foot = elma.foot_position("l1", 35.0, 40.0)
+    assert np.min(np.linalg.norm(mesh.vertices - foot, axis=1)) < 1e-5  # baked in
+
+
+async def test_a_node_mesh_at_given_current_and_neutral_angles(client, seeded):
+    await _set_angles(client, "elma-leg-r1", 10.0, 0.0)
+    current = await client.get("/nodes/elma-leg-r1/localisation/mesh")
+    neutral = await client.get("/nodes/elma-leg-r1/localisation/mesh", params={"pose": "neutral"})
+    given = await client.get(
+        "/nodes/elma-leg-r1/localisation/mesh", params={"alpha": "10", "pose": "neutral"}
+    )
+    for response in (current, neutral, given):
+        assert response.status_code == 200
+        assert_valid(response.content)
+    assert current.headers["etag"] != neutral.headers["etag"]
+    assert current.content == given.content
+    (node,) = pygltflib.GLTF2.load_from_bytes(given.content).nodes
+    expected = kinematics.rotation("z", 10.0) @ kinematics.rotation("y", 0.0)
+    assert np.allclose(_local(node), expected, atol=1e-9)
+    head = await client.head("/nodes/elma-leg-r1/localisation/mesh")
+    assert head.headers["content-length"] == str(len(current.content))
+    part = await client.get("/nodes/elma-leg-r1/localisation/mesh", headers={"Range": "bytes=0-3"})
+    assert (part.status_code, part.content) == (206, b"glTF")
+
+
+async def test_bad_poses_formats_and_robots_are_problems(client, seeded):
+    beyond = await client.get("/nodes/elma-leg-l1/localisation/mesh", params={"beta": "41"})
+    assert beyond.status_code == 422
+    assert problem_fields(beyond) == ["beta"]
+    assert beyond.json()["max_deg"] == 40.0
+    unknown = await client.get("/nodes/elma-leg-l1/localisation/mesh", params={"gamma": "1"})
+    assert (unknown.status_code, problem_fields(unknown)) == (422, ["gamma"])
+    not_angle = await client.get("/nodes/elma-leg-l1/localisation/mesh", params={"alpha": "x"})
+    assert (not_angle.status_code, problem_fields(not_angle)) == (422, ["alpha"])
+    fmt = await client.get("/nodes/elma-leg-l1/localisation/mesh", params={"format": "fbx"})
+    assert (fmt.status_code, problem_fields(fmt)) == (422, ["format"])
+    assert (await client.get("/robots/elma/scene.fbx")).status_code == 422
+    nobody = await client.get("/robots/nobody/scene.glb")
+    assert nobody.status_code == 404
+    assert nobody.headers["content-type"] == "application/problem+json"
+    assert (await client.get("/nodes/lab-store/localisation/mesh")).status_code == 404
+    assert (await client.get("/nodes/nobody/localisation/mesh")).status_code == 404
