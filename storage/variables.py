@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from collections import deque
+from collections.abc import Mapping
 from typing import Any
 
 from sqlalchemy.orm import Session
@@ -56,13 +57,49 @@ def write_input(
         raise ReadOnly(
             f"{name} is an output of {node_id!r}; only the node itself updates it", loc=("name",)
         )
+    checked = _checked(nv, value, ("value",))
+    stored_nv, tag = _set_values(session, node_id, {name: checked}, if_match=if_match)[name]
+    delivered = _deliver(session, node_id, name, stored_nv["connections"], checked)
+    return {**stored_nv, "delivered_to": delivered}, tag
+
+
+def report_outputs(session: Session, node_id: str, values: Mapping[str, Any]) -> str:
+    """The node reports new values of its outputs (a servo's position, a sensor's reading).
+
+    Each is checked against its type, the node is saved once, and each value
+    is delivered along its output's connections as the network would.
+    Returns the node's new ETag.
+    """
+    found, _ = list_variables(session, node_id)
+    by_name = {nv["name"]: nv for nv in found}
+    checked = {}
+    for name, value in values.items():
+        nv = by_name.get(name)
+        if nv is None:
+            raise NotFound(f"node {node_id!r} has no network variable {name!r}", loc=(name,))
+        if nv["direction"] != "out":
+            raise ReadOnly(f"{name} is an input; the network writes it", loc=(name,))
+        checked[name] = _checked(nv, value, (name,))
+    if checked:
+        written = _set_values(session, node_id, checked, if_match=None)
+        for name, (stored_nv, _) in written.items():
+            _deliver(session, node_id, name, stored_nv["connections"], checked[name])
+    # read last: a connection may lead back to this node
+    return nodes.find(session, node_id).etag
+
+
+def _checked(nv: Mapping[str, Any], value: Any, loc: tuple[str, ...]) -> Any:
     standard = snvt.lookup(nv["type"])
-    checked = standard.coerce(value, loc=("value",)) if standard is not None else value
+    return standard.coerce(value, loc=loc) if standard is not None else value
+
+
+def _deliver(
+    session: Session, node_id: str, name: str, links: list[dict[str, str]], value: Any
+) -> list[dict[str, str]]:
+    """Pass ``value`` hop by hop along the connections from ``node_id``/``name``."""
     delivered: list[dict[str, str]] = []
-    queue = deque([(node_id, name, 0)])
-    seen: set[tuple[str, str]] = set()
-    stored_nv: dict[str, Any] = {}
-    tag = ""
+    queue = deque((link["node"], link["nv"], 1) for link in links)
+    seen: set[tuple[str, str]] = {(node_id, name)}
     while queue:
         target_node, target_nv, hops = queue.popleft()
         if (target_node, target_nv) in seen:
@@ -73,38 +110,44 @@ def write_input(
                 loc=("name",),
             )
         seen.add((target_node, target_nv))
-        written, written_tag = _set_value(
-            session, target_node, target_nv, checked, if_match=if_match if hops == 0 else None
-        )
-        if hops == 0:
-            stored_nv, tag = written, written_tag
-        else:
-            delivered.append({"node": target_node, "nv": target_nv})
+        written, _ = _set_values(session, target_node, {target_nv: value}, if_match=None)[target_nv]
+        delivered.append({"node": target_node, "nv": target_nv})
         for link in written["connections"]:
             queue.append((link["node"], link["nv"], hops + 1))
-    return {**stored_nv, "delivered_to": delivered}, tag
+    return delivered
 
 
-def _set_value(
-    session: Session, node_id: str, name: str, value: Any, *, if_match: frozenset[str] | None
-) -> tuple[dict[str, Any], str]:
+def _set_values(
+    session: Session,
+    node_id: str,
+    values: Mapping[str, Any],
+    *,
+    if_match: frozenset[str] | None,
+) -> dict[str, tuple[dict[str, Any], str]]:
+    """Set variables of one node in one save: each as stored, with the node's new ETag."""
     stored = nodes.lock_for_write(session, node_id, if_match)
     nodes.check_precondition(stored, if_match, None)
     content = nodes.editable(stored.doc())
-    now = utcnow()
-    target: dict[str, Any] | None = None
+    now = utcnow().isoformat()
+    missing = set(values)
     for block in rows.blocks_of(content["lom"]["control"]):
         for nv in block["network_variables"]:
-            if nv["name"] == name:
-                nv["value"], nv["updated_at"], target = value, now.isoformat(), nv
-    if target is None:
+            if nv["name"] in values:
+                nv["value"], nv["updated_at"] = values[nv["name"]], now
+                missing.discard(nv["name"])
+    if missing:
+        name = sorted(missing)[0]
         raise NotFound(f"node {node_id!r} has no network variable {name!r}", loc=("name",))
     public = nodes.save(session, stored, NodeCreate.model_validate(content), label="control")
+    tag = nodes.etag(public.revision, public.created_at)
+    out = {}
     for nv in public.lom.control.variables():
-        if nv.name == name:
-            written = {**nv.model_dump(mode="json"), "block": _block_of(public, name)}
-            return written, nodes.etag(public.revision, public.created_at)
-    raise AssertionError("the variable just written is gone")
+        if nv.name in values:
+            out[nv.name] = (
+                {**nv.model_dump(mode="json"), "block": _block_of(public, nv.name)},
+                tag,
+            )
+    return out
 
 
 def _block_of(public: Any, name: str) -> str:

@@ -9,6 +9,7 @@ import trimesh
 
 from models3d import elma, kinematics
 from sim_bridge.seed import seed
+from storage import variables
 from tests.factories import problem_fields
 from tests.gltf_validator import assert_valid
 
@@ -22,17 +23,10 @@ def seeded(database, app):
         seed(s, app.state.blobs)
 
 
-async def _set_angles(client, node_id: str, alpha: float, beta: float) -> None:
-    """The leg's servo positions move (as the simulation will make them)."""
-    control = (await client.get(f"/nodes/{node_id}/lom/control")).json()
-    for block in control["blocks"]:
-        for nv in block["network_variables"]:
-            if nv["name"] == "nvoAlphaPos":
-                nv["value"] = alpha
-            if nv["name"] == "nvoBetaPos":
-                nv["value"] = beta
-    put = await client.put(f"/nodes/{node_id}/lom/control", json=control)
-    assert put.status_code == 200, put.text
+def _set_angles(database, node_id: str, alpha: float, beta: float) -> None:
+    """The leg reports new servo positions, as the simulation will."""
+    with database.write() as s:
+        variables.report_outputs(s, node_id, {"nvoAlphaPos": alpha, "nvoBetaPos": beta})
 
 
 def _local(node: pygltflib.Node) -> np.ndarray:
@@ -43,9 +37,11 @@ def _local(node: pygltflib.Node) -> np.ndarray:
     return m
 
 
-async def test_the_scene_is_the_chassis_with_six_legs_at_their_current_poses(client, seeded):
-    await _set_angles(client, "elma-leg-l1", 20.0, 10.0)
-    await _set_angles(client, "elma-leg-r3", -30.0, -5.0)
+async def test_the_scene_is_the_chassis_with_six_legs_at_their_current_poses(
+    client, database, seeded
+):
+    _set_angles(database, "elma-leg-l1", 20.0, 10.0)
+    _set_angles(database, "elma-leg-r3", -30.0, -5.0)
     got = await client.get("/robots/elma/scene.glb")
     assert got.status_code == 200
     assert got.headers["content-type"] == "model/gltf-binary"
@@ -62,13 +58,13 @@ async def test_the_scene_is_the_chassis_with_six_legs_at_their_current_poses(cli
     assert len(doc.meshes) == 3  # chassis, left leg, right leg: the vertices are not baked
 
 
-async def test_a_viewer_polling_gets_304_until_something_moves(client, seeded):
+async def test_a_viewer_polling_gets_304_until_something_moves(client, database, seeded):
     first = await client.get("/robots/elma/scene.glb")
     tag = first.headers["etag"]
     again = await client.get("/robots/elma/scene.glb", headers={"If-None-Match": tag})
     assert (again.status_code, again.content) == (304, b"")
     assert again.headers["etag"] == tag
-    await _set_angles(client, "elma-leg-l2", 5.0, 5.0)
+    _set_angles(database, "elma-leg-l2", 5.0, 5.0)
     moved = await client.get("/robots/elma/scene.glb", headers={"If-None-Match": tag})
     assert moved.status_code == 200
     assert moved.headers["etag"] != tag
@@ -88,8 +84,8 @@ async def test_a_viewer_polling_gets_304_until_something_moves(client, seeded):
 
 
 @pytest.mark.parametrize("file_format", ["gltf", "stl", "obj", "ply"])
-async def test_other_formats(client, seeded, file_format):
-    await _set_angles(client, "elma-leg-l1", 35.0, 40.0)
+async def test_other_formats(client, database, seeded, file_format):
+    _set_angles(database, "elma-leg-l1", 35.0, 40.0)
     got = await client.get(f"/robots/elma/scene.{file_format}")
     assert got.status_code == 200
     if file_format == "gltf":
@@ -100,8 +96,8 @@ async def test_other_formats(client, seeded, file_format):
     assert np.min(np.linalg.norm(mesh.vertices - foot, axis=1)) < 1e-5  # baked in
 
 
-async def test_a_node_mesh_at_given_current_and_neutral_angles(client, seeded):
-    await _set_angles(client, "elma-leg-r1", 10.0, 0.0)
+async def test_a_node_mesh_at_given_current_and_neutral_angles(client, database, seeded):
+    _set_angles(database, "elma-leg-r1", 10.0, 0.0)
     current = await client.get("/nodes/elma-leg-r1/localisation/mesh")
     neutral = await client.get("/nodes/elma-leg-r1/localisation/mesh", params={"pose": "neutral"})
     given = await client.get(

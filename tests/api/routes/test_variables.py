@@ -2,6 +2,7 @@
 
 import pytest
 
+from lom.errors import LomError
 from tests.factories import block, create, nv, problem_fields
 
 pytestmark = pytest.mark.anyio
@@ -160,4 +161,43 @@ async def test_a_fed_variable_cannot_be_removed_or_retyped(client, snapshot):
         json={"blocks": [block("lamp", nv("nviLamp", type_="SNVT_count"))]},
     )
     assert response.status_code == 409
+    assert snapshot() == before
+
+
+async def test_a_node_reports_its_outputs_checked_and_delivered(client, database, snapshot):
+    from storage import variables
+
+    target = await create(client, blocks=[block("b", nv("nviLevel", "in", "SNVT_angle_deg"))])
+    source = await create(
+        client,
+        blocks=[
+            block(
+                "b",
+                nv(
+                    "nvoLevel",
+                    "out",
+                    "SNVT_angle_deg",
+                    connections=[{"node": target["id"], "nv": "nviLevel"}],
+                ),
+                nv("nviCmd", "in", "SNVT_angle_deg"),
+            )
+        ],
+    )
+    with database.write() as s:
+        tag = variables.report_outputs(s, source["id"], {"nvoLevel": 12.345})
+    got = await client.get(f"/nodes/{source['id']}/nv/nvoLevel")
+    assert got.json()["value"] == pytest.approx(12.34)  # quantised to the type's 0.02
+    assert got.headers["etag"] == f'"{tag}"'
+    assert (await client.get(f"/nodes/{target['id']}/nv/nviLevel")).json()[
+        "value"
+    ] == pytest.approx(12.34)
+    before = snapshot()
+    for bad, field in (
+        ({"nviCmd": 1.0}, "nviCmd"),
+        ({"nvoLevel": 999.0}, "nvoLevel"),
+        ({"nope": 1}, "nope"),
+    ):
+        with pytest.raises(LomError) as refused, database.write() as s:
+            variables.report_outputs(s, source["id"], bad)
+        assert refused.value.issues[0].loc[0] == field
     assert snapshot() == before
