@@ -23,6 +23,7 @@ from collections import OrderedDict
 from collections.abc import Callable, Hashable, Iterable, Mapping
 from dataclasses import dataclass
 from datetime import datetime
+from functools import partial
 from typing import Final, Literal, TypeVar
 
 import numpy as np
@@ -44,6 +45,7 @@ SCENE_FORMATS: Final = frozenset({"glb", "gltf"})
 """Formats that keep the scene graph; the others get the transforms baked in."""
 _NODE_FILE = re.compile(r"^/api/v1/nodes/(?P<node>[^/]+)/files/(?P<index>\d+)$")
 MESH_CACHE = 64
+PART_CACHE = 256
 TEMPLATE_CACHE = 32
 
 K = TypeVar("K", bound=Hashable)
@@ -58,20 +60,24 @@ class _Lru(OrderedDict[K, V]):
         self.size = size
         self.lock = threading.Lock()
 
+    def put(self, key: K, value: V) -> None:
+        with self.lock:
+            self[key] = value
+            while len(self) > self.size:
+                self.popitem(last=False)
+
     def get_or_make(self, key: K, make: Callable[[], V]) -> V:
         with self.lock:
             if key in self:
                 self.move_to_end(key)
                 return self[key]
         value = make()
-        with self.lock:
-            self[key] = value
-            while len(self) > self.size:
-                self.popitem(last=False)
+        self.put(key, value)
         return value
 
 
 _meshes: _Lru[str, trimesh.Trimesh] = _Lru(MESH_CACHE)
+_parts: _Lru[tuple[str, str], Part] = _Lru(PART_CACHE)
 _templates: _Lru[tuple[Hashable, ...], gltf.SceneTemplate] = _Lru(TEMPLATE_CACHE)
 
 
@@ -198,14 +204,26 @@ def scene_tag(session: Session, site: str, file_format: Format, mode: PoseMode) 
 def scene(
     session: Session, blobs: BlobStore, site: str, file_format: Format, mode: PoseMode
 ) -> Posed:
-    """Every member of the robot at its pose, one glTF node each, parents as their poses say."""
-    members = robots.members(session, site)
-    parts = [part_of(m) for m in members]
+    """Every member of the robot at its pose, one glTF node each, parents as their poses say.
+
+    Members are parsed once per version: when one leg moves, one document is read.
+    """
+    found = robots.versions(session, site)
+    if not found:
+        raise NotFound(f"no robot {site!r}", loc=("robot",))
+    fresh = robots.documents(session, [i for i, tag, _ in found if (i, tag) not in _parts])
+    read = {member.id: part_of(member) for member in fresh}
+    for part in read.values():
+        _parts.put((part.id, part.etag), part)
+    parts = [
+        read.get(i) or _parts.get_or_make((i, tag), partial(_part, session, i))
+        for i, tag, _ in found
+    ]
     if not any(p.mesh is not None for p in parts):
         raise NotFound(f"no robot {site!r}: no node of that site has a mesh", loc=("robot",))
     ids = {p.id for p in parts}
     roots = [p.id for p in parts if p.parent not in ids]
-    template, _ = _template(session, blobs, parts, roots)
+    template, _ = _template(session, blobs, parts, roots, robots.files_of(session, site))
     transforms = {
         p.id: gltf.Transform.of(
             p.frame @ kinematics.joint_matrix(p.joints, angles_for(p, mode, {}))
@@ -217,10 +235,22 @@ def scene(
     return Posed(
         data,
         MEDIA_TYPES[file_format],
-        scene_tag(session, site, file_format, mode),
+        # the parts' own versions: a member may have moved since ``found`` was read
+        _tag(f"scene|{site}|{_versions(parts, found)}|{file_format}|{mode}"),
         max(p.updated_at for p in parts),
         index,
     )
+
+
+def _part(session: Session, node_id: str) -> Part:
+    return part_of(robots.member(session, node_id))
+
+
+def _versions(
+    parts: list[Part], found: list[tuple[str, str, tuple[str, ...]]]
+) -> list[tuple[str, str, tuple[str, ...]]]:
+    tags = {p.id: p.etag for p in parts}
+    return [(i, tags[i], digests) for i, _, digests in found]
 
 
 def _render(
@@ -238,10 +268,17 @@ def _tag(key: str) -> str:
 
 
 def _template(
-    session: Session, blobs: BlobStore, parts: list[Part], roots: list[str]
+    session: Session,
+    blobs: BlobStore,
+    parts: list[Part],
+    roots: list[str],
+    known: Mapping[tuple[str, int], robots.FileColumns] | None = None,
 ) -> tuple[gltf.SceneTemplate, str]:
-    """The packed scene for these parts (cached by their tree and mesh contents)."""
-    sources = {p.id: _source(session, p.mesh) for p in parts if p.mesh is not None}
+    """The packed scene for these parts (cached by their tree and mesh contents).
+
+    ``known`` holds files already read (a scene reads its site's in one query).
+    """
+    sources = {p.id: _source(session, p.mesh, known or {}) for p in parts if p.mesh is not None}
     children: dict[str, list[str]] = {p.id: [] for p in parts}
     for p in parts:
         if p.parent in children and p.id not in roots:
@@ -273,8 +310,24 @@ def _template(
     return _templates.get_or_make(key, make), hashlib.sha256(repr(key).encode()).hexdigest()[:16]
 
 
-def _source(session: Session, mesh: MeshFile) -> tuple[files.Stored, str]:
-    stored = files.get(session, mesh.node, mesh.index)
+def _source(
+    session: Session, mesh: MeshFile, known: Mapping[tuple[str, int], robots.FileColumns]
+) -> tuple[files.Stored, str]:
+    columns = known.get((mesh.node, mesh.index))
+    if columns is None:
+        stored = files.get(session, mesh.node, mesh.index)
+    else:
+        stored = files.Stored(
+            files.info(
+                columns.node,
+                columns.index,
+                columns.name,
+                columns.media_type,
+                columns.sha256,
+                columns.size,
+                columns.created_at,
+            )
+        )
     pose_key = hashlib.sha256(np.round(mesh.pose, 12).tobytes()).hexdigest()[:8]
     return stored, f"{stored.info.sha256[:24]}{pose_key}"
 

@@ -9,6 +9,7 @@ the answer is a 304 and no document is read.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import datetime
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -53,6 +54,47 @@ def members(session: Session, site: str) -> list[Member]:
     return [Member(i, nodes.etag(r, c), bytes(d)) for i, r, c, d in found]
 
 
+def documents(session: Session, node_ids: list[str]) -> list[Member]:
+    """The named nodes with their documents (the ones a caller has not parsed yet)."""
+    if not node_ids:
+        return []
+    found = session.execute(
+        select(orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document).where(
+            orm.Node.id.in_(node_ids)
+        )
+    )
+    return [Member(i, nodes.etag(r, c), bytes(d)) for i, r, c, d in found]
+
+
 def member(session: Session, node_id: str) -> Member:
     body, tag = nodes.get_document(session, node_id)
     return Member(node_id, tag, body)
+
+
+def files_of(session: Session, site: str) -> dict[tuple[str, int], FileColumns]:
+    """The stored files of the site's nodes, by (node id, index): one query for a scene."""
+    found = session.execute(
+        select(
+            orm.Node.id,
+            orm.NodeFile.idx,
+            orm.NodeFile.name,
+            orm.NodeFile.media_type,
+            orm.NodeFile.sha256,
+            orm.NodeFile.size,
+            orm.NodeFile.created_at,
+        )
+        .join(orm.NodeFile, orm.NodeFile.node_pk == orm.Node.pk)
+        .where(orm.Node.site == site)
+    )
+    return {(row[0], row[1]): FileColumns(*row) for row in found}
+
+
+@dataclass(frozen=True, slots=True)
+class FileColumns:
+    node: str
+    index: int
+    name: str
+    media_type: str
+    sha256: str
+    size: int
+    created_at: datetime

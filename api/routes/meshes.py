@@ -6,8 +6,8 @@ import hashlib
 import math
 from typing import Annotated, Any
 
+from anyio import CapacityLimiter, to_thread
 from fastapi import APIRouter, Path, Query, Request, Response
-from starlette.concurrency import run_in_threadpool
 
 from api import downloads
 from api.deps import BlobsDep, DatabaseDep, FileReadsDep, parse_etags
@@ -19,6 +19,9 @@ from sim_bridge import posing
 from storage import files
 
 router = APIRouter(tags=["meshes"])
+RENDERING = CapacityLimiter(1)
+"""Rendering is short pure-Python work: on more threads it only fights for the GIL
+(measured: four threads gave half the rate of one, at twice the CPU per scene)."""
 FormatQuery = Annotated[posing.Format, Query(description="glb and gltf keep the scene graph")]
 PoseQuery = Annotated[
     posing.PoseMode, Query(description="current: the joints' output variables; neutral")
@@ -84,7 +87,7 @@ async def node_mesh(
         with database.read() as session:
             return posing.node_mesh(session, blobs, node_id, format, pose, given)
 
-    posed = await run_in_threadpool(render)
+    posed = await to_thread.run_sync(render, limiter=RENDERING)
     stored = _stored(posed, f"{node_id}.{format}", request.url.path)
     return await downloads.serve(reads, stored, request.method, request.headers, request.url.path)
 
@@ -118,7 +121,7 @@ async def robot_scene(
                 return tag
             return posing.scene(session, blobs, robot, format, pose)
 
-    posed = await run_in_threadpool(render)
+    posed = await to_thread.run_sync(render, limiter=RENDERING)
     if isinstance(posed, str):
         return not_modified(posed)
     stored = _stored(posed, f"scene.{format}", request.url.path)
