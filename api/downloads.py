@@ -3,6 +3,7 @@ requests, byte ranges), and the slices of transfer sessions with their acknowled
 
 from __future__ import annotations
 
+import hashlib
 import secrets
 from collections.abc import Iterator
 from datetime import datetime
@@ -17,6 +18,7 @@ from api.problems import problem
 from api.responses import file_status, matches
 from lom.file_transfer import Ack
 from lom.files import FileInfo
+from sim_bridge.posing import Posed
 from storage import files
 from storage.acks import Acks
 from storage.file_reads import FileReads
@@ -40,6 +42,21 @@ async def ack_response(
     """The receiver's acknowledgement of a window, in a writing transaction of its own."""
     body = await acks.acknowledge(node_id, index, sid, ack.window, ack.next_packet, now)
     return file_status(body)
+
+
+def generated(posed: Posed, name: str, path: str) -> files.Stored:
+    """Bytes made for this request (a posed mesh), served like a file of the node."""
+    info = FileInfo(
+        index=posed.source_index,
+        name=name,
+        media_type=posed.media_type,
+        size=len(posed.data),
+        sha256=hashlib.sha256(posed.data).hexdigest(),
+        etag=posed.etag,
+        created_at=posed.updated_at,
+        href=path,
+    )
+    return files.Stored(info, posed.data)
 
 
 async def respond(

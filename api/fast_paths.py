@@ -8,7 +8,9 @@ fraction of a bare Starlette app's rate.  This pure ASGI middleware answers
 * ``GET|HEAD /nodes/{id}`` and ``/nodes/{id}/lom`` (node documents),
 * ``GET|HEAD /nodes/{id}/files/{index}`` (downloads, ranges included),
 * ``GET .../files/{index}/sessions/{sid}/slices/{n}`` (transfer slices),
-* ``POST .../files/{index}/sessions/{sid}/ack`` (a window acknowledged)
+* ``POST .../files/{index}/sessions/{sid}/ack`` (a window acknowledged),
+* ``GET|HEAD /robots/{site}/scene.{format}`` (a robot's posed scene; on a
+  SQLite file only, where it is read and rendered on the loop)
 
 directly; everything else goes on to the app, and so does any of these
 whose path parameters or body are not well formed, so that the app's own
@@ -19,7 +21,7 @@ document them in OpenAPI and call the same functions.
 from __future__ import annotations
 
 import re
-from typing import Literal
+from typing import Literal, cast
 
 from pydantic import ValidationError
 from starlette.requests import Request
@@ -32,7 +34,9 @@ from api.responses import document, matches, not_modified
 from lom.file_transfer import Ack
 from lom.files import MAX_INDEX
 from lom.types import NODE_ID_PATTERN
+from sim_bridge import posing
 from storage.documents import DocumentReader
+from storage.robots import SiteStore
 from storage.types import utcnow
 
 _NODE_ID = re.compile(NODE_ID_PATTERN)
@@ -59,12 +63,16 @@ class FastPaths:
     def __init__(self, app: ASGIApp, prefix: str) -> None:
         self.app = app
         self.nodes = f"{prefix}/nodes/"
+        self.robots = f"{prefix}/robots/"
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] not in ("GET", "HEAD", "POST"):
             await self.app(scope, receive, send)
             return
         path: str = scope["path"]
+        if path.startswith(self.robots) and scope["method"] != "POST":
+            await self._scene(scope, receive, send, path[len(self.robots) :])
+            return
         if not path.startswith(self.nodes):
             await self.app(scope, receive, send)
             return
@@ -80,6 +88,30 @@ class FastPaths:
         if response is None:
             await self.app(scope, receive, send)
             return
+        await response(scope, receive, send)
+
+    async def _scene(self, scope: Scope, receive: Receive, send: Send, rest: str) -> None:
+        request = Request(scope, receive)
+        store = getattr(request.app.state, "site_store", None)
+        site, _, leaf = rest.partition("/")
+        fmt = leaf.removeprefix("scene.")
+        query = request.query_params
+        mode = query.get("pose", "current")
+        if (
+            store is None
+            or not site
+            or not leaf.startswith("scene.")
+            or fmt not in posing.FORMATS
+            or mode not in posing.MODES
+            or any(key != "pose" for key in query)
+            or len(query.getlist("pose")) > 1
+        ):
+            await self.app(scope, receive, send)
+            return
+        try:
+            response = await _scene_response(request, store, site, fmt, mode)
+        except errors.HANDLED as exc:
+            response = await errors.handle(request, exc)
         await response(scope, receive, send)
 
     async def _post(self, scope: Scope, receive: Receive, send: Send, parts: list[str]) -> None:
@@ -139,6 +171,21 @@ class FastPaths:
             return None
         _, _, sid, n = target
         return await downloads.slice_response(reads, node_id, index, sid, n, utcnow())
+
+
+async def _scene_response(
+    request: Request, store: SiteStore, site: str, fmt: str, mode: str
+) -> Response:
+    file_format = cast(posing.Format, fmt)
+    pose = cast(posing.PoseMode, mode)
+    tag = posing.scene_tag(store, site, file_format, pose)
+    if matches(tag, parse_etags(request.headers.get("if-none-match"), weak=True)):
+        return not_modified(tag)
+    posed = posing.scene(store, site, file_format, pose)
+    stored = downloads.generated(posed, f"scene.{fmt}", request.url.path)
+    return await downloads.serve(
+        request.app.state.file_reads, stored, request.method, request.headers, request.url.path
+    )
 
 
 def _session_target(parts: list[str], leaf: str, length: int) -> tuple[str, int, str, int] | None:

@@ -24,6 +24,7 @@ from api.routes import (
     variables,
 )
 from api.tus import TusResumableHeader
+from storage import robots
 from storage.acks import Acks
 from storage.blobs import BlobStore
 from storage.config import Settings, get_settings
@@ -52,6 +53,7 @@ def create_app(
         app.state.blobs = BlobStore.from_settings(config)
         app.state.file_reads = FileReads.for_database(app.state.database, app.state.blobs)
         app.state.acks = Acks.for_database(app.state.database)
+        app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
         # what start-up built lives as long as the process: keep it out of the
         # collector's full passes, which otherwise scan it all (tail latency)
         gc.freeze()
@@ -59,6 +61,8 @@ def create_app(
             yield
         finally:
             app.state.acks.close()
+            if app.state.site_store is not None:
+                app.state.site_store.close()
             app.state.file_reads.close()
             app.state.documents.close()
             if owned:

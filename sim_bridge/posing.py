@@ -24,23 +24,23 @@ from collections.abc import Callable, Hashable, Iterable, Mapping
 from dataclasses import dataclass
 from datetime import datetime
 from functools import partial
-from typing import Final, Literal, TypeVar
+from typing import Final, Literal, TypeVar, get_args
 
 import numpy as np
 import orjson
 import trimesh
 from numpy.typing import NDArray
-from sqlalchemy.orm import Session
 
 from lom.errors import Invalid, NotFound
 from lom.files import MEDIA_TYPES, mesh_format
 from lom.localisation import Joint, LocalisationModel
 from models3d import gltf, kinematics
 from storage import files, robots
-from storage.blobs import BlobStore
 
 Format = Literal["glb", "gltf", "stl", "obj", "ply"]
 PoseMode = Literal["current", "neutral"]
+FORMATS: Final = frozenset(get_args(Format))
+MODES: Final = frozenset(get_args(PoseMode))
 SCENE_FORMATS: Final = frozenset({"glb", "gltf"})
 """Formats that keep the scene graph; the others get the transforms baked in."""
 _NODE_FILE = re.compile(r"^/api/v1/nodes/(?P<node>[^/]+)/files/(?P<index>\d+)$")
@@ -171,59 +171,55 @@ def angles_for(part: Part, mode: PoseMode, given: Mapping[str, float]) -> dict[s
 
 
 def node_mesh(
-    session: Session,
-    blobs: BlobStore,
+    store: robots.SiteStore,
     node_id: str,
     file_format: Format,
     mode: PoseMode,
     given: Mapping[str, float],
 ) -> Posed:
     """The node's mesh in its own frame, turned by its joints."""
-    part = part_of(robots.member(session, node_id))
+    part = part_of(store.member(node_id))
     if part.mesh is None:
         raise NotFound(
             f"node {node_id!r} has no mesh among its localisation representations",
             loc=("localisation",),
         )
     angles = angles_for(part, mode, given)
-    template, shape = _template(session, blobs, [part], roots=[part.id])
+    template, shape = _template(store, [part], roots=[part.id])
     transforms = {part.id: gltf.Transform.of(kinematics.joint_matrix(part.joints, angles))}
     data = _render(template, transforms, file_format)
     key = f"node|{part.etag}|{shape}|{file_format}|{sorted(angles.items())}"
     return Posed(data, MEDIA_TYPES[file_format], _tag(key), part.updated_at, part.mesh.index)
 
 
-def scene_tag(session: Session, site: str, file_format: Format, mode: PoseMode) -> str:
+def scene_tag(store: robots.SiteStore, site: str, file_format: Format, mode: PoseMode) -> str:
     """The scene's validator, from the members' and their files' versions (no document read)."""
-    found = robots.versions(session, site)
+    found = store.versions(site)
     if not found:
         raise NotFound(f"no robot {site!r}", loc=("robot",))
     return _tag(f"scene|{site}|{found}|{file_format}|{mode}")
 
 
-def scene(
-    session: Session, blobs: BlobStore, site: str, file_format: Format, mode: PoseMode
-) -> Posed:
+def scene(store: robots.SiteStore, site: str, file_format: Format, mode: PoseMode) -> Posed:
     """Every member of the robot at its pose, one glTF node each, parents as their poses say.
 
     Members are parsed once per version: when one leg moves, one document is read.
     """
-    found = robots.versions(session, site)
+    found = store.versions(site)
     if not found:
         raise NotFound(f"no robot {site!r}", loc=("robot",))
-    fresh = robots.documents(session, [i for i, tag, _ in found if (i, tag) not in _parts])
+    fresh = store.documents([i for i, tag, _ in found if (i, tag) not in _parts])
     read = {member.id: part_of(member) for member in fresh}
     for part in read.values():
         _parts.put((part.id, part.etag), part)
     parts = [
-        read.get(i) or _parts.get_or_make((i, tag), partial(_part, session, i))
-        for i, tag, _ in found
+        read.get(i) or _parts.get_or_make((i, tag), partial(_part, store, i)) for i, tag, _ in found
     ]
     if not any(p.mesh is not None for p in parts):
         raise NotFound(f"no robot {site!r}: no node of that site has a mesh", loc=("robot",))
     ids = {p.id for p in parts}
     roots = [p.id for p in parts if p.parent not in ids]
-    template, _ = _template(session, blobs, parts, roots, robots.files_of(session, site))
+    template, _ = _template(store, parts, roots, store.files_of(site))
     transforms = {
         p.id: gltf.Transform.of(
             p.frame @ kinematics.joint_matrix(p.joints, angles_for(p, mode, {}))
@@ -242,8 +238,8 @@ def scene(
     )
 
 
-def _part(session: Session, node_id: str) -> Part:
-    return part_of(robots.member(session, node_id))
+def _part(store: robots.SiteStore, node_id: str) -> Part:
+    return part_of(store.member(node_id))
 
 
 def _versions(
@@ -268,8 +264,7 @@ def _tag(key: str) -> str:
 
 
 def _template(
-    session: Session,
-    blobs: BlobStore,
+    store: robots.SiteStore,
     parts: list[Part],
     roots: list[str],
     known: Mapping[tuple[str, int], robots.FileColumns] | None = None,
@@ -278,7 +273,7 @@ def _template(
 
     ``known`` holds files already read (a scene reads its site's in one query).
     """
-    sources = {p.id: _source(session, p.mesh, known or {}) for p in parts if p.mesh is not None}
+    sources = {p.id: _source(store, p.mesh, known or {}) for p in parts if p.mesh is not None}
     children: dict[str, list[str]] = {p.id: [] for p in parts}
     for p in parts:
         if p.parent in children and p.id not in roots:
@@ -292,7 +287,7 @@ def _template(
             if p.mesh is not None:
                 stored, mesh_key = sources[p.id]
                 if mesh_key not in meshes:
-                    mesh = _mesh(session, blobs, stored, p.mesh.pose)
+                    mesh = _mesh(store, stored, p.mesh.pose)
                     name = stored.info.name.rsplit(".", 1)[0] or "mesh"
                     if any(m.name == name for m in meshes.values()):
                         name = f"{name}-{len(meshes)}"
@@ -311,11 +306,11 @@ def _template(
 
 
 def _source(
-    session: Session, mesh: MeshFile, known: Mapping[tuple[str, int], robots.FileColumns]
+    store: robots.SiteStore, mesh: MeshFile, known: Mapping[tuple[str, int], robots.FileColumns]
 ) -> tuple[files.Stored, str]:
     columns = known.get((mesh.node, mesh.index))
     if columns is None:
-        stored = files.get(session, mesh.node, mesh.index)
+        stored = store.file(mesh.node, mesh.index)
     else:
         stored = files.Stored(
             files.info(
@@ -333,10 +328,10 @@ def _source(
 
 
 def _mesh(
-    session: Session, blobs: BlobStore, stored: files.Stored, pose: NDArray[np.float64]
+    store: robots.SiteStore, stored: files.Stored, pose: NDArray[np.float64]
 ) -> trimesh.Trimesh:
     def load() -> trimesh.Trimesh:
-        data = b"".join(files.read(session, blobs, stored, 0, stored.size))
+        data = store.content(stored)
         kind = mesh_format(stored.info.name, stored.info.media_type)
         if kind is None:
             raise Invalid(f"file {stored.info.index} is not a mesh", loc=("localisation",))

@@ -10,11 +10,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
+from typing import Protocol
 
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from storage import nodes, orm
+from lom.errors import NotFound
+from storage import files, nodes, orm
+from storage.blobs import BlobStore, DatabaseBlobs
+from storage.db import Database
+from storage.sqlite_loop import LoopConnection, sqlite_path, stored_datetime
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,3 +103,130 @@ class FileColumns:
     sha256: str
     size: int
     created_at: datetime
+
+
+class SiteStore(Protocol):
+    """The reads posing makes, whether through a session or a connection of the event loop."""
+
+    def versions(self, site: str) -> list[tuple[str, str, tuple[str, ...]]]: ...
+
+    def documents(self, node_ids: list[str]) -> list[Member]: ...
+
+    def member(self, node_id: str) -> Member: ...
+
+    def files_of(self, site: str) -> dict[tuple[str, int], FileColumns]: ...
+
+    def file(self, node_id: str, index: int) -> files.Stored: ...
+
+    def content(self, stored: files.Stored) -> bytes: ...
+
+
+@dataclass(frozen=True, slots=True)
+class SessionStore:
+    """:class:`SiteStore` through the request's session (any database)."""
+
+    session: Session
+    blobs: BlobStore
+
+    def versions(self, site: str) -> list[tuple[str, str, tuple[str, ...]]]:
+        return versions(self.session, site)
+
+    def documents(self, node_ids: list[str]) -> list[Member]:
+        return documents(self.session, node_ids)
+
+    def member(self, node_id: str) -> Member:
+        return member(self.session, node_id)
+
+    def files_of(self, site: str) -> dict[tuple[str, int], FileColumns]:
+        return files_of(self.session, site)
+
+    def file(self, node_id: str, index: int) -> files.Stored:
+        return files.get(self.session, node_id, index)
+
+    def content(self, stored: files.Stored) -> bytes:
+        return b"".join(files.read(self.session, self.blobs, stored, 0, stored.size))
+
+
+_VERSIONS = """
+SELECT n.id, n.revision, n.created_at, f.sha256
+FROM nodes AS n LEFT JOIN node_files AS f ON f.node_pk = n.pk
+WHERE n.site = ? ORDER BY n.id, f.idx
+"""
+_DOCUMENTS = "SELECT id, revision, created_at, document FROM nodes WHERE id IN ({})"
+_FILES = """
+SELECT n.id, f.idx, f.name, f.media_type, f.sha256, f.size, f.created_at
+FROM nodes AS n JOIN node_files AS f ON f.node_pk = n.pk
+WHERE n.site = ?
+"""
+_FILE = """
+SELECT f.idx, f.name, f.media_type, f.sha256, f.size, f.created_at
+FROM nodes AS n JOIN node_files AS f ON f.node_pk = n.pk
+WHERE n.id = ? AND f.idx = ?
+"""
+_CHUNKS = "SELECT data FROM blob_chunks WHERE sha256 = ? ORDER BY seq"
+
+
+class SqliteSiteStore:
+    """:class:`SiteStore` through a read-only connection of the event loop (a SQLite file)."""
+
+    def __init__(self, path: str) -> None:
+        self.connection = LoopConnection(path)
+
+    def versions(self, site: str) -> list[tuple[str, str, tuple[str, ...]]]:
+        out: dict[str, tuple[str, list[str]]] = {}
+        for node_id, revision, created, digest in self.connection.get().execute(_VERSIONS, (site,)):
+            _, digests = out.setdefault(
+                node_id, (nodes.etag(revision, stored_datetime(created)), [])
+            )
+            if digest is not None:
+                digests.append(digest)
+        return [(node_id, tag, tuple(digests)) for node_id, (tag, digests) in out.items()]
+
+    def documents(self, node_ids: list[str]) -> list[Member]:
+        if not node_ids:
+            return []
+        query = _DOCUMENTS.format(", ".join("?" * len(node_ids)))
+        return [
+            Member(i, nodes.etag(r, stored_datetime(c)), bytes(d))
+            for i, r, c, d in self.connection.get().execute(query, node_ids)
+        ]
+
+    def member(self, node_id: str) -> Member:
+        found = self.documents([node_id])
+        if not found:
+            raise NotFound(f"no node {node_id!r}", loc=("id",))
+        return found[0]
+
+    def files_of(self, site: str) -> dict[tuple[str, int], FileColumns]:
+        out = {}
+        for node_id, idx, name, media, digest, size, created in self.connection.get().execute(
+            _FILES, (site,)
+        ):
+            out[(node_id, idx)] = FileColumns(
+                node_id, idx, name, media, digest, size, stored_datetime(created)
+            )
+        return out
+
+    def file(self, node_id: str, index: int) -> files.Stored:
+        row = self.connection.get().execute(_FILE, (node_id, index)).fetchone()
+        if row is None:
+            raise NotFound(f"node {node_id!r} has no file {index}", loc=("index",))
+        idx, name, media, digest, size, created = row
+        return files.Stored(
+            files.info(node_id, idx, name, media, digest, size, stored_datetime(created))
+        )
+
+    def content(self, stored: files.Stored) -> bytes:
+        rows = self.connection.get().execute(_CHUNKS, (stored.info.sha256,))
+        return b"".join(bytes(data) for (data,) in rows)
+
+    def close(self) -> None:
+        self.connection.close()
+
+
+def loop_store(database: Database, blobs: BlobStore) -> SqliteSiteStore | None:
+    """The event loop's store for a SQLite file with the database blob backend, else None."""
+    path = sqlite_path(database)
+    if path is None or not isinstance(blobs, DatabaseBlobs):
+        return None
+    return SqliteSiteStore(path)

@@ -160,6 +160,7 @@ def app(database: RollbackDatabase, database_url: str) -> Any:
     application.state.blobs = DatabaseBlobs(chunk_bytes=64)  # tiny chunks: ranges cross rows
     application.state.file_reads = FileReads(database, application.state.blobs)
     application.state.acks = Acks(database)
+    application.state.site_store = None  # scenes go through the route, in the transaction
     return application
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import math
 from typing import Annotated, Any
 
@@ -13,10 +12,9 @@ from api import downloads
 from api.deps import BlobsDep, DatabaseDep, FileReadsDep, parse_etags
 from api.responses import matches, not_modified
 from lom.errors import Invalid
-from lom.files import FileInfo
 from lom.types import NodeId
 from sim_bridge import posing
-from storage import files
+from storage import robots
 
 router = APIRouter(tags=["meshes"])
 RENDERING = CapacityLimiter(1)
@@ -50,20 +48,6 @@ def _given_angles(request: Request) -> dict[str, float]:
     return out
 
 
-def _stored(posed: posing.Posed, name: str, path: str) -> files.Stored:
-    info = FileInfo(
-        index=posed.source_index,
-        name=name,
-        media_type=posed.media_type,
-        size=len(posed.data),
-        sha256=hashlib.sha256(posed.data).hexdigest(),
-        etag=posed.etag,
-        created_at=posed.updated_at,
-        href=path,
-    )
-    return files.Stored(info, posed.data)
-
-
 @router.api_route(
     "/nodes/{node_id}/localisation/mesh",
     methods=["GET", "HEAD"],
@@ -85,10 +69,11 @@ async def node_mesh(
 
     def render() -> posing.Posed:
         with database.read() as session:
-            return posing.node_mesh(session, blobs, node_id, format, pose, given)
+            store = robots.SessionStore(session, blobs)
+            return posing.node_mesh(store, node_id, format, pose, given)
 
     posed = await to_thread.run_sync(render, limiter=RENDERING)
-    stored = _stored(posed, f"{node_id}.{format}", request.url.path)
+    stored = downloads.generated(posed, f"{node_id}.{format}", request.url.path)
     return await downloads.serve(reads, stored, request.method, request.headers, request.url.path)
 
 
@@ -111,18 +96,20 @@ async def robot_scene(
     transform (nothing baked); STL, OBJ and PLY bake the transforms into the vertices.
 
     A viewer polling with ``If-None-Match`` gets 304 until a member or its files change,
-    decided without building the scene."""
+    decided without building the scene.  On a SQLite file ``api.fast_paths`` answers
+    this route ahead of the router."""
     wanted = parse_etags(request.headers.get("if-none-match"), weak=True)
 
     def render() -> posing.Posed | str:
         with database.read() as session:
-            tag = posing.scene_tag(session, robot, format, pose)
+            store = robots.SessionStore(session, blobs)
+            tag = posing.scene_tag(store, robot, format, pose)
             if matches(tag, wanted):
                 return tag
-            return posing.scene(session, blobs, robot, format, pose)
+            return posing.scene(store, robot, format, pose)
 
     posed = await to_thread.run_sync(render, limiter=RENDERING)
     if isinstance(posed, str):
         return not_modified(posed)
-    stored = _stored(posed, f"scene.{format}", request.url.path)
+    stored = downloads.generated(posed, f"scene.{format}", request.url.path)
     return await downloads.serve(reads, stored, request.method, request.headers, request.url.path)

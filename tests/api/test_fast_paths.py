@@ -183,3 +183,37 @@ async def test_acknowledgements_move_the_window(clients):
         assert mine["window"] == window + 1
     for url in urls + [url.replace(a["id"], "nobody") for url in urls]:
         await same(fast, slow, "POST", f"{url}/ack", b'{"window": 9, "next_packet": 6}', **JSON)
+
+
+@pytest.fixture
+def elma(database, app):
+    from sim_bridge.seed import seed
+
+    with database.write() as s:
+        seed(s, app.state.blobs)
+
+
+SCENE_REQUESTS = [
+    ("GET", "/robots/elma/scene.glb", {}),
+    ("GET", "/robots/elma/scene.gltf", {}),
+    ("GET", "/robots/elma/scene.stl", {}),
+    ("GET", "/robots/elma/scene.glb?pose=neutral", {}),
+    ("GET", "/robots/elma/scene.glb?pose=sideways", {}),
+    ("GET", "/robots/elma/scene.glb?pose=current&pose=neutral", {}),
+    ("GET", "/robots/elma/scene.glb?other=1", {}),
+    ("GET", "/robots/elma/scene.fbx", {}),
+    ("GET", "/robots/elma/nothing.glb", {}),
+    ("GET", "/robots/nobody/scene.glb", {}),
+    ("GET", "/robots/lab/scene.glb", {}),
+    ("HEAD", "/robots/elma/scene.glb", {}),
+    ("GET", "/robots/elma/scene.glb", {"range": "bytes=0-11"}),
+]
+
+
+async def test_scenes(clients, elma):
+    fast, slow = clients
+    for method, url, headers in SCENE_REQUESTS:
+        await same(fast, slow, method, url, **headers)
+    tag = (await fast.get("/robots/elma/scene.glb")).headers["etag"]
+    cached = await same(fast, slow, "GET", "/robots/elma/scene.glb", **{"if-none-match": tag})
+    assert cached.status_code == 304

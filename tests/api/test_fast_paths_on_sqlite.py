@@ -12,7 +12,7 @@ import httpx
 import pytest
 
 from api.main import create_app
-from storage import orm
+from storage import orm, robots
 from storage.acks import Acks, SqliteAcks
 from storage.blobs import DatabaseBlobs
 from storage.config import Settings
@@ -24,6 +24,7 @@ from tests.api.test_fast_paths import (  # noqa: F401  (collected here with thes
     test_acknowledgements_that_change_nothing,
     test_documents,
     test_downloads,
+    test_scenes,
     test_slices,
 )
 from tests.conftest import fresh_database_url
@@ -49,16 +50,19 @@ async def clients(file_database) -> AsyncIterator[Any]:
         "documents": DocumentReader.for_database(database),
         "file_reads": FileReads.for_database(database, blobs),
         "acks": Acks.for_database(database),
+        "site_store": robots.loop_store(database, blobs),
     }
     assert isinstance(fast_state["documents"], SqliteDocumentReader)
     assert isinstance(fast_state["file_reads"], SqliteFileReads)
     assert isinstance(fast_state["acks"], SqliteAcks)
+    assert isinstance(fast_state["site_store"], robots.SqliteSiteStore)
     plain_state = {
         "database": database,
         "blobs": blobs,
         "documents": DocumentReader(database),
         "file_reads": FileReads(database, blobs),
         "acks": Acks(database),
+        "site_store": None,
     }
     apps = []
     for state, fast_paths in ((fast_state, True), (plain_state, False)):
@@ -75,6 +79,15 @@ async def clients(file_database) -> AsyncIterator[Any]:
     for value in fast_state.values():
         if hasattr(value, "close"):
             value.close()
+
+
+@pytest.fixture
+def elma(file_database) -> None:
+    from sim_bridge.seed import seed
+
+    database, _ = file_database
+    with database.write() as s:
+        seed(s, DatabaseBlobs(64))
 
 
 @pytest.fixture
