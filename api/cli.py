@@ -7,16 +7,16 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Annotated, NoReturn
+from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.markup import escape
 from rich.progress import MofNCompleteColumn, Progress, SpinnerColumn, TimeElapsedColumn
 from rich.table import Table
 
 from api.cli_files import app as files_app
-from api.problems import field_name
+from api.cli_mesh import app as mesh_app
+from api.cli_mesh import fail
 from lom.errors import LomError
 from storage import bundle, migrate, nodes
 from storage.bundle_reader import read_bundle
@@ -33,6 +33,7 @@ app.add_typer(db_app, name="db")
 app.add_typer(seed_app, name="seed")
 app.add_typer(nodes_app, name="nodes")
 app.add_typer(files_app, name="files")
+app.add_typer(mesh_app, name="mesh")
 err = Console(stderr=True)
 
 
@@ -43,13 +44,6 @@ def _database() -> Iterator[Database]:
         yield database
     finally:
         database.dispose()
-
-
-def _fail(exc: LomError) -> NoReturn:
-    err.print(f"[red]error:[/red] {escape(exc.message)}")
-    for issue in exc.issues[:20]:
-        err.print(f"  {escape(field_name(issue.loc))}: {escape(issue.message)}")
-    raise typer.Exit(1)
 
 
 @app.command()
@@ -93,7 +87,7 @@ def seed_elma(
         with _database() as database, database.write() as session:
             report = seed(session, blobs, only_if_empty=not force)
     except LomError as exc:
-        _fail(exc)
+        fail(exc)
     if report is None:
         err.print("database already holds nodes; nothing seeded")
     else:
@@ -132,7 +126,7 @@ def import_file(
                 progress=lambda n: progress.advance(task, n),
             )
     except LomError as exc:
-        _fail(exc)
+        fail(exc)
     err.print(report.model_dump_json(indent=2))
 
 
@@ -182,5 +176,5 @@ def nodes_show(node_id: str) -> None:
         with _database() as database, database.read() as session:
             document, _ = nodes.get_document(session, node_id)
     except LomError as exc:
-        _fail(exc)
+        fail(exc)
     typer.echo(json.dumps(json.loads(document), indent=2))

@@ -20,7 +20,7 @@ import io
 import re
 import threading
 from collections import OrderedDict
-from collections.abc import Callable, Hashable, Iterable, Mapping
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from functools import partial
@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from lom.errors import Invalid, NotFound
 from lom.files import MEDIA_TYPES, mesh_format
 from lom.localisation import Joint, LocalisationModel
+from lom.poses import PoseSample
 from models3d import gltf, kinematics
 from storage import files, robots
 
@@ -360,3 +361,93 @@ def _colour(mesh: trimesh.Trimesh) -> tuple[float, float, float, float]:
         r, g, b, a = (float(c) / scale for c in factor)
         return (r, g, b, a)
     return (0.7, 0.7, 0.72, 1.0)
+
+
+def animation(store: robots.SiteStore, site: str, samples: Sequence[PoseSample]) -> bytes:
+    """The robot replaying ``samples``: a GLB whose animation moves each joint in turn.
+
+    Each joint is a glTF node of its own turning about one axis, so the
+    viewer's interpolation of a rotation (slerp) is exactly a linear one of
+    the servo angle between samples.  Times start at 0 with the first sample;
+    a joint a sample leaves out keeps its angle (from neutral at the start).
+    """
+    found = store.versions(site)
+    if not found:
+        raise NotFound(f"no robot {site!r}", loc=("robot",))
+    parts = [part_of(m) for m in store.documents([i for i, _, _ in found])]
+    by_id = {p.id: p for p in parts}
+    for i, sample in enumerate(samples):
+        part = by_id.get(sample.node)
+        if part is None:
+            raise NotFound(f"node {sample.node!r} is not part of robot {site!r}", loc=(i, "node"))
+        for name in sample.joints:
+            if name not in {j.name for j in part.joints}:
+                raise Invalid(f"node {sample.node!r} has no joint {name!r}", loc=(i, name))
+    roots = [p.id for p in parts if p.parent not in by_id]
+    template = _chain_template(store, parts, roots, store.files_of(site))
+    start = samples[0].t if samples else 0.0
+    angles = {p.id: {j.name: j.neutral_deg for j in p.joints} for p in parts}
+    timelines: dict[str, tuple[list[float], list[dict[str, float]]]] = {}
+    for sample in samples:
+        angles[sample.node] = {**angles[sample.node], **sample.joints}
+        times, states = timelines.setdefault(sample.node, ([], []))
+        if times and sample.t - start == times[-1]:
+            states[-1] = dict(angles[sample.node])  # the same instant again: the later wins
+        else:
+            times.append(sample.t - start)
+            states.append(dict(angles[sample.node]))
+    transforms: dict[str, gltf.Transform] = {}
+    for p in parts:
+        transforms.update(_chain_transforms(p, {j.name: j.neutral_deg for j in p.joints}))
+    tracks = []
+    for node_id, (times, states) in timelines.items():
+        per_state = [_chain_transforms(by_id[node_id], s) for s in states]
+        for name in per_state[0]:
+            tracks.append(gltf.Track(name, times, [t[name] for t in per_state]))
+    return template.glb(transforms, tracks)
+
+
+def _chain_names(part: Part) -> list[str]:
+    """The glTF nodes of a part: its own (frame and first joint), then one per further joint."""
+    return [part.id, *(f"{part.id}/{j.name}" for j in part.joints[1:])]
+
+
+def _chain_transforms(part: Part, angles: Mapping[str, float]) -> dict[str, gltf.Transform]:
+    names = _chain_names(part)
+    if not part.joints:
+        return {part.id: gltf.Transform.of(part.frame)}
+    first = part.joints[0]
+    out = {
+        names[0]: gltf.Transform.of(
+            part.frame @ kinematics.rotation(first.axis, angles[first.name])
+        )
+    }
+    for name, joint in zip(names[1:], part.joints[1:], strict=True):
+        out[name] = gltf.Transform.of(kinematics.rotation(joint.axis, angles[joint.name]))
+    return out
+
+
+def _chain_template(
+    store: robots.SiteStore,
+    parts: list[Part],
+    roots: list[str],
+    known: Mapping[tuple[str, int], robots.FileColumns],
+) -> gltf.SceneTemplate:
+    """Like the scene's template, with a node per joint and the mesh on the last."""
+    flat = _template(store, parts, roots, known)[0]
+    drawn = {n.name: n.part for n in flat.nodes}
+    nodes: list[gltf.Node] = []
+    for p in parts:
+        names = _chain_names(p)
+        children = tuple(c.id for c in parts if c.parent == p.id and c.id not in roots)
+        for k, name in enumerate(names):
+            last = k == len(names) - 1
+            nodes.append(
+                gltf.Node(
+                    name,
+                    drawn[p.id] if last else None,
+                    children if last else (names[k + 1],),
+                )
+            )
+    key = ("chain", tuple((n.name, n.part, n.children) for n in nodes), tuple(roots))
+    return _templates.get_or_make(key, lambda: gltf.SceneTemplate(flat.parts, nodes, roots))

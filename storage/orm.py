@@ -421,3 +421,19 @@ class UploadChunk(Base):
 
     def __repr__(self) -> str:
         return f"UploadChunk({self.upload_id}#{self.seq})"
+
+
+class PoseSample(Base):
+    """One node's joint angles at one instant of a robot's recording."""
+
+    __tablename__ = "pose_samples"
+    __table_args__ = (Index("ix_pose_samples_site_t", "site", "t"),)
+
+    pk: Mapped[intpk]
+    site: Mapped[str] = mapped_column(String(200))
+    t: Mapped[float]
+    node_id: Mapped[str128]
+    joints: Mapped[dict[str, Any]]
+
+    def __repr__(self) -> str:
+        return f"PoseSample({self.site} t={self.t} {self.node_id})"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 from typing import Annotated, Any
 
@@ -9,12 +10,15 @@ from anyio import CapacityLimiter, to_thread
 from fastapi import APIRouter, Path, Query, Request, Response
 
 from api import downloads
-from api.deps import BlobsDep, DatabaseDep, FileReadsDep, parse_etags
+from api.deps import BlobsDep, DatabaseDep, FileReadsDep, SessionDep, parse_etags
+from api.media import JSON_ONLY
 from api.responses import matches, not_modified
-from lom.errors import Invalid
+from lom.errors import Invalid, NotFound
+from lom.poses import PoseRecording
 from lom.types import NodeId
 from sim_bridge import posing
-from storage import robots
+from storage import pose_log, robots
+from storage.types import utcnow
 
 router = APIRouter(tags=["meshes"])
 RENDERING = CapacityLimiter(1)
@@ -112,4 +116,46 @@ async def robot_scene(
     if isinstance(posed, str):
         return not_modified(posed)
     stored = downloads.generated(posed, f"scene.{format}", request.url.path)
+    return await downloads.serve(reads, stored, request.method, request.headers, request.url.path)
+
+
+@router.post("/robots/{robot}/poses", status_code=201, dependencies=JSON_ONLY)
+def record_poses(
+    session: SessionDep, robot: Annotated[str, Path()], body: PoseRecording
+) -> dict[str, int]:
+    """Append samples (seconds of the recording's own clock, joint angles in degrees)."""
+    return {"recorded": pose_log.record(session, robot, body.samples)}
+
+
+@router.api_route(
+    "/robots/{robot}/animation.glb",
+    methods=["GET", "HEAD"],
+    response_class=Response,
+    responses=MESH_RESPONSES,
+)
+async def robot_animation(
+    request: Request,
+    database: DatabaseDep,
+    blobs: BlobsDep,
+    reads: FileReadsDep,
+    robot: Annotated[str, Path()],
+    start: Annotated[float | None, Query(alias="from", ge=0, allow_inf_nan=False)] = None,
+    stop: Annotated[float | None, Query(alias="to", ge=0, allow_inf_nan=False)] = None,
+) -> Response:
+    """The recorded poses from ``from`` to ``to`` (seconds) as a glTF animation of the robot:
+    one node per joint, linear in the servo angles, so any glTF viewer replays the walk."""
+
+    def render() -> posing.Posed:
+        with database.read() as session:
+            samples = pose_log.read(session, robot, start, stop)
+            if not samples:
+                raise NotFound(
+                    f"robot {robot!r} has no poses recorded in that interval", loc=("from",)
+                )
+            data = posing.animation(robots.SessionStore(session, blobs), robot, samples)
+        tag = "anim:" + hashlib.sha256(data).hexdigest()[:32]
+        return posing.Posed(data, "model/gltf-binary", tag, utcnow(), 0)
+
+    posed = await to_thread.run_sync(render, limiter=RENDERING)
+    stored = downloads.generated(posed, "animation.glb", request.url.path)
     return await downloads.serve(reads, stored, request.method, request.headers, request.url.path)

@@ -1,0 +1,44 @@
+"""Recorded poses, by robot (site) and time: written by the simulation, read by animations."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from sqlalchemy import insert, select
+from sqlalchemy.orm import Session
+
+from lom.errors import NotFound
+from lom.poses import MAX_SAMPLES, PoseSample
+from storage import orm
+
+
+def record(session: Session, site: str, samples: Sequence[PoseSample]) -> int:
+    """Append ``samples`` to the robot's recording; every node must be one of the robot's."""
+    members = set(session.scalars(select(orm.Node.id).where(orm.Node.site == site)))
+    if not members:
+        raise NotFound(f"no robot {site!r}", loc=("robot",))
+    for i, sample in enumerate(samples):
+        if sample.node not in members:
+            raise NotFound(
+                f"node {sample.node!r} is not part of robot {site!r}", loc=("samples", i, "node")
+            )
+    session.execute(
+        insert(orm.PoseSample),
+        [{"site": site, "t": s.t, "node_id": s.node, "joints": s.joints} for s in samples],
+    )
+    return len(samples)
+
+
+def read(
+    session: Session, site: str, start: float | None = None, stop: float | None = None
+) -> list[PoseSample]:
+    """The robot's samples with ``start <= t <= stop``, in time order (at most MAX_SAMPLES)."""
+    query = select(orm.PoseSample.t, orm.PoseSample.node_id, orm.PoseSample.joints).where(
+        orm.PoseSample.site == site
+    )
+    if start is not None:
+        query = query.where(orm.PoseSample.t >= start)
+    if stop is not None:
+        query = query.where(orm.PoseSample.t <= stop)
+    found = session.execute(query.order_by(orm.PoseSample.t, orm.PoseSample.pk).limit(MAX_SAMPLES))
+    return [PoseSample(t=t, node=node, joints=joints) for t, node, joints in found]
