@@ -8,8 +8,9 @@ characters, as in SNVT_file_status.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from datetime import datetime
-from typing import Annotated, Final
+from typing import Annotated, Final, Literal
 
 from pydantic import Field
 
@@ -60,6 +61,31 @@ def mesh_format(name: str, media_type: str) -> str | None:
     return MESH_MEDIA.get(media_type)
 
 
+class MeshFacts(Model):
+    """What a stored mesh file is, read from it when it was stored."""
+
+    format: str
+    vertices: int
+    faces: int
+    bounds: Annotated[
+        tuple[tuple[float, float, float], tuple[float, float, float]],
+        Field(description="Lowest and highest corner, in the file's units"),
+    ]
+    units: Annotated[
+        str | None, Field(description="As the file declares them (glTF: metres); else unknown")
+    ] = None
+    up_axis: Annotated[
+        Literal["+y", "+z"] | None,
+        Field(description="The file's up axis: +y for glTF by its specification; else unknown"),
+    ] = None
+    watertight: bool
+
+
+Inspector = Callable[[bytes, str, str], MeshFacts | None]
+"""(data, name, media type) -> the mesh's facts, None when it is no mesh; raises
+Invalid for a mesh that cannot be read or is degenerate."""
+
+
 class FileInfo(Model):
     """One directory entry, as ``GET /nodes/{id}/files`` lists it."""
 
@@ -72,6 +98,7 @@ class FileInfo(Model):
     created_at: datetime
     generated: Annotated[bool, Field(description="Derived from the control model")] = False
     href: str
+    mesh: MeshFacts | None = None
 
 
 class Directory(Model):

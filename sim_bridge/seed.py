@@ -5,6 +5,7 @@ from __future__ import annotations
 from sqlalchemy.orm import Session
 
 from lom.transfer import Bundle, ImportReport
+from models3d.validate import inspect_mesh
 from sim_bridge import elma, laboratory
 from storage import bundle, files, nodes
 from storage.blobs import BlobStore
@@ -34,5 +35,6 @@ def seed(session: Session, blobs: BlobStore, *, only_if_empty: bool = True) -> I
             name=name,
             media_type="model/gltf-binary",
             data=data,
+            mesh=inspect_mesh(data, "glb"),
         )
     return report

@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import datetime
 
+import orjson
 from anyio import to_thread
 
 from lom.errors import NotFound
@@ -86,7 +87,7 @@ class FileReads:
 
 
 _ENTRY = """
-SELECT f.name, f.media_type, f.sha256, f.size, f.created_at
+SELECT f.name, f.media_type, f.sha256, f.size, f.created_at, f.mesh
 FROM nodes AS n LEFT JOIN node_files AS f ON f.node_pk = n.pk AND f.idx = ?
 WHERE n.id = ?
 """
@@ -121,11 +122,13 @@ class SqliteFileReads(FileReads):
         found = self.connection.get().execute(_ENTRY, (index, node_id)).fetchone()
         if found is None:
             raise NotFound(f"no node {node_id!r}", loc=("id",))
-        name, media_type, digest, size, created = found
+        name, media_type, digest, size, created, mesh = found
         if name is None:
             raise NotFound(f"node {node_id!r} has no file {index}", loc=("index",))
+        facts = orjson.loads(mesh) if mesh is not None else None
+        stamp = stored_datetime(created)
         return files.Stored(
-            files.info(node_id, index, name, media_type, digest, size, stored_datetime(created))
+            files.info(node_id, index, name, media_type, digest, size, stamp, facts)
         )
 
     async def read(self, stored: files.Stored, start: int, stop: int) -> bytes:

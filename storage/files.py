@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 
 from lom import files
 from lom.errors import Invalid, NotFound, ReadOnly
-from lom.files import Directory, FileInfo
+from lom.files import Directory, FileInfo, MeshFacts
 from storage import nodes, orm, rows
 from storage.blobs import BlobStore
 from storage.types import utcnow
@@ -91,8 +91,13 @@ def put(
     name: str,
     media_type: str,
     data: bytes,
+    mesh: MeshFacts | None = None,
 ) -> FileInfo:
-    """Store ``data`` as file ``index`` of the node, replacing what was there."""
+    """Store ``data`` as file ``index`` of the node, replacing what was there.
+
+    ``mesh`` is what an inspection found the bytes to be (the caller checks a
+    mesh before it is stored: storage does not read meshes).
+    """
     if index in GENERATED:
         raise ReadOnly(f"file {index} is generated from the control model", loc=("index",))
     if not files.FIRST_FREE <= index <= files.MAX_INDEX:
@@ -111,6 +116,7 @@ def put(
         sha256=digest,
         size=len(data),
         created_at=utcnow(),
+        mesh=mesh.model_dump(mode="json") if mesh is not None else None,
     )
     session.add(entry)
     session.flush()
@@ -146,7 +152,14 @@ def _node(session: Session, node_id: str) -> tuple[int, dict[str, object]]:
 
 def _info(node_id: str, entry: orm.NodeFile) -> FileInfo:
     return info(
-        node_id, entry.idx, entry.name, entry.media_type, entry.sha256, entry.size, entry.created_at
+        node_id,
+        entry.idx,
+        entry.name,
+        entry.media_type,
+        entry.sha256,
+        entry.size,
+        entry.created_at,
+        entry.mesh,
     )
 
 
@@ -158,6 +171,7 @@ def info(
     digest: str,
     size: int,
     created_at: datetime,
+    mesh: dict[str, Any] | None = None,
 ) -> FileInfo:
     """A directory entry from its stored columns."""
     return FileInfo(
@@ -169,6 +183,7 @@ def info(
         etag=etag(digest),
         created_at=created_at,
         href=f"{API}/nodes/{node_id}/files/{index}",
+        mesh=MeshFacts.model_validate(mesh) if mesh is not None else None,
     )
 
 

@@ -337,6 +337,8 @@ class NodeFile(Base):
     sha256: Mapped[str] = mapped_column(ForeignKey("blobs.sha256"), index=True)
     size: Mapped[int] = mapped_column(BigInteger)
     created_at: Mapped[datetime]
+    mesh: Mapped[dict[str, Any] | None]
+    """What the file is when it is a mesh (lom.files.MeshFacts), read when it was stored."""
 
     def __repr__(self) -> str:
         return f"NodeFile({self.node_pk}#{self.idx} {self.name!r})"

@@ -35,7 +35,7 @@ from lom.file_transfer import (
     slice_span,
     window_error,
 )
-from lom.files import FIRST_FREE, check_name
+from lom.files import FIRST_FREE, Inspector, check_name
 from storage import files, nodes, orm
 from storage.blobs import BlobStore
 
@@ -258,8 +258,13 @@ def close(
     now: datetime,
     *,
     discard: bool,
+    inspect: Inspector,
 ) -> FileStatusBody:
-    """FR_CLOSE_FILE (a write is published atomically) or FR_CLOSE_DELETE_FILE (discarded)."""
+    """FR_CLOSE_FILE (a write is published atomically) or FR_CLOSE_DELETE_FILE (discarded).
+
+    A written mesh must pass ``inspect`` first: a broken one raises, the
+    request rolls back, and the session stays open to be discarded.
+    """
     row = _session(session, node_id, index, sid, now)
     etag = None
     if row.request not in READS and not discard:
@@ -271,14 +276,16 @@ def close(
             )
         )
         assert row.name is not None
+        media = row.media_type or "application/octet-stream"
         info = files.put(
             session,
             blobs,
             node_id,
             row.file_index,
             name=row.name,
-            media_type=row.media_type or "application/octet-stream",
+            media_type=media,
             data=data,
+            mesh=inspect(data, row.name, media),
         )
         etag = info.etag
     body = _body(session, row)

@@ -14,7 +14,6 @@ import base64
 import binascii
 import hashlib
 import secrets
-from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 
@@ -32,12 +31,12 @@ from lom.errors import (
     ReadOnly,
     TooLarge,
 )
+from lom.files import Inspector
 from storage import files, nodes, orm
 from storage.blobs import BlobStore
 
 CHECKSUMS = {"sha1": hashlib.sha1, "sha256": hashlib.sha256}
-MeshCheck = Callable[[bytes, str, str], None]
-"""(data, name, media type) -> None, raising Invalid for an unreadable mesh."""
+MeshCheck = Inspector
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,7 +192,7 @@ def _finish(
         )
     )
     try:
-        check(content, row.name, row.media_type)
+        facts = check(content, row.name, row.media_type)
     except Invalid as exc:
         _discard(session, row.id)
         return Appended(row.offset, done=True, refused=exc)
@@ -205,6 +204,7 @@ def _finish(
         name=row.name,
         media_type=row.media_type,
         data=content,
+        mesh=facts,
     )
     session.execute(delete(orm.UploadChunk).where(orm.UploadChunk.upload_id == row.id))
     row.completed_at = now

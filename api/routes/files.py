@@ -11,7 +11,7 @@ from api.deps import BlobsDep, FileReadsDep, SessionDep, SettingsDep
 from lom import files as lom_files
 from lom.files import Directory, FileInfo
 from lom.types import NodeId
-from models3d.validate import check_mesh
+from models3d.validate import inspect_upload
 from storage import files
 
 router = APIRouter(prefix="/nodes/{node_id}/files", tags=["files"])
@@ -91,15 +91,16 @@ def upload(
         ),
     ],
 ) -> FileInfo:
-    """Store a small file at ``index``; a mesh (by name or type) must load, or nothing is kept."""
+    """Store a small file at ``index``; a mesh (by name or type) must load and not be
+    degenerate, or nothing is kept: its bounds, units and up axis are kept with it."""
     lom_files.check_name(name)
     media = request.headers.get("content-type", "application/octet-stream").split(";")[0]
     if media in ("", "application/octet-stream"):
         media = lom_files.MEDIA_TYPES.get(lom_files.extension(name), "application/octet-stream")
-    mesh = lom_files.mesh_format(name, media)
-    if mesh is not None:
-        check_mesh(body, mesh)
-    return files.put(session, blobs, node_id, index, name=name, media_type=media, data=body)
+    facts = inspect_upload(body, name, media)
+    return files.put(
+        session, blobs, node_id, index, name=name, media_type=media, data=body, mesh=facts
+    )
 
 
 @router.delete("/{index}", status_code=204)

@@ -12,6 +12,7 @@ from api.responses import file_status
 from lom import files as lom_files
 from lom.file_transfer import MAX_SLICE, Ack, FileRequest, FileStatusBody, Position, SessionOpen
 from lom.types import NodeId
+from models3d.validate import inspect_upload
 from storage import transfers
 from storage.types import utcnow
 
@@ -129,7 +130,11 @@ def close(
     sid: SessionId,
     discard: Annotated[bool, Query(description="FR_CLOSE_DELETE_FILE")] = False,
 ) -> Response:
-    """Close: a written file is published atomically with its new ETag, or discarded."""
+    """Close: a written file is published atomically with its new ETag, or discarded.
+
+    A written mesh must load and not be degenerate, or the close is refused (422)."""
     return file_status(
-        transfers.close(session, blobs, node_id, index, sid, utcnow(), discard=discard)
+        transfers.close(
+            session, blobs, node_id, index, sid, utcnow(), discard=discard, inspect=inspect_upload
+        )
     )

@@ -10,10 +10,9 @@ from fastapi import APIRouter, Depends, Header, HTTPException, Path, Request, Re
 from api.deps import BlobsDep, SessionDep, SettingsDep
 from api.problems import problem
 from api.tus import TUS_VERSION
-from lom import files as lom_files
 from lom.errors import BadRequest, Invalid
 from lom.types import NodeId
-from models3d.validate import check_mesh
+from models3d.validate import inspect_upload
 from storage import uploads
 from storage.types import utcnow
 
@@ -37,12 +36,6 @@ router = APIRouter(
 
 def _headers(**extra: str) -> dict[str, str]:
     return {"Tus-Resumable": TUS_VERSION, **extra}
-
-
-def _check(data: bytes, name: str, media_type: str) -> None:
-    mesh = lom_files.mesh_format(name, media_type)
-    if mesh is not None:
-        check_mesh(data, mesh)
 
 
 @router.options("", status_code=204)
@@ -86,7 +79,7 @@ def create(
         now=utcnow(),
         max_bytes=settings.max_file_bytes,
         expires_s=settings.upload_expires_s,
-        check=_check,
+        check=inspect_upload,
     )
     if finished is not None and finished.refused is not None:
         return _refused(request, finished.refused)
@@ -164,7 +157,7 @@ def append(
         data=data,
         checksum=upload_checksum,
         now=utcnow(),
-        check=_check,
+        check=inspect_upload,
     )
     if done.refused is not None:
         return _refused(request, done.refused)

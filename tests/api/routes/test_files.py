@@ -247,3 +247,38 @@ def test_filesystem_backend_reads_ranges(tmp_path):
     assert blobs.path(digest).read_bytes() == DATA
     assert b"".join(blobs.read(NoSession(), digest, 90, 310)) == DATA[90:310]
     assert io.BytesIO(DATA).getvalue() == DATA
+
+
+@pytest.mark.parametrize(
+    ("name", "file_type", "up"),
+    [
+        ("p.glb", "glb", "+y"),
+        ("p.stl", "stl", None),
+        ("p.ply", "ply", None),
+        ("p.obj", "obj", None),
+    ],
+)
+async def test_any_mesh_is_kept_with_its_bounds_units_and_up_axis(client, name, file_type, up):
+    a = await create(client)
+    box = trimesh.creation.box(extents=(1.0, 2.0, 3.0))
+    data = box.export(file_type=file_type)
+    data = data.encode() if isinstance(data, str) else data
+    stored = await _put(client, a["id"], 3, data, name=name)
+    assert stored.status_code == 200, stored.text
+    facts = stored.json()["mesh"]
+    assert facts["bounds"] == [[-0.5, -1.0, -1.5], [0.5, 1.0, 1.5]]
+    assert (facts["format"], facts["up_axis"], facts["watertight"]) == (file_type, up, True)
+    listed = (await client.get(f"/nodes/{a['id']}/files")).json()["files"]
+    assert next(f for f in listed if f["index"] == 3)["mesh"] == facts
+    plain = await _put(client, a["id"], 4, b"just text", name="notes.txt")
+    assert plain.json()["mesh"] is None
+
+
+async def test_a_degenerate_mesh_stores_nothing(client, snapshot):
+    a = await create(client)
+    before = snapshot()
+    line = b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n"
+    refused = await _put(client, a["id"], 3, line, name="line.obj")
+    assert refused.status_code == 422
+    assert "degenerate" in refused.json()["detail"]
+    assert snapshot() == before

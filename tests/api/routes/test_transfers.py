@@ -225,3 +225,20 @@ async def test_long_timed_out_sessions_are_purged_by_the_next_open(client, datab
     await _open(client, node_id)
     assert (await client.get(old)).status_code == 404
     assert (await client.get(recent)).status_code == 410
+
+
+async def test_a_broken_mesh_written_slice_by_slice_is_not_published(client):
+    node_id = (await create(client))["id"]
+    opened = await client.post(
+        f"/nodes/{node_id}/files/5/sessions",
+        json={"request": "open_to_receive", "name": "half.glb", "media_type": "model/gltf-binary"},
+    )
+    url = opened.headers["location"].removeprefix("/api/v1")
+    half = b"glTF" + b"\x02\x00\x00\x00" + b"\x00" * 20  # a header and nothing behind it
+    for n, start in enumerate(range(0, len(half) + 1, 32)):
+        await client.put(f"{url}/slices/{n}", content=half[start : start + 32], headers=OCTETS)
+    refused = await client.delete(url)
+    assert refused.status_code == 422
+    assert (await client.get(f"/nodes/{node_id}/files/5")).status_code == 404
+    assert (await client.get(url)).status_code == 200  # still open: the client may discard it
+    assert (await client.delete(url, params={"discard": "true"})).status_code == 200
