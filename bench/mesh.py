@@ -19,14 +19,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing
 import os
 import re
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -146,38 +147,52 @@ def viewer(url: str, seconds: int) -> tuple[float, float, int, int]:
     )
 
 
-class Walker(threading.Thread):
-    """Moves one leg every 40 ms through the storage layer, round the six."""
+class Walker:
+    """Moves one leg every 40 ms through the storage layer, round the six, in a process of its
+    own: a thread here would hold the GIL against the viewer's client and slow its clock."""
 
     def __init__(self, db: Path) -> None:
-        super().__init__(daemon=True)
         self.db = db
-        self.stop = threading.Event()
-        self.moves = 0
+        self.stop = multiprocessing.Event()
+        self.moves = multiprocessing.Value("i", 0)
+        self.process = multiprocessing.Process(
+            target=_walk, args=(str(db), self.stop, self.moves), daemon=True
+        )
 
-    def run(self) -> None:
-        from models3d import elma
-        from storage import variables
-        from storage.config import Settings
-        from storage.db import Database
+    def start(self) -> None:
+        self.process.start()
 
-        database = Database.open(Settings(database_url=f"sqlite:///{self.db}"))
-        tick = 0
-        next_at = time.monotonic()
-        while not self.stop.is_set():
-            leg = elma.LEGS[tick % 6]
-            phase = tick * 0.04 * 2 * math.pi / 2.4
-            with database.write() as session:
-                variables.report_outputs(
-                    session,
-                    f"elma-leg-{leg}",
-                    {"nvoAlphaPos": 30 * math.sin(phase), "nvoBetaPos": 20 * math.cos(phase)},
-                )
-            self.moves += 1
-            tick += 1
-            next_at += 0.04
-            self.stop.wait(max(0.0, next_at - time.monotonic()))
-        database.dispose()
+    def is_alive(self) -> bool:
+        return self.process.is_alive()
+
+    def join(self) -> None:
+        self.process.join(timeout=10)
+
+
+def _walk(db: str, stop: Any, moves: Any) -> None:
+    from models3d import elma
+    from storage import variables
+    from storage.config import Settings
+    from storage.db import Database
+
+    database = Database.open(Settings(database_url=f"sqlite:///{db}"))
+    tick = 0
+    next_at = time.monotonic()
+    while not stop.is_set():
+        leg = elma.LEGS[tick % 6]
+        phase = tick * 0.04 * 2 * math.pi / 2.4
+        with database.write() as session:
+            variables.report_outputs(
+                session,
+                f"elma-leg-{leg}",
+                {"nvoAlphaPos": 30 * math.sin(phase), "nvoBetaPos": 20 * math.cos(phase)},
+            )
+        with moves.get_lock():
+            moves.value += 1
+        tick += 1
+        next_at += 0.04
+        stop.wait(max(0.0, next_at - time.monotonic()))
+    database.dispose()
 
 
 def main() -> None:
@@ -215,7 +230,7 @@ def main() -> None:
         for proc in (ours, peer):
             proc.terminate()
             proc.wait(timeout=10)
-    moves = walker.moves / (4 * args.seconds + 0.5)
+    moves = walker.moves.value / (4 * args.seconds + 0.5)
     ratio = ours_rate / peer_rate
     print(f"GET /robots/elma/scene.glb, legs moving {moves:.0f} times/s")
     print("  wrk -c8, every request rendered:")
