@@ -101,7 +101,7 @@ class FastPaths:
             store is None
             or not site
             or not leaf.startswith("scene.")
-            or fmt not in posing.FORMATS
+            or fmt not in posing.SCENE_FORMATS  # a baked export is too slow for the loop
             or mode not in posing.MODES
             or any(key != "pose" for key in query)
             or len(query.getlist("pose")) > 1

@@ -36,6 +36,8 @@ _LOAD_ERRORS = (
     zipfile.BadZipFile,
     EOFError,
     NotImplementedError,
+    OverflowError,
+    UnboundLocalError,  # trimesh's GLB reader on some truncated files
 )
 
 
@@ -57,15 +59,19 @@ def inspect_mesh(data: bytes, file_type: str) -> MeshFacts:
     label = file_type.upper()
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=file_type, process=False)
+        if isinstance(loaded, trimesh.Scene):
+            meshes = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
+        else:
+            meshes = [loaded] if isinstance(loaded, trimesh.Trimesh) else []
     except _LOAD_ERRORS as exc:
         raise Invalid(f"not a readable {label} mesh: {exc}", loc=("body",)) from exc
-    if isinstance(loaded, trimesh.Scene):
-        meshes = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)]
-    else:
-        meshes = [loaded] if isinstance(loaded, trimesh.Trimesh) else []
     faces = sum(len(m.faces) for m in meshes)
     if faces == 0:
         raise Invalid(f"the {label} file holds no faces", loc=("body",))
+    for m in meshes:
+        indices = np.asarray(m.faces)
+        if indices.size and (indices.min() < 0 or indices.max() >= len(m.vertices)):
+            raise Invalid(f"the {label} file has faces naming vertices it lacks", loc=("body",))
     vertices = np.concatenate([m.vertices for m in meshes])
     if not np.isfinite(vertices).all():
         raise Invalid(f"the {label} file has coordinates that are not numbers", loc=("body",))

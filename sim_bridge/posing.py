@@ -218,8 +218,7 @@ def scene(store: robots.SiteStore, site: str, file_format: Format, mode: PoseMod
     ]
     if not any(p.mesh is not None for p in parts):
         raise NotFound(f"no robot {site!r}: no node of that site has a mesh", loc=("robot",))
-    ids = {p.id for p in parts}
-    roots = [p.id for p in parts if p.parent not in ids]
+    roots = robot_roots(site, parts)
     template, _ = _template(store, parts, roots, store.files_of(site))
     transforms = {
         p.id: gltf.Transform.of(
@@ -237,6 +236,35 @@ def scene(store: robots.SiteStore, site: str, file_format: Format, mode: PoseMod
         max(p.updated_at for p in parts),
         index,
     )
+
+
+def robot_roots(site: str, parts: Sequence[Part]) -> list[str]:
+    """The members no other member carries, once the tree is known to be one.
+
+    A robot's meshes must be its members' own files: the scene's validator
+    is made from the members' file versions alone, so a mesh elsewhere could
+    change without the scene's ETag changing.  Poses whose parents go round
+    in a circle place nothing and are refused too.
+    """
+    ids = {p.id for p in parts}
+    parent = {p.id: p.parent for p in parts if p.parent in ids}
+    for p in parts:
+        if p.mesh is not None and p.mesh.node not in ids:
+            raise Invalid(
+                f"{p.id}'s mesh is a file of {p.mesh.node!r}, which is not part of robot {site!r}",
+                loc=(p.id, "localisation", "representations"),
+            )
+        seen = {p.id}
+        at = p.id
+        while at in parent:
+            at = parent[at]
+            if at in seen:
+                raise Invalid(
+                    f"the poses of robot {site!r} go round in a circle through {p.id!r}",
+                    loc=(p.id, "localisation", "pose", "parent"),
+                )
+            seen.add(at)
+    return [p.id for p in parts if p.id not in parent]
 
 
 def _part(store: robots.SiteStore, node_id: str) -> Part:
@@ -289,9 +317,12 @@ def _template(
                 stored, mesh_key = sources[p.id]
                 if mesh_key not in meshes:
                     mesh = _mesh(store, stored, p.mesh.pose)
-                    name = stored.info.name.rsplit(".", 1)[0] or "mesh"
-                    if any(m.name == name for m in meshes.values()):
-                        name = f"{name}-{len(meshes)}"
+                    base = stored.info.name.rsplit(".", 1)[0] or "mesh"
+                    taken = {m.name for m in meshes.values()}
+                    name, n = base, 1
+                    while name in taken:  # two files may share a name: parts may not
+                        n += 1
+                        name = f"{base}-{n}"
                     meshes[mesh_key] = gltf.Part(name, mesh, _colour(mesh))
         nodes = [
             gltf.Node(
@@ -369,32 +400,37 @@ def animation(store: robots.SiteStore, site: str, samples: Sequence[PoseSample])
     Each joint is a glTF node of its own turning about one axis, so the
     viewer's interpolation of a rotation (slerp) is exactly a linear one of
     the servo angle between samples.  Times start at 0 with the first sample;
-    a joint a sample leaves out keeps its angle (from neutral at the start).
+    a joint a sample leaves out keeps its angle.  Every jointed node starts at
+    its neutral pose at time 0, whenever its first sample comes.
     """
     found = store.versions(site)
     if not found:
         raise NotFound(f"no robot {site!r}", loc=("robot",))
     parts = [part_of(m) for m in store.documents([i for i, _, _ in found])]
     by_id = {p.id: p for p in parts}
+    # a node that has left the robot since it was recorded is not drawn: its samples go
+    samples = [s for s in samples if s.node in by_id]
+    if not samples:
+        raise NotFound(f"no recorded pose of robot {site!r} names one of its nodes", loc=("from",))
     for i, sample in enumerate(samples):
-        part = by_id.get(sample.node)
-        if part is None:
-            raise NotFound(f"node {sample.node!r} is not part of robot {site!r}", loc=(i, "node"))
+        known = {j.name for j in by_id[sample.node].joints}
         for name in sample.joints:
-            if name not in {j.name for j in part.joints}:
+            if name not in known:
                 raise Invalid(f"node {sample.node!r} has no joint {name!r}", loc=(i, name))
-    roots = [p.id for p in parts if p.parent not in by_id]
+    roots = robot_roots(site, parts)
     template = _chain_template(store, parts, roots, store.files_of(site))
-    start = samples[0].t if samples else 0.0
+    start = samples[0].t
     angles = {p.id: {j.name: j.neutral_deg for j in p.joints} for p in parts}
     timelines: dict[str, tuple[list[float], list[dict[str, float]]]] = {}
     for sample in samples:
         angles[sample.node] = {**angles[sample.node], **sample.joints}
-        times, states = timelines.setdefault(sample.node, ([], []))
-        if times and sample.t - start == times[-1]:
+        times, states = timelines.setdefault(sample.node, ([0.0], [_neutral(by_id[sample.node])]))
+        # times are written as float32: two that would be one there are one instant
+        at = float(np.float32(sample.t - start))
+        if at <= times[-1]:
             states[-1] = dict(angles[sample.node])  # the same instant again: the later wins
         else:
-            times.append(sample.t - start)
+            times.append(at)
             states.append(dict(angles[sample.node]))
     transforms: dict[str, gltf.Transform] = {}
     for p in parts:
@@ -405,6 +441,29 @@ def animation(store: robots.SiteStore, site: str, samples: Sequence[PoseSample])
         for name in per_state[0]:
             tracks.append(gltf.Track(name, times, [t[name] for t in per_state]))
     return template.glb(transforms, tracks)
+
+
+def _neutral(part: Part) -> dict[str, float]:
+    return {j.name: j.neutral_deg for j in part.joints}
+
+
+def check_samples(store: robots.SiteStore, site: str, samples: Sequence[PoseSample]) -> None:
+    """Refuse a recording that names a node outside the robot, or a joint the node lacks or
+    beyond its limits: one bad sample would otherwise spoil every animation that covers it."""
+    found = store.versions(site)
+    if not found:
+        raise NotFound(f"no robot {site!r}", loc=("robot",))
+    parts = {p.id: p for p in (part_of(m) for m in store.documents([i for i, _, _ in found]))}
+    for i, sample in enumerate(samples):
+        part = parts.get(sample.node)
+        if part is None:
+            raise NotFound(
+                f"node {sample.node!r} is not part of robot {site!r}", loc=("samples", i, "node")
+            )
+        try:
+            kinematics.check_angles(part.joints, sample.joints)
+        except Invalid as exc:
+            raise exc.at(("samples", i, "joints")) from exc
 
 
 def _chain_names(part: Part) -> list[str]:

@@ -121,9 +121,11 @@ async def robot_scene(
 
 @router.post("/robots/{robot}/poses", status_code=201, dependencies=JSON_ONLY)
 def record_poses(
-    session: SessionDep, robot: Annotated[str, Path()], body: PoseRecording
+    session: SessionDep, blobs: BlobsDep, robot: Annotated[str, Path()], body: PoseRecording
 ) -> dict[str, int]:
-    """Append samples (seconds of the recording's own clock, joint angles in degrees)."""
+    """Append samples (seconds of the recording's own clock, joint angles in degrees); each
+    names a node of the robot and joints it has, within their limits."""
+    posing.check_samples(robots.SessionStore(session, blobs), robot, body.samples)
     return {"recorded": pose_log.record(session, robot, body.samples)}
 
 

@@ -55,6 +55,13 @@ def _stl(triangles: list[list[tuple[float, float, float]]]) -> bytes:
         (_stl([[(0, 0, 0), (1, 1, 1), (2, 2, 2)]]), "stl", "degenerate"),
         (_stl([[(0, 0, 0), (float("nan"), 0, 0), (0, 1, 0)]]), "stl", "not numbers"),
         (b"v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", "obj", "degenerate"),
+        (
+            b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+            b"property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+            b"end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 -1\n",
+            "ply",
+            "lacks",
+        ),
     ],
 )
 def test_broken_and_degenerate_meshes_are_refused(data, file_type, says):

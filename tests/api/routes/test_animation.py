@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from models3d import elma
 from sim_bridge.seed import seed
+from tests.factories import problem_fields
 from tests.gltf_validator import assert_valid
 
 pytestmark = pytest.mark.anyio
@@ -112,6 +113,8 @@ async def test_bad_recordings_store_nothing(client, seeded, snapshot):
         ({"samples": [{"t": 0, "node": "lab-store", "joints": {}}]}, 404),
         ({"samples": [{"t": -1, "node": "elma-leg-l1", "joints": {}}]}, 422),
         ({"samples": [{"t": 0, "node": "elma-leg-l1", "joints": {"alpha": math.inf}}]}, 422),
+        ({"samples": [{"t": 0, "node": "elma-leg-l1", "joints": {"gamma": 3}}]}, 422),
+        ({"samples": [*walk(), {"t": 9, "node": "elma-leg-l1", "joints": {"alpha": 300}}]}, 422),
         ({"samples": []}, 422),
     ]
     for body, status in cases:
@@ -121,15 +124,42 @@ async def test_bad_recordings_store_nothing(client, seeded, snapshot):
             headers={"content-type": "application/json"},
         )
         assert response.status_code == status, response.text
+    beyond = await client.post(
+        "/robots/elma/poses",
+        json={"samples": [{"t": 0, "node": "elma-leg-l1", "joints": {"alpha": 36}}]},
+    )
+    assert problem_fields(beyond) == ["samples[0].joints.alpha"]
     assert (await client.post("/robots/nobody/poses", json={"samples": walk()})).status_code == 404
     assert snapshot() == before
-    # a joint the node does not have is refused when the animation is made
-    await client.post(
-        "/robots/elma/poses",
-        json={"samples": [{"t": 0, "node": "elma-leg-l1", "joints": {"gamma": 3}}]},
-    )
-    refused = await client.get("/robots/elma/animation.glb")
-    assert refused.status_code == 422
+
+
+async def test_a_leg_first_sampled_later_starts_neutral_and_float32_instants_merge(client, seeded):
+    samples = [
+        {"t": 0.0, "node": "elma-leg-l1", "joints": {"alpha": 1}},
+        {"t": 1.0, "node": "elma-leg-r2", "joints": {"alpha": 30, "beta": 5}},
+        {"t": 20000.0, "node": "elma-leg-l1", "joints": {"alpha": 10}},
+        {"t": 20000.0009, "node": "elma-leg-l1", "joints": {"alpha": 12}},  # the same in float32
+    ]
+    assert (await client.post("/robots/elma/poses", json={"samples": samples})).status_code == 201
+    got = await client.get("/robots/elma/animation.glb")
+    assert got.status_code == 200
+    assert_valid(got.content)
+    doc = pygltflib.GLTF2.load_from_bytes(got.content)
+    times, turns = _sampled(doc, got.content, "elma-leg-r2", "rotation")
+    assert times == pytest.approx([0.0, 1.0])
+    neutral = gltf_rotation(elma.hip_matrix("r2"))
+    assert np.allclose(turns[0], neutral, atol=1e-6)  # at rest until its first sample
+    l1_times, l1_turns = _sampled(doc, got.content, "elma-leg-l1", "rotation")
+    assert l1_times == [0.0, 20000.0]
+    later = gltf_rotation(elma.leg_transform("l1", 12.0, 0.0))  # the later of the two wins
+    assert np.allclose(l1_turns[1], later, atol=1e-6)
+
+
+def gltf_rotation(matrix: np.ndarray) -> tuple[float, float, float, float]:
+    from models3d.kinematics import matrix_quaternion
+
+    w, x, y, z = matrix_quaternion(matrix)
+    return (x, y, z, w)
 
 
 def test_lom_mesh_animate_turns_a_log_file_into_a_glb(tmp_path, monkeypatch):

@@ -134,3 +134,54 @@ async def test_bad_poses_formats_and_robots_are_problems(client, seeded):
     assert nobody.headers["content-type"] == "application/problem+json"
     assert (await client.get("/nodes/lab-store/localisation/mesh")).status_code == 404
     assert (await client.get("/nodes/nobody/localisation/mesh")).status_code == 404
+
+
+async def _point_mesh_at(client, node_id: str, uri: str) -> None:
+    localisation = (await client.get(f"/nodes/{node_id}/lom/localisation")).json()
+    for rep in localisation["representations"]:
+        if rep["kind"] == "mesh":
+            rep["uri"] = uri
+    put = await client.put(f"/nodes/{node_id}/lom/localisation", json=localisation)
+    assert put.status_code == 200, put.text
+
+
+async def _store(client, node_id: str, index: int, mesh: trimesh.Trimesh, name: str) -> None:
+    put = await client.put(
+        f"/nodes/{node_id}/files/{index}",
+        params={"name": name},
+        content=mesh.export(file_type="glb"),
+        headers={"content-type": "model/gltf-binary"},
+    )
+    assert put.status_code == 200, put.text
+
+
+async def test_meshes_with_the_same_file_name_stay_apart(client, seeded):
+    await _store(client, "elma-leg-l1", 3, trimesh.creation.box(extents=(1, 1, 1)), "chassis-2.glb")
+    await _store(client, "elma-leg-l2", 3, trimesh.creation.icosphere(radius=2.0), "chassis.glb")
+    await _point_mesh_at(client, "elma-leg-l1", "/api/v1/nodes/elma-leg-l1/files/3")
+    await _point_mesh_at(client, "elma-leg-l2", "/api/v1/nodes/elma-leg-l2/files/3")
+    doc = pygltflib.GLTF2.load_from_bytes((await client.get("/robots/elma/scene.glb")).content)
+    names = [m.name for m in doc.meshes]
+    assert len(names) == len(set(names)) == 5
+    by_node = {n.name: doc.meshes[n.mesh].primitives[0] for n in doc.nodes if n.mesh is not None}
+    extent = {
+        node: doc.accessors[primitive.attributes.POSITION].max[0]
+        for node, primitive in by_node.items()
+    }
+    assert extent["elma-leg-l1"] == pytest.approx(0.5)  # its own box, not the ball
+    assert extent["elma-leg-l2"] == pytest.approx(2.0, abs=0.01)
+
+
+async def test_a_mesh_outside_the_robot_and_circular_poses_are_refused(client, seeded):
+    await _store(client, "lab-store", 5, trimesh.creation.box(), "box.glb")
+    await _point_mesh_at(client, "elma-leg-l1", "/api/v1/nodes/lab-store/files/5")
+    outside = await client.get("/robots/elma/scene.glb")
+    assert outside.status_code == 422
+    assert "not part of robot" in outside.json()["detail"]
+    await _point_mesh_at(client, "elma-leg-l1", "/api/v1/nodes/elma-leg-l1/files/2")
+    head = (await client.get("/nodes/elma-head/lom/localisation")).json()
+    head["pose"]["parent"] = "elma-leg-l1"
+    assert (await client.put("/nodes/elma-head/lom/localisation", json=head)).status_code == 200
+    circle = await client.get("/robots/elma/scene.glb")
+    assert circle.status_code == 422
+    assert "circle" in circle.json()["detail"]
