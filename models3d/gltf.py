@@ -9,12 +9,15 @@ into a binary chunk of their own per call.  bench/mesh.py compares this with
 building a trimesh Scene and exporting it per request.
 
 Layout follows the glTF 2.0 specification: little-endian, 4-byte aligned
-chunks, POSITION accessors with min and max, indices as unsigned ints.
+chunks, POSITION accessors with min and max, indices as unsigned ints, and
++y up: every scene hangs under one root node, :data:`UP_ROOT`, that turns the
+z-up frames of the LOM over.  STL, OBJ and PLY keep z up.
 """
 
 from __future__ import annotations
 
 import base64
+import math
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -34,6 +37,10 @@ FLOAT, UNSIGNED_INT = 5126, 5125
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 TRIANGLES = 4
 GENERATOR = "LOM server models3d"
+UP_ROOT = "Z-up"
+"""The scene's root node (no node id has capitals, so it never clashes with a member)."""
+Z_UP_TO_Y_UP = (-math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
+"""(x, y, z, w): a quarter turn about x taking +z (our up) to +y (glTF's up)."""
 TRANSFORM_DIGITS = 12
 """Decimal places kept in node transforms: far below 1e-6 m, quaternions unit to 1e-11."""
 
@@ -161,11 +168,19 @@ class SceneTemplate:
             if node.children:
                 entry["children"] = [self._index[c] for c in node.children]
             nodes.append(entry)
+        # glTF is +y up; our frames are +z up: one root turns the whole scene over
+        nodes.append(
+            {
+                "name": UP_ROOT,
+                "rotation": list(Z_UP_TO_Y_UP),
+                "children": [self._index[r] for r in self.roots],
+            }
+        )
         self._bin = bytes(blob)
         self._json = {
             "asset": {"version": "2.0", "generator": GENERATOR},
             "scene": 0,
-            "scenes": [{"nodes": [self._index[r] for r in self.roots]}],
+            "scenes": [{"nodes": [len(nodes) - 1]}],
             "nodes": nodes,
             "meshes": meshes,
             "materials": materials,

@@ -45,6 +45,8 @@ MODES: Final = frozenset(get_args(PoseMode))
 SCENE_FORMATS: Final = frozenset({"glb", "gltf"})
 """Formats that keep the scene graph; the others get the transforms baked in."""
 _NODE_FILE = re.compile(r"^/api/v1/nodes/(?P<node>[^/]+)/files/(?P<index>\d+)$")
+Y_UP_TO_Z_UP: Final = kinematics.rotation("x", 90.0)
+"""``(4, 4) float``: a glTF file's +y up turned to the LOM's +z up."""
 MESH_CACHE = 64
 PART_CACHE = 256
 TEMPLATE_CACHE = 32
@@ -367,7 +369,10 @@ def _mesh(
         kind = mesh_format(stored.info.name, stored.info.media_type)
         if kind is None:
             raise Invalid(f"file {stored.info.index} is not a mesh", loc=("localisation",))
-        return flatten(trimesh.load(io.BytesIO(data), file_type=kind, process=False))
+        mesh = flatten(trimesh.load(io.BytesIO(data), file_type=kind, process=False))
+        if kind in ("glb", "gltf"):
+            mesh.apply_transform(Y_UP_TO_Z_UP)  # glTF is +y up, the LOM's frames +z
+        return mesh
 
     mesh = _meshes.get_or_make(stored.info.sha256, load).copy()
     mesh.apply_transform(pose)

@@ -9,10 +9,12 @@ import pygltflib
 import pytest
 import trimesh
 
-from models3d import elma, gltf, meshes
+from models3d import elma, gltf, kinematics, meshes
 from tests.gltf_validator import assert_valid
 
 LEG_NODES = [f"elma-leg-{leg}" for leg in elma.LEGS]
+Y_UP = kinematics.rotation("x", -90.0)
+"""The scene root every GLB and glTF hangs under: the LOM's +z up turned to glTF's +y."""
 GRID = list(itertools.product((-35.0, -10.0, 0.0, 22.5, 35.0), (-40.0, 0.0, 15.0, 40.0)))
 
 
@@ -73,18 +75,20 @@ def test_forward_kinematics_is_the_gltf_global_transform_of_the_foot(template, a
     for leg, name in zip(elma.LEGS, LEG_NODES, strict=True):
         world = _global(doc, names.index(name))
         foot = world @ elma.mount(elma.side(leg)) @ np.array([*elma.FOOT_POINT, 1.0])
-        assert np.allclose(foot[:3], elma.foot_position(leg, alpha, beta), atol=1e-6)
+        expected = Y_UP @ np.array([*elma.foot_position(leg, alpha, beta), 1.0])
+        assert np.allclose(foot[:3], expected[:3], atol=1e-6)
 
 
 def test_trimesh_and_pygltflib_read_back_the_same_nodes_and_transforms(template):
     transforms = posed(12.0, 30.0)
     data = template.glb(transforms)
     doc = pygltflib.GLTF2.load_from_bytes(data)
-    assert [n.name for n in doc.nodes] == ["elma-head", *LEG_NODES]
+    assert [n.name for n in doc.nodes] == ["elma-head", *LEG_NODES, gltf.UP_ROOT]
+    assert doc.scenes[0].nodes == [len(doc.nodes) - 1]
     scene = trimesh.load(io.BytesIO(data), file_type="glb")
     for leg, name in zip(elma.LEGS, LEG_NODES, strict=True):
         matrix, _ = scene.graph[name]
-        assert np.allclose(matrix, elma.leg_transform(leg, 12.0, 30.0), atol=1e-6)
+        assert np.allclose(matrix, Y_UP @ elma.leg_transform(leg, 12.0, 30.0), atol=1e-6)
         assert np.allclose(
             _global(doc, doc.nodes.index(next(n for n in doc.nodes if n.name == name))),
             matrix,

@@ -49,7 +49,9 @@ async def test_the_scene_is_the_chassis_with_six_legs_at_their_current_poses(
     doc = pygltflib.GLTF2.load_from_bytes(got.content)
     names = [n.name for n in doc.nodes]
     head = doc.nodes[names.index("elma-head")]
-    assert doc.scenes[0].nodes == [names.index("elma-head")]
+    (root,) = doc.scenes[0].nodes
+    assert doc.nodes[root].name == "Z-up"  # glTF is +y up: the z-up robot is turned over
+    assert doc.nodes[root].children == [names.index("elma-head")]
     assert sorted(names[i] for i in head.children) == LEG_NODES
     angles = {"l1": (20.0, 10.0), "r3": (-30.0, -5.0)}
     for leg, name in zip(elma.LEGS, LEG_NODES, strict=True):
@@ -108,7 +110,9 @@ async def test_a_node_mesh_at_given_current_and_neutral_angles(client, database,
         assert_valid(response.content)
     assert current.headers["etag"] != neutral.headers["etag"]
     assert current.content == given.content
-    (node,) = pygltflib.GLTF2.load_from_bytes(given.content).nodes
+    node = next(
+        n for n in pygltflib.GLTF2.load_from_bytes(given.content).nodes if n.name == "elma-leg-r1"
+    )
     expected = kinematics.rotation("z", 10.0) @ kinematics.rotation("y", 0.0)
     assert np.allclose(_local(node), expected, atol=1e-9)
     head = await client.head("/nodes/elma-leg-r1/localisation/mesh")
