@@ -47,6 +47,8 @@ SCENE_FORMATS: Final = frozenset({"glb", "gltf"})
 _NODE_FILE = re.compile(r"^/api/v1/nodes/(?P<node>[^/]+)/files/(?P<index>\d+)$")
 Y_UP_TO_Z_UP: Final = kinematics.rotation("x", 90.0)
 """``(4, 4) float``: a glTF file's +y up turned to the LOM's +z up."""
+METRES_PER: Final = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
+"""The units a mesh representation may declare, in metres."""
 MESH_CACHE = 64
 PART_CACHE = 256
 TEMPLATE_CACHE = 32
@@ -138,9 +140,10 @@ def part_of(member: robots.Member) -> Part:
             continue
         found = _NODE_FILE.match(representation.uri)
         if found is not None:
-            mesh = MeshFile(
-                found["node"], int(found["index"]), kinematics.pose_matrix(representation.pose)
-            )
+            # the mesh's own pose in the node's frame, after scaling its units to metres
+            scale = np.diag([*[METRES_PER[representation.units]] * 3, 1.0])
+            placed = kinematics.pose_matrix(representation.pose) @ scale
+            mesh = MeshFile(found["node"], int(found["index"]), placed)
             break
     pose = localisation.pose
     return Part(

@@ -189,3 +189,17 @@ async def test_a_mesh_outside_the_robot_and_circular_poses_are_refused(client, s
     circle = await client.get("/robots/elma/scene.glb")
     assert circle.status_code == 422
     assert "circle" in circle.json()["detail"]
+
+
+async def test_a_mesh_in_millimetres_is_drawn_in_metres(client, seeded):
+    await _store(client, "elma-leg-l1", 3, trimesh.creation.box(extents=(100, 100, 100)), "mm.glb")
+    localisation = (await client.get("/nodes/elma-leg-l1/lom/localisation")).json()
+    for rep in localisation["representations"]:
+        if rep["kind"] == "mesh":
+            rep["uri"], rep["units"] = "/api/v1/nodes/elma-leg-l1/files/3", "mm"
+    assert (
+        await client.put("/nodes/elma-leg-l1/lom/localisation", json=localisation)
+    ).status_code == 200
+    got = await client.get("/nodes/elma-leg-l1/localisation/mesh", params={"format": "stl"})
+    mesh = trimesh.load(io.BytesIO(got.content), file_type="stl")
+    assert np.allclose(mesh.extents, (0.1, 0.1, 0.1), atol=1e-6)
