@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from api.problems import field_name
-from lom.errors import LomError
+from lom.errors import Invalid, LomError
 from lom.poses import read_lines
 from sim_bridge import posing
 from storage import robots
@@ -47,7 +47,7 @@ def animate(
         with log.open(encoding="utf-8") as lines:
             samples = sorted(read_lines(lines), key=lambda s: s.t)
         if not samples:
-            raise LomError(f"{log} holds no samples", loc=("log",))
+            raise Invalid(f"{log} holds no samples", loc=("log",))
         with database.read() as session:
             store = robots.SessionStore(session, BlobStore.from_settings(settings))
             data = posing.animation(store, robot, samples)
