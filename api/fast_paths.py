@@ -178,10 +178,10 @@ async def _scene_response(
 ) -> Response:
     file_format = cast(posing.Format, fmt)
     pose = cast(posing.PoseMode, mode)
-    tag = posing.scene_tag(store, site, file_format, pose)
+    tag, found = posing.scene_tag(store, site, file_format, pose)
     if matches(tag, parse_etags(request.headers.get("if-none-match"), weak=True)):
         return not_modified(tag)
-    posed = posing.scene(store, site, file_format, pose)
+    posed = posing.scene(store, site, file_format, pose, found)
     stored = downloads.generated(posed, f"scene.{fmt}", request.url.path)
     return await downloads.serve(
         request.app.state.file_reads, stored, request.method, request.headers, request.url.path

@@ -198,22 +198,34 @@ def node_mesh(
     return Posed(data, MEDIA_TYPES[file_format], _tag(key), part.updated_at, part.mesh.index)
 
 
-def scene_tag(store: robots.SiteStore, site: str, file_format: Format, mode: PoseMode) -> str:
-    """The scene's validator, from the members' and their files' versions (no document read)."""
+Versions = list[tuple[str, str, tuple[str, ...]]]
+
+
+def scene_tag(
+    store: robots.SiteStore, site: str, file_format: Format, mode: PoseMode
+) -> tuple[str, Versions]:
+    """The scene's validator, from the members' and their files' versions (no document read),
+    and those versions, for :func:`scene` to go on from."""
     found = store.versions(site)
     if not found:
         raise NotFound(f"no robot {site!r}", loc=("robot",))
-    return _tag(f"scene|{site}|{found}|{file_format}|{mode}")
+    return _tag(f"scene|{site}|{found}|{file_format}|{mode}"), found
 
 
-def scene(store: robots.SiteStore, site: str, file_format: Format, mode: PoseMode) -> Posed:
+def scene(
+    store: robots.SiteStore,
+    site: str,
+    file_format: Format,
+    mode: PoseMode,
+    found: Versions | None = None,
+) -> Posed:
     """Every member of the robot at its pose, one glTF node each, parents as their poses say.
 
     Members are parsed once per version: when one leg moves, one document is read.
+    ``found`` is what :func:`scene_tag` read, so a request reads the versions once.
     """
-    found = store.versions(site)
-    if not found:
-        raise NotFound(f"no robot {site!r}", loc=("robot",))
+    if found is None:
+        _, found = scene_tag(store, site, file_format, mode)
     fresh = store.documents([i for i, tag, _ in found if (i, tag) not in _parts])
     read = {member.id: part_of(member) for member in fresh}
     for part in read.values():

@@ -8,6 +8,7 @@ the answer is a 304 and no document is read.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Protocol
@@ -41,9 +42,16 @@ def versions(session: Session, site: str) -> list[tuple[str, str, tuple[str, ...
         .where(orm.Node.site == site)
         .order_by(orm.Node.id, orm.NodeFile.idx)
     )
+    return _grouped((i, nodes.etag(r, c), d) for i, r, c, d in found)
+
+
+def _grouped(
+    rows: Iterable[tuple[str, str, str | None]],
+) -> list[tuple[str, str, tuple[str, ...]]]:
+    """``(node id, ETag, file digest or None)`` rows, one per file, as one entry per node."""
     out: dict[str, tuple[str, list[str]]] = {}
-    for node_id, revision, created, digest in found:
-        _, digests = out.setdefault(node_id, (nodes.etag(revision, created), []))
+    for node_id, tag, digest in rows:
+        _, digests = out.setdefault(node_id, (tag, []))
         if digest is not None:
             digests.append(digest)
     return [(node_id, tag, tuple(digests)) for node_id, (tag, digests) in out.items()]
@@ -173,14 +181,8 @@ class SqliteSiteStore:
         self.connection = LoopConnection(path)
 
     def versions(self, site: str) -> list[tuple[str, str, tuple[str, ...]]]:
-        out: dict[str, tuple[str, list[str]]] = {}
-        for node_id, revision, created, digest in self.connection.get().execute(_VERSIONS, (site,)):
-            _, digests = out.setdefault(
-                node_id, (nodes.etag(revision, stored_datetime(created)), [])
-            )
-            if digest is not None:
-                digests.append(digest)
-        return [(node_id, tag, tuple(digests)) for node_id, (tag, digests) in out.items()]
+        rows = self.connection.get().execute(_VERSIONS, (site,))
+        return _grouped((i, nodes.etag(r, stored_datetime(c)), d) for i, r, c, d in rows)
 
     def documents(self, node_ids: list[str]) -> list[Member]:
         if not node_ids:

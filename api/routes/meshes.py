@@ -107,10 +107,10 @@ async def robot_scene(
     def render() -> posing.Posed | str:
         with database.read() as session:
             store = robots.SessionStore(session, blobs)
-            tag = posing.scene_tag(store, robot, format, pose)
+            tag, found = posing.scene_tag(store, robot, format, pose)
             if matches(tag, wanted):
                 return tag
-            return posing.scene(store, robot, format, pose)
+            return posing.scene(store, robot, format, pose, found)
 
     posed = await to_thread.run_sync(render, limiter=RENDERING)
     if isinstance(posed, str):
