@@ -357,6 +357,13 @@ def _template(
 def _source(
     store: robots.SiteStore, mesh: MeshFile, known: Mapping[tuple[str, int], robots.FileColumns]
 ) -> tuple[files.Stored, str]:
+    if mesh.index in files.GENERATED:
+        # checked before any read: the stores would otherwise disagree (a session generates
+        # the file and finds it is not a mesh, the event loop's connection finds no row)
+        raise Invalid(
+            f"file {mesh.index} of {mesh.node!r} is made from the control model, not a mesh",
+            loc=("localisation",),
+        )
     columns = known.get((mesh.node, mesh.index))
     if columns is None:
         stored = store.file(mesh.node, mesh.index)

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from sqlalchemy import insert, select
 from sqlalchemy.orm import Session
 
-from lom.errors import NotFound
+from lom.errors import LimitExceeded, NotFound
 from lom.poses import MAX_SAMPLES, PoseSample
 from storage import orm
 
@@ -30,9 +30,19 @@ def record(session: Session, site: str, samples: Sequence[PoseSample]) -> int:
 
 
 def read(
-    session: Session, site: str, start: float | None = None, stop: float | None = None
+    session: Session,
+    site: str,
+    start: float | None = None,
+    stop: float | None = None,
+    *,
+    limit: int = MAX_SAMPLES,
 ) -> list[PoseSample]:
-    """The robot's samples with ``start <= t <= stop``, in time order (at most MAX_SAMPLES)."""
+    """The robot's samples with ``start <= t <= stop``, in time order.
+
+    An interval holding more than ``limit`` samples is refused rather than cut short: an
+    animation that silently stopped early would replay a different walk.  The error says
+    where the first ``limit`` samples end, so the caller can ask for that much instead.
+    """
     query = select(orm.PoseSample.t, orm.PoseSample.node_id, orm.PoseSample.joints).where(
         orm.PoseSample.site == site
     )
@@ -40,5 +50,22 @@ def read(
         query = query.where(orm.PoseSample.t >= start)
     if stop is not None:
         query = query.where(orm.PoseSample.t <= stop)
-    found = session.execute(query.order_by(orm.PoseSample.t, orm.PoseSample.pk).limit(MAX_SAMPLES))
-    return [PoseSample(t=t, node=node, joints=joints) for t, node, joints in found]
+    found = session.execute(query.order_by(orm.PoseSample.t, orm.PoseSample.pk).limit(limit + 1))
+    samples = [PoseSample(t=t, node=node, joints=joints) for t, node, joints in found]
+    if len(samples) > limit:
+        raise _too_many(samples, limit)
+    return samples
+
+
+def _too_many(samples: list[PoseSample], limit: int) -> LimitExceeded:
+    """The refusal for ``limit + 1`` samples, naming the largest ``to`` that would fit."""
+    cut = samples[limit].t
+    # samples sharing the first excluded sample's time go with it, or ``to`` would still
+    # take in too many
+    fits = next((s.t for s in reversed(samples[:limit]) if s.t < cut), None)
+    hint = f"ask for to < {cut}" if fits is None else f"ask for to={fits} or less"
+    return LimitExceeded(
+        f"the interval holds more than {limit} samples; {hint}",
+        loc=("to",),
+        extra={"limit": limit, "fits_to": fits},
+    )

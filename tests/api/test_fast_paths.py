@@ -217,3 +217,19 @@ async def test_scenes(clients, elma):
     tag = (await fast.get("/robots/elma/scene.glb")).headers["etag"]
     cached = await same(fast, slow, "GET", "/robots/elma/scene.glb", **{"if-none-match": tag})
     assert cached.status_code == 304
+
+
+@pytest.mark.parametrize("index", [0, 1, 9])
+async def test_a_scene_whose_mesh_is_a_generated_or_missing_file(clients, elma, index):
+    fast, slow = clients
+    localisation = (await slow.get("/nodes/elma-leg-l1/lom/localisation")).json()
+    for rep in localisation["representations"]:
+        if rep["kind"] == "mesh":
+            rep["uri"] = f"/api/v1/nodes/elma-leg-l1/files/{index}"
+    put = await slow.put("/nodes/elma-leg-l1/lom/localisation", json=localisation)
+    assert put.status_code == 200, put.text
+
+    answer = await same(fast, slow, "GET", "/robots/elma/scene.glb")
+
+    # files 0 and 1 exist but are the control model's JSON; file 9 is not there at all
+    assert answer.status_code == (422 if index < 2 else 404)

@@ -20,6 +20,7 @@ from storage.db import Database
 from storage.documents import DocumentReader, SqliteDocumentReader
 from storage.file_reads import FileReads, SqliteFileReads
 from tests.api.test_fast_paths import (  # noqa: F401  (collected here with these fixtures)
+    test_a_scene_whose_mesh_is_a_generated_or_missing_file,
     test_acknowledgements_move_the_window,
     test_acknowledgements_that_change_nothing,
     test_documents,
