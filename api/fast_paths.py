@@ -112,6 +112,9 @@ class FastPaths:
             response = await _scene_response(request, store, site, fmt, mode)
         except errors.HANDLED as exc:
             response = await errors.handle(request, exc)
+        if response is None:  # not packed yet: the route packs it on a worker thread
+            await self.app(scope, receive, send)
+            return
         await response(scope, receive, send)
 
     async def _post(self, scope: Scope, receive: Receive, send: Send, parts: list[str]) -> None:
@@ -175,13 +178,16 @@ class FastPaths:
 
 async def _scene_response(
     request: Request, store: SiteStore, site: str, fmt: str, mode: str
-) -> Response:
+) -> Response | None:
+    """The scene, a 304, or None when its meshes are not packed yet."""
     file_format = cast(posing.Format, fmt)
     pose = cast(posing.PoseMode, mode)
     tag, found = posing.scene_tag(store, site, file_format, pose)
     if matches(tag, parse_etags(request.headers.get("if-none-match"), weak=True)):
         return not_modified(tag)
-    posed = posing.scene(store, site, file_format, pose, found)
+    posed = posing.warm_scene(store, site, file_format, pose, found)
+    if posed is None:
+        return None
     stored = downloads.generated(posed, f"scene.{fmt}", request.url.path)
     return await downloads.serve(
         request.app.state.file_reads, stored, request.method, request.headers, request.url.path

@@ -224,6 +224,32 @@ def scene(
     Members are parsed once per version: when one leg moves, one document is read.
     ``found`` is what :func:`scene_tag` read, so a request reads the versions once.
     """
+    posed = _scene(store, site, file_format, mode, found, warm_only=False)
+    assert posed is not None  # only a warm-only call comes back empty
+    return posed
+
+
+def warm_scene(
+    store: robots.SiteStore, site: str, file_format: Format, mode: PoseMode, found: Versions
+) -> Posed | None:
+    """:func:`scene` if the robot's meshes are already packed, else None.
+
+    For the event loop: loading and packing meshes takes tens of milliseconds,
+    which every other request on the loop would wait for, so a cold scene is
+    left to a worker thread (the route), and the loop renders it from then on.
+    """
+    return _scene(store, site, file_format, mode, found, warm_only=True)
+
+
+def _scene(
+    store: robots.SiteStore,
+    site: str,
+    file_format: Format,
+    mode: PoseMode,
+    found: Versions | None,
+    *,
+    warm_only: bool,
+) -> Posed | None:
     if found is None:
         _, found = scene_tag(store, site, file_format, mode)
     fresh = store.documents([i for i, tag, _ in found if (i, tag) not in _parts])
@@ -236,7 +262,10 @@ def scene(
     if not any(p.mesh is not None for p in parts):
         raise NotFound(f"no robot {site!r}: no node of that site has a mesh", loc=("robot",))
     roots = robot_roots(site, parts)
-    template, _ = _template(store, parts, roots, store.files_of(site))
+    try:
+        template, _ = _template(store, parts, roots, store.files_of(site), warm_only=warm_only)
+    except _Cold:
+        return None
     transforms = {
         p.id: gltf.Transform.of(
             p.frame @ kinematics.joint_matrix(p.joints, angles_for(p, mode, {}))
@@ -309,15 +338,22 @@ def _tag(key: str) -> str:
     return "posed:" + hashlib.sha256(key.encode()).hexdigest()[:32]
 
 
+class _Cold(Exception):
+    """A warm-only call found the scene not packed yet."""
+
+
 def _template(
     store: robots.SiteStore,
     parts: list[Part],
     roots: list[str],
     known: Mapping[tuple[str, int], robots.FileColumns] | None = None,
+    *,
+    warm_only: bool = False,
 ) -> tuple[gltf.SceneTemplate, str]:
     """The packed scene for these parts (cached by their tree and mesh contents).
 
     ``known`` holds files already read (a scene reads its site's in one query).
+    With ``warm_only``, :class:`_Cold` unless it is cached.
     """
     sources = {p.id: _source(store, p.mesh, known or {}) for p in parts if p.mesh is not None}
     children: dict[str, list[str]] = {p.id: [] for p in parts}
@@ -351,6 +387,8 @@ def _template(
         ]
         return gltf.SceneTemplate(list(meshes.values()), nodes, roots)
 
+    if warm_only and key not in _templates:
+        raise _Cold
     return _templates.get_or_make(key, make), hashlib.sha256(repr(key).encode()).hexdigest()[:16]
 
 

@@ -5,6 +5,7 @@ The fast app gets the SQLite readers and acknowledgement writer that
 that go through SQLAlchemy.  The data is committed, so both see it.
 """
 
+import asyncio
 from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
@@ -103,3 +104,32 @@ def snapshot(file_database) -> Any:
             }
 
     return take
+
+
+async def test_a_cold_scene_is_packed_off_the_event_loop(clients, elma, monkeypatch):
+    """Packing meshes takes tens of ms; on the loop every other request would wait for it."""
+    from sim_bridge import posing
+
+    fast, slow = clients
+    posing._templates.clear()
+    posing._meshes.clear()
+    loaded_on_loop: list[bool] = []
+    load = posing._mesh
+
+    def spy(*args: Any) -> Any:
+        try:
+            asyncio.get_running_loop()
+        except RuntimeError:
+            loaded_on_loop.append(False)
+        else:
+            loaded_on_loop.append(True)
+        return load(*args)
+
+    monkeypatch.setattr(posing, "_mesh", spy)
+    cold = await fast.get("/robots/elma/scene.glb")
+    warm = await fast.get("/robots/elma/scene.glb")
+
+    assert cold.status_code == warm.status_code == 200
+    assert cold.content == warm.content == (await slow.get("/robots/elma/scene.glb")).content
+    assert loaded_on_loop
+    assert not any(loaded_on_loop)
