@@ -263,7 +263,8 @@ def _scene(
         raise NotFound(f"no robot {site!r}: no node of that site has a mesh", loc=("robot",))
     roots = robot_roots(site, parts)
     try:
-        template, _ = _template(store, parts, roots, store.files_of(site), warm_only=warm_only)
+        known = store.files_of(site)
+        template, _ = _template(store, parts, roots, known, warm_only=warm_only)
     except _Cold:
         return None
     transforms = {
@@ -277,8 +278,9 @@ def _scene(
     return Posed(
         data,
         MEDIA_TYPES[file_format],
-        # the parts' own versions: a member may have moved since ``found`` was read
-        _tag(f"scene|{site}|{_versions(parts, found)}|{file_format}|{mode}"),
+        # the versions of what was drawn: a member or file may have changed since ``found``
+        # was read (on PostgreSQL each statement sees its own snapshot)
+        _tag(f"scene|{site}|{_versions(parts, known)}|{file_format}|{mode}"),
         max(p.updated_at for p in parts),
         index,
     )
@@ -318,10 +320,14 @@ def _part(store: robots.SiteStore, node_id: str) -> Part:
 
 
 def _versions(
-    parts: list[Part], found: list[tuple[str, str, tuple[str, ...]]]
+    parts: list[Part], known: Mapping[tuple[str, int], robots.FileColumns]
 ) -> list[tuple[str, str, tuple[str, ...]]]:
-    tags = {p.id: p.etag for p in parts}
-    return [(i, tags[i], digests) for i, _, digests in found]
+    """What :func:`scene_tag` reads, made of the documents and files a scene drew."""
+    by_node: dict[str, list[tuple[int, str]]] = {p.id: [] for p in parts}
+    for (node_id, index), columns in known.items():
+        if node_id in by_node:
+            by_node[node_id].append((index, columns.sha256))
+    return [(p.id, p.etag, tuple(d for _, d in sorted(by_node[p.id]))) for p in parts]
 
 
 def _render(
