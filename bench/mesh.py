@@ -12,7 +12,7 @@ viewer's: one client polling at 25 Hz with If-None-Match while the legs
 move, as the viewer does.  Targets (issue 4): at least 5 times the peer's
 rate, p99 under 10 ms.
 
-    python bench/mesh.py [--seconds 10] [--still]
+    python bench/mesh.py [--seconds 20] [--still]
 """
 
 from __future__ import annotations
@@ -197,7 +197,7 @@ def _walk(db: str, stop: Any, moves: Any) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--seconds", type=int, default=10)
+    parser.add_argument("--seconds", type=int, default=20)  # 500 polls: a p99 of 5 samples
     parser.add_argument("--still", action="store_true", help="no leg moves (for comparison)")
     args = parser.parse_args()
     if shutil.which("wrk") is None:
