@@ -232,7 +232,13 @@ def leg_control(leg: str) -> dict[str, Any]:
                         "nviSeqCount", "in", "SNVT_count", "Sequence count (centralised sequencing)"
                     ),
                     _nv("nviHeartbeat", "in", "SNVT_count", "Heartbeat (distributed positioning)"),
-                    _nv("nvoLegState", "out", "SNVT_count", "State of the leg machines"),
+                    _nv(
+                        "nvoLegState",
+                        "out",
+                        "SNVT_count",
+                        "State of the leg machines: 0 down, 1 lifted, 2 being set down",
+                        [{"node": head, "nv": f"nviLegState{suffix}"}],
+                    ),
                 ],
                 "configuration_properties": [
                     {"name": "cpLegName", "type": "UCPT_legName", "value": suffix},
@@ -342,6 +348,12 @@ def brain_control() -> dict[str, Any]:
     ]
     walk += [
         _nv(
+            f"nviLegState{leg.upper()}", "in", "SNVT_count", f"Leg machines' state of {leg.upper()}"
+        )
+        for leg in geometry.LEGS
+    ]
+    walk += [
+        _nv(
             "nvoSeqCount",
             "out",
             "SNVT_count",
@@ -389,7 +401,7 @@ def brain_blocks() -> list[dict[str, Any]]:
         {
             "name": "walk",
             "kind": "walk-machine",
-            "inputs": ["nviWalk", "nviGait"],
+            "inputs": ["nviWalk", "nviGait"] + [f"nviLegState{s}" for s in legs],
             "outputs": [f"nvoTrigger{s}" for s in legs],
             "parameters": {"gaits": ["tripod", "ripple", "wave"]},
         },

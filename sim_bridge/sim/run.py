@@ -1,0 +1,185 @@
+"""One simulated run of ELMA: configuration, the nodes built from their models, and the record.
+
+A run is made of its :class:`RunConfig`, the nodes' control object models
+(their network variables and connections) and performance-model blocks (what
+each node does), and one seeded random generator.  Each tick steps the brain,
+then the legs in id order, then delivers the tick's updates.  The record keeps
+every leg's angles and ground contact per tick, for the gait measurements and
+the pose log.
+"""
+
+from __future__ import annotations
+
+import random
+from array import array
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Final
+
+from lom.control import ControlModel
+from lom.errors import Invalid
+from lom.performance import PerformanceBlock
+from sim_bridge.sim import cpg
+from sim_bridge.sim.blocks import GroundContact
+from sim_bridge.sim.brain import Brain
+from sim_bridge.sim.clock import DEFAULT_TICK_S, Clock
+from sim_bridge.sim.fieldbus import Bus, Channel
+from sim_bridge.sim.gaits import Gait, gait
+from sim_bridge.sim.legs import Leg, LegParameters, check_blocks
+from sim_bridge.sim.profiles import Profile, profile
+
+CONTROLLERS: Final = ("cpg-positioning", "cpg-sequencing", "cpg-heartbeat", "afsm", "learning")
+LEG_CODES: Final = ("l1", "l2", "l3", "r1", "r2", "r3")
+MIN_TICK_S, MAX_TICK_S = 0.001, 0.04
+"""A tick must resolve the 40 ms balance period; below 1 ms a run only gets slower."""
+CPG_ENTRIES_PER_GROUP: Final = 10
+"""Evenly spaced table entries a group (plus the set-down): a burst of new positions each."""
+
+
+@dataclass(frozen=True, slots=True)
+class RunConfig:
+    controller: str = "afsm"
+    gait: str = "tripod"
+    profile: str = "elma"
+    seed: int = 0
+    tick_s: float = DEFAULT_TICK_S
+    channel: Channel = field(default_factory=Channel)
+
+    def check(self) -> tuple[Gait, Profile]:
+        if self.controller not in CONTROLLERS:
+            raise Invalid(
+                f"unknown controller {self.controller!r}; one of {', '.join(CONTROLLERS)}",
+                loc=("controller",),
+            )
+        if self.controller == "learning":
+            raise Invalid("the learning controller is not built yet", loc=("controller",))
+        if not MIN_TICK_S <= self.tick_s <= MAX_TICK_S:
+            raise Invalid(
+                f"a tick is {MIN_TICK_S} to {MAX_TICK_S} s, not {self.tick_s}", loc=("tick_s",)
+            )
+        return gait(self.gait), profile(self.profile)
+
+
+@dataclass(frozen=True, slots=True)
+class NodeSpec:
+    """A node as the simulation needs it: which leg (None for the brain), its models."""
+
+    id: str
+    leg: str | None
+    control: ControlModel
+    blocks: Sequence[PerformanceBlock]
+
+
+class Record:
+    """Per tick: each leg's alpha and beta (degrees) and a bit mask of the feet down."""
+
+    def __init__(self) -> None:
+        self.angles = array("d")  # 12 a tick: alpha, beta for each leg in LEG_CODES order
+        self.contacts = array("B")  # bit k set: leg LEG_CODES[k] on the ground
+
+
+class Simulation:
+    def __init__(
+        self, config: RunConfig, nodes: Sequence[NodeSpec], rng: random.Random | None = None
+    ) -> None:
+        self.config = config
+        self.gait, self.profile = config.check()
+        self.rng = rng or random.Random(config.seed)
+        self.clock = Clock(config.tick_s)
+        legs = {n.leg: n for n in nodes if n.leg is not None}
+        brains = [n for n in nodes if n.leg is None]
+        if set(legs) != set(LEG_CODES) or len(brains) != 1:
+            raise Invalid("a run needs one brain and the six legs L1 to R3", loc=("robot",))
+        self.bus = Bus({n.id: n.control for n in nodes}, self.clock, config.channel)
+        self.legs: list[Leg] = []
+        parameters = {}
+        for code in LEG_CODES:
+            spec = legs[code]
+            check_blocks(spec.id, spec.blocks, config.controller)
+            parameters[code] = LegParameters.of(spec.id, spec.blocks, self.profile)
+        # from lifted to touching down: what the walk machine and the tables allow a set-down
+        slowest = min(p.slew_beta for p in parameters.values())
+        touch = min(GroundContact(code, 0.0).threshold_deg for code in LEG_CODES)
+        lower_s = (self.profile.lift_deg - touch) / slowest
+        # the set-down goes out in time for the foot to be down (a tick to deliver it)
+        schedule = cpg.Schedule.of(
+            self._group_s(lower_s), CPG_ENTRIES_PER_GROUP, lower_s + 2 * config.tick_s
+        )
+        p = self.profile
+        tables = {
+            code: cpg.leg_table(
+                self.gait, code, schedule, p.advance_deg, p.lift_deg, p.command_resolution_deg
+            )
+            for code in LEG_CODES
+        }
+        shared = cpg.shared_table(
+            self.gait, schedule, p.advance_deg, p.lift_deg, p.command_resolution_deg
+        )
+        per_group = len(schedule.offsets)
+        for code in LEG_CODES:
+            spec = legs[code]
+            own = config.controller in ("cpg-sequencing", "cpg-heartbeat")
+            shift = (-self.gait.phase(code) * per_group) % len(shared)
+            self.legs.append(
+                Leg(
+                    spec.id,
+                    code,
+                    self.bus,
+                    self.clock,
+                    self.profile,
+                    parameters[code],
+                    config.controller,
+                    shared if own else None,
+                    shift,
+                )
+            )
+        self.brain = Brain(
+            brains[0].id,
+            self.bus,
+            self.clock,
+            self.profile,
+            self.gait,
+            config.controller,
+            {code: legs[code].id for code in LEG_CODES},
+            lower_s,
+            schedule.times(len(self.gait.groups)),
+            len(self.gait.groups) * schedule.group_s,
+            tables,
+        )
+        self.record = Record()
+
+    def _group_s(self, lower_s: float) -> float:
+        """A group's slot in the pattern generators' tables.
+
+        Under a timer profile it is the trigger period.  Under a sequencer it is what the
+        sequencer spends on a group whatever the controller: the scan, one poll per
+        supporting leg and setting the group down.
+        """
+        p = self.profile
+        if p.trigger == "timer":
+            return p.trigger_period_s[self.gait.name]
+        return p.scan_s + self.gait.min_stance * p.poll_s + lower_s
+
+    @property
+    def now(self) -> float:
+        return self.clock.now
+
+    def step(self, ticks: int = 1) -> None:
+        record = self.record
+        angles, contacts = record.angles, record.contacts
+        legs, brain, bus, clock = self.legs, self.brain, self.bus, self.clock
+        for _ in range(ticks):
+            clock.advance()
+            brain.step()
+            mask = 0
+            for k, leg in enumerate(legs):
+                leg.step()
+                angles.append(leg.alpha.position)
+                angles.append(leg.beta.position)
+                if leg.contact:
+                    mask |= 1 << k
+            contacts.append(mask)
+            bus.deliver()
+
+    def run_for(self, seconds: float) -> None:
+        self.step(round(seconds / self.clock.dt))
