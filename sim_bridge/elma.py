@@ -222,6 +222,27 @@ def leg_control(leg: str) -> dict[str, Any]:
                 ],
             },
             {
+                "name": "pathLearning",
+                "label": "Learnt leg paths (8 x 8 tiles, 8 directions, two phases)",
+                "network_variables": [
+                    _nv(
+                        "nviLearnIndex",
+                        "in",
+                        "SNVT_count",
+                        "Which learning value nvoLearnValue shows: "
+                        "(phase * 64 + column * 8 + row) * 9 + slot; slots 0-7 are the "
+                        "directions N to NW, slot 8 the tile's visit count",
+                    ),
+                    _nv(
+                        "nvoLearnValue",
+                        "out",
+                        "SNVT_count",
+                        "The indexed value (probabilities in 1/10000); while learning, "
+                        "the value updated last",
+                    ),
+                ],
+            },
+            {
                 "name": "legMachines",
                 "label": "Leg down, alpha advance, up-leg trigger",
                 "network_variables": [
@@ -292,6 +313,19 @@ def leg_blocks() -> list[dict[str, Any]]:
             "inputs": ["nviLegTrigger", "nvoBetaPos"],
             "outputs": ["nvoLegState"],
             "parameters": {"suppresses": "legDown"},
+        },
+        {
+            "name": "pathLearning",
+            "kind": "path-learning",
+            "inputs": ["nviHeartbeat", "nviSeqCount", "nviLearnIndex"],
+            "outputs": ["nvoLearnValue", "nvoLegState"],
+            "parameters": {
+                "tiles": 8,
+                "directions": 8,
+                "reward": 0.12,
+                "penalty": 0.08,
+                "small_penalty": 0.04,
+            },
         },
         {
             "name": "sequencer",

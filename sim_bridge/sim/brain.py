@@ -93,6 +93,10 @@ class Brain:
         self.entries = Timetable(entry_times, cycle_s, dt, start)
         self.table = dict(table or {})
         self.count = 0
+        self.half_steps = 0
+        self.beats = 0
+        self.half_step_ticks: list[int] = []
+        self.first_count_tick = 0
         self._sent_balance = dict.fromkeys(self.legs, 0.0)
         # the walk machine
         self.group = -1
@@ -117,7 +121,10 @@ class Brain:
         if controller in ("afsm", "learning"):
             if self.balance.due(tick):
                 self._balance()
-            if controller == "afsm":
+            if controller == "learning":
+                if self.sequencer.due(tick):
+                    self._drive_learning()
+            elif controller == "afsm":
                 if self.profile.trigger == "timer":
                     self._timer_walk(tick)
                 elif self.sequencer.due(tick):
@@ -182,6 +189,22 @@ class Brain:
                 self._release()
                 self.landing = list(self.gait.groups[self.group % len(self.gait.groups)])
                 self.phase = "landing"
+
+    def _drive_learning(self) -> None:
+        """The step-interval pattern generator: a heartbeat on each of its ticks, or a new half
+        step (the count) once every leg has reported its foot at the phase's target."""
+        values = self.bus.values
+        started = self.half_steps > 0
+        if not started or all(values[self.nv_state_in[leg]] == STANCE for leg in self.legs):
+            if started:
+                self.half_step_ticks.append(self.clock.tick)
+            else:
+                self.first_count_tick = self.clock.tick
+            self.bus.publish(self.nv_count, self.half_steps % 65536, always=True)
+            self.half_steps += 1
+            return
+        self.beats += 1
+        self.bus.publish(self.nv_beat, self.beats % 65536, always=True)
 
     def _table_step(self) -> None:
         entry = self.count

@@ -10,6 +10,10 @@ sequencer.  Which of them drive the servos depends on the run's controller:
   brain's count plus the leg's phase shift;
 * ``cpg-heartbeat``: the same table, stepped by the leg's own indexer on each
   heartbeat;
+* ``learning``: on each heartbeat the leg's path learner moves the foot one
+  tile toward the phase's target, and the servos follow; the brain's count
+  says which half step it is, and so which phase (the tripod's groups
+  alternate);
 * ``afsm``: subsumption.  Leg down lowers a foot that is off the ground.  The
   up-leg trigger suppresses leg down and lifts the leg while the walk
   machine's trigger is on (at most ``up_timeout_s``).  Alpha advance drives a
@@ -19,6 +23,7 @@ sequencer.  Which of them drive the servos depends on the run's controller:
 
 from __future__ import annotations
 
+import random
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -30,6 +35,7 @@ from sim_bridge.sim.clock import Clock
 from sim_bridge.sim.cpg import Table
 from sim_bridge.sim.feet import FootKinematics
 from sim_bridge.sim.fieldbus import Bus
+from sim_bridge.sim.learning import PHASES, TILES, PathLearner, Rates
 from sim_bridge.sim.profiles import Profile
 
 STANCE, UP, DOWN = 0, 1, 2
@@ -40,7 +46,7 @@ REQUIRED = {
     "cpg-sequencing": {"servo-slew", "ground-contact", "cpg-index"},
     "cpg-heartbeat": {"servo-slew", "ground-contact", "cpg-index"},
     "afsm": {"servo-slew", "ground-contact", "afsm"},
-    "learning": {"servo-slew", "ground-contact"},
+    "learning": {"servo-slew", "ground-contact", "path-learning"},
 }
 
 
@@ -92,6 +98,22 @@ def check_blocks(node: str, blocks: Sequence[PerformanceBlock], controller: str)
         )
 
 
+def learning_rates(node: str, blocks: Sequence[PerformanceBlock]) -> Rates:
+    found = next((b for b in blocks if b.kind == "path-learning"), None)
+    if found is None:
+        return Rates()
+    values = {}
+    for key in ("reward", "penalty", "small_penalty"):
+        value = found.parameters.get(key, getattr(Rates(), key))
+        if not isinstance(value, int | float) or isinstance(value, bool) or not 0 <= value <= 1:
+            raise Invalid(
+                f"{node}'s path-learning {key} must be a share of the probability range, 0 to 1",
+                loc=(node, "performance", "blocks"),
+            )
+        values[key] = float(value)
+    return Rates(**values)
+
+
 class Leg:
     """One leg node; ``step`` runs its blocks for the current tick."""
 
@@ -106,6 +128,9 @@ class Leg:
         controller: str,
         table: Table | None = None,
         phase_shift: int = 0,
+        group: int = 0,
+        rates: Rates | None = None,
+        rng: random.Random | None = None,
     ) -> None:
         self.node, self.leg, self.bus, self.clock = node, leg, bus, clock
         self.controller = controller
@@ -118,6 +143,10 @@ class Leg:
         self.up = Suppressor(clock.ticks(profile.up_timeout_s))
         self.table = table or []
         self.phase_shift = phase_shift
+        self.group = group
+        self.learner = PathLearner(rates or Rates()) if controller == "learning" else None
+        self.rng = rng
+        self.learnt: tuple[int, float] | None = None  # (index, value) of the last update
         self.index = -1  # the first heartbeat steps to entry 0
         self.contact = True
         self.state = STANCE
@@ -155,11 +184,16 @@ class Leg:
                 self._beat_seen = beat
                 self.index += 1
                 self._follow(self.index + self.phase_shift)
+        elif controller == "learning":
+            self._learn(values)
         alpha, beta = self.alpha.step(), self.beta.step()
         contact = self.ground.contact(alpha, beta, int(values[self.nv_override]))
         self.contact = contact
         if controller == "afsm":
             state = UP if self.up.active(tick) else STANCE if contact else DOWN
+        elif self.learner is not None:
+            learner = self.learner
+            state = STANCE if learner.arrived else UP if learner.phase == "protract" else DOWN
         else:
             state = STANCE if contact else UP
         self._publish_positions(alpha, beta)
@@ -183,6 +217,33 @@ class Leg:
             self.alpha.command(self.profile.advance_deg)  # alpha advance, balance suppressed
         else:
             self.alpha.command(values[self.nv_balance])
+
+    def _learn(self, values: list[float]) -> None:
+        """A new half step (the brain's count) starts a phase; each heartbeat is one move."""
+        learner = self.learner
+        assert learner is not None
+        assert self.rng is not None
+        count = values[self.nv_count]
+        if count != self._count_seen:
+            self._count_seen = count
+            learner.begin(PHASES[(int(count) + self.group) % 2])
+            self._place()
+        beat = values[self.nv_beat]
+        if beat != self._beat_seen:
+            self._beat_seen = beat
+            if not learner.arrived:
+                value, index = learner.move(self.rng)
+                phase = PHASES.index(learner.phase)
+                self.learnt = (phase * 576 + (index // 8) * 9 + index % 8, value)
+                self._place()
+
+    def _place(self) -> None:
+        """The foot's tile as servo targets: columns rear to front, rows ground to lifted."""
+        learner = self.learner
+        assert learner is not None
+        advance, lift = self.profile.advance_deg, self.profile.lift_deg
+        self.alpha.command(-advance + 2 * advance * learner.column / (TILES - 1))
+        self.beta.command(lift * learner.row / (TILES - 1))
 
     def _follow(self, index: int) -> None:
         alpha, beta = self.table[index % len(self.table)]

@@ -25,7 +25,7 @@ from sim_bridge.sim.brain import Brain
 from sim_bridge.sim.clock import DEFAULT_TICK_S, Clock
 from sim_bridge.sim.fieldbus import Bus, Channel
 from sim_bridge.sim.gaits import Gait, gait
-from sim_bridge.sim.legs import Leg, LegParameters, check_blocks
+from sim_bridge.sim.legs import Leg, LegParameters, check_blocks, learning_rates
 from sim_bridge.sim.profiles import Profile, profile
 
 CONTROLLERS: Final = ("cpg-positioning", "cpg-sequencing", "cpg-heartbeat", "afsm", "learning")
@@ -51,8 +51,11 @@ class RunConfig:
                 f"unknown controller {self.controller!r}; one of {', '.join(CONTROLLERS)}",
                 loc=("controller",),
             )
-        if self.controller == "learning":
-            raise Invalid("the learning controller is not built yet", loc=("controller",))
+        if self.controller == "learning" and self.gait != "tripod":
+            raise Invalid(
+                "the learning controller walks a tripod: its two workspaces swap each half step",
+                loc=("gait",),
+            )
         if not MIN_TICK_S <= self.tick_s <= MAX_TICK_S:
             raise Invalid(
                 f"a tick is {MIN_TICK_S} to {MAX_TICK_S} s, not {self.tick_s}", loc=("tick_s",)
@@ -131,6 +134,9 @@ class Simulation:
                     config.controller,
                     shared if own else None,
                     shift,
+                    self.gait.phase(code),
+                    learning_rates(spec.id, spec.blocks),
+                    self.rng,
                 )
             )
         self.brain = Brain(
@@ -183,3 +189,11 @@ class Simulation:
 
     def run_for(self, seconds: float) -> None:
         self.step(round(seconds / self.clock.dt))
+
+    def step_times(self) -> list[float]:
+        """Under the learning controller: the seconds each whole step (two half steps) took."""
+        ends = self.brain.half_step_ticks
+        dt = self.clock.dt
+        starts = [self.brain.first_count_tick, *ends]
+        halves = [(b - a) * dt for a, b in zip(starts, ends, strict=False)]
+        return [halves[k] + halves[k + 1] for k in range(0, len(halves) - 1, 2)]
