@@ -1,0 +1,92 @@
+"""Live network-variable values from a simulation: many nodes, a few values each, 25 times a second.
+
+``storage.variables`` validates and saves a whole node for each write, with
+its history: some 8 ms a node, and a robot's seven nodes at 25 Hz would
+take more than the machine has.  Here only the values change.  Each is
+coerced by its standard type, so the document stays valid without being
+validated again.  The stored document is edited in place and the
+variables' rows updated.  The node's revision moves (so ETags, scenes and
+caches see the change), but live values are not entered in the node's
+history: a walking robot would fill it with thousands of entries a minute.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from datetime import datetime
+from typing import Any, cast
+
+import orjson
+from pydantic import TypeAdapter
+from sqlalchemy import Table, bindparam, select, update
+from sqlalchemy.orm import Session
+
+from lom import snvt
+from lom.errors import NotFound, PreconditionFailed
+from storage import nodes, orm, rows
+
+_WHEN = TypeAdapter(datetime)
+
+
+def write_values(
+    session: Session, values: Mapping[str, Mapping[str, Any]], at: datetime
+) -> dict[str, str]:
+    """Set ``values[node][variable]`` (inputs or outputs) as of ``at``; the nodes' new ETags."""
+    if not values:
+        return {}
+    stamp = _WHEN.dump_python(at, mode="json")
+    # locked in id order, as every writer of several nodes must, so two never deadlock
+    found = session.execute(
+        select(orm.Node.pk, orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document)
+        .where(orm.Node.id.in_(list(values)))
+        .order_by(orm.Node.id)
+        .with_for_update()
+    ).all()
+    if len(found) != len(values):
+        missing = sorted(set(values) - {row.id for row in found})
+        raise NotFound(f"no node {missing[0]!r}", loc=("node",))
+    tags = {}
+    variable_rows = []
+    for pk, node_id, revision, created_at, document in found:
+        wanted = values[node_id]
+        doc = orjson.loads(document)
+        left = set(wanted)
+        for block in rows.blocks_of(doc["lom"]["control"]):
+            for nv in block.get("network_variables", ()):
+                name = nv["name"]
+                if name in wanted:
+                    standard = snvt.lookup(nv["type"])
+                    value = wanted[name]
+                    if standard is not None:
+                        value = standard.coerce(value, loc=(node_id, name))
+                    nv["value"], nv["updated_at"] = value, stamp
+                    variable_rows.append({"p": pk, "n": name, "v": value, "u": at})
+                    left.discard(name)
+        if left:
+            name = sorted(left)[0]
+            raise NotFound(f"node {node_id!r} has no network variable {name!r}", loc=(node_id,))
+        doc["revision"], doc["updated_at"] = revision + 1, stamp
+        rendered = orjson.dumps(doc)
+        done = session.execute(
+            update(orm.Node)
+            .where(orm.Node.pk == pk, orm.Node.revision == revision)
+            .values(
+                revision=revision + 1,
+                updated_at=at,
+                document=rendered,
+                lom_offset=rendered.index(rows.LOM_KEY) + len(rows.LOM_KEY),
+            )
+            .execution_options(synchronize_session=False)
+        )
+        if done.rowcount != 1:  # type: ignore[attr-defined]
+            raise PreconditionFailed(f"node {node_id!r} changed while the values were written")
+        tags[node_id] = nodes.etag(revision + 1, created_at)
+    table = cast(Table, orm.NetworkVariable.__table__)
+    # Core, not the ORM: an executemany keyed by node and name (the ORM's is by primary key)
+    session.execute(
+        update(table)
+        .where(table.c.node_pk == bindparam("p"), table.c.name == bindparam("n"))
+        .values(value=bindparam("v"), updated_at=bindparam("u")),
+        variable_rows,
+    )
+    return tags
