@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import Depends, Header, Request
 from sqlalchemy.orm import Session
 
+from sim_bridge.runner import Runs
 from storage.acks import Acks
 from storage.blobs import BlobStore
 from storage.config import Settings, get_settings
@@ -47,7 +48,13 @@ async def get_acks(request: Request) -> Acks:
     return acks
 
 
+async def get_runs(request: Request) -> Runs:
+    runs: Runs = request.app.state.runs
+    return runs
+
+
 DatabaseDep = Annotated[Database, Depends(get_database)]
+RunsDep = Annotated[Runs, Depends(get_runs)]
 FileReadsDep = Annotated[FileReads, Depends(get_file_reads)]
 AcksDep = Annotated[Acks, Depends(get_acks)]
 BlobsDep = Annotated[BlobStore, Depends(get_blobs)]

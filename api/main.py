@@ -18,12 +18,14 @@ from api.routes import (
     lom,
     meshes,
     nodes,
+    sims,
     transfer,
     transfers,
     uploads,
     variables,
 )
 from api.tus import TusResumableHeader
+from sim_bridge.runner import Runs
 from storage import robots
 from storage.acks import Acks
 from storage.blobs import BlobStore
@@ -54,12 +56,14 @@ def create_app(
         app.state.file_reads = FileReads.for_database(app.state.database, app.state.blobs)
         app.state.acks = Acks.for_database(app.state.database)
         app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
+        app.state.runs = Runs(app.state.database, config)
         # what start-up built lives as long as the process: keep it out of the
         # collector's full passes, which otherwise scan it all (tail latency)
         gc.freeze()
         try:
             yield
         finally:
+            await app.state.runs.aclose()
             app.state.acks.close()
             if app.state.site_store is not None:
                 app.state.site_store.close()
@@ -86,6 +90,7 @@ def create_app(
         transfers,
         uploads,
         meshes,
+        sims,
         features,
         device_types,
         transfer,

@@ -14,12 +14,15 @@ import json
 from collections.abc import Callable, Iterable
 from typing import Any
 
+import orjson
 from pydantic import ValidationError
+from sqlalchemy.orm import Session
 
-from lom.errors import Invalid, from_validation
+from lom.errors import Invalid, NotFound, from_validation
 from lom.lom import LocalObjectModel
 from lom.performance import PerformanceBlock
 from sim_bridge.sim.run import LEG_CODES, NodeSpec
+from storage import registry, robots
 
 PERFORMANCE_FORMAT = "lom-performance/1"
 
@@ -63,6 +66,26 @@ def node_specs(
         leg = None if kind == "brain" else _leg_code(node_id, lom)
         out.append(NodeSpec(node_id, leg, lom.control, resolved[reference.ref]))
     return out
+
+
+def robot_specs(session: Session, robot: str) -> list[NodeSpec]:
+    """The stored robot's nodes, each with the blocks its reference resolves to."""
+    members = robots.members(session, robot)
+    if not members:
+        raise NotFound(f"no robot {robot!r} (lom seed elma makes the demo)", loc=("robot",))
+    parsed = []
+    for member in members:
+        doc = orjson.loads(member.document)
+        parsed.append((member.id, doc.get("kind"), LocalObjectModel.model_validate(doc["lom"])))
+
+    def resolve(ref: str) -> bytes:
+        found = registry.resolve(session, ref)
+        content, _, _ = registry.artefact_content(
+            session, found.device_type, found.model, found.version
+        )
+        return content
+
+    return node_specs(parsed, resolve)
 
 
 def _leg_code(node_id: str, lom: LocalObjectModel) -> str:

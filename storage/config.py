@@ -36,6 +36,21 @@ class Settings(BaseSettings):
     upload_expires_s: Annotated[
         int, Field(ge=1, description="How long an unfinished tus upload is kept")
     ] = 24 * 3600
+    sim_persist_hz: Annotated[
+        float,
+        Field(
+            ge=25,
+            le=200,
+            description="How often a running simulation writes its poses and values (wall time)",
+        ),
+    ] = 25.0
+    sim_max_runs: Annotated[
+        int, Field(ge=1, le=64, description="Simulation runs that may exist at once")
+    ] = 8
+    sim_pose_retention_s: Annotated[
+        float,
+        Field(ge=60, description="Simulated seconds of a robot's pose log kept for animations"),
+    ] = 3600.0
     telemetry: Annotated[
         bool,
         Field(description="FastAPI's OpenTelemetry spans and metrics (~50 µs a request)"),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from sqlalchemy import insert, select
+from sqlalchemy import delete, func, insert, select
 from sqlalchemy.orm import Session
 
 from lom.errors import LimitExceeded, NotFound
@@ -27,6 +27,32 @@ def record(session: Session, site: str, samples: Sequence[PoseSample]) -> int:
         [{"site": site, "t": s.t, "node_id": s.node, "joints": s.joints} for s in samples],
     )
     return len(samples)
+
+
+def append(
+    session: Session, site: str, rows: Sequence[tuple[float, str, dict[str, float]]]
+) -> None:
+    """A simulation's samples ``(t, node, joints)``: its nodes are the robot's already."""
+    if rows:
+        session.execute(
+            insert(orm.PoseSample),
+            [{"site": site, "t": t, "node_id": node, "joints": joints} for t, node, joints in rows],
+        )
+
+
+def last_t(session: Session, site: str) -> float | None:
+    """The latest time in the robot's recording, if it has one."""
+    found: float | None = session.scalar(
+        select(func.max(orm.PoseSample.t)).where(orm.PoseSample.site == site)
+    )
+    return found
+
+
+def prune(session: Session, site: str, before: float) -> None:
+    """Forget the robot's samples older than ``before``."""
+    session.execute(
+        delete(orm.PoseSample).where(orm.PoseSample.site == site, orm.PoseSample.t < before)
+    )
 
 
 def read(

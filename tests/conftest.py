@@ -28,6 +28,7 @@ from sqlalchemy.orm import Session
 
 from api.deps import get_database, get_documents
 from api.main import create_app
+from sim_bridge.runner import Runs
 from storage import orm
 from storage.acks import Acks
 from storage.blobs import DatabaseBlobs
@@ -161,6 +162,8 @@ def app(database: RollbackDatabase, database_url: str) -> Any:
     application.state.file_reads = FileReads(database, application.state.blobs)
     application.state.acks = Acks(database)
     application.state.site_store = None  # scenes go through the route, in the transaction
+    # runs share the test's one connection: step them (in the request), never start them
+    application.state.runs = Runs(database, Settings(database_url=database_url))
     return application
 
 

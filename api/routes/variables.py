@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter, Response
 
-from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
+from api.deps import IfMatchDep, IfNoneMatchDep, RunsDep, SessionDep
 from api.media import JSON_ONLY
 from api.responses import json_body, matches, not_modified
 from lom.types import Identifier, Model, NodeId
@@ -41,8 +41,17 @@ def get_variable(
 
 @router.put("/{name}")
 def write_variable(
-    session: SessionDep, node_id: NodeId, name: Identifier, body: ValueWrite, if_match: IfMatchDep
+    session: SessionDep,
+    runs: RunsDep,
+    node_id: NodeId,
+    name: Identifier,
+    body: ValueWrite,
+    if_match: IfMatchDep,
 ) -> Response:
-    """Write an input variable; the value is checked against its type and passed along."""
+    """Write an input variable; the value is checked against its type and passed along.
+
+    A simulation running the node gets it too, as a tool on its network would send it:
+    writing a leg's ``nviGroundOvr`` induces a lesion."""
     written, tag = variables.write_input(session, node_id, name, body.value, if_match=if_match)
+    runs.write_input(node_id, name, written["value"])
     return json_body(written, tag)

@@ -28,13 +28,12 @@ from dataclasses import dataclass, field
 from lom.control import ControlModel
 from lom.errors import Invalid, NotFound, ReadOnly
 from sim_bridge.sim.clock import Clock
+from sim_bridge.sim.codec import SIMULATED_TYPES, Scalar
 
 TP_FT10_BIT_RATE = 78_125
 DEFAULT_PACKET_BITS = 143
 TOOL = "(tool)"
 """The source of writes from outside the network (a lesion set over REST, say)."""
-
-Scalar = float | int
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,6 +57,10 @@ class Variable:
     acknowledged: bool
     resolution: float
     targets: list[int] = field(default_factory=list)
+
+    @property
+    def simulated(self) -> bool:
+        return self.type in SIMULATED_TYPES
 
 
 # the resolution of each scalar type the simulation carries (SNVT raw steps)
@@ -100,6 +103,7 @@ class Bus:
                     if target is not None:  # a connection to a node outside the robot
                         self.variables[source].targets.append(target)
         count = len(self.variables)
+        # a run starts at power-up: every value at zero, whatever the models last held
         self.values: list[Scalar] = [0.0] * count
         self._sent: list[Scalar | None] = [None] * count
         self._min_send: list[int] = [0] * count

@@ -251,9 +251,12 @@ class Leg:
         self.beta.command(beta)
 
     def _publish_positions(self, alpha: float, beta: float) -> None:
-        """The interpolated angles go out each time they have moved a deadband."""
+        """The node's variables always hold the interpolated angles; they go out on the wire
+        each time they have moved a deadband."""
         band = self.profile.position_deadband_deg
         published = self._published
+        values = self.bus.values
+        values[self.nv_alpha], values[self.nv_beta] = alpha, beta
         if abs(alpha - published[0]) >= band:
             published[0] = alpha
             self.bus.publish(self.nv_alpha, alpha)
