@@ -156,7 +156,8 @@ class Runs:
         with self.database.read() as session:
             specs = robot_specs(session, request.robot)
             last = pose_log.last_t(session, request.robot)
-        sim = Simulation(config, specs, random.Random(request.seed))
+        # no record: a run in the server may go on for days, and it persists a pose log
+        sim = Simulation(config, specs, random.Random(request.seed), record=False)
         run = SimRun(
             id=f"sim-{next(self._ids)}",
             robot=request.robot,

@@ -11,15 +11,12 @@ architecture, each with its own time constant.  Times are in ticks.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from models3d import elma as geometry
 
 CONTACT_TOLERANCE_M = 0.002
 """A foot within 2 mm of the ground counts as on it."""
 
 
-@dataclass(slots=True)
 class Servo:
     """An open-loop hip servo: moves at most ``slew * dt`` a tick toward its target, never past.
 
@@ -27,25 +24,33 @@ class Servo:
     which is ``|delta| / slew`` seconds to within one tick.
     """
 
-    slew_deg_s: float
-    dt: float
-    limit_deg: float
-    position: float = 0.0
-    target: float = 0.0
+    __slots__ = ("dt", "limit_deg", "most", "position", "slew_deg_s", "target")
+
+    def __init__(
+        self, slew_deg_s: float, dt: float, limit_deg: float, position: float = 0.0
+    ) -> None:
+        self.slew_deg_s, self.dt, self.limit_deg = slew_deg_s, dt, limit_deg
+        self.most = slew_deg_s * dt  # the most it moves in a tick
+        self.position = self.target = position
 
     def command(self, target: float) -> None:
-        self.target = max(-self.limit_deg, min(self.limit_deg, target))
+        limit = self.limit_deg
+        self.target = -limit if target < -limit else limit if target > limit else target
 
     def step(self) -> float:
-        delta = self.target - self.position
-        most = self.slew_deg_s * self.dt
+        position, target = self.position, self.target
+        if position == target:
+            return position
+        most = self.most
+        delta = target - position
         if delta > most:
-            self.position += most
+            position += most
         elif delta < -most:
-            self.position -= most
+            position -= most
         else:
-            self.position = self.target
-        return self.position
+            position = target
+        self.position = position
+        return position
 
     @property
     def moving(self) -> bool:

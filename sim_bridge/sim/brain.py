@@ -92,6 +92,7 @@ class Brain:
         self.sequencer = Every(1.0 / profile.sequencer_hz, dt, start)
         self.entries = Timetable(entry_times, cycle_s, dt, start)
         self.table = dict(table or {})
+        self.wake = 0
         self.count = 0
         self.half_steps = 0
         self.beats = 0
@@ -117,6 +118,24 @@ class Brain:
 
     def step(self) -> None:
         tick = self.clock.tick
+        if tick < self.wake:
+            return  # no timer of the brain's is due: its machines only act on their ticks
+        self._step(tick)
+        self.wake = self._next_wake(tick)
+
+    def _next_wake(self, tick: int) -> int:
+        controller = self.controller
+        if controller in ("cpg-positioning", "cpg-sequencing", "cpg-heartbeat"):
+            return self.entries.next_tick
+        soonest = min(self.balance.next_tick, self.sequencer.next_tick)
+        if controller == "afsm" and self.profile.trigger == "timer":
+            soonest = self.trigger_every.next_tick
+            if self.release_at > tick:
+                soonest = min(soonest, self.release_at)
+            soonest = min(soonest, self.balance.next_tick)
+        return soonest
+
+    def _step(self, tick: int) -> None:
         controller = self.controller
         if controller in ("afsm", "learning"):
             if self.balance.due(tick):

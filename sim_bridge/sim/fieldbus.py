@@ -109,6 +109,7 @@ class Bus:
         self._min_send: list[int] = [0] * count
         self._next_send: list[int] = [0] * count
         self._held: list[int] = []  # outputs whose latest value waits for its min send time
+        self.woken: set[str] = set()  # nodes an update reached at the end of the last tick
         self._pending: list[tuple[int, Scalar]] = []
         # the packet log: tick, variable (its node is the variable's), 1 for an acknowledgement
         self.log_ticks = array("l")
@@ -172,12 +173,15 @@ class Bus:
             return
         pending, self._pending = self._pending, []
         pending.sort(key=lambda item: (self.variables[item[0]].node, self.variables[item[0]].name))
+        variables, values, woken = self.variables, self.values, self.woken
         for index, value in pending:
-            v = self.variables[index]
+            v = variables[index]
             if v.direction == "in":  # a tool's write lands on the input itself
-                self.values[index] = value
+                values[index] = value
+                woken.add(v.node)
             for target in v.targets:
-                self.values[target] = value
+                values[target] = value
+                woken.add(variables[target].node)
 
     def _send(self, index: int, value: Scalar) -> None:
         self._sent[index] = value

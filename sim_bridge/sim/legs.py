@@ -139,6 +139,7 @@ class Leg:
         self.alpha = Servo(parameters.slew_alpha, dt, parameters.alpha_limit)
         self.beta = Servo(parameters.slew_beta, dt, parameters.beta_limit)
         self.ground = GroundContact(leg, 0.0)
+        self.touch_deg = self.ground.threshold_deg  # GroundContact.contact, inlined: hot
         self.foot = FootKinematics(leg)
         self.up = Suppressor(clock.ticks(profile.up_timeout_s))
         self.table = table or []
@@ -163,6 +164,8 @@ class Leg:
         bus.values[self.nv_override] = -1  # the contact model is not overridden
         bus.values[self.nv_contact] = 1
         self._published = [0.0, 0.0]
+        self.quiet_until = 0
+        """Until this tick, stepping changes nothing unless an update reaches the node."""
 
     def step(self) -> None:
         tick = self.clock.tick
@@ -186,22 +189,44 @@ class Leg:
                 self._follow(self.index + self.phase_shift)
         elif controller == "learning":
             self._learn(values)
-        alpha, beta = self.alpha.step(), self.beta.step()
-        contact = self.ground.contact(alpha, beta, int(values[self.nv_override]))
+        alpha_servo, beta_servo = self.alpha, self.beta
+        alpha, beta = alpha_servo.step(), beta_servo.step()
+        override = values[self.nv_override]  # the lesion input: -1 leaves the model be
+        contact = override == 1 if override >= 0 else beta <= self.touch_deg
+        touched = contact != self.contact  # the next step's machines see the new contact
         self.contact = contact
+        up = self.up
+        lifted = tick < up.until
         if controller == "afsm":
-            state = UP if self.up.active(tick) else STANCE if contact else DOWN
+            state = UP if lifted else STANCE if contact else DOWN
         elif self.learner is not None:
             learner = self.learner
             state = STANCE if learner.arrived else UP if learner.phase == "protract" else DOWN
         else:
             state = STANCE if contact else UP
-        self._publish_positions(alpha, beta)
-        if contact != (values[self.nv_contact] == 1):
+        # the node's variables hold the interpolated angles; they go on the wire each time
+        # they have moved a deadband
+        values[self.nv_alpha], values[self.nv_beta] = alpha, beta
+        published, band = self._published, self.profile.position_deadband_deg
+        if abs(alpha - published[0]) >= band:
+            published[0] = alpha
+            self.bus.publish(self.nv_alpha, alpha)
+        if abs(beta - published[1]) >= band:
+            published[1] = beta
+            self.bus.publish(self.nv_beta, beta)
+        if touched:
             self.bus.publish(self.nv_contact, 1 if contact else 0)
         if state != self.state:
             self.state = state
             self.bus.publish(self.nv_state, state)
+        # at rest, with its inputs and its contact unchanged, the next steps would repeat this
+        # one, until the up-leg trigger's timer runs out
+        if touched or alpha != alpha_servo.target or beta != beta_servo.target:
+            self.quiet_until = 0
+        elif lifted:
+            self.quiet_until = up.until
+        else:
+            self.quiet_until = 1 << 62
 
     def _afsm(self, tick: int, values: list[float]) -> None:
         trigger = values[self.nv_trigger]
@@ -212,7 +237,8 @@ class Leg:
             elif trigger != 1:
                 self.up.until = tick  # the walk machine released the leg
         # leg down sets a foot off the ground down, unless the up-leg trigger suppresses it
-        self.beta.command(self.up(0.0, tick))
+        up = self.up
+        self.beta.command(up.value if tick < up.until else 0.0)
         if not self.contact:
             self.alpha.command(self.profile.advance_deg)  # alpha advance, balance suppressed
         else:
@@ -249,17 +275,3 @@ class Leg:
         alpha, beta = self.table[index % len(self.table)]
         self.alpha.command(alpha)
         self.beta.command(beta)
-
-    def _publish_positions(self, alpha: float, beta: float) -> None:
-        """The node's variables always hold the interpolated angles; they go out on the wire
-        each time they have moved a deadband."""
-        band = self.profile.position_deadband_deg
-        published = self._published
-        values = self.bus.values
-        values[self.nv_alpha], values[self.nv_beta] = alpha, beta
-        if abs(alpha - published[0]) >= band:
-            published[0] = alpha
-            self.bus.publish(self.nv_alpha, alpha)
-        if abs(beta - published[1]) >= band:
-            published[1] = beta
-            self.bus.publish(self.nv_beta, beta)

@@ -31,15 +31,29 @@ class GaitMeasure:
     """Lift-off times (s) per leg, after the warm-up."""
 
 
+def _filled(sim: Simulation, field: int) -> NDArray[np.float64]:
+    """``(ticks, 6)``: one recorded field at every tick 1..now, each change held till the next."""
+    if sim.record is None:
+        raise ValueError("the run was made without a record")
+    rows = sim.record.columns()
+    every = np.arange(1, sim.clock.tick + 1)
+    out = np.empty((len(every), 6))
+    for k in range(6):
+        mine = rows[rows[:, 1] == k]  # in tick order: the record is appended as the run goes
+        at = np.searchsorted(mine[:, 0], every, side="right") - 1
+        out[:, k] = mine[at, field]
+    return out
+
+
 def contacts(sim: Simulation) -> NDArray[np.bool_]:
     """``(ticks, 6) bool``: foot down, per tick and leg (LEG_CODES order)."""
-    masks = np.frombuffer(sim.record.contacts, dtype=np.uint8)
-    return ((masks[:, None] >> np.arange(6)) & 1).astype(bool)
+    down: NDArray[np.bool_] = _filled(sim, 4) == 1.0
+    return down
 
 
 def angles(sim: Simulation) -> NDArray[np.float64]:
     """``(ticks, 6, 2) float``: alpha and beta in degrees, per tick and leg."""
-    return np.frombuffer(sim.record.angles, dtype=np.float64).reshape(-1, 6, 2)
+    return np.stack([_filled(sim, 2), _filled(sim, 3)], axis=2)
 
 
 def measure(sim: Simulation, warmup_s: float) -> GaitMeasure:

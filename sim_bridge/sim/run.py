@@ -4,17 +4,20 @@ A run is made of its :class:`RunConfig`, the nodes' control object models
 (their network variables and connections) and performance-model blocks (what
 each node does), and one seeded random generator.  Each tick steps the brain,
 then the legs in id order, then delivers the tick's updates.  The record keeps
-every leg's angles and ground contact per tick, for the gait measurements and
-the pose log.
+every change of a leg's angles and ground contact, for the gait measurements
+(the server's runs go without: they persist a pose log instead).
 """
 
 from __future__ import annotations
 
 import random
 from array import array
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Final
+
+import numpy as np
+from numpy.typing import NDArray
 
 from lom.control import ControlModel
 from lom.errors import Invalid
@@ -74,18 +77,41 @@ class NodeSpec:
 
 
 class Record:
-    """Per tick: each leg's alpha and beta (degrees) and a bit mask of the feet down."""
+    """Each leg's alpha, beta (degrees) and ground contact whenever one of them changes.
 
-    def __init__(self) -> None:
-        self.angles = array("d")  # 12 a tick: alpha, beta for each leg in LEG_CODES order
-        self.contacts = array("B")  # bit k set: leg LEG_CODES[k] on the ground
+    ``data`` holds five numbers a change: tick, leg index, alpha, beta, contact (1 or
+    0); tick 0 holds every leg's starting state, and :mod:`sim_bridge.sim.metrics` fills
+    the ticks in between.  Only changes are kept: a robot at rest costs nothing, and a
+    leg skipped as quiet has nothing to add.
+    """
+
+    FIELDS = 5
+
+    def __init__(self, legs: Sequence[Leg]) -> None:
+        self.data = array("d")
+        self.last = [(leg.alpha.position, leg.beta.position, leg.contact) for leg in legs]
+        for k, (alpha, beta, contact) in enumerate(self.last):
+            self.data.extend((0, k, alpha, beta, 1.0 if contact else 0.0))
+
+    def columns(self) -> NDArray[np.float64]:
+        """``(changes, 5) float``: the record as rows."""
+        return np.frombuffer(self.data, dtype=np.float64).reshape(-1, self.FIELDS)
 
 
 class Simulation:
     def __init__(
-        self, config: RunConfig, nodes: Sequence[NodeSpec], rng: random.Random | None = None
+        self,
+        config: RunConfig,
+        nodes: Sequence[NodeSpec],
+        rng: random.Random | None = None,
+        *,
+        skip_quiet: bool = True,
+        record: bool = True,
     ) -> None:
         self.config = config
+        # a leg at rest whose inputs did not change is not stepped: its step would change
+        # nothing (tested: the record and the packet log come out the same either way)
+        self.skip_quiet = skip_quiet
         self.gait, self.profile = config.check()
         self.rng = rng or random.Random(config.seed)
         self.clock = Clock(config.tick_s)
@@ -152,7 +178,7 @@ class Simulation:
             len(self.gait.groups) * schedule.group_s,
             tables,
         )
-        self.record = Record()
+        self.record = Record(self.legs) if record else None
 
     def _group_s(self, lower_s: float) -> float:
         """A group's slot in the pattern generators' tables.
@@ -172,20 +198,30 @@ class Simulation:
 
     def step(self, ticks: int = 1) -> None:
         record = self.record
-        angles, contacts = record.angles, record.contacts
-        legs, brain, bus, clock = self.legs, self.brain, self.bus, self.clock
+        keep = record is not None
+        last = record.last if record is not None else []
+        extend = record.data.extend if record is not None else _discard
+        bus, clock = self.bus, self.clock
+        skip = self.skip_quiet
+        legs = list(enumerate(self.legs))
+        deliver, brain_step = bus.deliver, self.brain.step
         for _ in range(ticks):
-            clock.advance()
-            brain.step()
-            mask = 0
-            for k, leg in enumerate(legs):
+            clock.tick += 1
+            tick = clock.tick
+            woken = bus.woken
+            if woken:
+                bus.woken = set()
+            brain_step()
+            for k, leg in legs:
+                if skip and tick < leg.quiet_until and leg.node not in woken:
+                    continue  # at rest, inputs unchanged: the step would change nothing
                 leg.step()
-                angles.append(leg.alpha.position)
-                angles.append(leg.beta.position)
-                if leg.contact:
-                    mask |= 1 << k
-            contacts.append(mask)
-            bus.deliver()
+                if keep:
+                    now = (leg.alpha.position, leg.beta.position, leg.contact)
+                    if now != last[k]:
+                        last[k] = now
+                        extend((tick, k, now[0], now[1], 1.0 if now[2] else 0.0))
+            deliver()
 
     def run_for(self, seconds: float) -> None:
         self.step(round(seconds / self.clock.dt))
@@ -197,3 +233,7 @@ class Simulation:
         starts = [self.brain.first_count_tick, *ends]
         halves = [(b - a) * dt for a, b in zip(starts, ends, strict=False)]
         return [halves[k] + halves[k + 1] for k in range(0, len(halves) - 1, 2)]
+
+
+def _discard(_: Iterable[float]) -> None:
+    """A run without a record."""

@@ -55,8 +55,8 @@ def test_the_same_seed_gives_the_same_log_and_record(elma_specs):
     two = run(elma_specs, 15, controller="afsm", gait="tripod", seed=7)
     assert bytes(one.bus.log_ticks) == bytes(two.bus.log_ticks)
     assert bytes(one.bus.log_variables) == bytes(two.bus.log_variables)
-    assert bytes(one.record.angles) == bytes(two.record.angles)
-    assert bytes(one.record.contacts) == bytes(two.record.contacts)
+    assert np.array_equal(metrics.angles(one), metrics.angles(two))
+    assert np.array_equal(metrics.contacts(one), metrics.contacts(two))
 
 
 def _lesioned(elma_specs, profile: str, state: int) -> tuple[Simulation, int]:
@@ -97,12 +97,14 @@ def test_a_leg_that_always_feels_the_ground_lifts_but_never_advances(elma_specs)
 
 def test_a_write_to_an_output_is_refused_and_the_run_goes_on(elma_specs):
     sim = run(elma_specs, 5)
-    before = bytes(sim.record.angles)
+    before = metrics.angles(sim)
     with pytest.raises(ReadOnly):
         sim.bus.write("elma-leg-l1", "nvoAlphaPos", 3.0)
     sim.run_for(5)
-    assert bytes(sim.record.angles).startswith(before)
-    assert len(sim.record.angles) == 2 * len(before) // 8
+    after = metrics.angles(sim)
+    assert np.array_equal(after[: len(before)], before)
+    assert len(after) == 2 * len(before)
+    assert not np.array_equal(after[len(before) :: 100], after[len(before) :: 100][:1])
 
 
 def test_swapping_the_performance_model_swaps_the_behaviour(elma_specs):
@@ -134,3 +136,31 @@ def test_unknown_choices_are_refused_naming_the_field(elma_specs, field, value):
     with pytest.raises(Invalid) as caught:
         Simulation(RunConfig(**{field: value}), elma_specs)
     assert caught.value.issues[0].loc == (field,)
+
+
+@pytest.mark.parametrize(
+    ("controller", "gait", "profile"),
+    [
+        ("afsm", "tripod", "elma"),
+        ("afsm", "single", "genghis"),
+        ("cpg-positioning", "pair", "elma"),
+        ("cpg-sequencing", "tripod", "genghis"),
+        ("cpg-heartbeat", "single", "elma"),
+        ("learning", "tripod", "elma"),
+    ],
+)
+def test_legs_at_rest_are_skipped_without_changing_anything(elma_specs, controller, gait, profile):
+    def traced(skip: bool) -> Simulation:
+        config = RunConfig(controller=controller, gait=gait, profile=profile, seed=3)
+        sim = Simulation(config, elma_specs, skip_quiet=skip)
+        sim.run_for(12)
+        sim.bus.write("elma-leg-r3", "nviGroundOvr", 0)  # a lesion mid-run wakes a leg
+        sim.run_for(12)
+        return sim
+
+    fast, slow = traced(True), traced(False)
+    assert np.array_equal(metrics.angles(fast), metrics.angles(slow))
+    assert np.array_equal(metrics.contacts(fast), metrics.contacts(slow))
+    assert bytes(fast.bus.log_ticks) == bytes(slow.bus.log_ticks)
+    assert bytes(fast.bus.log_variables) == bytes(slow.bus.log_variables)
+    assert fast.bus.values == slow.bus.values
