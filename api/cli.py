@@ -79,15 +79,19 @@ def db_upgrade(revision: Annotated[str, typer.Argument()] = "head") -> None:
 @seed_app.command("elma")
 def seed_elma(
     force: Annotated[bool, typer.Option(help="Seed even if the database holds nodes")] = False,
+    robots: Annotated[
+        int, typer.Option(min=1, max=255, help="Robots: elma, then elma-2, elma-3 ...")
+    ] = 1,
 ) -> None:
     """Register ELMA's device types and nodes and the laboratory building (empty database only)."""
-    from sim_bridge.seed import seed
+    from sim_bridge.seed import seed, seed_copies
     from storage.blobs import BlobStore
 
     blobs = BlobStore.from_settings(get_settings())
     try:
         with _database() as database, database.write() as session:
             report = seed(session, blobs, only_if_empty=not force)
+            copies = seed_copies(session, blobs, robots) if report is not None else []
     except LomError as exc:
         fail(exc)
     if report is None:
@@ -95,6 +99,7 @@ def seed_elma(
     else:
         err.print(
             f"seeded {report.nodes_created} nodes and {report.device_type_versions} device types"
+            + (f", and {len(copies)} more robots ({copies[0]} to {copies[-1]})" if copies else "")
         )
 
 

@@ -34,6 +34,15 @@ class SimCreate(Model):
     ] = "elma"
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
     tick_s: Annotated[float, Field(ge=0.001, le=0.04, allow_inf_nan=False)] = 0.01
+    packet_bits: Annotated[
+        int,
+        Field(
+            ge=16,
+            le=4096,
+            description="On-wire size of every packet, acknowledgements included; 143 fits "
+            "both of the chapter's centralised-controller measurements",
+        ),
+    ] = 143
 
 
 def _speed(value: object) -> float | str:
@@ -94,6 +103,7 @@ class SimPublic(Model):
     profile: ProfileName
     seed: int
     tick_s: float
+    packet_bits: int
     state: RunState
     speed: float | Literal["max"]
     sim_time_s: float

@@ -24,6 +24,7 @@ import asyncio
 import itertools
 import logging
 import random
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -32,11 +33,13 @@ from typing import Any
 import anyio
 from anyio import to_thread
 from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import Session
 
 from lom.errors import Conflict, LomError, NotFound
 from lom.sims import BandwidthPublic, LegPublic, RunState, SimCreate, SimPublic
 from sim_bridge.sim import bandwidth, codec
 from sim_bridge.sim.codec import Scalar
+from sim_bridge.sim.fieldbus import Channel
 from sim_bridge.sim.run import RunConfig, Simulation
 from sim_bridge.specs import robot_specs
 from storage import live, pose_log
@@ -53,6 +56,7 @@ MAX_SPEED_BUDGET = 0.5
 QUEUE_FRAMES = 256
 """Frames a stream subscriber may lag before its oldest are dropped."""
 PRUNE_EVERY_S = 60.0
+SWITCH_INTERVAL_S = 0.001
 
 
 @dataclass(slots=True)
@@ -74,6 +78,8 @@ class SimRun:
     pruned_at: float = 0.0
     window_start: int = 0
     log_seen: int = 0
+    wall0: float = 0.0
+    sim0: float = 0.0
     sequence: itertools.count[int] = field(default_factory=itertools.count)
 
     def public(self) -> SimPublic:
@@ -91,6 +97,7 @@ class SimRun:
             profile=req.profile,
             seed=req.seed,
             tick_s=req.tick_s,
+            packet_bits=req.packet_bits,
             state=self.state,
             speed="max" if self.speed is None else self.speed,
             sim_time_s=sim.now,
@@ -132,7 +139,9 @@ class Runs:
         self.database = database
         self.settings = settings
         self.runs: dict[str, SimRun] = {}
-        self._tasks: dict[str, asyncio.Task[None]] = {}
+        self._driver: asyncio.Task[None] | None = None
+        self._idle = asyncio.Event()
+        self._idle.set()
         self._ids = itertools.count(1)
 
     # -- life cycle ------------------------------------------------------------------------
@@ -145,12 +154,21 @@ class Runs:
                 f"(LOM_SIM_MAX_RUNS); stop or delete one first",
                 loc=("robot",),
             )
+        taken = next((r for r in live_runs if r.robot == request.robot), None)
+        if taken is not None:
+            # two runs would write the same nodes' variables and pose log over each other
+            raise Conflict(
+                f"robot {request.robot!r} has a run already ({taken.id}, {taken.state}); "
+                "stop it first",
+                loc=("robot",),
+            )
         config = RunConfig(
             controller=request.controller,
             gait=request.gait,
             profile=request.profile,
             seed=request.seed,
             tick_s=request.tick_s,
+            channel=Channel(packet_bits=request.packet_bits, ack_bits=request.packet_bits),
         )
         config.check()
         with self.database.read() as session:
@@ -178,10 +196,16 @@ class Runs:
 
     def start(self, run_id: str, speed: float | None) -> SimRun:
         run = self._live(run_id)
+        if run.state != "running" or speed != run.speed:
+            run.wall0, run.sim0 = time.monotonic(), run.sim.now  # pace from here
         run.speed = speed
         if run.state != "running":
             run.state = "running"
-            self._tasks[run.id] = asyncio.get_running_loop().create_task(self._drive(run))
+            # the frames run on a worker thread, holding the GIL in turns with the event
+            # loop: in 1 ms turns (not 5) a request waits less behind a frame
+            sys.setswitchinterval(SWITCH_INTERVAL_S)
+            if self._driver is None or self._driver.done():
+                self._driver = asyncio.get_running_loop().create_task(self._drive())
             self._announce(run)
         return run
 
@@ -189,7 +213,7 @@ class Runs:
         run = self._live(run_id)
         if run.state == "running":
             run.state = "paused"
-            await self._join(run)
+            await self._settled()
             self._announce(run)
         return run
 
@@ -197,7 +221,7 @@ class Runs:
         run = self.get(run_id)
         if run.state not in ("stopped", "failed"):
             run.state = "stopped"
-            await self._join(run)
+            await self._settled()
             self._announce(run)
         return run
 
@@ -210,17 +234,18 @@ class Runs:
         run = self._live(run_id)
         if run.state == "running":
             raise Conflict(f"{run_id} is running; pause it to step it", loc=("id",))
-        frame = await to_thread.run_sync(self._advance, run, ticks)
-        self._publish(run, frame)
+        plan: list[tuple[SimRun, int | None]] = [(run, ticks)]
+        for done, frame in await to_thread.run_sync(self._frames, plan, 0.0):
+            self._publish(done, frame)
         if run.state == "created":
             run.state = "paused"
         return run
 
     async def aclose(self) -> None:
-        for run in list(self.runs.values()):
+        for run in self.runs.values():
             if run.state == "running":
                 run.state = "stopped"
-                await self._join(run)
+        await self._settled()
 
     def write_input(self, node_id: str, name: str, value: Any) -> None:
         """An input written over REST reaches every run whose robot the node belongs to."""
@@ -255,46 +280,97 @@ class Runs:
             raise Conflict(f"{run_id} has {run.state}; create a new run", loc=("id",))
         return run
 
-    async def _join(self, run: SimRun) -> None:
-        task = self._tasks.pop(run.id, None)
-        if task is not None:
-            await task
+    async def _settled(self) -> None:
+        """Wait for the frame in progress: after it, the driver leaves runs not running alone."""
+        if self._driver is not None and not self._driver.done():
+            await self._idle.wait()
 
-    async def _drive(self, run: SimRun) -> None:
+    async def _drive(self) -> None:
+        """One driver for every running run: each frame steps them all on one worker thread
+        and persists them in one transaction, so twenty robots cost one commit, not twenty."""
         period = 1.0 / self.settings.sim_persist_hz
-        wall0, sim0 = time.monotonic(), run.sim.now
-        next_at = wall0
-        while run.state == "running":
-            if run.speed is None:
-                frame = await to_thread.run_sync(self._advance_for, run, period * MAX_SPEED_BUDGET)
-            else:
-                target = sim0 + (time.monotonic() - wall0) * run.speed
+        next_at = time.monotonic()
+        while True:
+            running = [r for r in self.runs.values() if r.state == "running"]
+            if not running:
+                return
+            plan: list[tuple[SimRun, int | None]] = []
+            now = time.monotonic()
+            for run in running:
+                if run.speed is None:
+                    plan.append((run, None))
+                    continue
+                target = run.sim0 + (now - run.wall0) * run.speed
                 ticks = round((target - run.sim.now) / run.sim.clock.dt)
-                ticks = min(ticks, round(CATCH_UP_S / run.sim.clock.dt))
-                frame = await to_thread.run_sync(self._advance, run, max(ticks, 0))
-            if frame is None:
-                return  # failed: _advance said why
-            self._publish(run, frame)
+                plan.append((run, max(0, min(ticks, round(CATCH_UP_S / run.sim.clock.dt)))))
+            self._idle.clear()
+            try:
+                frames = await to_thread.run_sync(self._frames, plan, period * MAX_SPEED_BUDGET)
+            finally:
+                self._idle.set()
+            for run, frame in frames:
+                self._publish(run, frame)
             next_at += period
             delay = next_at - time.monotonic()
-            if delay < -1.0:  # far behind (a slow disk, a busy machine): do not try to catch up
-                next_at, wall0, sim0 = time.monotonic(), time.monotonic(), run.sim.now
+            if delay < -1.0:  # far behind (a slow disk, a busy machine): pace afresh
+                next_at = time.monotonic()
+                for run in running:
+                    run.wall0, run.sim0 = next_at, run.sim.now
                 delay = 0.0
             await anyio.sleep(max(0.0, delay))
 
-    def _advance_for(self, run: SimRun, budget_s: float) -> dict[str, Any] | None:
-        """As many ticks as fit in ``budget_s`` of wall time, then one persisted frame."""
-        deadline = time.perf_counter() + budget_s
-        ticks = 0
-        while time.perf_counter() < deadline:
-            ticks += self._step_and_sample(run, 200)
-        return self._persist(run, ticks)
+    def _frames(
+        self, plan: list[tuple[SimRun, int | None]], budget_s: float
+    ) -> list[tuple[SimRun, dict[str, Any] | None]]:
+        """Step each run (``None``: as far as its share of ``budget_s`` allows), then persist
+        them all in one transaction; each run's frame for its stream."""
+        fastest = [run for run, ticks in plan if ticks is None]
+        share = budget_s / len(fastest) if fastest else 0.0
+        for run, ticks in plan:
+            if ticks is None:
+                deadline = time.perf_counter() + share
+                while time.perf_counter() < deadline:
+                    self._step_and_sample(run, 200)
+            else:
+                done = 0
+                while done < ticks:
+                    done += self._step_and_sample(run, min(ticks - done, 2000))
+        pending = [(run, self._collect(run)) for run, _ in plan]
+        try:
+            with self.database.write() as session:
+                for run, batch in pending:
+                    batch.write(session, run.robot)
+        except OperationalError as exc:
+            # the database is busy or gone for now: keep the values for the next frame
+            log.warning("simulations could not persist: %s", exc)
+            for run, batch in pending:
+                batch.restore(run)
+            return [(run, batch.frame) for run, batch in pending]
+        except LomError:
+            return self._frames_apart(pending)
+        for _, batch in pending:
+            batch.done()
+        return [(run, batch.frame) for run, batch in pending]
 
-    def _advance(self, run: SimRun, ticks: int) -> dict[str, Any] | None:
-        done = 0
-        while done < ticks:
-            done += self._step_and_sample(run, min(ticks - done, 2000))
-        return self._persist(run, done)
+    def _frames_apart(
+        self, pending: list[tuple[SimRun, _Batch]]
+    ) -> list[tuple[SimRun, dict[str, Any] | None]]:
+        """A write failed for some run (a node deleted or rewired under it): persist each on
+        its own, and fail only the runs that cannot be."""
+        out: list[tuple[SimRun, dict[str, Any] | None]] = []
+        for run, batch in pending:
+            try:
+                with self.database.write() as session:
+                    batch.write(session, run.robot)
+            except LomError as exc:
+                run.state, run.error = "failed", exc.message
+                log.warning("simulation %s failed: %s", run.id, exc.message)
+                self._announce(run)
+                out.append((run, None))
+                continue
+            batch.done()
+            out.append((run, batch.frame))
+        return out
 
     def _step_and_sample(self, run: SimRun, ticks: int) -> int:
         """Step up to ``ticks``, stopping at each pose-sample time to take the legs' angles."""
@@ -317,8 +393,8 @@ class Runs:
             joints = {"alpha": round(leg.alpha.position, 4), "beta": round(leg.beta.position, 4)}
             run.samples.append((t, leg.node, joints))
 
-    def _persist(self, run: SimRun, ticks: int) -> dict[str, Any] | None:
-        """One transaction: the changed variables and the pose samples; then the frame."""
+    def _collect(self, run: SimRun) -> _Batch:
+        """What a frame writes for ``run``: its changed variables, pose samples, pruning."""
         with run.lock:
             sim = run.sim
             bus = sim.bus
@@ -333,27 +409,7 @@ class Runs:
             if sim.now - run.pruned_at >= PRUNE_EVERY_S:
                 run.pruned_at = sim.now
                 prune_before = run.log_offset_s + sim.now - self.settings.sim_pose_retention_s
-            frame = self._frame(run, changed)
-        try:
-            with self.database.write() as session:
-                live.write_values(session, changed, utcnow())
-                pose_log.append(session, run.robot, samples)
-                if prune_before is not None:
-                    pose_log.prune(session, run.robot, prune_before)
-        except OperationalError as exc:
-            # the database is busy or gone for now: keep the values for the next frame
-            log.warning("simulation %s could not persist: %s", run.id, exc)
-            with run.lock:
-                run.samples[:0] = samples
-            return frame
-        except LomError as exc:  # a node of the robot was deleted or rewired under the run
-            run.state, run.error = "failed", exc.message
-            log.warning("simulation %s failed: %s", run.id, exc.message)
-            self._announce(run)
-            return None
-        for i, value in marks:
-            run.persisted[i] = value
-        return frame
+            return _Batch(run, changed, marks, samples, prune_before, self._frame(run, changed))
 
     def _frame(self, run: SimRun, changed: dict[str, dict[str, Any]]) -> dict[str, Any]:
         """What the stream sends for this frame: poses, changed values, a finished window."""
@@ -408,3 +464,29 @@ class Runs:
             if queue.full():  # a slow client loses its oldest frames, not the server its memory
                 queue.get_nowait()
             queue.put_nowait(message)
+
+
+@dataclass(slots=True)
+class _Batch:
+    """One run's share of a frame's transaction."""
+
+    run: SimRun
+    changed: dict[str, dict[str, Any]]
+    marks: list[tuple[int, Scalar]]
+    samples: list[tuple[float, str, dict[str, float]]]
+    prune_before: float | None
+    frame: dict[str, Any]
+
+    def write(self, session: Session, robot: str) -> None:
+        live.write_values(session, self.changed, utcnow())
+        pose_log.append(session, robot, self.samples)
+        if self.prune_before is not None:
+            pose_log.prune(session, robot, self.prune_before)
+
+    def done(self) -> None:
+        for i, value in self.marks:
+            self.run.persisted[i] = value
+
+    def restore(self, run: SimRun) -> None:
+        with run.lock:
+            run.samples[:0] = self.samples

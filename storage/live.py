@@ -28,6 +28,32 @@ from storage import nodes, orm, rows
 _WHEN = TypeAdapter(datetime)
 
 
+_NODES = cast(Table, orm.Node.__table__)
+_VARIABLES = cast(Table, orm.NetworkVariable.__table__)
+# Core statements built once: composing a statement per node cost more than the writes
+_LOCK = (
+    select(_NODES.c.pk, _NODES.c.id, _NODES.c.revision, _NODES.c.created_at, _NODES.c.document)
+    .where(_NODES.c.id.in_(bindparam("ids", expanding=True)))
+    .order_by(_NODES.c.id)
+    .with_for_update()
+)
+_NODE_UPDATE = (
+    update(_NODES)
+    .where(_NODES.c.pk == bindparam("p"), _NODES.c.revision == bindparam("r"))
+    .values(
+        revision=bindparam("nr"),
+        updated_at=bindparam("u"),
+        document=bindparam("d"),
+        lom_offset=bindparam("o"),
+    )
+)
+_VARIABLE_UPDATE = (
+    update(_VARIABLES)
+    .where(_VARIABLES.c.node_pk == bindparam("p"), _VARIABLES.c.name == bindparam("n"))
+    .values(value=bindparam("v"), updated_at=bindparam("u"))
+)
+
+
 def write_values(
     session: Session, values: Mapping[str, Mapping[str, Any]], at: datetime
 ) -> dict[str, str]:
@@ -36,16 +62,12 @@ def write_values(
         return {}
     stamp = _WHEN.dump_python(at, mode="json")
     # locked in id order, as every writer of several nodes must, so two never deadlock
-    found = session.execute(
-        select(orm.Node.pk, orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document)
-        .where(orm.Node.id.in_(list(values)))
-        .order_by(orm.Node.id)
-        .with_for_update()
-    ).all()
+    found = session.execute(_LOCK, {"ids": list(values)}).all()
     if len(found) != len(values):
         missing = sorted(set(values) - {row.id for row in found})
         raise NotFound(f"no node {missing[0]!r}", loc=("node",))
     tags = {}
+    node_rows = []
     variable_rows = []
     for pk, node_id, revision, created_at, document in found:
         wanted = values[node_id]
@@ -67,26 +89,13 @@ def write_values(
             raise NotFound(f"node {node_id!r} has no network variable {name!r}", loc=(node_id,))
         doc["revision"], doc["updated_at"] = revision + 1, stamp
         rendered = orjson.dumps(doc)
-        done = session.execute(
-            update(orm.Node)
-            .where(orm.Node.pk == pk, orm.Node.revision == revision)
-            .values(
-                revision=revision + 1,
-                updated_at=at,
-                document=rendered,
-                lom_offset=rendered.index(rows.LOM_KEY) + len(rows.LOM_KEY),
-            )
-            .execution_options(synchronize_session=False)
+        offset = rendered.index(rows.LOM_KEY) + len(rows.LOM_KEY)
+        node_rows.append(
+            {"p": pk, "r": revision, "nr": revision + 1, "u": at, "d": rendered, "o": offset}
         )
-        if done.rowcount != 1:  # type: ignore[attr-defined]
-            raise PreconditionFailed(f"node {node_id!r} changed while the values were written")
         tags[node_id] = nodes.etag(revision + 1, created_at)
-    table = cast(Table, orm.NetworkVariable.__table__)
-    # Core, not the ORM: an executemany keyed by node and name (the ORM's is by primary key)
-    session.execute(
-        update(table)
-        .where(table.c.node_pk == bindparam("p"), table.c.name == bindparam("n"))
-        .values(value=bindparam("v"), updated_at=bindparam("u")),
-        variable_rows,
-    )
+    done = session.execute(_NODE_UPDATE, node_rows)
+    if done.rowcount not in (-1, len(node_rows)):  # type: ignore[attr-defined]
+        raise PreconditionFailed("a node changed while its values were written")
+    session.execute(_VARIABLE_UPDATE, variable_rows)
     return tags

@@ -71,7 +71,7 @@ def seeded_database(backend: str, tmp: Path) -> Iterator[str]:
         os.environ["LOM_DATABASE_URL"] = url
         get_settings.cache_clear()
         try:
-            assert CliRunner().invoke(cli, ["seed", "elma"]).exit_code == 0
+            assert CliRunner().invoke(cli, ["seed", "elma", "--robots", "2"]).exit_code == 0
         finally:
             del os.environ["LOM_DATABASE_URL"]
             get_settings.cache_clear()

@@ -91,6 +91,38 @@ def test_a_lesion_reaches_a_running_simulation(api):
     api.delete(f"/sims/{run['id']}")
 
 
+def test_bad_calls_leave_a_running_simulation_undisturbed(api):
+    run = api.post("/sims", json={"robot": "elma-2", "gait": "single"}).json()
+    api.post(f"/sims/{run['id']}/start", json={"speed": 3})
+    refused = [
+        api.post(f"/sims/{run['id']}/start", json={"speed": -1}),
+        api.post(f"/sims/{run['id']}/step", json={"ticks": 10}),  # running: 409
+        api.put(f"/sims/{run['id']}/lesions/x9", json={"contact": "on"}),
+        api.put("/nodes/elma-2-leg-l1/nv/nvoAlphaPos", json={"value": 1}),
+        api.post("/sims", json={"robot": "elma-2"}),
+    ]
+    assert [r.status_code for r in refused] == [422, 409, 422, 409, 409]
+    assert all(r.headers["content-type"] == "application/problem+json" for r in refused)
+    before = api.get(f"/sims/{run['id']}").json()["sim_time_s"]
+    wait_for(lambda: api.get(f"/sims/{run['id']}").json()["sim_time_s"] > before + 0.5)
+    assert api.get(f"/sims/{run['id']}").json()["state"] == "running"
+    api.delete(f"/sims/{run['id']}")
+
+
+def test_runs_of_two_robots_go_on_side_by_side(api, server):
+    with httpx.Client(base_url=f"{server}/api/v1", timeout=30) as client:
+        made = [client.post("/sims", json={"robot": r}).json()["id"] for r in ("elma", "elma-2")]
+        for run in made:
+            client.post(f"/sims/{run}/start", json={"speed": 5})
+
+        def both_moved() -> bool:
+            return all(client.get(f"/sims/{run}").json()["sim_time_s"] > 1.0 for run in made)
+
+        wait_for(both_moved)
+        for run in made:
+            client.delete(f"/sims/{run}")
+
+
 def test_the_websocket_carries_the_same_frames(api, server):
     run = api.post("/sims", json={"controller": "cpg-sequencing", "gait": "pair"}).json()
     api.post(f"/sims/{run['id']}/start", json={"speed": "max"})

@@ -107,3 +107,26 @@ async def test_each_elma_node_holds_its_mesh_and_the_legs_their_joints(client, s
         if node_id != "elma-head":
             assert localisation["joints"] == type_joints
     assert len(checked) == 3  # the chassis, a left leg, a right leg
+
+
+async def test_more_robots_are_copies_wired_among_themselves(database, app, seeded, client):
+    from sim_bridge.seed import seed_copies
+
+    with database.write() as s:
+        assert seed_copies(s, app.state.blobs, 3) == ["elma-2", "elma-3"]
+    head = (await client.get("/nodes/elma-3-head")).json()
+    assert head["location"]["site"] == "elma-3"
+    triggers = [
+        nv["connections"]
+        for block in head["lom"]["control"]["blocks"]
+        for nv in block["network_variables"]
+        if nv["name"] == "nvoTriggerL1"
+    ]
+    assert triggers == [[{"node": "elma-3-leg-l1", "nv": "nviLegTrigger"}]]
+    scene = await client.get("/robots/elma-3/scene.glb")
+    assert scene.status_code == 200
+    run = await client.post("/sims", json={"robot": "elma-2"})
+    assert run.status_code == 201
+    assert {leg["node"] for leg in run.json()["legs"]} == {
+        f"elma-2-leg-{leg}" for leg in ("l1", "l2", "l3", "r1", "r2", "r3")
+    }

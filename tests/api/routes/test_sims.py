@@ -104,6 +104,7 @@ async def test_bandwidth_is_reported_per_window_node_and_variable(client, seeded
         ({"profile": "cheetah"}, "profile"),
         ({"tick_s": 1.0}, "tick_s"),
         ({"seed": -1}, "seed"),
+        ({"packet_bits": 8}, "packet_bits"),
         ({"controller": "learning", "gait": "single"}, "gait"),
     ],
 )
@@ -115,6 +116,27 @@ async def test_bad_runs_are_refused_naming_the_field(client, seeded, snapshot, b
     assert field in problem_fields(made)
     assert snapshot() == before
     assert (await client.get("/sims")).json() == {"items": []}
+
+
+async def test_the_packet_size_sets_the_utilisation(client, seeded):
+    used = {}
+    for bits in (143, 286):
+        run = await create(client, controller="cpg-positioning", packet_bits=bits)
+        await client.post(f"/sims/{run['id']}/step", json={"ticks": 1000})
+        report = (await client.get(f"/sims/{run['id']}/bandwidth")).json()["total"]
+        used[bits] = (report["packets"], report["utilisation_pct"])
+        await client.delete(f"/sims/{run['id']}")
+    assert used[143][0] == used[286][0]  # the same events
+    assert used[286][1] == pytest.approx(2 * used[143][1])
+
+
+async def test_a_robot_runs_once_at_a_time(client, seeded):
+    first = await create(client)
+    again = await client.post("/sims", json={})
+    assert again.status_code == 409
+    assert first["id"] in again.json()["detail"]
+    await client.post(f"/sims/{first['id']}/stop")
+    assert (await client.post("/sims", json={})).status_code == 201
 
 
 async def test_an_unknown_robot_run_or_leg_is_404(client, seeded):

@@ -1,5 +1,7 @@
 """A run as a whole: bandwidth against the chapter, determinism, lesions, swapped models."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -164,3 +166,20 @@ def test_legs_at_rest_are_skipped_without_changing_anything(elma_specs, controll
     assert bytes(fast.bus.log_ticks) == bytes(slow.bus.log_ticks)
     assert bytes(fast.bus.log_variables) == bytes(slow.bus.log_variables)
     assert fast.bus.values == slow.bus.values
+
+
+def test_alpha_balance_runs_every_40_ms(elma_specs, monkeypatch):
+    from sim_bridge.sim.brain import Brain
+
+    ran: list[int] = []
+    balance = Brain._balance
+
+    def spy(self: Brain) -> None:
+        ran.append(self.clock.tick)
+        balance(self)
+
+    monkeypatch.setattr(Brain, "_balance", spy)
+    run(elma_specs, 10, controller="afsm", gait="tripod")
+    gaps = {b - a for a, b in itertools.pairwise(ran)}
+    assert gaps == {4}  # ticks of 10 ms
+    assert len(ran) == 250
