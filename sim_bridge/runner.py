@@ -28,6 +28,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from datetime import datetime
 from typing import Any
 
 import anyio
@@ -56,6 +57,8 @@ MAX_SPEED_BUDGET = 0.5
 QUEUE_FRAMES = 256
 """Frames a stream subscriber may lag before its oldest are dropped."""
 PRUNE_EVERY_S = 60.0
+PACKET_WINDOW_S = 600.0
+"""Simulated seconds of packets a run in the server keeps for its bandwidth reports."""
 SWITCH_INTERVAL_S = 0.001
 
 
@@ -66,7 +69,7 @@ class SimRun:
     request: SimCreate
     sim: Simulation
     log_offset_s: float
-    created_at: Any
+    created_at: datetime
     state: RunState = "created"
     speed: float | None = 1.0
     error: str | None = None
@@ -409,6 +412,9 @@ class Runs:
             if sim.now - run.pruned_at >= PRUNE_EVERY_S:
                 run.pruned_at = sim.now
                 prune_before = run.log_offset_s + sim.now - self.settings.sim_pose_retention_s
+                # the packet log too: a run may go on for days; its bandwidth is of the window
+                keep = round(PACKET_WINDOW_S / sim.clock.dt)
+                run.log_seen = max(0, run.log_seen - bus.forget_before(sim.clock.tick - keep))
             return _Batch(run, changed, marks, samples, prune_before, self._frame(run, changed))
 
     def _frame(self, run: SimRun, changed: dict[str, dict[str, Any]]) -> dict[str, Any]:

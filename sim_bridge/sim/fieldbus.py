@@ -21,6 +21,7 @@ reads never depends on the order the blocks were stepped in.
 
 from __future__ import annotations
 
+import bisect
 from array import array
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -194,6 +195,13 @@ class Bus:
             for _ in v.targets:
                 self._record(index, ack=True)
         self._pending.append((index, value))
+
+    def forget_before(self, tick: int) -> int:
+        """Drop the packets logged before ``tick`` (a long run keeps a window); how many."""
+        cut = bisect.bisect_left(self.log_ticks, tick)  # the log is in tick order
+        if cut:
+            del self.log_ticks[:cut], self.log_variables[:cut], self.log_acks[:cut]
+        return cut
 
     def _record(self, index: int, *, ack: bool) -> None:
         self.log_ticks.append(self.clock.tick)

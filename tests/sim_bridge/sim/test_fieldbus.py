@@ -129,3 +129,16 @@ def test_utilisation_is_bits_over_the_channels_capacity():
     assert report.peak_pct == report.windows[0].utilisation_pct
     assert report.by_node["a"].packets == 21
     assert set(report.by_variable) == {"a/nvoX"}
+
+
+def test_a_long_run_forgets_old_packets_and_reports_the_rest():
+    b = bus()
+    x = b.index("a", "nvoX")
+    for tick in range(300):
+        b.publish(x, float(tick))
+        b.deliver()
+        b.clock.advance()
+    assert b.forget_before(100) == 100
+    assert b.log_ticks[0] == 100
+    report = bandwidth.report(b, 1.0, since_s=1.0)
+    assert report.total.packets == 200
