@@ -260,6 +260,8 @@ class Runs:
                 index = bus.index(node_id, name)
             except NotFound:
                 continue
+            if not bus.variables[index].simulated:
+                continue  # a type the simulation does not carry (a node object's request)
             scalar = codec.to_scalar(bus.variables[index].type, value)
             with run.lock:
                 bus.write(node_id, name, scalar)

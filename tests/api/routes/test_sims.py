@@ -85,6 +85,15 @@ async def test_writing_the_variable_directly_reaches_the_run_too(client, seeded)
     assert next(leg for leg in state["legs"] if leg["leg"] == "l3")["contact"] is False
 
 
+async def test_a_write_the_simulation_does_not_carry_is_stored_all_the_same(client, seeded):
+    await create(client)
+    request = {"object_id": 0, "object_request": "RQ_NORMAL"}
+    put = await client.put("/nodes/elma-head/nv/nviRequest", json={"value": request})
+    assert put.status_code == 200, put.text
+    stored = (await client.get("/nodes/elma-head/nv/nviRequest")).json()["value"]
+    assert stored == request
+
+
 async def test_bandwidth_is_reported_per_window_node_and_variable(client, seeded):
     run = await create(client, controller="cpg-positioning", gait="single")
     await client.post(f"/sims/{run['id']}/step", json={"ticks": 3000})
