@@ -198,7 +198,7 @@ class Runs:
         return run
 
     def start(self, run_id: str, speed: float | None) -> SimRun:
-        run = self._live(run_id)
+        run = self.live(run_id)
         if run.state != "running" or speed != run.speed:
             run.wall0, run.sim0 = time.monotonic(), run.sim.now  # pace from here
         run.speed = speed
@@ -213,7 +213,7 @@ class Runs:
         return run
 
     async def pause(self, run_id: str) -> SimRun:
-        run = self._live(run_id)
+        run = self.live(run_id)
         if run.state == "running":
             run.state = "paused"
             await self._settled()
@@ -234,7 +234,7 @@ class Runs:
 
     async def step(self, run_id: str, ticks: int) -> SimRun:
         """Advance a run that is not running by ``ticks``, and persist where it ends."""
-        run = self._live(run_id)
+        run = self.live(run_id)
         if run.state == "running":
             raise Conflict(f"{run_id} is running; pause it to step it", loc=("id",))
         plan: list[tuple[SimRun, int | None]] = [(run, ticks)]
@@ -279,7 +279,8 @@ class Runs:
 
     # -- the driver ------------------------------------------------------------------------
 
-    def _live(self, run_id: str) -> SimRun:
+    def live(self, run_id: str) -> SimRun:
+        """A run that may still change: not stopped or failed (else 409)."""
         run = self.get(run_id)
         if run.state in ("stopped", "failed"):
             raise Conflict(f"{run_id} has {run.state}; create a new run", loc=("id",))

@@ -115,7 +115,7 @@ def set_lesion(
 ) -> SimPublic:
     """Override a leg's ground contact (``on``, ``off``) or hand it back to the model: the
     leg's ``nviGroundOvr``, written as any tool would write it."""
-    run = runs.get(run_id)
+    run = runs.live(run_id)  # a stopped run's nodes are no longer its to lesion
     node = next((x.node for x in run.sim.legs if x.leg == leg), None)
     if node is None:
         raise NotFound(f"{run_id} has no leg {leg}", loc=("leg",))

@@ -193,5 +193,9 @@ async def test_a_stopped_run_cannot_be_stepped_or_started(client, seeded):
     for url, body in (("step", {"ticks": 1}), ("start", {})):
         answer = await client.post(f"/sims/{run['id']}/{url}", json=body)
         assert answer.status_code == 409
+    before = (await client.get("/nodes/elma-leg-l1/nv/nviGroundOvr")).json()
+    lesion = await client.put(f"/sims/{run['id']}/lesions/l1", json={"contact": "off"})
+    assert lesion.status_code == 409
+    assert (await client.get("/nodes/elma-leg-l1/nv/nviGroundOvr")).json() == before
     assert (await client.delete(f"/sims/{run['id']}")).status_code == 204
     assert (await client.get(f"/sims/{run['id']}")).status_code == 404
