@@ -34,6 +34,8 @@ SERVO_SLEW_DEG_S: Final = 60.0
 ALPHA_LIMIT_DEG: Final = 35.0
 BETA_LIMIT_DEG: Final = 40.0
 BALANCE_HZ: Final = 25.0
+OBSTACLE_INHIBIT_S: Final = 2.0
+"""How long an obstacle report holds the walk machine's triggers back (an inhibition)."""
 
 # Tripod phase of each leg (in half cycles): {L1, R2, L3} against {R1, L2, R3}.
 PHASE: Final = {"l1": 0, "r2": 0, "l3": 0, "r1": 1, "l2": 1, "r3": 1}
@@ -402,7 +404,14 @@ def brain_control() -> dict[str, Any]:
             [{"node": leg_id(leg), "nv": "nviHeartbeat"} for leg in geometry.LEGS],
         ),
         _nv("nviWalk", "in", "SNVT_switch", "Walk on or off"),
-        _nv("nviGait", "in", "SNVT_count", "Gait: 0 tripod, 1 ripple, 2 wave"),
+        _nv("nviGait", "in", "SNVT_count", "Gait: 0 tripod, 1 pair, 2 single"),
+        _nv(
+            "nviObstacle",
+            "in",
+            "SNVT_switch",
+            "Obstacle ahead (the ultrasonic eyes): each report inhibits the walk machine's "
+            "triggers for its time constant",
+        ),
     ]
     return {
         "node_object": _node_object(),
@@ -435,9 +444,9 @@ def brain_blocks() -> list[dict[str, Any]]:
         {
             "name": "walk",
             "kind": "walk-machine",
-            "inputs": ["nviWalk", "nviGait"] + [f"nviLegState{s}" for s in legs],
+            "inputs": ["nviWalk", "nviGait", "nviObstacle"] + [f"nviLegState{s}" for s in legs],
             "outputs": [f"nvoTrigger{s}" for s in legs],
-            "parameters": {"gaits": ["tripod", "ripple", "wave"]},
+            "parameters": {"gaits": ["tripod", "pair", "single"], "inhibit_s": OBSTACLE_INHIBIT_S},
         },
         {
             "name": "sequencer",

@@ -2,7 +2,10 @@
 
 Which of its blocks run depends on the controller.  Under ``afsm`` the walk
 machine lifts and releases groups of legs, and the alpha balance keeps the
-legs' swing angles summing to zero.  The balance runs at its own rate (25 Hz)
+legs' swing angles summing to zero.  An obstacle report (``nviObstacle``, the
+avoid layer over the walk) inhibits the walk machine's triggers for the
+time constant its performance model gives: the machine runs on, its output
+is blocked.  The balance runs at its own rate (25 Hz)
 on the angles the legs last published.  Under the three ``cpg-*`` controllers
 the brain steps a table: it sends every leg's angles (positioning), a count
 (sequencing) or a heartbeat (distributed positioning).
@@ -13,6 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
+from sim_bridge.sim.blocks import Inhibitor
 from sim_bridge.sim.clock import Clock
 from sim_bridge.sim.cpg import Table
 from sim_bridge.sim.fieldbus import Bus
@@ -73,6 +77,8 @@ class Brain:
         entry_times: list[float],
         cycle_s: float,
         table: Mapping[str, Table] | None = None,
+        *,
+        inhibit_s: float,
     ) -> None:
         self.node, self.bus, self.clock = node, bus, clock
         self.profile, self.gait, self.controller = profile, gait, controller
@@ -86,6 +92,11 @@ class Brain:
         self.nv_count, self.nv_beat = i(node, "nvoSeqCount"), i(node, "nvoHeartbeat")
         self.nv_leg_state = {leg: i(leg_nodes[leg], "nvoLegState") for leg in self.legs}
         self.nv_state_in = {leg: i(node, f"nviLegState{leg.upper()}") for leg in self.legs}
+        self.nv_obstacle = i(node, "nviObstacle")
+        # the avoid layer's hold on the walk machine: each obstacle report blocks its
+        # triggers (lift and release alike) for the time constant; the machine runs on
+        self.inhibition = Inhibitor(clock.ticks(inhibit_s))
+        self._obstacle_seen: float = 0
         dt = clock.dt
         start = clock.tick + 1
         self.balance = Every(1.0 / profile.balance_hz, dt, start)
@@ -137,6 +148,11 @@ class Brain:
 
     def _step(self, tick: int) -> None:
         controller = self.controller
+        obstacle = self.bus.values[self.nv_obstacle]
+        if obstacle != self._obstacle_seen:
+            self._obstacle_seen = obstacle
+            if obstacle == 1:
+                self.inhibition.inhibit(tick)
         if controller in ("afsm", "learning"):
             if self.balance.due(tick):
                 self._balance()
@@ -166,12 +182,14 @@ class Brain:
 
     def _lift(self) -> None:
         self.group += 1
-        for leg in self.gait.groups[self.group % len(self.gait.groups)]:
-            self.bus.publish(self.nv_trigger[leg], 1, always=True)
+        if self.inhibition.passes(self.clock.tick):
+            for leg in self.gait.groups[self.group % len(self.gait.groups)]:
+                self.bus.publish(self.nv_trigger[leg], 1, always=True)
 
     def _release(self) -> None:
-        for leg in self.gait.groups[self.group % len(self.gait.groups)]:
-            self.bus.publish(self.nv_trigger[leg], 0, always=True)
+        if self.inhibition.passes(self.clock.tick):
+            for leg in self.gait.groups[self.group % len(self.gait.groups)]:
+                self.bus.publish(self.nv_trigger[leg], 0, always=True)
 
     def _timer_walk(self, tick: int) -> None:
         if self.trigger_every.due(tick):

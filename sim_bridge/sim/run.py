@@ -35,6 +35,7 @@ CONTROLLERS: Final = ("cpg-positioning", "cpg-sequencing", "cpg-heartbeat", "afs
 LEG_CODES: Final = ("l1", "l2", "l3", "r1", "r2", "r3")
 MIN_TICK_S, MAX_TICK_S = 0.001, 0.04
 """A tick must resolve the 40 ms balance period; below 1 ms a run only gets slower."""
+DEFAULT_INHIBIT_S: Final = 2.0
 CPG_ENTRIES_PER_GROUP: Final = 10
 """Evenly spaced table entries a group (plus the set-down): a burst of new positions each."""
 
@@ -177,6 +178,7 @@ class Simulation:
             schedule.times(len(self.gait.groups)),
             len(self.gait.groups) * schedule.group_s,
             tables,
+            inhibit_s=_inhibit_s(brains[0]),
         )
         self.record = Record(self.legs) if record else None
 
@@ -204,13 +206,16 @@ class Simulation:
         bus, clock = self.bus, self.clock
         skip = self.skip_quiet
         legs = list(enumerate(self.legs))
-        deliver, brain_step = bus.deliver, self.brain.step
+        brain = self.brain
+        deliver, brain_step = bus.deliver, brain.step
         for _ in range(ticks):
             clock.tick += 1
             tick = clock.tick
             woken = bus.woken
             if woken:
                 bus.woken = set()
+                if brain.node in woken:
+                    brain.wake = 0  # an input reached it: its machines look at once
             brain_step()
             for k, leg in legs:
                 if skip and tick < leg.quiet_until and leg.node not in woken:
@@ -237,3 +242,16 @@ class Simulation:
 
 def _discard(_: Iterable[float]) -> None:
     """A run without a record."""
+
+
+def _inhibit_s(brain: NodeSpec) -> float:
+    """The walk machine's inhibition time constant, as the brain's performance model gives it."""
+    walk = next((b for b in brain.blocks if b.kind == "walk-machine"), None)
+    value = walk.parameters.get("inhibit_s", DEFAULT_INHIBIT_S) if walk is not None else None
+    if value is None:
+        return DEFAULT_INHIBIT_S
+    if not isinstance(value, int | float) or isinstance(value, bool) or not 0 < value <= 600:
+        raise Invalid(
+            f"{brain.id}'s walk-machine inhibit_s must be 0 to 600 s", loc=(brain.id, "performance")
+        )
+    return float(value)

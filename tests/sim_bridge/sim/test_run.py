@@ -183,3 +183,24 @@ def test_alpha_balance_runs_every_40_ms(elma_specs, monkeypatch):
     gaps = {b - a for a, b in itertools.pairwise(ran)}
     assert gaps == {4}  # ticks of 10 ms
     assert len(ran) == 250
+
+
+def test_an_obstacle_inhibits_the_walk_machines_triggers_for_exactly_its_time(elma_specs):
+    """The avoid layer: each obstacle report blocks the triggers for the time constant."""
+    sim = run(elma_specs, 10, profile="genghis", controller="afsm", gait="tripod")
+    sim.bus.write("elma-head", "nviObstacle", 1)
+    reported = sim.clock.tick  # delivered at the end of this tick, seen at the next
+    sim.run_for(10)
+    triggers = {
+        i for i, v in enumerate(sim.bus.variables) if v.node == "elma-head" and "Trigger" in v.name
+    }
+    sent = sorted(
+        t for t, i in zip(sim.bus.log_ticks, sim.bus.log_variables, strict=True) if i in triggers
+    )
+    window = sim.clock.ticks(2.0)
+    start = reported + 1
+    assert not [t for t in sent if start <= t < start + window]
+    assert [t for t in sent if start - 120 <= t < start]  # it was walking before
+    after = [t for t in sent if t >= start + window]
+    assert after
+    assert after[0] < start + window + 120  # and walks on at the next trigger period
