@@ -26,7 +26,7 @@ from lom.errors import Duplicate, Issue, Loc, LomError, UnresolvedReference
 from lom.node import SERVER_FIELDS, NodeCreate, NodePublic
 from lom.performance import VirtualReference
 from lom.transfer import ImportReport
-from storage import nodes, orm, registry, rows
+from storage import adjacency, nodes, orm, registry, rows
 from storage.db import Database
 from storage.types import utcnow
 
@@ -272,6 +272,8 @@ class _Stream:
         self._check_edges()
         self._check_links()
         rows.insert_rows(self.session, orm.Edge, [e for _, _, e in self.edges])
+        if self.created:  # new nodes came in a batch at a time: a holder of the graph reloads
+            adjacency.bump(self.session, adjacency.WHOLE_GRAPH)
 
     def _check_edges(self) -> None:
         known = nodes.existing_ids(

@@ -44,7 +44,7 @@ from lom.node import (
     NodeSummary,
 )
 from lom.types import Model
-from storage import orm, registry, rows
+from storage import adjacency, orm, registry, rows
 from storage.types import utcnow
 
 ANY = "*"
@@ -296,6 +296,7 @@ def delete_node(
     for other in sorted(referrers):
         _detach(session, other, node_id)
     session.execute(delete(orm.Node).where(orm.Node.pk == stored.pk))
+    adjacency.bump(session, [node_id])
 
 
 def referring_nodes(session: Session, node_id: str) -> set[str]:
@@ -425,6 +426,8 @@ def save(
         old_lom = old["lom"] if old is not None else {}
         changed = {m for m in rows.CHILD_MODELS if not merge_patch.same(old_lom[m], new_lom[m])}
     write_children(session, data, pk, changed, replace=stored is not None)
+    if "adjacency" in changed:  # a new node counts too: it is a new place to route to
+        adjacency.bump(session, [data.id])
     if sighted:
         session.execute(
             insert(orm.Sighting),

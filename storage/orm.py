@@ -439,3 +439,23 @@ class PoseSample(Base):
 
     def __repr__(self) -> str:
         return f"PoseSample({self.site} t={self.t} {self.node_id})"
+
+
+class AdjacencyRevision(Base):
+    """The one row counting changes to the site's adjacency: every process compares it."""
+
+    __tablename__ = "adjacency_revision"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    revision: Mapped[int] = mapped_column(Integer, default=0)
+
+
+class AdjacencyChange(Base):
+    """Which node's adjacency a revision changed; no node: the whole graph (an import)."""
+
+    __tablename__ = "adjacency_changes"
+
+    pk: Mapped[intpk]
+    revision: Mapped[int] = mapped_column(Integer, index=True)
+    node_id: Mapped[str | None] = mapped_column(String(128))
+    at: Mapped[datetime]
