@@ -36,6 +36,7 @@ STATUS: dict[type[errors.LomError], int] = {
     errors.OutOfRange: 416,
     errors.TooLarge: 413,
     errors.ChecksumMismatch: 460,  # tus 1.0.0, checksum extension
+    errors.Unavailable: 503,
 }
 _REQUEST_PARTS = {"body", "query", "path", "header", "cookie"}
 
@@ -57,12 +58,14 @@ def _relative(request: Request, loc: Loc) -> Loc:
 async def lom_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, errors.LomError)
     issues = [Issue(_relative(request, i.loc), i.message) for i in exc.issues]
+    status = status_for(exc)
     return problem(
-        status_for(exc),
+        status,
         exc.title,
         exc.message,
         issues=issues,
         instance=request.url.path,
+        headers={"Retry-After": "1"} if status == 503 else None,
         **exc.extra,
     )
 

@@ -93,7 +93,7 @@ def persisting(db: Path, seconds: float) -> float:
 
     async def go() -> float:
         runs = Runs(database, settings)
-        run = runs.create(SimCreate(robot="elma"))
+        run = await runs.create(SimCreate(robot="elma"))
         started = time.monotonic()
         runs.start(run.id, None)
         await asyncio.sleep(seconds)

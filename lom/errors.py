@@ -18,7 +18,8 @@ API maps them to responses in one place (``api/errors.py``)::
     ├── Gone                     a transfer session timed out
     ├── OutOfRange               a seek or slice past the end of a file
     ├── TooLarge                 a slice or file over its limit
-    └── ChecksumMismatch         a tus chunk whose Upload-Checksum does not match
+    ├── ChecksumMismatch         a tus chunk whose Upload-Checksum does not match
+    └── Unavailable              the store is busy now (a retry may well succeed)
 
 Each error carries one or more :class:`Issue` values naming the offending
 field as a path into the request body, e.g. ``("lom", "adjacency", "edges", 2, "to")``.
@@ -134,3 +135,7 @@ class TooLarge(LomError):
 
 class ChecksumMismatch(LomError):
     title = "Checksum mismatch"
+
+
+class Unavailable(LomError):
+    title = "Service Unavailable"

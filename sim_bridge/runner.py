@@ -21,27 +21,30 @@ when the run was made, so successive runs never overlap in an animation.
 from __future__ import annotations
 
 import asyncio
+import bisect
 import itertools
 import logging
 import random
 import sys
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
 
 import anyio
 from anyio import to_thread
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import OperationalError, SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from lom.errors import Conflict, LomError, NotFound
+from lom.errors import Conflict, LomError, NotFound, Unavailable
 from lom.sims import BandwidthPublic, LegPublic, RunState, SimCreate, SimPublic
 from sim_bridge.sim import bandwidth, codec
 from sim_bridge.sim.codec import Scalar
 from sim_bridge.sim.fieldbus import Channel
-from sim_bridge.sim.run import RunConfig, Simulation
+from sim_bridge.sim.run import NodeSpec, RunConfig, Simulation
 from sim_bridge.specs import robot_specs
 from storage import live, pose_log
 from storage.config import Settings
@@ -50,13 +53,22 @@ from storage.types import utcnow
 
 log = logging.getLogger(__name__)
 
-CATCH_UP_S = 5.0
-"""The most simulated time one frame steps: a run that fell behind does not stall the server."""
+CATCH_UP_S = 45.0
+"""The most simulated time one frame steps (enough for speed 1000 at 25 Hz): a run that fell
+far behind is paced afresh rather than stalling the server."""
+STEP_CHUNK_S = 30.0
+"""A manual step persists every this many simulated seconds: one transaction each."""
+MAX_SAMPLES_HELD = 50_000
+"""Pose samples kept for a database that will not take them; beyond, the oldest are dropped."""
 MAX_SPEED_BUDGET = 0.5
 """At speed max, the share of each frame's wall time spent stepping."""
 QUEUE_FRAMES = 256
 """Frames a stream subscriber may lag before its oldest are dropped."""
 PRUNE_EVERY_S = 60.0
+RECENT_S = 10.0
+"""The window of a run's state's bandwidth figures."""
+CHUNK_TICKS = 200
+"""Ticks stepped under a run's lock at a time: the event loop reads a run between chunks."""
 PACKET_WINDOW_S = 600.0
 """Simulated seconds of packets a run in the server keeps for its bandwidth reports."""
 SWITCH_INTERVAL_S = 0.001
@@ -84,6 +96,8 @@ class SimRun:
     wall0: float = 0.0
     sim0: float = 0.0
     sequence: itertools.count[int] = field(default_factory=itertools.count)
+    guard: asyncio.Lock = field(default_factory=asyncio.Lock)
+    """Held by a step in progress, so stopping waits for it."""
 
     def public(self) -> SimPublic:
         with self.lock:
@@ -91,7 +105,9 @@ class SimRun:
 
     def _public(self) -> SimPublic:
         sim, req = self.sim, self.request
-        report = bandwidth.report(sim.bus, 1.0) if sim.clock.tick else None
+        # the last ten simulated seconds: a report since t = 0 grows with the run
+        recent = max(0.0, sim.now - RECENT_S)
+        report = bandwidth.report(sim.bus, RECENT_S, since_s=recent) if sim.clock.tick else None
         return SimPublic(
             id=self.id,
             robot=self.robot,
@@ -108,7 +124,7 @@ class SimRun:
             log_offset_s=self.log_offset_s,
             legs=self._legs(),
             bandwidth=BandwidthPublic(
-                window_s=1.0,
+                window_s=RECENT_S,
                 packets_per_s=report.total.packets_per_s if report else 0.0,
                 utilisation_pct=report.total.utilisation_pct if report else 0.0,
                 peak_pct=report.peak_pct if report else 0.0,
@@ -146,10 +162,23 @@ class Runs:
         self._idle = asyncio.Event()
         self._idle.set()
         self._ids = itertools.count(1)
+        self._creating = asyncio.Lock()
 
     # -- life cycle ------------------------------------------------------------------------
 
-    def create(self, request: SimCreate) -> SimRun:
+    async def create(self, request: SimCreate) -> SimRun:
+        """Checked and added under one lock: two requests cannot both take the last place."""
+        async with self._creating:
+            self._check_room(request)
+            specs, last = await to_thread.run_sync(self._load, request.robot)
+            self._check_room(request)  # runs may have ended meanwhile, never begun
+            return self._add(request, specs, last)
+
+    def _load(self, robot: str) -> tuple[list[NodeSpec], float | None]:
+        with self.database.read() as session:
+            return robot_specs(session, robot), pose_log.last_t(session, robot)
+
+    def _check_room(self, request: SimCreate) -> None:
         live_runs = [r for r in self.runs.values() if r.state not in ("stopped", "failed")]
         if len(live_runs) >= self.settings.sim_max_runs:
             raise Conflict(
@@ -165,6 +194,8 @@ class Runs:
                 "stop it first",
                 loc=("robot",),
             )
+
+    def _add(self, request: SimCreate, specs: list[NodeSpec], last: float | None) -> SimRun:
         config = RunConfig(
             controller=request.controller,
             gait=request.gait,
@@ -174,9 +205,6 @@ class Runs:
             channel=Channel(packet_bits=request.packet_bits, ack_bits=request.packet_bits),
         )
         config.check()
-        with self.database.read() as session:
-            specs = robot_specs(session, request.robot)
-            last = pose_log.last_t(session, request.robot)
         # no record: a run in the server may go on for days, and it persists a pose log
         sim = Simulation(config, specs, random.Random(request.seed), record=False)
         run = SimRun(
@@ -209,6 +237,7 @@ class Runs:
             sys.setswitchinterval(SWITCH_INTERVAL_S)
             if self._driver is None or self._driver.done():
                 self._driver = asyncio.get_running_loop().create_task(self._drive())
+                self._driver.add_done_callback(self._driver_ended)
             self._announce(run)
         return run
 
@@ -225,6 +254,8 @@ class Runs:
         if run.state not in ("stopped", "failed"):
             run.state = "stopped"
             await self._settled()
+            async with run.guard:  # a step in progress ends at its next chunk
+                pass
             self._announce(run)
         return run
 
@@ -233,26 +264,38 @@ class Runs:
         self.runs.pop(run_id, None)
 
     async def step(self, run_id: str, ticks: int) -> SimRun:
-        """Advance a run that is not running by ``ticks``, and persist where it ends."""
+        """Advance a run that is not running by ``ticks``, persisting as it goes (a
+        transaction every ``STEP_CHUNK_S`` simulated seconds, so other writers get a turn)."""
         run = self.live(run_id)
         if run.state == "running":
             raise Conflict(f"{run_id} is running; pause it to step it", loc=("id",))
-        plan: list[tuple[SimRun, int | None]] = [(run, ticks)]
-        for done, frame in await to_thread.run_sync(self._frames, plan, 0.0):
-            self._publish(done, frame)
+        await self._settled()  # a pause just asked for: its last frame first
+        async with run.guard:
+            chunk = max(1, round(STEP_CHUNK_S / run.sim.clock.dt))
+            left = ticks
+            while left > 0 and run.state not in ("stopped", "failed"):
+                plan: list[tuple[SimRun, int | None]] = [(run, min(left, chunk))]
+                left -= min(left, chunk)
+                for done, frame in await to_thread.run_sync(self._frames, plan, 0.0):
+                    self._publish(done, frame)
+                if run.samples:  # put back: the database was busy
+                    raise Unavailable("the database is busy; the step was not all saved")
         if run.state == "created":
             run.state = "paused"
         return run
 
     async def aclose(self) -> None:
         for run in self.runs.values():
-            if run.state == "running":
+            if run.state not in ("stopped", "failed"):
                 run.state = "stopped"
         await self._settled()
+        for run in list(self.runs.values()):
+            async with run.guard:
+                pass
 
     def write_input(self, node_id: str, name: str, value: Any) -> None:
         """An input written over REST reaches every run whose robot the node belongs to."""
-        for run in self.runs.values():
+        for run in list(self.runs.values()):  # a worker thread's view: runs come and go
             if run.state in ("stopped", "failed"):
                 continue
             bus = run.sim.bus
@@ -286,6 +329,18 @@ class Runs:
             raise Conflict(f"{run_id} has {run.state}; create a new run", loc=("id",))
         return run
 
+    def _driver_ended(self, task: asyncio.Task[None]) -> None:
+        """A driver that died of an unforeseen error fails its runs, visibly, rather than
+        leaving them 'running' with nothing driving them."""
+        if task.cancelled() or task.exception() is None:
+            return
+        error = task.exception()
+        log.error("the simulation driver stopped: %r", error)
+        for run in self.runs.values():
+            if run.state == "running":
+                run.state, run.error = "failed", f"the driver stopped: {error!r}"
+                self._announce(run)
+
     async def _settled(self) -> None:
         """Wait for the frame in progress: after it, the driver leaves runs not running alone."""
         if self._driver is not None and not self._driver.done():
@@ -312,6 +367,10 @@ class Runs:
             self._idle.clear()
             try:
                 frames = await to_thread.run_sync(self._frames, plan, period * MAX_SPEED_BUDGET)
+            except SimulationError as exc:  # a model could not go on: its run fails, not all
+                exc.run.state, exc.run.error = "failed", str(exc)
+                self._announce(exc.run)
+                continue
             finally:
                 self._idle.set()
             for run, frame in frames:
@@ -340,7 +399,7 @@ class Runs:
             else:
                 done = 0
                 while done < ticks:
-                    done += self._step_and_sample(run, min(ticks - done, 2000))
+                    done += self._step_and_sample(run, min(ticks - done, CHUNK_TICKS))
         pending = [(run, self._collect(run)) for run, _ in plan]
         try:
             with self.database.write() as session:
@@ -352,7 +411,7 @@ class Runs:
             for run, batch in pending:
                 batch.restore(run)
             return [(run, batch.frame) for run, batch in pending]
-        except LomError:
+        except (LomError, SQLAlchemyError):
             return self._frames_apart(pending)
         for _, batch in pending:
             batch.done()
@@ -368,11 +427,16 @@ class Runs:
             try:
                 with self.database.write() as session:
                     batch.write(session, run.robot)
-            except LomError as exc:
-                run.state, run.error = "failed", exc.message
-                log.warning("simulation %s failed: %s", run.id, exc.message)
-                self._announce(run)
-                out.append((run, None))
+            except OperationalError as exc:  # busy after all: this run tries again next frame
+                log.warning("simulation %s could not persist: %s", run.id, exc)
+                batch.restore(run)
+                out.append((run, batch.frame))
+                continue
+            except (LomError, SQLAlchemyError) as exc:
+                message = exc.message if isinstance(exc, LomError) else str(exc)
+                run.state, run.error = "failed", message
+                log.warning("simulation %s failed: %s", run.id, message)
+                out.append((run, None))  # announced on the loop, by whoever awaited the frame
                 continue
             batch.done()
             out.append((run, batch.frame))
@@ -382,7 +446,7 @@ class Runs:
         """Step up to ``ticks``, stopping at each pose-sample time to take the legs' angles."""
         sim = run.sim
         every = max(1, round(1.0 / (self.settings.sim_persist_hz * sim.clock.dt)))
-        with run.lock:
+        with run.lock, _failing(run):
             left = ticks
             while left > 0:
                 if run.pose_next <= sim.clock.tick:
@@ -433,29 +497,35 @@ class Runs:
         if changed:
             frame["nv"] = {"t": sim.now, "values": changed}
         window = round(1.0 / sim.clock.dt)
-        if sim.clock.tick - run.window_start >= window:
-            ticks = sim.bus.log_ticks
-            end = run.window_start + window
-            seen = run.log_seen
-            while seen < len(ticks) and ticks[seen] < end:
-                seen += 1
+        windows = []
+        ticks = sim.bus.log_ticks
+        while sim.clock.tick - run.window_start >= window:  # every window a frame completed
+            end = run.window_start + window  # window k holds ticks (k * w, (k + 1) * w]
+            seen = bisect.bisect_right(ticks, end, lo=min(run.log_seen, len(ticks)))
             packets = seen - run.log_seen
             bits = packets * sim.bus.channel.packet_bits
-            frame["bandwidth"] = {
-                "t": end * sim.clock.dt,
-                "window_s": 1.0,
-                "packets": packets,
-                "utilisation_pct": 100.0 * bits / sim.bus.channel.bit_rate,
-            }
+            windows.append(
+                {
+                    "t": end * sim.clock.dt,
+                    "window_s": 1.0,
+                    "packets": packets,
+                    "utilisation_pct": 100.0 * bits / sim.bus.channel.bit_rate,
+                }
+            )
             run.window_start, run.log_seen = end, seen
+        if windows:
+            frame["bandwidth"] = windows
         return frame
 
     def _publish(self, run: SimRun, frame: dict[str, Any] | None) -> None:
-        if frame is None:
+        if frame is None:  # the run failed making it: say so (on the loop, never a worker)
+            self._announce(run)
             return
-        for kind in ("pose", "nv", "bandwidth"):
+        for kind in ("pose", "nv"):
             if kind in frame:
                 self._send(run, {"event": kind, "id": next(run.sequence), "data": frame[kind]})
+        for window in frame.get("bandwidth", ()):
+            self._send(run, {"event": "bandwidth", "id": next(run.sequence), "data": window})
 
     def _announce(self, run: SimRun) -> None:
         self._send(
@@ -499,3 +569,21 @@ class _Batch:
     def restore(self, run: SimRun) -> None:
         with run.lock:
             run.samples[:0] = self.samples
+            del run.samples[:-MAX_SAMPLES_HELD]
+
+
+class SimulationError(Exception):
+    """A run's model raised while stepping; carries the run, so only it fails."""
+
+    def __init__(self, run: SimRun, cause: Exception) -> None:
+        super().__init__(f"the simulation stopped at t={run.sim.now:.2f} s: {cause!r}")
+        self.run = run
+
+
+@contextmanager
+def _failing(run: SimRun) -> Iterator[None]:
+    """A domain or arithmetic error inside a model becomes that run's SimulationError."""
+    try:
+        yield
+    except (LomError, ArithmeticError, ValueError, IndexError, KeyError) as exc:
+        raise SimulationError(run, exc) from exc

@@ -54,6 +54,8 @@ def changes_since(session: Session, known: int) -> tuple[int, set[str] | None]:
     now = revision(session)
     if now == known:
         return now, set()
+    if now < known:  # the counter was reset (a wiped database): nothing held is current
+        return now, WHOLE_GRAPH
     changed: set[str] = set()
     for (node_id,) in session.execute(
         select(orm.AdjacencyChange.node_id).where(

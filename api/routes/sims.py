@@ -13,7 +13,7 @@ from fastapi.responses import StreamingResponse
 
 from api.deps import RunsDep, WriteSessionDep
 from api.media import JSON_ONLY
-from lom.errors import NotFound
+from lom.errors import Invalid, NotFound
 from lom.sims import LegName, LesionSet, SimCreate, SimPublic, SimStart, SimStep
 from sim_bridge.sim import bandwidth
 from storage import variables
@@ -21,13 +21,14 @@ from storage import variables
 router = APIRouter(prefix="/sims", tags=["simulation"])
 RunId = Annotated[str, Path(pattern=r"^sim-[0-9]{1,9}$", examples=["sim-1"])]
 KEEPALIVE_S = 15.0
+MAX_WINDOWS = 10_000
 OVERRIDE = {"model": -1, "off": 0, "on": 1}
 
 
 @router.post("", status_code=201, dependencies=JSON_ONLY)
-def create_run(runs: RunsDep, body: SimCreate, response: Response) -> SimPublic:
+async def create_run(runs: RunsDep, body: SimCreate, response: Response) -> SimPublic:
     """A run of the robot's nodes, each behaving as its performance model's reference says."""
-    run = runs.create(body)
+    run = await runs.create(body)
     response.headers["Location"] = f"/api/v1/sims/{run.id}"
     return run.public()
 
@@ -79,11 +80,19 @@ async def step_run(runs: RunsDep, run_id: RunId, body: SimStep) -> SimPublic:
 async def run_bandwidth(
     runs: RunsDep,
     run_id: RunId,
-    window_s: Annotated[float, Query(gt=0, le=3600, allow_inf_nan=False)] = 1.0,
-    since_s: Annotated[float, Query(ge=0, allow_inf_nan=False)] = 0.0,
+    window_s: Annotated[float, Query(ge=0.01, le=3600, allow_inf_nan=False)] = 1.0,
+    since_s: Annotated[float, Query(ge=0, le=1e9, allow_inf_nan=False)] = 0.0,
 ) -> dict[str, Any]:
-    """Channel use so far: per window, per node and per network variable."""
+    """Channel use so far (a server run keeps its last ten minutes of packets): per window,
+    per node and per network variable; at most 10,000 windows."""
     run = runs.get(run_id)
+    count = max(0.0, run.sim.now - since_s) / window_s
+    if count > MAX_WINDOWS:
+        raise Invalid(
+            f"that is {count:.0f} windows; ask for at most {MAX_WINDOWS} (a larger window_s "
+            "or a later since_s)",
+            loc=("window_s",),
+        )
 
     def report() -> dict[str, Any]:
         with run.lock:
@@ -147,6 +156,8 @@ async def stream_run(runs: RunsDep, run_id: RunId, request: Request) -> Streamin
                     yield b": keep-alive\n\n"
                     continue
                 yield _sse(message)
+                if _ended(message):
+                    break  # the run stopped or failed: nothing more will come
         finally:
             runs.unsubscribe(run_id, queue)
 
@@ -159,19 +170,24 @@ async def stream_run(runs: RunsDep, run_id: RunId, request: Request) -> Streamin
 async def run_socket(websocket: WebSocket, run_id: str) -> None:
     """The stream's messages as JSON text frames: ``{"event", "id", "data"}``."""
     runs = websocket.app.state.runs
-    if run_id not in runs.runs:
+    try:
+        queue = runs.subscribe(run_id)  # before accepting: nothing can go between
+    except NotFound:
         await websocket.close(code=4404, reason=f"no simulation run {run_id!r}")
         return
-    await websocket.accept()
-    queue = runs.subscribe(run_id)
     first = runs.get(run_id).public().model_dump(mode="json")
+    await websocket.accept()
 
     async def send() -> None:
         await websocket.send_text(
             orjson.dumps({"event": "state", "id": None, "data": first}).decode()
         )
         while True:
-            await websocket.send_text(orjson.dumps(await queue.get()).decode())
+            message = await queue.get()
+            await websocket.send_text(orjson.dumps(message).decode())
+            if _ended(message):
+                await websocket.close()
+                return
 
     async def until_closed() -> None:
         while (await websocket.receive())["type"] != "websocket.disconnect":
@@ -185,6 +201,10 @@ async def run_socket(websocket: WebSocket, run_id: str) -> None:
         for task in (sender, closer):
             task.cancel()
         runs.unsubscribe(run_id, queue)
+
+
+def _ended(message: dict[str, Any]) -> bool:
+    return message["event"] == "state" and message["data"].get("state") in ("stopped", "failed")
 
 
 def _sse(message: dict[str, Any]) -> bytes:

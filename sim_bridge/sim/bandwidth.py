@@ -47,18 +47,22 @@ def report(bus: Bus, window_s: float = 1.0, since_s: float = 0.0) -> Report:
     """
     if not window_s > 0:
         raise ValueError("a window must be longer than 0 s")
+    if not 0 <= since_s < 1e9:
+        raise ValueError("since_s is 0 to 1e9 s")
     clock, channel = bus.clock, bus.channel
     ticks = np.asarray(bus.log_ticks, dtype=np.int64)
     variables = np.asarray(bus.log_variables, dtype=np.int64)
     acks = np.asarray(bus.log_acks, dtype=np.int64)
     start_tick = round(since_s / clock.dt)
-    keep = ticks >= start_tick
+    # ticks run from 1: window k holds ticks (start + k * w, start + (k + 1) * w]; a packet
+    # logged before the first tick (a tool's write at tick 0) counts in the first window
+    keep = (ticks > start_tick) | ((ticks == 0) & (start_tick == 0))
     ticks, variables, acks = ticks[keep], variables[keep], acks[keep]
     bits = np.where(acks == 1, channel.ack_bits, channel.packet_bits)
     seconds = max(clock.tick - start_tick, 0) * clock.dt
     per_window = max(1, round(window_s / clock.dt))
     count = max(1, -(-(clock.tick - start_tick) // per_window))
-    slot = (ticks - start_tick) // per_window
+    slot = np.maximum(ticks - start_tick - 1, 0) // per_window
     window_packets = np.bincount(slot, minlength=count)
     window_bits = np.bincount(slot, weights=bits, minlength=count)
     windows = []

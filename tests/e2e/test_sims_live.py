@@ -109,6 +109,33 @@ def test_bad_calls_leave_a_running_simulation_undisturbed(api):
     api.delete(f"/sims/{run['id']}")
 
 
+def test_racing_creations_of_one_robot_make_one_run(api, server):
+    from concurrent.futures import ThreadPoolExecutor
+
+    def create(_: int) -> int:
+        with httpx.Client(base_url=f"{server}/api/v1", timeout=30) as client:
+            return client.post("/sims", json={"robot": "elma-2"}).status_code
+
+    with ThreadPoolExecutor(4) as pool:
+        codes = sorted(pool.map(create, range(4)))
+    assert codes == [201, 409, 409, 409]
+    for run in api.get("/sims").json()["items"]:
+        api.delete(f"/sims/{run['id']}")
+
+
+def test_a_stream_ends_when_its_run_stops(api, server):
+    run = api.post("/sims", json={"robot": "elma-2"}).json()
+    api.post(f"/sims/{run['id']}/start", json={"speed": 1})
+    seen = []
+    for kind, _ in events(api, f"/sims/{run['id']}/stream"):
+        seen.append(kind)
+        if seen.count("pose") == 3:
+            with httpx.Client(base_url=f"{server}/api/v1", timeout=30) as other:
+                other.post(f"/sims/{run['id']}/stop")
+    assert seen[-1] == "state"  # the stream closed itself after saying the run stopped
+    api.delete(f"/sims/{run['id']}")
+
+
 def test_runs_of_two_robots_go_on_side_by_side(api, server):
     with httpx.Client(base_url=f"{server}/api/v1", timeout=30) as client:
         made = [client.post("/sims", json={"robot": r}).json()["id"] for r in ("elma", "elma-2")]

@@ -139,6 +139,22 @@ async def test_the_packet_size_sets_the_utilisation(client, seeded):
     assert used[286][1] == pytest.approx(2 * used[143][1])
 
 
+@pytest.mark.parametrize(
+    ("params", "field"),
+    [
+        ({"since_s": 1e300}, "since_s"),
+        ({"window_s": 0.001}, "window_s"),
+        ({"window_s": 0}, "window_s"),
+    ],
+)
+async def test_bandwidth_reports_stay_bounded(client, seeded, params, field):
+    run = await create(client)
+    await client.post(f"/sims/{run['id']}/step", json={"ticks": 20_000})
+    answer = await client.get(f"/sims/{run['id']}/bandwidth", params=params)
+    assert answer.status_code == 422
+    assert field in problem_fields(answer)
+
+
 async def test_a_robot_runs_once_at_a_time(client, seeded):
     first = await create(client)
     again = await client.post("/sims", json={})

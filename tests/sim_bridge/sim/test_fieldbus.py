@@ -141,4 +141,17 @@ def test_a_long_run_forgets_old_packets_and_reports_the_rest():
     assert b.forget_before(100) == 100
     assert b.log_ticks[0] == 100
     report = bandwidth.report(b, 1.0, since_s=1.0)
-    assert report.total.packets == 200
+    assert report.total.packets == 199  # tick 100 closes the first second; 101 to 299 remain
+
+
+def test_each_tick_falls_in_exactly_one_window():
+    """Ticks run from 1: window k holds ticks k * w + 1 to (k + 1) * w."""
+    b = bus()
+    x = b.index("a", "nvoX")
+    for _ in range(250):
+        b.clock.advance()
+        b.publish(x, float(b.clock.tick))
+        b.deliver()
+    report = bandwidth.report(b, window_s=1.0)
+    assert [w.packets for w in report.windows] == [100, 100, 50]
+    assert sum(w.packets for w in report.windows) == report.total.packets == 250
