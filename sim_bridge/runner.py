@@ -276,7 +276,13 @@ class Runs:
             while left > 0 and run.state not in ("stopped", "failed"):
                 plan: list[tuple[SimRun, int | None]] = [(run, min(left, chunk))]
                 left -= min(left, chunk)
-                for done, frame in await to_thread.run_sync(self._frames, plan, 0.0):
+                try:
+                    frames = await to_thread.run_sync(self._frames, plan, 0.0)
+                except SimulationError as exc:  # the model could not go on: the run fails
+                    run.state, run.error = "failed", str(exc)
+                    self._announce(run)
+                    raise Conflict(str(exc), loc=("id",)) from exc
+                for done, frame in frames:
                     self._publish(done, frame)
                 if run.samples:  # put back: the database was busy
                     raise Unavailable("the database is busy; the step was not all saved")

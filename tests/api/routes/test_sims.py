@@ -215,3 +215,20 @@ async def test_a_stopped_run_cannot_be_stepped_or_started(client, seeded):
     assert (await client.get("/nodes/elma-leg-l1/nv/nviGroundOvr")).json() == before
     assert (await client.delete(f"/sims/{run['id']}")).status_code == 204
     assert (await client.get(f"/sims/{run['id']}")).status_code == 404
+
+
+async def test_a_model_that_breaks_fails_its_run_with_a_clear_answer(client, seeded, monkeypatch):
+    from sim_bridge.sim.legs import Leg
+
+    run = await create(client)
+
+    def broken(self: Leg) -> None:
+        raise ZeroDivisionError("a servo divided by zero")
+
+    monkeypatch.setattr(Leg, "step", broken)
+    answer = await client.post(f"/sims/{run['id']}/step", json={"ticks": 10})
+    assert answer.status_code == 409
+    assert "ZeroDivisionError" in answer.json()["detail"]
+    state = (await client.get(f"/sims/{run['id']}")).json()
+    assert state["state"] == "failed"
+    assert "divided by zero" in state["error"]
