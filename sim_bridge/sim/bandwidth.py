@@ -47,7 +47,7 @@ def report(bus: Bus, window_s: float = 1.0, since_s: float = 0.0) -> Report:
     """
     if not window_s > 0:
         raise ValueError("a window must be longer than 0 s")
-    if not 0 <= since_s < 1e9:
+    if not 0 <= since_s <= 1e9:
         raise ValueError("since_s is 0 to 1e9 s")
     clock, channel = bus.clock, bus.channel
     ticks = np.asarray(bus.log_ticks, dtype=np.int64)
