@@ -61,14 +61,10 @@ def bare(seconds: float) -> float:
 
 
 def headless(seconds: float) -> float:
-    from sim_bridge import elma
     from sim_bridge.sim.run import RunConfig, Simulation
-    from sim_bridge.specs import node_specs
-    from tests.sim_bridge.sim.conftest import artefacts
+    from sim_bridge.specs import seed_specs
 
-    _, shas = elma.device_types()
-    specs = node_specs([(n.id, n.kind, n.lom) for n in elma.nodes(shas)], artefacts().__getitem__)
-    sim = Simulation(RunConfig(controller="afsm", gait="tripod", tick_s=TICK_S), specs)
+    sim = Simulation(RunConfig(controller="afsm", gait="tripod", tick_s=TICK_S), seed_specs())
     started = time.perf_counter()
     sim.run_for(seconds)
     return seconds / (time.perf_counter() - started)

@@ -542,6 +542,17 @@ def device_types() -> tuple[list[DeviceTypeExport], dict[str, str]]:
     return types, {LEG_MODEL: leg_sha, BRAIN_MODEL: brain_sha}
 
 
+def artefact_contents() -> dict[str, bytes]:
+    """Each performance-model artefact's content by ``perf://`` reference, as the registry
+    resolves it once seeded: for running ELMA without a database (experiments, benchmarks)."""
+    types, _ = device_types()
+    return {
+        f"perf://{t.name}/{a.model}@{a.version}": base64.b64decode(a.content_base64)
+        for t in types
+        for a in t.performance_models
+    }
+
+
 def nodes(shas: dict[str, str]) -> list[NodeCreate]:
     head = NodeCreate.model_validate(
         {

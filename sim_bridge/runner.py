@@ -414,8 +414,8 @@ class Runs:
         except OperationalError as exc:
             # the database is busy or gone for now: keep the values for the next frame
             log.warning("simulations could not persist: %s", exc)
-            for run, batch in pending:
-                batch.restore(run)
+            for _, batch in pending:
+                batch.restore()
             return [(run, batch.frame) for run, batch in pending]
         except (LomError, SQLAlchemyError):
             return self._frames_apart(pending)
@@ -435,7 +435,7 @@ class Runs:
                     batch.write(session, run.robot)
             except OperationalError as exc:  # busy after all: this run tries again next frame
                 log.warning("simulation %s could not persist: %s", run.id, exc)
-                batch.restore(run)
+                batch.restore()
                 out.append((run, batch.frame))
                 continue
             except (LomError, SQLAlchemyError) as exc:
@@ -572,7 +572,8 @@ class _Batch:
         for i, value in self.marks:
             self.run.persisted[i] = value
 
-    def restore(self, run: SimRun) -> None:
+    def restore(self) -> None:
+        run = self.run
         with run.lock:
             run.samples[:0] = self.samples
             del run.samples[:-MAX_SAMPLES_HELD]

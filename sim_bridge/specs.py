@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session
 from lom.errors import Invalid, NotFound, from_validation
 from lom.lom import LocalObjectModel
 from lom.performance import PerformanceBlock
+from sim_bridge import elma
 from sim_bridge.sim.run import LEG_CODES, NodeSpec
 from storage import registry, robots
 
@@ -106,3 +107,10 @@ def _leg_code(node_id: str, lom: LocalObjectModel) -> str:
 
 def _lower(value: Any) -> str:
     return value.lower() if isinstance(value, str) else ""
+
+
+def seed_specs() -> list[NodeSpec]:
+    """ELMA as ``lom seed elma`` stores it, resolved without a database."""
+    _, shas = elma.device_types()
+    contents = elma.artefact_contents()
+    return node_specs([(n.id, n.kind, n.lom) for n in elma.nodes(shas)], contents.__getitem__)

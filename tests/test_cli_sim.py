@@ -83,3 +83,40 @@ def test_an_unknown_robot_is_a_clear_error(database_env, tmp_path):
     assert done.exit_code == 1
     assert "no robot 'walle'" in done.output
     assert not (tmp_path / "x.json").exists()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["nonsense", "--json", "x.json"],
+        ["gait", "--json", "x.json", "--seconds", "5"],
+        ["learning", "--json", "x.json", "--seeds", "0"],
+        ["learning", "--json", "x.json", "--steps", "10"],
+    ],
+)
+def test_bad_experiment_arguments_are_refused_and_write_nothing(database_env, tmp_path, args):
+    args = [str(tmp_path / a) if a.endswith(".json") else a for a in args]
+    done = invoke(*args)
+    assert done.exit_code == 2
+    assert not (tmp_path / "x.json").exists()
+
+
+@pytest.mark.parametrize("robots", ["0", "256", "many"])
+def test_a_bad_robot_count_seeds_nothing(tmp_path, robots):
+    from tests.conftest import fresh_database_url
+
+    with fresh_database_url("sqlite", tmp_path) as url, pytest.MonkeyPatch.context() as patch:
+        patch.setenv("LOM_DATABASE_URL", url)
+        from storage.config import get_settings
+
+        get_settings.cache_clear()
+        done = CliRunner().invoke(cli, ["seed", "elma", "--robots", robots])
+        assert done.exit_code == 2
+        from storage.db import Database
+        from storage.nodes import count
+
+        database = Database.open(get_settings())
+        with database.read() as session:
+            assert count(session) == 0
+        database.dispose()
+    get_settings.cache_clear()

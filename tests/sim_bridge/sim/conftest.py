@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import json
 from collections.abc import Callable
 from typing import Any
@@ -15,17 +14,13 @@ from sim_bridge.specs import node_specs
 
 
 def artefacts(edit: Callable[[dict[str, Any]], None] | None = None) -> dict[str, bytes]:
-    """Content by ``perf://`` reference, as the registry would resolve it."""
-    types, _ = elma.device_types()
-    out = {}
-    for t in types:
-        for a in t.performance_models:
-            content = base64.b64decode(a.content_base64)
-            if edit is not None:
-                document = json.loads(content)
-                edit(document)
-                content = json.dumps(document).encode()
-            out[f"perf://{t.name}/{a.model}@{a.version}"] = content
+    """Content by ``perf://`` reference, as the registry would resolve it, edited if asked."""
+    out = elma.artefact_contents()
+    if edit is not None:
+        for ref, content in out.items():
+            document = json.loads(content)
+            edit(document)
+            out[ref] = json.dumps(document).encode()
     return out
 
 
