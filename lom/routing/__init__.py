@@ -1,0 +1,1 @@
+"""Routes over the adjacency models: the graph in flat arrays, exact searches, spoken steps."""

@@ -1,0 +1,92 @@
+"""Node ids to dense indices and back, for millions of nodes.
+
+A dict of a million ``str`` keys costs some 150 MiB; here the ids sit in
+one fixed-width byte array (ids are ASCII slugs) with a sorted permutation
+for lookups by binary search, and the few ids added since the last sort in
+a small dict.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+
+RESORT_AFTER: Final = 4096
+"""Ids added since the last sort before the permutation is rebuilt."""
+
+
+class NodeNames:
+    def __init__(self, ids: npt.NDArray[np.bytes_]) -> None:
+        self._ids = ids
+        self._count = ids.size
+        self._order = np.argsort(ids, kind="stable").astype(np.int32)
+        self._sorted = self._count
+        self._recent: dict[str, int] = {}
+
+    @classmethod
+    def from_ids(cls, ids: Sequence[str]) -> NodeNames:
+        array = np.array([i.encode("ascii") for i in ids], dtype=np.bytes_)
+        if array.size != np.unique(array).size:
+            raise ValueError("duplicate node ids")
+        return cls(array)
+
+    def __len__(self) -> int:
+        return self._count
+
+    def name(self, i: int) -> str:
+        return bytes(self._ids[i]).decode("ascii")
+
+    def index(self, node_id: str) -> int | None:
+        recent = self._recent.get(node_id)
+        if recent is not None:
+            return recent
+        try:
+            key = node_id.encode("ascii")
+        except UnicodeEncodeError:
+            return None
+        lo, hi = 0, self._sorted
+        ids, order = self._ids, self._order
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if ids[order[mid]] < key:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo < self._sorted and ids[order[lo]] == key:
+            return int(order[lo])
+        return None
+
+    def indices(self, keys: npt.NDArray[np.bytes_]) -> npt.NDArray[np.int64]:
+        """Indices of many ids at once (every one must be present and sorted in)."""
+        ordered = self._ids[self._order[: self._sorted]]
+        at = np.searchsorted(ordered, keys)
+        if keys.size and (at.max(initial=0) >= ordered.size or np.any(ordered[at] != keys)):
+            raise KeyError("an edge names a node the graph does not hold")
+        return self._order[at].astype(np.int64)
+
+    def add(self, node_id: str) -> int:
+        key = node_id.encode("ascii")
+        if len(key) > self._ids.dtype.itemsize:
+            self._ids = self._ids.astype(f"S{len(key)}")
+        if self._count == self._ids.size:
+            grown = np.zeros(max(1024, self._count + self._count // 8), self._ids.dtype)
+            grown[: self._count] = self._ids[: self._count]
+            self._ids = grown
+        i = self._count
+        self._ids[i] = key
+        self._count += 1
+        self._recent[node_id] = i
+        if len(self._recent) >= RESORT_AFTER:
+            self._resort()
+        return i
+
+    def _resort(self) -> None:
+        self._order = np.argsort(self._ids[: self._count], kind="stable").astype(np.int32)
+        self._sorted = self._count
+        self._recent.clear()
+
+    def nbytes(self) -> int:
+        return int(self._ids.nbytes + self._order.nbytes)

@@ -1,0 +1,253 @@
+"""Exact least-difficulty routes under constraints, and the k best loopless ones.
+
+:class:`Router` owns the per-search scratch arrays, so one router serves
+one search at a time; the graph's holder serialises searches and edits.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+import numpy.typing as npt
+
+from lom.routing import kernels
+from lom.routing.graph import Graph
+from lom.routing.landmarks import Landmarks
+
+NO_BANS: Final = np.zeros(0, np.int64)
+
+
+@dataclass(frozen=True, slots=True)
+class Constraints:
+    step_free: bool = False
+    """Only step-free arcs: no stairs, escalators, ladders or steps."""
+    avoid: frozenset[str] = frozenset()
+    """Edge kinds not to use."""
+    max_hops: int | None = None
+
+    def relaxed(self, *names: str) -> Constraints:
+        """The same constraints without the named ones ("step_free", "avoid", "max_hops")."""
+        return Constraints(
+            step_free=self.step_free and "step_free" not in names,
+            avoid=frozenset() if "avoid" in names else self.avoid,
+            max_hops=None if "max_hops" in names else self.max_hops,
+        )
+
+    def active(self) -> list[str]:
+        on = []
+        if self.step_free:
+            on.append("step_free")
+        if self.avoid:
+            on.append("avoid")
+        if self.max_hops is not None:
+            on.append("max_hops")
+        return on
+
+
+@dataclass(frozen=True, slots=True)
+class Path:
+    """A route as arc slots (in order) and the nodes it passes, ends included."""
+
+    arcs: tuple[int, ...]
+    nodes: tuple[int, ...]
+    cost: float
+
+    @property
+    def hops(self) -> int:
+        return len(self.arcs)
+
+
+class Router:
+    def __init__(self, graph: Graph, landmarks: Landmarks) -> None:
+        self.graph = graph
+        self.landmarks = landmarks
+        self._gen = 0
+        self._size = 0
+        self.fit()
+
+    def fit(self) -> None:
+        """Grow the scratch arrays to the graph (after nodes were added)."""
+        n = self.graph.n
+        if n <= self._size:
+            return
+        self._size = n
+        self.df = np.empty(n, np.float64)
+        self.dr = np.empty(n, np.float64)
+        self.pf = np.empty(n, np.int64)
+        self.pr = np.empty(n, np.int64)
+        self.pot = np.empty(n, np.float64)
+        self.sf = np.zeros(n, np.int32)
+        self.sr = np.zeros(n, np.int32)
+        self.ps = np.zeros(n, np.int32)
+        self.ban_node = np.zeros(n, np.int32)
+        self._hop_arrays: tuple[npt.NDArray[np.int32], ...] | None = None
+        self._gen = 0
+        self.landmarks.fit(self.graph)
+
+    def _next_gen(self) -> int:
+        self._gen += 1
+        if self._gen >= 2**31 - 1:  # stamps would wrap: start them afresh
+            for a in (self.sf, self.sr, self.ps, self.ban_node, *(self._hop_arrays or ())):
+                a.fill(0)
+            self._gen = 1
+        return self._gen
+
+    def banned_classes(self, constraints: Constraints) -> npt.NDArray[np.uint8]:
+        """(2 * kinds,) uint8: 1 for each arc class the constraints rule out."""
+        banned = np.zeros(max(2, 2 * len(self.graph.kinds)), np.uint8)
+        if constraints.step_free:
+            banned[0::2] = 1
+        for kind in constraints.avoid:
+            if self.graph.known_kind(kind):
+                code = self.graph.kind_code(kind)
+                banned[2 * code : 2 * code + 2] = 1
+        return banned
+
+    # ------------------------------------------------------------------ one route
+
+    def shortest(
+        self,
+        s: int,
+        t: int,
+        constraints: Constraints = Constraints(),
+        *,
+        ban_nodes: Iterable[int] = (),
+        ban_arcs: npt.NDArray[np.int64] = NO_BANS,
+        banned: npt.NDArray[np.uint8] | None = None,
+        node_ok: npt.NDArray[np.uint8] | None = None,
+    ) -> Path | None:
+        """The least-cost route from ``s`` to ``t``, or None; exact.
+
+        ``node_ok`` replaces the graph's mask of usable nodes (to ask what a
+        closed node cuts off).
+        """
+        g, lm = self.graph, self.landmarks
+        ok = g.node_ok if node_ok is None else node_ok
+        if banned is None:
+            banned = self.banned_classes(constraints)
+        ban_list = list(ban_nodes)
+        gen = self._next_gen()
+        self.ban_node[ban_list] = gen
+        _, meet, _ = kernels.bidirectional(
+            s, t, g.f_start, g.f_len, g.f_src, g.f_dst, g.f_w, g.f_cls,
+            g.r_start, g.r_len, g.r_arc, ok, banned, ban_arcs,
+            lm.lf, lm.lt, lm.scale,
+            self.df, self.dr, self.pf, self.pr, self.sf, self.sr, self.pot, self.ps,
+            self.ban_node, gen,
+        )  # fmt: skip
+        if meet < 0:
+            return None
+        arcs = kernels.join_path(s, t, meet, g.f_src, g.f_dst, self.pf, self.pr)
+        limit = constraints.max_hops
+        if limit is None or arcs.size <= limit:
+            return self._path(s, arcs)
+        return self._hop_limited(s, t, limit, banned, ban_list, ban_arcs, ok)
+
+    def _hop_limited(
+        self,
+        s: int,
+        t: int,
+        limit: int,
+        banned: npt.NDArray[np.uint8],
+        ban_list: list[int],
+        ban_arcs: npt.NDArray[np.int64],
+        ok: npt.NDArray[np.uint8],
+    ) -> Path | None:
+        g, lm = self.graph, self.landmarks
+        if self._hop_arrays is None:
+            n = self._size
+            self._hop_arrays = tuple(np.zeros(n, np.int32) for _ in range(4))
+        hops, hs, best, bs = self._hop_arrays
+        gen = self._next_gen()
+        self.ban_node[ban_list] = gen
+        kernels.hops_to(
+            t, limit, g.r_start, g.r_len, g.r_arc, g.f_src, g.f_cls, ok, banned,
+            self.ban_node, gen, hops, hs,
+        )  # fmt: skip
+        cost, arcs = kernels.hop_limited(
+            s, t, limit, g.f_start, g.f_len, g.f_src, g.f_dst, g.f_w, g.f_cls, ok,
+            banned, ban_arcs, lm.lf, lm.lt, lm.scale, self.ban_node, gen, hops, hs, best, bs,
+        )  # fmt: skip
+        if not np.isfinite(cost):
+            return None
+        return self._path(s, arcs)
+
+    def _path(self, s: int, arcs: npt.NDArray[np.int64]) -> Path:
+        g = self.graph
+        slots = tuple(int(a) for a in arcs)
+        cost = 0.0
+        for a in slots:  # in route order, as a walker adds it up
+            cost += float(g.f_w[a])
+        nodes = (s, *(int(g.f_dst[a]) for a in slots))
+        return Path(arcs=slots, nodes=nodes, cost=cost)
+
+    # ------------------------------------------------------------------ k best
+
+    def k_shortest(
+        self, s: int, t: int, k: int, constraints: Constraints = Constraints()
+    ) -> list[Path]:
+        """The ``k`` least-cost loopless routes, cheapest first (Yen, 1971).
+
+        Each new route leaves an accepted one at some node (the spur) and
+        goes on by the best way that avoids the accepted routes' next arcs
+        there and the nodes before the spur, so every route found is
+        loopless and none is missed.  Routes differing only in a parallel
+        arc of the same kind and step-free flag count as one.
+        """
+        banned = self.banned_classes(constraints)
+        first = self.shortest(s, t, constraints, banned=banned)
+        if first is None:
+            return []
+        g = self.graph
+        accepted = [first]
+        seen = {self._key(first)}
+        candidates: list[tuple[float, int, Path]] = []
+        order = 0
+        while len(accepted) < k:
+            last = accepted[-1]
+            root_cost = 0.0
+            for i in range(last.hops):
+                spur = last.nodes[i]
+                root = last.nodes[: i + 1]
+                bans: list[int] = []
+                for path in accepted:
+                    if path.nodes[: i + 1] == root and path.hops > i:
+                        bans.extend(self._parallel(spur, path.arcs[i]))
+                spur_limit = None if constraints.max_hops is None else constraints.max_hops - i
+                spur_path = self.shortest(
+                    spur,
+                    t,
+                    Constraints(max_hops=spur_limit),
+                    ban_nodes=root[:-1],
+                    ban_arcs=np.array(sorted(set(bans)), np.int64),
+                    banned=banned,
+                )
+                if spur_path is not None:
+                    arcs = last.arcs[:i] + spur_path.arcs
+                    cost = root_cost + spur_path.cost
+                    path = Path(arcs=arcs, nodes=root[:-1] + spur_path.nodes, cost=cost)
+                    key = self._key(path)
+                    if key not in seen:
+                        seen.add(key)
+                        order += 1
+                        heapq.heappush(candidates, (cost, order, path))
+                root_cost += float(g.f_w[last.arcs[i]])
+            if not candidates:
+                break
+            _, _, best = heapq.heappop(candidates)
+            accepted.append(self._path(s, np.array(best.arcs, np.int64)))
+        return accepted
+
+    def _parallel(self, u: int, slot: int) -> list[int]:
+        """The arcs out of ``u`` that count as the same way as ``slot``."""
+        g = self.graph
+        dst, cls_ = g.f_dst[slot], g.f_cls[slot]
+        return [a for a in g.out_slots(u) if g.f_dst[a] == dst and g.f_cls[a] == cls_]
+
+    def _key(self, path: Path) -> tuple[tuple[int, int], ...]:
+        g = self.graph
+        return tuple((int(g.f_dst[a]), int(g.f_cls[a])) for a in path.arcs)
