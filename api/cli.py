@@ -17,6 +17,7 @@ from rich.table import Table
 from api.cli_files import app as files_app
 from api.cli_mesh import app as mesh_app
 from api.cli_mesh import fail
+from api.cli_routes import agent_app, route
 from api.cli_sim import app as sim_app
 from lom.errors import LomError
 from storage import bundle, migrate, nodes
@@ -36,6 +37,8 @@ app.add_typer(nodes_app, name="nodes")
 app.add_typer(files_app, name="files")
 app.add_typer(mesh_app, name="mesh")
 app.add_typer(sim_app, name="sim")
+app.add_typer(agent_app, name="agent")
+app.command("route")(route)
 err = Console(stderr=True)
 
 

@@ -10,11 +10,13 @@ from sqlalchemy.orm import Session
 
 from sim_bridge.runner import Runs
 from storage.acks import Acks
+from storage.agents import AgentJobs
 from storage.blobs import BlobStore
 from storage.config import Settings, get_settings
 from storage.db import Database
 from storage.documents import DocumentReader
 from storage.file_reads import FileReads
+from storage.route_graph import RouteGraph
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
@@ -53,7 +55,19 @@ async def get_runs(request: Request) -> Runs:
     return runs
 
 
+async def get_route_graph(request: Request) -> RouteGraph:
+    graphs: RouteGraph = request.app.state.route_graph
+    return graphs
+
+
+async def get_agent_jobs(request: Request) -> AgentJobs:
+    jobs: AgentJobs = request.app.state.agent_jobs
+    return jobs
+
+
 DatabaseDep = Annotated[Database, Depends(get_database)]
+AgentJobsDep = Annotated[AgentJobs, Depends(get_agent_jobs)]
+RouteGraphDep = Annotated[RouteGraph, Depends(get_route_graph)]
 RunsDep = Annotated[Runs, Depends(get_runs)]
 FileReadsDep = Annotated[FileReads, Depends(get_file_reads)]
 AcksDep = Annotated[Acks, Depends(get_acks)]

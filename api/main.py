@@ -11,6 +11,7 @@ from fastapi import FastAPI
 from api import errors
 from api.fast_paths import FastPaths
 from api.routes import (
+    agents,
     catalogue,
     device_types,
     features,
@@ -18,6 +19,7 @@ from api.routes import (
     lom,
     meshes,
     nodes,
+    routing,
     sims,
     transfer,
     transfers,
@@ -28,11 +30,13 @@ from api.tus import TusResumableHeader
 from sim_bridge.runner import Runs
 from storage import robots
 from storage.acks import Acks
+from storage.agents import AgentJobs
 from storage.blobs import BlobStore
 from storage.config import Settings, get_settings
 from storage.db import Database
 from storage.documents import DocumentReader
 from storage.file_reads import FileReads
+from storage.route_graph import RouteGraph
 
 API_PREFIX = "/api/v1"
 
@@ -57,6 +61,8 @@ def create_app(
         app.state.acks = Acks.for_database(app.state.database)
         app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
         app.state.runs = Runs(app.state.database, config)
+        app.state.route_graph = RouteGraph(app.state.database, config.route_landmarks)
+        app.state.agent_jobs = AgentJobs(app.state.database, max_budget=config.agent_max_budget)
         # what start-up built lives as long as the process: keep it out of the
         # collector's full passes, which otherwise scan it all (tail latency)
         gc.freeze()
@@ -64,6 +70,8 @@ def create_app(
             yield
         finally:
             await app.state.runs.aclose()
+            app.state.route_graph.close()
+            app.state.agent_jobs.close()
             app.state.acks.close()
             if app.state.site_store is not None:
                 app.state.site_store.close()
@@ -91,6 +99,8 @@ def create_app(
         uploads,
         meshes,
         sims,
+        routing,
+        agents,
         features,
         device_types,
         transfer,

@@ -9,7 +9,8 @@ API maps them to responses in one place (``api/errors.py``)::
     │   ├── Malformed            the body is not JSON at all
     │   ├── BadRequest           a protocol header that cannot be used (tus: 400)
     │   ├── LimitExceeded        more network variables than the device type allows
-    │   └── UnresolvedReference  an edge, connection or perf:// reference points nowhere
+    │   ├── UnresolvedReference  an edge, connection or perf:// reference points nowhere
+    │   └── NoRoute              no route under the constraints (names those that cut it off)
     ├── Conflict                 the request clashes with what is stored
     │   ├── Duplicate            an id, neuron id, feature guid or version already taken
     │   ├── ReadOnly             an output network variable, a released artefact
@@ -99,6 +100,10 @@ class LimitExceeded(Invalid):
 
 class UnresolvedReference(Invalid):
     title = "Unresolved reference"
+
+
+class NoRoute(Invalid):
+    title = "No route"
 
 
 class Conflict(LomError):

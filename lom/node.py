@@ -34,6 +34,9 @@ class NodeBase(Model):
     device_type: Slug | None = None
     device_type_version: Version | None = None
     location: Location = Field(default_factory=Location)
+    in_service: Annotated[
+        bool, Field(description="False: out of service; routes and agents go around the node")
+    ] = True
 
 
 _READ_ONLY: dict[str, Any] = {"readOnly": True}
@@ -84,6 +87,7 @@ class NodeUpdate(Model):
     device_type: Slug | None = None
     device_type_version: Version | None = None
     location: dict[str, Any] | None = None
+    in_service: bool | None = None
     lom: dict[str, Any] | None = None
     revision: int | None = None
 

@@ -51,6 +51,21 @@ class Settings(BaseSettings):
         float,
         Field(ge=60, description="Simulated seconds of a robot's pose log kept for animations"),
     ] = 3600.0
+    route_landmarks: Annotated[
+        int | None,
+        Field(
+            ge=0,
+            le=64,
+            description="Landmarks for route search; unset: 16, or 8 above 300,000 nodes (memory)",
+        ),
+    ] = None
+    agent_max_budget: Annotated[
+        int, Field(ge=1, description="Most node visits one searching agent may be given")
+    ] = 100_000
+    agent_wait_s: Annotated[
+        float,
+        Field(ge=0, le=30, description="How long POST /agents waits for a job before 202"),
+    ] = 2.0
     telemetry: Annotated[
         bool,
         Field(description="FastAPI's OpenTelemetry spans and metrics (~50 µs a request)"),

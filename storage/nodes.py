@@ -133,6 +133,7 @@ def list_nodes(
         node.x,
         node.y,
         node.z,
+        node.in_service,
         node.revision,
         node.updated_at,
     )
@@ -171,6 +172,7 @@ def list_nodes(
                     "y": r.y,
                     "z": r.z,
                 },
+                "in_service": r.in_service,
                 "revision": r.revision,
                 "updated_at": r.updated_at,
             }
@@ -426,7 +428,8 @@ def save(
         old_lom = old["lom"] if old is not None else {}
         changed = {m for m in rows.CHILD_MODELS if not merge_patch.same(old_lom[m], new_lom[m])}
     write_children(session, data, pk, changed, replace=stored is not None)
-    if "adjacency" in changed:  # a new node counts too: it is a new place to route to
+    service_moved = old is not None and old.get("in_service", True) != data.in_service
+    if "adjacency" in changed or service_moved:  # a new node counts: a new place to route to
         adjacency.bump(session, [data.id])
     if sighted:
         session.execute(

@@ -22,6 +22,7 @@ from sqlalchemy import (
     Integer,
     String,
     UniqueConstraint,
+    true,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
@@ -79,6 +80,8 @@ class Node(Base):
     perf_ref: Mapped[str | None] = mapped_column(String(300), index=True)
     control: Mapped[dict[str, Any]]
     localisation: Mapped[dict[str, Any]]
+    # false: out of service, so routes and agents go around it
+    in_service: Mapped[bool] = mapped_column(server_default=true())
     revision: Mapped[int]
     created_at: Mapped[datetime]
     updated_at: Mapped[datetime]
@@ -459,3 +462,20 @@ class AdjacencyChange(Base):
     revision: Mapped[int] = mapped_column(Integer, index=True)
     node_id: Mapped[str | None] = mapped_column(String(128))
     at: Mapped[datetime]
+
+
+class AgentJob(Base):
+    """A searching agent sent into the network: its task, how far it got, what it found."""
+
+    __tablename__ = "agent_jobs"
+
+    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    task: Mapped[dict[str, Any]]
+    status: Mapped[str] = mapped_column(String(16))
+    budget: Mapped[int]
+    visits: Mapped[int]
+    result: Mapped[dict[str, Any] | None]
+    message: Mapped[str | None] = mapped_column(String(500))
+    trace: Mapped[list[str]] = mapped_column(Json)
+    created_at: Mapped[datetime] = mapped_column(index=True)
+    updated_at: Mapped[datetime]

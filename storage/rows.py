@@ -139,6 +139,7 @@ def node_columns(node: NodeCreate) -> dict[str, Any]:
         "perf_ref": reference.ref if (reference := node.lom.performance.reference) else None,
         "control": control,
         "localisation": node.lom.localisation.model_dump(mode="json"),
+        "in_service": node.in_service,
     }
 
 
@@ -316,6 +317,7 @@ def document_from_rows(session: Session, node: orm.Node) -> dict[str, Any]:
             "y": node.y,
             "z": node.z,
         },
+        "in_service": node.in_service,
         "revision": node.revision,
         "created_at": node.created_at,
         "updated_at": node.updated_at,

@@ -31,12 +31,14 @@ from api.main import create_app
 from sim_bridge.runner import Runs
 from storage import orm
 from storage.acks import Acks
+from storage.agents import AgentJobs
 from storage.blobs import DatabaseBlobs
 from storage.config import Settings
 from storage.db import Database, make_engine
 from storage.documents import DocumentReader
 from storage.file_reads import FileReads
 from storage.migrate import upgrade
+from storage.route_graph import RouteGraph
 
 PG_ADMIN_URL = os.environ.get(
     "LOM_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -149,7 +151,7 @@ def session(database: RollbackDatabase) -> Iterator[Session]:
 
 
 @pytest.fixture
-def app(database: RollbackDatabase, database_url: str) -> Any:
+def app(database: RollbackDatabase, database_url: str) -> Iterator[Any]:
     application = create_app(Settings(database_url=database_url), database=database)
     application.dependency_overrides[get_database] = lambda: database
     application.state.database = database  # for api.fast_paths, which has no dependencies
@@ -164,7 +166,11 @@ def app(database: RollbackDatabase, database_url: str) -> Any:
     application.state.site_store = None  # scenes go through the route, in the transaction
     # runs share the test's one connection: step them (in the request), never start them
     application.state.runs = Runs(database, Settings(database_url=database_url))
-    return application
+    application.state.route_graph = RouteGraph(database)
+    # agents share the test's one connection too: each runs inside its request
+    application.state.agent_jobs = AgentJobs(database, max_budget=100_000, threaded=False)
+    yield application
+    application.state.route_graph.close()
 
 
 @pytest.fixture

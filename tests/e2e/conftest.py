@@ -27,8 +27,8 @@ def _free_port() -> int:
 
 
 @contextmanager
-def serving(url: str) -> Iterator[str]:
-    """A uvicorn process over the database at ``url``; its base URL while it runs."""
+def serving(url: str, **env: str) -> Iterator[str]:
+    """A uvicorn process over the database at ``url`` (and ``env``); its base URL while it runs."""
     port = _free_port()
     proc = subprocess.Popen(
         [
@@ -44,7 +44,7 @@ def serving(url: str) -> Iterator[str]:
             "--log-level",
             "warning",
         ],
-        env={**os.environ, "LOM_DATABASE_URL": url},
+        env={**os.environ, "LOM_DATABASE_URL": url, **env},
     )
     base = f"http://127.0.0.1:{port}"
     try:

@@ -1,0 +1,46 @@
+"""Searching agents: sent from a node to find a route, a tag or the nearest feature of a kind."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Response
+
+from api.deps import AgentJobsDep, DatabaseDep, SessionDep, SettingsDep
+from lom.agents import AgentPublic, AgentTask
+from storage import agents
+
+router = APIRouter(prefix="/agents", tags=["agents"])
+
+
+@router.post(
+    "",
+    status_code=201,
+    responses={202: {"model": AgentPublic, "description": "Still searching: poll the job"}},
+)
+def send_agent(
+    task: AgentTask,
+    response: Response,
+    database: DatabaseDep,
+    jobs: AgentJobsDep,
+    settings: SettingsDep,
+) -> AgentPublic:
+    """Send an agent; answers when it is done, or with 202 and its progress if it takes long.
+
+    The agent moves hop by hop, reading at each node only that node's LOM,
+    cheapest first: its route costs the same as ``GET /routes`` finds.
+    """
+    with database.write() as session:  # the job is on record before it starts
+        job_id, done = jobs.submit(session, task)
+    jobs.start(job_id, task, task.budget or settings.agent_max_budget)
+    finished = done.wait(settings.agent_wait_s)
+    with database.read() as session:
+        job = agents.get(session, job_id)
+    response.headers["Location"] = f"/api/v1/agents/{job_id}"
+    if not finished or job.status == "running":
+        response.status_code = 202
+    return job
+
+
+@router.get("/{job_id}")
+def get_agent(session: SessionDep, job_id: str) -> AgentPublic:
+    """An agent's status, visits so far and, once it stops, its result and trace."""
+    return agents.get(session, job_id)

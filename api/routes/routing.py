@@ -1,0 +1,53 @@
+"""Least-difficulty routes between nodes, over the site's adjacency models."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+
+from api.deps import RouteGraphDep, SessionDep
+from lom.routes import MAX_HOPS, MAX_K, RouteAnswer, RouteGraphPublic
+from lom.routing.search import Constraints
+from lom.types import NodeId
+from storage import routes
+
+router = APIRouter(prefix="/routes", tags=["routes"])
+
+
+def kinds(value: str | None) -> frozenset[str]:
+    return frozenset(k.strip() for k in (value or "").split(",") if k.strip())
+
+
+@router.get("")
+def find_route(
+    session: SessionDep,
+    graphs: RouteGraphDep,
+    start: Annotated[NodeId, Query(alias="from", description="Node to start at")],
+    end: Annotated[NodeId, Query(alias="to", description="Node to reach")],
+    step_free: Annotated[bool, Query(description="Only step-free edges: no stairs")] = False,
+    avoid: Annotated[
+        str | None,
+        Query(
+            description="Edge kinds not to use, comma-separated (stairs,lift)",
+            pattern=r"^[a-z0-9_,-]*$",
+            max_length=1000,
+        ),
+    ] = None,
+    max_hops: Annotated[int | None, Query(ge=1, le=MAX_HOPS)] = None,
+    k: Annotated[int, Query(ge=1, le=MAX_K, description="How many best loopless routes")] = 1,
+) -> RouteAnswer:
+    """The least-difficulty route (or the ``k`` best), with its legs and spoken steps.
+
+    Exact: the cost is the least sum of difficulties under the constraints.
+    Out-of-service nodes are never passed.  With no route, a 422 names the
+    constraint that cut it off.
+    """
+    constraints = Constraints(step_free=step_free, avoid=kinds(avoid), max_hops=max_hops)
+    return routes.route(session, graphs, start, end, constraints, k=k)
+
+
+@router.get("/graph")
+def graph_status(session: SessionDep, graphs: RouteGraphDep) -> RouteGraphPublic:
+    """The in-memory graph the searches use: its revision, size and landmarks."""
+    return RouteGraphPublic.model_validate(graphs.status(session), from_attributes=True)

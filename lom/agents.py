@@ -1,0 +1,269 @@
+"""Searching agents, after ARIADNE: sent into the network, they find their way node by node.
+
+An agent starts at a node and knows only what it carries (the nodes it
+has visited, the best cost and way back to each node it has heard of, its
+budget) and what the node it is at tells it: the node's own LOM, that is
+its exits (its adjacency model, and the two-way edges its neighbours
+declared towards it), its static features and the tags in its domain.
+
+It visits nodes cheapest first (Dijkstra's order, each visit one read of
+one node), so the first node it visits that satisfies its task is the
+nearest such node and the way it carried there is a least-difficulty
+route: the same cost as the central search.  A visit costs one unit of
+budget; when the budget runs out before the task is done, the agent says
+so.  Nodes out of service are visited (the agent must read one to learn
+that) but never passed through.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, model_validator
+
+from lom.features import TagId
+from lom.routes import Route, RouteLeg
+from lom.routing.steps import Leg, Place, spoken
+from lom.types import Model, NodeId, Slug, UtcDatetime
+
+TaskName = Literal["route", "locate", "nearest"]
+Status = Literal["running", "done", "exhausted", "failed"]
+
+
+class AgentTask(Model):
+    """What an agent is sent to do, where it starts and how far it may go."""
+
+    task: TaskName
+    start: Annotated[NodeId, Field(alias="from", description="Node the agent starts at")]
+    to: Annotated[NodeId | None, Field(description="route: the node to reach")] = None
+    tag: Annotated[TagId | None, Field(description="locate: the tag to find")] = None
+    kind: Annotated[
+        Slug | None, Field(description="nearest: static feature kind (telephone, lift, exit)")
+    ] = None
+    budget: Annotated[
+        int | None,
+        Field(ge=1, description="Most node visits; the server's limit when left out"),
+    ] = None
+    step_free: bool = False
+    avoid: Annotated[list[Slug], Field(max_length=32)] = Field(default_factory=list)
+
+    model_config = {**Model.model_config, "populate_by_name": True}
+
+    @model_validator(mode="after")
+    def _target_for_task(self) -> AgentTask:
+        needed = {"route": "to", "locate": "tag", "nearest": "kind"}[self.task]
+        if getattr(self, needed) is None:
+            raise ValueError(f"a {self.task} task needs {needed!r}")
+        for other in {"to", "tag", "kind"} - {needed}:
+            if getattr(self, other) is not None:
+                raise ValueError(f"a {self.task} task takes no {other!r}")
+        return self
+
+
+class Found(Model):
+    node: Annotated[str, Field(description="Node where the task was satisfied")]
+    tag: str | None = None
+    feature: Annotated[dict[str, Any] | None, Field(description="nearest: the feature")] = None
+
+
+class AgentResult(Route):
+    found: Found
+
+
+class AgentPublic(Model):
+    id: str
+    status: Status
+    task: dict[str, Any]
+    budget: int
+    visits: Annotated[int, Field(description="Nodes read so far")]
+    result: AgentResult | None = None
+    message: Annotated[str | None, Field(description="Why it stopped short")] = None
+    trace: Annotated[list[str], Field(description="Nodes visited, in order")]
+    created_at: UtcDatetime
+    updated_at: UtcDatetime
+
+
+# ---------------------------------------------------------------------- what a node tells
+
+
+@dataclass(frozen=True, slots=True)
+class Exit:
+    to: str
+    difficulty: float
+    kind: str
+    step_free: bool
+    label: str | None
+    declared_by: str
+    reversed: bool
+    """A neighbour's two-way edge, walked towards that neighbour."""
+
+
+@dataclass(frozen=True, slots=True)
+class NodeView:
+    id: str
+    name: str
+    floor: str | None
+    in_service: bool
+    exits: list[Exit]
+    features: list[dict[str, Any]]
+    tags: list[str]
+
+
+Reader = Callable[[str], NodeView | None]
+"""Reads one node's view (None: no such node)."""
+
+
+# ---------------------------------------------------------------------- the agent
+
+
+@dataclass
+class Outcome:
+    status: Status
+    visits: int
+    trace: list[str]
+    result: AgentResult | None = None
+    message: str | None = None
+
+
+@dataclass
+class _Carried:
+    """The agent's own state, all it takes from node to node."""
+
+    frontier: list[tuple[float, int, str]] = field(default_factory=list)
+    best: dict[str, float] = field(default_factory=dict)
+    came_by: dict[str, tuple[NodeView, Exit]] = field(default_factory=dict)
+    visited: set[str] = field(default_factory=set)
+    trace: list[str] = field(default_factory=list)
+
+
+def run(
+    task: AgentTask,
+    budget: int,
+    read: Reader,
+    *,
+    progress: Callable[[int, list[str]], None] | None = None,
+    every: int = 500,
+) -> Outcome:
+    """Send one agent; ``progress(visits, trace)`` is called every ``every`` visits."""
+    state = _Carried()
+    state.best[task.start] = 0.0
+    heapq.heappush(state.frontier, (0.0, 0, task.start))
+    order = 1
+    avoid = set(task.avoid)
+    while state.frontier:
+        cost, _, node_id = heapq.heappop(state.frontier)
+        if node_id in state.visited or cost > state.best[node_id]:
+            continue
+        if len(state.trace) >= budget:
+            return Outcome(
+                "exhausted",
+                len(state.trace),
+                state.trace,
+                message=f"the budget of {budget} visits ran out before the {task.task} "
+                f"task was done; give a larger budget",
+            )
+        view = read(node_id)
+        state.visited.add(node_id)
+        state.trace.append(node_id)
+        if progress is not None and len(state.trace) % every == 0:
+            progress(len(state.trace), state.trace)
+        if view is None:
+            continue  # removed since a neighbour named it
+        found = _satisfies(task, view)
+        if found is not None:
+            if not view.in_service:
+                return Outcome(
+                    "failed",
+                    len(state.trace),
+                    state.trace,
+                    message=f"{_what(task)} is at {view.id}, which is out of service",
+                )
+            return Outcome(
+                "done", len(state.trace), state.trace, result=_result(state, view, cost, found)
+            )
+        if not view.in_service:
+            if node_id == task.start:
+                return Outcome(
+                    "failed", len(state.trace), state.trace, message=f"{node_id} is out of service"
+                )
+            continue
+        for way in view.exits:
+            if way.to in state.visited or way.kind in avoid:
+                continue
+            if task.step_free and not way.step_free:
+                continue
+            reach = cost + way.difficulty
+            if reach < state.best.get(way.to, float("inf")):
+                state.best[way.to] = reach
+                state.came_by[way.to] = (view, way)
+                heapq.heappush(state.frontier, (reach, order, way.to))
+                order += 1
+    return Outcome(
+        "failed",
+        len(state.trace),
+        state.trace,
+        message=f"{_what(task)} is not reachable from {task.start}"
+        + (" under the constraints" if task.step_free or task.avoid else ""),
+    )
+
+
+def _what(task: AgentTask) -> str:
+    if task.task == "route":
+        return f"node {task.to}"
+    if task.task == "locate":
+        return f"tag {task.tag}"
+    return f"the nearest {task.kind}"
+
+
+def _satisfies(task: AgentTask, view: NodeView) -> Found | None:
+    if task.task == "route":
+        return Found(node=view.id) if view.id == task.to else None
+    if task.task == "locate":
+        return Found(node=view.id, tag=task.tag) if task.tag in view.tags else None
+    for feature in view.features:
+        if feature["kind"] == task.kind:
+            return Found(node=view.id, feature=feature)
+    return None
+
+
+def _result(state: _Carried, end: NodeView, cost: float, found: Found) -> AgentResult:
+    back: list[tuple[NodeView, Exit]] = []
+    node = end.id
+    while node in state.came_by:
+        view, way = state.came_by[node]
+        back.append((view, way))
+        node = view.id
+    back.reverse()
+    places = [Place(v.id, v.name, v.floor) for v, _ in back] + [Place(end.id, end.name, end.floor)]
+    nodes = [p.id for p in places]
+    legs = [
+        RouteLeg(
+            start=view.id,
+            end=way.to,
+            kind=way.kind,
+            difficulty=way.difficulty,
+            step_free=way.step_free,
+            label=way.label,
+            declared_by=way.declared_by,
+        )
+        for view, way in back
+    ]
+    walked = [
+        Leg(places[i], places[i + 1], way.kind, way.label, reversed=way.reversed)
+        for i, (_, way) in enumerate(back)
+    ]
+    total = 0.0
+    for leg in legs:  # in route order, as the central search adds it up
+        total += leg.difficulty
+    return AgentResult(
+        nodes=nodes,
+        cost=total,
+        hops=len(legs),
+        next_hop=nodes[1] if len(nodes) > 1 else None,
+        steps=spoken(walked) if walked else [f"You are at {end.name}."],
+        legs=legs,
+        found=found,
+    )

@@ -1,0 +1,49 @@
+"""Route answers: the least-difficulty way between two nodes, leg by leg and in words."""
+
+from __future__ import annotations
+
+from typing import Annotated, Final
+
+from pydantic import Field
+
+from lom.types import Model
+
+MAX_K: Final = 10
+"""Most alternative routes one request may ask for (Yen's cost grows with k)."""
+MAX_HOPS: Final = 10_000
+
+
+class RouteLeg(Model):
+    start: Annotated[str, Field(description="Node the leg starts at")]
+    end: Annotated[str, Field(description="Node the leg ends at")]
+    kind: str
+    difficulty: float
+    step_free: bool
+    label: str | None = None
+    declared_by: Annotated[str, Field(description="Node whose adjacency model holds the edge")]
+
+
+class Route(Model):
+    nodes: list[str]
+    cost: Annotated[float, Field(description="Sum of the legs' difficulties")]
+    hops: int
+    next_hop: Annotated[str | None, Field(description="First node after the start")] = None
+    steps: Annotated[list[str], Field(description="Plain sentences, fit to be spoken")]
+    legs: list[RouteLeg]
+
+
+class RouteAnswer(Route):
+    """The best route at the top level; with ``k`` > 1, ``routes`` holds the k best in order."""
+
+    routes: list[Route]
+    adjacency_revision: Annotated[int, Field(description="Adjacency revision searched")]
+
+
+class RouteGraphPublic(Model):
+    revision: Annotated[int, Field(description="Adjacency revision the graph holds")]
+    nodes: int
+    arcs: int
+    landmarks: Annotated[int, Field(description="Landmarks in use (fewer while computing)")]
+    landmarks_wanted: int
+    stale_landmarks: int
+    bytes: Annotated[int, Field(description="Memory held by the graph's arrays")]

@@ -1,0 +1,209 @@
+"""Route requests: search the in-memory graph, then dress the answer from the database.
+
+The search holds the graph's lock only while it runs; names, floors and
+edge labels are read afterwards, for the route's own nodes only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from lom.adjacency import EDGE_KINDS
+from lom.errors import Invalid, Issue, NoRoute, NotFound
+from lom.routes import Route, RouteAnswer, RouteLeg
+from lom.routing.graph import Arc
+from lom.routing.search import Constraints, Router
+from lom.routing.steps import Leg, Place, spoken
+from storage import orm
+from storage.route_graph import RouteGraph
+
+
+@dataclass(frozen=True, slots=True)
+class Found:
+    """A search's result in node ids, ready to be dressed."""
+
+    paths: list[tuple[list[str], list[tuple[Arc, str, str, str]], float]]
+    """Per route: node ids, (arc, start id, end id, owner id) per leg, cost."""
+    revision: int
+
+
+def route(
+    session: Session,
+    graphs: RouteGraph,
+    start: str,
+    end: str,
+    constraints: Constraints,
+    *,
+    k: int = 1,
+) -> RouteAnswer:
+    """The ``k`` least-difficulty routes from ``start`` to ``end``, best first; exact."""
+    found = search(session, graphs, start, end, constraints, k=k)
+    routes = dress(session, found)
+    return RouteAnswer(**routes[0].model_dump(), routes=routes, adjacency_revision=found.revision)
+
+
+def search(
+    session: Session,
+    graphs: RouteGraph,
+    start: str,
+    end: str,
+    constraints: Constraints,
+    *,
+    k: int = 1,
+) -> Found:
+    with graphs.routing(session) as router:
+        graph = router.graph
+        check_kinds(router, constraints.avoid)
+        s, t = graph.index(start), graph.index(end)
+        missing = [
+            Issue((where,), f"no node {node!r}")
+            for where, node, i in (("from", start, s), ("to", end, t))
+            if i is None
+        ]
+        if missing:
+            raise NotFound(missing[0].message, issues=missing)
+        assert s is not None
+        assert t is not None
+        paths = router.k_shortest(s, t, k, constraints) if k > 1 else []
+        if k == 1 and (best := router.shortest(s, t, constraints)) is not None:
+            paths = [best]
+        if not paths:
+            raise explain(router, s, t, start, end, constraints)
+        out = []
+        for path in paths:
+            legs = []
+            for slot in path.arcs:
+                arc = graph.arc(slot)
+                legs.append(
+                    (
+                        arc,
+                        graph.names.name(arc.src),
+                        graph.names.name(arc.dst),
+                        graph.names.name(arc.owner),
+                    )
+                )
+            out.append(([graph.names.name(i) for i in path.nodes], legs, path.cost))
+        return Found(paths=out, revision=graphs.revision)
+
+
+def check_kinds(router: Router, kinds: frozenset[str]) -> None:
+    unknown = sorted(k for k in kinds if k not in EDGE_KINDS and not router.graph.known_kind(k))
+    if unknown:
+        known = sorted(set(EDGE_KINDS) | set(router.graph.kinds))
+        raise Invalid(
+            f"unknown edge kind {unknown[0]!r}; known kinds: {', '.join(known)}", loc=("avoid",)
+        )
+
+
+def explain(
+    router: Router, s: int, t: int, start: str, end: str, constraints: Constraints
+) -> NoRoute:
+    """Why there is no route: which constraint (or which closed node) cut it off."""
+    graph = router.graph
+    for node, name in ((s, start), (t, end)):
+        if not graph.node_ok[node]:
+            return NoRoute(
+                f"{name} is out of service",
+                loc=("from" if node == s else "to",),
+                extra={"cut_off_by": ["out_of_service"], "out_of_service": [name]},
+            )
+    free = router.shortest(s, t, Constraints(), node_ok=graph.alive)
+    if free is None:
+        return NoRoute(
+            f"no route from {start} to {end} at all: nothing connects them this way",
+            extra={"cut_off_by": []},
+        )
+    closed = [graph.names.name(i) for i in free.nodes if not graph.node_ok[i]]
+    if router.shortest(s, t, Constraints()) is None:
+        return NoRoute(
+            f"every route from {start} to {end} passes a node out of service "
+            f"(the best one passes {', '.join(closed)})",
+            extra={"cut_off_by": ["out_of_service"], "out_of_service": closed},
+        )
+    active = constraints.active()
+    cutting = [c for c in active if router.shortest(s, t, constraints.relaxed(c)) is not None]
+    names = cutting or active
+    said = {
+        "step_free": "is step-free",
+        "avoid": f"avoids {' and '.join(sorted(constraints.avoid))}",
+        "max_hops": f"has at most {constraints.max_hops} hops",
+    }
+    how = " and ".join(said[c] for c in names)
+    if len(names) == 1:
+        then = "without it there is one"
+    elif cutting:
+        then = "dropping any one of these finds one"
+    else:
+        then = "only dropping them all finds one"
+    extra: dict[str, object] = {"cut_off_by": names}
+    opened = router.shortest(s, t, constraints, node_ok=graph.alive)
+    if opened is not None:  # the constraints leave a way, but through closed nodes
+        shut = [graph.names.name(i) for i in opened.nodes if not graph.node_ok[i]]
+        extra = {"cut_off_by": [*names, "out_of_service"], "out_of_service": shut}
+        then += f"; so would reopening {', '.join(shut)}"
+    return NoRoute(
+        f"no route from {start} to {end} {how}; {then}",
+        issues=[Issue((c,), f"no route {said[c]}") for c in names],
+        extra=extra,
+    )
+
+
+def dress(session: Session, found: Found) -> list[Route]:
+    """Routes with names, floors and labels read from the database."""
+    node_ids = sorted({n for nodes, _, _ in found.paths for n in nodes})
+    places = {
+        row.id: Place(row.id, row.name, row.floor)
+        for row in session.execute(
+            select(orm.Node.id, orm.Node.name, orm.Node.floor).where(orm.Node.id.in_(node_ids))
+        )
+    }
+    owners = sorted({owner for _, legs, _ in found.paths for *_, owner in legs})
+    labels = {
+        (owner, position): label
+        for owner, position, label in session.execute(
+            select(orm.Node.id, orm.Edge.position, orm.Edge.label)
+            .join(orm.Node, orm.Node.pk == orm.Edge.src_pk)
+            .where(orm.Node.id.in_(owners))
+        )
+    }
+    return [_route(nodes, legs, cost, places, labels) for nodes, legs, cost in found.paths]
+
+
+def _route(
+    nodes: Sequence[str],
+    legs: Sequence[tuple[Arc, str, str, str]],
+    cost: float,
+    places: dict[str, Place],
+    labels: dict[tuple[str, int], str | None],
+) -> Route:
+    def place(node_id: str) -> Place:
+        return places.get(node_id) or Place(node_id, node_id)
+
+    out_legs = []
+    walked = []
+    for arc, a, b, owner in legs:
+        label = labels.get((owner, arc.position))
+        out_legs.append(
+            RouteLeg(
+                start=a,
+                end=b,
+                kind=arc.kind,
+                difficulty=arc.difficulty,
+                step_free=arc.step_free,
+                label=label,
+                declared_by=owner,
+            )
+        )
+        walked.append(Leg(place(a), place(b), arc.kind, label, reversed=arc.mirror))
+    return Route(
+        nodes=list(nodes),
+        cost=cost,
+        hops=len(legs),
+        next_hop=nodes[1] if len(nodes) > 1 else None,
+        steps=spoken(walked) if walked else [f"You are at {place(nodes[0]).name}."],
+        legs=out_legs,
+    )

@@ -1,0 +1,50 @@
+"""Routes and agents through real uvicorn processes: edits seen across processes, agent jobs."""
+
+import time
+
+import httpx
+import pytest
+
+from tests.e2e.conftest import seeded_database, serving
+
+pytestmark = pytest.mark.e2e
+TO_SEMINAR = {"from": "lab-access", "to": "seminar-room"}
+
+
+def test_an_edit_through_one_process_reroutes_the_other_at_once(two_servers):
+    one, two = two_servers
+    with httpx.Client(base_url=f"{one}/api/v1") as a, httpx.Client(base_url=f"{two}/api/v1") as b:
+        assert a.get("/routes", params=TO_SEMINAR).json()["cost"] == 13.0
+        assert b.get("/routes", params=TO_SEMINAR).json()["cost"] == 13.0
+        r = b.patch(
+            "/nodes/stairs-1",
+            json={"in_service": False},
+            headers={"Content-Type": "application/merge-patch+json"},
+        )
+        assert r.status_code == 200
+        assert a.get("/routes", params=TO_SEMINAR).json()["cost"] == 15.0
+        r = a.patch(
+            "/nodes/stairs-1",
+            json={"in_service": True},
+            headers={"Content-Type": "application/merge-patch+json"},
+        )
+        assert b.get("/routes", params=TO_SEMINAR).json()["cost"] == 13.0
+
+
+def test_agent_jobs_run_in_the_background_and_report_progress(backend, tmp_path):
+    with (
+        seeded_database(backend, tmp_path) as url,
+        serving(url, LOM_AGENT_WAIT_S="0") as base,
+        httpx.Client(base_url=f"{base}/api/v1") as c,
+    ):
+        r = c.post("/agents", json={"task": "locate", "from": "seminar-room", "tag": "tag-1001"})
+        assert r.status_code in (201, 202)
+        job = r.json()
+        assert r.headers["Location"] == f"/api/v1/agents/{job['id']}"
+        deadline = time.monotonic() + 30
+        while job["status"] == "running" and time.monotonic() < deadline:
+            time.sleep(0.05)
+            job = c.get(r.headers["Location"].removeprefix("/api/v1")).json()
+        assert job["status"] == "done"
+        assert job["result"]["found"]["node"] == "lab-store"
+        assert job["visits"] == len(job["trace"])

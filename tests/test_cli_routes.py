@@ -1,0 +1,48 @@
+"""``lom route`` and ``lom agent`` over the seeded laboratory, on each database."""
+
+import json
+
+from api.cli import app
+from tests.test_cli import cli_db, runner  # noqa: F401 (fixture)
+
+
+def run(*args):
+    result = runner.invoke(app, list(args))
+    assert result.exit_code == 0, result.output
+    return result.output
+
+
+def seeded():
+    run("db", "upgrade")
+    run("seed", "elma")
+
+
+def test_route_speaks_the_steps(cli_db):  # noqa: F811
+    seeded()
+    out = run("route", "lab-access", "seminar-room", "--step-free")
+    assert "cost 15, 5 hops" in out
+    assert "Take the lift to the second floor, arriving at Second-floor landing." in out
+    answer = json.loads(run("route", "lab-access", "seminar-room", "--k", "3", "--json"))
+    assert [r["cost"] for r in answer["routes"]] == [13.0, 15.0]
+
+
+def test_agent_locate_finds_the_tag(cli_db):  # noqa: F811
+    seeded()
+    out = run("agent", "locate", "tag-1001", "--from", "seminar-room")
+    assert "done after" in out
+    assert "found at lab-store" in out
+    job = json.loads(run("agent", "nearest", "telephone", "--from", "lab-access", "--json"))
+    assert job["result"]["found"]["node"] == "lab-office"
+
+
+def test_bad_routes_and_agents_fail_cleanly(cli_db):  # noqa: F811
+    seeded()
+    for args, said in [
+        (["route", "lab-access", "nowhere"], "no node 'nowhere'"),
+        (["route", "lab-access", "seminar-room", "--avoid", "lift,stairs"], "no route"),
+        (["agent", "locate", "tag-1001", "--from", "nowhere"], "no node 'nowhere'"),
+        (["agent", "locate", "tag-1001", "--from", "seminar-room", "--budget", "2"], "budget of 2"),
+    ]:
+        result = runner.invoke(app, args)
+        assert result.exit_code == 1, args
+        assert said in result.output, result.output
