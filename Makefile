@@ -31,7 +31,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-bench: $(STAMP)  ## bench/import.py, lom_read.py, transfer.py, mesh.py, sim.py, live.py (wrk for the load)
+bench: $(STAMP)  ## bench/import.py, lom_read.py, transfer.py, mesh.py, sim.py, live.py, routes.py (wrk for the load)
 	command -v wrk >/dev/null || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null \
 		&& apt-get install -y -q wrk >/dev/null; } || echo "no wrk: lom_read uses its asyncio client"
 	$(BIN)/python bench/import.py
@@ -40,6 +40,7 @@ bench: $(STAMP)  ## bench/import.py, lom_read.py, transfer.py, mesh.py, sim.py, 
 	$(BIN)/python bench/mesh.py
 	$(BIN)/python bench/sim.py
 	$(BIN)/python bench/live.py
+	$(BIN)/python bench/routes.py
 
 clean:
 	rm -rf $(VENV) node_modules var .pytest_cache .mypy_cache .ruff_cache *.egg-info

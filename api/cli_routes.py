@@ -42,7 +42,7 @@ def route(
     """The least-difficulty route between two nodes, in words."""
     kinds = frozenset(a.strip() for a in avoid.split(",") if a.strip())
     database = Database.open(get_settings())
-    graphs = RouteGraph(database, get_settings().route_landmarks)
+    graphs = RouteGraph(database, background=False)  # one search: no landmarks to wait for
     try:
         with database.read() as session:
             answer = routes.route(

@@ -50,8 +50,6 @@ class AgentTask(Model):
     step_free: bool = False
     avoid: Annotated[list[Slug], Field(max_length=32)] = Field(default_factory=list)
 
-    model_config = {**Model.model_config, "populate_by_name": True}
-
     @model_validator(mode="after")
     def _target_for_task(self) -> AgentTask:
         needed = {"route": "to", "locate": "tag", "nearest": "kind"}[self.task]

@@ -51,7 +51,9 @@ class GraphStatus:
 class RouteGraph:
     """One per process; thread-safe: searches and patches take turns on one lock."""
 
-    def __init__(self, database: Database, landmarks: int | None = None) -> None:
+    def __init__(
+        self, database: Database, landmarks: int | None = None, *, background: bool = True
+    ) -> None:
         self._database = database
         self._landmark_setting = landmarks
         self._lock = threading.Lock()
@@ -60,7 +62,9 @@ class RouteGraph:
         self._wake = threading.Event()
         self._closed = False
         self._worker: threading.Thread | None = None
-        """Started by the first load, so a process that never routes never runs it."""
+        if background:  # it compiles the kernels first, so the first search need not
+            self._worker = threading.Thread(target=self._work, name="route-graph", daemon=True)
+            self._worker.start()
 
     def close(self) -> None:
         self._closed = True
@@ -121,9 +125,6 @@ class RouteGraph:
         graph = _load(session)
         self._router = Router(graph, lm.Landmarks.none(graph.n))
         self._revision = revision
-        if self._worker is None and not self._closed:
-            self._worker = threading.Thread(target=self._work, name="route-landmarks", daemon=True)
-            self._worker.start()
         self._wake.set()
 
     def _wanted(self, graph: Graph) -> int:
@@ -132,6 +133,17 @@ class RouteGraph:
         return 16 if int(graph.alive.sum()) <= MANY_NODES else 8
 
     # ------------------------------------------------------------------ background work
+
+    def settle(self) -> None:
+        """Do the landmark work now, in this thread (without ``background``: tests)."""
+        with self._lock:
+            router = self._router
+        if router is None:
+            return
+        if router.landmarks.lf.shape[1] == 0 and self._wanted(router.graph) > 0:
+            self._choose(router)
+        if router.landmarks.stale:
+            self._recompute(router)
 
     def _work(self) -> None:
         _warm_kernels()
@@ -151,9 +163,12 @@ class RouteGraph:
                 self._recompute(router)
 
     def _choose(self, router: Router) -> None:
-        # read without the lock: searches go on; the columns are verified on
-        # every live arc before they are used, whatever edits landed meanwhile
-        chosen = lm.choose(router.graph, self._wanted(router.graph))
+        # on a copy taken under the lock, so searches and edits go on meanwhile;
+        # edits made since are caught by verifying each column on the live arcs
+        with self._lock:
+            twin = router.graph.copy()
+        chosen = lm.choose(twin, self._wanted(twin))
+        del twin
         with self._lock:
             if router is not self._router:
                 return
@@ -171,9 +186,11 @@ class RouteGraph:
                 self._wake.set()
 
     def _recompute(self, router: Router) -> None:
-        for column in sorted(router.landmarks.stale):
-            node = router.landmarks.nodes[column]
-            lf, lt = lm.column(router.graph, node)
+        with self._lock:
+            twin = router.graph.copy()
+            stale = sorted(router.landmarks.stale)
+        for column in stale:
+            lf, lt = lm.column(twin, router.landmarks.nodes[column])
             with self._lock:
                 if router is not self._router or self._closed:
                     return

@@ -166,7 +166,7 @@ def app(database: RollbackDatabase, database_url: str) -> Iterator[Any]:
     application.state.site_store = None  # scenes go through the route, in the transaction
     # runs share the test's one connection: step them (in the request), never start them
     application.state.runs = Runs(database, Settings(database_url=database_url))
-    application.state.route_graph = RouteGraph(database)
+    application.state.route_graph = RouteGraph(database, background=False)
     # agents share the test's one connection too: each runs inside its request
     application.state.agent_jobs = AgentJobs(database, max_budget=100_000, threaded=False)
     yield application

@@ -132,6 +132,26 @@ class Graph:
         graph._lay_out(src, dst, w, arc_cls, pos, flags)
         return graph
 
+    def copy(self) -> Graph:
+        """A compact copy (same node indices) for work done without holding the graph's lock."""
+        twin = Graph(self.names)
+        twin.kinds = list(self.kinds)
+        twin._kind_codes = dict(self._kind_codes)
+        for attr in ("alive", "out_of_service", "node_ok"):
+            setattr(twin, attr, getattr(self, attr).copy())
+        for attr in ("f_start", "f_len", "f_cap", "r_start", "r_len", "r_cap"):
+            setattr(twin, attr, np.zeros_like(getattr(self, attr)))
+        slots = self.live_slots()
+        twin._lay_out(
+            self.f_src[slots],
+            self.f_dst[slots],
+            self.f_w[slots],
+            self.f_cls[slots],
+            self.f_pos[slots],
+            self.f_flags[slots],
+        )
+        return twin
+
     def compact(self) -> None:
         """Pack the runs again, dropping the holes; node indices (and landmarks) stay valid."""
         slots = self.live_slots()

@@ -138,6 +138,10 @@ def column(graph: Graph, landmark: int) -> tuple[npt.NDArray[np.float32], npt.ND
     return np.where(np.isfinite(out), out, BIG).astype(np.float32), _to_table(graph, landmark)
 
 
+VERIFY_CHUNK: Final = 1 << 18
+"""Arcs checked at a time, to bound the temporaries on a big graph."""
+
+
 def verify(graph: Graph, lf: Table, lt: Table, largest: float) -> bool:
     """Whether columns ``lf, lt`` (n,) are consistent on every live arc, up to rounding.
 
@@ -146,10 +150,19 @@ def verify(graph: Graph, lf: Table, lt: Table, largest: float) -> bool:
     if lf.shape[0] < graph.n:
         return False
     slots = graph.live_slots()
-    ok = _consistent(
-        lf[:, None], lt[:, None], graph.f_src[slots], graph.f_dst[slots], graph.f_w[slots], largest
-    )
-    return bool(ok.all())
+    for start in range(0, slots.size, VERIFY_CHUNK):
+        chunk = slots[start : start + VERIFY_CHUNK]
+        ok = _consistent(
+            lf[:, None],
+            lt[:, None],
+            graph.f_src[chunk],
+            graph.f_dst[chunk],
+            graph.f_w[chunk],
+            largest,
+        )
+        if not ok.all():
+            return False
+    return True
 
 
 def _consistent(

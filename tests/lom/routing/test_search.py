@@ -126,6 +126,24 @@ def test_k_best_routes_equal_networkx_shortest_simple_paths(site, k, avoid):
 
 
 @PROPERTY
+@given(site=sites(max_nodes=8), k=st.integers(2, 4), hops=st.integers(1, 4))
+def test_k_best_routes_within_a_hop_bound(site, k, hops):
+    router = site.graph(2)
+    g = site.reference()
+    for a, b in itertools.islice(itertools.permutations(site.ids, 2), 12):
+        found = router.k_shortest(
+            router.graph.index(a), router.graph.index(b), k, Constraints(max_hops=hops)
+        )
+        expected = sorted(
+            nx.path_weight(g, p, "weight") for p in nx.all_simple_paths(g, a, b, cutoff=hops)
+        )[:k]
+        assert [p.hops <= hops for p in found] == [True] * len(found)
+        assert len(found) == len(expected)
+        for path, cost in zip(found, expected, strict=True):
+            assert close(path.cost, cost)
+
+
+@PROPERTY
 @given(site=sites(max_nodes=8), hops=st.integers(1, 4))
 def test_hop_bounded_routes_are_the_cheapest_within_the_bound(site, hops):
     router = site.graph(2)
