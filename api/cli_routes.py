@@ -61,8 +61,9 @@ def route(
     if as_json:
         typer.echo(answer.model_dump_json(indent=2))
         return
-    for i, found in enumerate(answer.routes, 1):
-        _say(found, f"Route {i}" if len(answer.routes) > 1 else f"{start} to {end}")
+    found: list[Route] = [answer, *answer.alternatives]
+    for i, one in enumerate(found, 1):
+        _say(one, f"Route {i}" if len(found) > 1 else f"{start} to {end}")
 
 
 def _send(task: AgentTask, as_json: bool) -> None:

@@ -61,7 +61,7 @@ def create_app(
         app.state.acks = Acks.for_database(app.state.database)
         app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
         app.state.runs = Runs(app.state.database, config)
-        app.state.route_graph = RouteGraph(app.state.database, config.route_landmarks)
+        app.state.route_graph = RouteGraph(app.state.database, config.route_landmarks, preload=True)
         app.state.agent_jobs = AgentJobs(app.state.database, max_budget=config.agent_max_budget)
         # what start-up built lives as long as the process: keep it out of the
         # collector's full passes, which otherwise scan it all (tail latency)

@@ -33,9 +33,11 @@ class Route(Model):
 
 
 class RouteAnswer(Route):
-    """The best route at the top level; with ``k`` > 1, ``routes`` holds the k best in order."""
+    """The best route; with ``k`` > 1, ``alternatives`` holds the next best, in order."""
 
-    routes: list[Route]
+    alternatives: Annotated[
+        list[Route], Field(description="With k > 1: the 2nd to k-th best loopless routes")
+    ] = Field(default_factory=list)
     adjacency_revision: Annotated[int, Field(description="Adjacency revision searched")]
 
 

@@ -12,16 +12,19 @@ searches run with fewer (or no) landmarks: slower, never wrong.
 
 from __future__ import annotations
 
+import ctypes
+import gc
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy import select
 from sqlalchemy.orm import Session
+from sqlalchemy.sql import ClauseElement
 
 from lom.routing import landmarks as lm
 from lom.routing.graph import EdgeSpec, EdgeTable, Graph
@@ -52,10 +55,16 @@ class RouteGraph:
     """One per process; thread-safe: searches and patches take turns on one lock."""
 
     def __init__(
-        self, database: Database, landmarks: int | None = None, *, background: bool = True
+        self,
+        database: Database,
+        landmarks: int | None = None,
+        *,
+        background: bool = True,
+        preload: bool = False,
     ) -> None:
         self._database = database
         self._landmark_setting = landmarks
+        self._preload = preload
         self._lock = threading.Lock()
         self._router: Router | None = None
         self._revision = -1
@@ -122,8 +131,11 @@ class RouteGraph:
             self._wake.set()
 
     def _load(self, session: Session, revision: int) -> None:
+        self._router = None  # the old graph's memory goes before the new one comes
         graph = _load(session)
         self._router = Router(graph, lm.Landmarks.none(graph.n))
+        gc.collect()
+        give_back_memory()
         self._revision = revision
         self._wake.set()
 
@@ -147,6 +159,9 @@ class RouteGraph:
 
     def _work(self) -> None:
         _warm_kernels()
+        if self._preload:  # so the first search finds the graph loaded
+            with self._database.read() as session, self.routing(session):
+                pass
         while not self._closed:
             self._wake.wait()
             self._wake.clear()
@@ -161,6 +176,11 @@ class RouteGraph:
             elif router.landmarks.stale:
                 self._wake.wait(RECOMPUTE_DELAY_S)
                 self._recompute(router)
+            else:
+                continue
+            del router
+            gc.collect()  # the copy and the one-to-all distances were big and short-lived
+            give_back_memory()
 
     def _choose(self, router: Router) -> None:
         # on a copy taken under the lock, so searches and edits go on meanwhile;
@@ -254,38 +274,78 @@ _EDGES = select(
 
 
 def _load(session: Session) -> Graph:
-    ids: list[str] = []
-    in_service: list[bool] = []
-    for node_id, serving in session.execute(select(orm.Node.id, orm.Node.in_service)):
-        ids.append(node_id)
-        in_service.append(bool(serving))
-    owners: list[npt.NDArray[np.bytes_]] = []
-    heads: list[npt.NDArray[np.bytes_]] = []
-    weights: list[npt.NDArray[np.float64]] = []
-    kinds: list[str] = []
-    step_free: list[npt.NDArray[np.bool_]] = []
-    two_way: list[npt.NDArray[np.bool_]] = []
-    positions: list[npt.NDArray[np.int16]] = []
-    query = _EDGES.execution_options(yield_per=LOAD_BATCH)
-    for batch in session.execute(query).partitions():
+    """The whole graph, streamed from the database into arrays a batch at a time.
+
+    Rows come from a raw DB-API cursor (a server-side one on PostgreSQL):
+    SQLAlchemy's per-row result processing was more than half of a
+    million-edge load, and rows that never become Python objects per column
+    leave less freed heap behind.
+    """
+    ids: list[npt.NDArray[np.bytes_]] = []
+    serving: list[npt.NDArray[np.bool_]] = []
+    for batch in _raw_rows(session, select(orm.Node.id, orm.Node.in_service), "lom_nodes"):
+        ids.append(_ascii([r[0] for r in batch]))
+        serving.append(np.array([bool(r[1]) for r in batch], np.bool_))
+    columns: dict[str, list[npt.NDArray[Any]]] = {
+        k: [] for k in ("owner", "to", "w", "kind", "sf", "two", "pos")
+    }
+    for batch in _raw_rows(session, _EDGES, "lom_edges"):
         owner, to, w, kind, sf, direction, pos = zip(*batch, strict=True)
-        owners.append(np.array([o.encode("ascii") for o in owner], dtype=np.bytes_))
-        heads.append(np.array([t.encode("ascii") for t in to], dtype=np.bytes_))
-        weights.append(np.array(w, np.float64))
-        kinds.extend(kind)
-        step_free.append(np.array(sf, np.bool_))
-        two_way.append(np.array([d == "both" for d in direction], np.bool_))
-        positions.append(np.array(pos, np.int16))
+        columns["owner"].append(_ascii(owner))
+        columns["to"].append(_ascii(to))
+        columns["w"].append(np.array(w, np.float64))
+        columns["kind"].append(np.array(kind, dtype=np.str_))
+        columns["sf"].append(np.array(sf, np.bool_))
+        columns["two"].append(np.array(direction, dtype=np.str_) == "both")
+        columns["pos"].append(np.array(pos, np.int16))
+
     table = EdgeTable(
-        owner=np.concatenate(owners) if owners else np.zeros(0, np.bytes_),
-        to=np.concatenate(heads) if heads else np.zeros(0, np.bytes_),
-        difficulty=np.concatenate(weights) if weights else np.zeros(0),
-        kind=kinds,
-        step_free=np.concatenate(step_free) if step_free else np.zeros(0, np.bool_),
-        two_way=np.concatenate(two_way) if two_way else np.zeros(0, np.bool_),
-        position=np.concatenate(positions) if positions else np.zeros(0, np.int16),
+        owner=_joined(columns["owner"], "S1"),
+        to=_joined(columns["to"], "S1"),
+        difficulty=_joined(columns["w"], np.float64),
+        kind=_joined(columns["kind"], np.str_),
+        step_free=_joined(columns["sf"], np.bool_),
+        two_way=_joined(columns["two"], np.bool_),
+        position=_joined(columns["pos"], np.int16),
     )
-    return Graph.build(ids, [not s for s in in_service], table)
+    columns.clear()  # each column lives once, in the table, from here
+    return Graph.build(_joined(ids, "S1"), ~_joined(serving, np.bool_), table)
+
+
+def _joined(chunks: list[npt.NDArray[Any]], dtype: Any) -> npt.NDArray[Any]:
+    return np.concatenate(chunks) if chunks else np.zeros(0, dtype)
+
+
+def _raw_rows(session: Session, statement: ClauseElement, name: str) -> Iterator[Sequence[Any]]:
+    """Batches of plain rows of ``statement`` (no parameters), in the session's transaction."""
+    dialect = session.get_bind().dialect
+    sql = str(statement.compile(dialect=dialect))
+    raw = session.connection().connection
+    # a named cursor is server-side on psycopg: the rows come a batch at a time
+    cursor = raw.cursor(name=name) if dialect.name == "postgresql" else raw.cursor()
+    try:
+        cursor.execute(sql)
+        while batch := cursor.fetchmany(LOAD_BATCH):
+            yield batch
+    finally:
+        cursor.close()
+
+
+def _ascii(values: Sequence[str]) -> npt.NDArray[np.bytes_]:
+    return np.array(values, dtype=np.str_).astype(np.bytes_)
+
+
+def give_back_memory() -> None:
+    """Hand the heap freed by a load's temporaries back to the system.
+
+    glibc keeps freed small blocks for reuse, so after a million-row load
+    the process would stay some 200 MiB larger than the graph it holds.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # not glibc: nothing to trim
+        return
+    libc.malloc_trim(0)
 
 
 def _patch(graph: Graph, session: Session, changed: set[str]) -> None:

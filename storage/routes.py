@@ -43,7 +43,9 @@ def route(
     """The ``k`` least-difficulty routes from ``start`` to ``end``, best first; exact."""
     found = search(session, graphs, start, end, constraints, k=k)
     routes = dress(session, found)
-    return RouteAnswer(**routes[0].model_dump(), routes=routes, adjacency_revision=found.revision)
+    return RouteAnswer(
+        **routes[0].model_dump(), alternatives=routes[1:], adjacency_revision=found.revision
+    )
 
 
 def search(

@@ -23,7 +23,7 @@ def test_route_speaks_the_steps(cli_db):  # noqa: F811
     assert "cost 15, 5 hops" in out
     assert "Take the lift to the second floor, arriving at Second-floor landing." in out
     answer = json.loads(run("route", "lab-access", "seminar-room", "--k", "3", "--json"))
-    assert [r["cost"] for r in answer["routes"]] == [13.0, 15.0]
+    assert [answer["cost"]] + [r["cost"] for r in answer["alternatives"]] == [13.0, 15.0]
 
 
 def test_agent_locate_finds_the_tag(cli_db):  # noqa: F811

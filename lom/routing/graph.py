@@ -56,7 +56,7 @@ class EdgeTable:
     owner: npt.NDArray[np.bytes_]
     to: npt.NDArray[np.bytes_]
     difficulty: npt.NDArray[np.float64]
-    kind: Sequence[str]
+    kind: Sequence[str] | npt.NDArray[np.str_]
     step_free: npt.NDArray[np.bool_]
     two_way: npt.NDArray[np.bool_]
     position: npt.NDArray[np.int16]
@@ -106,7 +106,12 @@ class Graph:
     # ------------------------------------------------------------------ building
 
     @classmethod
-    def build(cls, ids: Sequence[str], out_of_service: Iterable[bool], edges: EdgeTable) -> Graph:
+    def build(
+        cls,
+        ids: Sequence[str] | npt.NDArray[np.bytes_],
+        out_of_service: Iterable[bool] | npt.NDArray[np.bool_],
+        edges: EdgeTable,
+    ) -> Graph:
         """The graph of ``ids`` (which must include every edge's ends) in one vectorised pass."""
         names = NodeNames.from_ids(ids)
         graph = cls(names)
@@ -116,9 +121,8 @@ class Graph:
         graph._refresh_ok(np.arange(n))
         owner = names.indices(edges.owner)
         to = names.indices(edges.to)
-        codes = np.fromiter(
-            (graph.kind_code(k) for k in edges.kind), np.int64, count=len(edges.kind)
-        )
+        kinds, which = np.unique(np.asarray(edges.kind, dtype=np.str_), return_inverse=True)
+        codes = np.array([graph.kind_code(str(k)) for k in kinds], np.int64)[which]
         cls_ = (codes * 2 + edges.step_free.astype(np.int64)).astype(np.uint16)
         two = np.flatnonzero(edges.two_way)
         src = np.concatenate([owner, to[two]]).astype(np.int32)

@@ -152,7 +152,7 @@ def bidirectional(
     """Exact bidirectional A* (ALT) from ``s`` to ``t``: (cost, meeting node, nodes expanded).
 
     The meeting node is -1 when ``t`` cannot be reached.  ``df, dr`` (n,)
-    float64 and ``pf, pr`` (n,) int64 (the arc each node was reached by)
+    float64 and ``pf, pr`` (n,) int32 (the arc slot each node was reached by)
     are valid where the stamps ``sf, sr`` (n,) int32 equal ``gen``; nodes
     whose ``ban_node`` stamp equals ``gen`` are left out, as are the arcs in
     ``ban_arcs`` (which must leave ``s``).

@@ -23,15 +23,18 @@ class NodeNames:
         self._ids = ids
         self._count = ids.size
         self._order = np.argsort(ids, kind="stable").astype(np.int32)
+        ordered = ids[self._order]
+        if ordered.size > 1 and np.any(ordered[1:] == ordered[:-1]):
+            raise ValueError("duplicate node ids")
         self._sorted = self._count
         self._recent: dict[str, int] = {}
 
     @classmethod
-    def from_ids(cls, ids: Sequence[str]) -> NodeNames:
-        array = np.array([i.encode("ascii") for i in ids], dtype=np.bytes_)
-        if array.size != np.unique(array).size:
-            raise ValueError("duplicate node ids")
-        return cls(array)
+    def from_ids(cls, ids: Sequence[str] | npt.NDArray[np.bytes_]) -> NodeNames:
+        """From ids as strings or as an ASCII byte array (which is kept, not copied)."""
+        if isinstance(ids, np.ndarray):
+            return cls(ids)
+        return cls(np.array([i.encode("ascii") for i in ids], dtype=np.bytes_))
 
     def __len__(self) -> int:
         return self._count

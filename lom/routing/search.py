@@ -77,8 +77,8 @@ class Router:
         self._size = n
         self.df = np.empty(n, np.float64)
         self.dr = np.empty(n, np.float64)
-        self.pf = np.empty(n, np.int64)
-        self.pr = np.empty(n, np.int64)
+        self.pf = np.empty(n, np.int32)
+        self.pr = np.empty(n, np.int32)
         self.pot = np.empty(n, np.float64)
         self.sf = np.zeros(n, np.int32)
         self.sr = np.zeros(n, np.int32)

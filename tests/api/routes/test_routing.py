@@ -40,7 +40,7 @@ async def test_the_best_route_takes_the_stairs_and_says_so(client, lab):
         "stairs",
         "door",
     ]
-    assert body["routes"][0]["nodes"] == body["nodes"]
+    assert body["alternatives"] == []
 
 
 async def test_step_free_takes_the_lift(client, lab):
@@ -65,8 +65,8 @@ async def test_walking_a_two_way_edge_backwards_uses_the_kinds_own_words(client,
 async def test_k_best_routes_come_cheapest_first(client, lab):
     status, body = await route(client, **TO_SEMINAR, k=3)
     assert status == 200
-    assert [r["cost"] for r in body["routes"]] == [13.0, 15.0]  # only two loopless routes
-    assert body["routes"][1]["nodes"][3] == "lift-1"
+    assert [body["cost"]] + [r["cost"] for r in body["alternatives"]] == [13.0, 15.0]
+    assert body["alternatives"][0]["nodes"][3] == "lift-1"  # only two loopless routes
 
 
 async def test_avoid_and_max_hops(client, lab):
