@@ -151,6 +151,8 @@ def run(
     heapq.heappush(state.frontier, (0.0, 0, task.start))
     order = 1
     avoid = set(task.avoid)
+    closed: list[str] = []
+    """Nodes out of service that held what the agent looks for."""
     while state.frontier:
         cost, _, node_id = heapq.heappop(state.frontier)
         if node_id in state.visited or cost > state.best[node_id]:
@@ -171,17 +173,19 @@ def run(
         if view is None:
             continue  # removed since a neighbour named it
         found = _satisfies(task, view)
+        if found is not None and view.in_service:
+            return Outcome(
+                "done", len(state.trace), state.trace, result=_result(state, view, cost, found)
+            )
         if found is not None:
-            if not view.in_service:
+            closed.append(view.id)
+            if task.task != "nearest":  # a node and a tag are in one place only
                 return Outcome(
                     "failed",
                     len(state.trace),
                     state.trace,
                     message=f"{_what(task)} is at {view.id}, which is out of service",
                 )
-            return Outcome(
-                "done", len(state.trace), state.trace, result=_result(state, view, cost, found)
-            )
         if not view.in_service:
             if node_id == task.start:
                 return Outcome(
@@ -199,12 +203,14 @@ def run(
                 state.came_by[way.to] = (view, way)
                 heapq.heappush(state.frontier, (reach, order, way.to))
                 order += 1
+    shut = f" (out of service: {', '.join(closed)})" if closed else ""
     return Outcome(
         "failed",
         len(state.trace),
         state.trace,
         message=f"{_what(task)} is not reachable from {task.start}"
-        + (" under the constraints" if task.step_free or task.avoid else ""),
+        + (" under the constraints" if task.step_free or task.avoid else "")
+        + shut,
     )
 
 

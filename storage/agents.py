@@ -8,24 +8,27 @@ transaction, so a long search never holds one open.
 
 from __future__ import annotations
 
+import logging
 import secrets
 import threading
 from collections.abc import Callable
 from typing import Final
 
 from sqlalchemy import insert, select, update
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from lom import agents
 from lom.adjacency import EDGE_KINDS
 from lom.agents import AgentPublic, AgentTask, Exit, NodeView, Outcome
-from lom.errors import Invalid, NotFound
+from lom.errors import Invalid, LomError, NotFound
 from storage import orm
 from storage.db import Database
 from storage.types import utcnow
 
 PROGRESS_EVERY: Final = 500
 """Visits between two progress writes."""
+log = logging.getLogger(__name__)
 
 
 _WAY = (orm.Edge.difficulty, orm.Edge.kind, orm.Edge.step_free, orm.Edge.label)
@@ -167,7 +170,12 @@ class AgentJobs:
                 )
             except _Stopped:
                 outcome = Outcome("failed", 0, [], message="the server stopped the agent")
+            except (SQLAlchemyError, LomError) as exc:  # the store failed it: say so, not hang
+                log.warning("agent %s failed: %s", job_id, exc)
+                outcome = Outcome("failed", 0, [], message=f"the agent could not read on: {exc}")
             self._write(job_id, outcome)
+        except SQLAlchemyError as exc:  # not even the outcome could be written
+            log.error("agent %s: its outcome was not recorded: %s", job_id, exc)
         finally:
             done.set()
 

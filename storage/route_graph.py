@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import logging
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -23,6 +24,7 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy import select
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import ClauseElement
 
@@ -38,6 +40,7 @@ LOAD_BATCH: Final = 100_000
 """Edge rows read per batch while loading, to bound the memory a load takes."""
 RECOMPUTE_DELAY_S: Final = 0.5
 """Stale landmarks wait this long after an edit, so a burst of edits costs one recomputation."""
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,6 +112,15 @@ class RouteGraph:
     # ------------------------------------------------------------------ keeping current
 
     def _refresh(self, session: Session) -> None:
+        if self._router is not None and adjacency.revision(session) == self._revision:
+            return
+        # the changes and the rows they name are read in one snapshot: under
+        # READ COMMITTED each statement could see a different state (an edge
+        # to a node created between two reads)
+        with self._database.snapshot() as snap:
+            self._catch_up(snap)
+
+    def _catch_up(self, session: Session) -> None:
         now, changed = adjacency.changes_since(session, self._revision)
         if self._router is None or changed is adjacency.WHOLE_GRAPH:
             self._load(session, now)
@@ -160,8 +172,11 @@ class RouteGraph:
     def _work(self) -> None:
         _warm_kernels()
         if self._preload:  # so the first search finds the graph loaded
-            with self._database.read() as session, self.routing(session):
-                pass
+            try:
+                with self._database.read() as session, self.routing(session):
+                    pass
+            except SQLAlchemyError as exc:  # the first search will load it instead
+                log.warning("the route graph was not preloaded: %s", exc)
         while not self._closed:
             self._wake.wait()
             self._wake.clear()

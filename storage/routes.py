@@ -164,10 +164,12 @@ def dress(session: Session, found: Found) -> list[Route]:
         )
     }
     owners = sorted({owner for _, legs, _ in found.paths for *_, owner in legs})
+    # read after the search let go of the graph: an edit in between may have
+    # moved the edge, so a label counts only if the edge still has the arc's ends
     labels = {
-        (owner, position): label
-        for owner, position, label in session.execute(
-            select(orm.Node.id, orm.Edge.position, orm.Edge.label)
+        (owner, position, dst, kind): label
+        for owner, position, dst, kind, label in session.execute(
+            select(orm.Node.id, orm.Edge.position, orm.Edge.dst_id, orm.Edge.kind, orm.Edge.label)
             .join(orm.Node, orm.Node.pk == orm.Edge.src_pk)
             .where(orm.Node.id.in_(owners))
         )
@@ -180,7 +182,7 @@ def _route(
     legs: Sequence[tuple[Arc, str, str, str]],
     cost: float,
     places: dict[str, Place],
-    labels: dict[tuple[str, int], str | None],
+    labels: dict[tuple[str, int, str, str], str | None],
 ) -> Route:
     def place(node_id: str) -> Place:
         return places.get(node_id) or Place(node_id, node_id)
@@ -188,7 +190,8 @@ def _route(
     out_legs = []
     walked = []
     for arc, a, b, owner in legs:
-        label = labels.get((owner, arc.position))
+        declared_to = b if owner == a else a  # a mirror arc walks its edge backwards
+        label = labels.get((owner, arc.position, declared_to, arc.kind))
         out_legs.append(
             RouteLeg(
                 start=a,

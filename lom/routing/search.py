@@ -202,20 +202,21 @@ class Router:
         first = self.shortest(s, t, constraints, banned=banned)
         if first is None:
             return []
-        g = self.graph
         accepted = [first]
-        seen = {self._key(first)}
+        keys = [self._key(first)]
+        seen = set(keys)
         candidates: list[tuple[float, int, Path]] = []
         order = 0
         while len(accepted) < k:
-            last = accepted[-1]
-            root_cost = 0.0
+            last, last_key = accepted[-1], keys[-1]
             for i in range(last.hops):
                 spur = last.nodes[i]
                 root = last.nodes[: i + 1]
+                # routes that came the same way (same arcs' heads and classes, not
+                # merely the same nodes: stairs and lift differ) leave by a banned arc
                 bans: list[int] = []
-                for path in accepted:
-                    if path.nodes[: i + 1] == root and path.hops > i:
+                for path, key in zip(accepted, keys, strict=True):
+                    if path.hops > i and key[:i] == last_key[:i]:
                         bans.extend(self._parallel(spur, path.arcs[i]))
                 spur_limit = None if constraints.max_hops is None else constraints.max_hops - i
                 spur_path = self.shortest(
@@ -227,19 +228,17 @@ class Router:
                     banned=banned,
                 )
                 if spur_path is not None:
-                    arcs = last.arcs[:i] + spur_path.arcs
-                    cost = root_cost + spur_path.cost
-                    path = Path(arcs=arcs, nodes=root[:-1] + spur_path.nodes, cost=cost)
+                    path = self._path(s, np.array(last.arcs[:i] + spur_path.arcs, np.int64))
                     key = self._key(path)
                     if key not in seen:
                         seen.add(key)
                         order += 1
-                        heapq.heappush(candidates, (cost, order, path))
-                root_cost += float(g.f_w[last.arcs[i]])
+                        heapq.heappush(candidates, (path.cost, order, path))
             if not candidates:
                 break
             _, _, best = heapq.heappop(candidates)
-            accepted.append(self._path(s, np.array(best.arcs, np.int64)))
+            accepted.append(best)
+            keys.append(self._key(best))
         return accepted
 
     def _parallel(self, u: int, slot: int) -> list[int]:

@@ -28,6 +28,7 @@ def test_an_edit_through_one_process_reroutes_the_other_at_once(two_servers):
             json={"in_service": True},
             headers={"Content-Type": "application/merge-patch+json"},
         )
+        assert r.status_code == 200
         assert b.get("/routes", params=TO_SEMINAR).json()["cost"] == 13.0
 
 

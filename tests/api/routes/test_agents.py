@@ -122,3 +122,26 @@ async def test_bad_tasks_are_clear_4xx_and_store_nothing(
 async def test_an_unknown_agent_is_404(client, lab):
     r = await client.get("/agents/0123456789abcdef")
     assert r.status_code == 404
+
+
+async def test_a_running_agent_reports_its_visits(client, lab, app, database, monkeypatch):
+    from sqlalchemy import select
+
+    from storage import agents, orm
+
+    seen: list[int] = []
+    real_view = agents.view
+
+    def watching(session, node_id):
+        with database.read() as s:  # what GET /agents/{id} would show now
+            seen.append(s.scalar(select(orm.AgentJob.visits)))
+        return real_view(session, node_id)
+
+    monkeypatch.setattr(agents, "PROGRESS_EVERY", 2)
+    monkeypatch.setattr(agents, "view", watching)
+    status, job = await send(client, task="locate", tag="tag-9999", **{"from": "lab-access"})
+    assert (status, job["status"]) == (201, "failed")
+    assert len(seen) == job["visits"] > 2
+    assert all(v % 2 == 0 for v in seen)  # written every second visit
+    assert seen == sorted(seen)
+    assert seen[-1] >= job["visits"] - 2

@@ -159,50 +159,83 @@ def test_hop_bounded_routes_are_the_cheapest_within_the_bound(site, hops):
             assert close(path.cost, min(costs))
 
 
-@PROPERTY
-@given(
-    site=sites(max_nodes=10),
-    edits=st.lists(
-        st.tuples(
-            st.integers(0, 9),
-            st.lists(st.tuples(st.integers(0, 9), st.floats(0.1, 5.0), st.booleans()), max_size=3),
-        ),
-        max_size=6,
-    ),
+EDIT = st.tuples(
+    st.sampled_from(["edges", "remove", "close", "open", "new"]),
+    st.integers(0, 11),
+    st.lists(st.tuples(st.integers(0, 11), st.floats(0.1, 5.0), st.booleans()), max_size=3),
 )
-def test_edits_patch_the_graph_exactly(site, edits):
+
+
+@PROPERTY
+@given(site=sites(max_nodes=10), edits=st.lists(EDIT, max_size=8), recompute=st.booleans())
+def test_edits_patch_the_graph_exactly(site, edits, recompute):
+    from lom.routing.landmarks import column
+
     router = site.graph(3)
-    owned = {i: [e for e in site.edges if e[0] == i] for i in site.ids}
-    for who, new in edits:
-        owner = site.ids[who % len(site.ids)]
-        fresh = [
-            (owner, site.ids[to % len(site.ids)], w, "corridor", two)
-            for to, w, two in new
-            if site.ids[to % len(site.ids)] != owner
-        ]
-        owned[owner] = fresh
-        router.graph.set_node(
-            owner,
-            out_of_service=False,
-            edges=[EdgeSpec(e[1], e[2], e[3], True, e[4], i) for i, e in enumerate(fresh)],
-        )
+    graph, marks = router.graph, router.landmarks
+    ids = list(site.ids)
+    owned = {i: [e for e in site.edges if e[0] == i] for i in ids}
+    gone: set[str] = set()
+    closed: set[str] = set()
+    for action, who, new in edits:
+        owner = ids[who % len(ids)]
+        if action == "new":
+            owner = f"x{len(ids)}"
+            ids.append(owner)
+            graph.ensure_node(owner)
+            owned[owner] = []
+        if owner in gone and action != "new":
+            continue
+        if action == "remove":
+            # a deletion detaches the edges pointing at the node, as the store does
+            for other, edges in owned.items():
+                if other != owner and any(e[1] == owner for e in edges):
+                    owned[other] = [e for e in edges if e[1] != owner]
+                    graph.set_node(other, out_of_service=other in closed, edges=specs(owned[other]))
+            graph.remove_node(owner)
+            gone.add(owner)
+            owned[owner] = []
+        else:
+            if action in ("edges", "new"):
+                owned[owner] = [
+                    (owner, ids[to % len(ids)], w, "corridor", two)
+                    for to, w, two in new
+                    if ids[to % len(ids)] not in (owner, *gone)
+                ]
+            if action == "close":
+                closed.add(owner)
+            elif action == "open":
+                closed.discard(owner)
+            graph.set_node(owner, out_of_service=owner in closed, edges=specs(owned[owner]))
         router.fit()
-        router.landmarks.check(router.graph.take_inserted())
-        router.landmarks.fit(router.graph)
-    edited = Site(site.ids, [e for v in owned.values() for e in v])
-    # parallel arcs may now exist; networkx keeps the cheapest, as a search would
+        marks.check(graph.take_inserted())
+        marks.fit(graph)
+        if recompute:
+            for stale in sorted(marks.stale):
+                lf, lt = column(graph.copy(), marks.nodes[stale])
+                assert marks.install(graph, stale, lf, lt)
     g = nx.DiGraph()
-    g.add_nodes_from(site.ids)
-    for a, b, w, _, two in edited.edges:
-        for x, y in [(a, b), (b, a)] if two else [(a, b)]:
-            if not g.has_edge(x, y) or g[x][y]["weight"] > w:
-                g.add_edge(x, y, weight=w)
-    for a, b in itertools.permutations(site.ids, 2):
-        path = router.shortest(router.graph.index(a), router.graph.index(b))
-        expected = nx_cost(g, a, b)
-        assert (path is None) == (expected is None)
+    usable = [i for i in ids if i not in gone and i not in closed]
+    g.add_nodes_from(usable)
+    for edges in owned.values():
+        for a, b, w, _, two in edges:
+            for x, y in [(a, b), (b, a)] if two else [(a, b)]:
+                if x in usable and y in usable and (not g.has_edge(x, y) or g[x][y]["weight"] > w):
+                    g.add_edge(x, y, weight=w)
+    for a, b in itertools.permutations(ids, 2):
+        s, t = graph.index(a), graph.index(b)
+        if a in gone or b in gone:
+            assert s is None or t is None
+            continue
+        path = router.shortest(s, t)
+        expected = None if a in closed or b in closed else nx_cost(g, a, b)
+        assert (path is None) == (expected is None), (a, b)
         if path is not None:
             assert close(path.cost, expected)
+
+
+def specs(edges):
+    return [EdgeSpec(e[1], e[2], e[3], True, e[4], i) for i, e in enumerate(edges)]
 
 
 def reader(site: Site, closed=frozenset(), tags=None, features=None):
@@ -256,14 +289,21 @@ def test_agents_find_routes_as_cheap_as_the_central_search(site, step_free, data
 def test_agents_locate_the_nearest_tag_and_feature(site, data):
     holders = data.draw(st.lists(st.sampled_from(site.ids), min_size=1, max_size=3, unique=True))
     start = data.draw(st.sampled_from(site.ids))
+    others = [h for h in holders if h != start]
+    shut = frozenset(data.draw(st.lists(st.sampled_from(others)))) if others else frozenset()
     g = site.reference()
+    g_open = g.subgraph([i for i in site.ids if i not in shut])
     features = {h: [{"guid": f"phone-{h}", "kind": "telephone", "label": "Phone"}] for h in holders}
     outcome = run(
         AgentTask.model_validate({"task": "nearest", "from": start, "kind": "telephone"}),
         1000,
-        reader(site, features=features),
+        reader(site, shut, features=features),
     )
-    costs = [c for h in holders if (c := nx_cost(g, start, h) if h != start else 0.0) is not None]
+    costs = [
+        c
+        for h in holders
+        if h not in shut and (c := nx_cost(g_open, start, h) if h != start else 0.0) is not None
+    ]
     if not costs:
         assert outcome.status == "failed"
     else:
@@ -280,6 +320,60 @@ def test_agents_locate_the_nearest_tag_and_feature(site, data):
     if expected is not None:
         assert located.result.found.node == holders[0]
         assert close(located.result.cost, expected)
+
+
+@st.composite
+def multigraphs(draw):
+    """Few nodes, several arcs of different kinds between the same two."""
+    n = draw(st.integers(2, 4))
+    ids = [f"n{i}" for i in range(n)]
+    arcs = draw(
+        st.lists(
+            st.tuples(
+                st.integers(0, n - 1),
+                st.integers(0, n - 1),
+                st.integers(1, 4).map(float),
+                st.sampled_from(KINDS),
+            ).filter(lambda a: a[0] != a[1]),
+            min_size=2,
+            max_size=10,
+        )
+    )
+    return Site(ids, [(ids[a], ids[b], w, kind, False) for a, b, w, kind in arcs])
+
+
+def loopless_costs(site, a, b, max_hops=None):
+    """Every loopless route's cost, by brute force; arcs of the same ends and kind count once."""
+    best: dict[tuple[str, str, str], float] = {}
+    for u, v, w, kind, _ in site.edges:
+        best[(u, v, kind)] = min(w, best.get((u, v, kind), w))
+    out = []
+
+    def walk(node, seen, cost, hops):
+        if node == b:
+            out.append(cost)
+            return
+        if max_hops is not None and hops == max_hops:
+            return
+        for (u, v, _), w in best.items():
+            if u == node and v not in seen:
+                walk(v, seen | {v}, cost + w, hops + 1)
+
+    walk(a, {a}, 0.0, 0)
+    return sorted(out)
+
+
+@settings(PROPERTY, max_examples=200)
+@given(site=multigraphs(), k=st.integers(2, 6), hops=st.sampled_from([None, None, 2, 3]))
+def test_k_best_routes_over_parallel_ways_equal_brute_force(site, k, hops):
+    router = site.graph(1)
+    for a, b in itertools.permutations(site.ids, 2):
+        found = router.k_shortest(
+            router.graph.index(a), router.graph.index(b), k, Constraints(max_hops=hops)
+        )
+        expected = loopless_costs(site, a, b, hops)[:k]
+        assert [p.cost for p in found] == pytest.approx(expected, rel=RELATIVE)
+        assert [p.cost for p in found] == sorted(p.cost for p in found)
 
 
 def test_parallel_ways_of_different_kinds_are_different_routes():
