@@ -8,7 +8,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
-from api import errors
+from api import errors, viewer_app
 from api.fast_paths import FastPaths
 from api.routes import (
     agents,
@@ -107,6 +107,8 @@ def create_app(
         catalogue,
     ):
         app.include_router(module.router, prefix=API_PREFIX)
+    app.add_route(viewer_app.PREFIX, viewer_app.to_viewer, include_in_schema=False)
+    app.mount(viewer_app.PREFIX, viewer_app.viewer(config.viewer_dir), name="viewer")
     app.add_middleware(TusResumableHeader, prefix=API_PREFIX)
     if fast_paths:
         app.add_middleware(FastPaths, prefix=API_PREFIX)

@@ -66,6 +66,9 @@ class Settings(BaseSettings):
         float,
         Field(ge=0, le=30, description="How long POST /agents waits for a job before 202"),
     ] = 2.0
+    viewer_dir: Annotated[
+        Path, Field(description="The built web viewer (npm run build:viewer writes it)")
+    ] = Path("var") / "viewer"
     telemetry: Annotated[
         bool,
         Field(description="FastAPI's OpenTelemetry spans and metrics (~50 µs a request)"),

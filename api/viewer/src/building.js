@@ -1,0 +1,221 @@
+// Building view: a site's nodes placed by their locations, floor by floor, adjacency edges
+// drawn by kind, static features and tags beside their nodes; pick two nodes for a route.
+import { api, say } from "./api.js";
+
+const SVG = "http://www.w3.org/2000/svg";
+const KIND_COLOURS = {
+  corridor: "#495057",
+  door: "#1c7ed6",
+  opening: "#74c0fc",
+  stairs: "#e03131",
+  lift: "#2f9e44",
+  ramp: "#f08c00",
+  escalator: "#c2255c",
+  outdoor: "#82c91e",
+};
+const OTHER = "#868e96";
+const MARGIN = 2;
+
+function el(name, attributes = {}, parent = null) {
+  const node = document.createElementNS(SVG, name);
+  for (const [k, v] of Object.entries(attributes)) node.setAttribute(k, v);
+  parent?.append(node);
+  return node;
+}
+
+export class Building {
+  constructor(root) {
+    this.root = root;
+    this.form = root.querySelector("#building-controls");
+    this.svg = root.querySelector("#plan");
+    this.nodes = new Map(); // id -> node summary
+    this.edges = []; // { from, to, kind, two_way }
+    this.features = new Map(); // node id -> [feature]
+    this.tags = new Map(); // node id -> [tag]
+    this.floor = null;
+    this.picked = [];
+    this.route = null;
+    this.legend();
+    this.form.addEventListener("submit", (event) => {
+      event.preventDefault();
+      this.ready = this.load(this.form.site.value);
+    });
+    this.form.step_free.addEventListener("change", () => this.findRoute());
+    this.ready = this.load(this.form.site.value);
+  }
+
+  legend() {
+    const list = this.root.querySelector("#legend");
+    for (const [kind, colour] of Object.entries(KIND_COLOURS)) {
+      const item = document.createElement("li");
+      const swatch = document.createElement("span");
+      swatch.style.background = colour;
+      item.append(swatch, kind);
+      list.append(item);
+    }
+    const extra = [
+      ["#2b8a3e", "static feature"],
+      ["#ae3ec9", "tagged person or thing"],
+      ["#e8590c", "route"],
+    ];
+    for (const [colour, label] of extra) {
+      const item = document.createElement("li");
+      const swatch = document.createElement("span");
+      swatch.style.background = colour;
+      item.append(swatch, label);
+      list.append(item);
+    }
+  }
+
+  async load(site) {
+    say(`Loading ${site}…`);
+    const page = await api(`/nodes?site=${encodeURIComponent(site)}&limit=1000`);
+    this.nodes = new Map(page.items.map((n) => [n.id, n]));
+    const adjacency = await Promise.all(
+      page.items.map(async (n) => [n.id, await api(`/nodes/${n.id}/lom/adjacency`)]),
+    );
+    this.edges = adjacency.flatMap(([from, model]) =>
+      model.edges.map((e) => ({ from, to: e.to, kind: e.kind, two_way: e.direction === "both" })),
+    );
+    const [features, tags] = await Promise.all([
+      api("/features/static?limit=1000"),
+      api("/features/dynamic?limit=1000"),
+    ]);
+    this.features = group(features.items.filter((f) => this.nodes.has(f.node)));
+    this.tags = group(tags.items.filter((t) => this.nodes.has(t.node)));
+    const floors = [...new Set(page.items.map((n) => n.location.floor ?? ""))].sort();
+    this.floorButtons(floors);
+    this.show(floors[0] ?? "");
+    say(`${site}: ${this.nodes.size} nodes, ${this.edges.length} edges`);
+  }
+
+  floorButtons(floors) {
+    const holder = this.root.querySelector("#floors");
+    holder.replaceChildren();
+    for (const floor of floors) {
+      const button = document.createElement("button");
+      button.type = "button";
+      button.textContent = floor ? `Floor ${floor}` : "No floor";
+      button.dataset.floor = floor;
+      button.addEventListener("click", () => this.show(floor));
+      holder.append(button);
+    }
+  }
+
+  show(floor) {
+    this.floor = floor;
+    for (const b of this.root.querySelectorAll("#floors button")) {
+      b.setAttribute("aria-pressed", String(b.dataset.floor === floor));
+    }
+    const here = [...this.nodes.values()].filter((n) => (n.location.floor ?? "") === floor);
+    const xs = here.map((n) => n.location.x ?? 0);
+    const ys = here.map((n) => n.location.y ?? 0);
+    const [x0, x1] = [Math.min(...xs, 0) - MARGIN, Math.max(...xs, 1) + MARGIN];
+    const [y0, y1] = [Math.min(...ys, 0) - MARGIN, Math.max(...ys, 1) + MARGIN];
+    this.svg.setAttribute("viewBox", `${x0} ${-y1} ${x1 - x0} ${y1 - y0}`); // north up
+    this.svg.replaceChildren();
+    const at = (n) => [n.location.x ?? 0, -(n.location.y ?? 0)];
+    const edges = el("g", { class: "edges" }, this.svg);
+    for (const e of this.edges) {
+      const a = this.nodes.get(e.from);
+      const b = this.nodes.get(e.to);
+      if (!a || !b) continue;
+      const fa = a.location.floor ?? "";
+      const fb = b.location.floor ?? "";
+      if (fa !== floor && fb !== floor) continue;
+      const colour = KIND_COLOURS[e.kind] ?? OTHER;
+      const title = `${e.kind}: ${a.name} → ${b.name}${e.two_way ? " (both ways)" : ""}`;
+      if (fa !== fb) {
+        // to another floor: a stub at this floor's end, saying where it leads
+        const [here, there] = fa === floor ? [a, b] : [b, a];
+        const [x, y] = at(here);
+        const stub = el("line", { class: `edge stub kind-${e.kind}`, x1: x, y1: y, x2: x + 0.9, y2: y - 0.9, stroke: colour }, edges);
+        el("title", {}, stub).textContent = title;
+        el("text", { class: "stub-label", x: x + 1.0, y: y - 1.0, fill: colour }, edges).textContent =
+          `${e.kind} to floor ${there.location.floor ?? "?"}`;
+        continue;
+      }
+      const [ax, ay] = at(a);
+      const [bx, by] = at(b);
+      const line = el("line", {
+        class: `edge kind-${e.kind}`,
+        x1: ax, y1: ay, x2: bx, y2: by,
+        stroke: colour,
+        "stroke-dasharray": e.two_way ? "" : "0.6 0.3",
+      }, edges); // prettier-ignore
+      el("title", {}, line).textContent = title;
+    }
+    this.routeLayer = el("g", { class: "route-layer" }, this.svg);
+    const layer = el("g", { class: "nodes" }, this.svg);
+    for (const n of here) {
+      const [x, y] = at(n);
+      const g = el("g", { class: "node", tabindex: "0", role: "button", "data-node": n.id, "aria-label": n.name }, layer);
+      el("circle", { class: "spot", cx: x, cy: y, r: 0.45 }, g);
+      el("text", { x: x + 0.6, y: y - 0.4 }, g).textContent = n.name;
+      el("title", {}, g).textContent = `${n.name} (${n.id})`;
+      (this.features.get(n.id) ?? []).forEach((f, i) => {
+        const square = el("rect", { class: "feature", x: x - 0.9 - i * 0.6, y: y + 0.5, width: 0.45, height: 0.45 }, g);
+        el("title", {}, square).textContent = `${f.kind}: ${f.label}`;
+      });
+      (this.tags.get(n.id) ?? []).forEach((t, i) => {
+        const dot = el("circle", { class: "tag", cx: x + 0.8 + i * 0.6, cy: y + 0.75, r: 0.22 }, g);
+        el("title", {}, dot).textContent = `${t.kind} ${t.tag}${t.label ? `: ${t.label}` : ""}`;
+      });
+      if (this.picked.includes(n.id)) g.classList.add("picked");
+      g.addEventListener("click", () => this.pick(n.id));
+      g.addEventListener("keydown", (event) => {
+        if (event.key === "Enter" || event.key === " ") {
+          event.preventDefault();
+          this.pick(n.id);
+        }
+      });
+    }
+    this.drawRoute();
+  }
+
+  pick(nodeId) {
+    this.picked = this.picked.length >= 2 ? [nodeId] : [...this.picked, nodeId];
+    const names = this.picked.map((id) => this.nodes.get(id)?.name ?? id);
+    this.form.picked.value = this.picked.length === 1 ? `From ${names[0]}: pick a destination.` : `${names[0]} → ${names[1]}`;
+    for (const g of this.svg.querySelectorAll(".node")) {
+      g.classList.toggle("picked", this.picked.includes(g.dataset.node));
+    }
+    if (this.picked.length === 2) this.findRoute();
+  }
+
+  async findRoute() {
+    if (this.picked.length !== 2) return;
+    const [from, to] = this.picked;
+    const query = new URLSearchParams({ from, to });
+    if (this.form.step_free.checked) query.set("step_free", "true");
+    const summary = this.root.querySelector("#route-summary");
+    const steps = this.root.querySelector("#route-steps");
+    try {
+      this.route = await api(`/routes?${query}`);
+      summary.textContent = `Difficulty ${this.route.cost}, ${this.route.hops} hops${this.form.step_free.checked ? ", step-free" : ""}.`;
+      steps.replaceChildren(...this.route.steps.map((s) => Object.assign(document.createElement("li"), { textContent: s })));
+    } catch (error) {
+      this.route = null;
+      summary.textContent = error.message; // the server names the constraint that cut it off
+      steps.replaceChildren();
+    }
+    this.drawRoute();
+  }
+
+  drawRoute() {
+    if (!this.routeLayer) return;
+    this.routeLayer.replaceChildren();
+    if (!this.route) return;
+    const points = this.route.nodes
+      .map((id) => this.nodes.get(id))
+      .filter((n) => n && (n.location.floor ?? "") === this.floor)
+      .map((n) => `${n.location.x ?? 0},${-(n.location.y ?? 0)}`);
+    if (points.length) el("polyline", { class: "route", points: points.join(" ") }, this.routeLayer);
+  }
+}
+
+function group(items) {
+  const out = new Map();
+  for (const item of items) out.set(item.node, [...(out.get(item.node) ?? []), item]);
+  return out;
+}

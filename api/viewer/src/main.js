@@ -1,0 +1,40 @@
+// The viewer: three views behind keyboard-reachable tabs; each loads when first shown.
+import { say } from "./api.js";
+import { Building } from "./building.js";
+import { Robot } from "./robot.js";
+
+const views = { robot: null, building: null, experiments: null };
+const make = {
+  robot: () => new Robot(document.getElementById("robot")),
+  building: () => new Building(document.getElementById("building")),
+  experiments: () => ({}),
+};
+window.lomViewer = views; // tests and the curious read the live state here
+
+function show(name) {
+  for (const tab of document.querySelectorAll("nav [role=tab]")) {
+    const selected = tab.getAttribute("aria-controls") === name;
+    tab.setAttribute("aria-selected", String(selected));
+    tab.tabIndex = selected ? 0 : -1;
+    document.getElementById(tab.getAttribute("aria-controls")).hidden = !selected;
+  }
+  if (!views[name]) views[name] = make[name]();
+  if (location.hash !== `#${name}`) history.replaceState(null, "", `#${name}`);
+}
+
+const tabs = [...document.querySelectorAll("nav [role=tab]")];
+for (const [i, tab] of tabs.entries()) {
+  tab.addEventListener("click", () => show(tab.getAttribute("aria-controls")));
+  tab.addEventListener("keydown", (event) => {
+    const step = { ArrowRight: 1, ArrowLeft: -1 }[event.key];
+    if (!step) return;
+    const next = tabs[(i + step + tabs.length) % tabs.length];
+    next.focus();
+    show(next.getAttribute("aria-controls"));
+  });
+}
+window.addEventListener("unhandledrejection", (event) => {
+  say(`Error: ${event.reason?.message ?? event.reason}`);
+  event.preventDefault(); // said on the page; not a console error
+});
+show(location.hash.slice(1) in views ? location.hash.slice(1) : "robot");

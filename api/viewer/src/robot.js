@@ -1,0 +1,381 @@
+// Robot view: the robot assembled from its nodes' localisation models (pose, joints, mesh
+// fetched through the node-files API), legs moved by a simulation's event stream, each
+// leg's network variables beside it, run controls, lesions and the channel's use.
+import * as THREE from "three";
+import { OrbitControls } from "three/addons/controls/OrbitControls.js";
+import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
+import { API, ApiError, api, say } from "./api.js";
+
+const SHOWN = [
+  ["nviAlphaCmd", "alpha commanded"],
+  ["nvoAlphaPos", "alpha"],
+  ["nviBetaCmd", "beta commanded"],
+  ["nvoBetaPos", "beta"],
+  ["nvoGroundContact", "ground contact"],
+  ["nvoLegState", "leg state"],
+  ["nviGroundOvr", "contact override"],
+];
+const LESION = { model: { value: 0, state: -1 }, off: { value: 0, state: 0 }, on: { value: 100, state: 1 } };
+const CHART_SECONDS = 60;
+const DEG = Math.PI / 180;
+
+function turn(group, degrees) {
+  group.rotation.set(0, 0, 0);
+  group.rotation[group.userData.axis] = degrees * DEG;
+}
+
+function place(frame, pose) {
+  const [x, y, z] = pose?.translation ?? [0, 0, 0];
+  const q = pose?.rotation ?? { w: 1, x: 0, y: 0, z: 0 };
+  frame.position.set(x, y, z);
+  frame.quaternion.set(q.x, q.y, q.z, q.w);
+}
+
+function shown(value) {
+  if (typeof value === "number") return value.toFixed(1);
+  if (value && typeof value === "object" && "state" in value) {
+    return value.state === -1 ? "model" : `${value.state ? "on" : "off"} (${value.value})`;
+  }
+  return value === undefined || value === null ? "–" : String(value);
+}
+
+export class Robot {
+  constructor(root) {
+    this.root = root;
+    this.form = root.querySelector("#sim-controls");
+    this.frames = new Map(); // node id -> three.js group at the node's pose
+    this.joints = new Map(); // node id -> { joint name: group }
+    this.cards = new Map(); // node id -> { nv name: <dd> }
+    this.legNames = new Map(); // node id -> "l1" ...
+    this.run = null;
+    this.stream = null;
+    this.bandwidth = [];
+    this.poses = 0;
+    this.stage();
+    this.controls();
+    this.ready = this.load(this.form.robot.value);
+  }
+
+  // ---------------------------------------------------------------- the 3D stage
+
+  stage() {
+    const holder = this.root.querySelector("#robot-stage");
+    this.renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
+    this.renderer.setPixelRatio(window.devicePixelRatio);
+    holder.append(this.renderer.domElement);
+    this.scene = new THREE.Scene();
+    this.scene.background = new THREE.Color(0xdfe4ea);
+    this.camera = new THREE.PerspectiveCamera(40, 1, 0.01, 100);
+    this.camera.position.set(0.9, 0.6, 1.0);
+    this.scene.add(new THREE.HemisphereLight(0xffffff, 0x556070, 2.2));
+    const sun = new THREE.DirectionalLight(0xffffff, 2.0);
+    sun.position.set(1, 2, 1.5);
+    this.scene.add(sun);
+    // the LOM's frames are z-up; three.js draws y-up
+    this.world = new THREE.Group();
+    this.world.rotation.x = -Math.PI / 2;
+    this.scene.add(this.world);
+    this.grid = new THREE.GridHelper(2, 20, 0x8893a0, 0xb8c0c8);
+    this.scene.add(this.grid);
+    this.orbit = new OrbitControls(this.camera, this.renderer.domElement);
+    this.orbit.target.set(0, 0, 0);
+    new ResizeObserver(() => this.resize(holder)).observe(holder);
+    this.resize(holder);
+    this.renderer.setAnimationLoop(() => {
+      this.orbit.update();
+      this.renderer.render(this.scene, this.camera);
+    });
+  }
+
+  resize(holder) {
+    const { clientWidth: w, clientHeight: h } = holder;
+    if (!w || !h) return;
+    this.renderer.setSize(w, h);
+    this.camera.aspect = w / h;
+    this.camera.updateProjectionMatrix();
+  }
+
+  async load(site) {
+    say(`Loading ${site}…`);
+    this.world.clear();
+    this.frames.clear();
+    this.joints.clear();
+    const page = await api(`/nodes?site=${encodeURIComponent(site)}&limit=1000`);
+    const members = await Promise.all(
+      page.items.map(async (node) => [node, await api(`/nodes/${node.id}/lom/localisation`)]),
+    );
+    for (const [node, loc] of members) {
+      const frame = new THREE.Group();
+      frame.name = node.id;
+      place(frame, loc.pose);
+      this.frames.set(node.id, frame);
+    }
+    const loader = new GLTFLoader();
+    await Promise.all(
+      members.map(async ([node, loc]) => {
+        const frame = this.frames.get(node.id);
+        (this.frames.get(loc.pose?.parent) ?? this.world).add(frame);
+        let tip = frame;
+        const joints = {};
+        for (const joint of loc.joints ?? []) {
+          const group = new THREE.Group();
+          group.name = `${node.id}/${joint.name}`;
+          group.userData.axis = joint.axis;
+          group.userData.variable = joint.variable;
+          turn(group, joint.neutral_deg ?? 0);
+          tip.add(group);
+          tip = group;
+          joints[joint.name] = group;
+        }
+        this.joints.set(node.id, joints);
+        const mesh = (loc.representations ?? []).find((r) => r.kind === "mesh");
+        if (mesh) {
+          const gltf = await loader.loadAsync(mesh.uri);
+          // each file turns its own z-up frame to y-up; here the world does that once
+          gltf.scene.getObjectByName("Z-up")?.quaternion.identity();
+          gltf.scene.name = `${node.id}/mesh`;
+          tip.add(gltf.scene);
+        }
+      }),
+    );
+    const legs = page.items.filter((n) => Object.keys(this.joints.get(n.id) ?? {}).length);
+    this.cardsFor(legs);
+    await Promise.all(legs.map((n) => this.readVariables(n.id)));
+    this.floor();
+    say(`${site}: ${page.items.length} nodes, ${legs.length} legs`);
+  }
+
+  floor() {
+    this.world.updateMatrixWorld(true);
+    const box = new THREE.Box3().setFromObject(this.world);
+    if (!box.isEmpty()) {
+      this.grid.position.y = box.min.y;
+      this.orbit.target.copy(box.getCenter(new THREE.Vector3()));
+    }
+  }
+
+  // ---------------------------------------------------------------- network variables
+
+  cardsFor(legs) {
+    const holder = this.root.querySelector("#legs");
+    holder.replaceChildren();
+    this.cards.clear();
+    for (const node of legs) {
+      const leg = node.id.split("-").pop();
+      this.legNames.set(node.id, leg);
+      const card = document.createElement("article");
+      card.className = "leg";
+      card.dataset.node = node.id;
+      const title = document.createElement("h3");
+      title.textContent = node.name;
+      const lesion = document.createElement("select");
+      lesion.name = "lesion";
+      lesion.setAttribute("aria-label", `Ground contact of ${node.name}`);
+      for (const choice of Object.keys(LESION)) lesion.add(new Option(choice, choice));
+      lesion.addEventListener("change", () => this.lesion(node.id, lesion.value));
+      title.append(lesion);
+      const list = document.createElement("dl");
+      const fields = {};
+      for (const [name, label] of SHOWN) {
+        const term = document.createElement("dt");
+        term.textContent = label;
+        term.title = name;
+        const value = document.createElement("dd");
+        value.dataset.nv = name;
+        value.textContent = "–";
+        list.append(term, value);
+        fields[name] = value;
+      }
+      card.append(title, list);
+      holder.append(card);
+      this.cards.set(node.id, { fields, lesion });
+    }
+  }
+
+  async readVariables(nodeId) {
+    const { items } = await api(`/nodes/${nodeId}/nv`);
+    const values = Object.fromEntries(items.map((v) => [v.name, v.value]));
+    this.showValues(nodeId, values, false);
+    for (const group of Object.values(this.joints.get(nodeId) ?? {})) {
+      const angle = values[group.userData.variable];
+      if (typeof angle === "number") turn(group, angle);
+    }
+  }
+
+  showValues(nodeId, values, flash = true) {
+    const card = this.cards.get(nodeId);
+    if (!card) return;
+    for (const [name, value] of Object.entries(values)) {
+      const cell = card.fields[name];
+      if (!cell) continue;
+      cell.textContent = shown(value);
+      if (flash) {
+        cell.classList.remove("changed");
+        void cell.offsetWidth; // restart the highlight
+        cell.classList.add("changed");
+      }
+      if (name === "nviGroundOvr" && value && typeof value === "object") {
+        card.lesion.value = value.state === -1 ? "model" : value.state ? "on" : "off";
+      }
+    }
+  }
+
+  async lesion(nodeId, contact) {
+    if (this.run) {
+      await api(`/sims/${this.run.id}/lesions/${this.legNames.get(nodeId)}`, {
+        method: "PUT",
+        body: { contact },
+      });
+    } else {
+      await api(`/nodes/${nodeId}/nv/nviGroundOvr`, { method: "PUT", body: LESION[contact] });
+    }
+    say(`${nodeId}: ground contact ${contact}`);
+  }
+
+  // ---------------------------------------------------------------- the run
+
+  controls() {
+    const form = this.form;
+    form.addEventListener("submit", (event) => {
+      event.preventDefault();
+      this.create();
+    });
+    const post = (path, body) => api(`/sims/${this.run.id}/${path}`, { method: "POST", body });
+    form.start.addEventListener("click", async () => this.update(await post("start", { speed: 1 })));
+    form.pause.addEventListener("click", async () => this.update(await post("pause")));
+    form.stop.addEventListener("click", async () => this.update(await post("stop")));
+    form.step.addEventListener("click", async () =>
+      this.update(await post("step", { ticks: Number(form.ticks.value) })),
+    );
+    form.robot.addEventListener("change", () => {
+      this.ready = this.load(form.robot.value);
+    });
+  }
+
+  async create() {
+    const form = this.form;
+    const body = {
+      robot: form.robot.value,
+      controller: form.controller.value,
+      gait: form.gait.value,
+      profile: form.profile.value,
+    };
+    let run;
+    try {
+      run = await api("/sims", { method: "POST", body });
+    } catch (error) {
+      if (!(error instanceof ApiError) || error.status !== 409) throw error;
+      // the robot has a run already: take it over rather than fail
+      const runs = await api("/sims");
+      run = (runs.items ?? runs).find((r) => r.robot === body.robot && r.state !== "stopped");
+      if (!run) throw error;
+    }
+    this.update(run);
+    this.listen(run.id);
+  }
+
+  update(run) {
+    this.run = run;
+    const form = this.form;
+    const live = run.state !== "stopped" && run.state !== "failed";
+    form.start.disabled = !live || run.state === "running";
+    form.pause.disabled = run.state !== "running";
+    form.step.disabled = !live || run.state === "running";
+    form.stop.disabled = !live;
+    form.run.value = `run ${run.id.slice(0, 8)}: ${run.state}, ${run.controller}/${run.gait}/${run.profile}, t = ${run.sim_time_s.toFixed(2)} s`;
+    for (const leg of run.legs ?? []) this.pose(leg);
+  }
+
+  listen(runId) {
+    this.stream?.close();
+    const stream = new EventSource(`${API}/sims/${runId}/stream`);
+    this.stream = stream;
+    stream.addEventListener("pose", (event) => {
+      const { legs, t } = JSON.parse(event.data);
+      for (const leg of legs) this.pose(leg);
+      this.poses += 1;
+      if (this.run) this.form.run.value = this.form.run.value.replace(/t = [\d.]+ s/, `t = ${t.toFixed(2)} s`);
+    });
+    stream.addEventListener("nv", (event) => {
+      for (const [node, values] of Object.entries(JSON.parse(event.data).values)) {
+        this.showValues(node, values);
+      }
+    });
+    stream.addEventListener("bandwidth", (event) => this.chart(JSON.parse(event.data)));
+    stream.addEventListener("state", (event) => {
+      const state = JSON.parse(event.data);
+      if (this.run && state.state) this.update({ ...this.run, ...state, sim_time_s: state.t ?? state.sim_time_s ?? this.run.sim_time_s });
+      if (state.state === "stopped" || state.state === "failed") stream.close();
+    });
+    stream.onerror = () => {
+      stream.close(); // the run is gone or the server stopped: say so, do not retry for ever
+      say("The simulation's stream closed.");
+    };
+  }
+
+  pose(leg) {
+    const joints = this.joints.get(leg.node);
+    if (!joints) return;
+    if (joints.alpha) turn(joints.alpha, leg.alpha);
+    if (joints.beta) turn(joints.beta, leg.beta);
+  }
+
+  chart(window_) {
+    this.bandwidth.push(window_.utilisation_pct);
+    if (this.bandwidth.length > CHART_SECONDS) this.bandwidth.shift();
+    document.getElementById("bandwidth-now").textContent = `${window_.utilisation_pct.toFixed(2)} %`;
+    const canvas = document.getElementById("bandwidth-chart");
+    const g = canvas.getContext("2d");
+    const { width: w, height: h } = canvas;
+    g.clearRect(0, 0, w, h);
+    const top = Math.max(10, ...this.bandwidth) * 1.1;
+    g.strokeStyle = "#c8ced6";
+    g.fillStyle = "#5c6670";
+    g.font = "11px system-ui";
+    for (const pct of [0, top / 2, top]) {
+      const y = h - (pct / top) * (h - 10) - 5;
+      g.beginPath();
+      g.moveTo(30, y);
+      g.lineTo(w, y);
+      g.stroke();
+      g.fillText(`${pct.toFixed(0)}%`, 2, y + 4);
+    }
+    g.strokeStyle = "#1c7ed6";
+    g.lineWidth = 2;
+    g.beginPath();
+    this.bandwidth.forEach((pct, i) => {
+      const x = 30 + (i / (CHART_SECONDS - 1)) * (w - 32);
+      const y = h - (pct / top) * (h - 10) - 5;
+      if (i) g.lineTo(x, y);
+      else g.moveTo(x, y);
+    });
+    g.stroke();
+    g.fillStyle = "#1c7ed6";
+    this.bandwidth.forEach((pct, i) => {
+      const x = 30 + (i / (CHART_SECONDS - 1)) * (w - 32);
+      const y = h - (pct / top) * (h - 10) - 5;
+      g.fillRect(x - 2, y - 2, 4, 4);
+    });
+  }
+
+  // ---------------------------------------------------------------- for tests
+
+  legTransforms() {
+    const out = {};
+    for (const [node, joints] of this.joints) {
+      const last = Object.values(joints).at(-1);
+      if (!last) continue;
+      last.updateWorldMatrix(true, false);
+      out[node] = last.matrixWorld.toArray();
+    }
+    return out;
+  }
+
+  meshes() {
+    const out = [];
+    this.world.traverse((o) => {
+      if (o.isMesh) out.push(o.name);
+    });
+    return out;
+  }
+}

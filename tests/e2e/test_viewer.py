@@ -1,0 +1,122 @@
+"""The web viewer in headless Chromium (Debian's, driven by Playwright) against a real server."""
+
+import os
+from pathlib import Path
+
+import httpx
+import pytest
+from playwright.sync_api import Page, sync_playwright
+
+pytestmark = pytest.mark.e2e
+CHROMIUM = "/usr/bin/chromium"
+ARTIFACTS = Path(os.environ.get("LOM_TEST_ARTIFACTS", "test-artifacts")) / "viewer"
+# the machine has no network but loopback: keep Chromium from reaching out; WebGL in software
+FLAGS = [
+    "--no-sandbox",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-quic",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not Path(CHROMIUM).exists():
+        pytest.fail(f"{CHROMIUM} is missing: `make test` installs Debian's chromium")
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+        yield browser
+        browser.close()
+
+
+@pytest.fixture
+def page(browser, server, request):
+    context = browser.new_context(viewport={"width": 1366, "height": 800})
+    page = context.new_page()
+    page.errors = []
+    page.on("console", lambda m: page.errors.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: page.errors.append(str(e)))
+    yield page
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=ARTIFACTS / f"{request.node.name}.png", full_page=True)
+    context.close()
+
+
+def ready(page: Page, view: str) -> None:
+    page.wait_for_function(f"() => window.lomViewer && window.lomViewer.{view}")
+    page.evaluate(f"() => window.lomViewer.{view}.ready")
+
+
+def test_the_robot_walks_beside_its_variables(page, server):
+    page.goto(f"{server}/viewer/")
+    ready(page, "robot")
+    legs = page.evaluate("() => Object.keys(window.lomViewer.robot.legTransforms())")
+    assert sorted(legs) == [f"elma-leg-{leg}" for leg in ("l1", "l2", "l3", "r1", "r2", "r3")]
+    assert len(page.evaluate("() => window.lomViewer.robot.meshes()")) >= 7  # chassis, six legs
+    assert page.locator("#legs article.leg").count() == 6
+    page.get_by_role("button", name="Create run").click()
+    page.wait_for_function("() => window.lomViewer.robot.run !== null")
+    page.get_by_role("button", name="Start").click()
+    page.wait_for_function("() => window.lomViewer.robot.poses > 10")
+    before = page.evaluate("() => window.lomViewer.robot.legTransforms()")
+    page.wait_for_function(
+        "(n) => window.lomViewer.robot.poses > n",
+        arg=page.evaluate("() => window.lomViewer.robot.poses + 25"),
+    )
+    after = page.evaluate("() => window.lomViewer.robot.legTransforms()")
+    assert any(before[leg] != after[leg] for leg in legs), "no leg moved"
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('#legs dd[data-nv=nvoAlphaPos]')]"
+        ".every(d => d.textContent !== '\u2013')"
+    )
+    page.wait_for_function("() => window.lomViewer.robot.bandwidth.length > 0")
+    page.get_by_label("Ground contact of ELMA leg L1").select_option("off")
+    page.wait_for_function(
+        "() => document.getElementById('status').textContent.includes('ground contact off')"
+    )
+    run = page.evaluate("() => window.lomViewer.robot.run.id")
+    value = httpx.get(f"{server}/api/v1/nodes/elma-leg-l1/nv/nviGroundOvr").json()
+    assert value["value"] == {"value": 0.0, "state": 0}
+    page.get_by_role("button", name="Stop").click()
+    page.wait_for_function("() => window.lomViewer.robot.run.state === 'stopped'")
+    assert httpx.get(f"{server}/api/v1/sims/{run}").json()["state"] == "stopped"
+    assert page.errors == []
+
+
+def test_a_route_between_two_lab_nodes_is_drawn_and_spoken(page, server):
+    page.goto(f"{server}/viewer/#building")
+    ready(page, "building")
+    assert page.locator("#plan .node").count() > 5
+    assert page.locator("#plan .edge").count() > 5
+    assert page.locator("#plan .feature").count() >= 2
+    assert page.locator("#plan .tag").count() >= 2
+    page.locator('[data-node="lab-access"] circle').first.click()
+    page.locator('[data-node="lift-1"]').focus()  # by keyboard: Enter picks
+    page.keyboard.press("Enter")
+    page.wait_for_function("() => window.lomViewer.building.route !== null")
+    steps = page.locator("#route-steps li").all_inner_texts()
+    assert steps[0] == "Go along the lab's main aisle to Laboratory door."
+    assert steps[-1] == "You have arrived at Lift, first floor."
+    points = page.locator("#plan polyline.route").get_attribute("points")
+    assert len(points.split()) == 4  # lab-access, lab-door, corridor-1, lift-1
+    page.get_by_label("Step-free").check()
+    page.wait_for_function(
+        "() => document.getElementById('route-summary').textContent.includes('step-free')"
+    )
+    assert page.errors == []
+
+
+def test_the_tabs_are_reachable_by_keyboard(page, server):
+    page.goto(f"{server}/viewer/")
+    ready(page, "robot")
+    page.locator("#tab-robot").focus()
+    page.keyboard.press("ArrowRight")
+    assert page.locator("#building").is_visible()
+    assert page.evaluate("() => document.activeElement.id") == "tab-building"
+    page.keyboard.press("ArrowRight")
+    assert page.locator("#experiments").is_visible()
+    assert page.errors == []
