@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import Depends, Header, Request
 from sqlalchemy.orm import Session
 
+from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
 from storage.acks import Acks
 from storage.agents import AgentJobs
@@ -65,7 +66,13 @@ async def get_agent_jobs(request: Request) -> AgentJobs:
     return jobs
 
 
+async def get_experiment_runs(request: Request) -> ExperimentRuns:
+    runs: ExperimentRuns = request.app.state.experiment_runs
+    return runs
+
+
 DatabaseDep = Annotated[Database, Depends(get_database)]
+ExperimentRunsDep = Annotated[ExperimentRuns, Depends(get_experiment_runs)]
 AgentJobsDep = Annotated[AgentJobs, Depends(get_agent_jobs)]
 RouteGraphDep = Annotated[RouteGraph, Depends(get_route_graph)]
 RunsDep = Annotated[Runs, Depends(get_runs)]

@@ -14,6 +14,7 @@ from api.routes import (
     agents,
     catalogue,
     device_types,
+    experiments,
     features,
     files,
     lom,
@@ -27,6 +28,7 @@ from api.routes import (
     variables,
 )
 from api.tus import TusResumableHeader
+from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
 from storage import robots
 from storage.acks import Acks
@@ -62,6 +64,7 @@ def create_app(
         app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
         app.state.runs = Runs(app.state.database, config)
         app.state.route_graph = RouteGraph(app.state.database, config.route_landmarks, preload=True)
+        app.state.experiment_runs = ExperimentRuns()
         app.state.agent_jobs = AgentJobs(app.state.database, max_budget=config.agent_max_budget)
         # what start-up built lives as long as the process: keep it out of the
         # collector's full passes, which otherwise scan it all (tail latency)
@@ -101,6 +104,7 @@ def create_app(
         sims,
         routing,
         agents,
+        experiments,
         features,
         device_types,
         transfer,

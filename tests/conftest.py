@@ -28,6 +28,7 @@ from sqlalchemy.orm import Session
 
 from api.deps import get_database, get_documents
 from api.main import create_app
+from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
 from storage import orm
 from storage.acks import Acks
@@ -167,6 +168,7 @@ def app(database: RollbackDatabase, database_url: str) -> Iterator[Any]:
     # runs share the test's one connection: step them (in the request), never start them
     application.state.runs = Runs(database, Settings(database_url=database_url))
     application.state.route_graph = RouteGraph(database, background=False)
+    application.state.experiment_runs = ExperimentRuns()
     # agents share the test's one connection too: each runs inside its request
     application.state.agent_jobs = AgentJobs(database, max_budget=100_000, threaded=False)
     yield application

@@ -120,3 +120,19 @@ def test_the_tabs_are_reachable_by_keyboard(page, server):
     page.keyboard.press("ArrowRight")
     assert page.locator("#experiments").is_visible()
     assert page.errors == []
+
+
+def test_the_experiments_show_beside_the_chapters_values(page, server):
+    page.goto(f"{server}/viewer/#experiments")
+    ready(page, "experiments")
+    page.get_by_label("Seconds a run").fill("10")
+    page.get_by_role("button", name="Run bandwidth").click()
+    page.wait_for_selector('[data-experiment="bandwidth"] table')
+    cells = page.locator('[data-experiment="bandwidth"] td').all_inner_texts()
+    assert any("(chapter: 15.1)" in c for c in cells)  # centralised tripod, Figure 3-16
+    page.get_by_label("Seeds").fill("2")
+    page.get_by_label("Steps").fill("50")
+    page.get_by_role("button", name="Run learning").click()
+    page.wait_for_selector('[data-experiment="learning"] .surfaces canvas')
+    assert page.locator('[data-experiment="learning"] .surfaces canvas').count() >= 8
+    assert page.errors == []

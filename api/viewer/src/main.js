@@ -1,13 +1,14 @@
 // The viewer: three views behind keyboard-reachable tabs; each loads when first shown.
 import { say } from "./api.js";
 import { Building } from "./building.js";
+import { Experiments } from "./experiments.js";
 import { Robot } from "./robot.js";
 
 const views = { robot: null, building: null, experiments: null };
 const make = {
   robot: () => new Robot(document.getElementById("robot")),
   building: () => new Building(document.getElementById("building")),
-  experiments: () => ({}),
+  experiments: () => new Experiments(document.getElementById("experiments")),
 };
 window.lomViewer = views; // tests and the curious read the live state here
 

@@ -1,0 +1,28 @@
+"""The chapter's experiments, rerun on the stored robot: results beside the chapter's figures."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+
+from api.deps import ExperimentRunsDep, SessionDep
+from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
+
+router = APIRouter(prefix="/experiments", tags=["experiments"])
+
+
+@router.get("/{name}")
+def get_experiment(
+    session: SessionDep,
+    runs: ExperimentRunsDep,
+    name: ExperimentName,
+    query: Annotated[ExperimentQuery, Query()],
+) -> ExperimentPublic:
+    """Run (once; then cached) the gait, bandwidth or learning experiment.
+
+    The same shapes as ``lom sim experiment``: every measured value beside
+    the chapter's, and the series the viewer plots. A first request runs the
+    simulations (about a second for gait and bandwidth, several for learning).
+    """
+    return runs.get(session, name, query)

@@ -1,0 +1,64 @@
+// Small canvas charts: lines over a shared x, an optional band, and heat maps of counts.
+
+export function lineChart(canvas, { x, lines, band = null, yLabel = "", xLabel = "" }) {
+  const g = canvas.getContext("2d");
+  const { width: w, height: h } = canvas;
+  const left = 52;
+  const bottom = 22;
+  g.clearRect(0, 0, w, h);
+  const ys = lines.flatMap((l) => l.y).concat(band ? band.high : []);
+  const top = Math.max(1e-9, ...ys) * 1.08;
+  const x0 = Math.min(...x);
+  const x1 = Math.max(...x, x0 + 1e-9);
+  const px = (v) => left + ((v - x0) / (x1 - x0)) * (w - left - 8);
+  const py = (v) => h - bottom - (v / top) * (h - bottom - 8);
+  g.font = "11px system-ui";
+  g.fillStyle = "#5c6670";
+  g.strokeStyle = "#d5dae0";
+  for (const f of [0, 0.5, 1]) {
+    const v = top * f;
+    g.beginPath();
+    g.moveTo(left, py(v));
+    g.lineTo(w, py(v));
+    g.stroke();
+    g.fillText(v.toPrecision(2), 16, py(v) + 4);
+  }
+  g.fillText(`${x0}`, left, h - 6);
+  g.fillText(`${x1} ${xLabel}`, w - 80, h - 6);
+  g.save();
+  g.translate(10, h / 2 + 30);
+  g.rotate(-Math.PI / 2);
+  g.fillText(yLabel, 0, 0);
+  g.restore();
+  if (band) {
+    g.fillStyle = "#1c7ed633";
+    g.beginPath();
+    x.forEach((v, i) => (i ? g.lineTo(px(v), py(band.high[i])) : g.moveTo(px(v), py(band.high[i]))));
+    for (let i = x.length - 1; i >= 0; i--) g.lineTo(px(x[i]), py(band.low[i]));
+    g.closePath();
+    g.fill();
+  }
+  for (const line of lines) {
+    g.strokeStyle = line.colour ?? "#1c7ed6";
+    g.lineWidth = 1.5;
+    g.beginPath();
+    x.forEach((v, i) => (i ? g.lineTo(px(v), py(line.y[i])) : g.moveTo(px(v), py(line.y[i]))));
+    g.stroke();
+  }
+}
+
+export function heatMap(canvas, grid) {
+  // grid: columns of counts (visits of each tile), drawn darker for more
+  const g = canvas.getContext("2d");
+  const { width: w, height: h } = canvas;
+  const cols = grid.length;
+  const rows = grid[0]?.length ?? 0;
+  const most = Math.max(1, ...grid.flat());
+  for (let c = 0; c < cols; c++) {
+    for (let r = 0; r < rows; r++) {
+      const share = grid[c][r] / most;
+      g.fillStyle = `rgba(28, 126, 214, ${0.08 + 0.92 * share})`;
+      g.fillRect((c * w) / cols, h - ((r + 1) * h) / rows, w / cols - 1, h / rows - 1);
+    }
+  }
+}

@@ -1,0 +1,115 @@
+"""The chapter's experiments over HTTP: each run once per robot state and parameters.
+
+They are deterministic (seeded, fixed-step), so a result is cached for the
+process under its parameters and the revisions of the robot's nodes; a
+request for one being computed waits for it rather than starting another.
+"""
+
+from __future__ import annotations
+
+import statistics
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from typing import Any, Final
+
+from sqlalchemy.orm import Session
+
+from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
+from sim_bridge import experiments
+from sim_bridge.specs import robot_specs
+from storage import robots
+
+KEPT: Final = 16
+"""Results kept per process (a learning result with its surfaces is ~200 KB)."""
+
+Key = tuple[Any, ...]
+
+
+class ExperimentRuns:
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._done: OrderedDict[Key, ExperimentPublic] = OrderedDict()
+        self._running: dict[Key, threading.Event] = {}
+
+    def get(
+        self, session: Session, name: ExperimentName, query: ExperimentQuery
+    ) -> ExperimentPublic:
+        if name == "learning":  # the learning walk needs no robot: its legs are learners
+            parameters: dict[str, Any] = {"seeds": query.seeds, "steps": query.steps}
+            key: Key = (name, query.seeds, query.steps)
+            compute = _learning(query)
+        else:
+            parameters = {"robot": query.robot, "seconds": query.seconds}
+            specs = robot_specs(session, query.robot)  # 404 for an unknown robot
+            state = tuple((m.id, m.etag) for m in robots.members(session, query.robot))
+            key = (name, query.robot, query.seconds, state)
+            compute = _simulated(name, query, lambda: specs)
+        while True:
+            with self._lock:
+                if key in self._done:
+                    self._done.move_to_end(key)
+                    return self._done[key]
+                waiting = self._running.get(key)
+                if waiting is None:
+                    done = self._running[key] = threading.Event()
+                    break
+            waiting.wait()
+        try:
+            started = time.perf_counter()
+            result, series = compute()
+            found = ExperimentPublic(
+                name=name,
+                parameters=parameters,
+                result=result,
+                series=series,
+                took_s=round(time.perf_counter() - started, 3),
+            )
+            with self._lock:
+                self._done[key] = found
+                while len(self._done) > KEPT:
+                    self._done.popitem(last=False)
+            return found
+        finally:
+            with self._lock:
+                del self._running[key]
+            done.set()
+
+
+Computed = tuple[dict[str, Any], dict[str, Any]]
+
+
+def _simulated(
+    name: ExperimentName, query: ExperimentQuery, specs: experiments.Specs
+) -> Callable[[], Computed]:
+    def run() -> Computed:
+        if name == "gait":
+            return experiments.gait(specs, query.seconds), {}
+        result, series = experiments.bandwidth_runs(specs, query.seconds)
+        return result, {
+            "bandwidth": [
+                {
+                    "controller": s.controller,
+                    "gait": s.gait,
+                    "t": s.window_start_s,
+                    "utilisation_pct": [round(u, 4) for u in s.utilisation_pct],
+                }
+                for s in series
+            ]
+        }
+
+    return run
+
+
+def _learning(query: ExperimentQuery) -> Callable[[], Computed]:
+    def run() -> Computed:
+        result, series = experiments.learning(query.seeds, query.steps)
+        by_step = list(zip(*series.step_s, strict=True))
+        return result, {
+            "mean_step_s": [round(statistics.fmean(s), 4) for s in by_step],
+            "spread_step_s": [round(statistics.pstdev(s), 4) for s in by_step],
+            "surfaces": {str(step): phases for step, phases in series.surfaces.items()},
+        }
+
+    return run

@@ -1,0 +1,51 @@
+"""GET /experiments/{name}: the chapter's experiments over HTTP, cached, with bad input refused."""
+
+import pytest
+
+pytestmark = pytest.mark.anyio
+
+
+async def test_gait_runs_on_the_stored_robot_and_is_cached(client, lab, app):
+    r = await client.get("/experiments/gait", params={"seconds": 10})
+    assert r.status_code == 200
+    body = r.json()
+    assert body["parameters"] == {"robot": "elma", "seconds": 10.0}
+    runs = {(x["profile"], x["gait"]): x for x in body["result"]["runs"]}
+    assert runs[("genghis", "tripod")]["chapter_cycle_s"] == 2.4
+    assert abs(runs[("genghis", "tripod")]["cycle_s"] - 2.4) < 0.05
+    again = await client.get("/experiments/gait", params={"seconds": 10})
+    assert again.json() == body  # cached: the same run, the same took_s
+
+
+async def test_bandwidth_gives_a_series_per_run(client, lab):
+    body = (await client.get("/experiments/bandwidth", params={"seconds": 10})).json()
+    assert len(body["series"]["bandwidth"]) == len(body["result"]["runs"])
+    first = body["series"]["bandwidth"][0]
+    assert len(first["t"]) == len(first["utilisation_pct"]) > 5
+
+
+async def test_learning_gives_step_times_and_surfaces(client):
+    body = (await client.get("/experiments/learning", params={"seeds": 2, "steps": 50})).json()
+    assert body["parameters"] == {"seeds": 2, "steps": 50}
+    assert len(body["series"]["mean_step_s"]) == 50
+    assert sorted(body["series"]["surfaces"], key=int) == ["1", "5", "10", "50"]
+    assert body["result"]["chapter_median_settle_step"] == 50
+
+
+@pytest.mark.parametrize(
+    ("path", "params", "status", "field"),
+    [
+        ("/experiments/dance", {}, 422, "name"),
+        ("/experiments/gait", {"seconds": 5}, 422, "seconds"),
+        ("/experiments/gait", {"seconds": "lots"}, 422, "seconds"),
+        ("/experiments/learning", {"seeds": 0}, 422, "seeds"),
+        ("/experiments/learning", {"steps": 10**6}, 422, "steps"),
+        ("/experiments/gait", {"robot": "nobody"}, 404, "robot"),
+        ("/experiments/gait", {"colour": "red"}, 422, "colour"),
+    ],
+)
+async def test_bad_input_is_refused(client, lab, path, params, status, field):
+    r = await client.get(path, params=params)
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"] == "application/problem+json"
+    assert r.json()["field"] == field
