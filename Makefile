@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 NODE_STAMP := node_modules/.package-lock.json
 VIEWER := var/viewer/index.html
 VIEWER_SOURCES := $(wildcard api/viewer/*.html api/viewer/*.css api/viewer/*.mjs api/viewer/src/*.js)
-CHROMIUM := /usr/bin/chromium
+BROWSERS := /usr/bin/chromium /usr/bin/firefox-esr /usr/bin/Xvfb
 
 .PHONY: run test lint bench clean
 
@@ -25,18 +25,20 @@ $(NODE_STAMP): package.json package-lock.json
 $(VIEWER): $(NODE_STAMP) $(VIEWER_SOURCES)
 	npm run --silent build:viewer
 
-# Debian's Chromium, which the browser tests drive through Playwright
-$(CHROMIUM):
-	[ "$$(id -u)" = 0 ] || { echo "the browser tests need Debian's chromium: apt-get install chromium"; exit 1; }
-	DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null \
-		|| { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null; }
+# Debian's browsers for the viewer's tests: Chromium (driven by Playwright) and
+# Firefox ESR (over WebDriver BiDi, on an Xvfb screen for its WebGL)
+$(BROWSERS):
+	[ "$$(id -u)" = 0 ] || { echo "the browser tests need: apt-get install chromium firefox-esr xvfb"; exit 1; }
+	DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium firefox-esr xvfb >/dev/null \
+		|| { apt-get update -q >/dev/null \
+		&& DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium firefox-esr xvfb >/dev/null; }
 
 run: $(STAMP) $(VIEWER)  ## migrate, seed the ELMA demo on an empty database, serve on LOM_HOST:LOM_PORT
 	$(BIN)/lom db upgrade
 	$(BIN)/lom seed elma
 	$(BIN)/lom serve
 
-test: $(STAMP) $(NODE_STAMP) $(VIEWER) $(CHROMIUM)  ## the whole suite, on SQLite and (when reachable, required in CI) PostgreSQL
+test: $(STAMP) $(NODE_STAMP) $(VIEWER) $(BROWSERS)  ## the whole suite, on SQLite and (when reachable, required in CI) PostgreSQL
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 lint: $(STAMP)
