@@ -136,3 +136,16 @@ def test_the_experiments_show_beside_the_chapters_values(page, server):
     page.wait_for_selector('[data-experiment="learning"] .surfaces canvas')
     assert page.locator('[data-experiment="learning"] .surfaces canvas').count() >= 8
     assert page.errors == []
+
+
+def test_without_webgl_the_variables_and_controls_still_work(page, server):
+    page.add_init_script(
+        "const real = HTMLCanvasElement.prototype.getContext;"
+        "HTMLCanvasElement.prototype.getContext = function (kind, ...rest) {"
+        "  return kind.startsWith('webgl') ? null : real.call(this, kind, ...rest); };"
+    )
+    page.goto(f"{server}/viewer/")
+    ready(page, "robot")
+    assert "needs WebGL" in page.locator("#robot-stage").inner_text()
+    assert page.locator("#legs article.leg").count() == 6
+    assert page.errors == []

@@ -8,8 +8,8 @@ export function lineChart(canvas, { x, lines, band = null, yLabel = "", xLabel =
   g.clearRect(0, 0, w, h);
   const ys = lines.flatMap((l) => l.y).concat(band ? band.high : []);
   const top = Math.max(1e-9, ...ys) * 1.08;
-  const x0 = Math.min(...x);
-  const x1 = Math.max(...x, x0 + 1e-9);
+  const x0 = x.length ? Math.min(...x) : 0;
+  const x1 = Math.max(...x, x0 + 1);
   const px = (v) => left + ((v - x0) / (x1 - x0)) * (w - left - 8);
   const py = (v) => h - bottom - (v / top) * (h - bottom - 8);
   g.font = "11px system-ui";
@@ -40,10 +40,12 @@ export function lineChart(canvas, { x, lines, band = null, yLabel = "", xLabel =
   }
   for (const line of lines) {
     g.strokeStyle = line.colour ?? "#1c7ed6";
+    g.fillStyle = line.colour ?? "#1c7ed6";
     g.lineWidth = 1.5;
     g.beginPath();
     x.forEach((v, i) => (i ? g.lineTo(px(v), py(line.y[i])) : g.moveTo(px(v), py(line.y[i]))));
     g.stroke();
+    if (x.length < 60) x.forEach((v, i) => g.fillRect(px(v) - 2, py(line.y[i]) - 2, 4, 4));
   }
 }
 

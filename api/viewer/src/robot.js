@@ -5,6 +5,7 @@ import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 import { API, ApiError, api, say } from "./api.js";
+import { lineChart } from "./chart.js";
 
 const SHOWN = [
   ["nviAlphaCmd", "alpha commanded"],
@@ -60,6 +61,12 @@ export class Robot {
 
   stage() {
     const holder = this.root.querySelector("#robot-stage");
+    if (!document.createElement("canvas").getContext("webgl2")) {
+      // no 3D here, but the variables, controls and lesions below still work
+      holder.textContent = "The 3D view needs WebGL 2, which this browser has turned off.";
+      this.world = new THREE.Group();
+      return;
+    }
     this.renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
     this.renderer.setPixelRatio(window.devicePixelRatio);
     holder.append(this.renderer.domElement);
@@ -146,6 +153,7 @@ export class Robot {
   }
 
   floor() {
+    if (!this.renderer) return;
     this.world.updateMatrixWorld(true);
     const box = new THREE.Box3().setFromObject(this.world);
     if (!box.isEmpty()) {
@@ -324,37 +332,12 @@ export class Robot {
     this.bandwidth.push(window_.utilisation_pct);
     if (this.bandwidth.length > CHART_SECONDS) this.bandwidth.shift();
     document.getElementById("bandwidth-now").textContent = `${window_.utilisation_pct.toFixed(2)} %`;
-    const canvas = document.getElementById("bandwidth-chart");
-    const g = canvas.getContext("2d");
-    const { width: w, height: h } = canvas;
-    g.clearRect(0, 0, w, h);
-    const top = Math.max(10, ...this.bandwidth) * 1.1;
-    g.strokeStyle = "#c8ced6";
-    g.fillStyle = "#5c6670";
-    g.font = "11px system-ui";
-    for (const pct of [0, top / 2, top]) {
-      const y = h - (pct / top) * (h - 10) - 5;
-      g.beginPath();
-      g.moveTo(30, y);
-      g.lineTo(w, y);
-      g.stroke();
-      g.fillText(`${pct.toFixed(0)}%`, 2, y + 4);
-    }
-    g.strokeStyle = "#1c7ed6";
-    g.lineWidth = 2;
-    g.beginPath();
-    this.bandwidth.forEach((pct, i) => {
-      const x = 30 + (i / (CHART_SECONDS - 1)) * (w - 32);
-      const y = h - (pct / top) * (h - 10) - 5;
-      if (i) g.lineTo(x, y);
-      else g.moveTo(x, y);
-    });
-    g.stroke();
-    g.fillStyle = "#1c7ed6";
-    this.bandwidth.forEach((pct, i) => {
-      const x = 30 + (i / (CHART_SECONDS - 1)) * (w - 32);
-      const y = h - (pct / top) * (h - 10) - 5;
-      g.fillRect(x - 2, y - 2, 4, 4);
+    const last = window_.t;
+    lineChart(document.getElementById("bandwidth-chart"), {
+      x: this.bandwidth.map((_, i) => Math.round(last - (this.bandwidth.length - 1 - i))),
+      lines: [{ y: this.bandwidth }],
+      yLabel: "% of the channel",
+      xLabel: "s",
     });
   }
 
