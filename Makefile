@@ -27,7 +27,7 @@ $(VIEWER): $(NODE_STAMP) $(VIEWER_SOURCES)
 
 # Debian's browsers for the viewer's tests: Chromium (driven by Playwright) and
 # Firefox ESR (over WebDriver BiDi, on an Xvfb screen for its WebGL)
-$(BROWSERS):
+$(BROWSERS) &:
 	[ "$$(id -u)" = 0 ] || { echo "the browser tests need: apt-get install chromium firefox-esr xvfb"; exit 1; }
 	DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium firefox-esr xvfb >/dev/null \
 		|| { apt-get update -q >/dev/null \

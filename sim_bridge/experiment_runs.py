@@ -3,6 +3,10 @@
 They are deterministic (seeded, fixed-step), so a result is cached for the
 process under its parameters and the revisions of the robot's nodes; a
 request for one being computed waits for it rather than starting another.
+They are CPU-bound, so one runs at a time; a request that would wait longer
+than ``WAIT_S`` gets 503 with Retry-After instead of holding a worker
+thread.  A failure is remembered for ``FAILURE_KEPT_S``, so its waiters and
+retries hear it instead of each running it again.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from typing import Any, Final
 
 from sqlalchemy.orm import Session
 
+from lom.errors import LomError, Unavailable
 from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
 from sim_bridge import experiments
 from sim_bridge.specs import robot_specs
@@ -23,6 +28,8 @@ from storage import robots
 
 KEPT: Final = 16
 """Results kept per process (a learning result with its surfaces is ~200 KB)."""
+WAIT_S: Final = 60.0
+FAILURE_KEPT_S: Final = 30.0
 
 Key = tuple[Any, ...]
 
@@ -30,35 +37,62 @@ Key = tuple[Any, ...]
 class ExperimentRuns:
     def __init__(self) -> None:
         self._lock = threading.Lock()
+        self._computing = threading.Lock()
+        """Held by the one computation running."""
         self._done: OrderedDict[Key, ExperimentPublic] = OrderedDict()
+        self._failed: dict[Key, tuple[float, LomError]] = {}
         self._running: dict[Key, threading.Event] = {}
 
-    def get(
+    def plan(
         self, session: Session, name: ExperimentName, query: ExperimentQuery
-    ) -> ExperimentPublic:
+    ) -> tuple[Key, dict[str, Any], Callable[[], Computed]]:
+        """What to compute and under which key, read in ``session`` (which may close after)."""
         if name == "learning":  # the learning walk needs no robot: its legs are learners
             parameters: dict[str, Any] = {"seeds": query.seeds, "steps": query.steps}
-            key: Key = (name, query.seeds, query.steps)
-            compute = _learning(query)
-        else:
-            parameters = {"robot": query.robot, "seconds": query.seconds}
-            specs = robot_specs(session, query.robot)  # 404 for an unknown robot
-            state = tuple((m.id, m.etag) for m in robots.members(session, query.robot))
-            key = (name, query.robot, query.seconds, state)
-            compute = _simulated(name, query, lambda: specs)
+            return (name, query.seeds, query.steps), parameters, _learning(query)
+        parameters = {"robot": query.robot, "seconds": query.seconds}
+        specs = robot_specs(session, query.robot)  # 404 for an unknown robot
+        state = tuple((m.id, m.etag) for m in robots.members(session, query.robot))
+        key = (name, query.robot, query.seconds, state)
+        return key, parameters, _simulated(name, query, lambda: specs)
+
+    def get(
+        self,
+        name: ExperimentName,
+        key: Key,
+        parameters: dict[str, Any],
+        compute: Callable[[], Computed],
+    ) -> ExperimentPublic:
+        deadline = time.monotonic() + WAIT_S
         while True:
             with self._lock:
                 if key in self._done:
                     self._done.move_to_end(key)
                     return self._done[key]
+                if key in self._failed:
+                    at, error = self._failed[key]
+                    if time.monotonic() - at < FAILURE_KEPT_S:
+                        raise error
+                    del self._failed[key]
                 waiting = self._running.get(key)
                 if waiting is None:
                     done = self._running[key] = threading.Event()
                     break
-            waiting.wait()
+            if not waiting.wait(max(0.0, deadline - time.monotonic())):
+                raise _busy()
         try:
-            started = time.perf_counter()
-            result, series = compute()
+            if not self._computing.acquire(timeout=max(0.0, deadline - time.monotonic())):
+                raise _busy()
+            try:
+                started = time.perf_counter()
+                try:
+                    result, series = compute()
+                except LomError as error:
+                    with self._lock:
+                        self._failed[key] = (time.monotonic(), error)
+                    raise
+            finally:
+                self._computing.release()
             found = ExperimentPublic(
                 name=name,
                 parameters=parameters,
@@ -75,6 +109,10 @@ class ExperimentRuns:
             with self._lock:
                 del self._running[key]
             done.set()
+
+
+def _busy() -> Unavailable:
+    return Unavailable("another experiment is running; try again shortly")
 
 
 Computed = tuple[dict[str, Any], dict[str, Any]]

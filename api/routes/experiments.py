@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
-from api.deps import ExperimentRunsDep, SessionDep
+from api.deps import DatabaseDep, ExperimentRunsDep
 from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
 
 router = APIRouter(prefix="/experiments", tags=["experiments"])
@@ -14,7 +14,7 @@ router = APIRouter(prefix="/experiments", tags=["experiments"])
 
 @router.get("/{name}")
 def get_experiment(
-    session: SessionDep,
+    database: DatabaseDep,
     runs: ExperimentRunsDep,
     name: ExperimentName,
     query: Annotated[ExperimentQuery, Query()],
@@ -23,6 +23,9 @@ def get_experiment(
 
     The same shapes as ``lom sim experiment``: every measured value beside
     the chapter's, and the series the viewer plots. A first request runs the
-    simulations (about a second for gait and bandwidth, several for learning).
+    simulations (about a second for gait and bandwidth, several for learning);
+    one runs at a time, and a request that would wait over a minute gets 503.
     """
-    return runs.get(session, name, query)
+    with database.read() as session:  # the robot is read, then the session goes back
+        key, parameters, compute = runs.plan(session, name, query)
+    return runs.get(name, key, parameters, compute)

@@ -43,7 +43,9 @@ def page(browser, server, request):
     yield page
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=ARTIFACTS / f"{request.node.name}.png", full_page=True)
+    status = page.locator("#status").inner_text()
     context.close()
+    assert not status.startswith("Error"), status
 
 
 def ready(page: Page, view: str) -> None:
@@ -57,6 +59,7 @@ def test_the_robot_walks_beside_its_variables(page, server):
     legs = page.evaluate("() => Object.keys(window.lomViewer.robot.legTransforms())")
     assert sorted(legs) == [f"elma-leg-{leg}" for leg in ("l1", "l2", "l3", "r1", "r2", "r3")]
     assert len(page.evaluate("() => window.lomViewer.robot.meshes()")) >= 7  # chassis, six legs
+    assert page.evaluate("() => window.lomViewer.robot.drawnPixels()") > 200  # really drawn
     assert page.locator("#legs article.leg").count() == 6
     page.get_by_role("button", name="Create run").click()
     page.wait_for_function("() => window.lomViewer.robot.run !== null")
@@ -84,6 +87,36 @@ def test_the_robot_walks_beside_its_variables(page, server):
     page.get_by_role("button", name="Stop").click()
     page.wait_for_function("() => window.lomViewer.robot.run.state === 'stopped'")
     assert httpx.get(f"{server}/api/v1/sims/{run}").json()["state"] == "stopped"
+    # with the run stopped, a lesion is written to the leg itself
+    page.get_by_label("Ground contact of ELMA leg L1").select_option("on")
+    page.wait_for_function(
+        "() => document.getElementById('status').textContent.includes('ground contact on')"
+    )
+    value = httpx.get(f"{server}/api/v1/nodes/elma-leg-l1/nv/nviGroundOvr").json()
+    assert value["value"]["state"] == 1
+    assert page.errors == []
+
+
+def test_another_robot_leaves_the_first_ones_run_alone(page, server):
+    page.goto(f"{server}/viewer/")
+    ready(page, "robot")
+    page.get_by_role("button", name="Create run").click()
+    page.wait_for_function("() => window.lomViewer.robot.run !== null")
+    before = httpx.get(f"{server}/api/v1/nodes/elma-leg-l2/nv/nviGroundOvr").json()["value"]
+    robot = page.locator("#sim-controls input[name=robot]")
+    robot.fill("elma-2")
+    robot.dispatch_event("change")
+    page.wait_for_function("() => window.lomViewer.robot.site === 'elma-2'")
+    ready(page, "robot")
+    assert page.evaluate("() => window.lomViewer.robot.run") is None
+    assert page.get_by_role("button", name="Start").is_disabled()
+    page.get_by_label("Ground contact of ELMA leg L2").select_option("off")
+    page.wait_for_function(
+        "() => document.getElementById('status').textContent.includes('ground contact off')"
+    )
+    theirs = httpx.get(f"{server}/api/v1/nodes/elma-2-leg-l2/nv/nviGroundOvr").json()["value"]
+    assert theirs["state"] == 0
+    assert httpx.get(f"{server}/api/v1/nodes/elma-leg-l2/nv/nviGroundOvr").json()["value"] == before
     assert page.errors == []
 
 
@@ -95,7 +128,12 @@ def test_a_route_between_two_lab_nodes_is_drawn_and_spoken(page, server):
     assert page.locator("#plan .feature").count() >= 2
     assert page.locator("#plan .tag").count() >= 2
     page.locator('[data-node="lab-access"] circle').first.click()
-    page.locator('[data-node="lift-1"]').focus()  # by keyboard: Enter picks
+    for _ in range(40):  # by keyboard: Tab to the node, Enter picks it
+        if page.evaluate("() => document.activeElement.dataset?.node") == "lift-1":
+            break
+        page.keyboard.press("Tab")
+    else:
+        pytest.fail("Tab never reached lift-1")
     page.keyboard.press("Enter")
     page.wait_for_function("() => window.lomViewer.building.route !== null")
     steps = page.locator("#route-steps li").all_inner_texts()

@@ -51,14 +51,21 @@ def test_the_robot_and_a_route_in_firefox(firefox, server):
     legs = firefox.evaluate("Object.keys(window.lomViewer.robot.legTransforms())")
     assert len(legs) == 6
     assert firefox.evaluate("window.lomViewer.robot.meshes().length") >= 7
+    assert firefox.evaluate("window.lomViewer.robot.drawnPixels()") > 200  # WebGL really drew
     firefox.evaluate("document.getElementById('tab-building').click()")
     firefox.wait_for("window.lomViewer.building")
     firefox.evaluate("window.lomViewer.building.ready")
-    firefox.evaluate("window.lomViewer.building.pick('lab-access')")
-    firefox.evaluate("window.lomViewer.building.pick('seminar-room')")
+    click = (
+        "document.querySelector('[data-node=\"{}\"] circle')"
+        ".dispatchEvent(new MouseEvent('click', {{bubbles: true}}))"
+    )
+    firefox.evaluate(click.format("lab-access"))
+    firefox.evaluate("document.querySelector('#floors [data-floor=\"2\"]').click()")
+    firefox.evaluate(click.format("seminar-room"))
     steps = firefox.wait_for(
         "[...document.querySelectorAll('#route-steps li')].map(li => li.textContent)"
     )
     assert steps[-1] == "You have arrived at Seminar room."
     assert firefox.evaluate("document.querySelectorAll('#plan polyline.route').length") == 1
+    assert not firefox.evaluate("document.getElementById('status').textContent").startswith("Error")
     assert firefox.errors() == []

@@ -1,6 +1,6 @@
 // Building view: a site's nodes placed by their locations, floor by floor, adjacency edges
 // drawn by kind, static features and tags beside their nodes; pick two nodes for a route.
-import { api, say } from "./api.js";
+import { ApiError, api, say } from "./api.js";
 
 const SVG = "http://www.w3.org/2000/svg";
 const KIND_COLOURS = {
@@ -69,6 +69,8 @@ export class Building {
 
   async load(site) {
     say(`Loading ${site}…`);
+    this.picked = [];
+    this.clearRoute();
     const page = await api(`/nodes?site=${encodeURIComponent(site)}&limit=1000`);
     this.nodes = new Map(page.items.map((n) => [n.id, n]));
     const adjacency = await Promise.all(
@@ -161,6 +163,7 @@ export class Building {
         const dot = el("circle", { class: "tag", cx: x + 0.8 + i * 0.6, cy: y + 0.75, r: 0.22 }, g);
         el("title", {}, dot).textContent = `${t.kind} ${t.tag}${t.label ? `: ${t.label}` : ""}`;
       });
+      g.setAttribute("aria-pressed", String(this.picked.includes(n.id)));
       if (this.picked.includes(n.id)) g.classList.add("picked");
       g.addEventListener("click", () => this.pick(n.id));
       g.addEventListener("keydown", (event) => {
@@ -173,12 +176,23 @@ export class Building {
     this.drawRoute();
   }
 
+  clearRoute() {
+    this.route = null;
+    this.asked = (this.asked ?? 0) + 1; // a route still on its way is no longer wanted
+    this.root.querySelector("#route-summary").textContent = "No route yet.";
+    this.root.querySelector("#route-steps").replaceChildren();
+    this.drawRoute();
+  }
+
   pick(nodeId) {
     this.picked = this.picked.length >= 2 ? [nodeId] : [...this.picked, nodeId];
+    if (this.picked.length === 1) this.clearRoute();
     const names = this.picked.map((id) => this.nodes.get(id)?.name ?? id);
     this.form.picked.value = this.picked.length === 1 ? `From ${names[0]}: pick a destination.` : `${names[0]} → ${names[1]}`;
     for (const g of this.svg.querySelectorAll(".node")) {
-      g.classList.toggle("picked", this.picked.includes(g.dataset.node));
+      const picked = this.picked.includes(g.dataset.node);
+      g.classList.toggle("picked", picked);
+      g.setAttribute("aria-pressed", String(picked));
     }
     if (this.picked.length === 2) this.findRoute();
   }
@@ -190,11 +204,16 @@ export class Building {
     if (this.form.step_free.checked) query.set("step_free", "true");
     const summary = this.root.querySelector("#route-summary");
     const steps = this.root.querySelector("#route-steps");
+    const asked = (this.asked = (this.asked ?? 0) + 1);
     try {
-      this.route = await api(`/routes?${query}`);
+      const route = await api(`/routes?${query}`);
+      if (asked !== this.asked) return; // a later question is being answered
+      this.route = route;
       summary.textContent = `Difficulty ${this.route.cost}, ${this.route.hops} hops${this.form.step_free.checked ? ", step-free" : ""}.`;
       steps.replaceChildren(...this.route.steps.map((s) => Object.assign(document.createElement("li"), { textContent: s })));
     } catch (error) {
+      if (!(error instanceof ApiError)) throw error;
+      if (asked !== this.asked) return;
       this.route = null;
       summary.textContent = error.message; // the server names the constraint that cut it off
       steps.replaceChildren();

@@ -1,6 +1,6 @@
 // Experiments view: the chapter's gait, bandwidth and learning experiments rerun by the
 // server on the stored robot, each measured value beside the chapter's, with their plots.
-import { api, say } from "./api.js";
+import { ApiError, api, say } from "./api.js";
 import { heatMap, lineChart } from "./chart.js";
 
 const COLUMNS = {
@@ -36,7 +36,11 @@ export class Experiments {
     this.results = {};
     this.form.addEventListener("submit", (event) => {
       event.preventDefault();
-      this.ready = this.run(event.submitter?.value ?? "gait");
+      if (!this.form.reportValidity()) return;
+      this.ready = this.run(event.submitter?.value ?? "gait").catch((error) => {
+        if (!(error instanceof ApiError)) throw error;
+        say(`Refused: ${error.message}`);
+      });
     });
     this.ready = Promise.resolve();
   }
@@ -63,7 +67,8 @@ export class Experiments {
     } else if (found.name === "bandwidth") {
       section.append(table(found.result.runs, COLUMNS.bandwidth, "Channel use per controller and gait, ELMA profile; the chapter's Figures 3-15, 3-16 and 4-7 in brackets"));
       const canvas = Object.assign(document.createElement("canvas"), { width: 720, height: 200 });
-      canvas.setAttribute("aria-label", "Channel use over time of each run");
+      canvas.setAttribute("role", "img");
+      canvas.setAttribute("aria-label", "Channel use over time of the chosen run");
       const pick = document.createElement("select");
       pick.setAttribute("aria-label", "Run to plot");
       found.series.bandwidth.forEach((s, i) => pick.add(new Option(`${s.controller}, ${s.gait}`, String(i))));
@@ -86,6 +91,7 @@ export class Experiments {
         textContent: `Median settling step: ${r.median_settle_step} (chapter: about ${r.chapter_median_settle_step}); unsettled seeds: ${r.unsettled_seeds}.`,
       }));
       const canvas = Object.assign(document.createElement("canvas"), { width: 720, height: 200 });
+      canvas.setAttribute("role", "img");
       canvas.setAttribute("aria-label", "Mean step time against step, with its spread");
       const mean = found.series.mean_step_s;
       const spread = found.series.spread_step_s;
@@ -103,6 +109,7 @@ export class Experiments {
         for (const [phase, grid] of Object.entries(phases)) {
           const figure = document.createElement("figure");
           const map = Object.assign(document.createElement("canvas"), { width: 96, height: 96 });
+          map.setAttribute("role", "img");
           map.setAttribute("aria-label", `Visits after ${step} steps, ${phase}`);
           heatMap(map, grid);
           figure.append(map, Object.assign(document.createElement("figcaption"), { textContent: `${phase}, step ${step}` }));

@@ -27,15 +27,18 @@ const tabs = [...document.querySelectorAll("nav [role=tab]")];
 for (const [i, tab] of tabs.entries()) {
   tab.addEventListener("click", () => show(tab.getAttribute("aria-controls")));
   tab.addEventListener("keydown", (event) => {
-    const step = { ArrowRight: 1, ArrowLeft: -1 }[event.key];
-    if (!step) return;
-    const next = tabs[(i + step + tabs.length) % tabs.length];
+    const to = { ArrowRight: i + 1, ArrowLeft: i - 1, Home: 0, End: tabs.length - 1 }[event.key];
+    if (to === undefined) return;
+    event.preventDefault();
+    const next = tabs[(to + tabs.length) % tabs.length];
     next.focus();
     show(next.getAttribute("aria-controls"));
   });
 }
 window.addEventListener("unhandledrejection", (event) => {
+  // said on the page, and left in the console too: a bug must not pass unseen
   say(`Error: ${event.reason?.message ?? event.reason}`);
-  event.preventDefault(); // said on the page; not a console error
 });
-show(location.hash.slice(1) in views ? location.hash.slice(1) : "robot");
+const fromHash = () => (location.hash.slice(1) in views ? location.hash.slice(1) : "robot");
+window.addEventListener("hashchange", () => show(fromHash()));
+show(fromHash());

@@ -88,7 +88,13 @@ export class Robot {
     this.orbit.target.set(0, 0, 0);
     new ResizeObserver(() => this.resize(holder)).observe(holder);
     this.resize(holder);
+    const canvas = this.renderer.domElement;
+    canvas.tabIndex = 0; // arrow keys pan the view once it has the focus
+    canvas.setAttribute("role", "img");
+    canvas.setAttribute("aria-label", "The robot in 3D: drag or use the arrow keys to move, scroll to zoom");
+    this.orbit.listenToKeyEvents(canvas);
     this.renderer.setAnimationLoop(() => {
+      if (this.root.hidden) return; // no drawing for a hidden tab
       this.orbit.update();
       this.renderer.render(this.scene, this.camera);
     });
@@ -103,14 +109,17 @@ export class Robot {
   }
 
   async load(site) {
+    const token = (this.loading = (this.loading ?? 0) + 1);
+    const current = () => token === this.loading; // a later load wins; this one drops out
     say(`Loading ${site}…`);
-    this.world.clear();
-    this.frames.clear();
-    this.joints.clear();
+    this.detach();
     const page = await api(`/nodes?site=${encodeURIComponent(site)}&limit=1000`);
     const members = await Promise.all(
       page.items.map(async (node) => [node, await api(`/nodes/${node.id}/lom/localisation`)]),
     );
+    if (!current()) return;
+    this.clearScene();
+    this.site = site;
     for (const [node, loc] of members) {
       const frame = new THREE.Group();
       frame.name = node.id;
@@ -138,18 +147,45 @@ export class Robot {
         const mesh = (loc.representations ?? []).find((r) => r.kind === "mesh");
         if (mesh) {
           const gltf = await loader.loadAsync(mesh.uri);
+          if (!current()) return;
           // each file turns its own z-up frame to y-up; here the world does that once
           gltf.scene.getObjectByName("Z-up")?.quaternion.identity();
           gltf.scene.name = `${node.id}/mesh`;
-          tip.add(gltf.scene);
+          const placed = new THREE.Group(); // the mesh's own pose, in the node's frame
+          place(placed, mesh.pose);
+          placed.add(gltf.scene);
+          tip.add(placed);
         }
       }),
     );
+    if (!current()) return;
     const legs = page.items.filter((n) => Object.keys(this.joints.get(n.id) ?? {}).length);
     this.cardsFor(legs);
     await Promise.all(legs.map((n) => this.readVariables(n.id)));
+    if (!current()) return;
     this.floor();
     say(`${site}: ${page.items.length} nodes, ${legs.length} legs`);
+  }
+
+  clearScene() {
+    this.world.traverse((o) => {
+      o.geometry?.dispose();
+      for (const m of [o.material].flat()) m?.dispose();
+    });
+    this.world.clear();
+    this.frames.clear();
+    this.joints.clear();
+  }
+
+  detach() {
+    // a run belongs to the robot it was made for: forget it when the robot changes
+    this.stream?.close();
+    this.stream = null;
+    this.run = null;
+    this.bandwidth = [];
+    const form = this.form;
+    for (const name of ["start", "pause", "step", "stop"]) form[name].disabled = true;
+    form.run.value = "";
   }
 
   floor() {
@@ -228,16 +264,28 @@ export class Robot {
     }
   }
 
+  live() {
+    const run = this.run;
+    return run && run.robot === this.site && run.state !== "stopped" && run.state !== "failed";
+  }
+
   async lesion(nodeId, contact) {
-    if (this.run) {
-      await api(`/sims/${this.run.id}/lesions/${this.legNames.get(nodeId)}`, {
-        method: "PUT",
-        body: { contact },
-      });
-    } else {
-      await api(`/nodes/${nodeId}/nv/nviGroundOvr`, { method: "PUT", body: LESION[contact] });
+    const card = this.cards.get(nodeId);
+    try {
+      if (this.live()) {
+        await api(`/sims/${this.run.id}/lesions/${this.legNames.get(nodeId)}`, {
+          method: "PUT",
+          body: { contact },
+        });
+      } else {
+        await api(`/nodes/${nodeId}/nv/nviGroundOvr`, { method: "PUT", body: { value: LESION[contact] } });
+      }
+      say(`${nodeId}: ground contact ${contact}`);
+    } catch (error) {
+      if (!(error instanceof ApiError)) throw error;
+      say(`${nodeId}: the lesion was refused: ${error.message}`);
+      await this.readVariables(nodeId); // show what the server holds, not what was asked
     }
-    say(`${nodeId}: ground contact ${contact}`);
   }
 
   // ---------------------------------------------------------------- the run
@@ -246,15 +294,28 @@ export class Robot {
     const form = this.form;
     form.addEventListener("submit", (event) => {
       event.preventDefault();
-      this.create();
+      this.act(() => this.create())();
     });
     const post = (path, body) => api(`/sims/${this.run.id}/${path}`, { method: "POST", body });
-    form.start.addEventListener("click", async () => this.update(await post("start", { speed: 1 })));
-    form.pause.addEventListener("click", async () => this.update(await post("pause")));
-    form.stop.addEventListener("click", async () => this.update(await post("stop")));
-    form.step.addEventListener("click", async () =>
-      this.update(await post("step", { ticks: Number(form.ticks.value) })),
+    const act = (action) => async () => {
+      try {
+        await action();
+      } catch (error) {
+        if (!(error instanceof ApiError)) throw error;
+        say(`Refused: ${error.message}`); // the server's problem detail names the field
+      }
+    };
+    form.start.addEventListener("click", act(async () => this.update(await post("start", { speed: 1 }))));
+    form.pause.addEventListener("click", act(async () => this.update(await post("pause"))));
+    form.stop.addEventListener("click", act(async () => this.update(await post("stop"))));
+    form.step.addEventListener(
+      "click",
+      act(async () => {
+        if (!form.ticks.reportValidity()) return;
+        this.update(await post("step", { ticks: Number(form.ticks.value) }));
+      }),
     );
+    this.act = act;
     form.robot.addEventListener("change", () => {
       this.ready = this.load(form.robot.value);
     });
@@ -268,22 +329,21 @@ export class Robot {
       gait: form.gait.value,
       profile: form.profile.value,
     };
-    let run;
-    try {
-      run = await api("/sims", { method: "POST", body });
-    } catch (error) {
-      if (!(error instanceof ApiError) || error.status !== 409) throw error;
-      // the robot has a run already: take it over rather than fail
-      const runs = await api("/sims");
-      run = (runs.items ?? runs).find((r) => r.robot === body.robot && r.state !== "stopped");
-      if (!run) throw error;
-    }
+    if (body.robot !== this.site) await (this.ready = this.load(body.robot));
+    // a robot has one run at a time: take over a live one rather than be refused
+    const runs = await api("/sims");
+    const live = (runs.items ?? runs).find(
+      (r) => r.robot === body.robot && r.state !== "stopped" && r.state !== "failed",
+    );
+    const run = live ?? (await api("/sims", { method: "POST", body }));
+    this.bandwidth = [];
     this.update(run);
     this.listen(run.id);
   }
 
   update(run) {
     this.run = run;
+    if (run.robot !== this.site) return; // another robot's run: the buttons stay as they are
     const form = this.form;
     const live = run.state !== "stopped" && run.state !== "failed";
     form.start.disabled = !live || run.state === "running";
@@ -312,12 +372,15 @@ export class Robot {
     stream.addEventListener("bandwidth", (event) => this.chart(JSON.parse(event.data)));
     stream.addEventListener("state", (event) => {
       const state = JSON.parse(event.data);
-      if (this.run && state.state) this.update({ ...this.run, ...state, sim_time_s: state.t ?? state.sim_time_s ?? this.run.sim_time_s });
+      if (this.run && state.state) {
+        this.update({ ...this.run, ...state, sim_time_s: state.t ?? state.sim_time_s ?? this.run.sim_time_s });
+      }
+      if (state.error) say(`The run failed: ${state.error}`);
       if (state.state === "stopped" || state.state === "failed") stream.close();
     });
     stream.onerror = () => {
-      stream.close(); // the run is gone or the server stopped: say so, do not retry for ever
-      say("The simulation's stream closed.");
+      // EventSource reconnects by itself after a hiccup; only a refusal closes it
+      if (stream.readyState === EventSource.CLOSED) say("The simulation's stream closed.");
     };
   }
 
@@ -342,6 +405,23 @@ export class Robot {
   }
 
   // ---------------------------------------------------------------- for tests
+
+  drawnPixels() {
+    // how many sampled pixels differ from the background: 0 when nothing was drawn
+    if (!this.renderer) return 0;
+    this.renderer.render(this.scene, this.camera);
+    const canvas = this.renderer.domElement;
+    const copy = Object.assign(document.createElement("canvas"), { width: 64, height: 64 });
+    const g = copy.getContext("2d");
+    g.drawImage(canvas, 0, 0, 64, 64);
+    const data = g.getImageData(0, 0, 64, 64).data;
+    const [r0, g0, b0] = [0xdf, 0xe4, 0xea];
+    let drawn = 0;
+    for (let i = 0; i < data.length; i += 4) {
+      if (Math.abs(data[i] - r0) + Math.abs(data[i + 1] - g0) + Math.abs(data[i + 2] - b0) > 40) drawn++;
+    }
+    return drawn;
+  }
 
   legTransforms() {
     const out = {};
