@@ -14,7 +14,7 @@ from starlette.requests import Request
 from starlette.responses import RedirectResponse, Response
 from starlette.routing import Route
 from starlette.staticfiles import StaticFiles
-from starlette.types import ASGIApp
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from api.problems import problem
 
@@ -22,8 +22,9 @@ PREFIX = "/viewer"
 
 
 def viewer(directory: Path) -> ASGIApp:
-    if (directory / "index.html").is_file():
-        return StaticFiles(directory=directory, html=True)
+    """The built files under ``directory``, or a 503 while there is no build (checked each time,
+    so a build made after start-up is served without a restart)."""
+    files = StaticFiles(directory=directory, html=True, check_dir=False)
 
     async def not_built(request: Request) -> Response:
         return problem(
@@ -33,7 +34,13 @@ def viewer(directory: Path) -> ASGIApp:
             instance=request.url.path,
         )
 
-    return Starlette(routes=[Route("/{path:path}", not_built)])
+    missing = Starlette(routes=[Route("/{path:path}", not_built)])
+
+    async def app(scope: Scope, receive: Receive, send: Send) -> None:
+        built = (directory / "index.html").is_file()
+        await (files if built else missing)(scope, receive, send)
+
+    return app
 
 
 async def to_viewer(request: Request) -> Response:

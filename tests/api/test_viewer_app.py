@@ -15,10 +15,14 @@ async def get(app, path):
 
 
 async def test_without_a_build_the_viewer_says_how_to_make_one(tmp_path):
-    r = await get(viewer(tmp_path / "nothing"), "/")
+    app = viewer(tmp_path / "later")
+    r = await get(app, "/")
     assert r.status_code == 503
     assert r.headers["content-type"] == "application/problem+json"
     assert "make run" in r.json()["detail"]
+    (tmp_path / "later").mkdir()
+    (tmp_path / "later" / "index.html").write_text("<!doctype html><title>v</title>")
+    assert (await get(app, "/")).status_code == 200  # built after start-up: served
 
 
 async def test_a_build_is_served_and_nothing_outside_it(tmp_path, database, database_url):

@@ -145,6 +145,9 @@ def test_a_route_between_two_lab_nodes_is_drawn_and_spoken(page, server):
     page.wait_for_function(
         "() => document.getElementById('route-summary').textContent.includes('step-free')"
     )
+    page.locator('[data-node="lab-door"] circle').first.click()  # a third pick starts again
+    assert page.locator("#route-steps li").count() == 0
+    assert page.locator("#plan polyline.route").count() == 0
     assert page.errors == []
 
 

@@ -153,7 +153,7 @@ export class Building {
       const [x, y] = at(n);
       const g = el("g", { class: "node", tabindex: "0", role: "button", "data-node": n.id, "aria-label": n.name }, layer);
       el("circle", { class: "spot", cx: x, cy: y, r: 0.45 }, g);
-      el("text", { x: x + 0.6, y: y - 0.4 }, g).textContent = n.name;
+      el("text", labelAt(n, here, at), g).textContent = n.name;
       el("title", {}, g).textContent = `${n.name} (${n.id})`;
       (this.features.get(n.id) ?? []).forEach((f, i) => {
         const square = el("rect", { class: "feature", x: x - 0.9 - i * 0.6, y: y + 0.5, width: 0.45, height: 0.45 }, g);
@@ -231,6 +231,23 @@ export class Building {
       .map((n) => `${n.location.x ?? 0},${-(n.location.y ?? 0)}`);
     if (points.length) el("polyline", { class: "route", points: points.join(" ") }, this.routeLayer);
   }
+}
+
+const CHAR_WIDTH = 0.33; // of the 0.6-unit label font, roughly
+
+function labelAt(node, others, at) {
+  // right of the node, unless that covers a neighbour; then left; then below
+  const [x, y] = at(node);
+  const width = CHAR_WIDTH * node.name.length;
+  const covers = (x0, x1, y0, y1) =>
+    others.some((o) => {
+      if (o === node) return false;
+      const [ox, oy] = at(o);
+      return ox + 0.5 > x0 && ox - 0.5 < x1 && oy + 0.5 > y0 && oy - 0.5 < y1;
+    });
+  if (!covers(x + 0.5, x + 0.6 + width, y - 1.0, y)) return { x: x + 0.6, y: y - 0.4 };
+  if (!covers(x - 0.6 - width, x - 0.5, y - 1.0, y)) return { x: x - 0.6, y: y - 0.4, "text-anchor": "end" };
+  return { x, y: y + 1.2, "text-anchor": "middle" };
 }
 
 function group(items) {
