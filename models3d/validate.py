@@ -17,6 +17,7 @@ import numpy as np
 
 from lom.errors import Invalid
 from lom.files import MeshFacts, mesh_format
+from models3d import structure
 
 AREA_TOL = 1e-12
 """Square metres (or file units) below which a triangle counts as having no area."""
@@ -57,6 +58,7 @@ def inspect_mesh(data: bytes, file_type: str) -> MeshFacts:
     import trimesh  # heavy: only when an upload claims to be a mesh
 
     label = file_type.upper()
+    structure.check(data, file_type)  # counts against bytes, no external URIs: then load
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type=file_type, process=False)
         if isinstance(loaded, trimesh.Scene):

@@ -282,3 +282,37 @@ async def test_a_degenerate_mesh_stores_nothing(client, snapshot):
     assert refused.status_code == 422
     assert "degenerate" in refused.json()["detail"]
     assert snapshot() == before
+
+
+@pytest.mark.parametrize(
+    ("name", "make", "said"),
+    [
+        ("big.glb", lambda g: g[:8] + b"\xf0\xff\xff\xff" + g[12:], "declares 4294967280 bytes"),
+        (
+            "peek.gltf",
+            lambda g: (
+                b'{"asset": {"version": "2.0"}, "buffers": '
+                b'[{"uri": "file:///etc/passwd", "byteLength": 10}]}'
+            ),
+            "never a file or another server",
+        ),
+        (
+            "huge.ply",
+            lambda g: (
+                b"ply\nformat binary_little_endian 1.0\nelement vertex 999999999\n"
+                b"property double x\nend_header\n" + b"\0" * 16
+            ),
+            "the file has 16",
+        ),
+    ],
+)
+async def test_a_hostile_mesh_is_refused_and_stores_nothing(
+    client, snapshot, glb, name, make, said
+):
+    a = await create(client)
+    before = snapshot()
+    response = await _put(client, a["id"], 2, make(glb), name=name)
+    assert response.status_code == 422, response.text
+    assert said in response.json()["detail"]
+    assert problem_fields(response) == ["body"]
+    assert snapshot() == before
