@@ -48,8 +48,8 @@ def _stl(triangles: list[list[tuple[float, float, float]]]) -> bytes:
 @pytest.mark.parametrize(
     ("data", "file_type", "says"),
     [
-        (b"", "glb", "readable"),
-        (_export(BOX, "glb")[:40], "glb", "readable"),
+        (b"", "glb", "at least 20 bytes"),
+        (_export(BOX, "glb")[:40], "glb", "declares"),
         (b"solid nothing\nendsolid nothing\n", "stl", "no faces"),
         (_stl([[(0, 0, 0), (0, 0, 0), (0, 0, 0)]] * 3), "stl", "degenerate"),
         (_stl([[(0, 0, 0), (1, 1, 1), (2, 2, 2)]]), "stl", "degenerate"),
