@@ -61,6 +61,27 @@ def serve(
     import uvicorn
 
     settings = get_settings()
+    base = uvicorn.config.LOGGING_CONFIG  # uvicorn's own, with our access logger added
+    config = {
+        **base,
+        "formatters": {**base["formatters"], "access_json": {"format": "%(message)s"}},
+        "handlers": {
+            **base["handlers"],
+            "access_json": {
+                "class": "logging.StreamHandler",
+                "formatter": "access_json",
+                "stream": "ext://sys.stdout",
+            },
+        },
+        "loggers": {
+            **base["loggers"],
+            "lom.access": {
+                "handlers": ["access_json"] if settings.access_log else [],
+                "level": "INFO" if settings.access_log else "WARNING",
+                "propagate": False,
+            },
+        },
+    }
     uvicorn.run(
         "api.main:create_app",
         factory=True,
@@ -68,6 +89,8 @@ def serve(
         port=port or settings.port,
         workers=workers,
         log_level=settings.log_level,
+        log_config=config,
+        access_log=False,  # api/hygiene.py writes one JSON line a request instead
     )
 
 

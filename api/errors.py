@@ -21,6 +21,7 @@ from sqlalchemy.exc import DataError, IntegrityError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 
+from api import hygiene
 from api.problems import field_name, problem
 from lom import errors
 from lom.errors import Issue, Loc
@@ -192,12 +193,20 @@ async def unstorable(request: Request, exc: Exception) -> Response:
 
 
 async def internal_error(request: Request, exc: Exception) -> Response:
-    """Anything else is a bug: say so in the same shape; the server log has the traceback."""
+    """Anything else is a bug: say so in the same shape, never the traceback (the server log
+    has it), with the request id that finds it there.
+
+    Starlette sends this answer from outside every middleware, so it carries the
+    hygiene headers itself.
+    """
+    request_id = getattr(request.state, "request_id", None)
     return problem(
         500,
         "Internal Server Error",
         "the server failed to handle this request",
         instance=request.url.path,
+        headers=hygiene.headers_for(request.url.path, request_id),
+        request_id=request_id,
     )
 
 

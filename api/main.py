@@ -7,9 +7,11 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from starlette.middleware.cors import CORSMiddleware
 
 from api import errors, viewer_app
 from api.fast_paths import FastPaths
+from api.hygiene import Hygiene
 from api.routes import (
     agents,
     catalogue,
@@ -116,5 +118,14 @@ def create_app(
     app.add_middleware(TusResumableHeader, prefix=API_PREFIX)
     if fast_paths:
         app.add_middleware(FastPaths, prefix=API_PREFIX)
+    if config.cors_origins:  # off by default: the viewer is served from the same origin
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=config.cors_origins,
+            allow_methods=["*"],
+            allow_headers=["*"],
+            expose_headers=["ETag", "Location", "X-Request-ID", "Upload-Offset", "Tus-Resumable"],
+        )
+    app.add_middleware(Hygiene)  # outermost: every answer gets its headers and log line
     errors.register(app)
     return app

@@ -69,6 +69,13 @@ class Settings(BaseSettings):
     viewer_dir: Annotated[
         Path, Field(description="The built web viewer (npm run build:viewer writes it)")
     ] = Path("var") / "viewer"
+    cors_origins: Annotated[
+        list[str],
+        Field(description="Origins allowed cross-origin requests (JSON list); none by default"),
+    ] = Field(default_factory=list)
+    access_log: Annotated[
+        bool, Field(description="One JSON line per request on stdout (lom serve)")
+    ] = True
     telemetry: Annotated[
         bool,
         Field(description="FastAPI's OpenTelemetry spans and metrics (~50 µs a request)"),

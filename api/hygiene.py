@@ -1,0 +1,104 @@
+"""Every response's hygiene: a request id, security headers and one structured access-log line.
+
+Outermost of the middleware, so the fast paths' answers get the same
+headers and log lines as the routes'.  The request id is the client's
+``X-Request-ID`` when it is a plain token, else a new one; it comes back on
+the response and stands in the log line, so a user's report can be matched
+to the server's record.  Content-Security-Policy is strict for the API
+(JSON needs none of it), the viewer's own for ``/viewer``, and left off the
+OpenAPI pages, which load FastAPI's Swagger UI from its CDN.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import secrets
+import time
+from typing import Final
+
+import orjson
+from starlette.datastructures import MutableHeaders
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+log = logging.getLogger("lom.access")
+REQUEST_ID: Final = re.compile(rb"^[A-Za-z0-9._:-]{1,64}$")
+SECURITY_HEADERS: Final = (
+    ("X-Content-Type-Options", "nosniff"),
+    ("X-Frame-Options", "DENY"),
+    ("Referrer-Policy", "no-referrer"),
+)
+API_POLICY: Final = "default-src 'none'; frame-ancestors 'none'"
+VIEWER_POLICY: Final = (
+    "default-src 'self'; img-src 'self' data: blob:; connect-src 'self'; "
+    "style-src 'self'; script-src 'self'; object-src 'none'; base-uri 'none'; "
+    "form-action 'self'; frame-ancestors 'none'"
+)
+DOC_PAGES: Final = ("/docs", "/redoc")
+
+
+def policy_for(path: str) -> str | None:
+    if path.startswith("/viewer"):
+        return VIEWER_POLICY
+    if path.startswith(DOC_PAGES):
+        return None
+    return API_POLICY
+
+
+def headers_for(path: str, request_id: str | None) -> dict[str, str]:
+    """The headers :class:`Hygiene` adds, for a response sent around it (an unhandled error's)."""
+    found = dict(SECURITY_HEADERS)
+    if request_id:
+        found["X-Request-ID"] = request_id
+    if (policy := policy_for(path)) is not None:
+        found["Content-Security-Policy"] = policy
+    return found
+
+
+class Hygiene:
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        given = next((v for k, v in scope["headers"] if k == b"x-request-id"), None)
+        request_id = given.decode() if given and REQUEST_ID.match(given) else secrets.token_hex(8)
+        scope.setdefault("state", {})["request_id"] = request_id  # request.state.request_id
+        path: str = scope["path"]
+        policy = policy_for(path)
+        status = 500  # what the log says if the app never starts a response
+
+        async def stamped(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+                headers = MutableHeaders(scope=message)
+                headers["X-Request-ID"] = request_id
+                for name, value in SECURITY_HEADERS:
+                    headers.setdefault(name, value)
+                if policy is not None:
+                    headers.setdefault("Content-Security-Policy", policy)
+            await send(message)
+
+        try:
+            await self.app(scope, receive, stamped)
+        finally:
+            if log.isEnabledFor(logging.INFO):
+                client = scope.get("client")
+                log.info(
+                    orjson.dumps(
+                        {
+                            "request_id": request_id,
+                            "method": scope["method"],
+                            "path": path,
+                            "query": scope.get("query_string", b"").decode("latin-1") or None,
+                            "status": status,
+                            "ms": round((time.perf_counter() - started) * 1e3, 2),
+                            "client": client[0] if client else None,
+                        }
+                    ).decode(),
+                    extra={"request_id": request_id},
+                )
