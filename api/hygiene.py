@@ -18,7 +18,6 @@ import time
 from typing import Final
 
 import orjson
-from starlette.datastructures import MutableHeaders
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 log = logging.getLogger("lom.access")
@@ -28,6 +27,7 @@ SECURITY_HEADERS: Final = (
     ("X-Frame-Options", "DENY"),
     ("Referrer-Policy", "no-referrer"),
 )
+STATIC: Final = tuple((k.lower().encode(), v.encode()) for k, v in SECURITY_HEADERS)
 API_POLICY: Final = "default-src 'none'; frame-ancestors 'none'"
 VIEWER_POLICY: Final = (
     "default-src 'self'; img-src 'self' data: blob:; connect-src 'self'; "
@@ -71,16 +71,16 @@ class Hygiene:
         policy = policy_for(path)
         status = 500  # what the log says if the app never starts a response
 
+        extra = [(b"x-request-id", request_id.encode()), *STATIC]
+        if policy is not None:
+            extra.append((b"content-security-policy", policy.encode()))
+
         async def stamped(message: Message) -> None:
             nonlocal status
             if message["type"] == "http.response.start":
                 status = message["status"]
-                headers = MutableHeaders(scope=message)
-                headers["X-Request-ID"] = request_id
-                for name, value in SECURITY_HEADERS:
-                    headers.setdefault(name, value)
-                if policy is not None:
-                    headers.setdefault("Content-Security-Policy", policy)
+                # raw pairs appended, not MutableHeaders: this runs on every answer
+                message["headers"] = [*message.get("headers", ()), *extra]
             await send(message)
 
         try:

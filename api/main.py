@@ -65,7 +65,9 @@ def create_app(
         app.state.acks = Acks.for_database(app.state.database)
         app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
         app.state.runs = Runs(app.state.database, config)
-        app.state.route_graph = RouteGraph(app.state.database, config.route_landmarks, preload=True)
+        app.state.route_graph = RouteGraph(
+            app.state.database, config.route_landmarks, preload=config.route_preload
+        )
         app.state.experiment_runs = ExperimentRuns()
         app.state.agent_jobs = AgentJobs(app.state.database, max_budget=config.agent_max_budget)
         # what start-up built lives as long as the process: keep it out of the

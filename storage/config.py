@@ -59,6 +59,13 @@ class Settings(BaseSettings):
             description="Landmarks for route search; unset: 16, or 8 above 300,000 nodes (memory)",
         ),
     ] = None
+    route_preload: Annotated[
+        bool,
+        Field(
+            description="Load the route graph at start-up rather than at the first route request "
+            "(it competes with serving while it loads)"
+        ),
+    ] = False
     agent_max_budget: Annotated[
         int, Field(ge=1, description="Most node visits one searching agent may be given")
     ] = 100_000

@@ -72,9 +72,17 @@ class RouteGraph:
         self._router: Router | None = None
         self._revision = -1
         self._wake = threading.Event()
+        self._background = background
         self._closed = False
         self._worker: threading.Thread | None = None
-        if background:  # it compiles the kernels first, so the first search need not
+        if background and preload:
+            self._start_worker()
+
+    def _start_worker(self) -> None:
+        # started by the first load unless preloading: its work (compiling the kernels,
+        # loading the graph) holds the GIL in parts, which a server that only serves
+        # reads should not pay (bench/lom_read.py: 11,000 against 6,600 reads/s)
+        if self._worker is None and self._background and not self._closed:
             self._worker = threading.Thread(target=self._work, name="route-graph", daemon=True)
             self._worker.start()
 
@@ -149,6 +157,7 @@ class RouteGraph:
         gc.collect()
         give_back_memory()
         self._revision = revision
+        self._start_worker()
         self._wake.set()
 
     def _wanted(self, graph: Graph) -> int:
