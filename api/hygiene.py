@@ -35,6 +35,7 @@ VIEWER_POLICY: Final = (
     "form-action 'self'; frame-ancestors 'none'"
 )
 DOC_PAGES: Final = ("/docs", "/redoc")
+POLICY_BYTES: Final = {p: p.encode() for p in (API_POLICY, VIEWER_POLICY)}
 
 
 def policy_for(path: str) -> str | None:
@@ -73,7 +74,7 @@ class Hygiene:
 
         extra = [(b"x-request-id", request_id.encode()), *STATIC]
         if policy is not None:
-            extra.append((b"content-security-policy", policy.encode()))
+            extra.append((b"content-security-policy", POLICY_BYTES[policy]))
 
         async def stamped(message: Message) -> None:
             nonlocal status

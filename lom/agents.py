@@ -25,8 +25,8 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, model_validator
 
 from lom.features import TagId
-from lom.routes import Route, RouteLeg
-from lom.routing.steps import Leg, Place, spoken
+from lom.routes import Route, RouteLeg, walk
+from lom.routing.steps import Place
 from lom.types import Model, NodeId, Slug, UtcDatetime
 
 TaskName = Literal["route", "locate", "nearest"]
@@ -175,7 +175,7 @@ def run(
         found = _satisfies(task, view)
         if found is not None and view.in_service:
             return Outcome(
-                "done", len(state.trace), state.trace, result=_result(state, view, cost, found)
+                "done", len(state.trace), state.trace, result=_result(state, view, found)
             )
         if found is not None:
             closed.append(view.id)
@@ -233,7 +233,7 @@ def _satisfies(task: AgentTask, view: NodeView) -> Found | None:
     return None
 
 
-def _result(state: _Carried, end: NodeView, cost: float, found: Found) -> AgentResult:
+def _result(state: _Carried, end: NodeView, found: Found) -> AgentResult:
     back: list[tuple[NodeView, Exit]] = []
     node = end.id
     while node in state.came_by:
@@ -242,7 +242,6 @@ def _result(state: _Carried, end: NodeView, cost: float, found: Found) -> AgentR
         node = view.id
     back.reverse()
     places = [Place(v.id, v.name, v.floor) for v, _ in back] + [Place(end.id, end.name, end.floor)]
-    nodes = [p.id for p in places]
     legs = [
         RouteLeg(
             start=view.id,
@@ -255,19 +254,5 @@ def _result(state: _Carried, end: NodeView, cost: float, found: Found) -> AgentR
         )
         for view, way in back
     ]
-    walked = [
-        Leg(places[i], places[i + 1], way.kind, way.label, reversed=way.reversed)
-        for i, (_, way) in enumerate(back)
-    ]
-    total = 0.0
-    for leg in legs:  # in route order, as the central search adds it up
-        total += leg.difficulty
-    return AgentResult(
-        nodes=nodes,
-        cost=total,
-        hops=len(legs),
-        next_hop=nodes[1] if len(nodes) > 1 else None,
-        steps=spoken(walked) if walked else [f"You are at {end.name}."],
-        legs=legs,
-        found=found,
-    )
+    route = walk(places, legs, [way.reversed for _, way in back])
+    return AgentResult(**dict(route), found=found)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Annotated, Final
 
 from pydantic import Field
 
+from lom.routing.steps import Leg, Place, spoken
 from lom.types import Model
 
 MAX_K: Final = 10
@@ -30,6 +32,30 @@ class Route(Model):
     next_hop: Annotated[str | None, Field(description="First node after the start")] = None
     steps: Annotated[list[str], Field(description="Plain sentences, fit to be spoken")]
     legs: list[RouteLeg]
+
+
+def walk(places: Sequence[Place], legs: Sequence[RouteLeg], backwards: Sequence[bool]) -> Route:
+    """The route through ``places`` (both ends included) by ``legs``, with its spoken steps.
+
+    ``backwards`` says, per leg, that it walks a two-way edge against the way
+    it was declared.  The cost is summed in walking order, as a search adds it.
+    """
+    cost = 0.0
+    for leg in legs:
+        cost += leg.difficulty
+    walked = [
+        Leg(places[i], places[i + 1], leg.kind, leg.label, reversed=back)
+        for i, (leg, back) in enumerate(zip(legs, backwards, strict=True))
+    ]
+    nodes = [p.id for p in places]
+    return Route(
+        nodes=nodes,
+        cost=cost,
+        hops=len(legs),
+        next_hop=nodes[1] if len(nodes) > 1 else None,
+        steps=spoken(walked) if walked else [f"You are at {places[0].name}."],
+        legs=list(legs),
+    )
 
 
 class RouteAnswer(Route):

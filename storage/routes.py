@@ -14,10 +14,10 @@ from sqlalchemy.orm import Session
 
 from lom.adjacency import EDGE_KINDS
 from lom.errors import Invalid, Issue, NoRoute, NotFound
-from lom.routes import Route, RouteAnswer, RouteLeg
+from lom.routes import Route, RouteAnswer, RouteLeg, walk
 from lom.routing.graph import Arc
 from lom.routing.search import Constraints, Router
-from lom.routing.steps import Leg, Place, spoken
+from lom.routing.steps import Place
 from storage import orm
 from storage.route_graph import RouteGraph
 
@@ -174,24 +174,18 @@ def dress(session: Session, found: Found) -> list[Route]:
             .where(orm.Node.id.in_(owners))
         )
     }
-    return [_route(nodes, legs, cost, places, labels) for nodes, legs, cost in found.paths]
+    return [_route(nodes, legs, places, labels) for nodes, legs, _ in found.paths]
 
 
 def _route(
     nodes: Sequence[str],
     legs: Sequence[tuple[Arc, str, str, str]],
-    cost: float,
     places: dict[str, Place],
     labels: dict[tuple[str, int, str, str], str | None],
 ) -> Route:
-    def place(node_id: str) -> Place:
-        return places.get(node_id) or Place(node_id, node_id)
-
     out_legs = []
-    walked = []
     for arc, a, b, owner in legs:
         declared_to = b if owner == a else a  # a mirror arc walks its edge backwards
-        label = labels.get((owner, arc.position, declared_to, arc.kind))
         out_legs.append(
             RouteLeg(
                 start=a,
@@ -199,16 +193,10 @@ def _route(
                 kind=arc.kind,
                 difficulty=arc.difficulty,
                 step_free=arc.step_free,
-                label=label,
+                label=labels.get((owner, arc.position, declared_to, arc.kind)),
                 declared_by=owner,
             )
         )
-        walked.append(Leg(place(a), place(b), arc.kind, label, reversed=arc.mirror))
-    return Route(
-        nodes=list(nodes),
-        cost=cost,
-        hops=len(legs),
-        next_hop=nodes[1] if len(nodes) > 1 else None,
-        steps=spoken(walked) if walked else [f"You are at {place(nodes[0]).name}."],
-        legs=out_legs,
+    return walk(
+        [places.get(n) or Place(n, n) for n in nodes], out_legs, [arc.mirror for arc, *_ in legs]
     )
