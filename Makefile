@@ -36,6 +36,7 @@ $(BROWSERS) &:
 run: $(STAMP) $(VIEWER)  ## migrate, seed the ELMA demo on an empty database, serve on LOM_HOST:LOM_PORT
 	$(BIN)/lom db upgrade
 	$(BIN)/lom seed elma
+	$(BIN)/lom token first-admin
 	$(BIN)/lom serve
 
 test: $(STAMP) $(NODE_STAMP) $(VIEWER) $(BROWSERS)  ## the whole suite, on SQLite and (when reachable, required in CI) PostgreSQL

@@ -19,6 +19,7 @@ from api.cli_mesh import app as mesh_app
 from api.cli_mesh import fail
 from api.cli_routes import agent_app, route
 from api.cli_sim import app as sim_app
+from api.cli_tokens import app as token_app
 from lom.errors import LomError
 from storage import bundle, migrate, nodes
 from storage.bundle_reader import read_bundle
@@ -38,6 +39,7 @@ app.add_typer(files_app, name="files")
 app.add_typer(mesh_app, name="mesh")
 app.add_typer(sim_app, name="sim")
 app.add_typer(agent_app, name="agent")
+app.add_typer(token_app, name="token")
 app.command("route")(route)
 err = Console(stderr=True)
 

@@ -26,12 +26,17 @@ err = Console(stderr=True)
 TUS = {"Tus-Resumable": "1.0.0"}
 
 Server = Annotated[str | None, typer.Option(help="Base URL; defaults to LOM_HOST:LOM_PORT")]
+Token = Annotated[
+    str | None,
+    typer.Option(envvar="LOM_TOKEN", show_envvar=True, help="API token (put needs 'write')"),
+]
 
 
-def _client(server: str | None) -> httpx.Client:
+def _client(server: str | None, token: str | None) -> httpx.Client:
     settings = get_settings()
     base = server or f"http://{settings.host}:{settings.port}"
-    return httpx.Client(base_url=f"{base.rstrip('/')}/api/v1", timeout=30)
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    return httpx.Client(base_url=f"{base.rstrip('/')}/api/v1", headers=headers, timeout=30)
 
 
 def _fail(response: httpx.Response) -> None:
@@ -53,9 +58,9 @@ def _bar() -> Progress:
 
 
 @app.command("list")
-def list_files(node: str, server: Server = None) -> None:
+def list_files(node: str, server: Server = None, token: Token = None) -> None:
     """The node's files: index, name, type, size, sha256."""
-    with _client(server) as c:
+    with _client(server, token) as c:
         response = c.get(f"/nodes/{node}/files")
         _fail(response)
     table = Table("index", "name", "type", "size", "sha256")
@@ -78,9 +83,10 @@ def get_file(
     slice_size: Annotated[int, typer.Option("--slice", min=1, max=228)] = 32,
     window: Annotated[int, typer.Option(min=1, max=16)] = 6,
     server: Server = None,
+    token: Token = None,
 ) -> None:
     """Download a file slice by slice, acknowledging each window, and check its sha256."""
-    with _client(server) as c:
+    with _client(server, token) as c:
         opened = c.post(
             f"/nodes/{node}/files/{index}/sessions",
             json={"request": "open_to_send", "slice_size": slice_size, "window": window},
@@ -121,6 +127,7 @@ def put_file(
     name: Annotated[str | None, typer.Option(help="file_info name; the file's by default")] = None,
     chunk: Annotated[int, typer.Option(min=1)] = 256 * 1024,
     server: Server = None,
+    token: Token = None,
 ) -> None:
     """Upload a file with tus, resuming an earlier interrupted upload of it."""
     data = file.read_bytes()
@@ -129,7 +136,7 @@ def put_file(
         f"{k} {base64.b64encode(v.encode()).decode()}"
         for k, v in {"filename": name or file.name[:16], "index": str(index)}.items()
     )
-    with _client(server) as c:
+    with _client(server, token) as c:
         url, offset = _resume(c, note)
         if url is None:
             created = c.post(

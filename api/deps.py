@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import Depends, Header, Request
+from fastapi import Depends, Header, Query, Request
 from sqlalchemy.orm import Session
 
+from lom.errors import Invalid
 from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
 from storage.acks import Acks
 from storage.agents import AgentJobs
 from storage.blobs import BlobStore
-from storage.config import Settings, get_settings
+from storage.config import Settings
 from storage.db import Database
 from storage.documents import DocumentReader
 from storage.file_reads import FileReads
@@ -82,11 +83,33 @@ BlobsDep = Annotated[BlobStore, Depends(get_blobs)]
 DocumentsDep = Annotated[DocumentReader, Depends(get_documents)]
 
 
-async def _settings() -> Settings:
-    return get_settings()
+async def _settings(request: Request) -> Settings:
+    """The settings the app was built with (create_app's, else the environment's)."""
+    settings: Settings = request.app.state.settings
+    return settings
 
 
 SettingsDep = Annotated[Settings, Depends(_settings)]
+PAGE_CEILING = 10_000
+"""What the schema allows; LOM_MAX_PAGE (at most this) is what the server allows."""
+
+
+def _page_size(default: int) -> Any:
+    async def limit_param(
+        settings: SettingsDep,
+        limit: Annotated[
+            int, Query(ge=1, le=PAGE_CEILING, description="Items a page (at most LOM_MAX_PAGE)")
+        ] = default,
+    ) -> int:
+        if limit > settings.max_page:
+            raise Invalid(f"at most {settings.max_page} items a page", loc=("limit",))
+        return limit
+
+    return Depends(limit_param)
+
+
+PageSize = Annotated[int, _page_size(100)]
+NodePageSize = Annotated[int, _page_size(50)]
 
 
 def get_session(request: Request, database: DatabaseDep) -> Iterator[Session]:

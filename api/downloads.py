@@ -10,6 +10,7 @@ from datetime import datetime
 from email.utils import format_datetime, parsedate_to_datetime
 
 from starlette.datastructures import Headers
+from starlette.requests import Request
 from starlette.responses import Response, StreamingResponse
 
 from api import ranges
@@ -59,16 +60,14 @@ def generated(posed: Posed, name: str, path: str) -> files.Stored:
     return files.Stored(info, posed.data)
 
 
-async def respond(
-    reads: FileReads, node_id: str, index: int, method: str, headers: Headers, path: str
-) -> Response:
-    return await serve(reads, await reads.find(node_id, index), method, headers, path)
+async def respond(reads: FileReads, node_id: str, index: int, request: Request) -> Response:
+    return await serve(reads, await reads.find(node_id, index), request)
 
 
-async def serve(
-    reads: FileReads, stored: files.Stored, method: str, headers: Headers, path: str
-) -> Response:
+async def serve(reads: FileReads, stored: files.Stored, request: Request) -> Response:
     """``stored`` (a node file, or bytes made for this request) with validators and ranges."""
+    method, headers, path = request.method, request.headers, request.url.path
+    max_ranges = request.app.state.settings.max_ranges
     info = stored.info
     size = info.size
     common = {
@@ -83,7 +82,7 @@ async def serve(
     # Range means something for GET only (RFC 9110, 14.2)
     if method == "GET" and header is not None and _if_range_holds(headers, info.etag, info):
         try:
-            wanted = ranges.parse(header, size)
+            wanted = ranges.parse(header, size, max_ranges)
         except ranges.Unsatisfiable as exc:
             return problem(
                 416,

@@ -37,6 +37,9 @@ STATUS: dict[type[errors.LomError], int] = {
     errors.OutOfRange: 416,
     errors.TooLarge: 413,
     errors.ChecksumMismatch: 460,  # tus 1.0.0, checksum extension
+    errors.Unauthenticated: 401,
+    errors.Forbidden: 403,
+    errors.TooMany: 429,
     errors.Unavailable: 503,
 }
 _REQUEST_PARTS = {"body", "query", "path", "header", "cookie"}
@@ -66,9 +69,19 @@ async def lom_error(request: Request, exc: Exception) -> Response:
         exc.message,
         issues=issues,
         instance=request.url.path,
-        headers={"Retry-After": "1"} if status == 503 else None,
+        headers=headers_for(exc, status),
         **exc.extra,
     )
+
+
+def headers_for(exc: errors.LomError, status: int) -> dict[str, str] | None:
+    if status == 401:  # RFC 6750, 3: how to authenticate
+        return {"WWW-Authenticate": 'Bearer realm="lom"'}
+    if isinstance(exc, errors.RateLimited):
+        return {"Retry-After": str(exc.retry_after_s)}
+    if status == 503:
+        return {"Retry-After": "1"}
+    return None
 
 
 def _issues(request: Request, details: Sequence[Any], *, strip_part: bool) -> list[Issue]:

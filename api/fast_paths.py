@@ -57,6 +57,12 @@ async def respond(
     return document(found.body if part == "node" else found.lom, found.etag)
 
 
+def _limited(scope: Scope) -> bool:
+    """A caller limited to some nodes (or none known): the routes check what it reaches."""
+    principal = scope.get("state", {}).get("principal")
+    return principal is None or bool(principal.limited)
+
+
 class FastPaths:
     """ASGI middleware serving the hot reads from ``app.state``."""
 
@@ -66,7 +72,11 @@ class FastPaths:
         self.robots = f"{prefix}/robots/"
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["method"] not in ("GET", "HEAD", "POST"):
+        if (
+            scope["type"] != "http"
+            or scope["method"] not in ("GET", "HEAD", "POST")
+            or _limited(scope)
+        ):
             await self.app(scope, receive, send)
             return
         path: str = scope["path"]
@@ -166,9 +176,7 @@ class FastPaths:
             return None
         reads = request.app.state.file_reads
         if len(parts) == 3:
-            return await downloads.respond(
-                reads, node_id, index, request.method, request.headers, request.url.path
-            )
+            return await downloads.respond(reads, node_id, index, request)
         target = _session_target(parts, "slices", 7)
         if target is None or request.method != "GET":
             return None
@@ -189,9 +197,7 @@ async def _scene_response(
     if posed is None:
         return None
     stored = downloads.generated(posed, f"scene.{fmt}", request.url.path)
-    return await downloads.serve(
-        request.app.state.file_reads, stored, request.method, request.headers, request.url.path
-    )
+    return await downloads.serve(request.app.state.file_reads, stored, request)
 
 
 def _session_target(parts: list[str], leaf: str, length: int) -> tuple[str, int, str, int] | None:

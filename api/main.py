@@ -10,8 +10,11 @@ from fastapi import FastAPI
 from starlette.middleware.cors import CORSMiddleware
 
 from api import errors, viewer_app
+from api.auth import Authenticate
 from api.fast_paths import FastPaths
 from api.hygiene import Hygiene
+from api.limits import BodyLimit, BodyLimits
+from api.rate import RateLimiter
 from api.routes import (
     agents,
     catalogue,
@@ -24,6 +27,7 @@ from api.routes import (
     nodes,
     routing,
     sims,
+    tokens,
     transfer,
     transfers,
     uploads,
@@ -41,6 +45,7 @@ from storage.db import Database
 from storage.documents import DocumentReader
 from storage.file_reads import FileReads
 from storage.route_graph import RouteGraph
+from storage.tokens import TokenBook
 
 API_PREFIX = "/api/v1"
 
@@ -63,6 +68,7 @@ def create_app(
         app.state.blobs = BlobStore.from_settings(config)
         app.state.file_reads = FileReads.for_database(app.state.database, app.state.blobs)
         app.state.acks = Acks.for_database(app.state.database)
+        app.state.tokens = TokenBook(app.state.database, cache_s=config.token_cache_s)
         app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
         app.state.runs = Runs(app.state.database, config)
         app.state.route_graph = RouteGraph(
@@ -96,6 +102,7 @@ def create_app(
         summary="Local Object Models of the nodes of a control network",
         lifespan=lifespan,
     )
+    app.state.settings = config
     # the routes viewers poll come first: matching is a scan in this order
     for module in (
         lom,
@@ -113,6 +120,7 @@ def create_app(
         device_types,
         transfer,
         catalogue,
+        tokens,
     ):
         app.include_router(module.router, prefix=API_PREFIX)
     app.add_route(viewer_app.PREFIX, viewer_app.to_viewer, include_in_schema=False)
@@ -120,6 +128,21 @@ def create_app(
     app.add_middleware(TusResumableHeader, prefix=API_PREFIX)
     if fast_paths:
         app.add_middleware(FastPaths, prefix=API_PREFIX)
+    app.add_middleware(
+        BodyLimit,
+        prefix=API_PREFIX,
+        limits=BodyLimits(
+            json_bytes=config.max_json_bytes,
+            file_bytes=config.max_file_bytes,
+            import_bytes=config.max_body_bytes,
+        ),
+    )
+    app.add_middleware(
+        Authenticate,
+        prefix=API_PREFIX,
+        reads_need_token=config.reads_need_token,
+        limiter=RateLimiter(config.rate_per_s, config.rate_burst) if config.rate_per_s else None,
+    )
     if config.cors_origins:  # off by default: the viewer is served from the same origin
         app.add_middleware(
             CORSMiddleware,

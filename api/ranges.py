@@ -29,11 +29,11 @@ class Unsatisfiable(Exception):
     """No range of the header lies in the file, or the header is malformed."""
 
 
-def parse(header: str, size: int) -> list[ByteRange] | None:
+def parse(header: str, size: int, max_ranges: int = MAX_RANGES) -> list[ByteRange] | None:
     """The ranges to send, merged and in order; None to send the whole file.
 
     A unit other than ``bytes`` is ignored, as RFC 9110 allows; so are more
-    than :data:`MAX_RANGES` ranges.  A malformed byte-range set, or one of
+    than ``max_ranges`` ranges (LOM_MAX_RANGES).  A malformed byte-range set, or one of
     which no range starts inside the file, raises :class:`Unsatisfiable`.
     """
     unit, _, specs = header.partition("=")
@@ -59,7 +59,7 @@ def parse(header: str, size: int) -> list[ByteRange] | None:
     if not wanted:
         raise Unsatisfiable("no range starts inside the file")
     merged = _merge(wanted)
-    return None if len(merged) > MAX_RANGES else merged
+    return None if len(merged) > max_ranges else merged
 
 
 def _merge(ranges: list[ByteRange]) -> list[ByteRange]:

@@ -20,6 +20,10 @@ API maps them to responses in one place (``api/errors.py``)::
     ├── OutOfRange               a seek or slice past the end of a file
     ├── TooLarge                 a slice or file over its limit
     ├── ChecksumMismatch         a tus chunk whose Upload-Checksum does not match
+    ├── Unauthenticated          no token where one is needed, or one that is bad or revoked
+    ├── Forbidden                the token lacks the scope, or may not reach the node
+    ├── TooMany                  a per-token quota: open transfers, agent jobs, runs
+    │   └── RateLimited          requests faster than the token's rate (says when to retry)
     └── Unavailable              the store is busy now (a retry may well succeed)
 
 Each error carries one or more :class:`Issue` values naming the offending
@@ -140,6 +144,24 @@ class TooLarge(LomError):
 
 class ChecksumMismatch(LomError):
     title = "Checksum mismatch"
+
+
+class Unauthenticated(LomError):
+    title = "Unauthorized"
+
+
+class Forbidden(LomError):
+    title = "Forbidden"
+
+
+class TooMany(LomError):
+    title = "Too many requests"
+
+
+class RateLimited(TooMany):
+    def __init__(self, message: str, *, retry_after_s: int) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
 
 
 class Unavailable(LomError):

@@ -39,7 +39,7 @@ from anyio import to_thread
 from sqlalchemy.exc import OperationalError, SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from lom.errors import Conflict, LomError, NotFound, Unavailable
+from lom.errors import Conflict, LomError, NotFound, TooMany, Unavailable
 from lom.sims import BandwidthPublic, LegPublic, RunState, SimCreate, SimPublic
 from sim_bridge.sim import bandwidth, codec
 from sim_bridge.sim.codec import Scalar
@@ -181,10 +181,9 @@ class Runs:
     def _check_room(self, request: SimCreate) -> None:
         live_runs = [r for r in self.runs.values() if r.state not in ("stopped", "failed")]
         if len(live_runs) >= self.settings.sim_max_runs:
-            raise Conflict(
+            raise TooMany(
                 f"{len(live_runs)} runs exist already, the most this server keeps "
-                f"(LOM_SIM_MAX_RUNS); stop or delete one first",
-                loc=("robot",),
+                f"(LOM_SIM_MAX_RUNS); stop or delete one first"
             )
         taken = next((r for r in live_runs if r.robot == request.robot), None)
         if taken is not None:

@@ -99,7 +99,9 @@ class AgentJobs:
         self._threads: list[threading.Thread] = []
         self._closed = threading.Event()
 
-    def submit(self, session: Session, task: AgentTask) -> tuple[str, threading.Event]:
+    def submit(
+        self, session: Session, task: AgentTask, *, token_id: str | None = None
+    ) -> tuple[str, threading.Event]:
         """Check and record the task in ``session``'s transaction; run it once that commits.
 
         Returns the job id and an event set when the agent stops.
@@ -138,6 +140,7 @@ class AgentJobs:
                     "trace": [],
                     "created_at": now,
                     "updated_at": now,
+                    "token_id": token_id,
                 }
             ],
         )

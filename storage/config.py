@@ -20,7 +20,35 @@ class Settings(BaseSettings):
     ] = f"sqlite:///{DEFAULT_DB_PATH}"
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=1, le=65535)] = 8000
-    max_body_bytes: Annotated[int, Field(ge=1024)] = 256 * 1024 * 1024
+    max_body_bytes: Annotated[int, Field(ge=1024, description="Largest POST /import body")] = (
+        256 * 1024 * 1024
+    )
+    max_json_bytes: Annotated[
+        int, Field(ge=1024, description="Largest body of any other request but a file's")
+    ] = 8 * 1024 * 1024
+    max_page: Annotated[
+        int, Field(ge=1, le=10_000, description="Most items a list answers with at once")
+    ] = 1000
+    max_ranges: Annotated[
+        int,
+        Field(ge=1, le=1000, description="Most byte ranges served at once; more get the file"),
+    ] = 16
+    max_slice_bytes: Annotated[
+        int, Field(ge=1, le=228, description="Largest slice a transfer session may ask for")
+    ] = 228
+    max_window: Annotated[
+        int, Field(ge=1, le=16, description="Largest window a transfer session may ask for")
+    ] = 16
+    node_quota_bytes: Annotated[
+        int, Field(ge=1, description="Most bytes of files one node may hold")
+    ] = 1024 * 1024 * 1024
+    max_transfers_per_token: Annotated[
+        int,
+        Field(ge=1, description="Open transfer sessions and unfinished uploads per token"),
+    ] = 32
+    max_agent_jobs_per_token: Annotated[
+        int, Field(ge=1, description="Agents one token may have searching at once")
+    ] = 4
     sqlite_busy_timeout_ms: Annotated[int, Field(ge=0)] = 5000
     db_pool_size: Annotated[int, Field(ge=1)] = 10
     log_level: str = "info"
@@ -80,6 +108,26 @@ class Settings(BaseSettings):
         list[str],
         Field(description="Origins allowed cross-origin requests (JSON list); none by default"),
     ] = Field(default_factory=list)
+    reads_need_token: Annotated[
+        bool,
+        Field(description="Refuse reads without a token too (writes always need one)"),
+    ] = False
+    token_cache_s: Annotated[
+        float,
+        Field(
+            ge=0,
+            le=60,
+            description="How long a process trusts a token it checked: a revocation "
+            "elsewhere takes this long to reach it",
+        ),
+    ] = 1.0
+    rate_per_s: Annotated[
+        float,
+        Field(ge=0, description="Requests a second per token (anonymous: per address); 0: off"),
+    ] = 200.0
+    rate_burst: Annotated[
+        int, Field(ge=1, description="Requests a token may make at once above its rate")
+    ] = 400
     access_log: Annotated[
         bool, Field(description="One JSON line per request on stdout (lom serve)")
     ] = True

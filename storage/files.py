@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from lom import files
 from lom.errors import Invalid, NotFound, ReadOnly
 from lom.files import Directory, FileInfo, MeshFacts
-from storage import nodes, orm, rows
+from storage import nodes, orm, quotas, rows
 from storage.blobs import BlobStore
 from storage.types import utcnow
 
@@ -92,11 +92,13 @@ def put(
     media_type: str,
     data: bytes,
     mesh: MeshFacts | None = None,
+    quota: int | None = None,
 ) -> FileInfo:
     """Store ``data`` as file ``index`` of the node, replacing what was there.
 
     ``mesh`` is what an inspection found the bytes to be (the caller checks a
-    mesh before it is stored: storage does not read meshes).
+    mesh before it is stored: storage does not read meshes); ``quota`` is the
+    most bytes the node's files may take with this one.
     """
     if index in GENERATED:
         raise ReadOnly(f"file {index} is generated from the control model", loc=("index",))
@@ -104,6 +106,7 @@ def put(
         raise Invalid(f"file indexes run from 0 to {files.MAX_INDEX}", loc=("index",))
     files.check_name(name)
     pk = nodes.pk_of(session, node_id)
+    quotas.check_node_bytes(session, pk, index, len(data), quota)
     digest = blobs.put(session, data)
     session.execute(
         delete(orm.NodeFile).where(orm.NodeFile.node_pk == pk, orm.NodeFile.idx == index)

@@ -17,7 +17,7 @@ from datetime import datetime
 from typing import Any
 
 from pydantic import TypeAdapter
-from sqlalchemy import Row, bindparam, delete, func, insert, select, update
+from sqlalchemy import Row, bindparam, delete, false, func, insert, or_, select, update
 from sqlalchemy.orm import Session
 
 from lom import merge_patch, rules
@@ -61,6 +61,8 @@ class NodeFilters:
     floor: str | None = None
     room: str | None = None
     name_prefix: str | None = None
+    reach: tuple[tuple[str, ...], tuple[str, ...]] | None = None
+    """Only nodes with one of these id prefixes or in one of these sites (a limited token)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,6 +108,11 @@ _CACHED = select(
 ).where(orm.Node.id == bindparam("node_id"))
 
 
+def site_of(session: Session, node_id: str) -> str | None:
+    """The node's site (None: it has none, or there is no such node)."""
+    return session.scalar(select(orm.Node.site).where(orm.Node.id == node_id))
+
+
 def get_cached(session: Session, node_id: str) -> tuple[bytes, int, str]:
     """The cached document, where its LOM starts, and its ETag."""
     row = session.execute(_CACHED, {"node_id": node_id}).one_or_none()
@@ -148,6 +155,15 @@ def list_nodes(
     ):
         if value is not None:
             query = query.where(column == value)
+    if filters.reach is not None:
+        prefixes, sites = filters.reach
+        query = query.where(
+            or_(
+                false(),
+                *(node.id.startswith(p, autoescape=True) for p in prefixes),
+                *([node.site.in_(sites)] if sites else []),
+            )
+        )
     if filters.name_prefix:
         low = rows.name_key(filters.name_prefix)
         query = query.where(node.name_key >= low, node.name_key < low + "\U0010ffff")

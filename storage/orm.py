@@ -371,6 +371,8 @@ class TransferSession(Base):
     media_type: Mapped[str | None] = mapped_column(String(100))
     created_at: Mapped[datetime]
     expires_at: Mapped[datetime] = mapped_column(index=True)
+    token_id: Mapped[str | None] = mapped_column(String(16), index=True)
+    """The token that opened it (none: an anonymous reader), for its quota."""
 
     def __repr__(self) -> str:
         return f"TransferSession({self.id}, {self.request}, {self.status})"
@@ -410,6 +412,7 @@ class Upload(Base):
     completed_at: Mapped[datetime | None]
     """Set when the file was published; the record stays so a client that lost the
     answer to its last PATCH learns from HEAD that the upload is complete."""
+    token_id: Mapped[str | None] = mapped_column(String(16), index=True)
 
     def __repr__(self) -> str:
         return f"Upload({self.id}, {self.offset}/{self.length})"
@@ -479,3 +482,23 @@ class AgentJob(Base):
     trace: Mapped[list[str]] = mapped_column(Json)
     created_at: Mapped[datetime] = mapped_column(index=True)
     updated_at: Mapped[datetime]
+    token_id: Mapped[str | None] = mapped_column(String(16), index=True)
+
+
+class ApiToken(Base):
+    """An API token: its grants, and its secret only as a digest (lom.access)."""
+
+    __tablename__ = "api_tokens"
+
+    id: Mapped[str] = mapped_column(String(16), primary_key=True)
+    name: Mapped[str200]
+    secret_sha256: Mapped[str] = mapped_column(String(64))
+    scopes: Mapped[list[str]] = mapped_column(Json)
+    node_prefixes: Mapped[list[str]] = mapped_column(Json)
+    sites: Mapped[list[str]] = mapped_column(Json)
+    created_at: Mapped[datetime]
+    expires_at: Mapped[datetime | None]
+    revoked_at: Mapped[datetime | None]
+
+    def __repr__(self) -> str:
+        return f"ApiToken({self.id} {self.name!r})"

@@ -69,6 +69,7 @@ def open_session(
     index: int,
     request: SessionOpen,
     now: datetime,
+    token_id: str | None = None,
 ) -> FileStatusBody:
     if request.request == FileRequest.OPEN_TO_RECEIVE_RA:
         raise Invalid(
@@ -100,6 +101,7 @@ def open_session(
         size=0,
         rw_ptr=0,
         rw_length=0,
+        token_id=token_id,
     )
     if request.request in READS:
         try:
@@ -259,6 +261,7 @@ def close(
     *,
     discard: bool,
     inspect: Inspector,
+    quota: int | None = None,
 ) -> FileStatusBody:
     """FR_CLOSE_FILE (a write is published atomically) or FR_CLOSE_DELETE_FILE (discarded).
 
@@ -286,6 +289,7 @@ def close(
             media_type=media,
             data=data,
             mesh=inspect(data, row.name, media),
+            quota=quota,
         )
         etag = info.etag
     body = _body(session, row)

@@ -32,7 +32,7 @@ from lom.errors import (
     TooLarge,
 )
 from lom.files import Inspector
-from storage import files, nodes, orm
+from storage import files, nodes, orm, quotas
 from storage.blobs import BlobStore
 
 CHECKSUMS = {"sha1": hashlib.sha1, "sha256": hashlib.sha256}
@@ -76,6 +76,8 @@ def create(
     max_bytes: int,
     expires_s: int,
     check: MeshCheck,
+    quota: int | None = None,
+    token_id: str | None = None,
 ) -> tuple[orm.Upload, Appended | None]:
     """A new upload; one of no bytes is finished at once (the Appended says how it went)."""
     if length > max_bytes:
@@ -102,6 +104,7 @@ def create(
             )
     else:
         index = files.next_free_index(session, node_id)
+    quotas.check_node_bytes(session, node_pk, index, length, quota)  # again when it is done
     media = metadata.get("filetype") or lom_files.MEDIA_TYPES.get(
         lom_files.extension(name), "application/octet-stream"
     )
@@ -118,12 +121,13 @@ def create(
         created_at=now,
         expires_at=now + timedelta(seconds=expires_s),
         completed_at=None,
+        token_id=token_id,
     )
     session.execute(delete(orm.Upload).where(orm.Upload.expires_at < now - PURGE_AFTER))
     session.add(row)
     session.flush()
     if length == 0:
-        return row, _finish(session, blobs, node_id, row, now, check)
+        return row, _finish(session, blobs, node_id, row, now, check, quota)
     return row, None
 
 
@@ -151,6 +155,7 @@ def append(
     checksum: str | None,
     now: datetime,
     check: MeshCheck,
+    quota: int | None = None,
 ) -> Appended:
     row = get(session, node_id, uid, now, lock=True)
     if offset != row.offset:
@@ -171,7 +176,7 @@ def append(
     if row.offset < row.length:
         session.flush()
         return Appended(row.offset, done=False)
-    return _finish(session, blobs, node_id, row, now, check)
+    return _finish(session, blobs, node_id, row, now, check, quota)
 
 
 def _finish(
@@ -181,6 +186,7 @@ def _finish(
     row: orm.Upload,
     now: datetime,
     check: MeshCheck,
+    quota: int | None,
 ) -> Appended:
     """Publish the complete upload (a mesh must load first), or discard it."""
     session.flush()
@@ -205,6 +211,7 @@ def _finish(
         media_type=row.media_type,
         data=content,
         mesh=facts,
+        quota=quota,
     )
     session.execute(delete(orm.UploadChunk).where(orm.UploadChunk.upload_id == row.id))
     row.completed_at = now

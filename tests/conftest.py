@@ -28,18 +28,21 @@ from sqlalchemy.orm import Session
 
 from api.deps import get_database, get_documents
 from api.main import create_app
+from lom.access import Scope, TokenCreate
 from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
-from storage import orm
+from storage import orm, tokens
 from storage.acks import Acks
 from storage.agents import AgentJobs
 from storage.blobs import DatabaseBlobs
-from storage.config import Settings
+from storage.config import Settings, get_settings
 from storage.db import Database, make_engine
 from storage.documents import DocumentReader
 from storage.file_reads import FileReads
 from storage.migrate import upgrade
 from storage.route_graph import RouteGraph
+from storage.tokens import TokenBook
+from storage.types import utcnow
 
 PG_ADMIN_URL = os.environ.get(
     "LOM_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
@@ -151,9 +154,26 @@ def session(database: RollbackDatabase) -> Iterator[Session]:
         yield session
 
 
+def settings_for_tests(database_url: str, **overrides: Any) -> Settings:
+    """The settings tests run with: no rate limit (the suite is one fast caller)."""
+    return Settings(database_url=database_url, **{"rate_per_s": 0, **overrides})
+
+
 @pytest.fixture
-def app(database: RollbackDatabase, database_url: str) -> Iterator[Any]:
-    application = create_app(Settings(database_url=database_url), database=database)
+def admin_token(database: RollbackDatabase) -> str:
+    """A token with every scope, in the test's database."""
+    return make_token(database, "test admin", [Scope.admin])
+
+
+def make_token(database: Database, name: str, scopes: list[Scope], **limits: list[str]) -> str:
+    with database.write() as s:
+        return tokens.create(s, TokenCreate(name=name, scopes=scopes, **limits), utcnow()).token
+
+
+def build_app(database: RollbackDatabase, database_url: str, **overrides: Any) -> Any:
+    """The app over the test's transaction, with ``overrides`` to its settings."""
+    settings = settings_for_tests(database_url, **overrides)
+    application = create_app(settings, database=database)
     application.dependency_overrides[get_database] = lambda: database
     application.state.database = database  # for api.fast_paths, which has no dependencies
     # the test's data is uncommitted, so documents are read through its own connection
@@ -164,15 +184,46 @@ def app(database: RollbackDatabase, database_url: str) -> Iterator[Any]:
     application.state.blobs = DatabaseBlobs(chunk_bytes=64)  # tiny chunks: ranges cross rows
     application.state.file_reads = FileReads(database, application.state.blobs)
     application.state.acks = Acks(database)
+    application.state.tokens = TokenBook(database, cache_s=0)
     application.state.site_store = None  # scenes go through the route, in the transaction
     # runs share the test's one connection: step them (in the request), never start them
-    application.state.runs = Runs(database, Settings(database_url=database_url))
+    application.state.runs = Runs(database, settings)
     application.state.route_graph = RouteGraph(database, background=False)
     application.state.experiment_runs = ExperimentRuns()
     # agents share the test's one connection too: each runs inside its request
     application.state.agent_jobs = AgentJobs(database, max_budget=100_000, threaded=False)
+    return application
+
+
+@pytest.fixture
+def app(database: RollbackDatabase, database_url: str) -> Iterator[Any]:
+    application = build_app(database, database_url)
     yield application
     application.state.route_graph.close()
+
+
+@pytest.fixture
+def app_with(database: RollbackDatabase, database_url: str) -> Iterator[Any]:
+    """Build the app with some settings changed: ``app_with(reads_need_token=True)``."""
+    built: list[Any] = []
+
+    def make(**overrides: Any) -> Any:
+        built.append(build_app(database, database_url, **overrides))
+        return built[-1]
+
+    yield make
+    for application in built:
+        application.state.route_graph.close()
+
+
+@pytest.fixture
+def cli_db(backend: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[str]:
+    """A fresh database the ``lom`` command finds through LOM_DATABASE_URL."""
+    with fresh_database_url(backend, tmp_path) as url:
+        monkeypatch.setenv("LOM_DATABASE_URL", url)
+        get_settings.cache_clear()
+        yield url
+    get_settings.cache_clear()
 
 
 @pytest.fixture
@@ -181,10 +232,18 @@ def anyio_backend() -> str:
 
 
 @pytest.fixture
-async def client(app: Any) -> AsyncIterator[httpx.AsyncClient]:
-    transport = httpx.ASGITransport(app=app)
-    async with httpx.AsyncClient(transport=transport, base_url="http://lom.test/api/v1") as c:
+async def client(app: Any, admin_token: str) -> AsyncIterator[httpx.AsyncClient]:
+    """The API as an admin sees it (tests/api/test_auth.py covers everyone else)."""
+    async with api_client(app, admin_token) as c:
         yield c
+
+
+def api_client(app: Any, token: str | None) -> httpx.AsyncClient:
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    transport = httpx.ASGITransport(app=app)
+    return httpx.AsyncClient(
+        transport=transport, base_url="http://lom.test/api/v1", headers=headers
+    )
 
 
 @pytest.fixture

@@ -105,3 +105,15 @@ def problem_fields(response: httpx.Response) -> list[str]:
     assert response.headers["content-type"].startswith("application/problem+json"), response.text
     body = response.json()
     return [e["field"] for e in body.get("errors", [])]
+
+
+def wipe(database: Any) -> None:
+    """Empty every table but the tokens (the test's client keeps its own)."""
+    from sqlalchemy import delete
+
+    from storage import orm
+
+    with database.write() as s:
+        for table in reversed(orm.Base.metadata.sorted_tables):
+            if table.name != "api_tokens":
+                s.execute(delete(table))

@@ -2,23 +2,11 @@
 
 import json
 
-import pytest
 from typer.testing import CliRunner
 
 from api.cli import app
-from storage.config import get_settings
-from tests.conftest import fresh_database_url
 
 runner = CliRunner()
-
-
-@pytest.fixture
-def cli_db(backend, tmp_path, monkeypatch):
-    with fresh_database_url(backend, tmp_path) as url:
-        monkeypatch.setenv("LOM_DATABASE_URL", url)
-        get_settings.cache_clear()
-        yield url
-    get_settings.cache_clear()
 
 
 def run(*args):

@@ -3,7 +3,7 @@
 import json
 
 from api.cli import app
-from tests.test_cli import cli_db, runner  # noqa: F401 (fixture)
+from tests.test_cli import runner
 
 
 def run(*args):
@@ -17,7 +17,7 @@ def seeded():
     run("seed", "elma")
 
 
-def test_route_speaks_the_steps(cli_db):  # noqa: F811
+def test_route_speaks_the_steps(cli_db):
     seeded()
     out = run("route", "lab-access", "seminar-room", "--step-free")
     assert "cost 15, 5 hops" in out
@@ -26,7 +26,7 @@ def test_route_speaks_the_steps(cli_db):  # noqa: F811
     assert [answer["cost"]] + [r["cost"] for r in answer["alternatives"]] == [13.0, 15.0]
 
 
-def test_agent_locate_finds_the_tag(cli_db):  # noqa: F811
+def test_agent_locate_finds_the_tag(cli_db):
     seeded()
     out = run("agent", "locate", "tag-1001", "--from", "seminar-room")
     assert "done after" in out
@@ -35,7 +35,7 @@ def test_agent_locate_finds_the_tag(cli_db):  # noqa: F811
     assert job["result"]["found"]["node"] == "lab-office"
 
 
-def test_bad_routes_and_agents_fail_cleanly(cli_db):  # noqa: F811
+def test_bad_routes_and_agents_fail_cleanly(cli_db):
     seeded()
     for args, said in [
         (["route", "lab-access", "nowhere"], "no node 'nowhere'"),

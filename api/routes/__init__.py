@@ -1,1 +1,20 @@
 """One router per resource."""
+
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+from fastapi import APIRouter
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def get_and_head(router: APIRouter, path: str, **kwargs: Any) -> Callable[[F], F]:
+    """Declare ``path`` for GET and HEAD as two operations: one route with both methods
+    gives OpenAPI one operation id twice, which clients generated from it trip over."""
+
+    def register(endpoint: F) -> F:
+        for method in ("GET", "HEAD"):
+            router.add_api_route(path, endpoint, methods=[method], **kwargs)
+        return endpoint
+
+    return register

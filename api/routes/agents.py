@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Response
 
+from api.auth import READ, CallerDep, require_nodes
 from api.deps import AgentJobsDep, DatabaseDep, SessionDep, SettingsDep
 from lom.agents import AgentPublic, AgentTask
-from storage import agents
+from storage import agents, quotas
 
 router = APIRouter(prefix="/agents", tags=["agents"])
 
@@ -15,6 +16,7 @@ router = APIRouter(prefix="/agents", tags=["agents"])
     "",
     status_code=201,
     responses={202: {"model": AgentPublic, "description": "Still searching: poll the job"}},
+    dependencies=[READ],
 )
 def send_agent(
     task: AgentTask,
@@ -22,6 +24,7 @@ def send_agent(
     database: DatabaseDep,
     jobs: AgentJobsDep,
     settings: SettingsDep,
+    caller: CallerDep,
 ) -> AgentPublic:
     """Send an agent; answers when it is done, or with 202 and its progress if it takes long.
 
@@ -29,7 +32,9 @@ def send_agent(
     cheapest first: its route costs the same as ``GET /routes`` finds.
     """
     with database.write() as session:  # the job is on record before it starts
-        job_id, done = jobs.submit(session, task)
+        require_nodes(session, caller, {"from": task.start, "to": task.to})
+        quotas.check_agent_jobs(session, caller.key, settings.max_agent_jobs_per_token)
+        job_id, done = jobs.submit(session, task, token_id=caller.key)
     jobs.start(job_id, task, task.budget or settings.agent_max_budget)
     finished = done.wait(settings.agent_wait_s)
     with database.read() as session:
@@ -40,7 +45,7 @@ def send_agent(
     return job
 
 
-@router.get("/{job_id}")
+@router.get("/{job_id}", dependencies=[READ])
 def get_agent(session: SessionDep, job_id: str) -> AgentPublic:
     """An agent's status, visits so far and, once it stops, its result and trace."""
     return agents.get(session, job_id)

@@ -7,6 +7,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query
 from sqlalchemy import text
 
+from api.auth import READ
 from api.deps import DatabaseDep, SessionDep
 from lom import snvt
 from lom.device_types import ArtefactPublic
@@ -16,13 +17,13 @@ from storage import migrate, registry
 router = APIRouter()
 
 
-@router.get("/snvt", tags=["catalogue"])
+@router.get("/snvt", tags=["catalogue"], dependencies=[READ])
 def list_standard_types() -> list[dict[str, Any]]:
     """The standard network-variable types this server checks values against."""
     return [t.describe() for t in sorted(snvt.CATALOGUE.values(), key=lambda t: t.number)]
 
 
-@router.get("/snvt/{name}", tags=["catalogue"])
+@router.get("/snvt/{name}", tags=["catalogue"], dependencies=[READ])
 def get_standard_type(name: str) -> dict[str, Any]:
     """One standard type: number, size on the wire, fields, units and ranges."""
     found = snvt.lookup(name)
@@ -31,7 +32,7 @@ def get_standard_type(name: str) -> dict[str, Any]:
     return found.describe()
 
 
-@router.get("/resolve", tags=["device types"])
+@router.get("/resolve", tags=["device types"], dependencies=[READ])
 def resolve(
     session: SessionDep,
     ref: Annotated[str, Query(max_length=300, examples=["perf://elma-leg/leg-afsm@1.0.0"])],
@@ -40,7 +41,7 @@ def resolve(
     return registry.resolve(session, ref)
 
 
-@router.get("/health", tags=["health"])
+@router.get("/health", tags=["health"], dependencies=[READ])
 def health(database: DatabaseDep) -> dict[str, Any]:
     """Liveness and the database's schema revision."""
     with database.read() as session:

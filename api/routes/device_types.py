@@ -6,6 +6,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Body, Response
 
+from api.auth import ADMIN, READ, WRITE
 from api.deps import SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from lom.device_types import (
@@ -19,17 +20,17 @@ from lom.device_types import (
 from lom.types import Slug, Version
 from storage import registry
 
-router = APIRouter(prefix="/device-types", tags=["device types"], dependencies=JSON_ONLY)
+router = APIRouter(prefix="/device-types", tags=["device types"])
 ARTEFACT = "/{name}/performance-models/{model}/versions/{version}"
 
 
-@router.get("")
+@router.get("", dependencies=[READ, *JSON_ONLY])
 def list_device_types(session: SessionDep) -> list[DeviceTypeSummary]:
     """Every device type with its versions and their states."""
     return registry.list_device_types(session)
 
 
-@router.post("", status_code=201)
+@router.post("", status_code=201, dependencies=[WRITE, *JSON_ONLY])
 def create_device_type(
     session: SessionDep, body: DeviceTypeCreate, response: Response
 ) -> DeviceTypePublic:
@@ -39,13 +40,13 @@ def create_device_type(
     return created
 
 
-@router.get("/{name}")
+@router.get("/{name}", dependencies=[READ, *JSON_ONLY])
 def device_type_versions(session: SessionDep, name: Slug) -> list[DeviceTypePublic]:
     """All versions of a device type, oldest first."""
     return registry.device_type_versions(session, name)
 
 
-@router.get("/{name}/versions/{version}")
+@router.get("/{name}/versions/{version}", dependencies=[READ, *JSON_ONLY])
 def get_device_type(session: SessionDep, name: Slug, version: Version) -> DeviceTypePublic:
     """One version of a device type, with its template LOM."""
     return registry.get_device_type(session, name, version)
@@ -53,7 +54,7 @@ def get_device_type(session: SessionDep, name: Slug, version: Version) -> Device
 
 @router.patch(
     "/{name}/versions/{version}",
-    dependencies=MERGE_PATCH_ONLY,
+    dependencies=[WRITE, *JSON_ONLY, *MERGE_PATCH_ONLY],
     openapi_extra={
         "requestBody": {
             "required": True,
@@ -71,25 +72,25 @@ def patch_device_type(
     return registry.update_device_type(session, name, version, patch)
 
 
-@router.post("/{name}/versions/{version}/release")
+@router.post("/{name}/versions/{version}/release", dependencies=[ADMIN, *JSON_ONLY])
 def release_device_type(session: SessionDep, name: Slug, version: Version) -> DeviceTypePublic:
     """Freeze a draft: from now on the version is immutable."""
     return registry.release_device_type(session, name, version)
 
 
-@router.post("/{name}/versions/{version}/deprecate")
+@router.post("/{name}/versions/{version}/deprecate", dependencies=[ADMIN, *JSON_ONLY])
 def deprecate_device_type(session: SessionDep, name: Slug, version: Version) -> DeviceTypePublic:
     """Flag a released version as not for new designs (it still resolves)."""
     return registry.deprecate_device_type(session, name, version)
 
 
-@router.get("/{name}/performance-models")
+@router.get("/{name}/performance-models", dependencies=[READ, *JSON_ONLY])
 def list_artefacts(session: SessionDep, name: Slug) -> list[ArtefactPublic]:
     """The performance-model artefacts registered for a device type."""
     return registry.list_artefacts(session, name)
 
 
-@router.post("/{name}/performance-models", status_code=201)
+@router.post("/{name}/performance-models", status_code=201, dependencies=[WRITE, *JSON_ONLY])
 def create_artefact(
     session: SessionDep, name: Slug, body: ArtefactCreate, response: Response
 ) -> ArtefactPublic:
@@ -99,13 +100,13 @@ def create_artefact(
     return created
 
 
-@router.get(ARTEFACT)
+@router.get(ARTEFACT, dependencies=[READ, *JSON_ONLY])
 def get_artefact(session: SessionDep, name: Slug, model: Slug, version: Version) -> ArtefactPublic:
     """An artefact's metadata: sha256, size, media type, state and where its bytes are."""
     return registry.get_artefact(session, name, model, version)
 
 
-@router.put(ARTEFACT)
+@router.put(ARTEFACT, dependencies=[WRITE, *JSON_ONLY])
 def replace_artefact(
     session: SessionDep, name: Slug, model: Slug, version: Version, body: ArtefactCreate
 ) -> ArtefactPublic:
@@ -113,14 +114,14 @@ def replace_artefact(
     return registry.replace_artefact(session, name, model, version, body)
 
 
-@router.get(ARTEFACT + "/content")
+@router.get(ARTEFACT + "/content", dependencies=[READ, *JSON_ONLY])
 def artefact_content(session: SessionDep, name: Slug, model: Slug, version: Version) -> Response:
     """The artefact's bytes."""
     content, media_type, sha256 = registry.artefact_content(session, name, model, version)
     return Response(content, media_type=media_type, headers={"ETag": f'"{sha256}"'})
 
 
-@router.post(ARTEFACT + "/release")
+@router.post(ARTEFACT + "/release", dependencies=[ADMIN, *JSON_ONLY])
 def release_artefact(
     session: SessionDep, name: Slug, model: Slug, version: Version
 ) -> ArtefactPublic:
@@ -128,7 +129,7 @@ def release_artefact(
     return registry.release_artefact(session, name, model, version)
 
 
-@router.post(ARTEFACT + "/deprecate")
+@router.post(ARTEFACT + "/deprecate", dependencies=[ADMIN, *JSON_ONLY])
 def deprecate_artefact(
     session: SessionDep, name: Slug, model: Slug, version: Version
 ) -> ArtefactPublic:

@@ -6,13 +6,14 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
+from api.auth import READ
 from api.deps import DatabaseDep, ExperimentRunsDep
 from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
 
 router = APIRouter(prefix="/experiments", tags=["experiments"])
 
 
-@router.get("/{name}")
+@router.get("/{name}", dependencies=[READ])
 def get_experiment(
     database: DatabaseDep,
     runs: ExperimentRunsDep,

@@ -6,7 +6,8 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
-from api.deps import SessionDep
+from api.auth import READ
+from api.deps import PageSize, SessionDep
 from lom.features import (
     FeaturePage,
     LocatedFeature,
@@ -22,30 +23,30 @@ from storage import features
 router = APIRouter(prefix="/features", tags=["features"])
 
 
-@router.get("/static")
+@router.get("/static", dependencies=[READ])
 def list_static(
     session: SessionDep,
+    limit: PageSize,
     kind: Annotated[Slug | None, Query()] = None,
     after: Annotated[Guid | None, Query(description="Continue after this guid")] = None,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> FeaturePage:
     """Static features, optionally of one kind (telephone, door, lift ...)."""
     return features.static_features(session, kind=kind, after=after, limit=limit)
 
 
-@router.get("/static/{guid}")
+@router.get("/static/{guid}", dependencies=[READ])
 def get_static(session: SessionDep, guid: Guid) -> LocatedFeature:
     """A static feature by its globally unique id, with the node that holds it."""
     return features.static_feature(session, guid)
 
 
-@router.get("/dynamic")
+@router.get("/dynamic", dependencies=[READ])
 def find_dynamic(
     session: SessionDep,
+    limit: PageSize,
     tag: Annotated[TagId | None, Query(description="Which node's domain holds this tag")] = None,
     kind: Annotated[TagKind | None, Query()] = None,
     after: Annotated[TagId | None, Query(description="Continue after this tag")] = None,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> LocatedTag | TagPage:
     """With ``tag``: the node that holds it now and its latest sightings; else all tags."""
     if tag is not None:
@@ -53,9 +54,7 @@ def find_dynamic(
     return features.tags(session, kind=kind, after=after, limit=limit)
 
 
-@router.get("/dynamic/{tag}/sightings")
-def sightings(
-    session: SessionDep, tag: TagId, limit: Annotated[int, Query(ge=1, le=1000)] = 100
-) -> SightingPage:
+@router.get("/dynamic/{tag}/sightings", dependencies=[READ])
+def sightings(session: SessionDep, tag: TagId, limit: PageSize) -> SightingPage:
     """Where the tag has been seen, newest first."""
     return SightingPage(items=features.tag_sightings(session, tag, limit=limit))

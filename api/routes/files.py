@@ -7,7 +7,9 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response
 
 from api import downloads
+from api.auth import READ, WRITE
 from api.deps import BlobsDep, FileReadsDep, SessionDep, SettingsDep
+from api.routes import get_and_head
 from lom import files as lom_files
 from lom.files import Directory, FileInfo
 from lom.types import NodeId
@@ -35,21 +37,22 @@ async def upload_body(request: Request, settings: SettingsDep) -> bytes:
 UploadBody = Annotated[bytes, Depends(upload_body)]
 
 
-@router.get("")
+@router.get("", dependencies=[READ])
 def list_files(session: SessionDep, node_id: NodeId) -> Directory:
     """The node's virtual disk: index, name, type, size, sha256 and ETag of each file."""
     return files.directory(session, node_id)
 
 
-@router.api_route(
+@get_and_head(
+    router,
     "/{index}",
-    methods=["GET", "HEAD"],
     response_class=Response,
     responses={
         200: {"content": {"application/octet-stream": {}}},
         206: {"description": "The ranges asked for"},
         416: {"description": "No range lies in the file"},
     },
+    dependencies=[READ],
 )
 async def download(
     request: Request, reads: FileReadsDep, node_id: NodeId, index: Index
@@ -59,9 +62,7 @@ async def download(
     ``api.fast_paths`` answers this route ahead of the router; this declaration
     documents it and serves the app built without that middleware.
     """
-    return await downloads.respond(
-        reads, node_id, index, request.method, request.headers, request.url.path
-    )
+    return await downloads.respond(reads, node_id, index, request)
 
 
 @router.put(
@@ -74,11 +75,13 @@ async def download(
             },
         }
     },
+    dependencies=[WRITE],
 )
 def upload(
     request: Request,
     session: SessionDep,
     blobs: BlobsDep,
+    settings: SettingsDep,
     node_id: NodeId,
     index: Index,
     body: UploadBody,
@@ -99,11 +102,19 @@ def upload(
         media = lom_files.MEDIA_TYPES.get(lom_files.extension(name), "application/octet-stream")
     facts = inspect_upload(body, name, media)
     return files.put(
-        session, blobs, node_id, index, name=name, media_type=media, data=body, mesh=facts
+        session,
+        blobs,
+        node_id,
+        index,
+        name=name,
+        media_type=media,
+        data=body,
+        mesh=facts,
+        quota=settings.node_quota_bytes,
     )
 
 
-@router.delete("/{index}", status_code=204)
+@router.delete("/{index}", status_code=204, dependencies=[WRITE])
 def remove(session: SessionDep, node_id: NodeId, index: Index) -> Response:
     """Delete the file at ``index`` (the generated files 0 and 1 cannot be deleted)."""
     files.remove(session, node_id, index)

@@ -10,6 +10,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, Request, Response
 
 from api import fast_paths
+from api.auth import READ, WRITE
 from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.responses import json_body, matches, not_modified
@@ -17,10 +18,10 @@ from lom.lom import MODEL_PATHS, MODEL_TYPES, LocalObjectModel
 from lom.types import Model, NodeId
 from storage import nodes
 
-router = APIRouter(prefix="/nodes/{node_id}/lom", tags=["lom"], dependencies=JSON_ONLY)
+router = APIRouter(prefix="/nodes/{node_id}/lom", tags=["lom"])
 
 
-@router.get("", responses={200: {"model": LocalObjectModel}})
+@router.get("", responses={200: {"model": LocalObjectModel}}, dependencies=[READ])
 async def get_lom(
     documents: DocumentsDep, node_id: NodeId, if_none_match: IfNoneMatchDep
 ) -> Response:
@@ -87,6 +88,8 @@ def _route(
 ) -> None:
     endpoint.__doc__ = doc
     endpoint.__name__ = f"{method.lower()}_{path.replace('-', '_')}_model"
+    scope = READ if method == "GET" else WRITE
+    kwargs["dependencies"] = [scope, *JSON_ONLY, *kwargs.get("dependencies", ())]
     router.add_api_route(f"/{path}", endpoint, methods=[method], responses=responses, **kwargs)
 
 

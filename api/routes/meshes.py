@@ -10,9 +10,11 @@ from anyio import CapacityLimiter, to_thread
 from fastapi import APIRouter, Path, Query, Request, Response
 
 from api import downloads
+from api.auth import READ, SIM
 from api.deps import BlobsDep, DatabaseDep, FileReadsDep, SessionDep, parse_etags
 from api.media import JSON_ONLY
 from api.responses import matches, not_modified
+from api.routes import get_and_head
 from lom.errors import Invalid, NotFound
 from lom.poses import PoseRecording
 from lom.types import NodeId
@@ -52,11 +54,12 @@ def _given_angles(request: Request) -> dict[str, float]:
     return out
 
 
-@router.api_route(
+@get_and_head(
+    router,
     "/nodes/{node_id}/localisation/mesh",
-    methods=["GET", "HEAD"],
     response_class=Response,
     responses=MESH_RESPONSES,
+    dependencies=[READ],
 )
 async def node_mesh(
     request: Request,
@@ -78,14 +81,15 @@ async def node_mesh(
 
     posed = await to_thread.run_sync(render, limiter=RENDERING)
     stored = downloads.generated(posed, f"{node_id}.{format}", request.url.path)
-    return await downloads.serve(reads, stored, request.method, request.headers, request.url.path)
+    return await downloads.serve(reads, stored, request)
 
 
-@router.api_route(
+@get_and_head(
+    router,
     "/robots/{robot}/scene.{format}",
-    methods=["GET", "HEAD"],
     response_class=Response,
     responses=MESH_RESPONSES,
+    dependencies=[READ],
 )
 async def robot_scene(
     request: Request,
@@ -116,10 +120,10 @@ async def robot_scene(
     if isinstance(posed, str):
         return not_modified(posed)
     stored = downloads.generated(posed, f"scene.{format}", request.url.path)
-    return await downloads.serve(reads, stored, request.method, request.headers, request.url.path)
+    return await downloads.serve(reads, stored, request)
 
 
-@router.post("/robots/{robot}/poses", status_code=201, dependencies=JSON_ONLY)
+@router.post("/robots/{robot}/poses", status_code=201, dependencies=[SIM, *JSON_ONLY])
 def record_poses(
     session: SessionDep, blobs: BlobsDep, robot: Annotated[str, Path()], body: PoseRecording
 ) -> dict[str, int]:
@@ -129,11 +133,12 @@ def record_poses(
     return {"recorded": pose_log.record(session, robot, body.samples)}
 
 
-@router.api_route(
+@get_and_head(
+    router,
     "/robots/{robot}/animation.glb",
-    methods=["GET", "HEAD"],
     response_class=Response,
     responses=MESH_RESPONSES,
+    dependencies=[READ],
 )
 async def robot_animation(
     request: Request,
@@ -160,4 +165,4 @@ async def robot_animation(
 
     posed = await to_thread.run_sync(render, limiter=RENDERING)
     stored = downloads.generated(posed, "animation.glb", request.url.path)
-    return await downloads.serve(reads, stored, request.method, request.headers, request.url.path)
+    return await downloads.serve(reads, stored, request)

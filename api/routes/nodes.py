@@ -8,14 +8,15 @@ from urllib.parse import urlencode
 from fastapi import APIRouter, Body, Query, Request, Response
 
 from api import fast_paths
-from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, SessionDep
+from api.auth import ADMIN, READ, WRITE, CallerDep
+from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, NodePageSize, PageSize, SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.responses import document
 from lom.node import MAX_REVISION, HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
 from lom.types import NO_NUL, NodeId
 from storage import nodes, rows
 
-router = APIRouter(prefix="/nodes", tags=["nodes"], dependencies=JSON_ONLY)
+router = APIRouter(prefix="/nodes", tags=["nodes"])
 
 NodeIdPath = Annotated[NodeId, "node id"]
 DOCUMENT: dict[int | str, dict[str, Any]] = {
@@ -23,11 +24,12 @@ DOCUMENT: dict[int | str, dict[str, Any]] = {
 }
 
 
-@router.get("", response_model=NodePage)
+@router.get("", response_model=NodePage, dependencies=[READ, *JSON_ONLY])
 def list_nodes(
     request: Request,
     session: SessionDep,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+    caller: CallerDep,
+    limit: NodePageSize,
     cursor: Annotated[str | None, Query(max_length=400, pattern=NO_NUL)] = None,
     device_type: Annotated[str | None, Query(max_length=64, pattern=NO_NUL)] = None,
     device_type_version: Annotated[str | None, Query(max_length=64, pattern=NO_NUL)] = None,
@@ -48,6 +50,7 @@ def list_nodes(
         floor=floor,
         room=room,
         name_prefix=name_prefix,
+        reach=(caller.node_prefixes, caller.sites) if caller.limited else None,
     )
     page = nodes.list_nodes(session, filters, limit=limit, cursor=cursor)
     headers = {}
@@ -57,16 +60,17 @@ def list_nodes(
     return document(page.model_dump_json().encode(), headers=headers)
 
 
-@router.post("", status_code=201, responses={201: DOCUMENT[200]})
-def create_node(session: SessionDep, node: NodeCreate) -> Response:
+@router.post("", status_code=201, responses={201: DOCUMENT[200]}, dependencies=[WRITE, *JSON_ONLY])
+def create_node(session: SessionDep, node: NodeCreate, caller: CallerDep) -> Response:
     """Create a node; LOM models left out come from its device type's template."""
+    caller.require_node(node.id, node.location.site, loc=("id",))
     public = nodes.create_node(session, node)
     body, _ = rows.render(public)
     tag = nodes.etag(public.revision, public.created_at)
     return document(body, tag, status=201, headers={"Location": f"/api/v1/nodes/{public.id}"})
 
 
-@router.get("/{node_id}", responses=DOCUMENT)
+@router.get("/{node_id}", responses=DOCUMENT, dependencies=[READ, *JSON_ONLY])
 async def get_node(
     documents: DocumentsDep, node_id: NodeIdPath, if_none_match: IfNoneMatchDep
 ) -> Response:
@@ -74,18 +78,23 @@ async def get_node(
     return await fast_paths.respond(documents, node_id, if_none_match, "node")
 
 
-@router.put("/{node_id}", responses=DOCUMENT)
+@router.put("/{node_id}", responses=DOCUMENT, dependencies=[WRITE, *JSON_ONLY])
 def replace_node(
-    session: SessionDep, node_id: NodeIdPath, node: NodeCreate, if_match: IfMatchDep
+    session: SessionDep,
+    node_id: NodeIdPath,
+    node: NodeCreate,
+    if_match: IfMatchDep,
+    caller: CallerDep,
 ) -> Response:
     """Replace the node with the document given (the shape GET returns)."""
+    caller.require_node(node_id, node.location.site, loc=("location", "site"))
     return _written(nodes.replace_node(session, node_id, node, if_match=if_match))
 
 
 @router.patch(
     "/{node_id}",
     responses=DOCUMENT,
-    dependencies=MERGE_PATCH_ONLY,
+    dependencies=[WRITE, *JSON_ONLY, *MERGE_PATCH_ONLY],
     openapi_extra={
         "requestBody": {
             "required": True,
@@ -98,12 +107,17 @@ def patch_node(
     node_id: NodeIdPath,
     if_match: IfMatchDep,
     patch: Annotated[dict[str, Any], Body(media_type=MERGE_PATCH)],
+    caller: CallerDep,
 ) -> Response:
     """Change part of the node with a JSON merge patch (RFC 7396)."""
+    moved = patch.get("location")
+    if isinstance(moved, dict) and "site" in moved:  # not out of the caller's reach
+        site = moved["site"] if isinstance(moved["site"], str) else None
+        caller.require_node(node_id, site, loc=("location", "site"))
     return _written(nodes.patch_node(session, node_id, patch, if_match=if_match))
 
 
-@router.delete("/{node_id}", status_code=204)
+@router.delete("/{node_id}", status_code=204, dependencies=[ADMIN, *JSON_ONLY])
 def delete_node(
     session: SessionDep,
     node_id: NodeIdPath,
@@ -115,14 +129,14 @@ def delete_node(
     return Response(status_code=204)
 
 
-@router.get("/{node_id}/history")
+@router.get("/{node_id}/history", dependencies=[READ, *JSON_ONLY])
 def node_history(
     session: SessionDep,
+    limit: PageSize,
     node_id: NodeIdPath,
     after: Annotated[
         int | None, Query(ge=0, le=MAX_REVISION, description="Continue after this revision")
     ] = None,
-    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
 ) -> HistoryPage:
     """Every revision of the node, oldest first, with the merge patch that made it."""
     return nodes.history(session, node_id, after=after, limit=limit)

@@ -6,6 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
+from api.auth import READ, CallerDep, require_nodes
 from api.deps import RouteGraphDep, SessionDep
 from lom.routes import MAX_HOPS, MAX_K, RouteAnswer, RouteGraphPublic
 from lom.routing.search import Constraints
@@ -19,10 +20,11 @@ def kinds(value: str | None) -> frozenset[str]:
     return frozenset(k.strip() for k in (value or "").split(",") if k.strip())
 
 
-@router.get("")
+@router.get("", dependencies=[READ])
 def find_route(
     session: SessionDep,
     graphs: RouteGraphDep,
+    caller: CallerDep,
     start: Annotated[NodeId, Query(alias="from", description="Node to start at")],
     end: Annotated[NodeId, Query(alias="to", description="Node to reach")],
     step_free: Annotated[bool, Query(description="Only step-free edges: no stairs")] = False,
@@ -43,11 +45,12 @@ def find_route(
     Out-of-service nodes are never passed.  With no route, a 422 names the
     constraint that cut it off.
     """
+    require_nodes(session, caller, {"from": start, "to": end})
     constraints = Constraints(step_free=step_free, avoid=kinds(avoid), max_hops=max_hops)
     return routes.route(session, graphs, start, end, constraints, k=k)
 
 
-@router.get("/graph")
+@router.get("/graph", dependencies=[READ])
 def graph_status(session: SessionDep, graphs: RouteGraphDep) -> RouteGraphPublic:
     """The in-memory graph the searches use: its revision, size and landmarks."""
     return RouteGraphPublic.model_validate(graphs.status(session), from_attributes=True)

@@ -11,6 +11,7 @@ from anyio import to_thread
 from fastapi import APIRouter, Body, Path, Query, Request, Response, WebSocket
 from fastapi.responses import StreamingResponse
 
+from api.auth import READ, SIM, CallerDep
 from api.deps import RunsDep, WriteSessionDep
 from api.media import JSON_ONLY
 from lom.errors import Invalid, NotFound
@@ -25,33 +26,37 @@ MAX_WINDOWS = 10_000
 OVERRIDE = {"model": -1, "off": 0, "on": 1}
 
 
-@router.post("", status_code=201, dependencies=JSON_ONLY)
-async def create_run(runs: RunsDep, body: SimCreate, response: Response) -> SimPublic:
+@router.post("", status_code=201, dependencies=[SIM, *JSON_ONLY])
+async def create_run(
+    runs: RunsDep, body: SimCreate, response: Response, caller: CallerDep
+) -> SimPublic:
     """A run of the robot's nodes, each behaving as its performance model's reference says."""
+    caller.require_site(body.robot, loc=("robot",))
     run = await runs.create(body)
     response.headers["Location"] = f"/api/v1/sims/{run.id}"
     return run.public()
 
 
-@router.get("")
-async def list_runs(runs: RunsDep) -> dict[str, list[SimPublic]]:
-    return {"items": [run.public() for run in runs.runs.values()]}
+@router.get("", dependencies=[READ])
+async def list_runs(runs: RunsDep, caller: CallerDep) -> dict[str, list[SimPublic]]:
+    seen = (r for r in runs.runs.values() if not caller.limited or r.robot in caller.sites)
+    return {"items": [run.public() for run in seen]}
 
 
-@router.get("/{run_id}")
+@router.get("/{run_id}", dependencies=[READ])
 async def get_run(runs: RunsDep, run_id: RunId) -> SimPublic:
     """The run's state, simulated time, legs (angles, contact, foot) and bandwidth so far."""
     return runs.get(run_id).public()
 
 
-@router.delete("/{run_id}", status_code=204)
+@router.delete("/{run_id}", status_code=204, dependencies=[SIM])
 async def delete_run(runs: RunsDep, run_id: RunId) -> Response:
     runs.get(run_id)
     await runs.delete(run_id)
     return Response(status_code=204)
 
 
-@router.post("/{run_id}/start", dependencies=JSON_ONLY)
+@router.post("/{run_id}/start", dependencies=[SIM, *JSON_ONLY])
 async def start_run(
     runs: RunsDep, run_id: RunId, body: Annotated[SimStart | None, Body()] = None
 ) -> SimPublic:
@@ -59,24 +64,24 @@ async def start_run(
     return runs.start(run_id, (body or SimStart()).factor()).public()
 
 
-@router.post("/{run_id}/pause")
+@router.post("/{run_id}/pause", dependencies=[SIM])
 async def pause_run(runs: RunsDep, run_id: RunId) -> SimPublic:
     return (await runs.pause(run_id)).public()
 
 
-@router.post("/{run_id}/stop")
+@router.post("/{run_id}/stop", dependencies=[SIM])
 async def stop_run(runs: RunsDep, run_id: RunId) -> SimPublic:
     """Stop for good: the last frame is persisted, the run can be read but not restarted."""
     return (await runs.stop(run_id)).public()
 
 
-@router.post("/{run_id}/step", dependencies=JSON_ONLY)
+@router.post("/{run_id}/step", dependencies=[SIM, *JSON_ONLY])
 async def step_run(runs: RunsDep, run_id: RunId, body: SimStep) -> SimPublic:
     """Advance a run that is not running by ``ticks`` and persist where it ends."""
     return (await runs.step(run_id, body.ticks)).public()
 
 
-@router.get("/{run_id}/bandwidth")
+@router.get("/{run_id}/bandwidth", dependencies=[READ])
 async def run_bandwidth(
     runs: RunsDep,
     run_id: RunId,
@@ -118,7 +123,7 @@ async def run_bandwidth(
     return await to_thread.run_sync(report)
 
 
-@router.put("/{run_id}/lesions/{leg}", dependencies=JSON_ONLY)
+@router.put("/{run_id}/lesions/{leg}", dependencies=[SIM, *JSON_ONLY])
 def set_lesion(
     session: WriteSessionDep, runs: RunsDep, run_id: RunId, leg: LegName, body: LesionSet
 ) -> SimPublic:
@@ -139,6 +144,7 @@ def set_lesion(
     "/{run_id}/stream",
     response_class=StreamingResponse,
     responses={200: {"content": {"text/event-stream": {}}}},
+    dependencies=[READ],
 )
 async def stream_run(runs: RunsDep, run_id: RunId, request: Request) -> StreamingResponse:
     """Server-sent events: ``pose`` (legs' angles, contact, feet) every frame, ``nv`` (the

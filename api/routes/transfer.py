@@ -7,6 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import StreamingResponse
 
+from api.auth import READ, WRITE, CallerDep
 from api.deps import DatabaseDep, SessionDep, SettingsDep
 from lom.transfer import Bundle, ImportReport
 from storage import bundle
@@ -33,22 +34,32 @@ async def raw_json_body(request: Request, settings: SettingsDep) -> bytes:
 RawJsonBody = Annotated[bytes, Depends(raw_json_body)]
 
 
-@router.post("/import", openapi_extra={"requestBody": {"required": True, "content": BUNDLE_SCHEMA}})
+@router.post(
+    "/import",
+    openapi_extra={"requestBody": {"required": True, "content": BUNDLE_SCHEMA}},
+    dependencies=[WRITE],
+)
 def import_bundle(
     session: SessionDep,
+    caller: CallerDep,
     body: RawJsonBody,
     mode: Annotated[
         bundle.Mode, Query(description="create: existing ids are an error; upsert: replace them")
     ] = "create",
 ) -> ImportReport:
     """Import nodes and device types, all or nothing."""
+    caller.require_unlimited("an import")
     device_types, items = read_bundle(body)
     return bundle.import_bundle(session, device_types, items, mode=mode)
 
 
 @router.get(
-    "/export", response_class=StreamingResponse, responses={200: {"content": BUNDLE_SCHEMA}}
+    "/export",
+    response_class=StreamingResponse,
+    responses={200: {"content": BUNDLE_SCHEMA}},
+    dependencies=[READ],
 )
-def export_bundle(database: DatabaseDep) -> StreamingResponse:
+def export_bundle(database: DatabaseDep, caller: CallerDep) -> StreamingResponse:
     """Every device type and node, in the shape ``POST /import`` takes back unchanged."""
+    caller.require_unlimited("an export")
     return StreamingResponse(bundle.export_stream(database), media_type="application/json")

@@ -7,13 +7,16 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response
 
 from api import downloads
+from api.auth import READ, WRITE, CallerDep, demand
 from api.deps import AcksDep, BlobsDep, FileReadsDep, SessionDep, SettingsDep
 from api.responses import file_status
 from lom import files as lom_files
+from lom.access import Scope
+from lom.errors import Invalid
 from lom.file_transfer import MAX_SLICE, Ack, FileRequest, FileStatusBody, Position, SessionOpen
 from lom.types import NodeId
 from models3d.validate import inspect_upload
-from storage import transfers
+from storage import quotas, transfers
 from storage.types import utcnow
 
 router = APIRouter(prefix="/nodes/{node_id}/files/{index}/sessions", tags=["file transfer"])
@@ -34,7 +37,10 @@ async def slice_body(request: Request) -> bytes:
 
 
 @router.post(
-    "", status_code=201, responses={200: {"model": FileStatusBody}, 201: {"model": FileStatusBody}}
+    "",
+    status_code=201,
+    responses={200: {"model": FileStatusBody}, 201: {"model": FileStatusBody}},
+    dependencies=[READ],
 )
 def open_session(
     request: Request,
@@ -43,21 +49,31 @@ def open_session(
     node_id: NodeId,
     index: Index,
     body: SessionOpen,
+    caller: CallerDep,
+    settings: SettingsDep,
 ) -> Response:
     """Open a transfer (or look a file up): the answer is the file status, and the session URL."""
+    if body.request in (FileRequest.OPEN_TO_RECEIVE, FileRequest.OPEN_TO_RECEIVE_RA):
+        demand(caller, Scope.write)  # the server receives: the caller writes the file
     if body.request == FileRequest.DIRECTORY_LOOKUP:
         return file_status(transfers.lookup(session, node_id, index))
-    opened = transfers.open_session(session, blobs, node_id, index, body, utcnow())
+    if body.slice_size > settings.max_slice_bytes:
+        raise Invalid(f"slices are at most {settings.max_slice_bytes} bytes", loc=("slice_size",))
+    if body.window > settings.max_window:
+        raise Invalid(f"windows are at most {settings.max_window} slices", loc=("window",))
+    now = utcnow()
+    quotas.check_transfers(session, caller.key, settings.max_transfers_per_token, now)
+    opened = transfers.open_session(session, blobs, node_id, index, body, now, caller.key)
     return file_status(opened, 201, {"Location": f"{request.url.path}/{opened.session}"})
 
 
-@router.get("/{sid}", response_model=FileStatusBody)
+@router.get("/{sid}", response_model=FileStatusBody, dependencies=[READ])
 def session_status(session: SessionDep, node_id: NodeId, index: Index, sid: SessionId) -> Response:
     """The session's file status (the nvoFileStatus a LonWorks initiator polls)."""
     return file_status(transfers.status(session, node_id, index, sid, utcnow()))
 
 
-@router.put("/{sid}/position", response_model=FileStatusBody)
+@router.put("/{sid}/position", response_model=FileStatusBody, dependencies=[READ])
 def set_position(
     session: SessionDep, node_id: NodeId, index: Index, sid: SessionId, body: Position
 ) -> Response:
@@ -69,6 +85,7 @@ def set_position(
     "/{sid}/slices/{n}",
     response_class=Response,
     responses={200: {"content": {"application/octet-stream": {}}}},
+    dependencies=[READ],
 )
 async def read_slice(
     reads: FileReadsDep, node_id: NodeId, index: Index, sid: SessionId, n: SliceNumber
@@ -92,6 +109,7 @@ async def read_slice(
             },
         }
     },
+    dependencies=[WRITE],
 )
 def write_slice(
     session: SessionDep,
@@ -109,7 +127,7 @@ def write_slice(
     return file_status(body, headers=headers)
 
 
-@router.post("/{sid}/ack", response_model=FileStatusBody)
+@router.post("/{sid}/ack", response_model=FileStatusBody, dependencies=[READ])
 async def acknowledge(
     acks: AcksDep, node_id: NodeId, index: Index, sid: SessionId, body: Ack
 ) -> Response:
@@ -121,9 +139,10 @@ async def acknowledge(
     return await downloads.ack_response(acks, node_id, index, sid, body, utcnow())
 
 
-@router.delete("/{sid}", response_model=FileStatusBody)
+@router.delete("/{sid}", response_model=FileStatusBody, dependencies=[READ])
 def close(
     session: SessionDep,
+    settings: SettingsDep,
     blobs: BlobsDep,
     node_id: NodeId,
     index: Index,
@@ -135,6 +154,14 @@ def close(
     A written mesh must load and not be degenerate, or the close is refused (422)."""
     return file_status(
         transfers.close(
-            session, blobs, node_id, index, sid, utcnow(), discard=discard, inspect=inspect_upload
+            session,
+            blobs,
+            node_id,
+            index,
+            sid,
+            utcnow(),
+            discard=discard,
+            inspect=inspect_upload,
+            quota=settings.node_quota_bytes,
         )
     )

@@ -7,13 +7,14 @@ from typing import Annotated
 
 from fastapi import APIRouter, Depends, Header, HTTPException, Path, Request, Response
 
+from api.auth import READ, WRITE, CallerDep
 from api.deps import BlobsDep, SessionDep, SettingsDep
 from api.problems import problem
 from api.tus import TUS_VERSION
 from lom.errors import BadRequest, Invalid
 from lom.types import NodeId
 from models3d.validate import inspect_upload
-from storage import uploads
+from storage import quotas, uploads
 from storage.types import utcnow
 
 EXTENSIONS = "creation,checksum,termination,expiration"
@@ -29,16 +30,15 @@ async def tus_resumable(request: Request) -> None:
         )
 
 
-router = APIRouter(
-    prefix="/nodes/{node_id}/uploads", tags=["uploads (tus)"], dependencies=[Depends(tus_resumable)]
-)
+TUS = Depends(tus_resumable)
+router = APIRouter(prefix="/nodes/{node_id}/uploads", tags=["uploads (tus)"])
 
 
 def _headers(**extra: str) -> dict[str, str]:
     return {"Tus-Resumable": TUS_VERSION, **extra}
 
 
-@router.options("", status_code=204)
+@router.options("", status_code=204, dependencies=[READ, TUS])
 def capabilities(settings: SettingsDep, node_id: NodeId) -> Response:
     """What this tus server offers."""
     return Response(
@@ -54,12 +54,13 @@ def capabilities(settings: SettingsDep, node_id: NodeId) -> Response:
     )
 
 
-@router.post("", status_code=201)
+@router.post("", status_code=201, dependencies=[WRITE, TUS])
 def create(
     request: Request,
     session: SessionDep,
     blobs: BlobsDep,
     settings: SettingsDep,
+    caller: CallerDep,
     node_id: NodeId,
     upload_length: Annotated[str | None, Header(alias="Upload-Length")] = None,
     upload_metadata: Annotated[str, Header(alias="Upload-Metadata", max_length=2000)] = "",
@@ -70,6 +71,7 @@ def create(
     """
     if upload_length is None or not upload_length.isdigit():
         raise BadRequest("Upload-Length is a whole number of bytes", loc=("Upload-Length",))
+    quotas.check_transfers(session, caller.key, settings.max_transfers_per_token, utcnow())
     row, finished = uploads.create(
         session,
         blobs,
@@ -80,6 +82,8 @@ def create(
         max_bytes=settings.max_file_bytes,
         expires_s=settings.upload_expires_s,
         check=inspect_upload,
+        quota=settings.node_quota_bytes,
+        token_id=caller.key,
     )
     if finished is not None and finished.refused is not None:
         return _refused(request, finished.refused)
@@ -103,7 +107,7 @@ def _refused(request: Request, refused: Invalid) -> Response:
     )
 
 
-@router.head("/{uid}")
+@router.head("/{uid}", dependencies=[READ, TUS])
 def offset(session: SessionDep, node_id: NodeId, uid: UploadId) -> Response:
     """How much has arrived: the client resumes from ``Upload-Offset`` (the length when done)."""
     row = uploads.get(session, node_id, uid, utcnow())
@@ -134,11 +138,12 @@ async def chunk_body(request: Request, settings: SettingsDep) -> bytes:
     return bytes(body)
 
 
-@router.patch("/{uid}")
+@router.patch("/{uid}", dependencies=[WRITE, TUS])
 def append(
     request: Request,
     session: SessionDep,
     blobs: BlobsDep,
+    settings: SettingsDep,
     node_id: NodeId,
     uid: UploadId,
     data: Annotated[bytes, Depends(chunk_body)],
@@ -158,13 +163,14 @@ def append(
         checksum=upload_checksum,
         now=utcnow(),
         check=inspect_upload,
+        quota=settings.node_quota_bytes,
     )
     if done.refused is not None:
         return _refused(request, done.refused)
     return Response(status_code=204, headers=_headers(**{"Upload-Offset": str(done.offset)}))
 
 
-@router.delete("/{uid}", status_code=204)
+@router.delete("/{uid}", status_code=204, dependencies=[WRITE, TUS])
 def terminate(session: SessionDep, node_id: NodeId, uid: UploadId) -> Response:
     """Abandon the upload and what it received; a finished one is forgotten, its file kept."""
     uploads.terminate(session, node_id, uid, utcnow())

@@ -6,20 +6,21 @@ from typing import Any
 
 from fastapi import APIRouter, Response
 
+from api.auth import READ, WRITE
 from api.deps import IfMatchDep, IfNoneMatchDep, RunsDep, SessionDep
 from api.media import JSON_ONLY
 from api.responses import json_body, matches, not_modified
 from lom.types import Identifier, Model, NodeId
 from storage import variables
 
-router = APIRouter(prefix="/nodes/{node_id}/nv", tags=["network variables"], dependencies=JSON_ONLY)
+router = APIRouter(prefix="/nodes/{node_id}/nv", tags=["network variables"])
 
 
 class ValueWrite(Model):
     value: Any
 
 
-@router.get("")
+@router.get("", dependencies=[READ, *JSON_ONLY])
 def list_variables(session: SessionDep, node_id: NodeId, if_none_match: IfNoneMatchDep) -> Response:
     """Every network variable of the node, with the block that owns it."""
     found, tag = variables.list_variables(session, node_id)
@@ -28,7 +29,7 @@ def list_variables(session: SessionDep, node_id: NodeId, if_none_match: IfNoneMa
     return json_body({"items": found}, tag)
 
 
-@router.get("/{name}")
+@router.get("/{name}", dependencies=[READ, *JSON_ONLY])
 def get_variable(
     session: SessionDep, node_id: NodeId, name: Identifier, if_none_match: IfNoneMatchDep
 ) -> Response:
@@ -39,7 +40,7 @@ def get_variable(
     return json_body(found, tag)
 
 
-@router.put("/{name}")
+@router.put("/{name}", dependencies=[WRITE, *JSON_ONLY])
 def write_variable(
     session: SessionDep,
     runs: RunsDep,

@@ -18,6 +18,7 @@ from tests.factories import (
     sha256,
     tag,
     unique,
+    wipe,
 )
 
 pytestmark = pytest.mark.anyio
@@ -145,9 +146,6 @@ async def test_a_pinned_draft_artefact_cannot_be_replaced(client, snapshot):
 async def test_a_template_may_reference_another_types_artefact_and_still_round_trip(
     client, database
 ):
-    from sqlalchemy import delete
-
-    from storage import orm
 
     owner, user = "zzz-owner", "aaa-user"
     await device_type(client, owner)
@@ -164,9 +162,7 @@ async def test_a_template_may_reference_another_types_artefact_and_still_round_t
         },
     )
     exported = (await client.get("/export")).json()
-    with database.write() as s:
-        for table in reversed(orm.Base.metadata.sorted_tables):
-            s.execute(delete(table))
+    wipe(database)
     response = await client.post("/import", json=exported)
     assert response.status_code == 200, response.text
     assert (await client.get("/export")).json() == exported

@@ -13,7 +13,7 @@ import pytest
 
 from api.deps import get_database, get_documents
 from api.main import create_app
-from storage.config import Settings
+from tests.conftest import api_client, settings_for_tests
 from tests.factories import create
 
 pytestmark = pytest.mark.anyio
@@ -23,14 +23,15 @@ DATA = bytes(range(256)) * 4 + b"tail"  # 1,028 bytes: ranges and slices cross 6
 
 
 @pytest.fixture
-async def clients(app: Any, database: Any, database_url: str) -> AsyncIterator[Any]:
-    plain = create_app(Settings(database_url=database_url), database=database, fast_paths=False)
+async def clients(
+    app: Any, database: Any, database_url: str, admin_token: str
+) -> AsyncIterator[Any]:
+    plain = create_app(settings_for_tests(database_url), database=database, fast_paths=False)
     plain.dependency_overrides[get_database] = lambda: database
     plain.dependency_overrides[get_documents] = lambda: app.state.documents
-    for name in ("database", "documents", "blobs", "file_reads", "acks"):
+    for name in ("database", "documents", "blobs", "file_reads", "acks", "tokens"):
         setattr(plain.state, name, getattr(app.state, name))
-    fast = httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://t/api/v1")
-    slow = httpx.AsyncClient(transport=httpx.ASGITransport(app=plain), base_url="http://t/api/v1")
+    fast, slow = api_client(app, admin_token), api_client(plain, admin_token)
     async with fast, slow:
         yield fast, slow
 

@@ -9,10 +9,10 @@ import asyncio
 from collections.abc import AsyncIterator, Iterator
 from typing import Any
 
-import httpx
 import pytest
 
 from api.main import create_app
+from lom.access import Scope
 from storage import orm, robots
 from storage.acks import Acks, SqliteAcks
 from storage.blobs import DatabaseBlobs
@@ -20,6 +20,7 @@ from storage.config import Settings
 from storage.db import Database
 from storage.documents import DocumentReader, SqliteDocumentReader
 from storage.file_reads import FileReads, SqliteFileReads
+from storage.tokens import TokenBook
 from tests.api.test_fast_paths import (  # noqa: F401  (collected here with these fixtures)
     test_a_scene_whose_mesh_is_a_generated_or_missing_file,
     test_acknowledgements_move_the_window,
@@ -29,7 +30,7 @@ from tests.api.test_fast_paths import (  # noqa: F401  (collected here with thes
     test_scenes,
     test_slices,
 )
-from tests.conftest import fresh_database_url
+from tests.conftest import api_client, fresh_database_url, make_token, settings_for_tests
 
 pytestmark = pytest.mark.anyio
 
@@ -53,6 +54,7 @@ async def clients(file_database) -> AsyncIterator[Any]:
         "file_reads": FileReads.for_database(database, blobs),
         "acks": Acks.for_database(database),
         "site_store": robots.loop_store(database, blobs),
+        "tokens": TokenBook(database, cache_s=0),
     }
     assert isinstance(fast_state["documents"], SqliteDocumentReader)
     assert isinstance(fast_state["file_reads"], SqliteFileReads)
@@ -65,17 +67,16 @@ async def clients(file_database) -> AsyncIterator[Any]:
         "file_reads": FileReads(database, blobs),
         "acks": Acks(database),
         "site_store": None,
+        "tokens": TokenBook(database, cache_s=0),
     }
     apps = []
     for state, fast_paths in ((fast_state, True), (plain_state, False)):
-        app = create_app(Settings(database_url=url), database=database, fast_paths=fast_paths)
+        app = create_app(settings_for_tests(url), database=database, fast_paths=fast_paths)
         for name, value in state.items():
             setattr(app.state, name, value)
         apps.append(app)
-    fast, slow = (
-        httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://t/api/v1")
-        for app in apps
-    )
+    token = make_token(database, "test admin", [Scope.admin])
+    fast, slow = (api_client(app, token) for app in apps)
     async with fast, slow:
         yield fast, slow
     for value in fast_state.values():

@@ -14,7 +14,11 @@ import pytest
 from typer.testing import CliRunner
 
 from api.cli import app as cli
-from storage.config import get_settings
+from lom.access import Scope, TokenCreate
+from storage import tokens
+from storage.config import Settings, get_settings
+from storage.db import Database
+from storage.types import utcnow
 from tests.conftest import fresh_database_url
 
 STARTUP_SECONDS = 30
@@ -26,8 +30,29 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+class Served(str):
+    """A running server's base URL, with an admin token for it in ``headers``."""
+
+    token: str
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"Authorization": f"Bearer {self.token}"}
+
+
+def admin_token(url: str) -> str:
+    """A fresh admin token in the database at ``url``."""
+    database = Database.open(Settings(database_url=url))
+    try:
+        with database.write() as s:
+            spec = TokenCreate(name="e2e admin", scopes=[Scope.admin])
+            return tokens.create(s, spec, utcnow()).token
+    finally:
+        database.dispose()
+
+
 @contextmanager
-def serving(url: str, **env: str) -> Iterator[str]:
+def serving(url: str, **env: str) -> Iterator[Served]:
     """A uvicorn process over the database at ``url`` (and ``env``); its base URL while it runs."""
     port = _free_port()
     proc = subprocess.Popen(
@@ -44,9 +69,10 @@ def serving(url: str, **env: str) -> Iterator[str]:
             "--log-level",
             "warning",
         ],
-        env={**os.environ, "LOM_DATABASE_URL": url, **env},
+        env={**os.environ, "LOM_DATABASE_URL": url, "LOM_RATE_PER_S": "0", **env},
     )
-    base = f"http://127.0.0.1:{port}"
+    base = Served(f"http://127.0.0.1:{port}")
+    base.token = admin_token(url)
     try:
         deadline = time.monotonic() + STARTUP_SECONDS
         while True:

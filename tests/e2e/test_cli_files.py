@@ -17,7 +17,9 @@ def test_put_list_get(server, tmp_path):
     source = tmp_path / "blob.bin"
     source.write_bytes(DATA)
     put = runner.invoke(
-        app, ["files", "put", "lab-office", "20", str(source), "--chunk", "700", "--server", server]
+        app,
+        ["files", "put", "lab-office", "20", str(source), "--chunk", "700", "--server", server],
+        env={"LOM_TOKEN": server.token},
     )
     assert put.exit_code == 0, put.output
     listed = runner.invoke(app, ["files", "list", "lab-office", "--server", server])
@@ -38,7 +40,7 @@ def test_put_resumes_an_interrupted_upload(server, tmp_path):
     name, index = base64.b64encode(b"part.bin").decode(), base64.b64encode(b"21").decode()
     meta = f"filename {name},index {index}"
     tus = {"Tus-Resumable": "1.0.0"}
-    with httpx.Client(base_url=f"{server}/api/v1") as c:
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c:
         created = c.post(
             "/nodes/lab-office/uploads",
             headers={**tus, "Upload-Length": str(len(DATA)), "Upload-Metadata": meta},
@@ -54,7 +56,11 @@ def test_put_resumes_an_interrupted_upload(server, tmp_path):
             },
         )
     (tmp_path / "part.bin.lom-upload").write_text(url)
-    put = runner.invoke(app, ["files", "put", "lab-office", "21", str(source), "--server", server])
+    put = runner.invoke(
+        app,
+        ["files", "put", "lab-office", "21", str(source), "--server", server],
+        env={"LOM_TOKEN": server.token},
+    )
     assert put.exit_code == 0, put.output
     assert not (tmp_path / "part.bin.lom-upload").exists()
     assert httpx.get(f"{server}/api/v1/nodes/lab-office/files/21").content == DATA

@@ -26,7 +26,13 @@ def file_url(server, tmp_path_factory):
     source.write_bytes(CONTENT)
     url = f"{server}/api/v1/nodes/lab-store/files/7"
     stored = curl(
-        "-T", str(source), "-H", "Content-Type: application/octet-stream", f"{url}?name=blob.bin"
+        "-T",
+        str(source),
+        "-H",
+        "Content-Type: application/octet-stream",
+        "-H",
+        f"Authorization: Bearer {server.token}",
+        f"{url}?name=blob.bin",
     )
     assert json.loads(stored.stdout)["sha256"] == hashlib.sha256(CONTENT).hexdigest()
     return url

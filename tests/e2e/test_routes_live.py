@@ -13,7 +13,10 @@ TO_SEMINAR = {"from": "lab-access", "to": "seminar-room"}
 
 def test_an_edit_through_one_process_reroutes_the_other_at_once(two_servers):
     one, two = two_servers
-    with httpx.Client(base_url=f"{one}/api/v1") as a, httpx.Client(base_url=f"{two}/api/v1") as b:
+    with (
+        httpx.Client(base_url=f"{one}/api/v1", headers=one.headers) as a,
+        httpx.Client(base_url=f"{two}/api/v1", headers=two.headers) as b,
+    ):
         assert a.get("/routes", params=TO_SEMINAR).json()["cost"] == 13.0
         assert b.get("/routes", params=TO_SEMINAR).json()["cost"] == 13.0
         r = b.patch(
@@ -36,7 +39,7 @@ def test_agent_jobs_run_in_the_background_and_report_progress(backend, tmp_path)
     with (
         seeded_database(backend, tmp_path) as url,
         serving(url, LOM_AGENT_WAIT_S="0") as base,
-        httpx.Client(base_url=f"{base}/api/v1") as c,
+        httpx.Client(base_url=f"{base}/api/v1", headers=base.headers) as c,
     ):
         r = c.post("/agents", json={"task": "locate", "from": "seminar-room", "tag": "tag-1001"})
         assert r.status_code in (201, 202)

@@ -25,7 +25,7 @@ def test_health_docs_and_openapi(server):
 
 
 def test_read_lom_and_revalidate(server):
-    with httpx.Client(base_url=f"{server}/api/v1") as c:
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c:
         first = c.get("/nodes/elma-leg-l1/lom")
         assert first.status_code == 200
         assert "nvoAlphaPos" in first.text
@@ -34,11 +34,11 @@ def test_read_lom_and_revalidate(server):
 
 
 def test_two_writers_with_the_same_if_match_one_wins(server):
-    with httpx.Client(base_url=f"{server}/api/v1") as c:
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c:
         tag = c.get("/nodes/lab-store").headers["etag"]
 
     def write(name: str) -> int:
-        with httpx.Client(base_url=f"{server}/api/v1") as c:
+        with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c:
             return c.patch(
                 "/nodes/lab-store",
                 json={"name": name},
@@ -51,11 +51,11 @@ def test_two_writers_with_the_same_if_match_one_wins(server):
 
 
 def test_many_concurrent_writers_lose_no_update(server):
-    with httpx.Client(base_url=f"{server}/api/v1") as c:
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c:
         start = c.get("/nodes/seminar-room").json()["revision"]
 
     def writes(worker: int) -> list[int]:
-        with httpx.Client(base_url=f"{server}/api/v1", timeout=30) as c:
+        with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers, timeout=30) as c:
             return [
                 c.patch(
                     "/nodes/seminar-room",
@@ -68,7 +68,7 @@ def test_many_concurrent_writers_lose_no_update(server):
     with ThreadPoolExecutor(6) as pool:
         statuses = [s for batch in pool.map(writes, range(6)) for s in batch]
     assert statuses == [200] * 30
-    with httpx.Client(base_url=f"{server}/api/v1") as c:
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c:
         assert c.get("/nodes/seminar-room").json()["revision"] == start + 30
         history = c.get("/nodes/seminar-room/history", params={"limit": 1000}).json()["items"]
         assert [h["revision"] for h in history] == list(range(1, start + 31))
@@ -83,7 +83,7 @@ def test_bad_input_over_http_is_problem_json(server):
 
 
 def test_fast_reads_see_every_commit_and_refuse_bad_ids(server):
-    with httpx.Client(base_url=f"{server}/api/v1") as c:
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c:
         before = c.get("/nodes/lab-bench-west")
         written = c.patch(
             "/nodes/lab-bench-west",
@@ -109,7 +109,7 @@ def test_a_connection_and_a_rename_of_its_target_never_both_win(server):
     switch = {"type": "SNVT_switch"}
     for i in range(8):
         target = f"race-lamp-{i}"
-        with httpx.Client(base_url=api) as c:
+        with httpx.Client(base_url=api, headers=server.headers) as c:
             assert (
                 c.post(
                     "/nodes",
@@ -134,7 +134,7 @@ def test_a_connection_and_a_rename_of_its_target_never_both_win(server):
             )
 
         def rename(target: str = target) -> int:
-            with httpx.Client(base_url=api, timeout=30) as c:
+            with httpx.Client(base_url=api, headers=server.headers, timeout=30) as c:
                 return c.put(
                     f"/nodes/{target}/lom/control",
                     json={
@@ -150,7 +150,7 @@ def test_a_connection_and_a_rename_of_its_target_never_both_win(server):
                 ).status_code
 
         def connect(target: str = target, i: int = i) -> int:
-            with httpx.Client(base_url=api, timeout=30) as c:
+            with httpx.Client(base_url=api, headers=server.headers, timeout=30) as c:
                 return c.post(
                     "/nodes",
                     json={

@@ -43,7 +43,7 @@ def wait_for(check, seconds: float = 20.0):
 
 @pytest.fixture
 def api(server) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=f"{server}/api/v1", timeout=30) as client:
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers, timeout=30) as client:
         yield client
 
 
@@ -113,7 +113,9 @@ def test_racing_creations_of_one_robot_make_one_run(api, server):
     from concurrent.futures import ThreadPoolExecutor
 
     def create(_: int) -> int:
-        with httpx.Client(base_url=f"{server}/api/v1", timeout=30) as client:
+        with httpx.Client(
+            base_url=f"{server}/api/v1", headers=server.headers, timeout=30
+        ) as client:
             return client.post("/sims", json={"robot": "elma-2"}).status_code
 
     with ThreadPoolExecutor(4) as pool:
@@ -130,14 +132,16 @@ def test_a_stream_ends_when_its_run_stops(api, server):
     for kind, _ in events(api, f"/sims/{run['id']}/stream"):
         seen.append(kind)
         if seen.count("pose") == 3:
-            with httpx.Client(base_url=f"{server}/api/v1", timeout=30) as other:
+            with httpx.Client(
+                base_url=f"{server}/api/v1", headers=server.headers, timeout=30
+            ) as other:
                 other.post(f"/sims/{run['id']}/stop")
     assert seen[-1] == "state"  # the stream closed itself after saying the run stopped
     api.delete(f"/sims/{run['id']}")
 
 
 def test_runs_of_two_robots_go_on_side_by_side(api, server):
-    with httpx.Client(base_url=f"{server}/api/v1", timeout=30) as client:
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers, timeout=30) as client:
         made = [client.post("/sims", json={"robot": r}).json()["id"] for r in ("elma", "elma-2")]
         for run in made:
             client.post(f"/sims/{run}/start", json={"speed": 5})

@@ -16,7 +16,13 @@ def test_a_slowly_streamed_chunk_does_not_hold_up_other_writes(server):
     uploads = f"{server}/api/v1/nodes/lab-store/uploads"
     name = base64.b64encode(b"slow.bin").decode()
     created = httpx.post(
-        uploads, headers={**TUS, "Upload-Length": "64", "Upload-Metadata": f"filename {name}"}
+        uploads,
+        headers={
+            **TUS,
+            **server.headers,
+            "Upload-Length": "64",
+            "Upload-Metadata": f"filename {name}",
+        },
     )
     assert created.status_code == 201, created.text
     first_half_sent, other_write_done = threading.Event(), threading.Event()
@@ -35,6 +41,7 @@ def test_a_slowly_streamed_chunk_does_not_hold_up_other_writes(server):
             content=body(),
             headers={
                 **TUS,
+                **server.headers,
                 "Upload-Offset": "0",
                 "Content-Type": "application/offset+octet-stream",
             },
@@ -46,7 +53,9 @@ def test_a_slowly_streamed_chunk_does_not_hold_up_other_writes(server):
     try:
         assert first_half_sent.wait(WAIT_SECONDS)
         answers["post"] = httpx.post(
-            f"{server}/api/v1/nodes", json={"id": "written-meanwhile", "name": "Meanwhile"}
+            f"{server}/api/v1/nodes",
+            json={"id": "written-meanwhile", "name": "Meanwhile"},
+            headers=server.headers,
         )
     finally:
         other_write_done.set()

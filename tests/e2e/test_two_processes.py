@@ -15,7 +15,12 @@ TUS = {"Tus-Resumable": "1.0.0"}
 
 def test_a_send_session_moves_between_processes(two_servers):
     files = [f"{base}/api/v1/nodes/lab-store/files" for base in two_servers]
-    put = httpx.put(f"{files[0]}/8", params={"name": "both.bin"}, content=CONTENT, headers=OCTETS)
+    put = httpx.put(
+        f"{files[0]}/8",
+        params={"name": "both.bin"},
+        content=CONTENT,
+        headers={**OCTETS, **two_servers[0].headers},
+    )
     assert put.status_code == 200, put.text
     opened = httpx.post(f"{files[1]}/8/sessions", json={"request": "open_to_send"})
     assert opened.status_code == 201, opened.text
@@ -43,15 +48,20 @@ def test_a_send_session_moves_between_processes(two_servers):
 
 def test_a_receive_session_written_through_both_is_published_once(two_servers):
     files = [f"{base}/api/v1/nodes/lab-store/files" for base in two_servers]
+    writer = two_servers[0].headers  # either server knows either token: one database
     opened = httpx.post(
-        f"{files[0]}/9/sessions", json={"request": "open_to_receive", "name": "written.bin"}
+        f"{files[0]}/9/sessions",
+        json={"request": "open_to_receive", "name": "written.bin"},
+        headers=writer,
     )
     assert opened.status_code == 201, opened.text
     path = opened.headers["location"]
     bases = itertools.cycle(two_servers)
     for n, start in enumerate(range(0, len(CONTENT) + 1, 32)):
         piece = CONTENT[start : start + 32]
-        wrote = httpx.put(f"{next(bases)}{path}/slices/{n}", content=piece, headers=OCTETS)
+        wrote = httpx.put(
+            f"{next(bases)}{path}/slices/{n}", content=piece, headers={**OCTETS, **writer}
+        )
         assert wrote.status_code == 200, wrote.text
         if len(piece) < 32:
             break
@@ -69,8 +79,10 @@ def test_a_tus_upload_resumes_on_the_other_process(two_servers):
         f"{k} {base64.b64encode(v.encode()).decode()}"
         for k, v in {"filename": "tus.bin", "index": "10"}.items()
     )
+    writer = two_servers[0].headers
     created = httpx.post(
-        uploads[0], headers={**TUS, "Upload-Length": str(len(CONTENT)), "Upload-Metadata": metadata}
+        uploads[0],
+        headers={**TUS, **writer, "Upload-Length": str(len(CONTENT)), "Upload-Metadata": metadata},
     )
     assert created.status_code == 201, created.text
     location = created.headers["location"]
@@ -82,6 +94,7 @@ def test_a_tus_upload_resumes_on_the_other_process(two_servers):
             content=chunk,
             headers={
                 **TUS,
+                **writer,
                 "Upload-Offset": str(offset),
                 "Content-Type": "application/offset+octet-stream",
             },

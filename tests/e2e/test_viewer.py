@@ -6,6 +6,7 @@ from pathlib import Path
 import httpx
 import pytest
 from playwright.sync_api import Page, sync_playwright
+from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
 pytestmark = pytest.mark.e2e
 CHROMIUM = "/usr/bin/chromium"
@@ -54,8 +55,9 @@ def ready(page: Page, view: str) -> None:
 
 
 def test_the_robot_walks_beside_its_variables(page, server):
-    page.goto(f"{server}/viewer/")
+    page.goto(f"{server}/viewer/#token={server.token}")  # as `make run` prints it
     ready(page, "robot")
+    assert "token" not in page.url  # kept for the tab, out of the address
     legs = page.evaluate("() => Object.keys(window.lomViewer.robot.legTransforms())")
     assert sorted(legs) == [f"elma-leg-{leg}" for leg in ("l1", "l2", "l3", "r1", "r2", "r3")]
     assert len(page.evaluate("() => window.lomViewer.robot.meshes()")) >= 7  # chassis, six legs
@@ -98,7 +100,7 @@ def test_the_robot_walks_beside_its_variables(page, server):
 
 
 def test_another_robot_leaves_the_first_ones_run_alone(page, server):
-    page.goto(f"{server}/viewer/")
+    page.goto(f"{server}/viewer/#robot&token={server.token}")
     ready(page, "robot")
     page.get_by_role("button", name="Create run").click()
     page.wait_for_function("() => window.lomViewer.robot.run !== null")
@@ -149,6 +151,34 @@ def test_a_route_between_two_lab_nodes_is_drawn_and_spoken(page, server):
     assert page.locator("#route-steps li").count() == 0
     assert page.locator("#plan polyline.route").count() == 0
     assert page.errors == []
+
+
+def test_without_a_token_it_shows_and_the_server_refuses_a_run(page, server):
+    page.goto(f"{server}/viewer/")
+    ready(page, "robot")
+    assert page.locator("#legs article.leg").count() == 6  # reads need no token by default
+    robot = page.locator("#sim-controls input[name=robot]")
+    robot.fill("elma-2")  # a robot with no run yet: creating one is the write
+    robot.dispatch_event("change")
+    page.wait_for_function("() => window.lomViewer.robot.site === 'elma-2'")
+    ready(page, "robot")
+    page.get_by_role("button", name="Create run").click()
+    try:
+        page.wait_for_function(
+            "() => document.getElementById('status').textContent.startsWith('Refused')"
+        )
+    except PlaywrightTimeout as exc:  # say what the page said instead
+        raise AssertionError(page.locator("#status").inner_text()) from exc
+    assert "'sim' scope" in page.locator("#status").inner_text()
+    page.get_by_label("Token", exact=True).fill(server.token)
+    page.get_by_role("button", name="Use", exact=True).click()
+    page.get_by_role("button", name="Create run").click()
+    page.wait_for_function("() => window.lomViewer.robot.run !== null")
+    assert page.evaluate("() => sessionStorage.getItem('lom-token')") == server.token
+    page.get_by_role("button", name="Stop").click()
+    page.wait_for_function("() => window.lomViewer.robot.run.state === 'stopped'")
+    # the browser logs the refused request itself; nothing else may have gone wrong
+    assert [e for e in page.errors if "401" not in e] == []
 
 
 def test_the_tabs_are_reachable_by_keyboard(page, server):

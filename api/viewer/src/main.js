@@ -1,8 +1,29 @@
 // The viewer: three views behind keyboard-reachable tabs; each loads when first shown.
-import { say } from "./api.js";
+import { adoptToken, say, setToken, token } from "./api.js";
 import { Building } from "./building.js";
 import { Experiments } from "./experiments.js";
 import { Robot } from "./robot.js";
+
+adoptToken(); // before the tabs read the address's fragment
+
+const tokenForm = document.getElementById("token-form");
+const held = () => {
+  tokenForm.elements.token.value = "";
+  tokenForm.elements.token.placeholder = token() ? "token held for this tab" : "lom_… (for sims, writes)";
+  tokenForm.elements.forget.hidden = !token();
+};
+tokenForm.addEventListener("submit", (event) => {
+  event.preventDefault();
+  setToken(tokenForm.elements.token.value.trim());
+  held();
+  say(token() ? "The token will go with every request from this tab." : "");
+});
+tokenForm.elements.forget.addEventListener("click", () => {
+  setToken(null);
+  held();
+  say("The token is forgotten.");
+});
+held();
 
 const views = { robot: null, building: null, experiments: null };
 const make = {

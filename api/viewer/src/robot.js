@@ -4,8 +4,9 @@
 import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
-import { API, ApiError, api, say } from "./api.js";
+import { API, ApiError, api, authHeaders, say, token } from "./api.js";
 import { lineChart } from "./chart.js";
+import { TokenEventSource } from "./stream.js";
 
 const SHOWN = [
   ["nviAlphaCmd", "alpha commanded"],
@@ -111,6 +112,7 @@ export class Robot {
   async load(site) {
     const token = (this.loading = (this.loading ?? 0) + 1);
     const current = () => token === this.loading; // a later load wins; this one drops out
+    this.wanted = site;
     say(`Loading ${site}…`);
     this.detach();
     const page = await api(`/nodes?site=${encodeURIComponent(site)}&limit=1000`);
@@ -126,7 +128,7 @@ export class Robot {
       place(frame, loc.pose);
       this.frames.set(node.id, frame);
     }
-    const loader = new GLTFLoader();
+    const loader = new GLTFLoader().setRequestHeader(authHeaders());
     await Promise.all(
       members.map(async ([node, loc]) => {
         const frame = this.frames.get(node.id);
@@ -317,7 +319,8 @@ export class Robot {
     );
     this.act = act;
     form.robot.addEventListener("change", () => {
-      this.ready = this.load(form.robot.value);
+      // a blur after a scripted change fires it again: the robot shown (or coming) stays
+      if (form.robot.value !== this.wanted) this.ready = this.load(form.robot.value);
     });
   }
 
@@ -356,7 +359,8 @@ export class Robot {
 
   listen(runId) {
     this.stream?.close();
-    const stream = new EventSource(`${API}/sims/${runId}/stream`);
+    const url = `${API}/sims/${runId}/stream`;
+    const stream = token() ? new TokenEventSource(url, authHeaders()) : new EventSource(url);
     this.stream = stream;
     stream.addEventListener("pose", (event) => {
       const { legs, t } = JSON.parse(event.data);

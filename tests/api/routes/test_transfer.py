@@ -3,19 +3,11 @@
 import json
 
 import pytest
-from sqlalchemy import delete
 
 from sim_bridge.seed import seed
-from storage import orm
-from tests.factories import edge, feature, node, problem_fields, tag
+from tests.factories import edge, feature, node, problem_fields, tag, wipe
 
 pytestmark = pytest.mark.anyio
-
-
-def _wipe(database):
-    with database.write() as s:
-        for table in reversed(orm.Base.metadata.sorted_tables):
-            s.execute(delete(table))
 
 
 async def test_export_imports_back_unchanged(client, database, app):
@@ -25,7 +17,7 @@ async def test_export_imports_back_unchanged(client, database, app):
     assert first.status_code == 200
     exported = first.json()
     assert {n["id"] for n in exported["nodes"]} >= {"elma-head", "elma-leg-l1", "lab-access"}
-    _wipe(database)
+    wipe(database)
     imported = await client.post("/import", json=exported)
     assert imported.status_code == 200, imported.text
     assert imported.json()["nodes_created"] == len(exported["nodes"])

@@ -1,0 +1,182 @@
+"""Who is calling, and may they: the token check, the rate limit and each route's scope.
+
+Two halves, because the fast paths answer before FastAPI routes anything:
+
+* :class:`Authenticate`, ASGI middleware in front of the fast paths, turns
+  the ``Authorization: Bearer`` header into a :class:`~lom.access.Principal`
+  on ``request.state.principal`` (401 for a bad, revoked or expired token,
+  or for no token where reads need one) and applies the caller's rate
+  (429 with ``Retry-After``).  It knows nothing of routes.
+* :func:`authorize`, the dependency every route declares with its scope
+  (``dependencies=[WRITE]``), refuses a caller without that scope (401 when
+  anonymous, else 403) or one limited to nodes the path does not name.
+
+A route that declares no scope fails tests/api/test_auth.py, which walks
+the OpenAPI document.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+import anyio.to_thread
+from fastapi import Depends, Request, Security
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer, SecurityScopes
+from sqlalchemy.orm import Session
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from api import errors
+from api.problems import problem
+from api.rate import RateLimiter
+from lom.access import Principal
+from lom.access import Scope as Grant
+from lom.errors import Forbidden, LomError, RateLimited, Unauthenticated
+from storage import nodes
+from storage.tokens import TokenBook
+
+bearer = HTTPBearer(
+    auto_error=False,
+    scheme_name="token",
+    description="A LOM API token (`lom token create`), as `Authorization: Bearer lom_…`",
+)
+
+
+def _bearer(scope: Scope) -> str | None:
+    """The token of the Authorization header; '' for a header that is not Bearer."""
+    for key, value in scope["headers"]:
+        if key == b"authorization":
+            kind, _, token = value.decode("latin-1").partition(" ")
+            return token.strip() if kind.lower() == "bearer" else ""
+    return None
+
+
+class Authenticate:
+    """Sets ``request.state.principal`` for every API request, or answers 401 / 429."""
+
+    def __init__(
+        self, app: ASGIApp, prefix: str, *, reads_need_token: bool, limiter: RateLimiter | None
+    ) -> None:
+        self.app = app
+        self.prefix = prefix
+        self.reads_need_token = reads_need_token
+        self.limiter = limiter
+        self.anonymous = Principal.anonymous(may_read=not reads_need_token)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] not in ("http", "websocket") or not scope["path"].startswith(self.prefix):
+            await self.app(scope, receive, send)
+            return
+        try:
+            principal = await self._principal(scope)
+            if self.limiter is not None:
+                client = scope.get("client")
+                # an anonymous caller is counted by address, so one cannot starve the rest
+                key = principal.token_id or f"anonymous@{client[0] if client else '?'}"
+                if wait := self.limiter.take(key):
+                    raise RateLimited(
+                        f"more than {self.limiter.rate:g} requests a second", retry_after_s=wait
+                    )
+        except LomError as exc:
+            await self._refuse(scope, receive, send, exc)
+            return
+        scope.setdefault("state", {})["principal"] = principal
+        await self.app(scope, receive, send)
+
+    async def _principal(self, scope: Scope) -> Principal:
+        token = _bearer(scope)
+        if token is None:
+            if self.reads_need_token:
+                raise Unauthenticated("this server needs a token for every request")
+            return self.anonymous
+        if not token:
+            raise Unauthenticated("the Authorization header must be 'Bearer <token>'")
+        book: TokenBook = scope["app"].state.tokens
+        if (known := book.cached(token)) is not None:
+            return known
+        return await anyio.to_thread.run_sync(book.check, token)
+
+    async def _refuse(self, scope: Scope, receive: Receive, send: Send, exc: LomError) -> None:
+        if scope["type"] == "websocket":
+            await send({"type": "websocket.close", "code": 1008, "reason": exc.message[:120]})
+            return
+        status = errors.status_for(exc)
+        response = problem(
+            status,
+            exc.title,
+            exc.message,
+            instance=scope["path"],
+            headers=errors.headers_for(exc, status),
+        )
+        await response(scope, receive, send)
+
+
+def caller(request: Request) -> Principal:
+    principal: Principal = request.scope["state"]["principal"]
+    return principal
+
+
+async def authorize(
+    security_scopes: SecurityScopes,
+    request: Request,
+    _: Annotated[HTTPAuthorizationCredentials | None, Security(bearer)],
+) -> Principal:
+    """The caller, if it holds every scope the route declares and reaches its node."""
+    principal = caller(request)
+    for name in security_scopes.scopes:
+        demand(principal, Grant(name))
+    if principal.limited:
+        await _check_reach(request, principal)
+    return principal
+
+
+def demand(principal: Principal, scope: Grant) -> None:
+    """Refuse a caller without ``scope``: 401 when it brought no token, else 403."""
+    if principal.has(scope):
+        return
+    if principal.token_id is None:
+        raise Unauthenticated(f"this needs a token with the {scope.value!r} scope")
+    held = ", ".join(sorted(principal.scopes)) or "none"
+    raise Forbidden(f"this needs the {scope.value!r} scope; the token has {held}")
+
+
+async def _check_reach(request: Request, principal: Principal) -> None:
+    params: dict[str, Any] = request.path_params
+    if (site := params.get("robot")) is not None:
+        principal.require_site(str(site), loc=("robot",))
+    if (run_id := params.get("run_id")) is not None:
+        run = request.app.state.runs.runs.get(run_id)
+        if run is not None:  # no such run: the route says 404
+            principal.require_site(run.robot, loc=("run_id",))
+    node_id = params.get("node_id")
+    if node_id is None or principal.by_prefix(str(node_id)):
+        return
+    site = None
+    if principal.sites:
+        site = await anyio.to_thread.run_sync(_site_of, request, str(node_id))
+    principal.require_node(str(node_id), site, loc=("node_id",))
+
+
+def require_nodes(session: Session, principal: Principal, named: dict[str, str | None]) -> None:
+    """Refuse a limited caller any of the nodes ``named`` (by the field that names it)."""
+    if not principal.limited:
+        return
+    for field, node_id in named.items():
+        if node_id is not None and not principal.by_prefix(node_id):
+            site = nodes.site_of(session, node_id) if principal.sites else None
+            principal.require_node(node_id, site, loc=(field,))
+
+
+def _site_of(request: Request, node_id: str) -> str | None:
+    with request.app.state.database.read() as session:
+        return nodes.site_of(session, node_id)
+
+
+def needs(scope: Grant) -> Any:
+    return Security(authorize, scopes=[scope.value])
+
+
+READ = needs(Grant.read)
+WRITE = needs(Grant.write)
+SIM = needs(Grant.sim)
+ADMIN = needs(Grant.admin)
+CallerDep = Annotated[Principal, Depends(caller)]

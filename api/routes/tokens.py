@@ -1,0 +1,40 @@
+"""API tokens: made (shown once), listed and revoked, by an admin."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Query, Request, Response
+
+from api.auth import ADMIN
+from api.deps import SessionDep
+from lom.access import ID_HEX, TokenCreate, TokenCreated, TokenPublic
+from storage import tokens
+from storage.types import utcnow
+
+router = APIRouter(prefix="/tokens", tags=["tokens"])
+TokenId = Annotated[str, Path(pattern=rf"^[0-9a-f]{{{ID_HEX}}}$")]
+
+
+@router.post("", status_code=201, dependencies=[ADMIN])
+def create_token(session: SessionDep, body: TokenCreate, response: Response) -> TokenCreated:
+    """A new token; its secret is in this answer and nowhere else, ever."""
+    created = tokens.create(session, body, utcnow())
+    response.headers["Location"] = f"/api/v1/tokens/{created.id}"
+    response.headers["Cache-Control"] = "no-store"
+    return created
+
+
+@router.get("", dependencies=[ADMIN])
+def list_tokens(
+    session: SessionDep, revoked: Annotated[bool, Query(description="Revoked ones too")] = False
+) -> dict[str, list[TokenPublic]]:
+    return {"items": tokens.list_tokens(session, revoked=revoked)}
+
+
+@router.delete("/{token_id}", status_code=204, dependencies=[ADMIN])
+def revoke_token(request: Request, session: SessionDep, token_id: TokenId) -> Response:
+    """Revoke the token: refused from now on here, within LOM_TOKEN_CACHE_S elsewhere."""
+    tokens.revoke(session, token_id, utcnow())
+    request.app.state.tokens.forget(token_id)
+    return Response(status_code=204)
