@@ -20,7 +20,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import anyio.to_thread
-from fastapi import Depends, Request, Security
+from fastapi import Depends, FastAPI, Request, Security
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer, SecurityScopes
 from sqlalchemy.orm import Session
 from starlette.types import ASGIApp, Receive, Scope, Send
@@ -180,3 +180,20 @@ WRITE = needs(Grant.write)
 SIM = needs(Grant.sim)
 ADMIN = needs(Grant.admin)
 CallerDep = Annotated[Principal, Depends(caller)]
+
+
+def document_anonymous_reads(app: FastAPI) -> None:
+    """Mark reads as needing no token in OpenAPI (``{}``: no security), when they need none."""
+    build = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = build()
+            for ops in schema.get("paths", {}).values():
+                for op in ops.values():
+                    if op.get("security") == [{bearer.scheme_name: [Grant.read.value]}]:
+                        op["security"].append({})
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]

@@ -10,10 +10,11 @@ from fastapi import FastAPI
 from starlette.middleware.cors import CORSMiddleware
 
 from api import errors, viewer_app
-from api.auth import Authenticate
+from api.auth import Authenticate, document_anonymous_reads
 from api.fast_paths import FastPaths
 from api.hygiene import Hygiene
 from api.limits import BodyLimit, BodyLimits
+from api.problems import ERRORS
 from api.rate import RateLimiter
 from api.routes import (
     agents,
@@ -122,7 +123,7 @@ def create_app(
         catalogue,
         tokens,
     ):
-        app.include_router(module.router, prefix=API_PREFIX)
+        app.include_router(module.router, prefix=API_PREFIX, responses=ERRORS)
     app.add_route(viewer_app.PREFIX, viewer_app.to_viewer, include_in_schema=False)
     app.mount(viewer_app.PREFIX, viewer_app.viewer(config.viewer_dir), name="viewer")
     app.add_middleware(TusResumableHeader, prefix=API_PREFIX)
@@ -151,6 +152,8 @@ def create_app(
             allow_headers=["*"],
             expose_headers=["ETag", "Location", "X-Request-ID", "Upload-Offset", "Tus-Resumable"],
         )
+    if not config.reads_need_token:
+        document_anonymous_reads(app)
     app.add_middleware(Hygiene)  # outermost: every answer gets its headers and log line
     errors.register(app)
     return app

@@ -6,6 +6,7 @@ import json
 from collections.abc import Sequence
 from typing import Any
 
+from pydantic import BaseModel, ConfigDict
 from starlette.responses import Response
 
 from lom.errors import Issue, Loc
@@ -53,3 +54,32 @@ def problem(
     return Response(
         json.dumps(body).encode(), status_code=status, media_type=PROBLEM_JSON, headers=headers
     )
+
+
+class Problem(BaseModel):
+    """The body of every error answer (RFC 9457), as OpenAPI documents it."""
+
+    model_config = ConfigDict(extra="allow")  # members a problem adds: file_status, cut_off_by …
+
+    type: str = "about:blank"
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
+    field: str | None = None
+    errors: list[dict[str, str]] | None = None
+    """One per offending field: its ``field``, JSON ``pointer`` and ``detail``."""
+
+
+def _documented(description: str) -> dict[str, Any]:
+    return {
+        "description": description,
+        "content": {PROBLEM_JSON: {"schema": Problem.model_json_schema()}},
+    }
+
+
+ERRORS: dict[int | str, dict[str, Any]] = {
+    "4XX": _documented("The request cannot be answered as asked: the problem says why"),
+    "5XX": _documented("The server could not answer now (503: retry after Retry-After)"),
+}
+"""Documented on every operation, so a client (or schemathesis) knows every error's shape."""

@@ -22,10 +22,30 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def admin_token(database_url: str) -> str:
+    """A fresh admin token in the database a benchmark serves (writes need one)."""
+    from lom.access import Scope, TokenCreate
+    from storage import tokens
+    from storage.config import Settings
+    from storage.db import Database
+    from storage.types import utcnow
+
+    database = Database.open(Settings(database_url=database_url))
+    try:
+        with database.write() as s:
+            spec = TokenCreate(name="bench", scopes=[Scope.admin])
+            return tokens.create(s, spec, utcnow()).token
+    finally:
+        database.dispose()
+
+
 def start(
     target: list[str], env: dict[str, str], probe: str
 ) -> tuple[subprocess.Popen[bytes], str]:
-    """uvicorn serving ``target``, once ``probe`` answers; returns the process and base URL."""
+    """uvicorn serving ``target``, once ``probe`` answers; returns the process and base URL.
+
+    The per-token rate limit is off unless ``env`` sets it: a benchmark is one
+    client asking as fast as it can, which is what the limit exists to stop."""
     port = free_port()
     proc = subprocess.Popen(
         [
@@ -41,7 +61,7 @@ def start(
             "--log-level",
             "warning",
         ],
-        env={**os.environ, **env},
+        env={**os.environ, "LOM_RATE_PER_S": "0", **env},
         cwd=ROOT,
     )
     base = f"http://127.0.0.1:{port}"

@@ -52,6 +52,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from bench._servers import admin_token  # noqa: E402
+
 BIN = Path(sys.executable).parent
 CACHE = ROOT / "var" / "bench"
 FORMAT = 1
@@ -606,7 +608,12 @@ def serve(db: Path, work: Path) -> tuple[subprocess.Popen[bytes], str, Path]:
     """``lom serve`` over ``db`` on a free port, once it answers; the process, URL and log."""
     port = free_port()
     log = work / "server.log"
-    env = {**os.environ, "LOM_DATABASE_URL": f"sqlite:///{db}", "LOM_LOG_LEVEL": "warning"}
+    env = {
+        **os.environ,
+        "LOM_DATABASE_URL": f"sqlite:///{db}",
+        "LOM_LOG_LEVEL": "warning",
+        "LOM_RATE_PER_S": "0",  # one client as fast as it can: what the limit stops
+    }
     with log.open("wb") as out:
         proc = subprocess.Popen(
             [str(BIN / "lom"), "serve", "--host", "127.0.0.1", "--port", str(port)],
@@ -714,10 +721,11 @@ def through_api(
         out["rss_before_mib"] = baseline_rss(work)
         served = work / "bench.db"
         shutil.copyfile(db, served)
+        auth = {"Authorization": f"Bearer {admin_token(f'sqlite:///{served}')}"}
         started = time.monotonic()
         proc, base, log = serve(served, work)
         try:
-            with httpx.Client(base_url=base + "/api/v1", timeout=300) as api:
+            with httpx.Client(base_url=base + "/api/v1", headers=auth, timeout=300) as api:
                 out["nodes_checked"] = check_nodes(api, b)
                 names = [(b.ids[s], b.ids[t]) for s, t in pairs]
                 took, got = route(api, *names[0])

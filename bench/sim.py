@@ -35,7 +35,7 @@ import httpx
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from bench._servers import start  # noqa: E402
+from bench._servers import admin_token, start  # noqa: E402
 from bench._site import OUT  # noqa: E402
 from bench.mesh import wrk  # noqa: E402
 
@@ -150,7 +150,9 @@ def fleet(env: dict[str, str], robots: int, seconds: int) -> Fleet:
         url = f"{base}/api/v1/nodes/{node}/lom"
         _, idle_wrk = wrk(url, seconds)
         idle_paced = paced(url, seconds)
-        with httpx.Client(base_url=f"{base}/api/v1", timeout=30) as api:
+        token = admin_token(env["LOM_DATABASE_URL"])
+        auth = {"Authorization": f"Bearer {token}"}
+        with httpx.Client(base_url=f"{base}/api/v1", headers=auth, timeout=30) as api:
             ids = []
             for k in range(1, robots + 1):
                 robot = "elma" if k == 1 else f"elma-{k}"

@@ -18,3 +18,12 @@ def get_and_head(router: APIRouter, path: str, **kwargs: Any) -> Callable[[F], F
         return endpoint
 
     return register
+
+
+def links(parameter: str, *operation_ids: str) -> dict[str, Any]:
+    """OpenAPI links from a created resource's ``id`` to the operations on it: clients
+    (and schemathesis' stateful tests) follow them from the 201 to what it made."""
+    return {
+        op: {"operationId": op, "parameters": {parameter: "$response.body#/id"}}
+        for op in operation_ids
+    }

@@ -6,6 +6,7 @@ from fastapi import APIRouter, Response
 
 from api.auth import READ, CallerDep, require_nodes
 from api.deps import AgentJobsDep, DatabaseDep, SessionDep, SettingsDep
+from api.routes import links
 from lom.agents import AgentPublic, AgentTask
 from storage import agents, quotas
 
@@ -15,7 +16,13 @@ router = APIRouter(prefix="/agents", tags=["agents"])
 @router.post(
     "",
     status_code=201,
-    responses={202: {"model": AgentPublic, "description": "Still searching: poll the job"}},
+    responses={
+        201: {
+            "description": "The agent's result",
+            "links": links("job_id", "get_agent_api_v1_agents__job_id__get"),
+        },
+        202: {"model": AgentPublic, "description": "Still searching: poll the job"},
+    },
     dependencies=[READ],
 )
 def send_agent(

@@ -15,6 +15,7 @@ from api.deps import BlobsDep, DatabaseDep, FileReadsDep, SessionDep, parse_etag
 from api.media import JSON_ONLY
 from api.responses import matches, not_modified
 from api.routes import get_and_head
+from lom import files as lom_files
 from lom.errors import Invalid, NotFound
 from lom.poses import PoseRecording
 from lom.types import NodeId
@@ -32,7 +33,7 @@ PoseQuery = Annotated[
 ]
 RESERVED = frozenset({"format", "pose"})
 MESH_RESPONSES: dict[int | str, dict[str, Any]] = {
-    200: {"content": {"model/gltf-binary": {}, "model/gltf+json": {}, "model/stl": {}}},
+    200: {"content": {media: {} for media in sorted(lom_files.MESH_MEDIA)}},
     206: {"description": "The ranges asked for"},
     304: {"description": "The pose has not moved"},
 }

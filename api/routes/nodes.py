@@ -12,6 +12,7 @@ from api.auth import ADMIN, READ, WRITE, CallerDep
 from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, NodePageSize, PageSize, SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.responses import document
+from api.routes import links
 from lom.node import MAX_REVISION, HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
 from lom.types import NO_NUL, NodeId
 from storage import nodes, rows
@@ -60,7 +61,25 @@ def list_nodes(
     return document(page.model_dump_json().encode(), headers=headers)
 
 
-@router.post("", status_code=201, responses={201: DOCUMENT[200]}, dependencies=[WRITE, *JSON_ONLY])
+CREATED: dict[int | str, dict[str, Any]] = {
+    201: {
+        **DOCUMENT[200],
+        "links": links(
+            "node_id",
+            "get_node_api_v1_nodes__node_id__get",
+            "patch_node_api_v1_nodes__node_id__patch",
+            "replace_node_api_v1_nodes__node_id__put",
+            "node_history_api_v1_nodes__node_id__history_get",
+            "get_lom_api_v1_nodes__node_id__lom_get",
+            "list_variables_api_v1_nodes__node_id__nv_get",
+            "list_files_api_v1_nodes__node_id__files_get",
+            "delete_node_api_v1_nodes__node_id__delete",
+        ),
+    }
+}
+
+
+@router.post("", status_code=201, responses=CREATED, dependencies=[WRITE, *JSON_ONLY])
 def create_node(session: SessionDep, node: NodeCreate, caller: CallerDep) -> Response:
     """Create a node; LOM models left out come from its device type's template."""
     caller.require_node(node.id, node.location.site, loc=("id",))

@@ -14,6 +14,7 @@ from fastapi.responses import StreamingResponse
 from api.auth import READ, SIM, CallerDep
 from api.deps import RunsDep, WriteSessionDep
 from api.media import JSON_ONLY
+from api.routes import links
 from lom.errors import Invalid, NotFound
 from lom.sims import LegName, LesionSet, SimCreate, SimPublic, SimStart, SimStep
 from sim_bridge.sim import bandwidth
@@ -26,7 +27,23 @@ MAX_WINDOWS = 10_000
 OVERRIDE = {"model": -1, "off": 0, "on": 1}
 
 
-@router.post("", status_code=201, dependencies=[SIM, *JSON_ONLY])
+RUN = (
+    "get_run_api_v1_sims__run_id__get",
+    "step_run_api_v1_sims__run_id__step_post",
+    "start_run_api_v1_sims__run_id__start_post",
+    "pause_run_api_v1_sims__run_id__pause_post",
+    "stop_run_api_v1_sims__run_id__stop_post",
+    "run_bandwidth_api_v1_sims__run_id__bandwidth_get",
+    "delete_run_api_v1_sims__run_id__delete",
+)  # not the stream: it lasts as long as the run
+
+
+@router.post(
+    "",
+    status_code=201,
+    responses={201: {"description": "The run", "links": links("run_id", *RUN)}},
+    dependencies=[SIM, *JSON_ONLY],
+)
 async def create_run(
     runs: RunsDep, body: SimCreate, response: Response, caller: CallerDep
 ) -> SimPublic:

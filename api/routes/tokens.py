@@ -8,6 +8,7 @@ from fastapi import APIRouter, Path, Query, Request, Response
 
 from api.auth import ADMIN
 from api.deps import SessionDep
+from api.routes import links
 from lom.access import ID_HEX, TokenCreate, TokenCreated, TokenPublic
 from storage import tokens
 from storage.types import utcnow
@@ -16,7 +17,17 @@ router = APIRouter(prefix="/tokens", tags=["tokens"])
 TokenId = Annotated[str, Path(pattern=rf"^[0-9a-f]{{{ID_HEX}}}$")]
 
 
-@router.post("", status_code=201, dependencies=[ADMIN])
+@router.post(
+    "",
+    status_code=201,
+    responses={
+        201: {
+            "description": "The token, its secret included",
+            "links": links("token_id", "revoke_token_api_v1_tokens__token_id__delete"),
+        }
+    },
+    dependencies=[ADMIN],
+)
 def create_token(session: SessionDep, body: TokenCreate, response: Response) -> TokenCreated:
     """A new token; its secret is in this answer and nowhere else, ever."""
     created = tokens.create(session, body, utcnow())

@@ -66,7 +66,7 @@ class Router:
         self.graph = graph
         self.landmarks = landmarks
         self._gen = 0
-        self._size = 0
+        self._size = -1  # so that an empty graph gets its (empty) scratch arrays too
         self.fit()
 
     def fit(self) -> None:

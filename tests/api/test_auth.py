@@ -53,7 +53,11 @@ def operations(app: Any) -> list[tuple[str, str, str]]:
         for method, op in ops.items():
             security = op.get("security")
             assert security, f"{method} {path} declares no scope"
-            assert len(security) == 1, (method, path, security)
+            if len(security) == 2:  # reads need no token here: OpenAPI says so with {}
+                assert security[1] == {}, (method, path, security)
+                assert security[0] == {"token": ["read"]}, (method, path, security)
+            else:
+                assert len(security) == 1, (method, path, security)
             (scopes,) = security[0].values()
             assert len(scopes) == 1, (method, path, scopes)
             assert scopes[0] in set(Scope), (method, path, scopes)
@@ -80,6 +84,12 @@ def test_the_scopes_are_shown_in_the_openapi_document(app):
     assert spec["components"]["securitySchemes"]["token"]["scheme"] == "bearer"
     release = spec["paths"][f"{API_PREFIX}/device-types/{{name}}/versions/{{version}}/release"]
     assert release["post"]["security"] == [{"token": ["admin"]}]
+    assert spec["paths"][f"{API_PREFIX}/nodes"]["get"]["security"] == [{"token": ["read"]}, {}]
+
+
+def test_where_reads_need_a_token_openapi_says_so(app_with):
+    spec = app_with(reads_need_token=True).openapi()
+    assert spec["paths"][f"{API_PREFIX}/nodes"]["get"]["security"] == [{"token": ["read"]}]
 
 
 def _refused(response: Any, status: int, where: str) -> None:

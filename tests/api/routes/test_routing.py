@@ -173,3 +173,11 @@ async def test_the_graph_reports_its_size_and_landmarks(client, lab):
     assert body["nodes"] == 19
     assert body["landmarks_wanted"] == 16
     assert body["bytes"] > 0
+
+
+async def test_an_empty_site_has_an_empty_graph_and_no_route(client):
+    # found by the fuzzer: a graph of no nodes had no scratch arrays, and reporting it was a 500
+    body = (await client.get("/routes/graph")).json()
+    assert body["nodes"] == 0
+    missing = await client.get("/routes", params={"from": "a", "to": "b"})
+    assert missing.status_code == 404
