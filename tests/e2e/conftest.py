@@ -34,6 +34,7 @@ class Served(str):
     """A running server's base URL, with an admin token for it in ``headers``."""
 
     token: str
+    process: subprocess.Popen[bytes]
 
     @property
     def headers(self) -> dict[str, str]:
@@ -73,6 +74,7 @@ def serving(url: str, **env: str) -> Iterator[Served]:
     )
     base = Served(f"http://127.0.0.1:{port}")
     base.token = admin_token(url)
+    base.process = proc
     try:
         deadline = time.monotonic() + STARTUP_SECONDS
         while True:
