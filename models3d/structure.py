@@ -39,6 +39,9 @@ PLY_SIZES: Final = {
 }
 ZEROS_ALLOWED: Final = 1 << 20
 """Bytes of zeros an accessor without data may ask for even in a tiny file."""
+OBJ_MAX_ELEMENTS: Final = 1_000_000
+"""Vertices, and faces, an OBJ may have: text declares no counts, and the loader holds
+about 13 bytes of arrays for each byte of the file, so this is the bound there is."""
 DATA_URI: Final = re.compile(r"^data:[^,]*?(;base64)?,", re.IGNORECASE)
 
 
@@ -52,6 +55,8 @@ def check(data: bytes, file_type: str) -> None:
         _ply(data)
     elif file_type == "stl":
         _stl(data)
+    elif file_type == "obj":
+        _obj(data)
 
 
 def _refuse(message: str) -> Invalid:
@@ -213,6 +218,13 @@ def _ply(data: bytes) -> None:
         raise _refuse(
             f"the PLY header declares at least {least} {unit} of data; the file has {have}"
         )
+
+
+def _obj(data: bytes) -> None:
+    for keyword, name in ((b"v", "vertices"), (b"f", "faces")):
+        count = data.count(b"\n" + keyword + b" ") + data.startswith(keyword + b" ")
+        if count > OBJ_MAX_ELEMENTS:
+            raise _refuse(f"the OBJ has {count} {name}, more than the {OBJ_MAX_ELEMENTS} allowed")
 
 
 def _stl(data: bytes) -> None:

@@ -125,6 +125,16 @@ HOSTILE = {
         lambda g: b"ply\nformat ascii 1.0\nelement vertex -5\nend_header\n",
         "negative",
     ),
+    "an OBJ of more faces than allowed": (
+        "obj",
+        lambda g: b"v 0 0 0\nv 1 0 0\nv 0 1 0\n" + b"f 1 2 3\n" * (structure.OBJ_MAX_ELEMENTS + 1),
+        f"{structure.OBJ_MAX_ELEMENTS + 1} faces",
+    ),
+    "an OBJ face past its vertices": (
+        "obj",
+        lambda g: b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99999999999\n",
+        "out of bounds",
+    ),
     "a binary STL of a billion triangles": (
         "stl",
         lambda g: b"\0" * 80 + struct.pack("<I", 10**9) + b"\0" * 100,
@@ -150,6 +160,7 @@ def test_honest_files_pass(box_glb):
     structure.check(box.export(file_type="ply", encoding="ascii"), "ply")
     structure.check(box.export(file_type="stl"), "stl")
     structure.check(box.export(file_type="stl_ascii").encode(), "stl")
+    structure.check(box.export(file_type="obj").encode(), "obj")
     for _, data in elma.meshes().values():  # what the server itself writes
         structure.check(data, "glb")
     assert inspect_mesh(embedded_gltf(box_glb), "gltf").faces == 12
