@@ -100,6 +100,11 @@ class Principal:
         return bool(self.node_prefixes or self.sites)
 
     @property
+    def reach(self) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
+        """(node-id prefixes, sites) of a limited caller; None: every node."""
+        return (self.node_prefixes, self.sites) if self.limited else None
+
+    @property
     def key(self) -> str:
         """What rate limits and quotas count by."""
         return self.token_id or "anonymous"

@@ -2,19 +2,32 @@
 
 from __future__ import annotations
 
-from sqlalchemy import select
+from typing import Any, TypeVar
+
+from sqlalchemy import Select, select
 from sqlalchemy.orm import Session
 
 from lom.errors import NotFound
 from lom.features import FeaturePage, LocatedFeature, LocatedTag, Sighting, TagPage
 from storage import orm
+from storage.nodes import Reach, reaches
+
+Q = TypeVar("Q", bound=Select[*tuple[Any, ...]])
 
 
-def static_feature(session: Session, guid: str) -> LocatedFeature:
+def _within(query: Q, reach: Reach | None) -> Q:
+    """Only what the nodes a limited caller reaches hold (the query joins ``orm.Node``)."""
+    return query if reach is None else query.where(reaches(reach))
+
+
+def static_feature(session: Session, guid: str, *, reach: Reach | None = None) -> LocatedFeature:
     row = session.execute(
-        select(orm.StaticFeature, orm.Node.id)
-        .join(orm.Node, orm.Node.pk == orm.StaticFeature.node_pk)
-        .where(orm.StaticFeature.guid == guid)
+        _within(
+            select(orm.StaticFeature, orm.Node.id)
+            .join(orm.Node, orm.Node.pk == orm.StaticFeature.node_pk)
+            .where(orm.StaticFeature.guid == guid),
+            reach,
+        )
     ).one_or_none()
     if row is None:
         raise NotFound(f"no static feature {guid!r}", loc=("guid",))
@@ -22,11 +35,19 @@ def static_feature(session: Session, guid: str) -> LocatedFeature:
 
 
 def static_features(
-    session: Session, *, kind: str | None, after: str | None, limit: int
+    session: Session,
+    *,
+    kind: str | None,
+    after: str | None,
+    limit: int,
+    reach: Reach | None = None,
 ) -> FeaturePage:
     """Static features in guid order, a page at a time."""
-    query = select(orm.StaticFeature, orm.Node.id).join(
-        orm.Node, orm.Node.pk == orm.StaticFeature.node_pk
+    query = _within(
+        select(orm.StaticFeature, orm.Node.id).join(
+            orm.Node, orm.Node.pk == orm.StaticFeature.node_pk
+        ),
+        reach,
     )
     if kind is not None:
         query = query.where(orm.StaticFeature.kind == kind)
@@ -42,23 +63,37 @@ def _feature(f: orm.StaticFeature, node_id: str) -> LocatedFeature:
     return LocatedFeature(guid=f.guid, kind=f.kind, label=f.label, position=position, node=node_id)
 
 
-def tag_location(session: Session, tag: str, *, sightings: int) -> LocatedTag:
+def tag_location(
+    session: Session, tag: str, *, sightings: int, reach: Reach | None = None
+) -> LocatedTag:
     """Which node's domain holds ``tag`` now, and its latest sightings."""
     row = session.execute(
-        select(orm.Tag, orm.Node.id)
-        .join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
-        .where(orm.Tag.tag == tag)
+        _within(
+            select(orm.Tag, orm.Node.id)
+            .join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
+            .where(orm.Tag.tag == tag),
+            reach,
+        )
     ).one_or_none()
     if row is None:
         raise NotFound(f"tag {tag!r} is in no node's domain", loc=("tag",))
     located = _tag(row[0], row[1])
-    located.sightings = tag_sightings(session, tag, limit=sightings)
+    located.sightings = tag_sightings(session, tag, limit=sightings, reach=reach)
     return located
 
 
-def tags(session: Session, *, kind: str | None, after: str | None, limit: int) -> TagPage:
+def tags(
+    session: Session,
+    *,
+    kind: str | None,
+    after: str | None,
+    limit: int,
+    reach: Reach | None = None,
+) -> TagPage:
     """Tags in id order, a page at a time, with the node holding each."""
-    query = select(orm.Tag, orm.Node.id).join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
+    query = _within(
+        select(orm.Tag, orm.Node.id).join(orm.Node, orm.Node.pk == orm.Tag.node_pk), reach
+    )
     if kind is not None:
         query = query.where(orm.Tag.kind == kind)
     if after is not None:
@@ -68,12 +103,14 @@ def tags(session: Session, *, kind: str | None, after: str | None, limit: int) -
     return TagPage(items=items, next_after=items[-1].tag if len(found) > limit else None)
 
 
-def tag_sightings(session: Session, tag: str, *, limit: int) -> list[Sighting]:
+def tag_sightings(
+    session: Session, tag: str, *, limit: int, reach: Reach | None = None
+) -> list[Sighting]:
+    query = select(orm.Sighting).where(orm.Sighting.tag == tag)
+    if reach is not None:  # only sightings in nodes the caller reaches
+        query = query.join(orm.Node, orm.Node.id == orm.Sighting.node_id).where(reaches(reach))
     found = session.scalars(
-        select(orm.Sighting)
-        .where(orm.Sighting.tag == tag)
-        .order_by(orm.Sighting.seen_at.desc(), orm.Sighting.pk.desc())
-        .limit(limit)
+        query.order_by(orm.Sighting.seen_at.desc(), orm.Sighting.pk.desc()).limit(limit)
     ).all()
     return [Sighting(node=s.node_id, reader=s.reader, seen_at=s.seen_at) for s in found]
 

@@ -17,7 +17,18 @@ from datetime import datetime
 from typing import Any
 
 from pydantic import TypeAdapter
-from sqlalchemy import Row, bindparam, delete, false, func, insert, or_, select, update
+from sqlalchemy import (
+    ColumnElement,
+    Row,
+    bindparam,
+    delete,
+    false,
+    func,
+    insert,
+    or_,
+    select,
+    update,
+)
 from sqlalchemy.orm import Session
 
 from lom import merge_patch, rules
@@ -51,6 +62,10 @@ ANY = "*"
 _DATETIME = TypeAdapter(datetime)
 
 
+Reach = tuple[tuple[str, ...], tuple[str, ...]]
+"""Node-id prefixes and sites a limited token reaches (lom.access.Principal.reach)."""
+
+
 @dataclass(frozen=True, slots=True)
 class NodeFilters:
     device_type: str | None = None
@@ -61,7 +76,7 @@ class NodeFilters:
     floor: str | None = None
     room: str | None = None
     name_prefix: str | None = None
-    reach: tuple[tuple[str, ...], tuple[str, ...]] | None = None
+    reach: Reach | None = None
     """Only nodes with one of these id prefixes or in one of these sites (a limited token)."""
 
 
@@ -106,6 +121,16 @@ def get_document(session: Session, node_id: str) -> tuple[bytes, str]:
 _CACHED = select(
     orm.Node.document, orm.Node.lom_offset, orm.Node.revision, orm.Node.created_at
 ).where(orm.Node.id == bindparam("node_id"))
+
+
+def reaches(reach: Reach) -> ColumnElement[bool]:
+    """Whether a node row is within ``reach``: by id prefix or by site."""
+    prefixes, sites = reach
+    return or_(
+        false(),
+        *(orm.Node.id.startswith(p, autoescape=True) for p in prefixes),
+        *([orm.Node.site.in_(sites)] if sites else []),
+    )
 
 
 def site_of(session: Session, node_id: str) -> str | None:
@@ -156,14 +181,7 @@ def list_nodes(
         if value is not None:
             query = query.where(column == value)
     if filters.reach is not None:
-        prefixes, sites = filters.reach
-        query = query.where(
-            or_(
-                false(),
-                *(node.id.startswith(p, autoescape=True) for p in prefixes),
-                *([node.site.in_(sites)] if sites else []),
-            )
-        )
+        query = query.where(reaches(filters.reach))
     if filters.name_prefix:
         low = rows.name_key(filters.name_prefix)
         query = query.where(node.name_key >= low, node.name_key < low + "\U0010ffff")

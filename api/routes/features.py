@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
-from api.auth import READ
+from api.auth import READ, CallerDep
 from api.deps import PageSize, SessionDep
 from lom.features import (
     FeaturePage,
@@ -26,23 +26,27 @@ router = APIRouter(prefix="/features", tags=["features"])
 @router.get("/static", dependencies=[READ])
 def list_static(
     session: SessionDep,
+    caller: CallerDep,
     limit: PageSize,
     kind: Annotated[Slug | None, Query()] = None,
     after: Annotated[Guid | None, Query(description="Continue after this guid")] = None,
 ) -> FeaturePage:
     """Static features, optionally of one kind (telephone, door, lift ...)."""
-    return features.static_features(session, kind=kind, after=after, limit=limit)
+    return features.static_features(
+        session, kind=kind, after=after, limit=limit, reach=caller.reach
+    )
 
 
 @router.get("/static/{guid}", dependencies=[READ])
-def get_static(session: SessionDep, guid: Guid) -> LocatedFeature:
+def get_static(session: SessionDep, caller: CallerDep, guid: Guid) -> LocatedFeature:
     """A static feature by its globally unique id, with the node that holds it."""
-    return features.static_feature(session, guid)
+    return features.static_feature(session, guid, reach=caller.reach)
 
 
 @router.get("/dynamic", dependencies=[READ])
 def find_dynamic(
     session: SessionDep,
+    caller: CallerDep,
     limit: PageSize,
     tag: Annotated[TagId | None, Query(description="Which node's domain holds this tag")] = None,
     kind: Annotated[TagKind | None, Query()] = None,
@@ -50,11 +54,11 @@ def find_dynamic(
 ) -> LocatedTag | TagPage:
     """With ``tag``: the node that holds it now and its latest sightings; else all tags."""
     if tag is not None:
-        return features.tag_location(session, tag, sightings=10)
-    return features.tags(session, kind=kind, after=after, limit=limit)
+        return features.tag_location(session, tag, sightings=10, reach=caller.reach)
+    return features.tags(session, kind=kind, after=after, limit=limit, reach=caller.reach)
 
 
 @router.get("/dynamic/{tag}/sightings", dependencies=[READ])
-def sightings(session: SessionDep, tag: TagId, limit: PageSize) -> SightingPage:
-    """Where the tag has been seen, newest first."""
-    return SightingPage(items=features.tag_sightings(session, tag, limit=limit))
+def sightings(session: SessionDep, caller: CallerDep, tag: TagId, limit: PageSize) -> SightingPage:
+    """Where the tag has been seen, newest first (a limited caller: in its nodes only)."""
+    return SightingPage(items=features.tag_sightings(session, tag, limit=limit, reach=caller.reach))

@@ -51,7 +51,7 @@ def list_nodes(
         floor=floor,
         room=room,
         name_prefix=name_prefix,
-        reach=(caller.node_prefixes, caller.sites) if caller.limited else None,
+        reach=caller.reach,
     )
     page = nodes.list_nodes(session, filters, limit=limit, cursor=cursor)
     headers = {}

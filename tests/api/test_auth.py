@@ -12,7 +12,7 @@ from lom.access import Scope, TokenCreate
 from storage import tokens
 from storage.types import utcnow
 from tests.conftest import api_client, make_token
-from tests.factories import create
+from tests.factories import create, feature, tag
 
 pytestmark = pytest.mark.anyio
 SAFE = {"get", "head", "options"}
@@ -263,3 +263,27 @@ async def test_a_caller_over_its_rate_gets_429_with_retry_after(app_with, databa
         assert over.headers["retry-after"] == "2"
         assert over.headers["content-type"] == "application/problem+json"
         assert (await other.get("/health")).status_code == 200  # a bucket each
+
+
+async def test_a_limited_token_finds_features_and_tags_only_in_its_nodes(app, client, database):
+    for node_id in ("bldg-a.1", "bldg-b.1"):
+        await create(
+            client,
+            id=node_id,
+            name=node_id,
+            lom={
+                "static_features": {"features": [feature(f"urn:{node_id}:phone")]},
+                "dynamic_features": {"tags": [tag(f"tag-{node_id.replace('.', '-')}")]},
+            },
+        )
+    token = make_token(database, "a only", [Scope.read], node_prefixes=["bldg-a."])
+    async with api_client(app, token) as c:
+        listed = (await c.get("/features/static")).json()["items"]
+        assert [f["node"] for f in listed] == ["bldg-a.1"]
+        assert (await c.get("/features/static/urn:bldg-b.1:phone")).status_code == 404
+        assert (await c.get("/features/static/urn:bldg-a.1:phone")).status_code == 200
+        tags = (await c.get("/features/dynamic")).json()["items"]
+        assert [t["node"] for t in tags] == ["bldg-a.1"]
+        assert (await c.get("/features/dynamic", params={"tag": "tag-bldg-b-1"})).status_code == 404
+    # the admin still sees both
+    assert len((await client.get("/features/static")).json()["items"]) == 2

@@ -40,6 +40,7 @@ def test_sixteen_writers_with_if_match_lose_no_update(server):
         with httpx.Client(base_url=api, headers=server.headers, timeout=60) as c:
             for _ in range(ATTEMPTS):
                 seen = c.get(f"/nodes/{node}")
+                assert seen.status_code == 200, seen.text
                 count = int(seen.json()["location"]["x"]) + 1
                 answer = c.patch(
                     f"/nodes/{node}",
@@ -67,8 +68,10 @@ def test_sixteen_writers_with_if_match_lose_no_update(server):
 
     with ThreadPoolExecutor(WRITERS + READERS) as pool:
         readers = [pool.submit(read) for _ in range(READERS)]
-        statuses = [s for batch in pool.map(write, range(WRITERS)) for s in batch]
-        done.set()
+        try:
+            statuses = [s for batch in pool.map(write, range(WRITERS)) for s in batch]
+        finally:  # a writer that failed must not leave the readers reading for ever
+            done.set()
         reads = sum(r.result() for r in readers)
 
     assert set(statuses) <= {200, 412}, sorted(set(statuses))

@@ -1,0 +1,260 @@
+"""A mixed load at saturation against one uvicorn worker, on SQLite and on PostgreSQL.
+
+The site is the ELMA demo plus a synthetic building of ``--nodes`` nodes
+(bench/_site.py); a simulation of ELMA runs in real time throughout,
+writing its poses and values.  Locust (bench/_locustfile.py) drives
+``--users`` users with no think time: LOM reads, slice reads with window
+acknowledgements, routes, merge patches with If-Match on a hot set of
+nodes, and the run's state; each user holds one of eight write tokens, and
+the per-token rate limit is on (``--rate`` a second per token).  A 412 (a
+race lost) and a 429 (a token over its rate) are intended; anything else
+at or above 400 is an error, and the target is none.
+
+Peer, measured in the same run with the same locust: bare Starlette serving
+the LOM bytes from memory (bench/_bare.py) under LOM reads only, the most
+this load tool can drive on this machine.
+
+    python bench/load.py [--nodes 10000] [--seconds 60] [--users 32] [--backend both]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import secrets
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import httpx
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+from bench._servers import admin_token, start  # noqa: E402
+from bench._site import OUT, node_id, site_file  # noqa: E402
+
+BIN = Path(sys.executable).parent
+PG_ADMIN = os.environ.get(
+    "LOM_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
+)
+WRITE_TOKENS = 8
+FILE_BYTES = 256 * 1024
+HOT = 32
+
+
+def lom(env: dict[str, str], *args: str) -> None:
+    subprocess.run(
+        [str(BIN / "lom"), *args], env={**os.environ, **env}, check=True, capture_output=True
+    )
+
+
+def prepared(url: str, nodes: int) -> None:
+    env = {"LOM_DATABASE_URL": url}
+    lom(env, "db", "upgrade")
+    lom(env, "seed", "elma")  # first: the seed only fills an empty database
+    lom(env, "import", str(site_file(nodes)))
+
+
+def sqlite_url(nodes: int, work: Path) -> str:
+    """A fresh copy of a cached, prepared SQLite database (the load writes to it)."""
+    pristine = OUT / f"load-{nodes}.db"
+    if not pristine.exists():
+        OUT.mkdir(parents=True, exist_ok=True)
+        prepared(f"sqlite:///{pristine}", nodes)
+    served = work / "load.db"
+    shutil.copyfile(pristine, served)
+    return f"sqlite:///{served}"
+
+
+def postgres_url(nodes: int) -> tuple[str, str]:
+    schema = f"lom_load_{secrets.token_hex(4)}"
+    admin = create_engine(PG_ADMIN, isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(text(f'CREATE SCHEMA "{schema}"'))
+    admin.dispose()
+    url = make_url(PG_ADMIN).update_query_dict({"options": f"-csearch_path={schema}"})
+    rendered = url.render_as_string(hide_password=False)
+    prepared(rendered, nodes)
+    return rendered, schema
+
+
+def drop_schema(schema: str) -> None:
+    admin = create_engine(PG_ADMIN, isolation_level="AUTOCOMMIT")
+    with admin.connect() as conn:
+        conn.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
+    admin.dispose()
+
+
+def tokens(url: str, count: int) -> list[str]:
+    return [admin_token(url) for _ in range(count)]
+
+
+def locust(
+    base: str, env: dict[str, str], users: int, seconds: int, work: Path
+) -> list[dict[str, str]]:
+    prefix = work / f"locust-{secrets.token_hex(3)}"
+    subprocess.run(
+        [
+            str(BIN / "locust"),
+            "-f",
+            str(ROOT / "bench" / "_locustfile.py"),
+            "--headless",
+            "--users",
+            str(users),
+            "--spawn-rate",
+            str(users),
+            "--run-time",
+            f"{seconds}s",
+            "--host",
+            base,
+            "--csv",
+            str(prefix),
+            "--only-summary",
+            "--loglevel",
+            "WARNING",
+            "--exit-code-on-error",
+            "0",
+        ],
+        env={**os.environ, **env},
+        check=True,
+        capture_output=True,
+        cwd=ROOT,
+    )
+    with open(f"{prefix}_failures.csv", newline="") as f:
+        for row in csv.DictReader(f):
+            said = row["Error"][:160]
+            print(f"    error: {row['Method']} {row['Name']}: {said} ({row['Occurrences']}x)")
+    with open(f"{prefix}_stats.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def ours(
+    backend: str, args: argparse.Namespace, work: Path
+) -> tuple[list[dict[str, str]], dict[str, Any]]:
+    schema = None
+    if backend == "sqlite":
+        url = sqlite_url(args.nodes, work)
+    else:
+        url, schema = postgres_url(args.nodes)
+    try:
+        setup, *writers = tokens(url, WRITE_TOKENS + 1)
+        env = {
+            "LOM_DATABASE_URL": url,
+            "LOM_RATE_PER_S": str(args.rate),
+            "LOM_RATE_BURST": str(2 * args.rate),
+        }
+        proc, base = start(["api.main:create_app", "--factory"], env, "/api/v1/health")
+        try:
+            auth = {"Authorization": f"Bearer {setup}"}
+            with httpx.Client(base_url=f"{base}/api/v1", headers=auth, timeout=60) as api:
+                path = f"/nodes/{node_id(0)}/files/2"
+                stored = api.put(
+                    f"{path}?name=load.bin",
+                    content=bytes(range(256)) * (FILE_BYTES // 256),
+                    headers={"content-type": "application/octet-stream"},
+                )
+                stored.raise_for_status()
+                run = api.post("/sims", json={"robot": "elma"})
+                run.raise_for_status()
+                run_id = run.json()["id"]
+                api.post(f"/sims/{run_id}/start", json={"speed": 1}).raise_for_status()
+                api.get("/routes", params={"from": node_id(0), "to": node_id(1)})  # load the graph
+                rows = locust(
+                    base,
+                    {
+                        "BENCH_TOKENS": ",".join(writers),
+                        "BENCH_NODES": str(args.nodes),
+                        "BENCH_HOT": str(HOT),
+                        "BENCH_RUN": run_id,
+                        "BENCH_FILE": f"/api/v1{path}",
+                    },
+                    args.users,
+                    args.seconds,
+                    work,
+                )
+                state = api.get(f"/sims/{run_id}").json()
+                api.post(f"/sims/{run_id}/stop")
+        finally:
+            proc.terminate()
+            proc.wait(timeout=30)
+        return rows, {"sim_time_s": state["sim_time_s"], "state": state["state"]}
+    finally:
+        if schema is not None:
+            drop_schema(schema)
+
+
+def peer(args: argparse.Namespace, work: Path) -> list[dict[str, str]]:
+    db = make_url(sqlite_url(args.nodes, work)).database
+    proc, base = start(
+        ["bench._bare:app"], {"BENCH_DB": str(db)}, f"/api/v1/nodes/{node_id(0)}/lom"
+    )
+    try:
+        env = {"BENCH_TOKENS": "none", "BENCH_NODES": str(args.nodes), "BENCH_READS_ONLY": "1"}
+        return locust(base, env, args.users, args.seconds, work)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+def total(rows: list[dict[str, str]]) -> dict[str, str]:
+    return next(r for r in rows if r["Name"] == "Aggregated")
+
+
+def report(title: str, rows: list[dict[str, str]]) -> tuple[float, int]:
+    """Print one line per operation; returns (requests a second, unintended errors)."""
+    print(f"  {title}")
+    print(f"    {'operation':32s} {'req/s':>8s} {'p50 ms':>8s} {'p99 ms':>8s} {'errors':>7s}")
+    for r in sorted(rows, key=lambda r: -float(r["Requests/s"])):
+        if r["Name"] == "Aggregated":
+            continue
+        print(
+            f"    {r['Name']:32s} {float(r['Requests/s']):8.1f} {float(r['50%']):8.1f} "
+            f"{float(r['99%']):8.1f} {int(r['Failure Count']):7d}"
+        )
+    agg = total(rows)
+    print(
+        f"    {'all':32s} {float(agg['Requests/s']):8.1f} {float(agg['50%']):8.1f} "
+        f"{float(agg['99%']):8.1f} {int(agg['Failure Count']):7d}"
+    )
+    return float(agg["Requests/s"]), int(agg["Failure Count"])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--nodes", type=int, default=10_000)
+    parser.add_argument("--seconds", type=int, default=60)
+    parser.add_argument("--users", type=int, default=32)
+    parser.add_argument("--rate", type=int, default=500, help="LOM_RATE_PER_S for each token")
+    parser.add_argument("--backend", choices=["sqlite", "postgresql", "both"], default="both")
+    args = parser.parse_args()
+    backends = ["sqlite", "postgresql"] if args.backend == "both" else [args.backend]
+    work = Path(tempfile.mkdtemp(prefix="load-"))
+    try:
+        print(
+            f"Mixed load, {args.nodes:,} nodes + ELMA running, {args.users} locust users, "
+            f"{args.seconds} s each, one uvicorn worker, {args.rate} req/s per token"
+        )
+        peer_rate, _ = report("peer: bare Starlette, LOM reads only", peer(args, work))
+        errors = 0
+        for backend in backends:
+            rows, sim = ours(backend, args, work)
+            rate, failed = report(
+                f"lom server on {backend} (the run reached t = {sim['sim_time_s']:.1f} s)", rows
+            )
+            errors += failed
+            print(f"    ratio to the peer: {rate / peer_rate:.2f}")
+        print(
+            f"unintended errors: {errors} ({'PASS' if errors == 0 else 'MISS'}: the target is none)"
+        )
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
