@@ -47,7 +47,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-bench: $(STAMP)  ## bench/import.py, lom_read.py, transfer.py, mesh.py, sim.py, live.py, routes.py (wrk for the load)
+bench: $(STAMP)  ## bench/import.py, lom_read.py, transfer.py, mesh.py, sim.py, live.py, routes.py, load.py (wrk, locust)
 	command -v wrk >/dev/null || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null \
 		&& apt-get install -y -q wrk >/dev/null; } || echo "no wrk: lom_read uses its asyncio client"
 	$(BIN)/python bench/import.py
@@ -57,6 +57,7 @@ bench: $(STAMP)  ## bench/import.py, lom_read.py, transfer.py, mesh.py, sim.py, 
 	$(BIN)/python bench/sim.py
 	$(BIN)/python bench/live.py
 	$(BIN)/python bench/routes.py
+	$(BIN)/python bench/load.py
 
 clean:
 	rm -rf $(VENV) node_modules var .pytest_cache .mypy_cache .ruff_cache *.egg-info
