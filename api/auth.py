@@ -67,7 +67,11 @@ class Authenticate:
             await self.app(scope, receive, send)
             return
         try:
-            principal = await self._principal(scope)
+            token = _bearer(scope)
+            if token is None and not self.reads_need_token:
+                principal = self.anonymous  # the common read: nothing to look up
+            else:
+                principal = await self._principal(token, scope)
             if self.limiter is not None:
                 client = scope.get("client")
                 # an anonymous caller is counted by address, so one cannot starve the rest
@@ -82,8 +86,7 @@ class Authenticate:
         scope.setdefault("state", {})["principal"] = principal
         await self.app(scope, receive, send)
 
-    async def _principal(self, scope: Scope) -> Principal:
-        token = _bearer(scope)
+    async def _principal(self, token: str | None, scope: Scope) -> Principal:
         if token is None:
             if self.reads_need_token:
                 raise Unauthenticated("this server needs a token for every request")

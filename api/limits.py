@@ -45,7 +45,8 @@ class BodyLimit:
         return self.limits.json_bytes, "LOM_MAX_JSON_BYTES"
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
+        # no route reads a GET's or HEAD's body: those pass untouched (they are most requests)
+        if scope["type"] != "http" or scope["method"] in ("GET", "HEAD"):
             await self.app(scope, receive, send)
             return
         limit, setting = self.limit_for(scope["method"], scope["path"])
