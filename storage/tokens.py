@@ -15,11 +15,12 @@ from collections import OrderedDict
 from datetime import datetime
 
 from sqlalchemy import func, select
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from lom import access
 from lom.access import Principal, Scope, TokenCreate, TokenCreated, TokenPublic
-from lom.errors import NotFound, Unauthenticated
+from lom.errors import NotFound, Unauthenticated, Unavailable
 from storage import orm
 from storage.db import Database
 from storage.types import utcnow
@@ -131,8 +132,11 @@ class TokenBook:
         """The caller ``token`` names, from the cache or the database (blocking)."""
         if (found := self.cached(token)) is not None:
             return found
-        with self.database.read() as session:
-            principal = principal_for(session, token, utcnow())
+        try:
+            with self.database.read() as session:
+                principal = principal_for(session, token, utcnow())
+        except OperationalError as exc:  # checked ahead of the app's handlers: say 503 here
+            raise Unavailable("the token cannot be checked now: the database is busy") from exc
         if self.cache_s > 0:
             with self._lock:
                 self._known[token] = (principal, time.monotonic() + self.cache_s)

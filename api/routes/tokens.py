@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Query, Request, Response
 
-from api.auth import ADMIN
+from api.auth import ADMIN, CallerDep
 from api.deps import SessionDep
 from api.routes import links
 from lom.access import ID_HEX, TokenCreate, TokenCreated, TokenPublic
@@ -28,8 +28,11 @@ TokenId = Annotated[str, Path(pattern=rf"^[0-9a-f]{{{ID_HEX}}}$")]
     },
     dependencies=[ADMIN],
 )
-def create_token(session: SessionDep, body: TokenCreate, response: Response) -> TokenCreated:
+def create_token(
+    session: SessionDep, caller: CallerDep, body: TokenCreate, response: Response
+) -> TokenCreated:
     """A new token; its secret is in this answer and nowhere else, ever."""
+    caller.require_unlimited("making tokens")  # else a limited admin could mint an unlimited one
     created = tokens.create(session, body, utcnow())
     response.headers["Location"] = f"/api/v1/tokens/{created.id}"
     response.headers["Cache-Control"] = "no-store"
@@ -38,14 +41,20 @@ def create_token(session: SessionDep, body: TokenCreate, response: Response) -> 
 
 @router.get("", dependencies=[ADMIN])
 def list_tokens(
-    session: SessionDep, revoked: Annotated[bool, Query(description="Revoked ones too")] = False
+    session: SessionDep,
+    caller: CallerDep,
+    revoked: Annotated[bool, Query(description="Revoked ones too")] = False,
 ) -> dict[str, list[TokenPublic]]:
+    caller.require_unlimited("the tokens")
     return {"items": tokens.list_tokens(session, revoked=revoked)}
 
 
 @router.delete("/{token_id}", status_code=204, dependencies=[ADMIN])
-def revoke_token(request: Request, session: SessionDep, token_id: TokenId) -> Response:
+def revoke_token(
+    request: Request, session: SessionDep, caller: CallerDep, token_id: TokenId
+) -> Response:
     """Revoke the token: refused from now on here, within LOM_TOKEN_CACHE_S elsewhere."""
+    caller.require_unlimited("revoking tokens")
     tokens.revoke(session, token_id, utcnow())
     request.app.state.tokens.forget(token_id)
     return Response(status_code=204)

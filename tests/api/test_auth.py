@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from datetime import timedelta
 from typing import Any
 
 import pytest
+from sqlalchemy.exc import OperationalError
 
 from api.main import API_PREFIX
 from lom.access import Scope, TokenCreate
 from storage import tokens
+from storage.tokens import TokenBook
 from storage.types import utcnow
 from tests.conftest import api_client, make_token
 from tests.factories import create, feature, tag
@@ -287,3 +290,27 @@ async def test_a_limited_token_finds_features_and_tags_only_in_its_nodes(app, cl
         assert (await c.get("/features/dynamic", params={"tag": "tag-bldg-b-1"})).status_code == 404
     # the admin still sees both
     assert len((await client.get("/features/static")).json()["items"]) == 2
+
+
+async def test_a_token_that_cannot_be_checked_now_is_503_not_500(app, admin_token):
+    class Down:
+        @contextmanager
+        def read(self):
+            raise OperationalError("SELECT", {}, Exception("database is locked"))
+            yield
+
+    app.state.tokens = TokenBook(Down(), cache_s=0)  # type: ignore[arg-type]
+    async with api_client(app, admin_token) as c:
+        answer = await c.get("/nodes")
+    assert answer.status_code == 503
+    assert answer.headers["retry-after"] == "1"
+    assert answer.headers["content-type"] == "application/problem+json"
+
+
+async def test_an_admin_limited_to_some_nodes_cannot_manage_tokens(app, database):
+    limited = make_token(database, "site admin", [Scope.admin], sites=["north"])
+    async with api_client(app, limited) as c:
+        made = await c.post("/tokens", json={"name": "escape", "scopes": ["admin"]})
+        _refused(made, 403, "an unlimited token minted by a limited one")
+        _refused(await c.get("/tokens"), 403, "listing")
+        _refused(await c.delete("/tokens/" + limited.split("_")[1]), 403, "revoking")
