@@ -87,10 +87,8 @@ class Authenticate:
         await self.app(scope, receive, send)
 
     async def _principal(self, token: str | None, scope: Scope) -> Principal:
-        if token is None:
-            if self.reads_need_token:
-                raise Unauthenticated("this server needs a token for every request")
-            return self.anonymous
+        if token is None:  # an anonymous caller where reads need a token too
+            raise Unauthenticated("this server needs a token for every request")
         if not token:
             raise Unauthenticated("the Authorization header must be 'Bearer <token>'")
         book: TokenBook = scope["app"].state.tokens

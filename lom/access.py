@@ -79,6 +79,10 @@ def secret_matches(secret: str, stored_digest: str) -> bool:
     return hmac.compare_digest(digest(secret), stored_digest)
 
 
+Reach = tuple[tuple[str, ...], tuple[str, ...]]
+"""Node-id prefixes and sites a limited caller reaches."""
+
+
 @dataclass(frozen=True, slots=True)
 class Principal:
     """The caller of one request: a token's grants, or nobody (``token_id`` None)."""
@@ -100,7 +104,7 @@ class Principal:
         return bool(self.node_prefixes or self.sites)
 
     @property
-    def reach(self) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
+    def reach(self) -> Reach | None:
         """(node-id prefixes, sites) of a limited caller; None: every node."""
         return (self.node_prefixes, self.sites) if self.limited else None
 

@@ -7,10 +7,11 @@ from typing import Any, TypeVar
 from sqlalchemy import Select, select
 from sqlalchemy.orm import Session
 
+from lom.access import Reach
 from lom.errors import NotFound
 from lom.features import FeaturePage, LocatedFeature, LocatedTag, Sighting, TagPage
 from storage import orm
-from storage.nodes import Reach, reaches
+from storage.nodes import reaches
 
 Q = TypeVar("Q", bound=Select[*tuple[Any, ...]])
 

@@ -32,6 +32,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import Session
 
 from lom import merge_patch, rules
+from lom.access import Reach
 from lom.control import NEURON_NV_LIMIT
 from lom.errors import (
     Conflict,
@@ -60,10 +61,6 @@ from storage.types import utcnow
 
 ANY = "*"
 _DATETIME = TypeAdapter(datetime)
-
-
-Reach = tuple[tuple[str, ...], tuple[str, ...]]
-"""Node-id prefixes and sites a limited token reaches (lom.access.Principal.reach)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -14,12 +14,10 @@ import pytest
 from typer.testing import CliRunner
 
 from api.cli import app as cli
-from lom.access import Scope, TokenCreate
-from storage import tokens
+from lom.access import Scope
 from storage.config import Settings, get_settings
 from storage.db import Database
-from storage.types import utcnow
-from tests.conftest import fresh_database_url
+from tests.conftest import fresh_database_url, make_token
 
 STARTUP_SECONDS = 30
 
@@ -45,9 +43,7 @@ def admin_token(url: str) -> str:
     """A fresh admin token in the database at ``url``."""
     database = Database.open(Settings(database_url=url))
     try:
-        with database.write() as s:
-            spec = TokenCreate(name="e2e admin", scopes=[Scope.admin])
-            return tokens.create(s, spec, utcnow()).token
+        return make_token(database, "e2e admin", [Scope.admin])
     finally:
         database.dispose()
 
