@@ -145,9 +145,9 @@ async def _check_reach(request: Request, principal: Principal) -> None:
     if (site := params.get("robot")) is not None:
         principal.require_site(str(site), loc=("robot",))
     if (run_id := params.get("run_id")) is not None:
-        run = request.app.state.runs.runs.get(run_id)
-        if run is not None:  # no such run: the route says 404
-            principal.require_site(run.robot, loc=("run_id",))
+        robot = await request.app.state.runs.robot_of(str(run_id))
+        if robot is not None:  # no such run: the route says 404
+            principal.require_site(robot, loc=("run_id",))
     node_id = params.get("node_id")
     if node_id is None or principal.by_prefix(str(node_id)):
         return

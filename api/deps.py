@@ -18,6 +18,7 @@ from storage.config import Settings
 from storage.db import Database
 from storage.documents import DocumentReader
 from storage.file_reads import FileReads
+from storage.hub import Hub
 from storage.route_graph import RouteGraph
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
@@ -57,6 +58,11 @@ async def get_runs(request: Request) -> Runs:
     return runs
 
 
+async def get_hub(request: Request) -> Hub:
+    hub: Hub = request.app.state.hub
+    return hub
+
+
 async def get_route_graph(request: Request) -> RouteGraph:
     graphs: RouteGraph = request.app.state.route_graph
     return graphs
@@ -77,6 +83,7 @@ ExperimentRunsDep = Annotated[ExperimentRuns, Depends(get_experiment_runs)]
 AgentJobsDep = Annotated[AgentJobs, Depends(get_agent_jobs)]
 RouteGraphDep = Annotated[RouteGraph, Depends(get_route_graph)]
 RunsDep = Annotated[Runs, Depends(get_runs)]
+HubDep = Annotated[Hub, Depends(get_hub)]
 FileReadsDep = Annotated[FileReads, Depends(get_file_reads)]
 AcksDep = Annotated[Acks, Depends(get_acks)]
 BlobsDep = Annotated[BlobStore, Depends(get_blobs)]

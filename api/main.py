@@ -34,10 +34,11 @@ from api.routes import (
     uploads,
     variables,
 )
+from api.routes import events as event_routes
 from api.tus import TusResumableHeader
 from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
-from storage import robots
+from storage import events, robots
 from storage.acks import Acks
 from storage.agents import AgentJobs
 from storage.blobs import BlobStore
@@ -45,6 +46,7 @@ from storage.config import Settings, get_settings
 from storage.db import Database
 from storage.documents import DocumentReader
 from storage.file_reads import FileReads
+from storage.hub import Hub
 from storage.route_graph import RouteGraph
 from storage.tokens import TokenBook
 
@@ -69,9 +71,18 @@ def create_app(
         app.state.blobs = BlobStore.from_settings(config)
         app.state.file_reads = FileReads.for_database(app.state.database, app.state.blobs)
         app.state.acks = Acks.for_database(app.state.database)
+        app.state.hub = Hub(
+            app.state.database, poll_s=config.event_poll_s, retention_s=config.event_retention_s
+        )
+        await app.state.hub.start()
         app.state.tokens = TokenBook(app.state.database, cache_s=config.token_cache_s)
+        app.state.hub.listen(
+            lambda entry: entry.topic == events.TOKENS,
+            lambda entry: app.state.tokens.forget(str(entry.data.get("token_id"))),
+        )
         app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
-        app.state.runs = Runs(app.state.database, config)
+        app.state.runs = Runs(app.state.database, config, app.state.hub)
+        await app.state.runs.start()
         app.state.route_graph = RouteGraph(
             app.state.database, config.route_landmarks, preload=config.route_preload
         )
@@ -84,6 +95,7 @@ def create_app(
             yield
         finally:
             await app.state.runs.aclose()
+            await app.state.hub.aclose()
             app.state.route_graph.close()
             app.state.agent_jobs.close()
             app.state.acks.close()
@@ -114,6 +126,7 @@ def create_app(
         uploads,
         meshes,
         sims,
+        event_routes,
         routing,
         agents,
         experiments,

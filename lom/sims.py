@@ -111,6 +111,9 @@ class SimPublic(Model):
     log_offset_s: Annotated[
         float, Field(description="Where t = 0 of this run falls in the robot's pose log")
     ]
+    nodes: Annotated[
+        list[str], Field(description="The run's nodes: its stream carries their values")
+    ] = []
     legs: list[LegPublic]
     bandwidth: BandwidthPublic
     created_at: datetime

@@ -6,14 +6,28 @@ a driver on the event loop wakes ``sim_persist_hz`` times a wall second.  On
 a worker thread it steps the simulation up to where the real-time factor
 says it should be.  In one transaction it then writes every changed network
 variable into the nodes' control models (so the legs' localisation models,
-whose joints read those variables, pose the scene) and appends the legs'
-angles to the robot's pose log.  The frame goes to the run's stream
-subscribers.  The model itself never reads the wall clock; only this driver
-does, to pace it.
+whose joints read those variables, pose the scene), appends the legs'
+angles to the robot's pose log, and appends the frame's events (``pose``,
+``nv``, ``bandwidth``) to the event log, from which every process's streams
+read.  The model itself never reads the wall clock; only this driver does,
+to pace it.
+
+Several processes may serve one database.  Each run is a row every process
+reads, and exactly one process leads it: the one holding its lease
+(storage.leases).  The leader keeps the simulation in memory, drives it,
+and every ``sim_checkpoint_s`` saves its whole state into the row, in the
+same transaction as that frame.  A call to a run another process leads is
+forwarded to it through the event log (``control/<run>``, answered on
+``reply/<key>``).  Every process looks for runs nobody leads every
+``sim_claim_s``: when a leader dies its lease frees, another process takes
+it, drops the pose samples taken after the last saved state, and goes on
+from that state.  A frame's row write names its leader, so a process that
+lost its lease unknowingly cannot write over its successor.
 
 A run starts at power-up, standing with its legs centred, whatever its
 nodes' variables held; the first frame writes every simulated variable, so
-a lesion is set on a run once it exists.  A run's t = 0 falls at
+a lesion is set on a run once it exists.  An input written over REST (or
+MQTT) reaches the run as an ``nv`` event.  A run's t = 0 falls at
 ``log_offset_s`` on the robot's pose log, just after whatever the log held
 when the run was made, so successive runs never overlap in an animation.
 """
@@ -22,12 +36,17 @@ from __future__ import annotations
 
 import asyncio
 import bisect
-import itertools
 import logging
+import os
+import pickle
 import random
+import secrets
+import socket
 import sys
 import threading
 import time
+import zlib
+from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -36,19 +55,24 @@ from typing import Any
 
 import anyio
 from anyio import to_thread
-from sqlalchemy.exc import OperationalError, SQLAlchemyError
+from sqlalchemy import delete, func, select, update
+from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from lom.errors import Conflict, LomError, NotFound, TooMany, Unavailable
+from lom import errors
+from lom.errors import Conflict, Issue, LomError, NotFound, TooMany, Unavailable
 from lom.sims import BandwidthPublic, LegPublic, RunState, SimCreate, SimPublic
 from sim_bridge.sim import bandwidth, codec
 from sim_bridge.sim.codec import Scalar
 from sim_bridge.sim.fieldbus import Channel
 from sim_bridge.sim.run import NodeSpec, RunConfig, Simulation
 from sim_bridge.specs import robot_specs
-from storage import live, pose_log
+from storage import events, live, orm, pose_log
 from storage.config import Settings
 from storage.db import Database
+from storage.events import Entry
+from storage.hub import Hub
+from storage.leases import Leases
 from storage.types import utcnow
 
 log = logging.getLogger(__name__)
@@ -62,21 +86,27 @@ MAX_SAMPLES_HELD = 50_000
 """Pose samples kept for a database that will not take them; beyond, the oldest are dropped."""
 MAX_SPEED_BUDGET = 0.5
 """At speed max, the share of each frame's wall time spent stepping."""
-QUEUE_FRAMES = 256
-"""Frames a stream subscriber may lag before its oldest are dropped."""
 PRUNE_EVERY_S = 60.0
 RECENT_S = 10.0
-"""The window of a run's state's bandwidth figures."""
+"""The window of a run's state's bandwidth figures, and of the packets a saved state keeps."""
 CHUNK_TICKS = 200
 """Ticks stepped under a run's lock at a time: the event loop reads a run between chunks."""
 PACKET_WINDOW_S = 600.0
 """Simulated seconds of packets a run in the server keeps for its bandwidth reports."""
 SWITCH_INTERVAL_S = 0.001
+LIVE: tuple[RunState, ...] = ("created", "running", "paused")
+ENDED: tuple[RunState, ...] = ("stopped", "failed")
+CONTROL = "control/"
+REPLY = "reply/"
+OPS = frozenset({"start", "pause", "stop", "step", "delete", "bandwidth"})
+LEAD_CREATED_S = 0.2
+"""How long ``create`` waits for its lease before leaving the run to whoever holds it."""
 
 
 @dataclass(slots=True)
 class SimRun:
     id: str
+    n: int
     robot: str
     request: SimCreate
     sim: Simulation
@@ -86,16 +116,20 @@ class SimRun:
     speed: float | None = 1.0
     error: str | None = None
     lock: threading.Lock = field(default_factory=threading.Lock)
-    subscribers: set[asyncio.Queue[dict[str, Any]]] = field(default_factory=set)
     persisted: list[Scalar | None] = field(default_factory=list)
     samples: list[tuple[float, str, dict[str, float]]] = field(default_factory=list)
+    inbox: deque[tuple[str, str, Any]] = field(default_factory=deque)
+    """Inputs written from outside (REST, MQTT) waiting for the model's next step."""
     pose_next: int = 0
     pruned_at: float = 0.0
     window_start: int = 0
     log_seen: int = 0
+    sampled_to: float = -1.0
+    """The pose-log time of the last sample taken."""
     wall0: float = 0.0
     sim0: float = 0.0
-    sequence: itertools.count[int] = field(default_factory=itertools.count)
+    saved_at: float = -1e9
+    """When (monotonic) the run's state was last saved."""
     guard: asyncio.Lock = field(default_factory=asyncio.Lock)
     """Held by a step in progress, so stopping waits for it."""
 
@@ -122,6 +156,7 @@ class SimRun:
             sim_time_s=sim.now,
             ticks=sim.clock.tick,
             log_offset_s=self.log_offset_s,
+            nodes=sorted({v.node for v in sim.bus.variables}),
             legs=self._legs(),
             bandwidth=BandwidthPublic(
                 window_s=RECENT_S,
@@ -150,51 +185,392 @@ class SimRun:
             )
         return out
 
+    def _apply_inbox(self) -> None:
+        """Hand the inputs written since the last step to the model (under ``lock``)."""
+        bus = self.sim.bus
+        while self.inbox:
+            node, name, value = self.inbox.popleft()
+            bus.write(node, name, codec.to_scalar(bus.variables[bus.index(node, name)].type, value))
+
+    def checkpoint(self) -> bytes:
+        """The run's whole state, for a successor (under ``lock``): the model with its last
+        ``RECENT_S`` of packets, and where its pose samples and bandwidth windows stand."""
+        bus = self.sim.bus
+        keep = bisect.bisect_left(bus.log_ticks, bus.clock.tick - round(RECENT_S / bus.clock.dt))
+        logs = bus.log_ticks, bus.log_variables, bus.log_acks
+        bus.log_ticks, bus.log_variables, bus.log_acks = (x[keep:] for x in logs)
+        try:
+            state = {
+                "sim": self.sim,
+                "pose_next": self.pose_next,
+                "pruned_at": self.pruned_at,
+                "window_start": self.window_start,
+                "log_seen": max(0, self.log_seen - keep),
+                "sampled_to": self.sampled_to,
+            }
+            return zlib.compress(pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL), 1)
+        finally:
+            bus.log_ticks, bus.log_variables, bus.log_acks = logs
+
+    @classmethod
+    def restored(cls, row: orm.SimRunRow) -> SimRun:
+        """The run as its last saved state left it (rows are written by this server alone)."""
+        assert row.checkpoint is not None
+        state = pickle.loads(zlib.decompress(row.checkpoint))
+        sim: Simulation = state.pop("sim")
+        run = cls(
+            id=row.id,
+            n=row.n,
+            robot=row.robot,
+            request=SimCreate.model_validate(row.request),
+            sim=sim,
+            log_offset_s=row.log_offset_s,
+            created_at=row.created_at,
+            state=row.state,  # type: ignore[arg-type]
+            speed=row.speed,
+            **state,
+        )
+        run.persisted = [None] * len(sim.bus.variables)  # the first frame writes them all
+        return run
+
 
 class Runs:
-    """Every run of this process, and the drivers of those running."""
+    """This process's part in every run: those it leads, and the way to those it does not."""
 
-    def __init__(self, database: Database, settings: Settings) -> None:
+    def __init__(self, database: Database, settings: Settings, hub: Hub) -> None:
         self.database = database
         self.settings = settings
+        self.hub = hub
+        self.leases = Leases(settings.database_url)
+        self.identity = f"{socket.gethostname()}:{os.getpid()}:{secrets.token_hex(3)}"
         self.runs: dict[str, SimRun] = {}
+        """The runs this process leads, and those that ended here."""
         self._driver: asyncio.Task[None] | None = None
+        self._claimer: asyncio.Task[None] | None = None
         self._idle = asyncio.Event()
         self._idle.set()
-        self._ids = itertools.count(1)
         self._creating = asyncio.Lock()
+        self._answering: set[asyncio.Task[None]] = set()
 
-    # -- life cycle ------------------------------------------------------------------------
+    def listen(self) -> None:
+        """Take calls forwarded here and inputs written anywhere, from the hub."""
+        self.hub.listen(self._wants_control, self._on_control)
+        self.hub.listen(self._wants_input, self._on_input)
+        self.hub.listen(self._wants_deleted, self._on_deleted)
 
-    async def create(self, request: SimCreate) -> SimRun:
-        """Checked and added under one lock: two requests cannot both take the last place."""
+    async def start(self) -> None:
+        """Listen, and lead the runs nobody leads, now and from time to time."""
+        self.listen()
+        await self._claim_once()  # runs left by a process that went while none served
+        self._claimer = asyncio.get_running_loop().create_task(self._claim_forever())
+
+    # -- what every process answers --------------------------------------------------------
+
+    async def create(self, request: SimCreate) -> SimPublic:
+        """Checked and added in one transaction: two processes cannot both take the last
+        place, nor both start a run of one robot."""
         async with self._creating:
-            self._check_room(request)
             specs, last = await to_thread.run_sync(self._load, request.robot)
-            self._check_room(request)  # runs may have ended meanwhile, never begun
-            return self._add(request, specs, last)
+            run = await to_thread.run_sync(self._insert, request, specs, last)
+        return run.public()
+
+    async def listing(self, sites: tuple[str, ...] | None = None) -> list[SimPublic]:
+        """Every run (of ``sites``, for a limited caller), as fresh as its leader's last frame."""
+        found = await to_thread.run_sync(self._rows, sites)
+        return [self._public_of(row) for row in found]
+
+    async def get(self, run_id: str) -> SimPublic:
+        run = self.runs.get(run_id)
+        if run is not None and run.state in LIVE:
+            return run.public()
+        # an ended run's row holds its last state, and says whether it is deleted yet
+        return SimPublic.model_validate((await to_thread.run_sync(self._row, run_id)).public)
+
+    async def robot_of(self, run_id: str) -> str | None:
+        run = self.runs.get(run_id)
+        if run is not None and run.state in LIVE:
+            return run.robot
+        try:
+            return (await to_thread.run_sync(self._row, run_id)).robot
+        except NotFound:
+            return None
+
+    async def call(self, run_id: str, op: str, args: dict[str, Any] | None = None) -> Any:
+        """Do ``op`` to the run here if this process leads it, else have its leader do it."""
+        args = args or {}
+        run = self.runs.get(run_id)
+        if run is not None:
+            return await self._do(run, op, args)
+        row = await to_thread.run_sync(self._row, run_id)
+        if row.state in ENDED:  # nobody leads it: the row answers
+            if op == "delete":
+                await to_thread.run_sync(self._delete_row, row.n)
+                return None
+            if op == "stop":
+                return row.public
+            if op != "bandwidth":
+                raise Conflict(f"{run_id} has {row.state}; create a new run", loc=("id",))
+        return await self._forward(run_id, op, args)
+
+    # -- this process as a run's leader ----------------------------------------------------
+
+    async def _do(self, run: SimRun, op: str, args: dict[str, Any]) -> Any:
+        await self.hub.sync()  # inputs committed before this call reach the run first
+        if op == "start":
+            return (await self.start_run(run, args.get("speed"))).public().model_dump(mode="json")
+        if op == "pause":
+            return (await self.pause(run)).public().model_dump(mode="json")
+        if op == "stop":
+            return (await self.stop(run)).public().model_dump(mode="json")
+        if op == "step":
+            return (await self.step(run, int(args["ticks"]))).public().model_dump(mode="json")
+        if op == "delete":
+            await self.delete(run)
+            return None
+        if op == "bandwidth":
+            return await to_thread.run_sync(
+                _bandwidth, run, float(args["window_s"]), float(args["since_s"])
+            )
+        raise NotFound(f"no operation {op!r}", loc=("op",))
+
+    def live(self, run: SimRun) -> SimRun:
+        if run.state in ENDED:
+            raise Conflict(f"{run.id} has {run.state}; create a new run", loc=("id",))
+        return run
+
+    async def start_run(self, run: SimRun, speed: float | None) -> SimRun:
+        self.live(run)
+        if run.state != "running" or speed != run.speed:
+            run.wall0, run.sim0 = time.monotonic(), run.sim.now  # pace from here
+        changed = run.state != "running" or speed != run.speed
+        run.speed = speed
+        if run.state != "running":
+            run.state = "running"
+            self._drive_soon()
+        if changed:
+            await to_thread.run_sync(self._save_state, run)
+        return run
+
+    async def pause(self, run: SimRun) -> SimRun:
+        self.live(run)
+        if run.state == "running":
+            run.state = "paused"
+            await self._settled()
+            await to_thread.run_sync(self._save_state, run, True)
+        return run
+
+    async def stop(self, run: SimRun) -> SimRun:
+        if run.state not in ENDED:
+            run.state = "stopped"
+            await self._settled()
+            async with run.guard:  # a step in progress ends at its next chunk
+                pass
+            await to_thread.run_sync(self._save_state, run)
+            await to_thread.run_sync(self.leases.release, run.n)
+        return run
+
+    async def delete(self, run: SimRun) -> None:
+        await self.stop(run)
+        self.runs.pop(run.id, None)
+        await to_thread.run_sync(self._delete_row, run.n)
+
+    async def step(self, run: SimRun, ticks: int) -> SimRun:
+        """Advance a run that is not running by ``ticks``, persisting as it goes (a
+        transaction every ``STEP_CHUNK_S`` simulated seconds, so other writers get a turn)."""
+        self.live(run)
+        if run.state == "running":
+            raise Conflict(f"{run.id} is running; pause it to step it", loc=("id",))
+        await self._settled()  # a pause just asked for: its last frame first
+        async with run.guard:
+            chunk = max(1, round(STEP_CHUNK_S / run.sim.clock.dt))
+            left = ticks
+            while left > 0 and run.state not in ENDED:
+                plan: list[tuple[SimRun, int | None]] = [(run, min(left, chunk))]
+                left -= min(left, chunk)
+                try:
+                    frames = await to_thread.run_sync(self._frames, plan, 0.0)
+                except SimulationError as exc:  # the model could not go on: the run fails
+                    await self._fail(run, str(exc))
+                    raise Conflict(str(exc), loc=("id",)) from exc
+                for done, frame in frames:
+                    if frame is None:
+                        await self._ended(done)
+                if run.samples:  # put back: the database was busy
+                    raise Unavailable("the database is busy; the step was not all saved")
+            if run.state == "created":
+                run.state = "paused"
+            if run.state not in ENDED:
+                await to_thread.run_sync(self._save_state, run, True)
+        return run
+
+    async def aclose(self) -> None:
+        if self._claimer is not None:
+            self._claimer.cancel()
+        for task in list(self._answering):
+            task.cancel()
+        # a process shutting down hands its runs on: they stay live, the next leader resumes
+        for run in self.runs.values():
+            if run.state == "running":
+                run.state = "paused"  # in memory only: stops the driver after this frame
+        await self._settled()
+        for run in list(self.runs.values()):
+            async with run.guard:
+                pass
+        self.leases.close()
+
+    # -- forwarding ------------------------------------------------------------------------
+
+    async def _forward(self, run_id: str, op: str, args: dict[str, Any]) -> Any:
+        key = secrets.token_hex(12)
+        subscription = await self.hub.subscribe(frozenset({REPLY + key}))
+        try:
+            await to_thread.run_sync(self._emit, CONTROL + run_id, op, {"args": args, "reply": key})
+            entry = await subscription.get(self.settings.sim_forward_timeout_s)
+        except TimeoutError:
+            raise Unavailable(
+                f"no process answered for {run_id} within "
+                f"{self.settings.sim_forward_timeout_s:g} s (its leader may be changing); "
+                "try again"
+            ) from None
+        finally:
+            self.hub.unsubscribe(subscription)
+        if entry is None:
+            raise Unavailable("this process is shutting down; try again")
+        if "error" in entry.data:
+            raise _rebuilt(entry.data["error"])
+        return entry.data.get("ok")
+
+    def _wants_control(self, entry: Entry) -> bool:
+        return entry.topic.startswith(CONTROL) and entry.topic[len(CONTROL) :] in self.runs
+
+    def _on_control(self, entry: Entry) -> None:
+        task = asyncio.get_running_loop().create_task(self._answer(entry))
+        self._answering.add(task)
+        task.add_done_callback(self._answering.discard)
+
+    async def _answer(self, entry: Entry) -> None:
+        run = self.runs.get(entry.topic[len(CONTROL) :])
+        if run is None or entry.kind not in OPS:
+            return
+        try:
+            data: dict[str, Any] = {"ok": await self._do(run, entry.kind, entry.data["args"])}
+        except LomError as exc:
+            data = {
+                "error": {
+                    "type": type(exc).__name__,
+                    "message": exc.message,
+                    "issues": [[list(i.loc), i.message] for i in exc.issues],
+                }
+            }
+        await to_thread.run_sync(self._emit, REPLY + entry.data["reply"], "reply", data)
+
+    def _emit(self, topic: str, kind: str, data: dict[str, Any]) -> None:
+        with self.database.write() as session:
+            events.emit(session, topic, kind, data)
+
+    def _wants_deleted(self, entry: Entry) -> bool:
+        return entry.kind == "state" and entry.data.get("state") == "deleted"
+
+    def _on_deleted(self, entry: Entry) -> None:
+        self.runs.pop(entry.topic[len("run/") :], None)
+
+    # -- inputs from outside ---------------------------------------------------------------
+
+    def _wants_input(self, entry: Entry) -> bool:
+        return entry.kind == "nv" and entry.data.get("source") != "sim" and bool(self.runs)
+
+    def _on_input(self, entry: Entry) -> None:
+        for node, values in entry.data.get("values", {}).items():
+            for run in self.runs.values():
+                if run.state in ENDED:
+                    continue
+                bus = run.sim.bus
+                for name, value in values.items():
+                    try:
+                        index = bus.index(node, name)
+                    except NotFound:
+                        continue
+                    found = bus.variables[index]
+                    if found.simulated and found.direction == "in":
+                        run.inbox.append((node, name, value))
+
+    # -- leadership ------------------------------------------------------------------------
+
+    async def _claim_forever(self) -> None:
+        while True:
+            await anyio.sleep(self.settings.sim_claim_s)
+            try:
+                await self._claim_once()
+            except (OperationalError, OSError) as exc:
+                log.warning("runs could not be claimed: %s", exc)
+
+    async def _claim_once(self) -> None:
+        healthy = await to_thread.run_sync(self.leases.healthy)
+        held = self.leases.held()
+        for run in list(self.runs.values()):
+            if run.state in LIVE and (not healthy or run.n not in held):
+                self._abandon(run, "its lease was lost")
+        for n in await to_thread.run_sync(self._unled):
+            if await to_thread.run_sync(self.leases.acquire, n):
+                taken = await to_thread.run_sync(self._take_over, n)
+                if taken is None:
+                    await to_thread.run_sync(self.leases.release, n)
+                    continue
+                self.runs[taken.id] = taken
+                log.info("%s now leads %s, from t=%.2f s", self.identity, taken.id, taken.sim.now)
+                if taken.state == "running":
+                    taken.wall0, taken.sim0 = time.monotonic(), taken.sim.now
+                    self._drive_soon()
+
+    def _abandon(self, run: SimRun, why: str) -> None:
+        """Stop driving a run another process may lead now; write nothing more of it."""
+        log.warning("%s no longer leads %s: %s", self.identity, run.id, why)
+        self.runs.pop(run.id, None)
+
+    def _unled(self) -> list[int]:
+        with self.database.read() as session:
+            found = session.scalars(
+                select(orm.SimRunRow.n).where(orm.SimRunRow.state.in_(LIVE)).order_by("n")
+            )
+            return [n for n in found if f"sim-{n}" not in self.runs]
+
+    def _take_over(self, n: int) -> SimRun | None:
+        """Lead run ``n`` from its last saved state: the samples after it are dropped, and
+        the inputs written since reach the model before its first step."""
+        with self.database.write() as session:
+            row = session.get(orm.SimRunRow, n, with_for_update=True)
+            if row is None or row.state not in LIVE:
+                return None
+            if row.checkpoint is None:  # never stepped: as it was made
+                specs = robot_specs(session, row.robot)
+                run = self._new_run(SimCreate.model_validate(row.request), specs, row.log_offset_s)
+                run.id, run.n, run.created_at, run.state = row.id, n, row.created_at, "created"
+            else:
+                run = SimRun.restored(row)
+            pose_log.drop_after(session, row.robot, run.sampled_to)
+            bus = run.sim.bus
+            wanted = [v for v in bus.variables if v.simulated and v.direction == "in"]
+            for i, value in live.stored_values(session, [(v.node, v.name) for v in wanted]):
+                v = wanted[i]
+                if codec.to_scalar(v.type, value) != bus.values[v.index]:
+                    run.inbox.append((v.node, v.name, value))
+            row.leader = self.identity
+            run.saved_at = time.monotonic()
+            events.emit(
+                session,
+                events.run_topic(row.id),
+                "state",
+                {"state": run.state, "t": run.sim.now, "error": None, "resumed": True},
+            )
+            return run
+
+    # -- creating --------------------------------------------------------------------------
 
     def _load(self, robot: str) -> tuple[list[NodeSpec], float | None]:
         with self.database.read() as session:
             return robot_specs(session, robot), pose_log.last_t(session, robot)
 
-    def _check_room(self, request: SimCreate) -> None:
-        live_runs = [r for r in self.runs.values() if r.state not in ("stopped", "failed")]
-        if len(live_runs) >= self.settings.sim_max_runs:
-            raise TooMany(
-                f"{len(live_runs)} runs exist already, the most this server keeps "
-                f"(LOM_SIM_MAX_RUNS); stop or delete one first"
-            )
-        taken = next((r for r in live_runs if r.robot == request.robot), None)
-        if taken is not None:
-            # two runs would write the same nodes' variables and pose log over each other
-            raise Conflict(
-                f"robot {request.robot!r} has a run already ({taken.id}, {taken.state}); "
-                "stop it first",
-                loc=("robot",),
-            )
-
-    def _add(self, request: SimCreate, specs: list[NodeSpec], last: float | None) -> SimRun:
+    def _new_run(self, request: SimCreate, specs: list[NodeSpec], log_offset_s: float) -> SimRun:
         config = RunConfig(
             controller=request.controller,
             gait=request.gait,
@@ -207,132 +583,163 @@ class Runs:
         # no record: a run in the server may go on for days, and it persists a pose log
         sim = Simulation(config, specs, random.Random(request.seed), record=False)
         run = SimRun(
-            id=f"sim-{next(self._ids)}",
+            id="",
+            n=0,
             robot=request.robot,
             request=request,
             sim=sim,
-            log_offset_s=0.0 if last is None else float(last) + 1.0,
+            log_offset_s=log_offset_s,
             created_at=utcnow(),
         )
         run.persisted = [None] * len(sim.bus.variables)  # the first frame writes them all
+        return run
+
+    def _insert(self, request: SimCreate, specs: list[NodeSpec], last: float | None) -> SimRun:
+        run = self._new_run(request, specs, 0.0 if last is None else float(last) + 1.0)
+        try:
+            with self.database.write() as session:
+                if self.database.postgres:  # one creator at a time counts the runs
+                    key = func.hashtext(LEASE_CREATE + func.current_schema())
+                    session.execute(select(func.pg_advisory_xact_lock(key)))
+                self._check_room(session, request)
+                row = orm.SimRunRow(
+                    robot=run.robot,
+                    request=request.model_dump(mode="json"),
+                    state="created",
+                    speed=run.speed,
+                    log_offset_s=run.log_offset_s,
+                    public={},
+                    leader=self.identity,
+                    created_at=run.created_at,
+                    updated_at=run.created_at,
+                )
+                session.add(row)
+                session.flush()
+                run.id, run.n = row.id, row.n
+                if not self.leases.acquire(run.n):  # cannot be: the row is not committed yet
+                    raise Unavailable("the new run's lease is taken; try again")
+                row.public = run._public().model_dump(mode="json")
+                events.emit(
+                    session,
+                    events.run_topic(run.id),
+                    "state",
+                    {"state": "created", "t": 0.0, "error": None},
+                )
+        except IntegrityError:  # another process made a run of this robot meanwhile
+            self.leases.release(run.n)
+            raise Conflict(
+                f"robot {request.robot!r} has a run already; stop it first", loc=("robot",)
+            ) from None
+        except BaseException:
+            if run.n:
+                self.leases.release(run.n)
+            raise
         self.runs[run.id] = run
         return run
 
-    def get(self, run_id: str) -> SimRun:
-        run = self.runs.get(run_id)
-        if run is None:
-            raise NotFound(f"no simulation run {run_id!r}", loc=("id",))
-        return run
+    def _check_room(self, session: Session, request: SimCreate) -> None:
+        live_rows = session.execute(
+            select(orm.SimRunRow.n, orm.SimRunRow.robot, orm.SimRunRow.state).where(
+                orm.SimRunRow.state.in_(LIVE)
+            )
+        ).all()
+        if len(live_rows) >= self.settings.sim_max_runs:
+            raise TooMany(
+                f"{len(live_rows)} runs exist already, the most this server keeps "
+                f"(LOM_SIM_MAX_RUNS); stop or delete one first"
+            )
+        taken = next((r for r in live_rows if r.robot == request.robot), None)
+        if taken is not None:
+            # two runs would write the same nodes' variables and pose log over each other
+            raise Conflict(
+                f"robot {request.robot!r} has a run already (sim-{taken.n}, {taken.state}); "
+                "stop it first",
+                loc=("robot",),
+            )
 
-    def start(self, run_id: str, speed: float | None) -> SimRun:
-        run = self.live(run_id)
-        if run.state != "running" or speed != run.speed:
-            run.wall0, run.sim0 = time.monotonic(), run.sim.now  # pace from here
-        run.speed = speed
-        if run.state != "running":
-            run.state = "running"
-            # the frames run on a worker thread, holding the GIL in turns with the event
-            # loop: in 1 ms turns (not 5) a request waits less behind a frame
-            sys.setswitchinterval(SWITCH_INTERVAL_S)
-            if self._driver is None or self._driver.done():
-                self._driver = asyncio.get_running_loop().create_task(self._drive())
-                self._driver.add_done_callback(self._driver_ended)
-            self._announce(run)
-        return run
+    # -- rows ------------------------------------------------------------------------------
 
-    async def pause(self, run_id: str) -> SimRun:
-        run = self.live(run_id)
-        if run.state == "running":
-            run.state = "paused"
-            await self._settled()
-            self._announce(run)
-        return run
+    def _row(self, run_id: str) -> orm.SimRunRow:
+        n = _number(run_id)
+        with self.database.read() as session:
+            row = session.get(orm.SimRunRow, n) if n is not None else None
+            if row is None:
+                raise NotFound(f"no simulation run {run_id!r}", loc=("id",))
+            session.expunge(row)
+            return row
 
-    async def stop(self, run_id: str) -> SimRun:
-        run = self.get(run_id)
-        if run.state not in ("stopped", "failed"):
-            run.state = "stopped"
-            await self._settled()
-            async with run.guard:  # a step in progress ends at its next chunk
-                pass
-            self._announce(run)
-        return run
+    def _rows(self, sites: tuple[str, ...] | None) -> list[orm.SimRunRow]:
+        with self.database.read() as session:
+            query = select(orm.SimRunRow).order_by(orm.SimRunRow.n)
+            if sites is not None:
+                query = query.where(orm.SimRunRow.robot.in_(sites))
+            found = list(session.scalars(query))
+            session.expunge_all()
+            return found
 
-    async def delete(self, run_id: str) -> None:
-        await self.stop(run_id)
-        self.runs.pop(run_id, None)
+    def _public_of(self, row: orm.SimRunRow) -> SimPublic:
+        run = self.runs.get(row.id)
+        if run is not None and run.state in LIVE:
+            return run.public()
+        return SimPublic.model_validate(row.public)
 
-    async def step(self, run_id: str, ticks: int) -> SimRun:
-        """Advance a run that is not running by ``ticks``, persisting as it goes (a
-        transaction every ``STEP_CHUNK_S`` simulated seconds, so other writers get a turn)."""
-        run = self.live(run_id)
-        if run.state == "running":
-            raise Conflict(f"{run_id} is running; pause it to step it", loc=("id",))
-        await self._settled()  # a pause just asked for: its last frame first
-        async with run.guard:
-            chunk = max(1, round(STEP_CHUNK_S / run.sim.clock.dt))
-            left = ticks
-            while left > 0 and run.state not in ("stopped", "failed"):
-                plan: list[tuple[SimRun, int | None]] = [(run, min(left, chunk))]
-                left -= min(left, chunk)
-                try:
-                    frames = await to_thread.run_sync(self._frames, plan, 0.0)
-                except SimulationError as exc:  # the model could not go on: the run fails
-                    run.state, run.error = "failed", str(exc)
-                    self._announce(run)
-                    raise Conflict(str(exc), loc=("id",)) from exc
-                for done, frame in frames:
-                    self._publish(done, frame)
-                if run.samples:  # put back: the database was busy
-                    raise Unavailable("the database is busy; the step was not all saved")
-        if run.state == "created":
-            run.state = "paused"
-        return run
+    def _delete_row(self, n: int) -> None:
+        with self.database.write() as session:
+            session.execute(delete(orm.SimRunRow).where(orm.SimRunRow.n == n))
+            # whichever process still holds the ended run lets it go
+            events.emit(session, events.run_topic(f"sim-{n}"), "state", {"state": "deleted"})
 
-    async def aclose(self) -> None:
-        for run in self.runs.values():
-            if run.state not in ("stopped", "failed"):
-                run.state = "stopped"
-        await self._settled()
-        for run in list(self.runs.values()):
-            async with run.guard:
-                pass
+    def _save_state(self, run: SimRun, checkpoint: bool = False) -> None:
+        """Write the run's state (and with ``checkpoint``, its whole model) and say so."""
+        with run.lock:
+            public = run._public().model_dump(mode="json")
+            saved = run.checkpoint() if checkpoint and run.state in LIVE else None
+        values: dict[str, Any] = {
+            "state": run.state,
+            "speed": run.speed,
+            "error": run.error,
+            "public": public,
+            "updated_at": utcnow(),
+        }
+        if saved is not None:
+            values["checkpoint"] = saved
+        elif run.state in ENDED:
+            values["checkpoint"] = None  # never resumed: no need to keep it
+        try:
+            with self.database.write() as session:
+                _fenced_update(session, run, self.identity, values)
+                events.emit(
+                    session,
+                    events.run_topic(run.id),
+                    "state",
+                    {"state": run.state, "t": run.sim.now, "error": run.error},
+                )
+        except Fenced:
+            self._abandon(run, "another process leads it")
+            raise Unavailable(f"{run.id} has moved to another process; try again") from None
+        if saved is not None:
+            run.saved_at = time.monotonic()
 
-    def write_input(self, node_id: str, name: str, value: Any) -> None:
-        """An input written over REST reaches every run whose robot the node belongs to."""
-        for run in list(self.runs.values()):  # a worker thread's view: runs come and go
-            if run.state in ("stopped", "failed"):
-                continue
-            bus = run.sim.bus
-            try:
-                index = bus.index(node_id, name)
-            except NotFound:
-                continue
-            if not bus.variables[index].simulated:
-                continue  # a type the simulation does not carry (a node object's request)
-            scalar = codec.to_scalar(bus.variables[index].type, value)
-            with run.lock:
-                bus.write(node_id, name, scalar)
+    async def _fail(self, run: SimRun, error: str) -> None:
+        run.state, run.error = "failed", error
+        await self._ended(run)
 
-    def subscribe(self, run_id: str) -> asyncio.Queue[dict[str, Any]]:
-        run = self.get(run_id)
-        queue: asyncio.Queue[dict[str, Any]] = asyncio.Queue(QUEUE_FRAMES)
-        run.subscribers.add(queue)
-        return queue
-
-    def unsubscribe(self, run_id: str, queue: asyncio.Queue[dict[str, Any]]) -> None:
-        run = self.runs.get(run_id)
-        if run is not None:
-            run.subscribers.discard(queue)
+    async def _ended(self, run: SimRun) -> None:
+        try:
+            await to_thread.run_sync(self._save_state, run)
+        except (Unavailable, OperationalError) as exc:
+            log.warning("simulation %s ended but could not say so: %s", run.id, exc)
+        await to_thread.run_sync(self.leases.release, run.n)
 
     # -- the driver ------------------------------------------------------------------------
 
-    def live(self, run_id: str) -> SimRun:
-        """A run that may still change: not stopped or failed (else 409)."""
-        run = self.get(run_id)
-        if run.state in ("stopped", "failed"):
-            raise Conflict(f"{run_id} has {run.state}; create a new run", loc=("id",))
-        return run
+    def _drive_soon(self) -> None:
+        # the frames run on a worker thread, holding the GIL in turns with the event
+        # loop: in 1 ms turns (not 5) a request waits less behind a frame
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        if self._driver is None or self._driver.done():
+            self._driver = asyncio.get_running_loop().create_task(self._drive())
+            self._driver.add_done_callback(self._driver_ended)
 
     def _driver_ended(self, task: asyncio.Task[None]) -> None:
         """A driver that died of an unforeseen error fails its runs, visibly, rather than
@@ -343,8 +750,9 @@ class Runs:
         log.error("the simulation driver stopped: %r", error)
         for run in self.runs.values():
             if run.state == "running":
-                run.state, run.error = "failed", f"the driver stopped: {error!r}"
-                self._announce(run)
+                asyncio.get_running_loop().create_task(
+                    self._fail(run, f"the driver stopped: {error!r}")
+                )
 
     async def _settled(self) -> None:
         """Wait for the frame in progress: after it, the driver leaves runs not running alone."""
@@ -373,13 +781,13 @@ class Runs:
             try:
                 frames = await to_thread.run_sync(self._frames, plan, period * MAX_SPEED_BUDGET)
             except SimulationError as exc:  # a model could not go on: its run fails, not all
-                exc.run.state, exc.run.error = "failed", str(exc)
-                self._announce(exc.run)
+                await self._fail(exc.run, str(exc))
                 continue
             finally:
                 self._idle.set()
             for run, frame in frames:
-                self._publish(run, frame)
+                if frame is None:
+                    await self._ended(run)
             next_at += period
             delay = next_at - time.monotonic()
             if delay < -1.0:  # far behind (a slow disk, a busy machine): pace afresh
@@ -393,7 +801,7 @@ class Runs:
         self, plan: list[tuple[SimRun, int | None]], budget_s: float
     ) -> list[tuple[SimRun, dict[str, Any] | None]]:
         """Step each run (``None``: as far as its share of ``budget_s`` allows), then persist
-        them all in one transaction; each run's frame for its stream."""
+        them all in one transaction; each run's frame (None: the run failed or moved)."""
         fastest = [run for run, ticks in plan if ticks is None]
         share = budget_s / len(fastest) if fastest else 0.0
         for run, ticks in plan:
@@ -408,15 +816,15 @@ class Runs:
         pending = [(run, self._collect(run)) for run, _ in plan]
         try:
             with self.database.write() as session:
-                for run, batch in pending:
-                    batch.write(session, run.robot)
+                for _, batch in pending:
+                    batch.write(session, self.identity)
         except OperationalError as exc:
             # the database is busy or gone for now: keep the values for the next frame
             log.warning("simulations could not persist: %s", exc)
             for _, batch in pending:
                 batch.restore()
             return [(run, batch.frame) for run, batch in pending]
-        except (LomError, SQLAlchemyError):
+        except (LomError, SQLAlchemyError, Fenced):
             return self._frames_apart(pending)
         for _, batch in pending:
             batch.done()
@@ -425,23 +833,27 @@ class Runs:
     def _frames_apart(
         self, pending: list[tuple[SimRun, _Batch]]
     ) -> list[tuple[SimRun, dict[str, Any] | None]]:
-        """A write failed for some run (a node deleted or rewired under it): persist each on
-        its own, and fail only the runs that cannot be."""
+        """A write failed for some run (a node deleted or rewired under it, a run another
+        process took): persist each on its own, and give up only the runs that cannot be."""
         out: list[tuple[SimRun, dict[str, Any] | None]] = []
         for run, batch in pending:
             try:
                 with self.database.write() as session:
-                    batch.write(session, run.robot)
+                    batch.write(session, self.identity)
             except OperationalError as exc:  # busy after all: this run tries again next frame
                 log.warning("simulation %s could not persist: %s", run.id, exc)
                 batch.restore()
+                out.append((run, batch.frame))
+                continue
+            except Fenced:
+                self._abandon(run, "another process leads it")
                 out.append((run, batch.frame))
                 continue
             except (LomError, SQLAlchemyError) as exc:
                 message = exc.message if isinstance(exc, LomError) else str(exc)
                 run.state, run.error = "failed", message
                 log.warning("simulation %s failed: %s", run.id, message)
-                out.append((run, None))  # announced on the loop, by whoever awaited the frame
+                out.append((run, None))  # said on the loop, by whoever awaited the frame
                 continue
             batch.done()
             out.append((run, batch.frame))
@@ -452,6 +864,7 @@ class Runs:
         sim = run.sim
         every = max(1, round(1.0 / (self.settings.sim_persist_hz * sim.clock.dt)))
         with run.lock, _failing(run):
+            run._apply_inbox()
             left = ticks
             while left > 0:
                 if run.pose_next <= sim.clock.tick:
@@ -467,9 +880,11 @@ class Runs:
         for leg in run.sim.legs:
             joints = {"alpha": round(leg.alpha.position, 4), "beta": round(leg.beta.position, 4)}
             run.samples.append((t, leg.node, joints))
+        run.sampled_to = t
 
     def _collect(self, run: SimRun) -> _Batch:
-        """What a frame writes for ``run``: its changed variables, pose samples, pruning."""
+        """What a frame writes for ``run``: its changed variables, pose samples, pruning,
+        events, its state, and now and then its whole model."""
         with run.lock:
             sim = run.sim
             bus = sim.bus
@@ -487,10 +902,15 @@ class Runs:
                 # the packet log too: a run may go on for days; its bandwidth is of the window
                 keep = round(PACKET_WINDOW_S / sim.clock.dt)
                 run.log_seen = max(0, run.log_seen - bus.forget_before(sim.clock.tick - keep))
-            return _Batch(run, changed, marks, samples, prune_before, self._frame(run, changed))
+            frame = self._frame(run, changed)
+            saved = None
+            if time.monotonic() - run.saved_at >= self.settings.sim_checkpoint_s:
+                saved = run.checkpoint()
+            public = run._public().model_dump(mode="json")
+            return _Batch(run, changed, marks, samples, prune_before, frame, public, saved)
 
     def _frame(self, run: SimRun, changed: dict[str, dict[str, Any]]) -> dict[str, Any]:
-        """What the stream sends for this frame: poses, changed values, a finished window."""
+        """The frame's events: poses, changed values, every bandwidth window completed."""
         sim = run.sim
         frame: dict[str, Any] = {
             "pose": {
@@ -522,32 +942,69 @@ class Runs:
             frame["bandwidth"] = windows
         return frame
 
-    def _publish(self, run: SimRun, frame: dict[str, Any] | None) -> None:
-        if frame is None:  # the run failed making it: say so (on the loop, never a worker)
-            self._announce(run)
-            return
-        for kind in ("pose", "nv"):
-            if kind in frame:
-                self._send(run, {"event": kind, "id": next(run.sequence), "data": frame[kind]})
-        for window in frame.get("bandwidth", ()):
-            self._send(run, {"event": "bandwidth", "id": next(run.sequence), "data": window})
 
-    def _announce(self, run: SimRun) -> None:
-        self._send(
-            run,
+LEASE_CREATE = "lom-create:"
+"""With the schema, the key of the transaction lock one creator of runs holds at a time."""
+
+
+def _number(run_id: str) -> int | None:
+    head, _, tail = run_id.partition("-")
+    return int(tail) if head == "sim" and tail.isdigit() and len(tail) < 10 else None
+
+
+def _rebuilt(error: dict[str, Any]) -> LomError:
+    """The leader's error, raised again where the call came in."""
+    kind = getattr(errors, str(error.get("type")), None)
+    if not (isinstance(kind, type) and issubclass(kind, LomError)) or kind is errors.RateLimited:
+        kind = Unavailable
+    issues = [Issue(tuple(loc), message) for loc, message in error.get("issues", ())]
+    return kind(str(error.get("message")), issues=issues)
+
+
+def _bandwidth(run: SimRun, window_s: float, since_s: float) -> dict[str, Any]:
+    with run.lock:
+        found = bandwidth.report(run.sim.bus, window_s, since_s)
+    return {
+        "seconds": found.seconds,
+        "window_s": found.window_s,
+        "total": _usage(found.total),
+        "peak_pct": found.peak_pct,
+        "windows": [
             {
-                "event": "state",
-                "id": next(run.sequence),
-                "data": {"state": run.state, "t": run.sim.now, "error": run.error},
-            },
-        )
+                "start_s": w.start_s,
+                "packets": w.packets,
+                "bits": w.bits,
+                "utilisation_pct": w.utilisation_pct,
+            }
+            for w in found.windows
+        ],
+        "by_node": {k: _usage(u) for k, u in found.by_node.items()},
+        "by_variable": {k: _usage(u) for k, u in found.by_variable.items()},
+    }
 
-    @staticmethod
-    def _send(run: SimRun, message: dict[str, Any]) -> None:
-        for queue in list(run.subscribers):
-            if queue.full():  # a slow client loses its oldest frames, not the server its memory
-                queue.get_nowait()
-            queue.put_nowait(message)
+
+def _usage(u: bandwidth.Usage) -> dict[str, Any]:
+    return {
+        "packets": u.packets,
+        "bits": u.bits,
+        "packets_per_s": u.packets_per_s,
+        "utilisation_pct": u.utilisation_pct,
+    }
+
+
+class Fenced(Exception):
+    """A run's row names another leader: this process lost the run without knowing."""
+
+
+def _fenced_update(session: Session, run: SimRun, leader: str, values: dict[str, Any]) -> None:
+    done = session.execute(
+        update(orm.SimRunRow)
+        .where(orm.SimRunRow.n == run.n, orm.SimRunRow.leader == leader)
+        .values(**values)
+        .execution_options(synchronize_session=False)
+    )
+    if done.rowcount != 1:  # type: ignore[attr-defined]
+        raise Fenced(run.id)
 
 
 @dataclass(slots=True)
@@ -560,16 +1017,37 @@ class _Batch:
     samples: list[tuple[float, str, dict[str, float]]]
     prune_before: float | None
     frame: dict[str, Any]
+    public: dict[str, Any]
+    checkpoint: bytes | None
 
-    def write(self, session: Session, robot: str) -> None:
+    def write(self, session: Session, leader: str) -> None:
+        run = self.run
+        values: dict[str, Any] = {"public": self.public, "updated_at": utcnow()}
+        if self.checkpoint is not None:
+            values["checkpoint"] = self.checkpoint
+        _fenced_update(session, run, leader, values)  # first: a lost run writes nothing
         live.write_values(session, self.changed, utcnow())
-        pose_log.append(session, robot, self.samples)
+        pose_log.append(session, run.robot, self.samples)
         if self.prune_before is not None:
-            pose_log.prune(session, robot, self.prune_before)
+            pose_log.prune(session, run.robot, self.prune_before)
+        topic = events.run_topic(run.id)
+        events.emit(session, topic, "pose", self.frame["pose"])
+        t = self.frame["pose"]["t"]
+        for node, values_ in self.changed.items():
+            events.emit(
+                session,
+                events.node_topic(node),
+                "nv",
+                {"t": t, "run": run.id, "values": {node: values_}, "source": "sim"},
+            )
+        for window in self.frame.get("bandwidth", ()):
+            events.emit(session, topic, "bandwidth", window)
 
     def done(self) -> None:
         for i, value in self.marks:
             self.run.persisted[i] = value
+        if self.checkpoint is not None:
+            self.run.saved_at = time.monotonic()
 
     def restore(self) -> None:
         run = self.run

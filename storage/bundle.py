@@ -26,7 +26,7 @@ from lom.errors import Duplicate, Issue, Loc, LomError, UnresolvedReference
 from lom.node import SERVER_FIELDS, NodeCreate, NodePublic
 from lom.performance import VirtualReference
 from lom.transfer import ImportReport
-from storage import adjacency, nodes, orm, registry, rows
+from storage import adjacency, events, nodes, orm, registry, rows
 from storage.db import Database
 from storage.types import utcnow
 
@@ -239,6 +239,12 @@ class _Stream:
                 (("nodes", i, *loc), target, nv_type)
                 for loc, target, nv_type in rules.connections(node)
             ]
+            events.emit(
+                self.session,
+                events.node_topic(node.id),
+                "lom",
+                {"node": node.id, "revision": row["revision"], "model": "import", "created": True},
+            )
             children[orm.HistoryEntry].append(
                 {
                     "node_pk": pk,

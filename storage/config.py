@@ -79,6 +79,45 @@ class Settings(BaseSettings):
         float,
         Field(ge=60, description="Simulated seconds of a robot's pose log kept for animations"),
     ] = 3600.0
+    sim_claim_s: Annotated[
+        float,
+        Field(
+            gt=0,
+            le=30,
+            description="How often a process looks for runs no process leads (a leader's "
+            "death is noticed within this)",
+        ),
+    ] = 1.0
+    sim_checkpoint_s: Annotated[
+        float,
+        Field(
+            gt=0,
+            le=600,
+            description="Wall seconds between a running simulation's saved states: a new "
+            "leader goes on from the last one",
+        ),
+    ] = 1.0
+    sim_forward_timeout_s: Annotated[
+        float,
+        Field(
+            gt=0,
+            le=600,
+            description="How long a process waits for a run's leader to answer a call it forwarded",
+        ),
+    ] = 60.0
+    event_retention_s: Annotated[
+        float,
+        Field(ge=10, description="How long the event log keeps entries for resuming streams"),
+    ] = 600.0
+    event_poll_s: Annotated[
+        float,
+        Field(
+            gt=0,
+            le=60,
+            description="How often a process reads the event log unprompted (PostgreSQL "
+            "notifies it at once; SQLite processes hear each other only this way)",
+        ),
+    ] = 1.0
     route_landmarks: Annotated[
         int | None,
         Field(

@@ -8,7 +8,7 @@ writer got in between, which the busy timeout cannot cure.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -77,6 +77,16 @@ class Database:
     def __init__(self, engine: Engine) -> None:
         self.engine = engine
         self._writer = engine.execution_options(**{WRITE: True})
+        self.on_events: list[Callable[[], None]] = []
+        """Called (on the committing thread) after a commit that appended events."""
+
+    @property
+    def postgres(self) -> bool:
+        return self.engine.dialect.name == "postgresql"
+
+    def wake(self) -> None:
+        for callback in list(self.on_events):
+            callback()
 
     @classmethod
     def open(cls, settings: Settings) -> Database:
@@ -95,7 +105,10 @@ class Database:
     @contextmanager
     def write(self) -> Iterator[Session]:
         """A session in a transaction committed on success, rolled back on any error."""
-        with Session(self._writer, expire_on_commit=False) as session, session.begin():
+        with (
+            Session(self._writer, expire_on_commit=False, info={"lom_wake": self.wake}) as session,
+            session.begin(),
+        ):
             yield session
 
     @contextmanager

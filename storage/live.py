@@ -99,3 +99,21 @@ def write_values(
         raise PreconditionFailed("a node changed while its values were written")
     session.execute(_VARIABLE_UPDATE, variable_rows)
     return tags
+
+
+def stored_values(session: Session, wanted: list[tuple[str, str]]) -> list[tuple[int, Any]]:
+    """The stored values of the ``(node, variable)`` pairs ``wanted``: ``(index, value)``
+    pairs, ``index`` into ``wanted``, for those that hold one."""
+    if not wanted:
+        return []
+    position = {pair: i for i, pair in enumerate(wanted)}
+    found = session.execute(
+        select(_NODES.c.id, _VARIABLES.c.name, _VARIABLES.c.value)
+        .join(_NODES, _NODES.c.pk == _VARIABLES.c.node_pk)
+        .where(_NODES.c.id.in_(sorted({node for node, _ in wanted})))
+    )
+    return [
+        (position[(node, name)], value)
+        for node, name, value in found
+        if (node, name) in position and value is not None
+    ]

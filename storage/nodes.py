@@ -56,7 +56,7 @@ from lom.node import (
     NodeSummary,
 )
 from lom.types import Model
-from storage import adjacency, orm, registry, rows
+from storage import adjacency, events, orm, registry, rows
 from storage.types import utcnow
 
 ANY = "*"
@@ -330,6 +330,7 @@ def delete_node(
         _detach(session, other, node_id)
     session.execute(delete(orm.Node).where(orm.Node.pk == stored.pk))
     adjacency.bump(session, [node_id])
+    events.emit(session, events.node_topic(node_id), "lom", {"node": node_id, "deleted": True})
 
 
 def referring_nodes(session: Session, node_id: str) -> set[str]:
@@ -488,6 +489,18 @@ def save(
                 "change": change,
             }
         ],
+    )
+    events.emit(
+        session,
+        events.node_topic(data.id),
+        "lom",
+        {
+            "node": data.id,
+            "revision": revision,
+            "etag": etag(revision, created),
+            "model": label or _label(change),
+            "created": stored is None,
+        },
     )
     return public
 

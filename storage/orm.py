@@ -21,7 +21,9 @@ from sqlalchemy import (
     Index,
     Integer,
     String,
+    Text,
     UniqueConstraint,
+    text,
     true,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
@@ -502,3 +504,63 @@ class ApiToken(Base):
 
     def __repr__(self) -> str:
         return f"ApiToken({self.id} {self.name!r})"
+
+
+class Event(Base):
+    """One entry of the event log every process reads: ``seq`` is its order and its SSE id.
+
+    Entries are appended at commit, under one lock (storage.events), so ``seq`` order is
+    commit order on both backends: a reader that has seen ``seq`` n has seen all before it.
+    """
+
+    __tablename__ = "events"
+    __table_args__ = (Index("ix_events_topic_seq", "topic", "seq"),)
+
+    seq: Mapped[int] = mapped_column(
+        BigInteger().with_variant(Integer, "sqlite"), primary_key=True, autoincrement=True
+    )
+    topic: Mapped[str200]
+    kind: Mapped[str] = mapped_column(String(32))
+    data: Mapped[dict[str, Any]]
+    at: Mapped[datetime] = mapped_column(index=True)
+
+    def __repr__(self) -> str:
+        return f"Event({self.seq} {self.topic} {self.kind})"
+
+
+class SimRunRow(Base):
+    """A simulation run as every process sees it; only its leader (sim_bridge.leases) writes it."""
+
+    __tablename__ = "sim_runs"
+    __table_args__ = (
+        # one live run per robot, whichever process creates it
+        Index(
+            "uq_sim_runs_live_robot",
+            "robot",
+            unique=True,
+            sqlite_where=text("state IN ('created', 'running', 'paused')"),
+            postgresql_where=text("state IN ('created', 'running', 'paused')"),
+        ),
+        # a run's number is never given twice: events and leases name runs by it
+        {"sqlite_autoincrement": True},
+    )
+
+    n: Mapped[intpk]
+    robot: Mapped[str200]
+    request: Mapped[dict[str, Any]]
+    state: Mapped[str] = mapped_column(String(16))
+    speed: Mapped[float | None]
+    error: Mapped[str | None] = mapped_column(Text)
+    log_offset_s: Mapped[float]
+    public: Mapped[dict[str, Any]]
+    checkpoint: Mapped[bytes | None] = mapped_column(Bytes)
+    leader: Mapped[str | None] = mapped_column(String(200))
+    created_at: Mapped[datetime]
+    updated_at: Mapped[datetime]
+
+    @property
+    def id(self) -> str:
+        return f"sim-{self.n}"
+
+    def __repr__(self) -> str:
+        return f"SimRunRow(sim-{self.n} {self.robot} {self.state})"

@@ -48,6 +48,14 @@ def last_t(session: Session, site: str) -> float | None:
     return found
 
 
+def drop_after(session: Session, site: str, t: float) -> None:
+    """Forget the robot's samples later than ``t``: a run resumed from a saved state will take
+    them again."""
+    session.execute(
+        delete(orm.PoseSample).where(orm.PoseSample.site == site, orm.PoseSample.t > t + 1e-9)
+    )
+
+
 def prune(session: Session, site: str, before: float) -> None:
     """Forget the robot's samples older than ``before``."""
     session.execute(

@@ -2,9 +2,10 @@
 
 Checking reads the token's record, which would double the work of the
 hottest reads, so a :class:`TokenBook` remembers each token it has checked
-for ``cache_s`` seconds.  A revocation through this process forgets the
-token at once; through another process (the CLI, a second worker) it is
-seen within ``cache_s``.
+for ``cache_s`` seconds.  A revocation is an event (storage.events): every
+process's book forgets the token when its hub hands the event out, at once
+on PostgreSQL; a SQLite process hears another's revocation within its poll,
+and ``cache_s`` bounds it in any case.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from sqlalchemy.orm import Session
 from lom import access
 from lom.access import Principal, Scope, TokenCreate, TokenCreated, TokenPublic
 from lom.errors import NotFound, Unauthenticated, Unavailable
-from storage import orm
+from storage import events, orm
 from storage.db import Database
 from storage.types import utcnow
 
@@ -73,6 +74,7 @@ def revoke(session: Session, token_id: str, now: datetime) -> TokenPublic:
     if row.revoked_at is None:
         row.revoked_at = now
         session.flush()
+        events.emit(session, events.TOKENS, "revoked", {"token_id": token_id})
     return _public(row)
 
 

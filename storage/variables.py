@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from lom import snvt
 from lom.errors import Invalid, NotFound, ReadOnly
 from lom.node import NodeCreate
-from storage import nodes, rows
+from storage import events, nodes, rows
 from storage.types import utcnow
 
 MAX_HOPS = 64
@@ -139,6 +139,12 @@ def _set_values(
         name = sorted(missing)[0]
         raise NotFound(f"node {node_id!r} has no network variable {name!r}", loc=("name",))
     public = nodes.save(session, stored, NodeCreate.model_validate(content), label="control")
+    events.emit(
+        session,
+        events.node_topic(node_id),
+        "nv",
+        {"node": node_id, "values": {node_id: dict(values)}, "source": "rest"},
+    )
     tag = nodes.etag(public.revision, public.created_at)
     out = {}
     for nv in public.lom.control.variables():

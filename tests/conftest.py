@@ -39,6 +39,7 @@ from storage.config import Settings, get_settings
 from storage.db import Database, make_engine
 from storage.documents import DocumentReader
 from storage.file_reads import FileReads
+from storage.hub import Hub
 from storage.migrate import upgrade
 from storage.route_graph import RouteGraph
 from storage.tokens import TokenBook
@@ -186,8 +187,11 @@ def build_app(database: RollbackDatabase, database_url: str, **overrides: Any) -
     application.state.acks = Acks(database)
     application.state.tokens = TokenBook(database, cache_s=0)
     application.state.site_store = None  # scenes go through the route, in the transaction
-    # runs share the test's one connection: step them (in the request), never start them
-    application.state.runs = Runs(database, settings)
+    # runs share the test's one connection: step them (in the request), never start them;
+    # the hub is read when a request syncs it, never in the background
+    application.state.hub = Hub(database, poll_s=1.0, retention_s=600.0)
+    application.state.runs = Runs(database, settings, application.state.hub)
+    application.state.runs.listen()
     application.state.route_graph = RouteGraph(database, background=False)
     application.state.experiment_runs = ExperimentRuns()
     # agents share the test's one connection too: each runs inside its request
@@ -199,7 +203,7 @@ def build_app(database: RollbackDatabase, database_url: str, **overrides: Any) -
 def app(database: RollbackDatabase, database_url: str) -> Iterator[Any]:
     application = build_app(database, database_url)
     yield application
-    application.state.route_graph.close()
+    close_app(application)
 
 
 @pytest.fixture
@@ -213,7 +217,13 @@ def app_with(database: RollbackDatabase, database_url: str) -> Iterator[Any]:
 
     yield make
     for application in built:
-        application.state.route_graph.close()
+        close_app(application)
+
+
+def close_app(application: Any) -> None:
+    """What the lifespan would close: the route graph, the runs' leases."""
+    application.state.route_graph.close()
+    application.state.runs.leases.close()
 
 
 @pytest.fixture

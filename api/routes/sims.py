@@ -2,27 +2,26 @@
 
 from __future__ import annotations
 
-import asyncio
-from collections.abc import AsyncIterator
 from typing import Annotated, Any
 
-import orjson
 from anyio import to_thread
 from fastapi import APIRouter, Body, Path, Query, Request, Response, WebSocket
 from fastapi.responses import StreamingResponse
 
 from api.auth import READ, SIM, CallerDep
-from api.deps import RunsDep, WriteSessionDep
+from api.deps import DatabaseDep, HubDep, RunsDep
 from api.media import JSON_ONLY
 from api.routes import links
-from lom.errors import Invalid, NotFound
+from api.streams import LastEventIdDep, event_socket, event_stream, parse_last_event_id
+from lom.errors import Conflict, Invalid, NotFound
 from lom.sims import LegName, LesionSet, SimCreate, SimPublic, SimStart, SimStep
-from sim_bridge.sim import bandwidth
-from storage import variables
+from sim_bridge.runner import Runs
+from storage import events, variables
+from storage.events import Entry
+from storage.hub import Hub
 
 router = APIRouter(prefix="/sims", tags=["simulation"])
 RunId = Annotated[str, Path(pattern=r"^sim-[0-9]{1,9}$", examples=["sim-1"])]
-KEEPALIVE_S = 15.0
 MAX_WINDOWS = 10_000
 OVERRIDE = {"model": -1, "off": 0, "on": 1}
 
@@ -47,29 +46,28 @@ RUN = (
 async def create_run(
     runs: RunsDep, body: SimCreate, response: Response, caller: CallerDep
 ) -> SimPublic:
-    """A run of the robot's nodes, each behaving as its performance model's reference says."""
+    """A run of the robot's nodes, each behaving as its performance model's reference says.
+    This process leads it; any process answers for it."""
     caller.require_site(body.robot, loc=("robot",))
     run = await runs.create(body)
     response.headers["Location"] = f"/api/v1/sims/{run.id}"
-    return run.public()
+    return run
 
 
 @router.get("", dependencies=[READ])
 async def list_runs(runs: RunsDep, caller: CallerDep) -> dict[str, list[SimPublic]]:
-    seen = (r for r in runs.runs.values() if not caller.limited or r.robot in caller.sites)
-    return {"items": [run.public() for run in seen]}
+    return {"items": await runs.listing(caller.sites if caller.limited else None)}
 
 
 @router.get("/{run_id}", dependencies=[READ])
 async def get_run(runs: RunsDep, run_id: RunId) -> SimPublic:
     """The run's state, simulated time, legs (angles, contact, foot) and bandwidth so far."""
-    return runs.get(run_id).public()
+    return await runs.get(run_id)
 
 
 @router.delete("/{run_id}", status_code=204, dependencies=[SIM])
 async def delete_run(runs: RunsDep, run_id: RunId) -> Response:
-    runs.get(run_id)
-    await runs.delete(run_id)
+    await runs.call(run_id, "delete")
     return Response(status_code=204)
 
 
@@ -78,24 +76,25 @@ async def start_run(
     runs: RunsDep, run_id: RunId, body: Annotated[SimStart | None, Body()] = None
 ) -> SimPublic:
     """Run in real time times ``speed``, or as fast as the machine allows (``"max"``)."""
-    return runs.start(run_id, (body or SimStart()).factor()).public()
+    speed = (body or SimStart()).factor()
+    return SimPublic.model_validate(await runs.call(run_id, "start", {"speed": speed}))
 
 
 @router.post("/{run_id}/pause", dependencies=[SIM])
 async def pause_run(runs: RunsDep, run_id: RunId) -> SimPublic:
-    return (await runs.pause(run_id)).public()
+    return SimPublic.model_validate(await runs.call(run_id, "pause"))
 
 
 @router.post("/{run_id}/stop", dependencies=[SIM])
 async def stop_run(runs: RunsDep, run_id: RunId) -> SimPublic:
     """Stop for good: the last frame is persisted, the run can be read but not restarted."""
-    return (await runs.stop(run_id)).public()
+    return SimPublic.model_validate(await runs.call(run_id, "stop"))
 
 
 @router.post("/{run_id}/step", dependencies=[SIM, *JSON_ONLY])
 async def step_run(runs: RunsDep, run_id: RunId, body: SimStep) -> SimPublic:
     """Advance a run that is not running by ``ticks`` and persist where it ends."""
-    return (await runs.step(run_id, body.ticks)).public()
+    return SimPublic.model_validate(await runs.call(run_id, "step", {"ticks": body.ticks}))
 
 
 @router.get("/{run_id}/bandwidth", dependencies=[READ])
@@ -105,56 +104,45 @@ async def run_bandwidth(
     window_s: Annotated[float, Query(ge=0.01, le=3600, allow_inf_nan=False)] = 1.0,
     since_s: Annotated[float, Query(ge=0, le=1e9, allow_inf_nan=False)] = 0.0,
 ) -> dict[str, Any]:
-    """Channel use so far (a server run keeps its last ten minutes of packets): per window,
-    per node and per network variable; at most 10,000 windows."""
-    run = runs.get(run_id)
-    count = max(0.0, run.sim.now - since_s) / window_s
+    """Channel use so far (a server run keeps its last ten minutes of packets; one that moved
+    to another process, the ten seconds before it moved): per window, per node and per
+    network variable; at most 10,000 windows."""
+    run = await runs.get(run_id)
+    count = max(0.0, run.sim_time_s - since_s) / window_s
     if count > MAX_WINDOWS:
         raise Invalid(
             f"that is {count:.0f} windows; ask for at most {MAX_WINDOWS} (a larger window_s "
             "or a later since_s)",
             loc=("window_s",),
         )
-
-    def report() -> dict[str, Any]:
-        with run.lock:
-            found = bandwidth.report(run.sim.bus, window_s, since_s)
-        return {
-            "seconds": found.seconds,
-            "window_s": found.window_s,
-            "total": _usage(found.total),
-            "peak_pct": found.peak_pct,
-            "windows": [
-                {
-                    "start_s": w.start_s,
-                    "packets": w.packets,
-                    "bits": w.bits,
-                    "utilisation_pct": w.utilisation_pct,
-                }
-                for w in found.windows
-            ],
-            "by_node": {k: _usage(u) for k, u in found.by_node.items()},
-            "by_variable": {k: _usage(u) for k, u in found.by_variable.items()},
-        }
-
-    return await to_thread.run_sync(report)
+    found: dict[str, Any] = await runs.call(
+        run_id, "bandwidth", {"window_s": window_s, "since_s": since_s}
+    )
+    return found
 
 
 @router.put("/{run_id}/lesions/{leg}", dependencies=[SIM, *JSON_ONLY])
-def set_lesion(
-    session: WriteSessionDep, runs: RunsDep, run_id: RunId, leg: LegName, body: LesionSet
+async def set_lesion(
+    database: DatabaseDep, runs: RunsDep, run_id: RunId, leg: LegName, body: LesionSet
 ) -> SimPublic:
     """Override a leg's ground contact (``on``, ``off``) or hand it back to the model: the
     leg's ``nviGroundOvr``, written as any tool would write it."""
-    run = runs.live(run_id)  # a stopped run's nodes are no longer its to lesion
-    node = next((x.node for x in run.sim.legs if x.leg == leg), None)
+    run = await runs.get(run_id)
+    if run.state in ("stopped", "failed"):  # a stopped run's nodes are no longer its to lesion
+        raise Conflict(f"{run_id} has {run.state}; create a new run", loc=("id",))
+    node = next((x.node for x in run.legs if x.leg == leg), None)
     if node is None:
         raise NotFound(f"{run_id} has no leg {leg}", loc=("leg",))
     state = OVERRIDE[body.contact]
     value = {"value": 100.0 if state == 1 else 0.0, "state": state}
-    written, _ = variables.write_input(session, node, "nviGroundOvr", value, if_match=None)
-    runs.write_input(node, "nviGroundOvr", written["value"])
-    return run.public()
+
+    def write() -> None:
+        with database.write() as session:
+            variables.write_input(session, node, "nviGroundOvr", value, if_match=None)
+
+    await to_thread.run_sync(write)
+    await runs.hub.sync()  # the write reaches the run as an event: here, before the answer
+    return await runs.get(run_id)
 
 
 @router.get(
@@ -163,84 +151,60 @@ def set_lesion(
     responses={200: {"content": {"text/event-stream": {}}}},
     dependencies=[READ],
 )
-async def stream_run(runs: RunsDep, run_id: RunId, request: Request) -> StreamingResponse:
+async def stream_run(
+    runs: RunsDep, hub: HubDep, run_id: RunId, request: Request, resume: LastEventIdDep
+) -> StreamingResponse:
     """Server-sent events: ``pose`` (legs' angles, contact, feet) every frame, ``nv`` (the
-    variables that changed), ``bandwidth`` (each simulated second) and ``state``."""
-    queue = runs.subscribe(run_id)
-    first = runs.get(run_id).public()
-
-    async def events() -> AsyncIterator[bytes]:
-        try:
-            yield _sse({"event": "state", "id": None, "data": first.model_dump(mode="json")})
-            while not await request.is_disconnected():
-                try:
-                    message = await asyncio.wait_for(queue.get(), KEEPALIVE_S)
-                except TimeoutError:
-                    yield b": keep-alive\n\n"
-                    continue
-                yield _sse(message)
-                if _ended(message):
-                    break  # the run stopped or failed: nothing more will come
-        finally:
-            runs.unsubscribe(run_id, queue)
-
-    return StreamingResponse(
-        events(), media_type="text/event-stream", headers={"Cache-Control": "no-store"}
+    variables that changed), ``bandwidth`` (each simulated second) and ``state``, from
+    whichever process leads the run.  Each has an id: a client that reconnects with
+    ``Last-Event-ID`` gets what it missed first (the last ``LOM_EVENT_RETENTION_S``)."""
+    first = await runs.get(run_id)
+    subscription = await hub.subscribe(_run_topics(first), after=resume)
+    return event_stream(
+        request,
+        hub,
+        subscription,
+        first={"event": "state", "id": None, "data": first.model_dump(mode="json")},
+        keep=_run_event,
     )
 
 
 @router.websocket("/{run_id}/ws")
 async def run_socket(websocket: WebSocket, run_id: str) -> None:
-    """The stream's messages as JSON text frames: ``{"event", "id", "data"}``."""
-    runs = websocket.app.state.runs
+    """The stream's messages as JSON text frames: ``{"event", "id", "data"}``; resume with
+    ``?last_event_id=``."""
+    runs: Runs = websocket.app.state.runs
+    hub: Hub = websocket.app.state.hub
     try:
-        queue = runs.subscribe(run_id)  # before accepting: nothing can go between
+        first = await runs.get(run_id)
     except NotFound:
         await websocket.close(code=4404, reason=f"no simulation run {run_id!r}")
         return
-    first = runs.get(run_id).public().model_dump(mode="json")
+    resume = parse_last_event_id(websocket.query_params.get("last_event_id"))
+    subscription = await hub.subscribe(_run_topics(first), after=resume)
     await websocket.accept()
-
-    async def send() -> None:
-        await websocket.send_text(
-            orjson.dumps({"event": "state", "id": None, "data": first}).decode()
-        )
-        while True:
-            message = await queue.get()
-            await websocket.send_text(orjson.dumps(message).decode())
-            if _ended(message):
-                await websocket.close()
-                return
-
-    async def until_closed() -> None:
-        while (await websocket.receive())["type"] != "websocket.disconnect":
-            pass  # the socket is one-way: whatever the client sends is ignored
-
-    sender = asyncio.create_task(send())
-    closer = asyncio.create_task(until_closed())
-    try:
-        await asyncio.wait({sender, closer}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        for task in (sender, closer):
-            task.cancel()
-        runs.unsubscribe(run_id, queue)
+    await event_socket(
+        websocket,
+        hub,
+        subscription,
+        first={"event": "state", "id": None, "data": first.model_dump(mode="json")},
+        keep=_run_event,
+    )
 
 
-def _ended(message: dict[str, Any]) -> bool:
-    return message["event"] == "state" and message["data"].get("state") in ("stopped", "failed")
+def _run_topics(run: SimPublic) -> frozenset[str]:
+    return frozenset({events.run_topic(run.id), *(events.node_topic(n) for n in run.nodes)})
 
 
-def _sse(message: dict[str, Any]) -> bytes:
-    head = f"event: {message['event']}\n"
-    if message.get("id") is not None:
-        head += f"id: {message['id']}\n"
-    return head.encode() + b"data: " + orjson.dumps(message["data"]) + b"\n\n"
+RUN_KINDS = frozenset({"pose", "nv", "bandwidth", "state"})
 
 
-def _usage(u: bandwidth.Usage) -> dict[str, Any]:
-    return {
-        "packets": u.packets,
-        "bits": u.bits,
-        "packets_per_s": u.packets_per_s,
-        "utilisation_pct": u.utilisation_pct,
-    }
+def _run_event(entry: Entry) -> tuple[dict[str, Any] | None, bool]:
+    """The stream's message for ``entry`` (None: not the stream's), and whether it ends it."""
+    if entry.kind not in RUN_KINDS:
+        return None, False
+    data = entry.data
+    if entry.kind == "nv":
+        data = {k: v for k, v in data.items() if k in ("t", "values", "source")}
+    ended = entry.kind == "state" and data.get("state") in ("stopped", "failed")
+    return {"event": entry.kind, "id": entry.seq, "data": data}, ended

@@ -7,7 +7,7 @@ from typing import Any
 from fastapi import APIRouter, Response
 
 from api.auth import READ, WRITE
-from api.deps import IfMatchDep, IfNoneMatchDep, RunsDep, SessionDep
+from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
 from api.media import JSON_ONLY
 from api.responses import json_body, matches, not_modified
 from lom.types import Identifier, Model, NodeId
@@ -43,7 +43,6 @@ def get_variable(
 @router.put("/{name}", dependencies=[WRITE, *JSON_ONLY])
 def write_variable(
     session: SessionDep,
-    runs: RunsDep,
     node_id: NodeId,
     name: Identifier,
     body: ValueWrite,
@@ -51,8 +50,7 @@ def write_variable(
 ) -> Response:
     """Write an input variable; the value is checked against its type and passed along.
 
-    A simulation running the node gets it too, as a tool on its network would send it:
-    writing a leg's ``nviGroundOvr`` induces a lesion."""
+    A simulation running the node gets it too (as an event, whichever process leads it), as
+    a tool on its network would send it: writing a leg's ``nviGroundOvr`` induces a lesion."""
     written, tag = variables.write_input(session, node_id, name, body.value, if_match=if_match)
-    runs.write_input(node_id, name, written["value"])
     return json_body(written, tag)

@@ -86,7 +86,9 @@ def test_stateful_workflows_along_the_links(app: Any, database: Any, admin_token
         # (and fresh in-memory runs and route graph, which would remember the last one)
         def setup(self) -> None:
             self.savepoint = database.connection.begin_nested()
-            app.state.runs = Runs(database, app.state.settings)
+            app.state.runs.leases.close()
+            app.state.runs = Runs(database, app.state.settings, app.state.hub)
+            app.state.runs.listen()
             app.state.route_graph = RouteGraph(database, background=False)
 
         def teardown(self) -> None:

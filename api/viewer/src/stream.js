@@ -8,6 +8,7 @@ export class TokenEventSource extends EventTarget {
     this.url = url;
     this.headers = { ...headers, Accept: "text/event-stream" };
     this.readyState = 0;
+    this.lastEventId = "";
     this.onerror = null;
     this.controller = new AbortController();
     this.run();
@@ -21,7 +22,10 @@ export class TokenEventSource extends EventTarget {
   async run() {
     while (this.readyState !== TokenEventSource.CLOSED) {
       try {
-        const response = await fetch(this.url, { headers: this.headers, signal: this.controller.signal });
+        // as EventSource does: a reconnection says where the stream left off, and the server
+        // replays what was missed
+        const headers = this.lastEventId ? { ...this.headers, "Last-Event-ID": this.lastEventId } : this.headers;
+        const response = await fetch(this.url, { headers, signal: this.controller.signal });
         if (!response.ok) {
           this.readyState = TokenEventSource.CLOSED; // a refusal: as EventSource, no retry
           this.onerror?.(new Event("error"));
@@ -63,6 +67,7 @@ export class TokenEventSource extends EventTarget {
       const value = colon < 0 ? "" : line.slice(colon + 1).replace(/^ /, "");
       if (field === "event") type = value;
       else if (field === "data") data.push(value);
+      else if (field === "id") this.lastEventId = value;
     }
     if (data.length) this.dispatchEvent(new MessageEvent(type, { data: data.join("\n") }));
   }

@@ -1,0 +1,120 @@
+"""The event log: what changed, in commit order, for every process to read.
+
+A writer calls :func:`emit` inside its transaction.  The entries are written
+just before the commit, under a lock (PostgreSQL: a transaction-level
+advisory lock; SQLite serialises its writers already), so ``seq`` order is
+commit order: a reader that has seen entry n has seen every entry before
+it, whichever process wrote them.  That makes ``seq`` a resumable position
+(an SSE ``Last-Event-ID``) for any set of topics.  Taking the lock at commit,
+after every row lock the transaction holds, means it can never close a
+deadlock cycle.
+
+On PostgreSQL the commit also NOTIFYs every process's hub (storage.hub);
+the committing process wakes its own hub through ``Database.wake``.
+
+Topics: ``node/<id>`` (``lom`` changes and ``nv`` values of one node),
+``run/<id>`` (a simulation's ``pose``, ``bandwidth`` and ``state``),
+``tokens`` (revocations), ``control/<run>`` and ``reply/<key>`` (calls
+forwarded to a run's leader).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime
+from typing import Any, cast
+
+from sqlalchemy import Table, delete, event, func, insert, select
+from sqlalchemy.orm import Session
+
+from storage import orm
+from storage.types import utcnow
+
+CHANNEL = "lom_events"
+"""The NOTIFY channel's prefix; the schema follows, after a colon."""
+LOCK_KEY = 0x4C4F4D45
+"""The advisory lock that orders appends ("LOME")."""
+PENDING = "lom_events_pending"
+EMITTED = "lom_events_emitted"
+WAKE = "lom_wake"
+"""``session.info`` key of the callable that wakes this process's hub after a commit."""
+
+_EVENTS = cast(Table, orm.Event.__table__)
+
+
+def node_topic(node_id: str) -> str:
+    return f"node/{node_id}"
+
+
+def run_topic(run_id: str) -> str:
+    return f"run/{run_id}"
+
+
+TOKENS = "tokens"
+
+
+@dataclass(frozen=True, slots=True)
+class Entry:
+    seq: int
+    topic: str
+    kind: str
+    data: dict[str, Any]
+    at: datetime
+
+
+def emit(session: Session, topic: str, kind: str, data: dict[str, Any]) -> None:
+    """Append an entry when ``session``'s transaction commits (and never if it does not)."""
+    session.info.setdefault(PENDING, []).append((topic, kind, data))
+
+
+@event.listens_for(Session, "before_commit")
+def _append(session: Session) -> None:
+    pending = session.info.pop(PENDING, None)
+    if not pending:
+        return
+    connection = session.connection()
+    postgres = connection.dialect.name == "postgresql"
+    if postgres:  # keyed by schema: servers sharing a database in two schemas do not meet
+        connection.execute(
+            select(func.pg_advisory_xact_lock(LOCK_KEY, func.hashtext(func.current_schema())))
+        )
+    at = utcnow()
+    connection.execute(
+        insert(_EVENTS), [{"topic": t, "kind": k, "data": d, "at": at} for t, k, d in pending]
+    )
+    if postgres:  # delivered at commit; one a transaction, whatever it appended
+        connection.execute(select(func.pg_notify(CHANNEL + ":" + func.current_schema(), "")))
+    session.info[EMITTED] = True
+
+
+@event.listens_for(Session, "after_commit")
+def _wake(session: Session) -> None:
+    if session.info.pop(EMITTED, False) and (wake := session.info.get(WAKE)) is not None:
+        wake()
+
+
+@event.listens_for(Session, "after_rollback")
+def _forget(session: Session) -> None:
+    session.info.pop(PENDING, None)
+    session.info.pop(EMITTED, None)
+
+
+def after(
+    session: Session, seq: int, *, topics: frozenset[str] | None = None, limit: int = 1000
+) -> list[Entry]:
+    """Entries past ``seq`` (of ``topics``, or all), in order, at most ``limit``."""
+    query = select(_EVENTS).where(_EVENTS.c.seq > seq)
+    if topics is not None:
+        query = query.where(_EVENTS.c.topic.in_(sorted(topics)))
+    found = session.execute(query.order_by(_EVENTS.c.seq).limit(limit))
+    return [Entry(r.seq, r.topic, r.kind, r.data, r.at) for r in found]
+
+
+def last_seq(session: Session) -> int:
+    return int(session.scalar(select(func.coalesce(func.max(_EVENTS.c.seq), 0))) or 0)
+
+
+def prune(session: Session, before: datetime) -> int:
+    """Forget entries older than ``before``; how many."""
+    done = session.execute(delete(_EVENTS).where(_EVENTS.c.at < before))
+    return int(done.rowcount)  # type: ignore[attr-defined]
