@@ -1031,7 +1031,8 @@ class _Batch:
         if self.prune_before is not None:
             pose_log.prune(session, run.robot, self.prune_before)
         topic = events.run_topic(run.id)
-        events.emit(session, topic, "pose", self.frame["pose"])
+        # the wall time it was written (epoch seconds): how late a client hears of a frame
+        events.emit(session, topic, "pose", {**self.frame["pose"], "at": time.time()})
         t = self.frame["pose"]["t"]
         for node, values_ in self.changed.items():
             events.emit(

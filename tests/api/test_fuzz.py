@@ -43,9 +43,11 @@ CHECKS = [
     response_headers_conformance,
 ]
 schema = schemathesis.openapi.from_dict(create_app(Settings(database_url="sqlite://")).openapi())
+# a stream that opens lasts as long as its client: its bad input is tested in test_events
+STREAMS = r"/(start|stream|events)$"
 
 
-@schema.parametrize()
+@schema.exclude(path_regex=STREAMS).parametrize()
 @settings(
     max_examples=EXAMPLES,
     deadline=None,
@@ -79,7 +81,7 @@ def test_stateful_workflows_along_the_links(app: Any, database: Any, admin_token
     with database.write() as s:
         seed(s, app.state.blobs)  # a robot to make runs of, nodes to read
     # runs are stepped in tests, never started: they share the test's one connection
-    machine = schema.exclude(path_regex=r"/(start|stream)$").as_state_machine()
+    machine = schema.exclude(path_regex=STREAMS).as_state_machine()
 
     class Workflows(machine):  # type: ignore[misc,valid-type]
         # each workflow starts from the seeded site: a savepoint, rolled back after it
