@@ -14,6 +14,7 @@ from api.auth import Authenticate, document_anonymous_reads
 from api.fast_paths import FastPaths
 from api.hygiene import Hygiene
 from api.limits import BodyLimit, BodyLimits
+from api.mqtt import Bridge
 from api.problems import ERRORS
 from api.rate import RateLimiter
 from api.routes import (
@@ -83,6 +84,17 @@ def create_app(
         app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
         app.state.runs = Runs(app.state.database, config, app.state.hub)
         await app.state.runs.start()
+        app.state.bridge = None
+        if config.mqtt_url:  # optional: a broker away at start-up is tried again, not fatal
+            app.state.bridge = Bridge(
+                config.mqtt_url,
+                config.mqtt_prefix,
+                database=app.state.database,
+                hub=app.state.hub,
+                tokens=app.state.tokens,
+                leases=app.state.runs.leases,
+            )
+            await app.state.bridge.start()
         app.state.route_graph = RouteGraph(
             app.state.database, config.route_landmarks, preload=config.route_preload
         )
@@ -94,6 +106,8 @@ def create_app(
         try:
             yield
         finally:
+            if app.state.bridge is not None:
+                await app.state.bridge.aclose()
             await app.state.runs.aclose()
             await app.state.hub.aclose()
             app.state.route_graph.close()

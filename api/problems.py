@@ -41,6 +41,23 @@ def problem(
     headers: dict[str, str] | None = None,
     **extra: Any,
 ) -> Response:
+    body = problem_body(status, title, detail, issues=issues, type_=type_, instance=instance)
+    body.update(extra)
+    return Response(
+        json.dumps(body).encode(), status_code=status, media_type=PROBLEM_JSON, headers=headers
+    )
+
+
+def problem_body(
+    status: int,
+    title: str,
+    detail: str,
+    *,
+    issues: Sequence[Issue] = (),
+    type_: str = "about:blank",
+    instance: str | None = None,
+) -> dict[str, Any]:
+    """An RFC 9457 problem as a dict: for answers that are not HTTP (the MQTT bridge)."""
     body: dict[str, Any] = {"type": type_, "title": title, "status": status, "detail": detail}
     if instance is not None:
         body["instance"] = instance
@@ -50,10 +67,7 @@ def problem(
             {"field": field_name(i.loc), "pointer": pointer(i.loc), "detail": i.message}
             for i in issues
         ]
-    body.update(extra)
-    return Response(
-        json.dumps(body).encode(), status_code=status, media_type=PROBLEM_JSON, headers=headers
-    )
+    return body
 
 
 class Problem(BaseModel):

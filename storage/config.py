@@ -118,6 +118,20 @@ class Settings(BaseSettings):
             "notifies it at once; SQLite processes hear each other only this way)",
         ),
     ] = 1.0
+    mqtt_url: Annotated[
+        str | None,
+        Field(
+            description="An MQTT 5 broker to bridge to (mqtt://host:port); unset: no bridge",
+            pattern=r"^mqtt://[^/:]+(:[0-9]{1,5})?/?$",
+        ),
+    ] = None
+    mqtt_prefix: Annotated[
+        str,
+        Field(
+            description="The first level of the bridge's topics",
+            pattern=r"^[A-Za-z0-9_.-]{1,64}$",
+        ),
+    ] = "lom"
     route_landmarks: Annotated[
         int | None,
         Field(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from sqlalchemy import text
 
 from api.auth import READ
@@ -42,12 +42,14 @@ def resolve(
 
 
 @router.get("/health", tags=["health"], dependencies=[READ])
-def health(database: DatabaseDep) -> dict[str, Any]:
-    """Liveness and the database's schema revision."""
+def health(database: DatabaseDep, request: Request) -> dict[str, Any]:
+    """Liveness, the database's schema revision, and the MQTT bridge's connection (null: off)."""
     with database.read() as session:
         session.execute(text("SELECT 1"))
+    bridge = getattr(request.app.state, "bridge", None)
     return {
         "status": "ok",
         "database": database.engine.dialect.name,
         "schema_revision": migrate.current(database.engine),
+        "mqtt": None if bridge is None else bridge.status(),
     }

@@ -1,0 +1,258 @@
+"""The MQTT bridge: values and poses out to a broker, input writes in, checked as REST checks them.
+
+Out, published by one process only (the holder of the bridge's lease), so a
+subscriber gets each message once however many processes serve:
+
+    <prefix>/<node>/nv/<name>   {"value", "source", "t", "id"}        retained
+    <prefix>/<node>/pose        {"t", "log_t", "alpha", "beta", "contact",
+                                 "state", "foot", "run", "id"}         retained
+    <prefix>/<node>/lom         {"revision", "etag", "model", "id"} or {"deleted": true}
+
+In, taken by the same process, one message after another, so a device's
+writes land in the order it sent them (a shared subscription would spread
+them over processes, and a later write could commit first):
+
+    <prefix>/<node>/nv/<name>/set
+
+The payload is the value as JSON, or ``{"value": ..., "token": "lom_..."}``;
+the token may instead come as the MQTT 5 user property ``authorization``
+(``Bearer lom_...``).  A write needs the ``write`` scope and the node within
+the token's reach, and is validated and delivered as ``PUT
+/nodes/{node}/nv/{name}`` does it, so a leg's ``nviGroundOvr`` sets a lesion
+on a run whichever process leads it.  The answer goes to the request's MQTT 5
+response topic (with its correlation data) or else to ``.../set/result``:
+``{"ok": true, "value", "etag", "delivered_to"}`` or an RFC 9457 problem.
+
+Messages out are queued (``QUEUE`` at most, the oldest dropped) while the
+broker is away; the bridge reconnects every ``RECONNECT_S``.  Every process
+tries for the lease each ``LEASE_EVERY_S``; a set message sent while no
+process holds it (a leader just died) is lost, as MQTT loses a message to a
+topic nobody subscribes to.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import re
+import secrets
+from typing import Any
+from urllib.parse import urlsplit
+
+import aiomqtt
+import orjson
+from anyio import to_thread
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
+
+from api.auth import demand
+from api.errors import status_for
+from api.problems import problem_body
+from lom.access import Principal, Scope
+from lom.errors import Issue, LomError, Malformed, Unauthenticated
+from lom.types import IDENTIFIER_PATTERN, NODE_ID_PATTERN
+from storage import nodes, variables
+from storage.db import Database
+from storage.events import Entry
+from storage.hub import Hub
+from storage.leases import Leases
+from storage.tokens import TokenBook
+
+log = logging.getLogger(__name__)
+
+BRIDGE_LEASE = 0
+"""The lease of the one publishing process (run numbers start at 1)."""
+QUEUE = 10_000
+RECONNECT_S = 1.0
+LEASE_EVERY_S = 1.0
+
+
+class Bridge:
+    def __init__(
+        self,
+        url: str,
+        prefix: str,
+        *,
+        database: Database,
+        hub: Hub,
+        tokens: TokenBook,
+        leases: Leases,
+    ) -> None:
+        parts = urlsplit(url)
+        self.host, self.port = parts.hostname or "127.0.0.1", parts.port or 1883
+        self.prefix = prefix
+        self.database = database
+        self.hub = hub
+        self.tokens = tokens
+        self.leases = leases
+        self.outbox: asyncio.Queue[Entry] = asyncio.Queue(QUEUE)
+        self.dropped = 0
+        self.connected = asyncio.Event()
+        self.leading = False
+        self._task: asyncio.Task[None] | None = None
+        self._set = re.compile(rf"^{re.escape(prefix)}/(?P<node>[^/]+)/nv/(?P<name>[^/]+)/set$")
+
+    def status(self) -> str:
+        """``leading`` (publishing and taking writes), ``connected`` (another process leads),
+        or ``away`` (no broker)."""
+        if not self.connected.is_set():
+            return "away"
+        return "leading" if self.leading else "connected"
+
+    async def start(self) -> None:
+        self.hub.listen(_wanted, self._queue)
+        self._task = asyncio.get_running_loop().create_task(self._run_forever())
+
+    async def aclose(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+
+    def _queue(self, entry: Entry) -> None:
+        if self.outbox.full():  # a broker away for long: the newest state matters most
+            self.outbox.get_nowait()
+            self.dropped += 1
+        self.outbox.put_nowait(entry)
+
+    async def _run_forever(self) -> None:
+        while True:
+            try:
+                async with aiomqtt.Client(
+                    self.host,
+                    self.port,
+                    identifier=f"lom-{secrets.token_hex(6)}",
+                    protocol=aiomqtt.ProtocolVersion.V5,
+                ) as client:
+                    self.connected.set()
+                    self.leading = False  # a new session: subscribe afresh when leading
+                    async with asyncio.TaskGroup() as group:
+                        group.create_task(self._lead(client))
+                        group.create_task(self._publish(client))
+                        group.create_task(self._take(client))
+            except* aiomqtt.MqttError as exc:
+                self.connected.clear()
+                self.leading = False
+                log.warning("the MQTT bridge lost %s:%s: %s", self.host, self.port, exc)
+                await asyncio.sleep(RECONNECT_S)
+
+    # -- out -------------------------------------------------------------------------------
+
+    async def _lead(self, client: aiomqtt.Client) -> None:
+        sets = f"{self.prefix}/+/nv/+/set"
+        while True:
+            leading = await to_thread.run_sync(self.leases.acquire, BRIDGE_LEASE)
+            if leading and not self.leading:
+                await client.subscribe(sets, qos=1)
+            elif self.leading and not leading:  # the lease went with its connection
+                await client.unsubscribe(sets)
+            self.leading = leading
+            await asyncio.sleep(LEASE_EVERY_S)
+
+    async def _publish(self, client: aiomqtt.Client) -> None:
+        while True:
+            entry = await self.outbox.get()
+            if not self.leading:
+                continue  # another process publishes
+            for topic, payload, retain in self.messages(entry):
+                await client.publish(topic, orjson.dumps(payload), qos=0, retain=retain)
+
+    def messages(self, entry: Entry) -> list[tuple[str, dict[str, Any], bool]]:
+        """The MQTT messages an event becomes: ``(topic, payload, retain)``."""
+        p, data = self.prefix, entry.data
+        out: list[tuple[str, dict[str, Any], bool]] = []
+        if entry.kind == "nv":
+            for node, values in data.get("values", {}).items():
+                for name, value in values.items():
+                    body = {"value": value, "source": data.get("source"), "id": entry.seq}
+                    if "t" in data:
+                        body["t"] = data["t"]
+                    out.append((f"{p}/{node}/nv/{name}", body, True))
+        elif entry.kind == "pose":
+            run = entry.topic.removeprefix("run/")
+            for leg in data.get("legs", ()):
+                body = {k: v for k, v in leg.items() if k != "node"}
+                body.update(t=data["t"], log_t=data["log_t"], run=run, id=entry.seq)
+                out.append((f"{p}/{leg['node']}/pose", body, True))
+        elif entry.kind == "lom":
+            body = {k: v for k, v in data.items() if k != "node"}
+            out.append((f"{p}/{data['node']}/lom", {**body, "id": entry.seq}, False))
+        return out
+
+    # -- in --------------------------------------------------------------------------------
+
+    async def _take(self, client: aiomqtt.Client) -> None:
+        async for message in client.messages:
+            topic = message.topic.value
+            found = self._set.match(topic)
+            if found is None:
+                continue
+            properties = message.properties
+            payload = message.payload if isinstance(message.payload, bytes) else b""
+            answer = await self.write(
+                found["node"], found["name"], payload, _user_token(properties), topic
+            )
+            reply = Properties(PacketTypes.PUBLISH)  # type: ignore[no-untyped-call]
+            where = str(getattr(properties, "ResponseTopic", "") or f"{topic}/result")
+            correlation = getattr(properties, "CorrelationData", None)
+            if correlation:
+                reply.CorrelationData = correlation
+            await client.publish(where, orjson.dumps(answer), qos=1, properties=reply)
+
+    async def write(
+        self, node: str, name: str, payload: bytes, token: str | None, topic: str
+    ) -> dict[str, Any]:
+        """One ``.../set`` message, checked and written as the REST write is; its answer."""
+        try:
+            value, token = _parsed(payload, token)
+            if not re.fullmatch(NODE_ID_PATTERN, node):
+                raise Malformed(f"{node!r} is not a node id", loc=("node",))
+            if not re.fullmatch(IDENTIFIER_PATTERN, name):
+                raise Malformed(f"{name!r} is not a network variable's name", loc=("name",))
+            return await to_thread.run_sync(self._write, node, name, value, token)
+        except LomError as exc:
+            issues = [Issue(i.loc, i.message) for i in exc.issues]
+            return problem_body(
+                status_for(exc), exc.title, exc.message, issues=issues, instance=topic
+            )
+
+    def _write(self, node: str, name: str, value: Any, token: str | None) -> dict[str, Any]:
+        if token is None:
+            raise Unauthenticated("this needs a token with the 'write' scope")
+        principal: Principal = self.tokens.check(token)
+        demand(principal, Scope.write)
+        with self.database.write() as session:
+            if not principal.by_prefix(node):
+                site = nodes.site_of(session, node) if principal.sites else None
+                principal.require_node(node, site, loc=("node",))
+            written, tag = variables.write_input(session, node, name, value, if_match=None)
+        return {
+            "ok": True,
+            "value": written["value"],
+            "etag": tag,
+            "delivered_to": written["delivered_to"],
+        }
+
+
+def _wanted(entry: Entry) -> bool:
+    return entry.kind in ("nv", "lom") or (entry.kind == "pose" and entry.topic[:4] == "run/")
+
+
+def _user_token(properties: Properties | None) -> str | None:
+    for key, value in getattr(properties, "UserProperty", None) or ():
+        if key.lower() == "authorization":
+            scheme, _, token = str(value).partition(" ")
+            return token.strip() if scheme.lower() == "bearer" else str(value).strip()
+    return None
+
+
+def _parsed(payload: bytes, token: str | None) -> tuple[Any, str | None]:
+    try:
+        body = orjson.loads(payload)
+    except orjson.JSONDecodeError as exc:
+        raise Malformed(f"the payload is not JSON: {exc}") from None
+    if isinstance(body, dict) and "value" in body and set(body) <= {"value", "token"}:
+        given = body.get("token")
+        return body["value"], token or (given if isinstance(given, str) else None)
+    return body, token

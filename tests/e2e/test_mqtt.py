@@ -1,0 +1,202 @@
+"""The MQTT bridge against the machine's Mosquitto, through a real client (paho-mqtt)."""
+
+from __future__ import annotations
+
+import json
+import queue
+import secrets
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import httpx
+import paho.mqtt.client as mqtt
+import pytest
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
+
+from lom.access import Scope
+from storage.config import Settings
+from storage.db import Database
+from tests.conftest import make_token
+from tests.e2e.conftest import seeded_database, serving
+from tests.e2e.test_sims_live import wait_for
+
+pytestmark = pytest.mark.e2e
+BROKER = ("127.0.0.1", 1883)
+WAIT_S = 20.0
+
+
+class Broker:
+    """A paho client keeping what arrives, by topic."""
+
+    def __init__(self, *topics: str) -> None:
+        self.got: queue.Queue[tuple[str, Any, Any]] = queue.Queue()
+        self.client = mqtt.Client(
+            mqtt.CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5, client_id=secrets.token_hex(6)
+        )
+        self.client.on_message = self._on_message
+        self.client.connect(*BROKER)
+        self.client.loop_start()
+        for topic in topics:
+            self.client.subscribe(topic, qos=1)
+        time.sleep(0.2)  # the subscriptions reach the broker
+
+    def _on_message(self, _client: Any, _userdata: Any, message: Any) -> None:
+        props = getattr(message.properties, "CorrelationData", None)
+        self.got.put((message.topic, json.loads(message.payload), props))
+
+    def wait(self, match, what: str) -> tuple[str, Any, Any]:
+        deadline = time.monotonic() + WAIT_S
+        while time.monotonic() < deadline:
+            try:
+                found = self.got.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if match(*found):
+                return found
+        raise AssertionError(f"never received {what}")
+
+    def set(self, topic: str, payload: Any, *, token: str | None, reply: str) -> bytes:
+        properties = Properties(PacketTypes.PUBLISH)
+        properties.ResponseTopic = reply
+        properties.CorrelationData = secrets.token_bytes(4)
+        if token is not None:
+            properties.UserProperty = ("authorization", f"Bearer {token}")
+        self.client.publish(topic, json.dumps(payload), qos=1, properties=properties)
+        return properties.CorrelationData
+
+    def close(self) -> None:
+        self.client.loop_stop()
+        self.client.disconnect()
+
+
+@pytest.fixture(scope="module")
+def bridged(backend, tmp_path_factory) -> Iterator[tuple[Any, str, dict[str, str]]]:
+    prefix = f"lomtest{secrets.token_hex(4)}"  # the broker is the machine's: keep to our own
+    with (
+        seeded_database(backend, tmp_path_factory.mktemp("mqtt")) as url,
+        serving(url, LOM_MQTT_URL=f"mqtt://{BROKER[0]}:{BROKER[1]}", LOM_MQTT_PREFIX=prefix) as s,
+    ):
+        wait_for(lambda: httpx.get(f"{s}/api/v1/health").json()["mqtt"] == "leading")
+        database = Database.open(Settings(database_url=url))
+        tokens = {
+            "write": make_token(database, "mqtt writer", [Scope.write]),
+            "read": make_token(database, "mqtt reader", [Scope.read]),
+            "lab": make_token(database, "lab only", [Scope.write], node_prefixes=["lab-"]),
+        }
+        database.dispose()
+        yield s, prefix, tokens
+
+
+def test_poses_and_values_of_a_running_robot_are_published(bridged):
+    server, prefix, _ = bridged
+    broker = Broker(f"{prefix}/elma-leg-l1/pose", f"{prefix}/elma-leg-l1/nv/+")
+    try:
+        with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as api:
+            run = api.post("/sims", json={"robot": "elma"}).json()["id"]
+            assert api.post(f"/sims/{run}/start", json={"speed": 2}).status_code == 200
+            topic, pose, _ = broker.wait(lambda t, p, c: t.endswith("/pose"), "a pose")
+            assert topic == f"{prefix}/elma-leg-l1/pose"
+            assert pose["run"] == run
+            assert {"alpha", "beta", "contact", "foot", "t"} <= set(pose)
+            topic, nv, _ = broker.wait(lambda t, p, c: "/nv/" in t, "a value")
+            assert nv["source"] == "sim"
+            api.post(f"/sims/{run}/stop")
+            api.delete(f"/sims/{run}")
+    finally:
+        broker.close()
+
+
+def test_a_set_message_lesions_a_leg_as_the_rest_write_would(bridged):
+    server, prefix, tokens = bridged
+    reply = f"{prefix}/replies/{secrets.token_hex(3)}"
+    broker = Broker(reply, f"{prefix}/elma-leg-r2/nv/nviGroundOvr")
+    try:
+        with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as api:
+            run = api.post("/sims", json={"robot": "elma"}).json()["id"]
+            api.post(f"/sims/{run}/step", json={"ticks": 20})
+            key = broker.set(
+                f"{prefix}/elma-leg-r2/nv/nviGroundOvr/set",
+                {"value": 0.0, "state": 0},
+                token=tokens["write"],
+                reply=reply,
+            )
+            _, answer, correlation = broker.wait(lambda t, p, c: t == reply, "the answer")
+            assert correlation == key
+            assert answer["ok"] is True
+            assert answer["value"] == {"value": 0.0, "state": 0}
+            _, published, _ = broker.wait(lambda t, p, c: t != reply, "the value published")
+            assert published["source"] == "rest"
+            stepped = api.post(f"/sims/{run}/step", json={"ticks": 50}).json()
+            (r2,) = [leg for leg in stepped["legs"] if leg["leg"] == "r2"]
+            assert r2["contact"] is False
+            stored = api.get("/nodes/elma-leg-r2/nv/nviGroundOvr").json()["value"]
+            assert stored == {"value": 0.0, "state": 0}
+            api.delete(f"/sims/{run}")
+    finally:
+        broker.close()
+
+
+@pytest.mark.parametrize(
+    ("token", "topic", "payload", "status", "field"),
+    [
+        (None, "elma-leg-r2/nv/nviGroundOvr", {"value": 0.0, "state": 0}, 401, None),
+        ("bogus", "elma-leg-r2/nv/nviGroundOvr", {"value": 0.0, "state": 0}, 401, None),
+        ("read", "elma-leg-r2/nv/nviGroundOvr", {"value": 0.0, "state": 0}, 403, None),
+        ("lab", "elma-leg-r2/nv/nviGroundOvr", {"value": 0.0, "state": 0}, 403, "node"),
+        ("write", "elma-leg-r2/nv/nviGroundOvr", {"value": "high", "state": 0}, 422, "value.value"),
+        ("write", "elma-leg-r2/nv/nvoAlphaPos", 1.0, 409, "name"),
+        ("write", "no-such-node/nv/nviX", 1.0, 404, None),
+    ],
+)
+def test_a_bad_set_is_answered_with_a_problem_and_changes_nothing(
+    bridged, token, topic, payload, status, field
+):
+    server, prefix, tokens = bridged
+    reply = f"{prefix}/replies/{secrets.token_hex(3)}"
+    broker = Broker(reply)
+    try:
+        before = httpx.get(f"{server}/api/v1/nodes/elma-leg-r2").headers["etag"]
+        broker.set(f"{prefix}/{topic}/set", payload, token=tokens.get(token, token), reply=reply)
+        _, answer, _ = broker.wait(lambda t, p, c: t == reply, "the answer")
+        assert answer["status"] == status, answer
+        if field is not None:
+            assert answer["field"] == field
+        assert httpx.get(f"{server}/api/v1/nodes/elma-leg-r2").headers["etag"] == before
+    finally:
+        broker.close()
+
+
+def test_two_processes_publish_each_event_once_and_take_each_set_once(backend, tmp_path):
+    prefix = f"lomtest{secrets.token_hex(4)}"
+    env = {"LOM_MQTT_URL": f"mqtt://{BROKER[0]}:{BROKER[1]}", "LOM_MQTT_PREFIX": prefix}
+    with (
+        seeded_database(backend, tmp_path) as url,
+        serving(url, **env) as one,
+        serving(url, **env) as two,
+    ):
+
+        def states() -> list[str]:
+            return sorted(httpx.get(f"{s}/api/v1/health").json()["mqtt"] for s in (one, two))
+
+        wait_for(lambda: states() == ["connected", "leading"])
+        reply = f"{prefix}/replies/x"
+        lamp = f"{prefix}/lab-light-1/nv/nviLamp"
+        broker = Broker(reply, lamp)
+        try:
+            for level in (10.0, 20.0, 30.0):
+                broker.set(
+                    f"{lamp}/set", {"value": level, "state": 1}, token=one.token, reply=reply
+                )
+            time.sleep(2.0)  # anything doubled would have come by now
+            got = []
+            while not broker.got.empty():
+                got.append(broker.got.get())
+        finally:
+            broker.close()
+        answers = [p for t, p, _ in got if t == reply]
+        published = [p["value"]["value"] for t, p, _ in got if t == lamp]
+        assert len(answers) == 3
+        assert all(a["ok"] for a in answers)
+        assert published == [10.0, 20.0, 30.0]
