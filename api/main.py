@@ -68,7 +68,9 @@ def create_app(
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         owned = database is None
         app.state.database = database or Database.open(config)
-        app.state.documents = DocumentReader.for_database(app.state.database)
+        app.state.documents = DocumentReader.for_database(
+            app.state.database, pool_size=config.db_read_pool_size
+        )
         app.state.blobs = BlobStore.from_settings(config)
         app.state.file_reads = FileReads.for_database(app.state.database, app.state.blobs)
         app.state.acks = Acks.for_database(app.state.database)
@@ -116,7 +118,7 @@ def create_app(
             if app.state.site_store is not None:
                 app.state.site_store.close()
             app.state.file_reads.close()
-            app.state.documents.close()
+            await app.state.documents.aclose()
             if owned:
                 app.state.database.dispose()
 

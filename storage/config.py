@@ -51,6 +51,14 @@ class Settings(BaseSettings):
     ] = 4
     sqlite_busy_timeout_ms: Annotated[int, Field(ge=0)] = 5000
     db_pool_size: Annotated[int, Field(ge=1)] = 10
+    db_read_pool_size: Annotated[
+        int,
+        Field(
+            ge=1,
+            le=64,
+            description="PostgreSQL connections of the event loop's document reads, per process",
+        ),
+    ] = 4
     log_level: str = "info"
     blob_backend: Annotated[
         Literal["database", "filesystem"],

@@ -1,23 +1,30 @@
 """The read path of ``GET /nodes/{id}`` and ``GET /nodes/{id}/lom``: one indexed probe.
 
 Viewers poll these two, so they skip the ORM session.  For a SQLite file a
-read-only connection answers on the event loop (``storage.sqlite_loop``);
-any other database reads in a worker thread through the request-style
-session.  bench/lom_read.py measures it.
+read-only connection answers on the event loop (``storage.sqlite_loop``).
+PostgreSQL answers on the event loop too, through a small pool of async
+psycopg connections in autocommit: one statement and one round trip a read,
+where a session would add BEGIN and ROLLBACK and a worker thread's hand-off.
+Any other database reads in a worker thread through the request-style
+session.  bench/lom_read.py and bench/scale.py measure it.
 """
 
 from __future__ import annotations
 
+import asyncio
 from dataclasses import dataclass
 
+import psycopg
 from anyio import to_thread
+from psycopg_pool import AsyncConnectionPool
 
-from lom.errors import NotFound
+from lom.errors import NotFound, Unavailable
 from storage import nodes, rows
 from storage.db import Database
 from storage.sqlite_loop import LoopConnection, sqlite_path, stored_datetime
 
 _SQLITE_BY_ID = "SELECT document, lom_offset, revision, created_at FROM nodes WHERE id = ?"
+_PG_BY_ID = "SELECT document, lom_offset, revision, created_at FROM nodes WHERE id = %s"
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,10 +55,53 @@ class DocumentReader:
     def close(self) -> None:
         return None
 
+    async def aclose(self) -> None:
+        self.close()
+
     @staticmethod
-    def for_database(database: Database) -> DocumentReader:
+    def for_database(database: Database, *, pool_size: int = 4) -> DocumentReader:
+        if database.postgres:
+            return PostgresDocumentReader(database, pool_size)
         path = sqlite_path(database)
         return DocumentReader(database) if path is None else SqliteDocumentReader(database, path)
+
+
+class PostgresDocumentReader(DocumentReader):
+    """Reads on the event loop through ``size`` async connections of its own."""
+
+    def __init__(self, database: Database, size: int) -> None:
+        super().__init__(database)
+        url = database.engine.url.set(drivername="postgresql")
+        self.pool = AsyncConnectionPool(
+            url.render_as_string(hide_password=False),
+            min_size=size,
+            max_size=size,
+            open=False,
+            kwargs={"autocommit": True},
+        )
+        self._opening = asyncio.Lock()
+        self._open = False
+
+    async def get(self, node_id: str) -> Document:
+        if not self._open:
+            async with self._opening:
+                if not self._open:
+                    await self.pool.open(wait=True)
+                    self._open = True
+        try:
+            async with self.pool.connection() as connection:
+                cursor = await connection.execute(_PG_BY_ID, (node_id,))
+                found = await cursor.fetchone()
+        except psycopg.OperationalError as exc:  # the database is away or the pool exhausted
+            raise Unavailable("the database cannot be read now") from exc
+        if found is None:
+            raise NotFound(f"no node {node_id!r}", loc=("id",))
+        body, offset, revision, created = found
+        return Document(bytes(body), offset, nodes.etag(revision, created))
+
+    async def aclose(self) -> None:
+        if self._open:
+            await self.pool.close()
 
 
 class SqliteDocumentReader(DocumentReader):

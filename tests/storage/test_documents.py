@@ -1,0 +1,46 @@
+"""The document readers answer alike: the session's, SQLite's on the loop, PostgreSQL's pool."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from lom.errors import NotFound
+from lom.node import NodeCreate
+from storage import nodes, orm
+from storage.db import Database
+from storage.documents import DocumentReader, PostgresDocumentReader
+from tests.factories import node
+
+pytestmark = pytest.mark.anyio
+
+
+@pytest.fixture
+def stored(engine: Any) -> Any:
+    """A committed node (the readers under test read on connections of their own)."""
+    database = Database(engine)
+    with database.write() as s:
+        nodes.create_node(s, NodeCreate.model_validate(node("reader-1")))
+    yield database
+    with database.write() as s:
+        s.execute(orm.Node.__table__.delete().where(orm.Node.id == "reader-1"))
+        s.execute(orm.Event.__table__.delete())
+
+
+async def test_every_reader_gives_the_session_s_answer(stored):
+    expected = await DocumentReader(stored).get("reader-1")
+    reader = DocumentReader.for_database(stored, pool_size=2)
+    try:
+        if stored.postgres:
+            assert isinstance(reader, PostgresDocumentReader)
+        found = await reader.get("reader-1")
+        assert (found.body, found.lom_offset, found.etag) == (
+            expected.body,
+            expected.lom_offset,
+            expected.etag,
+        )
+        with pytest.raises(NotFound):
+            await reader.get("no-such-node")
+    finally:
+        await reader.aclose()
