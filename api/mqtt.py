@@ -45,12 +45,13 @@ import orjson
 from anyio import to_thread
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
+from sqlalchemy.exc import SQLAlchemyError
 
 from api.auth import demand
 from api.errors import status_for
 from api.problems import problem_body
 from lom.access import Principal, Scope
-from lom.errors import Issue, LomError, Malformed, Unauthenticated
+from lom.errors import Issue, LomError, Malformed, Unauthenticated, Unavailable
 from lom.types import IDENTIFIER_PATTERN, NODE_ID_PATTERN
 from storage import nodes, variables
 from storage.db import Database
@@ -142,7 +143,11 @@ class Bridge:
     async def _lead(self, client: aiomqtt.Client) -> None:
         sets = f"{self.prefix}/+/nv/+/set"
         while True:
-            leading = await to_thread.run_sync(self.leases.acquire, BRIDGE_LEASE)
+            try:
+                leading = await to_thread.run_sync(self.leases.acquire, BRIDGE_LEASE)
+            except Unavailable as exc:  # the database is away: lead nothing until it is back
+                log.warning("the MQTT bridge's lease cannot be checked: %s", exc)
+                leading = False
             if leading and not self.leading:
                 await client.subscribe(sets, qos=1)
             elif self.leading and not leading:  # the lease went with its connection
@@ -216,6 +221,9 @@ class Bridge:
             return problem_body(
                 status_for(exc), exc.title, exc.message, issues=issues, instance=topic
             )
+        except SQLAlchemyError as exc:  # the database is away: the device may try again
+            log.warning("an MQTT write to %s/%s failed: %s", node, name, exc)
+            return problem_body(503, "Service Unavailable", "the database cannot be written now")
 
     def _write(self, node: str, name: str, value: Any, token: str | None) -> dict[str, Any]:
         if token is None:

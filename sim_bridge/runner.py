@@ -250,6 +250,7 @@ class Runs:
         self._idle = asyncio.Event()
         self._idle.set()
         self._creating = asyncio.Lock()
+        self._taking = asyncio.Lock()
         self._answering: set[asyncio.Task[None]] = set()
 
     def listen(self) -> None:
@@ -310,6 +311,8 @@ class Runs:
                 return row.public
             if op != "bandwidth":
                 raise Conflict(f"{run_id} has {row.state}; create a new run", loc=("id",))
+        elif (taken := await self._lead_now(row.n)) is not None:
+            return await self._do(taken, op, args)  # nobody led it: this process does now
         return await self._forward(run_id, op, args)
 
     # -- this process as a run's leader ----------------------------------------------------
@@ -501,7 +504,7 @@ class Runs:
             await anyio.sleep(self.settings.sim_claim_s)
             try:
                 await self._claim_once()
-            except (OperationalError, OSError) as exc:
+            except (OperationalError, OSError, Unavailable) as exc:
                 log.warning("runs could not be claimed: %s", exc)
 
     async def _claim_once(self) -> None:
@@ -511,16 +514,26 @@ class Runs:
             if run.state in LIVE and (not healthy or run.n not in held):
                 self._abandon(run, "its lease was lost")
         for n in await to_thread.run_sync(self._unled):
-            if await to_thread.run_sync(self.leases.acquire, n):
-                taken = await to_thread.run_sync(self._take_over, n)
-                if taken is None:
-                    await to_thread.run_sync(self.leases.release, n)
-                    continue
-                self.runs[taken.id] = taken
-                log.info("%s now leads %s, from t=%.2f s", self.identity, taken.id, taken.sim.now)
-                if taken.state == "running":
-                    taken.wall0, taken.sim0 = time.monotonic(), taken.sim.now
-                    self._drive_soon()
+            await self._lead_now(n)
+
+    async def _lead_now(self, n: int) -> SimRun | None:
+        """Take run ``n`` if no process holds its lease (its leader just died, say), rather
+        than forward a call to nobody; the run, or None if another process leads it."""
+        async with self._taking:  # one take-over at a time: a run is never made twice
+            if (held := self.runs.get(f"sim-{n}")) is not None:
+                return held
+            if not await to_thread.run_sync(self.leases.acquire, n):
+                return None
+            taken = await to_thread.run_sync(self._take_over, n)
+            if taken is None:
+                await to_thread.run_sync(self.leases.release, n)
+                return None
+            self.runs[taken.id] = taken
+        log.info("%s now leads %s, from t=%.2f s", self.identity, taken.id, taken.sim.now)
+        if taken.state == "running":
+            taken.wall0, taken.sim0 = time.monotonic(), taken.sim.now
+            self._drive_soon()
+        return taken
 
     def _abandon(self, run: SimRun, why: str) -> None:
         """Stop driving a run another process may lead now; write nothing more of it."""

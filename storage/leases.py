@@ -22,6 +22,8 @@ from pathlib import Path
 import psycopg
 from sqlalchemy.engine import make_url
 
+from lom.errors import Unavailable
+
 LEASE_CLASS = "lom-run:"
 """A run's advisory-lock key is (hash of this and the schema, the run's number): servers
 sharing a database in two schemas do not meet."""
@@ -46,14 +48,18 @@ class Leases:
             if n in self._held:
                 return True
             if self._conninfo is not None:
-                row = (
-                    self._pg()
-                    .execute(
-                        "SELECT pg_try_advisory_lock(hashtext(%s || current_schema()), %s)",
-                        (LEASE_CLASS, n),
+                try:
+                    row = (
+                        self._pg()
+                        .execute(
+                            "SELECT pg_try_advisory_lock(hashtext(%s || current_schema()), %s)",
+                            (LEASE_CLASS, n),
+                        )
+                        .fetchone()
                     )
-                    .fetchone()
-                )
+                except psycopg.Error as exc:
+                    self._drop()
+                    raise Unavailable("the database is away: no lease can be taken now") from exc
                 if not row or not row[0]:
                     return False
                 self._held[n] = None

@@ -258,3 +258,37 @@ def test_killing_the_leader_moves_the_run_to_another_process(postgres_url):
         assert max(steps) == pytest.approx(min(steps), abs=1e-6)
     finally:
         engine.dispose()
+
+
+def test_a_call_to_a_run_whose_leader_died_is_answered_at_once(postgres_url):
+    """No process has claimed the run yet (claims every 30 s): the call takes it itself."""
+    engine = create_engine(postgres_url)
+
+    def leased(n: int) -> bool:
+        with engine.connect() as conn:
+            found = conn.execute(
+                text("SELECT count(*) FROM pg_locks WHERE locktype = 'advisory' AND objid = :n"),
+                {"n": n},
+            )
+            return bool(found.scalar_one())
+
+    try:
+        with (
+            serving(postgres_url) as leader,
+            serving(postgres_url, LOM_SIM_CLAIM_S="30") as heir,
+            client(leader) as cl,
+            client(heir) as ch,
+        ):
+            run = cl.post("/sims", json={"robot": "elma-2"}).json()["id"]
+            n = int(run.removeprefix("sim-"))
+            assert cl.post(f"/sims/{run}/start", json={"speed": 1}).status_code == 200
+            wait_for(lambda: ch.get(f"/sims/{run}").json()["sim_time_s"] > 1)
+            kill(leader)
+            wait_for(lambda: not leased(n))  # the database has seen the leader go
+            paused = ch.post(f"/sims/{run}/pause")
+            assert paused.status_code == 200, paused.text
+            assert paused.json()["state"] == "paused"
+            assert ch.get(f"/sims/{run}").json()["state"] == "paused"
+            assert ch.delete(f"/sims/{run}").status_code == 204
+    finally:
+        engine.dispose()
