@@ -49,8 +49,9 @@ def admin_token(url: str) -> str:
 
 
 @contextmanager
-def serving(url: str, **env: str) -> Iterator[Served]:
-    """A uvicorn process over the database at ``url`` (and ``env``); its base URL while it runs."""
+def serving(url: str, *, workers: int = 1, **env: str) -> Iterator[Served]:
+    """A uvicorn process (with ``workers``) over the database at ``url`` (and ``env``); its
+    base URL while it runs."""
     port = _free_port()
     proc = subprocess.Popen(
         [
@@ -65,6 +66,7 @@ def serving(url: str, **env: str) -> Iterator[Served]:
             str(port),
             "--log-level",
             "warning",
+            *(["--workers", str(workers)] if workers > 1 else []),
         ],
         env={**os.environ, "LOM_DATABASE_URL": url, "LOM_RATE_PER_S": "0", **env},
     )

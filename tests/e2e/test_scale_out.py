@@ -292,3 +292,18 @@ def test_a_call_to_a_run_whose_leader_died_is_answered_at_once(postgres_url):
             assert ch.delete(f"/sims/{run}").status_code == 204
     finally:
         engine.dispose()
+
+
+def test_uvicorn_workers_behind_one_port_drive_a_run_between_them(postgres_url):
+    """Two workers share a socket, so each request lands on either: half are forwarded."""
+    with serving(postgres_url, workers=2) as both, client(both) as c:
+        run = c.post("/sims", json={"robot": "elma-2"}).json()["id"]
+        for _ in range(4):
+            stepped = c.post(f"/sims/{run}/step", json={"ticks": 25})
+            assert stepped.status_code == 200, stepped.text
+        assert stepped.json()["ticks"] == 100
+        assert c.post(f"/sims/{run}/start", json={"speed": 2}).json()["state"] == "running"
+        assert c.post(f"/sims/{run}/pause").json()["state"] == "paused"
+        views = {c.get(f"/sims/{run}").json()["sim_time_s"] for _ in range(6)}
+        assert len(views) == 1  # every worker says the same of a paused run
+        assert c.delete(f"/sims/{run}").status_code == 204
