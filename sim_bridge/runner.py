@@ -557,7 +557,9 @@ class Runs:
             if row.checkpoint is None:  # never stepped: as it was made
                 specs = robot_specs(session, row.robot)
                 run = self._new_run(SimCreate.model_validate(row.request), specs, row.log_offset_s)
-                run.id, run.n, run.created_at, run.state = row.id, n, row.created_at, "created"
+                run.id, run.n, run.created_at = row.id, n, row.created_at
+                run.state = row.state  # it may have started, never stepped
+                run.speed = row.speed
             else:
                 run = SimRun.restored(row)
             pose_log.drop_after(session, row.robot, run.sampled_to)
