@@ -110,6 +110,17 @@ def after(
     return [Entry(r.seq, r.topic, r.kind, r.data, r.at) for r in found]
 
 
+def newest(
+    session: Session, seq: int, upto: int, *, topics: frozenset[str] | None, limit: int
+) -> list[Entry]:
+    """The last ``limit`` entries in ``(seq, upto]`` (of ``topics``, or all), in order."""
+    query = select(_EVENTS).where(_EVENTS.c.seq > seq, _EVENTS.c.seq <= upto)
+    if topics is not None:
+        query = query.where(_EVENTS.c.topic.in_(sorted(topics)))
+    found = session.execute(query.order_by(_EVENTS.c.seq.desc()).limit(limit))
+    return [Entry(r.seq, r.topic, r.kind, r.data, r.at) for r in reversed(found.all())]
+
+
 def last_seq(session: Session) -> int:
     return int(session.scalar(select(func.coalesce(func.max(_EVENTS.c.seq), 0))) or 0)
 

@@ -36,7 +36,8 @@ log = logging.getLogger(__name__)
 
 READ_BATCH = 1000
 REPLAY_LIMIT = 20_000
-"""The most entries one subscription replays: older ones are past resuming."""
+"""The most entries one subscription replays, the newest: a client further behind resumes
+with a gap rather than a flood."""
 QUEUE = 1024
 PRUNE_EVERY_S = 60.0
 RECONNECT_S = 1.0
@@ -168,8 +169,7 @@ class Hub:
 
     def _replay(self, after: int, topics: frozenset[str] | None) -> list[Entry]:
         with self.database.read() as session:
-            found = events.after(session, after, topics=topics, limit=REPLAY_LIMIT)
-        return [e for e in found if e.seq <= self.last]
+            return events.newest(session, after, self.last, topics=topics, limit=REPLAY_LIMIT)
 
     def _read(self, after: int) -> list[Entry]:
         with self.database.read() as session:

@@ -12,9 +12,11 @@ from fastapi.responses import StreamingResponse
 from api.auth import READ, CallerDep, require_nodes
 from api.deps import DatabaseDep, HubDep
 from api.streams import LastEventIdDep, event_socket, event_stream, parse_last_event_id
+from lom.access import Principal
 from lom.errors import Invalid
 from lom.types import NODE_ID_PATTERN
 from storage import events
+from storage.db import Database
 from storage.events import Entry
 from storage.hub import Hub
 
@@ -76,7 +78,7 @@ async def events_socket(websocket: WebSocket) -> None:
     await event_socket(websocket, hub, subscription, first=None, keep=_node_event)
 
 
-async def _topics(database: Any, caller: Any, named: list[str]) -> frozenset[str]:
+async def _topics(database: Database, caller: Principal, named: list[str]) -> frozenset[str]:
     topics = _checked(named)
     if caller.limited:
 

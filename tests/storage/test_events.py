@@ -108,3 +108,20 @@ async def test_listeners_hear_every_process_and_sync_is_a_barrier(committed, eng
         assert heard == [1]
     finally:
         await hub.aclose()
+
+
+async def test_a_client_too_far_behind_gets_the_newest_entries_not_the_oldest(
+    committed, monkeypatch
+):
+    from storage import hub as hub_module
+
+    monkeypatch.setattr(hub_module, "REPLAY_LIMIT", 3)
+    emit(committed, *[("run/z", "pose", {"i": i}) for i in range(6)])
+    hub = Hub(committed, poll_s=0.05, retention_s=600)
+    await hub.start()
+    try:
+        sub = await hub.subscribe(frozenset({"run/z"}), after=0)
+        got = [await sub.get(5) for _ in range(3)]
+        assert [e.data["i"] for e in got if e] == [3, 4, 5]
+    finally:
+        await hub.aclose()
