@@ -38,34 +38,27 @@ import asyncio
 import bisect
 import logging
 import os
-import pickle
 import random
 import secrets
 import socket
 import sys
-import threading
 import time
-import zlib
-from collections import deque
-from collections.abc import Iterator
-from contextlib import contextmanager
-from dataclasses import dataclass, field
-from datetime import datetime
 from typing import Any
 
 import anyio
 from anyio import to_thread
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import delete, func, select
 from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from lom import errors
-from lom.errors import Conflict, Issue, LomError, NotFound, TooMany, Unavailable
-from lom.sims import BandwidthPublic, LegPublic, RunState, SimCreate, SimPublic
-from sim_bridge.sim import bandwidth, codec
-from sim_bridge.sim.codec import Scalar
+from lom.errors import Conflict, LomError, NotFound, TooMany, Unavailable
+from lom.sims import RunState, SimCreate, SimPublic
+from sim_bridge.forwarding import CONTROL, OPS, REPLY, error_data, rebuilt
+from sim_bridge.frames import Batch, Fenced, fenced_update
+from sim_bridge.sim import codec
 from sim_bridge.sim.fieldbus import Channel
 from sim_bridge.sim.run import NodeSpec, RunConfig, Simulation
+from sim_bridge.sim_run import SimRun, SimulationError, bandwidth_report, failing
 from sim_bridge.specs import robot_specs
 from storage import events, live, orm, pose_log
 from storage.config import Settings
@@ -82,13 +75,9 @@ CATCH_UP_S = 45.0
 far behind is paced afresh rather than stalling the server."""
 STEP_CHUNK_S = 30.0
 """A manual step persists every this many simulated seconds: one transaction each."""
-MAX_SAMPLES_HELD = 50_000
-"""Pose samples kept for a database that will not take them; beyond, the oldest are dropped."""
 MAX_SPEED_BUDGET = 0.5
 """At speed max, the share of each frame's wall time spent stepping."""
 PRUNE_EVERY_S = 60.0
-RECENT_S = 10.0
-"""The window of a run's state's bandwidth figures, and of the packets a saved state keeps."""
 CHUNK_TICKS = 200
 """Ticks stepped under a run's lock at a time: the event loop reads a run between chunks."""
 PACKET_WINDOW_S = 600.0
@@ -96,142 +85,6 @@ PACKET_WINDOW_S = 600.0
 SWITCH_INTERVAL_S = 0.001
 LIVE: tuple[RunState, ...] = ("created", "running", "paused")
 ENDED: tuple[RunState, ...] = ("stopped", "failed")
-CONTROL = "control/"
-REPLY = "reply/"
-OPS = frozenset({"start", "pause", "stop", "step", "delete", "bandwidth"})
-LEAD_CREATED_S = 0.2
-"""How long ``create`` waits for its lease before leaving the run to whoever holds it."""
-
-
-@dataclass(slots=True)
-class SimRun:
-    id: str
-    n: int
-    robot: str
-    request: SimCreate
-    sim: Simulation
-    log_offset_s: float
-    created_at: datetime
-    state: RunState = "created"
-    speed: float | None = 1.0
-    error: str | None = None
-    lock: threading.Lock = field(default_factory=threading.Lock)
-    persisted: list[Scalar | None] = field(default_factory=list)
-    samples: list[tuple[float, str, dict[str, float]]] = field(default_factory=list)
-    inbox: deque[tuple[str, str, Any]] = field(default_factory=deque)
-    """Inputs written from outside (REST, MQTT) waiting for the model's next step."""
-    pose_next: int = 0
-    pruned_at: float = 0.0
-    window_start: int = 0
-    log_seen: int = 0
-    sampled_to: float = -1.0
-    """The pose-log time of the last sample taken."""
-    wall0: float = 0.0
-    sim0: float = 0.0
-    saved_at: float = -1e9
-    """When (monotonic) the run's state was last saved."""
-    guard: asyncio.Lock = field(default_factory=asyncio.Lock)
-    """Held by a step in progress, so stopping waits for it."""
-
-    def public(self) -> SimPublic:
-        with self.lock:
-            return self._public()
-
-    def _public(self) -> SimPublic:
-        sim, req = self.sim, self.request
-        # the last ten simulated seconds: a report since t = 0 grows with the run
-        recent = max(0.0, sim.now - RECENT_S)
-        report = bandwidth.report(sim.bus, RECENT_S, since_s=recent) if sim.clock.tick else None
-        return SimPublic(
-            id=self.id,
-            robot=self.robot,
-            controller=req.controller,
-            gait=req.gait,
-            profile=req.profile,
-            seed=req.seed,
-            tick_s=req.tick_s,
-            packet_bits=req.packet_bits,
-            state=self.state,
-            speed="max" if self.speed is None else self.speed,
-            sim_time_s=sim.now,
-            ticks=sim.clock.tick,
-            log_offset_s=self.log_offset_s,
-            nodes=sorted({v.node for v in sim.bus.variables}),
-            legs=self._legs(),
-            bandwidth=BandwidthPublic(
-                window_s=RECENT_S,
-                packets_per_s=report.total.packets_per_s if report else 0.0,
-                utilisation_pct=report.total.utilisation_pct if report else 0.0,
-                peak_pct=report.peak_pct if report else 0.0,
-            ),
-            created_at=self.created_at,
-            error=self.error,
-        )
-
-    def _legs(self) -> list[LegPublic]:
-        out = []
-        for leg in self.sim.legs:
-            alpha, beta = leg.alpha.position, leg.beta.position
-            out.append(
-                LegPublic(
-                    node=leg.node,
-                    leg=leg.leg,
-                    alpha=alpha,
-                    beta=beta,
-                    contact=leg.contact,
-                    state=leg.state,
-                    foot=list(leg.foot(alpha, beta)),
-                )
-            )
-        return out
-
-    def _apply_inbox(self) -> None:
-        """Hand the inputs written since the last step to the model (under ``lock``)."""
-        bus = self.sim.bus
-        while self.inbox:
-            node, name, value = self.inbox.popleft()
-            bus.write(node, name, codec.to_scalar(bus.variables[bus.index(node, name)].type, value))
-
-    def checkpoint(self) -> bytes:
-        """The run's whole state, for a successor (under ``lock``): the model with its last
-        ``RECENT_S`` of packets, and where its pose samples and bandwidth windows stand."""
-        bus = self.sim.bus
-        keep = bisect.bisect_left(bus.log_ticks, bus.clock.tick - round(RECENT_S / bus.clock.dt))
-        logs = bus.log_ticks, bus.log_variables, bus.log_acks
-        bus.log_ticks, bus.log_variables, bus.log_acks = (x[keep:] for x in logs)
-        try:
-            state = {
-                "sim": self.sim,
-                "pose_next": self.pose_next,
-                "pruned_at": self.pruned_at,
-                "window_start": self.window_start,
-                "log_seen": max(0, self.log_seen - keep),
-                "sampled_to": self.sampled_to,
-            }
-            return zlib.compress(pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL), 1)
-        finally:
-            bus.log_ticks, bus.log_variables, bus.log_acks = logs
-
-    @classmethod
-    def restored(cls, row: orm.SimRunRow) -> SimRun:
-        """The run as its last saved state left it (rows are written by this server alone)."""
-        assert row.checkpoint is not None
-        state = pickle.loads(zlib.decompress(row.checkpoint))
-        sim: Simulation = state.pop("sim")
-        run = cls(
-            id=row.id,
-            n=row.n,
-            robot=row.robot,
-            request=SimCreate.model_validate(row.request),
-            sim=sim,
-            log_offset_s=row.log_offset_s,
-            created_at=row.created_at,
-            state=row.state,  # type: ignore[arg-type]
-            speed=row.speed,
-            **state,
-        )
-        run.persisted = [None] * len(sim.bus.variables)  # the first frame writes them all
-        return run
 
 
 class Runs:
@@ -332,7 +185,7 @@ class Runs:
             return None
         if op == "bandwidth":
             return await to_thread.run_sync(
-                _bandwidth, run, float(args["window_s"]), float(args["since_s"])
+                bandwidth_report, run, float(args["window_s"]), float(args["since_s"])
             )
         raise NotFound(f"no operation {op!r}", loc=("op",))
 
@@ -440,7 +293,7 @@ class Runs:
         if entry is None:
             raise Unavailable("this process is shutting down; try again")
         if "error" in entry.data:
-            raise _rebuilt(entry.data["error"])
+            raise rebuilt(entry.data["error"])
         return entry.data.get("ok")
 
     def _wants_control(self, entry: Entry) -> bool:
@@ -458,13 +311,7 @@ class Runs:
         try:
             data: dict[str, Any] = {"ok": await self._do(run, entry.kind, entry.data["args"])}
         except LomError as exc:
-            data = {
-                "error": {
-                    "type": type(exc).__name__,
-                    "message": exc.message,
-                    "issues": [[list(i.loc), i.message] for i in exc.issues],
-                }
-            }
+            data = {"error": error_data(exc)}
         await to_thread.run_sync(self._emit, REPLY + entry.data["reply"], "reply", data)
 
     def _emit(self, topic: str, kind: str, data: dict[str, Any]) -> None:
@@ -722,7 +569,7 @@ class Runs:
             values["checkpoint"] = None  # never resumed: no need to keep it
         try:
             with self.database.write() as session:
-                _fenced_update(session, run, self.identity, values)
+                fenced_update(session, run, self.identity, values)
                 events.emit(
                     session,
                     events.run_topic(run.id),
@@ -846,7 +693,7 @@ class Runs:
         return [(run, batch.frame) for run, batch in pending]
 
     def _frames_apart(
-        self, pending: list[tuple[SimRun, _Batch]]
+        self, pending: list[tuple[SimRun, Batch]]
     ) -> list[tuple[SimRun, dict[str, Any] | None]]:
         """A write failed for some run (a node deleted or rewired under it, a run another
         process took): persist each on its own, and give up only the runs that cannot be."""
@@ -878,7 +725,7 @@ class Runs:
         """Step up to ``ticks``, stopping at each pose-sample time to take the legs' angles."""
         sim = run.sim
         every = max(1, round(1.0 / (self.settings.sim_persist_hz * sim.clock.dt)))
-        with run.lock, _failing(run):
+        with run.lock, failing(run):
             run._apply_inbox()
             left = ticks
             while left > 0:
@@ -897,7 +744,7 @@ class Runs:
             run.samples.append((t, leg.node, joints))
         run.sampled_to = t
 
-    def _collect(self, run: SimRun) -> _Batch:
+    def _collect(self, run: SimRun) -> Batch:
         """What a frame writes for ``run``: its changed variables, pose samples, pruning,
         events, its state, and now and then its whole model."""
         with run.lock:
@@ -922,7 +769,7 @@ class Runs:
             if time.monotonic() - run.saved_at >= self.settings.sim_checkpoint_s:
                 saved = run.checkpoint()
             public = run._public().model_dump(mode="json")
-            return _Batch(run, changed, marks, samples, prune_before, frame, public, saved)
+            return Batch(run, changed, marks, samples, prune_before, frame, public, saved)
 
     def _frame(self, run: SimRun, changed: dict[str, dict[str, Any]]) -> dict[str, Any]:
         """The frame's events: poses, changed values, every bandwidth window completed."""
@@ -965,125 +812,3 @@ LEASE_CREATE = "lom-create:"
 def _number(run_id: str) -> int | None:
     head, _, tail = run_id.partition("-")
     return int(tail) if head == "sim" and tail.isdigit() and len(tail) < 10 else None
-
-
-def _rebuilt(error: dict[str, Any]) -> LomError:
-    """The leader's error, raised again where the call came in."""
-    kind = getattr(errors, str(error.get("type")), None)
-    if not (isinstance(kind, type) and issubclass(kind, LomError)) or kind is errors.RateLimited:
-        kind = Unavailable
-    issues = [Issue(tuple(loc), message) for loc, message in error.get("issues", ())]
-    return kind(str(error.get("message")), issues=issues)
-
-
-def _bandwidth(run: SimRun, window_s: float, since_s: float) -> dict[str, Any]:
-    with run.lock:
-        found = bandwidth.report(run.sim.bus, window_s, since_s)
-    return {
-        "seconds": found.seconds,
-        "window_s": found.window_s,
-        "total": _usage(found.total),
-        "peak_pct": found.peak_pct,
-        "windows": [
-            {
-                "start_s": w.start_s,
-                "packets": w.packets,
-                "bits": w.bits,
-                "utilisation_pct": w.utilisation_pct,
-            }
-            for w in found.windows
-        ],
-        "by_node": {k: _usage(u) for k, u in found.by_node.items()},
-        "by_variable": {k: _usage(u) for k, u in found.by_variable.items()},
-    }
-
-
-def _usage(u: bandwidth.Usage) -> dict[str, Any]:
-    return {
-        "packets": u.packets,
-        "bits": u.bits,
-        "packets_per_s": u.packets_per_s,
-        "utilisation_pct": u.utilisation_pct,
-    }
-
-
-class Fenced(Exception):
-    """A run's row names another leader: this process lost the run without knowing."""
-
-
-def _fenced_update(session: Session, run: SimRun, leader: str, values: dict[str, Any]) -> None:
-    done = session.execute(
-        update(orm.SimRunRow)
-        .where(orm.SimRunRow.n == run.n, orm.SimRunRow.leader == leader)
-        .values(**values)
-        .execution_options(synchronize_session=False)
-    )
-    if done.rowcount != 1:  # type: ignore[attr-defined]
-        raise Fenced(run.id)
-
-
-@dataclass(slots=True)
-class _Batch:
-    """One run's share of a frame's transaction."""
-
-    run: SimRun
-    changed: dict[str, dict[str, Any]]
-    marks: list[tuple[int, Scalar]]
-    samples: list[tuple[float, str, dict[str, float]]]
-    prune_before: float | None
-    frame: dict[str, Any]
-    public: dict[str, Any]
-    checkpoint: bytes | None
-
-    def write(self, session: Session, leader: str) -> None:
-        run = self.run
-        values: dict[str, Any] = {"public": self.public, "updated_at": utcnow()}
-        if self.checkpoint is not None:
-            values["checkpoint"] = self.checkpoint
-        _fenced_update(session, run, leader, values)  # first: a lost run writes nothing
-        live.write_values(session, self.changed, utcnow())
-        pose_log.append(session, run.robot, self.samples)
-        if self.prune_before is not None:
-            pose_log.prune(session, run.robot, self.prune_before)
-        topic = events.run_topic(run.id)
-        # the wall time it was written (epoch seconds): how late a client hears of a frame
-        events.emit(session, topic, "pose", {**self.frame["pose"], "at": time.time()})
-        t = self.frame["pose"]["t"]
-        for node, values_ in self.changed.items():
-            events.emit(
-                session,
-                events.node_topic(node),
-                "nv",
-                {"t": t, "run": run.id, "values": {node: values_}, "source": "sim"},
-            )
-        for window in self.frame.get("bandwidth", ()):
-            events.emit(session, topic, "bandwidth", window)
-
-    def done(self) -> None:
-        for i, value in self.marks:
-            self.run.persisted[i] = value
-        if self.checkpoint is not None:
-            self.run.saved_at = time.monotonic()
-
-    def restore(self) -> None:
-        run = self.run
-        with run.lock:
-            run.samples[:0] = self.samples
-            del run.samples[:-MAX_SAMPLES_HELD]
-
-
-class SimulationError(Exception):
-    """A run's model raised while stepping; carries the run, so only it fails."""
-
-    def __init__(self, run: SimRun, cause: Exception) -> None:
-        super().__init__(f"the simulation stopped at t={run.sim.now:.2f} s: {cause!r}")
-        self.run = run
-
-
-@contextmanager
-def _failing(run: SimRun) -> Iterator[None]:
-    """A domain or arithmetic error inside a model becomes that run's SimulationError."""
-    try:
-        yield
-    except (LomError, ArithmeticError, ValueError, IndexError, KeyError) as exc:
-        raise SimulationError(run, exc) from exc
