@@ -14,6 +14,7 @@ from typing import Any
 import httpx
 import pytest
 from sqlalchemy import create_engine, text
+from websockets.sync.client import connect
 
 from tests.e2e.conftest import Served, seeded_database, serving
 from tests.e2e.test_crash import kill
@@ -307,3 +308,28 @@ def test_uvicorn_workers_behind_one_port_drive_a_run_between_them(postgres_url):
         views = {c.get(f"/sims/{run}").json()["sim_time_s"] for _ in range(6)}
         assert len(views) == 1  # every worker says the same of a paused run
         assert c.delete(f"/sims/{run}").status_code == 204
+
+
+def test_a_websocket_client_of_one_process_sees_writes_through_another_and_resumes(three):
+    a, _, c = three
+    socket_url = f"ws{c.removeprefix('http')}/api/v1/events/ws?node=lab-light-1"
+
+    def nv_events(ws: Any, count: int) -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        while len(out) < count:
+            message = json.loads(ws.recv(timeout=WAIT_S))
+            if message["event"] == "nv":
+                out.append(message)
+        return out
+
+    with connect(socket_url) as ws, client(a) as ca:
+        for level in (5.0, 6.0):
+            assert lamp_write(ca, level).status_code == 200
+        first, second = nv_events(ws, 2)
+    assert [m["data"]["values"]["lab-light-1"]["nviLamp"]["value"] for m in (first, second)] == [
+        5.0,
+        6.0,
+    ]
+    with connect(f"{socket_url}&last_event_id={first['id']}") as ws:
+        (again,) = nv_events(ws, 1)
+    assert again["id"] == second["id"]
