@@ -194,7 +194,8 @@ class Bridge:
             if found is None:
                 continue
             properties = message.properties
-            payload = message.payload if isinstance(message.payload, bytes) else b""
+            raw = message.payload
+            payload = bytes(raw) if isinstance(raw, bytes | bytearray) else str(raw).encode()
             answer = await self.write(
                 found["node"], found["name"], payload, _user_token(properties), topic
             )
