@@ -32,6 +32,7 @@ class Broker:
 
     def __init__(self, *topics: str) -> None:
         self.got: queue.Queue[tuple[str, Any, Any]] = queue.Queue()
+        self.seen: list[tuple[str, Any, Any]] = []
         self.client = mqtt.Client(
             mqtt.CallbackAPIVersion.VERSION2, protocol=mqtt.MQTTv5, client_id=secrets.token_hex(6)
         )
@@ -47,15 +48,17 @@ class Broker:
         self.got.put((message.topic, json.loads(message.payload), props))
 
     def wait(self, match, what: str) -> tuple[str, Any, Any]:
+        """The first message so far that ``match``es, waiting for it; nothing is thrown away
+        (messages on two topics may come in either order)."""
         deadline = time.monotonic() + WAIT_S
         while time.monotonic() < deadline:
-            try:
-                found = self.got.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            if match(*found):
-                return found
-        raise AssertionError(f"never received {what}")
+            while not self.got.empty():
+                self.seen.append(self.got.get())
+            for found in self.seen:
+                if match(*found):
+                    return found
+            time.sleep(0.05)
+        raise AssertionError(f"never received {what}; got {self.seen[-5:]}")
 
     def set(self, topic: str, payload: Any, *, token: str | None, reply: str) -> bytes:
         properties = Properties(PacketTypes.PUBLISH)
@@ -126,8 +129,10 @@ def test_a_set_message_lesions_a_leg_as_the_rest_write_would(bridged):
             assert correlation == key
             assert answer["ok"] is True
             assert answer["value"] == {"value": 0.0, "state": 0}
-            _, published, _ = broker.wait(lambda t, p, c: t != reply, "the value published")
-            assert published["source"] == "rest"
+            _, published, _ = broker.wait(
+                lambda t, p, c: t != reply and p["source"] == "rest", "the value published"
+            )
+            assert published["value"] == {"value": 0.0, "state": 0}
             stepped = api.post(f"/sims/{run}/step", json={"ticks": 50}).json()
             (r2,) = [leg for leg in stepped["legs"] if leg["leg"] == "r2"]
             assert r2["contact"] is False
