@@ -256,6 +256,36 @@ def api_client(app: Any, token: str | None) -> httpx.AsyncClient:
     )
 
 
+async def socket_close_code(app: Any, path: str, query: str = "") -> int:
+    """Open a WebSocket on ``app`` by raw ASGI; the code it is closed with, before accepting."""
+    sent: list[dict[str, Any]] = []
+    inbox = [{"type": "websocket.connect"}]
+
+    async def receive() -> dict[str, Any]:
+        return inbox.pop(0) if inbox else {"type": "websocket.disconnect", "code": 1000}
+
+    async def send(message: dict[str, Any]) -> None:
+        sent.append(message)
+
+    scope = {
+        "type": "websocket",
+        "path": path,
+        "raw_path": path.encode(),
+        "query_string": query.encode(),
+        "headers": [],
+        "scheme": "ws",
+        "server": ("lom.test", 80),
+        "client": ("127.0.0.1", 1),
+        "subprotocols": [],
+        "root_path": "",
+        "app": app,
+    }
+    await app(scope, receive, send)
+    (closed,) = [m for m in sent if m["type"] == "websocket.close"]
+    assert not [m for m in sent if m["type"] == "websocket.accept"]
+    return int(closed["code"])
+
+
 @pytest.fixture
 def snapshot(database: RollbackDatabase) -> Any:
     """A callable returning every row of every table, to prove a failed request changed nothing."""

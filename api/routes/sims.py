@@ -141,8 +141,7 @@ async def set_lesion(
             variables.write_input(session, node, "nviGroundOvr", value, if_match=None)
 
     await to_thread.run_sync(write)
-    await runs.hub.sync()  # the write reaches the run as an event: here, before the answer
-    return await runs.get(run_id)
+    return await runs.get(run_id)  # the write reaches the run as an event, before its next step
 
 
 @router.get(
@@ -160,13 +159,7 @@ async def stream_run(
     ``Last-Event-ID`` gets what it missed first (the last ``LOM_EVENT_RETENTION_S``)."""
     first = await runs.get(run_id)
     subscription = await hub.subscribe(_run_topics(first), after=resume)
-    return event_stream(
-        request,
-        hub,
-        subscription,
-        first={"event": "state", "id": None, "data": first.model_dump(mode="json")},
-        keep=_run_event,
-    )
+    return event_stream(request, hub, subscription, first=_snapshot(first), keep=_run_event)
 
 
 @router.websocket("/{run_id}/ws")
@@ -180,16 +173,19 @@ async def run_socket(websocket: WebSocket, run_id: str) -> None:
     except NotFound:
         await websocket.close(code=4404, reason=f"no simulation run {run_id!r}")
         return
-    resume = parse_last_event_id(websocket.query_params.get("last_event_id"))
+    try:
+        resume = parse_last_event_id(websocket.query_params.get("last_event_id"))
+    except Invalid as exc:
+        await websocket.close(code=4422, reason=exc.message[:120])
+        return
     subscription = await hub.subscribe(_run_topics(first), after=resume)
     await websocket.accept()
-    await event_socket(
-        websocket,
-        hub,
-        subscription,
-        first={"event": "state", "id": None, "data": first.model_dump(mode="json")},
-        keep=_run_event,
-    )
+    await event_socket(websocket, hub, subscription, first=_snapshot(first), keep=_run_event)
+
+
+def _snapshot(run: SimPublic) -> dict[str, Any]:
+    """A stream's first message: the run as it stands (no id: it is not in the log)."""
+    return {"event": "state", "id": None, "data": run.model_dump(mode="json")}
 
 
 def _run_topics(run: SimPublic) -> frozenset[str]:

@@ -3,7 +3,7 @@
 import pytest
 
 from lom.access import Scope
-from tests.conftest import api_client, make_token
+from tests.conftest import api_client, make_token, socket_close_code
 from tests.factories import node
 
 pytestmark = pytest.mark.anyio
@@ -33,3 +33,8 @@ async def test_a_limited_token_may_follow_only_its_nodes(app, client, database):
         r = await limited.get("/events", params={"node": "hall-1"})
     assert r.status_code == 403
     assert "node" in r.text
+
+
+@pytest.mark.parametrize("query", ["", "node=Not%20A%20Node", "node=a&last_event_id=yesterday"])
+async def test_a_bad_follow_over_a_websocket_is_closed_with_4422(app, query):
+    assert await socket_close_code(app, "/api/v1/events/ws", query) == 4422

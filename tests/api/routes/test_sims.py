@@ -8,6 +8,7 @@ import pytest
 
 from models3d import elma as geometry
 from sim_bridge.seed import seed
+from tests.conftest import socket_close_code
 from tests.factories import problem_fields
 
 pytestmark = pytest.mark.anyio
@@ -232,3 +233,9 @@ async def test_a_model_that_breaks_fails_its_run_with_a_clear_answer(client, see
     state = (await client.get(f"/sims/{run['id']}")).json()
     assert state["state"] == "failed"
     assert "divided by zero" in state["error"]
+
+
+async def test_a_run_socket_with_a_bad_event_id_is_closed_with_4422(client, seeded, app):
+    run = await create(client)
+    path = f"/api/v1/sims/{run['id']}/ws"
+    assert await socket_close_code(app, path, "last_event_id=-3") == 4422
