@@ -28,9 +28,10 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from api import errors
 from api.problems import problem
 from api.rate import RateLimiter
-from lom.access import Principal
+from lom.access import Act, Principal, RobotRef, allows
 from lom.access import Scope as Grant
 from lom.errors import Forbidden, LomError, RateLimited, Unauthenticated
+from sim_bridge.runner import no_run
 from storage import nodes
 from storage.tokens import TokenBook
 
@@ -146,8 +147,9 @@ async def _check_reach(request: Request, principal: Principal) -> None:
         principal.require_site(str(site), loc=("robot",))
     if (run_id := params.get("run_id")) is not None:
         robot = await request.app.state.runs.robot_of(str(run_id))
-        if robot is not None:  # no such run: the route says 404
-            principal.require_site(robot, loc=("run_id",))
+        act = Act.read if request.method in ("GET", "HEAD", "OPTIONS") else Act.write
+        if robot is not None and not allows(principal, act, RobotRef(robot)):
+            raise no_run(str(run_id))  # as a missing one: no telling which runs exist
     node_id = params.get("node_id")
     if node_id is None or principal.by_prefix(str(node_id)):
         return
@@ -161,10 +163,10 @@ def require_nodes(session: Session, principal: Principal, named: dict[str, str |
     """Refuse a limited caller any of the nodes ``named`` (by the field that names it)."""
     if not principal.limited:
         return
+    found = nodes.reached(session, principal, {n for n in named.values() if n is not None})
     for field, node_id in named.items():
-        if node_id is not None and not principal.by_prefix(node_id):
-            site = nodes.site_of(session, node_id) if principal.sites else None
-            principal.require_node(node_id, site, loc=(field,))
+        if node_id is not None and node_id not in found:
+            principal.require_node(node_id, None, loc=(field,))  # refused: its message
 
 
 def _site_of(request: Request, node_id: str) -> str | None:
@@ -179,6 +181,7 @@ def needs(scope: Grant) -> Any:
 READ = needs(Grant.read)
 WRITE = needs(Grant.write)
 SIM = needs(Grant.sim)
+REGISTRY = needs(Grant.registry)
 ADMIN = needs(Grant.admin)
 CallerDep = Annotated[Principal, Depends(caller)]
 

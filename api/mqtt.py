@@ -47,13 +47,13 @@ from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 from sqlalchemy.exc import SQLAlchemyError
 
-from api.auth import demand
+from api.auth import demand, require_nodes
 from api.errors import status_for
 from api.problems import problem_body
 from lom.access import Principal, Scope
 from lom.errors import Issue, LomError, Malformed, Unauthenticated, Unavailable
 from lom.types import IDENTIFIER_PATTERN, NODE_ID_PATTERN
-from storage import nodes, variables
+from storage import variables
 from storage.db import Database
 from storage.events import Entry
 from storage.hub import Hub
@@ -232,10 +232,10 @@ class Bridge:
         principal: Principal = self.tokens.check(token)
         demand(principal, Scope.write)
         with self.database.write() as session:
-            if not principal.by_prefix(node):
-                site = nodes.site_of(session, node) if principal.sites else None
-                principal.require_node(node, site, loc=("node",))
-            written, tag = variables.write_input(session, node, name, value, if_match=None)
+            require_nodes(session, principal, {"node": node})
+            written, tag = variables.write_input(
+                session, node, name, value, if_match=None, actor=principal
+            )
         return {
             "ok": True,
             "value": written["value"],

@@ -126,10 +126,11 @@ from storage.db import Database, make_engine
 from storage.blobs import DatabaseBlobs
 from storage import files, nodes
 from lom.node import NodeCreate
+from lom.access import SYSTEM
 db = Database(make_engine(Settings(database_url="sqlite:///{db}")))
 blobs = DatabaseBlobs(64 * 1024)
 with db.write() as s:
-    nodes.create_node(s, NodeCreate(id="bench", name="Bench"))
+    nodes.create_node(s, NodeCreate(id="bench", name="Bench"), actor=SYSTEM)
     for index, size in ((2, {SMALL}), (3, {LARGE})):
         data = open(os.path.join("{files_dir}", f"f{{index}}.bin"), "rb").read()
         files.put(s, blobs, "bench", index, name=f"f{{index}}.bin",

@@ -46,12 +46,13 @@ def located_blocks(node: NodeCreate) -> list[tuple[Loc, FunctionalBlock]]:
     return located
 
 
-def connections(node: NodeCreate) -> Iterator[tuple[Loc, NvRef, str]]:
-    """Every connection of the node: its path, its target and the source variable's type."""
+def connections(node: NodeCreate) -> Iterator[tuple[Loc, str, NvRef, str]]:
+    """Every connection of the node: its path, the source variable's name, its target and the
+    source variable's type."""
     for loc, block in located_blocks(node):
         for j, nv in enumerate(block.network_variables):
             for k, target in enumerate(nv.connections):
-                yield (*loc, "network_variables", j, "connections", k), target, nv.type
+                yield (*loc, "network_variables", j, "connections", k), nv.name, target, nv.type
 
 
 def connection_issue(

@@ -87,6 +87,11 @@ LIVE: tuple[RunState, ...] = ("created", "running", "paused")
 ENDED: tuple[RunState, ...] = ("stopped", "failed")
 
 
+def no_run(run_id: str) -> NotFound:
+    """What a run that does not exist answers: also a run the caller does not reach."""
+    return NotFound(f"no simulation run {run_id!r}", loc=("id",))
+
+
 class Runs:
     """This process's part in every run: those it leads, and the way to those it does not."""
 
@@ -526,7 +531,7 @@ class Runs:
         with self.database.read() as session:
             row = session.get(orm.SimRunRow, n) if n is not None else None
             if row is None:
-                raise NotFound(f"no simulation run {run_id!r}", loc=("id",))
+                raise no_run(run_id)
             session.expunge(row)
             return row
 

@@ -20,6 +20,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from lom import rules
+from lom.access import SYSTEM
 from lom.control import NvRef
 from lom.device_types import DeviceTypeExport
 from lom.errors import Duplicate, Issue, Loc, LomError, UnresolvedReference
@@ -137,6 +138,7 @@ class _Stream:
             self.session,
             [t.tag for _, n in fresh for t in n.lom.dynamic_features.tags],
             own_pk=None,
+            actor=SYSTEM,  # an import is an unlimited caller's (Spanning.bundle)
         )
         self._write(fresh)
         if self.progress:
@@ -237,7 +239,7 @@ class _Stream:
             self.edges += [(i, j, e) for j, e in enumerate(rows.edge_rows(node, pk))]
             self.links += [
                 (("nodes", i, *loc), target, nv_type)
-                for loc, target, nv_type in rules.connections(node)
+                for loc, _, target, nv_type in rules.connections(node)
             ]
             events.emit(
                 self.session,
@@ -270,7 +272,7 @@ class _Stream:
     def finish(self) -> None:
         for i, node in self.replaced:
             try:
-                nodes.save(self.session, nodes.lock(self.session, node.id), node)
+                nodes.save(self.session, nodes.lock(self.session, node.id), node, actor=SYSTEM)
             except LomError as exc:
                 raise exc.at(("nodes", i)) from exc
             if self.progress:

@@ -25,18 +25,20 @@ from sqlalchemy import (
     false,
     func,
     insert,
+    not_,
     or_,
     select,
     update,
 )
 from sqlalchemy.orm import Session
 
-from lom import merge_patch, rules
-from lom.access import Reach
+from lom import access, merge_patch, rules
+from lom.access import NodeRef, Principal, Reach
 from lom.control import NEURON_NV_LIMIT
 from lom.errors import (
     Conflict,
     Duplicate,
+    Forbidden,
     InUse,
     Invalid,
     Issue,
@@ -56,7 +58,7 @@ from lom.node import (
     NodeSummary,
 )
 from lom.types import Model
-from storage import adjacency, events, orm, registry, rows
+from storage import adjacency, events, orm, registry, rows, tokens
 from storage.types import utcnow
 
 ANY = "*"
@@ -247,25 +249,46 @@ def history(session: Session, node_id: str, *, after: int | None, limit: int) ->
 
 
 def create_node(
-    session: Session, data: NodeCreate, *, keep_server_fields: bool = False
+    session: Session,
+    data: NodeCreate,
+    *,
+    actor: Principal,
+    keep_server_fields: bool = False,
 ) -> NodePublic:
+    check_placement(session, actor, None, data)  # before telling whether the id is taken
     if session.scalar(select(orm.Node.pk).where(orm.Node.id == data.id)) is not None:
         raise Duplicate(f"node {data.id!r} already exists", loc=("id",))
-    return save(session, None, instantiate(session, data), keep_server_fields=keep_server_fields)
+    return save(
+        session,
+        None,
+        instantiate(session, data),
+        actor=actor,
+        keep_server_fields=keep_server_fields,
+    )
 
 
 def replace_node(
-    session: Session, node_id: str, data: NodeCreate, *, if_match: frozenset[str] | None
+    session: Session,
+    node_id: str,
+    data: NodeCreate,
+    *,
+    if_match: frozenset[str] | None,
+    actor: Principal,
 ) -> NodePublic:
     stored = lock_for_write(session, node_id, if_match)
     check_precondition(stored, if_match, data.revision)
     if data.id != node_id:
         raise Invalid(f"id is {node_id!r} in the URL; a node's id never changes", loc=("id",))
-    return save(session, stored, data)
+    return save(session, stored, data, actor=actor)
 
 
 def patch_node(
-    session: Session, node_id: str, patch: dict[str, Any], *, if_match: frozenset[str] | None
+    session: Session,
+    node_id: str,
+    patch: dict[str, Any],
+    *,
+    if_match: frozenset[str] | None,
+    actor: Principal,
 ) -> NodePublic:
     stored = lock_for_write(session, node_id, if_match)
     check_precondition(stored, if_match, patch.get("revision"))
@@ -274,7 +297,7 @@ def patch_node(
     data = NodeCreate.model_validate(merged)
     if data.id != node_id:
         raise Invalid("a node's id never changes", loc=("id",))
-    return save(session, stored, data)
+    return save(session, stored, data, actor=actor)
 
 
 def get_model(session: Session, node_id: str, path: str) -> tuple[dict[str, Any], str]:
@@ -283,14 +306,20 @@ def get_model(session: Session, node_id: str, path: str) -> tuple[dict[str, Any]
 
 
 def replace_model(
-    session: Session, node_id: str, path: str, value: Model, *, if_match: frozenset[str] | None
+    session: Session,
+    node_id: str,
+    path: str,
+    value: Model,
+    *,
+    if_match: frozenset[str] | None,
+    actor: Principal,
 ) -> tuple[dict[str, Any], str]:
     key = MODEL_PATHS[path]
     stored = lock_for_write(session, node_id, if_match)
     check_precondition(stored, if_match, None)
     content = editable(stored.doc())
     content["lom"][key] = value.model_dump(mode="json", exclude_unset=False)
-    public = save(session, stored, NodeCreate.model_validate(content), label=key)
+    public = save(session, stored, NodeCreate.model_validate(content), actor=actor, label=key)
     return dict(public.lom.model_dump(mode="json")[key]), etag(public.revision, public.created_at)
 
 
@@ -301,6 +330,7 @@ def patch_model(
     patch: dict[str, Any],
     *,
     if_match: frozenset[str] | None,
+    actor: Principal,
 ) -> tuple[dict[str, Any], str]:
     key = MODEL_PATHS[path]
     stored = lock_for_write(session, node_id, if_match)
@@ -309,16 +339,29 @@ def patch_model(
     merged = merge_patch.apply(content["lom"][key], patch)
     MODEL_TYPES[key].model_validate(merged)  # errors name fields relative to the patch
     content["lom"][key] = merged
-    public = save(session, stored, NodeCreate.model_validate(content), label=key)
+    public = save(session, stored, NodeCreate.model_validate(content), actor=actor, label=key)
     return dict(public.lom.model_dump(mode="json")[key]), etag(public.revision, public.created_at)
 
 
 def delete_node(
-    session: Session, node_id: str, *, if_match: frozenset[str] | None, detach: bool
+    session: Session,
+    node_id: str,
+    *,
+    if_match: frozenset[str] | None,
+    detach: bool,
+    actor: Principal,
 ) -> None:
     stored = lock_for_write(session, node_id, if_match)
+    if not reachable(session, actor, node_id):  # the route checked its path; so does this
+        raise Forbidden(f"this token may not reach node {node_id!r}", loc=("id",))
     check_precondition(stored, if_match, None)
     referrers = referring_nodes(session, node_id)
+    seen = reached(session, actor, referrers)
+    if seen != referrers:  # detaching would write them; naming them would tell of them
+        raise InUse(
+            f"nodes this token does not reach point to {node_id!r}; it cannot be deleted by it",
+            loc=("id",),
+        )
     if referrers and not detach:
         names = ", ".join(sorted(referrers)[:10])
         raise InUse(
@@ -327,7 +370,7 @@ def delete_node(
             loc=("id",),
         )
     for other in sorted(referrers):
-        _detach(session, other, node_id)
+        _detach(session, other, node_id, actor)
     session.execute(delete(orm.Node).where(orm.Node.pk == stored.pk))
     adjacency.bump(session, [node_id])
     events.emit(session, events.node_topic(node_id), "lom", {"node": node_id, "deleted": True})
@@ -348,7 +391,7 @@ def referring_nodes(session: Session, node_id: str) -> set[str]:
     return (set(session.scalars(by_edge)) | set(session.scalars(by_link))) - {node_id}
 
 
-def _detach(session: Session, other_id: str, gone: str) -> None:
+def _detach(session: Session, other_id: str, gone: str, actor: Principal) -> None:
     stored = lock(session, other_id)
     content = editable(stored.doc())
     lom = content["lom"]
@@ -356,7 +399,7 @@ def _detach(session: Session, other_id: str, gone: str) -> None:
     for block in rows.blocks_of(lom["control"]):
         for nv in block["network_variables"]:
             nv["connections"] = [c for c in nv["connections"] if c["node"] != gone]
-    save(session, stored, NodeCreate.model_validate(content))
+    save(session, stored, NodeCreate.model_validate(content), actor=actor)
 
 
 def instantiate(session: Session, data: NodeCreate) -> NodeCreate:
@@ -384,12 +427,21 @@ def save(
     stored: Stored | None,
     data: NodeCreate,
     *,
+    actor: Principal,
     label: str | None = None,
     keep_server_fields: bool = False,
 ) -> NodePublic:
-    """Write ``data`` as the node's new state (``stored`` is None for a new node)."""
+    """Write ``data`` as the node's new state (``stored`` is None for a new node).
+
+    ``actor`` is whoever causes the write: the request's caller, also when
+    the node is written on its behalf (a value delivered along a connection,
+    a tag leaving its holder, an edge detached), or :data:`SYSTEM`.  A
+    limited actor writes only nodes it reaches and points edges and new
+    connections only at nodes it reaches.
+    """
     now = utcnow()
     old = stored.doc() if stored is not None else None
+    check_placement(session, actor, old, data)
     if (
         old is not None
         and data.device_type == old["device_type"]
@@ -398,15 +450,16 @@ def save(
         data = data.model_copy(update={"device_type_version": old["device_type_version"]})
     data, nv_limit = pin_device_type(session, data)
     rules.check_node(data, nv_limit=nv_limit)
-    check_unique(session, data, own_pk=stored.pk if stored else None)
-    check_references(session, data)
+    check_unique(session, data, own_pk=stored.pk if stored else None, actor=actor)
+    check_references(session, data, actor=actor, old=old)
     data, sighted = _stamp(old, data, now)
     if stored is not None:
-        _check_incoming_connections(session, data)
+        _check_incoming_connections(session, data, actor)
     release_tags(
         session,
         [t.tag for t in data.lom.dynamic_features.tags],
         own_pk=stored.pk if stored else None,
+        actor=actor,
     )
 
     if stored is None:
@@ -461,7 +514,9 @@ def save(
         changed = {m for m in rows.CHILD_MODELS if not merge_patch.same(old_lom[m], new_lom[m])}
     write_children(session, data, pk, changed, replace=stored is not None)
     service_moved = old is not None and old.get("in_service", True) != data.in_service
-    if "adjacency" in changed or service_moved:  # a new node counts: a new place to route to
+    site_moved = old is not None and (old.get("location") or {}).get("site") != data.location.site
+    # a new node counts: a new place to route to; a site moved: whose reach it is in
+    if "adjacency" in changed or service_moved or site_moved:
         adjacency.bump(session, [data.id])
     if sighted:
         session.execute(
@@ -531,11 +586,102 @@ def write_children(
             rows.insert_rows(session, table, new_rows)
 
 
+# -- reach ----------------------------------------------------------------------------------
+
+
+def check_placement(
+    session: Session, actor: Principal, old: dict[str, Any] | None, data: NodeCreate
+) -> None:
+    """A limited actor writes only a node it reaches, and places one only where it may.
+
+    ``old`` is the stored document (None: the node is new).  The node must be
+    within reach as it was; made, or moved to another site (a ``location``
+    of null included), it must land where :func:`lom.access.may_place` says.
+    """
+    if not actor.limited:
+        return
+    site = data.location.site
+    if old is not None:
+        was = NodeRef(data.id, (old.get("location") or {}).get("site"))
+        if not access.allows(actor, access.Act.write, was):
+            raise Forbidden(f"this token may not reach node {data.id!r}", loc=("id",))
+        if was.site == site:
+            return
+    target = NodeRef(data.id, site)
+    loc = ("id",) if old is None else ("location", "site")
+    if not access.allows(actor, access.Act.write, target):
+        raise Forbidden(f"this token may not reach node {data.id!r}", loc=loc)
+    prefixes, sites = tokens.claimed(session, utcnow())
+    held = site is not None and site not in actor.sites
+    held = held and _site_held(session, actor, str(site), data.id)
+    moving = old is not None
+    # one message for every reason: which prefixes and sites are whose stays unsaid
+    where = f" in site {site!r}" if site is not None else ""
+    refused = f"this token may not place node {data.id!r}{where}: another tenant's"
+    if not access.may_place(actor, target, (prefixes, ()), moving=moving, site_held=False):
+        raise Forbidden(refused, loc=("id",))
+    if not access.may_place(actor, target, ((), sites), moving=moving, site_held=held):
+        raise Forbidden(refused, loc=("location", "site"))
+
+
+def _site_held(session: Session, actor: Principal, site: str, node_id: str) -> bool:
+    """Whether ``site`` holds a node (but ``node_id``) that ``actor`` does not reach by id."""
+    others = select(orm.Node.pk).where(
+        orm.Node.site == site,
+        orm.Node.id != node_id,
+        not_(reaches((actor.node_prefixes, ()))),
+    )
+    return session.scalar(select(others.exists())) is True
+
+
+def reachable(session: Session, actor: Principal, node_id: str) -> bool:
+    """Whether ``actor`` reaches node ``node_id``, by its id or by its stored site."""
+    return node_id in reached(session, actor, {node_id})
+
+
+def reached(session: Session, actor: Principal, node_ids: set[str]) -> set[str]:
+    """Which of ``node_ids`` ``actor`` reaches (all of them, unlimited: no query).
+
+    A limited actor with sites costs one query however many of the ids exist,
+    so a missing id and one outside reach take the same work."""
+    if not actor.limited:
+        return node_ids
+    out = {n for n in node_ids if actor.by_prefix(n)}
+    if actor.sites:
+        for chunk in rows.chunks(sorted(node_ids - out)):
+            found = session.execute(
+                select(orm.Node.id, orm.Node.site).where(orm.Node.id.in_(chunk))
+            )
+            out.update(
+                n for n, site in found if access.allows(actor, access.Act.write, NodeRef(n, site))
+            )
+    return out
+
+
+def _kept(old: dict[str, Any] | None) -> tuple[list[dict[str, Any]], set[tuple[str, str, str]]]:
+    """The stored node's edges (as documents) and connections (source, node, variable)."""
+    if old is None:
+        return [], set()
+    links = {
+        (nv["name"], c["node"], c["nv"])
+        for block in rows.blocks_of(old["lom"]["control"])
+        for nv in block["network_variables"]
+        for c in nv["connections"]
+    }
+    return list(old["lom"]["adjacency"]["edges"]), links
+
+
 # -- rules that need other nodes ----------------------------------------------------------
 
 
-def check_unique(session: Session, data: NodeCreate, *, own_pk: int | None) -> None:
-    """Neuron ids and static-feature guids are unique across the server."""
+def check_unique(
+    session: Session, data: NodeCreate, *, own_pk: int | None, actor: Principal
+) -> None:
+    """Neuron ids and static-feature guids are unique across the server.
+
+    The holder is named only to an actor that reaches it: to a limited one a
+    value taken elsewhere is just taken.
+    """
     if data.neuron_id is not None:
         holder = session.scalar(
             select(orm.Node.id).where(
@@ -543,7 +689,8 @@ def check_unique(session: Session, data: NodeCreate, *, own_pk: int | None) -> N
             )
         )
         if holder is not None:
-            raise Duplicate(f"neuron id {data.neuron_id} belongs to {holder!r}", loc=("neuron_id",))
+            whose = f" belongs to {holder!r}" if reached(session, actor, {holder}) else " is taken"
+            raise Duplicate(f"neuron id {data.neuron_id}{whose}", loc=("neuron_id",))
     guids = [f.guid for f in data.lom.static_features.features]
     if guids:
         taken = dict(
@@ -555,10 +702,13 @@ def check_unique(session: Session, data: NodeCreate, *, own_pk: int | None) -> N
                 )
             ).all()
         )
+        shown = reached(session, actor, set(taken.values()))
         issues = [
             Issue(
                 ("lom", "static_features", "features", i, "guid"),
-                f"guid {g!r} belongs to a feature of {taken[g]!r}",
+                f"guid {g!r} belongs to a feature of {taken[g]!r}"
+                if taken[g] in shown
+                else f"guid {g!r} is taken",
             )
             for i, g in enumerate(guids)
             if g in taken
@@ -571,20 +721,39 @@ def _not_pk(column: Any, pk: int | None) -> Any:
     return column != pk if pk is not None else column.is_not(None)
 
 
-def check_references(session: Session, data: NodeCreate) -> None:
-    """Edges and connections lead to nodes (and variables) that exist; perf:// resolves."""
+def check_references(
+    session: Session,
+    data: NodeCreate,
+    *,
+    actor: Principal,
+    old: dict[str, Any] | None,
+) -> None:
+    """Edges and connections lead to nodes (and variables) that exist; perf:// resolves.
+
+    For a limited ``actor`` a node it does not reach is as good as missing,
+    with the same message, unless the edge or connection is one the node
+    already had (someone who reached both ends made it): a tenant can
+    neither wire into another's devices nor lay edges into another's routes.
+    """
     issues: list[Issue] = []
     links = list(rules.connections(data))
-    others = {t.node for _, t, _ in links if t.node != data.id}
+    others = {t.node for _, _, t, _ in links if t.node != data.id}
     known = existing_ids(session, {e.to for e in data.lom.adjacency.edges} | others, share=True)
+    kept_edges, kept_links = _kept(old)
+    targets = {e.to for e in data.lom.adjacency.edges} | others
+    hidden = known - reached(session, actor, targets)  # missing or not: one query
     for i, edge in enumerate(data.lom.adjacency.edges):
-        if edge.to not in known:
+        hide = edge.to in hidden and edge.model_dump(mode="json") not in kept_edges
+        if edge.to not in known or hide:
             issues.append(Issue(("lom", "adjacency", "edges", i, "to"), f"no node {edge.to!r}"))
     variables = variable_kinds(session, others)
     variables.update(
         {(data.id, nv.name): (nv.direction, nv.type) for nv in data.lom.control.variables()}
     )
-    for loc, target, source_type in links:
+    for loc, source, target, source_type in links:
+        if target.node in hidden and (source, target.node, target.nv) not in kept_links:
+            issues.append(Issue((*loc, "node"), f"no node {target.node!r}"))
+            continue
         issue = rules.connection_issue(
             loc,
             target,
@@ -592,6 +761,12 @@ def check_references(session: Session, data: NodeCreate) -> None:
             variables.get((target.node, target.nv)),
             node_known=target.node == data.id or target.node in known,
         )
+        if issue is not None and target.node in hidden:  # kept, but its variable changed type
+            issue = Issue(
+                issue.loc,
+                f"the connection to {target.node}/{target.nv} no longer fits {source}: "
+                "keep its type or remove the connection",
+            )
         if issue is not None:
             issues.append(issue)
     if issues:
@@ -638,7 +813,7 @@ def variable_kinds(
     return out
 
 
-def _check_incoming_connections(session: Session, data: NodeCreate) -> None:
+def _check_incoming_connections(session: Session, data: NodeCreate, actor: Principal) -> None:
     """Variables other nodes feed must keep their name, direction and type."""
     incoming = session.execute(
         select(orm.Node.id, orm.Connection.target_nv, orm.NetworkVariable.type)
@@ -654,15 +829,22 @@ def _check_incoming_connections(session: Session, data: NodeCreate) -> None:
     for source, name, source_type in incoming:
         nv = mine.get(name)
         if nv is None or nv.direction != "in" or nv.type != source_type:
+            who = repr(source) if reached(session, actor, {source}) else "another node"
             raise InUse(
-                f"{source!r} is connected to {data.id}/{name} ({source_type} input); "
+                f"{who} is connected to {data.id}/{name} ({source_type} input); "
                 "remove that connection first",
                 loc=("lom", "control"),
             )
 
 
-def release_tags(session: Session, tags: list[str], *, own_pk: int | None) -> None:
-    """Tags entering a node's domain (``own_pk``; None for a new node) leave their holders."""
+def release_tags(
+    session: Session, tags: list[str], *, own_pk: int | None, actor: Principal
+) -> None:
+    """Tags entering a node's domain (``own_pk``; None for a new node) leave their holders.
+
+    A limited actor takes a tag only from a holder it reaches: one held
+    elsewhere is refused without naming where.
+    """
     leaving: dict[str, set[str]] = {}
     for chunk in rows.chunks(tags):
         for holder, tag in session.execute(
@@ -671,13 +853,31 @@ def release_tags(session: Session, tags: list[str], *, own_pk: int | None) -> No
             .where(orm.Tag.tag.in_(chunk), _not_pk(orm.Tag.node_pk, own_pk))
         ):
             leaving.setdefault(holder, set()).add(tag)
+    beyond = set(leaving) - reached(session, actor, set(leaving))
+    if beyond:
+        held = {t for h in beyond for t in leaving[h]}
+        issues = [
+            Issue(
+                ("lom", "dynamic_features", "tags", i, "tag"),
+                f"tag {t!r} is in the domain of a node this token does not reach",
+            )
+            for i, t in enumerate(tags)
+            if t in held
+        ]
+        raise Forbidden(issues[0].message, issues=issues)
     for holder, gone in sorted(leaving.items()):
         stored = lock(session, holder)
         content = editable(stored.doc())
         dyn = content["lom"]["dynamic_features"]
         dyn["tags"] = [t for t in dyn["tags"] if t["tag"] not in gone]
         try:
-            save(session, stored, NodeCreate.model_validate(content), label="dynamic_features")
+            save(
+                session,
+                stored,
+                NodeCreate.model_validate(content),
+                actor=actor,
+                label="dynamic_features",
+            )
         except LomError as exc:
             # the holder's own state is at fault, not this request's fields: say whose
             raise Conflict(

@@ -15,12 +15,12 @@ import time
 from collections import OrderedDict
 from datetime import datetime
 
-from sqlalchemy import func, select
+from sqlalchemy import func, or_, select
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from lom import access
-from lom.access import Principal, Scope, TokenCreate, TokenCreated, TokenPublic
+from lom.access import Principal, Reach, Scope, TokenCreate, TokenCreated, TokenPublic
 from lom.errors import NotFound, Unauthenticated, Unavailable
 from storage import events, orm
 from storage.db import Database
@@ -80,6 +80,22 @@ def revoke(session: Session, token_id: str, now: datetime) -> TokenPublic:
 
 def count(session: Session) -> int:
     return session.scalar(select(func.count()).select_from(orm.ApiToken)) or 0
+
+
+def claimed(session: Session, now: datetime) -> Reach:
+    """Every node-id prefix and site some live token is limited to: the tenants' namespaces."""
+    rows = session.execute(
+        select(orm.ApiToken.node_prefixes, orm.ApiToken.sites).where(
+            orm.ApiToken.revoked_at.is_(None),
+            or_(orm.ApiToken.expires_at.is_(None), orm.ApiToken.expires_at > now),
+        )
+    )
+    prefixes: set[str] = set()
+    sites: set[str] = set()
+    for token_prefixes, token_sites in rows:
+        prefixes.update(token_prefixes)
+        sites.update(token_sites)
+    return tuple(sorted(prefixes)), tuple(sorted(sites))
 
 
 def principal_for(session: Session, token: str, now: datetime) -> Principal:

@@ -16,7 +16,8 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from lom import snvt
-from lom.errors import Invalid, NotFound, ReadOnly
+from lom.access import SYSTEM, Principal
+from lom.errors import Forbidden, Invalid, NotFound, ReadOnly
 from lom.node import NodeCreate
 from storage import events, nodes, rows
 from storage.types import utcnow
@@ -45,12 +46,20 @@ def get_variable(session: Session, node_id: str, name: str) -> tuple[dict[str, A
 
 
 def write_input(
-    session: Session, node_id: str, name: str, value: Any, *, if_match: frozenset[str] | None
+    session: Session,
+    node_id: str,
+    name: str,
+    value: Any,
+    *,
+    if_match: frozenset[str] | None,
+    actor: Principal,
 ) -> tuple[dict[str, Any], str]:
     """Set input ``name`` of ``node_id`` and deliver it along its connections.
 
     Returns the variable as stored, with the variables the value reached, and
-    the node's new ETag.
+    the node's new ETag.  ``actor`` writes every node the value reaches: a
+    limited one whose value would leave its reach is refused, and nothing is
+    written.
     """
     nv, _ = get_variable(session, node_id, name)
     if nv["direction"] != "in":
@@ -58,8 +67,10 @@ def write_input(
             f"{name} is an output of {node_id!r}; only the node itself updates it", loc=("name",)
         )
     checked = _checked(nv, value, ("value",))
-    stored_nv, tag = _set_values(session, node_id, {name: checked}, if_match=if_match)[name]
-    delivered = _deliver(session, node_id, name, stored_nv["connections"], checked)
+    stored_nv, tag = _set_values(session, node_id, {name: checked}, if_match=if_match, actor=actor)[
+        name
+    ]
+    delivered = _deliver(session, node_id, name, stored_nv["connections"], checked, actor)
     return {**stored_nv, "delivered_to": delivered}, tag
 
 
@@ -81,9 +92,9 @@ def report_outputs(session: Session, node_id: str, values: Mapping[str, Any]) ->
             raise ReadOnly(f"{name} is an input; the network writes it", loc=(name,))
         checked[name] = _checked(nv, value, (name,))
     if checked:
-        written = _set_values(session, node_id, checked, if_match=None)
+        written = _set_values(session, node_id, checked, if_match=None, actor=SYSTEM)
         for name, (stored_nv, _) in written.items():
-            _deliver(session, node_id, name, stored_nv["connections"], checked[name])
+            _deliver(session, node_id, name, stored_nv["connections"], checked[name], SYSTEM)
     # read last: a connection may lead back to this node
     return nodes.find(session, node_id).etag
 
@@ -94,9 +105,19 @@ def _checked(nv: Mapping[str, Any], value: Any, loc: tuple[str, ...]) -> Any:
 
 
 def _deliver(
-    session: Session, node_id: str, name: str, links: list[dict[str, str]], value: Any
+    session: Session,
+    node_id: str,
+    name: str,
+    links: list[dict[str, str]],
+    value: Any,
+    actor: Principal,
 ) -> list[dict[str, str]]:
-    """Pass ``value`` hop by hop along the connections from ``node_id``/``name``."""
+    """Pass ``value`` hop by hop along the connections from ``node_id``/``name``.
+
+    Each hop is a write of its target by ``actor``: one it does not reach
+    refuses the whole write (the caller sees its own connections, so naming
+    the target tells it nothing new).
+    """
     delivered: list[dict[str, str]] = []
     queue = deque((link["node"], link["nv"], 1) for link in links)
     seen: set[tuple[str, str]] = {(node_id, name)}
@@ -110,7 +131,15 @@ def _deliver(
                 loc=("name",),
             )
         seen.add((target_node, target_nv))
-        written, _ = _set_values(session, target_node, {target_nv: value}, if_match=None)[target_nv]
+        if actor.limited and not nodes.reachable(session, actor, target_node):
+            raise Forbidden(
+                f"the value would be delivered along a connection to {target_node}/{target_nv}, "
+                "which this token does not reach",
+                loc=("value",),
+            )
+        written, _ = _set_values(
+            session, target_node, {target_nv: value}, if_match=None, actor=actor
+        )[target_nv]
         delivered.append({"node": target_node, "nv": target_nv})
         for link in written["connections"]:
             queue.append((link["node"], link["nv"], hops + 1))
@@ -123,6 +152,7 @@ def _set_values(
     values: Mapping[str, Any],
     *,
     if_match: frozenset[str] | None,
+    actor: Principal,
 ) -> dict[str, tuple[dict[str, Any], str]]:
     """Set variables of one node in one save: each as stored, with the node's new ETag."""
     stored = nodes.lock_for_write(session, node_id, if_match)
@@ -138,7 +168,9 @@ def _set_values(
     if missing:
         name = sorted(missing)[0]
         raise NotFound(f"node {node_id!r} has no network variable {name!r}", loc=("name",))
-    public = nodes.save(session, stored, NodeCreate.model_validate(content), label="control")
+    public = nodes.save(
+        session, stored, NodeCreate.model_validate(content), actor=actor, label="control"
+    )
     events.emit(
         session,
         events.node_topic(node_id),

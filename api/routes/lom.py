@@ -10,7 +10,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Body, Request, Response
 
 from api import fast_paths
-from api.auth import READ, WRITE
+from api.auth import READ, WRITE, CallerDep
 from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.responses import json_body, matches, not_modified
@@ -45,9 +45,12 @@ def _model_routes(path: str, model: type[Model]) -> None:
         node_id: NodeId,
         if_match: IfMatchDep,
         value: Annotated[model, Body()],  # type: ignore[valid-type]
+        caller: CallerDep,
     ) -> Response:
         request.state.loc_root = ("lom", key)
-        return _written(nodes.replace_model(session, node_id, path, value, if_match=if_match))
+        return _written(
+            nodes.replace_model(session, node_id, path, value, if_match=if_match, actor=caller)
+        )
 
     def patch(
         request: Request,
@@ -55,9 +58,12 @@ def _model_routes(path: str, model: type[Model]) -> None:
         node_id: NodeId,
         if_match: IfMatchDep,
         body: Annotated[dict[str, Any], Body(media_type=MERGE_PATCH)],
+        caller: CallerDep,
     ) -> Response:
         request.state.loc_root = ("lom", key)
-        return _written(nodes.patch_model(session, node_id, path, body, if_match=if_match))
+        return _written(
+            nodes.patch_model(session, node_id, path, body, if_match=if_match, actor=caller)
+        )
 
     name = key.replace("_", " ")
     _route("GET", path, read, f"The node's {name} model.", ok)

@@ -82,8 +82,7 @@ CREATED: dict[int | str, dict[str, Any]] = {
 @router.post("", status_code=201, responses=CREATED, dependencies=[WRITE, *JSON_ONLY])
 def create_node(session: SessionDep, node: NodeCreate, caller: CallerDep) -> Response:
     """Create a node; LOM models left out come from its device type's template."""
-    caller.require_node(node.id, node.location.site, loc=("id",))
-    public = nodes.create_node(session, node)
+    public = nodes.create_node(session, node, actor=caller)
     body, _ = rows.render(public)
     tag = nodes.etag(public.revision, public.created_at)
     return document(body, tag, status=201, headers={"Location": f"/api/v1/nodes/{public.id}"})
@@ -106,8 +105,7 @@ def replace_node(
     caller: CallerDep,
 ) -> Response:
     """Replace the node with the document given (the shape GET returns)."""
-    caller.require_node(node_id, node.location.site, loc=("location", "site"))
-    return _written(nodes.replace_node(session, node_id, node, if_match=if_match))
+    return _written(nodes.replace_node(session, node_id, node, if_match=if_match, actor=caller))
 
 
 @router.patch(
@@ -129,11 +127,7 @@ def patch_node(
     caller: CallerDep,
 ) -> Response:
     """Change part of the node with a JSON merge patch (RFC 7396)."""
-    moved = patch.get("location")
-    if isinstance(moved, dict) and "site" in moved:  # not out of the caller's reach
-        site = moved["site"] if isinstance(moved["site"], str) else None
-        caller.require_node(node_id, site, loc=("location", "site"))
-    return _written(nodes.patch_node(session, node_id, patch, if_match=if_match))
+    return _written(nodes.patch_node(session, node_id, patch, if_match=if_match, actor=caller))
 
 
 @router.delete("/{node_id}", status_code=204, dependencies=[ADMIN, *JSON_ONLY])
@@ -141,10 +135,11 @@ def delete_node(
     session: SessionDep,
     node_id: NodeIdPath,
     if_match: IfMatchDep,
+    caller: CallerDep,
     detach: Annotated[bool, Query(description="Also remove edges and connections to it")] = False,
 ) -> Response:
     """Delete the node; refused while other nodes point to it, unless ``detach``."""
-    nodes.delete_node(session, node_id, if_match=if_match, detach=detach)
+    nodes.delete_node(session, node_id, if_match=if_match, detach=detach, actor=caller)
     return Response(status_code=204)
 
 

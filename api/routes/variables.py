@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter, Response
 
-from api.auth import READ, WRITE
+from api.auth import READ, WRITE, CallerDep
 from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
 from api.media import JSON_ONLY
 from api.responses import json_body, matches, not_modified
@@ -47,10 +47,13 @@ def write_variable(
     name: Identifier,
     body: ValueWrite,
     if_match: IfMatchDep,
+    caller: CallerDep,
 ) -> Response:
     """Write an input variable; the value is checked against its type and passed along.
 
     A simulation running the node gets it too (as an event, whichever process leads it), as
     a tool on its network would send it: writing a leg's ``nviGroundOvr`` induces a lesion."""
-    written, tag = variables.write_input(session, node_id, name, body.value, if_match=if_match)
+    written, tag = variables.write_input(
+        session, node_id, name, body.value, if_match=if_match, actor=caller
+    )
     return json_body(written, tag)

@@ -2,6 +2,7 @@
 
 import pytest
 
+from lom.access import SYSTEM
 from lom.node import NodeCreate
 from lom.transfer import Bundle
 from storage import adjacency, bundle, nodes, variables
@@ -16,8 +17,8 @@ def node(node_id: str, *to: str) -> NodeCreate:
 
 def test_a_new_node_an_edited_adjacency_and_a_deletion_each_move_it(session):
     start = adjacency.revision(session)
-    nodes.create_node(session, node("a"))
-    nodes.create_node(session, node("b", "a"))
+    nodes.create_node(session, node("a"), actor=SYSTEM)
+    nodes.create_node(session, node("b", "a"), actor=SYSTEM)
     after_create = adjacency.revision(session)
     assert after_create == start + 2
     nodes.patch_node(
@@ -25,9 +26,10 @@ def test_a_new_node_an_edited_adjacency_and_a_deletion_each_move_it(session):
         "a",
         {"lom": {"adjacency": {"edges": [{"to": "b", "difficulty": 2}]}}},
         if_match=None,
+        actor=SYSTEM,
     )
     assert adjacency.changes_since(session, after_create) == (after_create + 1, {"a"})
-    nodes.delete_node(session, "b", if_match=None, detach=True)
+    nodes.delete_node(session, "b", if_match=None, detach=True, actor=SYSTEM)
     now, changed = adjacency.changes_since(session, after_create)
     assert now == after_create + 3
     assert changed == {"a", "b"}  # a lost its edge to b when b went
@@ -54,10 +56,13 @@ def test_other_changes_leave_it_alone(session):
                 },
             }
         ),
+        actor=SYSTEM,
     )
     before = adjacency.revision(session)
-    variables.write_input(session, "lamp", "nviOn", {"value": 100, "state": 1}, if_match=None)
-    nodes.patch_node(session, "lamp", {"name": "Reading lamp"}, if_match=None)
+    variables.write_input(
+        session, "lamp", "nviOn", {"value": 100, "state": 1}, if_match=None, actor=SYSTEM
+    )
+    nodes.patch_node(session, "lamp", {"name": "Reading lamp"}, if_match=None, actor=SYSTEM)
     assert adjacency.changes_since(session, before) == (before, set())
 
 
@@ -75,7 +80,7 @@ def test_a_failed_write_moves_nothing(session):
 
     before = adjacency.revision(session)
     with pytest.raises(UnresolvedReference), session.begin_nested():
-        nodes.create_node(session, node("c", "nowhere"))
+        nodes.create_node(session, node("c", "nowhere"), actor=SYSTEM)
     assert adjacency.revision(session) == before
 
 
@@ -85,5 +90,5 @@ def test_a_wiped_counter_starts_again(session):
     from storage import orm
 
     session.execute(delete(orm.AdjacencyRevision))
-    nodes.create_node(session, node("z"))
+    nodes.create_node(session, node("z"), actor=SYSTEM)
     assert adjacency.revision(session) == 1

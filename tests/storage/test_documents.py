@@ -6,6 +6,7 @@ from typing import Any
 
 import pytest
 
+from lom.access import SYSTEM
 from lom.errors import NotFound
 from lom.node import NodeCreate
 from storage import nodes, orm
@@ -21,7 +22,7 @@ def stored(engine: Any) -> Any:
     """A committed node (the readers under test read on connections of their own)."""
     database = Database(engine)
     with database.write() as s:
-        nodes.create_node(s, NodeCreate.model_validate(node("reader-1")))
+        nodes.create_node(s, NodeCreate.model_validate(node("reader-1")), actor=SYSTEM)
     yield database
     with database.write() as s:
         s.execute(orm.Node.__table__.delete().where(orm.Node.id == "reader-1"))

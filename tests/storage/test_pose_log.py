@@ -2,6 +2,7 @@
 
 import pytest
 
+from lom.access import SYSTEM
 from lom.errors import LimitExceeded, NotFound
 from lom.node import Location, NodeCreate
 from lom.poses import PoseSample
@@ -12,7 +13,9 @@ from storage import nodes, pose_log
 def robot(session):
     for leg in ("a", "b"):
         nodes.create_node(
-            session, NodeCreate(id=f"leg-{leg}", name=leg, location=Location(site="bot"))
+            session,
+            NodeCreate(id=f"leg-{leg}", name=leg, location=Location(site="bot")),
+            actor=SYSTEM,
         )
     return "bot"
 
@@ -31,7 +34,7 @@ def test_samples_come_back_in_time_order_within_the_interval(session, robot):
 
 def test_a_sample_of_another_robot_is_refused_and_nothing_is_recorded(session, robot):
     nodes.create_node(
-        session, NodeCreate(id="other", name="o", location=Location(site="elsewhere"))
+        session, NodeCreate(id="other", name="o", location=Location(site="elsewhere")), actor=SYSTEM
     )
 
     with pytest.raises(NotFound) as caught:

@@ -6,6 +6,7 @@ import time
 import pytest
 from sqlalchemy import update
 
+from lom.access import SYSTEM
 from lom.node import NodeCreate
 from lom.routing.search import Constraints
 from lom.transfer import Bundle
@@ -25,9 +26,9 @@ def node(node_id: str, *to: tuple[str, float], **fields) -> NodeCreate:
 @pytest.fixture
 def line(session):
     """p0 - p1 - ... - p11, two-way edges of difficulty 1."""
-    nodes.create_node(session, node(LINE[0]))
+    nodes.create_node(session, node(LINE[0]), actor=SYSTEM)
     for a, b in itertools.pairwise(LINE):
-        nodes.create_node(session, node(b, (a, 1.0)))
+        nodes.create_node(session, node(b, (a, 1.0)), actor=SYSTEM)
 
 
 @pytest.fixture
@@ -54,7 +55,7 @@ def wait_for(graphs, session, ready, seconds=30.0):
 def test_landmarks_come_in_the_background(session, graphs, line):
     assert cost(session, graphs, "p0", "p11") == 11.0
     wait_for(graphs, session, lambda s: s.landmarks == 2)
-    nodes.create_node(session, node("shortcut", ("p0", 0.1), ("p11", 0.1)))
+    nodes.create_node(session, node("shortcut", ("p0", 0.1), ("p11", 0.1)), actor=SYSTEM)
     assert cost(session, graphs, "p0", "p11") == 0.2
     wait_for(graphs, session, lambda s: s.stale_landmarks == 0 and s.landmarks == 2)
     assert cost(session, graphs, "p1", "p10") == 2.2
@@ -77,6 +78,7 @@ def test_edits_are_patched_in_and_broken_landmarks_recomputed(session, database,
             }
         },
         if_match=None,
+        actor=SYSTEM,
     )
     revision = graphs.revision
     assert cost(session, graphs, "p0", "p11") == 0.5
@@ -90,11 +92,11 @@ def test_edits_are_patched_in_and_broken_landmarks_recomputed(session, database,
 
 
 def test_a_node_out_of_service_and_back(session, graphs, line):
-    nodes.create_node(session, node("bypass", ("p3", 4.0), ("p7", 4.0)))
+    nodes.create_node(session, node("bypass", ("p3", 4.0), ("p7", 4.0)), actor=SYSTEM)
     assert cost(session, graphs, "p3", "p7") == 4.0
-    nodes.patch_node(session, "p5", {"in_service": False}, if_match=None)
+    nodes.patch_node(session, "p5", {"in_service": False}, if_match=None, actor=SYSTEM)
     assert cost(session, graphs, "p3", "p7") == 8.0
-    nodes.patch_node(session, "p5", {"in_service": True}, if_match=None)
+    nodes.patch_node(session, "p5", {"in_service": True}, if_match=None, actor=SYSTEM)
     assert cost(session, graphs, "p3", "p7") == 4.0
 
 
@@ -109,20 +111,21 @@ def test_an_import_reloads_the_whole_graph(session, graphs, line):
 def test_a_wiped_counter_reloads(session, graphs, line):
     assert cost(session, graphs, "p0", "p11") == 11.0
     session.execute(update(orm.AdjacencyRevision).values(revision=0))
-    nodes.create_node(session, node("shortcut", ("p0", 1.0), ("p11", 1.0)))
+    nodes.create_node(session, node("shortcut", ("p0", 1.0), ("p11", 1.0)), actor=SYSTEM)
     assert cost(session, graphs, "p0", "p11") == 2.0
 
 
 def test_many_new_edges_on_one_node_grow_its_run(session, graphs, line):
     assert cost(session, graphs, "p0", "p11") == 11.0
     hub = [(p, 0.25) for p in LINE]
-    nodes.create_node(session, node("hub", *hub))
+    nodes.create_node(session, node("hub", *hub), actor=SYSTEM)
     assert cost(session, graphs, "p0", "p11") == 0.5
     nodes.patch_node(
         session,
         "hub",
         {"lom": {"adjacency": {"edges": [{"to": "p0", "difficulty": 1}]}}},
         if_match=None,
+        actor=SYSTEM,
     )
     assert cost(session, graphs, "p0", "p11") == 11.0
     assert cost(session, graphs, "hub", "p2") == 3.0
