@@ -3,7 +3,9 @@
 ``get`` downloads slice by slice through the LonMark-style session API and
 checks the sha256; ``put`` uploads with tus and resumes where the server
 says it stopped (also in a later run, from the ``FILE.lom-upload`` note it
-leaves beside the file until the upload is done).
+leaves beside the file until the upload is done).  A session or an upload
+answers only the token that opened it, so each command keeps to one token;
+a note left by another token's run is dropped and the upload starts afresh.
 """
 
 from __future__ import annotations

@@ -17,6 +17,7 @@ from api import ranges
 from api.deps import parse_etags
 from api.problems import problem
 from api.responses import file_status, matches
+from lom.access import Principal
 from lom.file_transfer import Ack
 from lom.files import FileInfo
 from sim_bridge.posing import Posed
@@ -29,19 +30,26 @@ EAGER_BYTES = 1024 * 1024
 
 
 async def slice_response(
-    reads: FileReads, node_id: str, index: int, sid: str, n: int, now: datetime
+    reads: FileReads, caller: Principal, node_id: str, index: int, sid: str, n: int, now: datetime
 ) -> Response:
-    """Slice ``n`` of a send session; never cached, since a session is one client's."""
-    data, headers = await reads.slice(node_id, index, sid, n, now)
+    """Slice ``n`` of ``caller``'s send session; never cached, since a session is one client's.
+
+    The route and ``api.fast_paths`` both answer through here (storage refuses anyone but
+    the opener)."""
+    data, headers = await reads.slice(node_id, index, sid, n, now, caller=caller)
     headers["Cache-Control"] = "no-store"
     return Response(data, media_type="application/octet-stream", headers=headers)
 
 
 async def ack_response(
-    acks: Acks, node_id: str, index: int, sid: str, ack: Ack, now: datetime
+    acks: Acks, caller: Principal, node_id: str, index: int, sid: str, ack: Ack, now: datetime
 ) -> Response:
-    """The receiver's acknowledgement of a window, in a writing transaction of its own."""
-    body = await acks.acknowledge(node_id, index, sid, ack.window, ack.next_packet, now)
+    """``caller``'s acknowledgement of a window, in a writing transaction of its own.
+
+    Like a slice, answered here for the route and ``api.fast_paths`` alike."""
+    body = await acks.acknowledge(
+        node_id, index, sid, ack.window, ack.next_packet, now, caller=caller
+    )
     return file_status(body)
 
 

@@ -15,7 +15,9 @@ fraction of a bare Starlette app's rate.  This pure ASGI middleware answers
 directly; everything else goes on to the app, and so does any of these
 whose path parameters or body are not well formed, so that the app's own
 validation answers it.  The FastAPI declarations of these routes stay: they
-document them in OpenAPI and call the same functions.
+document them in OpenAPI and call the same functions, which take the caller
+:class:`~api.auth.Authenticate` found: a slice or an acknowledgement is its
+session's opener's alone here as there.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import downloads, errors
+from api.auth import caller
 from api.deps import parse_etags
 from api.responses import document, matches, not_modified
 from lom.file_transfer import Ack
@@ -150,7 +153,7 @@ class FastPaths:
         node_id, index, sid, _ = target
         try:
             response = await downloads.ack_response(
-                request.app.state.acks, node_id, index, sid, ack, utcnow()
+                request.app.state.acks, caller(request), node_id, index, sid, ack, utcnow()
             )
         except errors.HANDLED as exc:
             response = await errors.handle(request, exc)
@@ -181,7 +184,9 @@ class FastPaths:
         if target is None or request.method != "GET":
             return None
         _, _, sid, n = target
-        return await downloads.slice_response(reads, node_id, index, sid, n, utcnow())
+        return await downloads.slice_response(
+            reads, caller(request), node_id, index, sid, n, utcnow()
+        )
 
 
 async def _scene_response(

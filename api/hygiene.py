@@ -4,7 +4,9 @@ Outermost of the middleware, so the fast paths' answers get the same
 headers and log lines as the routes'.  The request id is the client's
 ``X-Request-ID`` when it is a plain token, else a new one; it comes back on
 the response and stands in the log line, so a user's report can be matched
-to the server's record.  Content-Security-Policy is strict for the API
+to the server's record.  The line keeps only the first characters of a
+transfer session's or tus upload's id (:func:`redacted`): the id is what
+an anonymous opener proves itself with.  Content-Security-Policy is strict for the API
 (JSON needs none of it), the viewer's own for ``/viewer``, and left off the
 OpenAPI pages, which load FastAPI's Swagger UI from its CDN.
 """
@@ -36,6 +38,17 @@ VIEWER_POLICY: Final = (
 )
 DOC_PAGES: Final = ("/docs", "/redoc")
 POLICY_BYTES: Final = {p: p.encode() for p in (API_POLICY, VIEWER_POLICY)}
+KEPT_ID_CHARS: Final = 8
+"""Of a session's, upload's or agent job's id, what the access log keeps: enough to match
+lines up.  An anonymous caller's id is its only key, so the rest is not written down."""
+_OPENED_ID: Final = re.compile(
+    rf"((?:/nodes/[^/]+/(?:files/[^/]+/sessions|uploads)|/agents)/[^/]{{{KEPT_ID_CHARS}}})[^/]+"
+)
+
+
+def redacted(path: str) -> str:
+    """``path`` as the access log keeps it: an opened thing's id cut short, with "…"."""
+    return _OPENED_ID.sub(r"\1…", path, count=1)
 
 
 def policy_for(path: str) -> str | None:
@@ -94,7 +107,7 @@ class Hygiene:
                         {
                             "request_id": request_id,
                             "method": scope["method"],
-                            "path": path,
+                            "path": redacted(path),
                             "query": scope.get("query_string", b"").decode("latin-1") or None,
                             "status": status,
                             "ms": round((time.perf_counter() - started) * 1e3, 2),

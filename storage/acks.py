@@ -6,7 +6,8 @@ most of it a worker-thread hop and the ORM session around three small
 statements.  On a SQLite file, :class:`SqliteAcks` makes the write on the
 event loop when SQLite's write lock is free at once (its connection never
 waits for it), and otherwise waits its turn in a worker thread like any
-other write.  bench/transfer.py measures it.
+other write.  bench/transfer.py measures it.  Either way only the session's
+opener may acknowledge; anyone else is told there is no such session.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from typing import Any
 from anyio import to_thread
 from sqlalchemy.exc import OperationalError
 
+from lom.access import Principal
 from lom.errors import NotFound
 from lom.file_transfer import FileStatusBody, acknowledgement
 from storage import transfers
@@ -34,15 +36,35 @@ class Acks:
         self.database = database
 
     async def acknowledge(
-        self, node_id: str, index: int, sid: str, window: int, next_packet: int, now: datetime
+        self,
+        node_id: str,
+        index: int,
+        sid: str,
+        window: int,
+        next_packet: int,
+        now: datetime,
+        *,
+        caller: Principal,
     ) -> FileStatusBody:
-        return await to_thread.run_sync(self._write, node_id, index, sid, window, next_packet, now)
+        """``caller``'s acknowledgement of a window of the session it opened."""
+        return await to_thread.run_sync(
+            self._write, node_id, index, sid, window, next_packet, now, caller
+        )
 
     def _write(
-        self, node_id: str, index: int, sid: str, window: int, next_packet: int, now: datetime
+        self,
+        node_id: str,
+        index: int,
+        sid: str,
+        window: int,
+        next_packet: int,
+        now: datetime,
+        caller: Principal,
     ) -> FileStatusBody:
         with self.database.write() as session:
-            return transfers.acknowledge(session, node_id, index, sid, window, next_packet, now)
+            return transfers.acknowledge(
+                session, node_id, index, sid, window, next_packet, now, caller=caller
+            )
 
     def close(self) -> None:
         return None
@@ -55,6 +77,7 @@ class Acks:
 
 _COLUMNS = (
     "id",
+    "token_id",
     "node_pk",
     "file_index",
     "request",
@@ -71,12 +94,13 @@ _COLUMNS = (
     "name",
     "expires_at",
 )
+# one probe whatever is missing: no row, no node; a row without a session, no session
 _SESSION = f"""
-SELECT {", ".join(f"s.{c}" for c in _COLUMNS)}
-FROM transfer_sessions AS s JOIN nodes AS n ON n.pk = s.node_pk
-WHERE s.id = ? AND n.id = ? AND s.file_index = ?
+SELECT {", ".join("n.pk" if c == "node_pk" else f"s.{c}" for c in _COLUMNS)}
+FROM nodes AS n
+LEFT JOIN transfer_sessions AS s ON s.node_pk = n.pk AND s.id = ? AND s.file_index = ?
+WHERE n.id = ?
 """
-_NODE = "SELECT 1 FROM nodes WHERE id = ?"
 _FILES = "SELECT count(*) FROM node_files WHERE node_pk = ?"
 _WRITABLE = frozenset({"acked_window", "expires_at"})
 _BUSY = frozenset({"SQLITE_BUSY", "SQLITE_LOCKED"})
@@ -90,7 +114,15 @@ class SqliteAcks(Acks):
         self.connection = LoopConnection(path, writable=True)
 
     async def acknowledge(
-        self, node_id: str, index: int, sid: str, window: int, next_packet: int, now: datetime
+        self,
+        node_id: str,
+        index: int,
+        sid: str,
+        window: int,
+        next_packet: int,
+        now: datetime,
+        *,
+        caller: Principal,
     ) -> FileStatusBody:
         connection = self.connection.get()
         try:
@@ -99,9 +131,13 @@ class SqliteAcks(Acks):
             if exc.sqlite_errorname not in _BUSY:
                 raise OperationalError("BEGIN IMMEDIATE", None, exc) from exc
             # another writer holds the database: wait for it off the loop
-            return await super().acknowledge(node_id, index, sid, window, next_packet, now)
+            return await super().acknowledge(
+                node_id, index, sid, window, next_packet, now, caller=caller
+            )
         with self._committed(connection):
-            return self._write_here(connection, node_id, index, sid, window, next_packet, now)
+            return self._write_here(
+                connection, node_id, index, sid, window, next_packet, now, caller
+            )
 
     @contextmanager
     def _committed(self, connection: sqlite3.Connection) -> Iterator[None]:
@@ -130,13 +166,15 @@ class SqliteAcks(Acks):
         window: int,
         next_packet: int,
         now: datetime,
+        caller: Principal,
     ) -> FileStatusBody:
-        found = connection.execute(_SESSION, (sid, node_id, index)).fetchone()
+        found = connection.execute(_SESSION, (sid, index, node_id)).fetchone()
         if found is None:
-            if connection.execute(_NODE, (node_id,)).fetchone() is None:
-                raise NotFound(f"no node {node_id!r}", loc=("id",))
-            raise NotFound(f"no transfer session {sid!r}", loc=("session",))
+            raise NotFound(f"no node {node_id!r}", loc=("id",))
         values: dict[str, Any] = dict(zip(_COLUMNS, found, strict=True))
+        if values["id"] is None:
+            raise transfers.no_session(sid)
+        transfers.require_opener(caller, values["token_id"], transfers.no_session(sid))
         values["expires_at"] = stored_datetime(values["expires_at"])
         changes = acknowledgement(transfers.state_of(values), window, next_packet, now)
         if changes:

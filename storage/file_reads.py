@@ -6,7 +6,8 @@ request-style session in a worker thread; on a SQLite file with the
 database blob backend, :class:`SqliteFileReads` answers them on the event
 loop through a read-only connection, reading with ``substr`` only the bytes
 asked for.  Large bodies stream through the base class either way.
-bench/transfer.py measures the difference.
+bench/transfer.py measures the difference.  A slice is read only for the
+caller that opened its session, on either path.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from datetime import datetime
 import orjson
 from anyio import to_thread
 
+from lom.access import Principal
 from lom.errors import NotFound
 from lom.file_transfer import FileRequest, FileStatus, SessionState, check_alive, slice_span
 from storage import files, transfers
@@ -46,10 +48,10 @@ class FileReads:
         return await to_thread.run_sync(self._read, stored, start, stop)
 
     async def slice(
-        self, node_id: str, index: int, sid: str, n: int, now: datetime
+        self, node_id: str, index: int, sid: str, n: int, now: datetime, *, caller: Principal
     ) -> tuple[bytes, dict[str, str]]:
-        """Slice ``n`` of a send session, and the headers that place it."""
-        return await to_thread.run_sync(self._slice, node_id, index, sid, n, now)
+        """Slice ``n`` of the send session ``caller`` opened, and the headers that place it."""
+        return await to_thread.run_sync(self._slice, node_id, index, sid, n, now, caller)
 
     @contextmanager
     def reading(self) -> Iterator[Read]:
@@ -73,10 +75,12 @@ class FileReads:
             return b"".join(read(stored, start, stop))
 
     def _slice(
-        self, node_id: str, index: int, sid: str, n: int, now: datetime
+        self, node_id: str, index: int, sid: str, n: int, now: datetime, caller: Principal
     ) -> tuple[bytes, dict[str, str]]:
         with self.database.read() as session:
-            return transfers.read_slice(session, self.blobs, node_id, index, sid, n, now)
+            return transfers.read_slice(
+                session, self.blobs, node_id, index, sid, n, now, caller=caller
+            )
 
     @staticmethod
     def for_database(database: Database, blobs: BlobStore) -> FileReads:
@@ -91,13 +95,14 @@ SELECT f.name, f.media_type, f.sha256, f.size, f.created_at, f.mesh
 FROM nodes AS n LEFT JOIN node_files AS f ON f.node_pk = n.pk AND f.idx = ?
 WHERE n.id = ?
 """
+# one probe whatever is missing: no row, no node; a row without a session, no session
 _SESSION = """
-SELECT s.request, s.status, s.slice_size, s.window, s.acked_window, s.next_slice,
-       s.rw_ptr, s.rw_length, s.receive_timeout_ms, s.expires_at, s.sha256
-FROM transfer_sessions AS s JOIN nodes AS n ON n.pk = s.node_pk
-WHERE s.id = ? AND n.id = ? AND s.file_index = ?
+SELECT s.id, s.token_id, s.request, s.status, s.slice_size, s.window, s.acked_window,
+       s.next_slice, s.rw_ptr, s.rw_length, s.receive_timeout_ms, s.expires_at, s.sha256
+FROM nodes AS n
+LEFT JOIN transfer_sessions AS s ON s.node_pk = n.pk AND s.id = ? AND s.file_index = ?
+WHERE n.id = ?
 """
-_NODE = "SELECT 1 FROM nodes WHERE id = ?"
 # each chunk row gives only its part of [start, stop): a 32-byte slice copies 32 bytes
 _CHUNKS = """
 SELECT seq, substr(data, max(:start - seq * :size, 0) + 1,
@@ -137,16 +142,16 @@ class SqliteFileReads(FileReads):
         return self._bytes(stored.info.sha256, start, stop)
 
     async def slice(
-        self, node_id: str, index: int, sid: str, n: int, now: datetime
+        self, node_id: str, index: int, sid: str, n: int, now: datetime, *, caller: Principal
     ) -> tuple[bytes, dict[str, str]]:
-        connection = self.connection.get()
-        found = connection.execute(_SESSION, (sid, node_id, index)).fetchone()
+        found = self.connection.get().execute(_SESSION, (sid, index, node_id)).fetchone()
         if found is None:
-            if connection.execute(_NODE, (node_id,)).fetchone() is None:
-                raise NotFound(f"no node {node_id!r}", loc=("id",))
-            raise NotFound(f"no transfer session {sid!r}", loc=("session",))
-        request, status, slice_size, window, acked, next_slice, ptr, length, timeout = found[:9]
-        expires, digest = found[9:]
+            raise NotFound(f"no node {node_id!r}", loc=("id",))
+        if found[0] is None:
+            raise transfers.no_session(sid)
+        transfers.require_opener(caller, found[1], transfers.no_session(sid))
+        request, status, slice_size, window, acked, next_slice, ptr, length, timeout = found[2:11]
+        expires, digest = found[11:]
         state = SessionState(
             id=sid,
             request=FileRequest(request),

@@ -374,7 +374,7 @@ class TransferSession(Base):
     created_at: Mapped[datetime]
     expires_at: Mapped[datetime] = mapped_column(index=True)
     token_id: Mapped[str | None] = mapped_column(String(16), index=True)
-    """The token that opened it (none: an anonymous reader), for its quota."""
+    """Who opened it (a token id, or ``anonymous``): its owner, and whose quota it counts in."""
 
     def __repr__(self) -> str:
         return f"TransferSession({self.id}, {self.request}, {self.status})"
@@ -415,6 +415,7 @@ class Upload(Base):
     """Set when the file was published; the record stays so a client that lost the
     answer to its last PATCH learns from HEAD that the upload is complete."""
     token_id: Mapped[str | None] = mapped_column(String(16), index=True)
+    """Who created it (a token id, or ``anonymous``): its owner, and whose quota it counts in."""
 
     def __repr__(self) -> str:
         return f"Upload({self.id}, {self.offset}/{self.length})"
@@ -485,6 +486,7 @@ class AgentJob(Base):
     created_at: Mapped[datetime] = mapped_column(index=True)
     updated_at: Mapped[datetime]
     token_id: Mapped[str | None] = mapped_column(String(16), index=True)
+    """Who sent it (a token id, or ``anonymous``): the one caller that may read it."""
 
 
 class ApiToken(Base):

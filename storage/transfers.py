@@ -7,6 +7,12 @@ open; writes collect slices and publish the file atomically at close.
 Random-access writes are not offered (the protocol makes them optional):
 asking for one answers FS_ACCESS_UNAVAIL.  Sessions long timed out are
 purged when a new one opens.
+
+A session is its opener's alone: every lookup of one takes the caller and
+answers anyone else exactly as it answers for an id that does not exist
+(:func:`require_opener`), so its id tells a stranger nothing and gets them
+nothing.  The id is 128 random bits, the only proof an anonymous opener
+holds.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from typing import Any
 from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
+from lom.access import Principal
 from lom.errors import Conflict, Invalid, NotFound, OutOfRange, TooLarge
 from lom.file_transfer import (
     DEFAULT_TIMEOUT_MS,
@@ -41,8 +48,21 @@ from storage.blobs import BlobStore
 
 PURGE_AFTER = timedelta(days=1)
 """How long a timed-out session still answers 410 before it is forgotten (then 404)."""
+ID_BYTES = 16
+"""A session id's random bytes (128 bits, 32 hex digits)."""
+NOBODY = ""
+"""The owner of a row that names none: no caller's key is empty, so nobody reaches it."""
 _SESSIONS = orm.TransferSession.__table__
-_NODES = orm.Node.__table__
+
+
+def no_session(sid: str) -> NotFound:
+    """What a session that does not exist answers, and one the caller did not open."""
+    return NotFound(f"no transfer session {sid!r}", loc=("session",))
+
+
+def require_opener(caller: Principal, owner: str | None, missing: NotFound) -> None:
+    """Refuse ``caller`` what ``owner`` opened (a session, an upload) exactly as ``missing``."""
+    caller.require_owner(owner or NOBODY, missing)
 
 
 def lookup(session: Session, node_id: str, index: int) -> FileStatusBody:
@@ -69,8 +89,10 @@ def open_session(
     index: int,
     request: SessionOpen,
     now: datetime,
-    token_id: str | None = None,
+    *,
+    caller: Principal,
 ) -> FileStatusBody:
+    """A new session, owned by ``caller``: only it may use or close it."""
     if request.request == FileRequest.OPEN_TO_RECEIVE_RA:
         raise Invalid(
             "random-access writes are not offered",
@@ -83,7 +105,7 @@ def open_session(
     )
     timeout = request.receive_timeout_ms or DEFAULT_TIMEOUT_MS
     row = orm.TransferSession(
-        id=secrets.token_hex(16),
+        id=secrets.token_hex(ID_BYTES),
         node_pk=node_pk,
         file_index=index,
         request=request.request.value,
@@ -101,7 +123,7 @@ def open_session(
         size=0,
         rw_ptr=0,
         rw_length=0,
-        token_id=token_id,
+        token_id=caller.key,
     )
     if request.request in READS:
         try:
@@ -136,16 +158,25 @@ def open_session(
     return _body(session, row)
 
 
-def status(session: Session, node_id: str, index: int, sid: str, now: datetime) -> FileStatusBody:
-    row = _session(session, node_id, index, sid, now, refresh=False)
+def status(
+    session: Session, node_id: str, index: int, sid: str, now: datetime, *, caller: Principal
+) -> FileStatusBody:
+    row = _session(session, node_id, index, sid, now, caller, refresh=False)
     return _body(session, row)
 
 
 def set_position(
-    session: Session, node_id: str, index: int, sid: str, position: Position, now: datetime
+    session: Session,
+    node_id: str,
+    index: int,
+    sid: str,
+    position: Position,
+    now: datetime,
+    *,
+    caller: Principal,
 ) -> FileStatusBody:
     """SNVT_file_pos for a random-access read: where to start and how much to send."""
-    row = _session(session, node_id, index, sid, now)
+    row = _session(session, node_id, index, sid, now, caller)
     if row.request != FileRequest.OPEN_TO_SEND_RA:
         raise Conflict(
             "only a random-access read takes a position",
@@ -166,14 +197,22 @@ def set_position(
 
 
 def read_slice(
-    session: Session, blobs: BlobStore, node_id: str, index: int, sid: str, n: int, now: datetime
+    session: Session,
+    blobs: BlobStore,
+    node_id: str,
+    index: int,
+    sid: str,
+    n: int,
+    now: datetime,
+    *,
+    caller: Principal,
 ) -> tuple[bytes, dict[str, str]]:
     """Slice ``n`` of the transfer and the headers that place it.
 
     A read writes nothing: as on LonWorks, the receive timeout runs from the
     receiver's last word (open, position, ack), not from each slice sent.
     """
-    row = _session(session, node_id, index, sid, now, refresh=False, lock=False)
+    row = _session(session, node_id, index, sid, now, caller, refresh=False, lock=False)
     span = slice_span(state_of(_values(row)), n)
     assert row.sha256 is not None
     data = b"".join(blobs.read(session, row.sha256, span.start, span.stop))
@@ -188,22 +227,30 @@ def acknowledge(
     window: int,
     next_packet: int,
     now: datetime,
+    *,
+    caller: Principal,
 ) -> FileStatusBody:
     """The receiver's word on a window: all of it (next_packet = window size) or resend from P.
 
     Core statements rather than the ORM: an acknowledgement comes with every
     window, and this way it costs half as much.
     """
+    # the node first, then its session: as in _session, a missing session and another
+    # caller's are the same two lookups and the same error
+    node_pk = nodes.pk_of(session, node_id)
     found = session.execute(
         select(_SESSIONS)
-        .join(_NODES, _NODES.c.pk == _SESSIONS.c.node_pk)
-        .where(_SESSIONS.c.id == sid, _NODES.c.id == node_id, _SESSIONS.c.file_index == index)
-        .with_for_update(of=_SESSIONS)  # the session's row only, not its node's
+        .where(
+            _SESSIONS.c.id == sid,
+            _SESSIONS.c.node_pk == node_pk,
+            _SESSIONS.c.file_index == index,
+        )
+        .with_for_update()
     ).one_or_none()
     if found is None:
-        nodes.pk_of(session, node_id)  # a missing node says so
-        raise NotFound(f"no transfer session {sid!r}", loc=("session",))
+        raise no_session(sid)
     values = dict(found._mapping)
+    require_opener(caller, values["token_id"], no_session(sid))
     changes = acknowledgement(state_of(values), window, next_packet, now)
     if changes:
         session.execute(
@@ -225,8 +272,10 @@ def write_slice(
     data: bytes,
     now: datetime,
     max_bytes: int,
+    *,
+    caller: Principal,
 ) -> tuple[FileStatusBody, dict[str, str]]:
-    row = _session(session, node_id, index, sid, now)
+    row = _session(session, node_id, index, sid, now, caller)
     if row.request in READS:
         raise Conflict(
             "this session sends; it takes no slices",
@@ -259,6 +308,7 @@ def close(
     sid: str,
     now: datetime,
     *,
+    caller: Principal,
     discard: bool,
     inspect: Inspector,
     quota: int | None = None,
@@ -268,7 +318,7 @@ def close(
     A written mesh must pass ``inspect`` first: a broken one raises, the
     request rolls back, and the session stays open to be discarded.
     """
-    row = _session(session, node_id, index, sid, now)
+    row = _session(session, node_id, index, sid, now, caller)
     etag = None
     if row.request not in READS and not discard:
         data = b"".join(
@@ -305,10 +355,12 @@ def _session(
     index: int,
     sid: str,
     now: datetime,
+    caller: Principal,
     *,
     refresh: bool = True,
     lock: bool = True,
 ) -> orm.TransferSession:
+    """The session ``caller`` opened as ``sid``; anyone else's is as missing as no session."""
     node_pk = nodes.pk_of(session, node_id)
     query = select(orm.TransferSession).where(
         orm.TransferSession.id == sid,
@@ -317,7 +369,8 @@ def _session(
     )
     row = session.scalars(query.with_for_update() if lock else query).one_or_none()
     if row is None:
-        raise NotFound(f"no transfer session {sid!r}", loc=("session",))
+        raise no_session(sid)
+    require_opener(caller, row.token_id, no_session(sid))  # before its timeout (410)
     state = state_of(_values(row))
     # the request rolls back on this error, so the row stays as it was: expired by its time
     check_alive(state, now)

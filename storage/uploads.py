@@ -6,6 +6,10 @@ it is published atomically like any file.  The row then stays, without its
 chunks, until it expires: a client whose answer to the last PATCH was lost
 asks HEAD and learns that the offset is the length, as tus expects.  Rows
 long expired are purged when a new upload is created.
+
+An upload is its creator's alone: :func:`get`, which every later request
+goes through, answers anyone else exactly as it answers for an id that does
+not exist.  The id is 128 random bits.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from lom import files as lom_files
+from lom.access import Principal
 from lom.errors import (
     BadRequest,
     ChecksumMismatch,
@@ -34,6 +39,7 @@ from lom.errors import (
 from lom.files import Inspector
 from storage import files, nodes, orm, quotas
 from storage.blobs import BlobStore
+from storage.transfers import require_opener
 
 CHECKSUMS = {"sha1": hashlib.sha1, "sha256": hashlib.sha256}
 MeshCheck = Inspector
@@ -63,6 +69,13 @@ def parse_metadata(header: str) -> dict[str, str]:
 
 PURGE_AFTER = timedelta(days=1)
 """How long an expired upload still answers 410 before it is forgotten (then 404)."""
+ID_BYTES = 16
+"""An upload id's random bytes (128 bits, 32 hex digits)."""
+
+
+def no_upload(uid: str) -> NotFound:
+    """What an upload that does not exist answers, and one the caller did not create."""
+    return NotFound(f"no upload {uid!r}", loc=("upload",))
 
 
 def create(
@@ -76,10 +89,10 @@ def create(
     max_bytes: int,
     expires_s: int,
     check: MeshCheck,
+    caller: Principal,
     quota: int | None = None,
-    token_id: str | None = None,
 ) -> tuple[orm.Upload, Appended | None]:
-    """A new upload; one of no bytes is finished at once (the Appended says how it went)."""
+    """A new upload of ``caller``'s; one of no bytes is finished at once (see the Appended)."""
     if length > max_bytes:
         raise TooLarge(f"files are at most {max_bytes} bytes", loc=("Upload-Length",))
     metadata = parse_metadata(metadata_header)
@@ -109,7 +122,7 @@ def create(
         lom_files.extension(name), "application/octet-stream"
     )
     row = orm.Upload(
-        id=secrets.token_hex(16),
+        id=secrets.token_hex(ID_BYTES),
         node_pk=node_pk,
         file_index=index,
         name=name,
@@ -121,7 +134,7 @@ def create(
         created_at=now,
         expires_at=now + timedelta(seconds=expires_s),
         completed_at=None,
-        token_id=token_id,
+        token_id=caller.key,
     )
     session.execute(delete(orm.Upload).where(orm.Upload.expires_at < now - PURGE_AFTER))
     session.add(row)
@@ -132,13 +145,22 @@ def create(
 
 
 def get(
-    session: Session, node_id: str, uid: str, now: datetime, *, lock: bool = False
+    session: Session,
+    node_id: str,
+    uid: str,
+    now: datetime,
+    *,
+    caller: Principal,
+    lock: bool = False,
 ) -> orm.Upload:
+    """The upload ``caller`` created as ``uid``; anyone else's is as missing as no upload."""
     node_pk = nodes.pk_of(session, node_id)
     query = select(orm.Upload).where(orm.Upload.id == uid, orm.Upload.node_pk == node_pk)
     row = session.scalars(query.with_for_update() if lock else query).one_or_none()
     if row is None:
-        raise NotFound(f"no upload {uid!r}", loc=("upload",))
+        raise no_upload(uid)
+    # before its expiry: a 410 would tell a stranger that it exists
+    require_opener(caller, row.token_id, no_upload(uid))
     if now > row.expires_at:
         raise Gone(f"upload {uid} expired at {row.expires_at.isoformat()}", loc=("upload",))
     return row
@@ -155,9 +177,10 @@ def append(
     checksum: str | None,
     now: datetime,
     check: MeshCheck,
+    caller: Principal,
     quota: int | None = None,
 ) -> Appended:
-    row = get(session, node_id, uid, now, lock=True)
+    row = get(session, node_id, uid, now, caller=caller, lock=True)
     if offset != row.offset:
         raise Conflict(
             f"Upload-Offset is {row.offset}, not {offset}",
@@ -218,9 +241,11 @@ def _finish(
     return Appended(row.offset, done=True)
 
 
-def terminate(session: Session, node_id: str, uid: str, now: datetime) -> None:
+def terminate(
+    session: Session, node_id: str, uid: str, now: datetime, *, caller: Principal
+) -> None:
     """Abandon the upload; a finished one is only forgotten (its file stays)."""
-    row = get(session, node_id, uid, now, lock=True)
+    row = get(session, node_id, uid, now, caller=caller, lock=True)
     _discard(session, row.id)
 
 

@@ -1,4 +1,8 @@
-"""LonMark-style file transfer sessions: open, slices by number, window acks, close."""
+"""LonMark-style file transfer sessions: open, slices by number, window acks, close.
+
+A session answers only the caller that opened it (storage checks it); to
+anyone else it is a 404, as if it did not exist.
+"""
 
 from __future__ import annotations
 
@@ -63,22 +67,31 @@ def open_session(
         raise Invalid(f"windows are at most {settings.max_window} slices", loc=("window",))
     now = utcnow()
     quotas.check_transfers(session, caller.key, settings.max_transfers_per_token, now)
-    opened = transfers.open_session(session, blobs, node_id, index, body, now, caller.key)
+    opened = transfers.open_session(session, blobs, node_id, index, body, now, caller=caller)
     return file_status(opened, 201, {"Location": f"{request.url.path}/{opened.session}"})
 
 
 @router.get("/{sid}", response_model=FileStatusBody, dependencies=[READ])
-def session_status(session: SessionDep, node_id: NodeId, index: Index, sid: SessionId) -> Response:
+def session_status(
+    session: SessionDep, caller: CallerDep, node_id: NodeId, index: Index, sid: SessionId
+) -> Response:
     """The session's file status (the nvoFileStatus a LonWorks initiator polls)."""
-    return file_status(transfers.status(session, node_id, index, sid, utcnow()))
+    return file_status(transfers.status(session, node_id, index, sid, utcnow(), caller=caller))
 
 
 @router.put("/{sid}/position", response_model=FileStatusBody, dependencies=[READ])
 def set_position(
-    session: SessionDep, node_id: NodeId, index: Index, sid: SessionId, body: Position
+    session: SessionDep,
+    caller: CallerDep,
+    node_id: NodeId,
+    index: Index,
+    sid: SessionId,
+    body: Position,
 ) -> Response:
     """SNVT_file_pos for a random-access read."""
-    return file_status(transfers.set_position(session, node_id, index, sid, body, utcnow()))
+    return file_status(
+        transfers.set_position(session, node_id, index, sid, body, utcnow(), caller=caller)
+    )
 
 
 @router.get(
@@ -88,14 +101,19 @@ def set_position(
     dependencies=[READ],
 )
 async def read_slice(
-    reads: FileReadsDep, node_id: NodeId, index: Index, sid: SessionId, n: SliceNumber
+    reads: FileReadsDep,
+    caller: CallerDep,
+    node_id: NodeId,
+    index: Index,
+    sid: SessionId,
+    n: SliceNumber,
 ) -> Response:
     """Slice ``n``; shorter than the slice size (or empty) when it is the last.
 
     Reading writes nothing: the receive timeout runs from the last open,
     position or ack.  ``api.fast_paths`` answers this route ahead of the router.
     """
-    return await downloads.slice_response(reads, node_id, index, sid, n, utcnow())
+    return await downloads.slice_response(reads, caller, node_id, index, sid, n, utcnow())
 
 
 @router.put(
@@ -114,6 +132,7 @@ async def read_slice(
 def write_slice(
     session: SessionDep,
     settings: SettingsDep,
+    caller: CallerDep,
     node_id: NodeId,
     index: Index,
     sid: SessionId,
@@ -122,21 +141,21 @@ def write_slice(
 ) -> Response:
     """Write slice ``n`` of a receive session; a short slice ends the file."""
     body, headers = transfers.write_slice(
-        session, node_id, index, sid, n, data, utcnow(), settings.max_file_bytes
+        session, node_id, index, sid, n, data, utcnow(), settings.max_file_bytes, caller=caller
     )
     return file_status(body, headers=headers)
 
 
 @router.post("/{sid}/ack", response_model=FileStatusBody, dependencies=[READ])
 async def acknowledge(
-    acks: AcksDep, node_id: NodeId, index: Index, sid: SessionId, body: Ack
+    acks: AcksDep, caller: CallerDep, node_id: NodeId, index: Index, sid: SessionId, body: Ack
 ) -> Response:
     """The receiver acknowledges a window (next_packet = window size) or asks for a resend.
 
     ``api.fast_paths`` answers this route ahead of the router: a window's
     acknowledgement costs as much as its slices otherwise.
     """
-    return await downloads.ack_response(acks, node_id, index, sid, body, utcnow())
+    return await downloads.ack_response(acks, caller, node_id, index, sid, body, utcnow())
 
 
 @router.delete("/{sid}", response_model=FileStatusBody, dependencies=[READ])
@@ -144,6 +163,7 @@ def close(
     session: SessionDep,
     settings: SettingsDep,
     blobs: BlobsDep,
+    caller: CallerDep,
     node_id: NodeId,
     index: Index,
     sid: SessionId,
@@ -160,6 +180,7 @@ def close(
             index,
             sid,
             utcnow(),
+            caller=caller,
             discard=discard,
             inspect=inspect_upload,
             quota=settings.node_quota_bytes,

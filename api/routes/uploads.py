@@ -1,4 +1,8 @@
-"""tus 1.0.0 resumable uploads (core, creation, checksum, termination, expiration)."""
+"""tus 1.0.0 resumable uploads (core, creation, checksum, termination, expiration).
+
+An upload answers only the caller that created it (storage checks it); to
+anyone else it is a 404, as if it did not exist.
+"""
 
 from __future__ import annotations
 
@@ -83,7 +87,7 @@ def create(
         expires_s=settings.upload_expires_s,
         check=inspect_upload,
         quota=settings.node_quota_bytes,
-        token_id=caller.key,
+        caller=caller,
     )
     if finished is not None and finished.refused is not None:
         return _refused(request, finished.refused)
@@ -108,9 +112,9 @@ def _refused(request: Request, refused: Invalid) -> Response:
 
 
 @router.head("/{uid}", dependencies=[READ, TUS])
-def offset(session: SessionDep, node_id: NodeId, uid: UploadId) -> Response:
+def offset(session: SessionDep, caller: CallerDep, node_id: NodeId, uid: UploadId) -> Response:
     """How much has arrived: the client resumes from ``Upload-Offset`` (the length when done)."""
-    row = uploads.get(session, node_id, uid, utcnow())
+    row = uploads.get(session, node_id, uid, utcnow(), caller=caller)
     return Response(
         status_code=200,
         headers=_headers(
@@ -144,6 +148,7 @@ def append(
     session: SessionDep,
     blobs: BlobsDep,
     settings: SettingsDep,
+    caller: CallerDep,
     node_id: NodeId,
     uid: UploadId,
     data: Annotated[bytes, Depends(chunk_body)],
@@ -163,6 +168,7 @@ def append(
         checksum=upload_checksum,
         now=utcnow(),
         check=inspect_upload,
+        caller=caller,
         quota=settings.node_quota_bytes,
     )
     if done.refused is not None:
@@ -171,7 +177,7 @@ def append(
 
 
 @router.delete("/{uid}", status_code=204, dependencies=[WRITE, TUS])
-def terminate(session: SessionDep, node_id: NodeId, uid: UploadId) -> Response:
+def terminate(session: SessionDep, caller: CallerDep, node_id: NodeId, uid: UploadId) -> Response:
     """Abandon the upload and what it received; a finished one is forgotten, its file kept."""
-    uploads.terminate(session, node_id, uid, utcnow())
+    uploads.terminate(session, node_id, uid, utcnow(), caller=caller)
     return Response(status_code=204, headers=_headers())

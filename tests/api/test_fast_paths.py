@@ -5,7 +5,10 @@ that work on any database); test_fast_paths_on_sqlite.py runs the same tests
 over a SQLite file with the classes that use the event loop's connections.
 """
 
-from collections.abc import AsyncIterator
+import json
+import secrets
+from collections.abc import AsyncIterator, Callable
+from contextlib import AsyncExitStack
 from typing import Any
 
 import httpx
@@ -13,7 +16,8 @@ import pytest
 
 from api.deps import get_database, get_documents
 from api.main import create_app
-from tests.conftest import api_client, settings_for_tests
+from lom.access import Scope
+from tests.conftest import api_client, make_token, settings_for_tests
 from tests.factories import create
 
 pytestmark = pytest.mark.anyio
@@ -23,17 +27,27 @@ DATA = bytes(range(256)) * 4 + b"tail"  # 1,028 bytes: ranges and slices cross 6
 
 
 @pytest.fixture
-async def clients(
-    app: Any, database: Any, database_url: str, admin_token: str
-) -> AsyncIterator[Any]:
+def apps(app: Any, database: Any, database_url: str) -> tuple[Any, Any]:
+    """The app with its fast paths, and one without them over the same state."""
     plain = create_app(settings_for_tests(database_url), database=database, fast_paths=False)
     plain.dependency_overrides[get_database] = lambda: database
     plain.dependency_overrides[get_documents] = lambda: app.state.documents
     for name in ("database", "documents", "blobs", "file_reads", "acks", "tokens"):
         setattr(plain.state, name, getattr(app.state, name))
-    fast, slow = api_client(app, admin_token), api_client(plain, admin_token)
+    return app, plain
+
+
+@pytest.fixture
+async def clients(apps: tuple[Any, Any], admin_token: str) -> AsyncIterator[Any]:
+    fast, slow = (api_client(one, admin_token) for one in apps)
     async with fast, slow:
         yield fast, slow
+
+
+@pytest.fixture
+def mint(database: Any) -> Callable[[str, list[Scope]], str]:
+    """Makes a token both apps know: ``mint(name, scopes)``."""
+    return lambda name, scopes: make_token(database, name, scopes)
 
 
 async def same(
@@ -184,6 +198,56 @@ async def test_acknowledgements_move_the_window(clients):
         assert mine["window"] == window + 1
     for url in urls + [url.replace(a["id"], "nobody") for url in urls]:
         await same(fast, slow, "POST", f"{url}/ack", b'{"window": 9, "next_packet": 6}', **JSON)
+
+
+async def test_slices_and_acks_answer_only_the_sessions_opener(apps, clients, mint, snapshot):
+    """Anyone else gets a missing session's 404 on both paths, and changes nothing."""
+    admin, _ = clients
+    a = await create(admin)
+    await admin.put(
+        f"/nodes/{a['id']}/files/2", params={"name": "d.bin"}, content=DATA, headers=OCTETS
+    )
+    tokens = {
+        "a reader": mint("a reader", [Scope.read]),
+        "another reader": mint("another reader", [Scope.read]),
+        "a writer": mint("a writer", [Scope.write]),
+        "an admin": mint("an admin", [Scope.admin]),
+        "anonymous": None,
+    }
+    ack = b'{"window": 0, "next_packet": 6}'
+    async with AsyncExitStack() as stack:
+        pairs = {
+            who: [await stack.enter_async_context(api_client(one, token)) for one in apps]
+            for who, token in tokens.items()
+        }
+        for opener in ("a reader", "anonymous"):
+            opened = await pairs[opener][0].post(
+                f"/nodes/{a['id']}/files/2/sessions", json={"request": "open_to_send"}
+            )
+            assert opened.status_code == 201, opened.text
+            url = opened.headers["location"].removeprefix("/api/v1")
+            sid = url.rsplit("/", 1)[1]
+            before = snapshot()
+            for who, (fast, slow) in pairs.items():
+                if who == opener:
+                    continue
+                for method, leaf, body, headers in (
+                    ("GET", "/slices/0", None, {}),
+                    ("POST", "/ack", ack, JSON),
+                ):
+                    missing = secrets.token_hex(16)
+                    real = await same(fast, slow, method, url + leaf, body, **headers)
+                    absent = await same(
+                        fast, slow, method, url.replace(sid, missing) + leaf, body, **headers
+                    )
+                    assert real.status_code == absent.status_code == 404, (opener, who)
+                    assert real.json() == json.loads(absent.text.replace(missing, sid))
+            assert snapshot() == before
+            mine = pairs[opener][0]
+            first = await mine.get(f"{url}/slices/0")
+            assert (first.status_code, first.content) == (200, DATA[:32])
+            moved = await mine.post(f"{url}/ack", content=ack, headers=JSON)
+            assert (moved.status_code, moved.json()["window"]) == (200, 1)
 
 
 @pytest.fixture

@@ -6,7 +6,7 @@ that go through SQLAlchemy.  The data is committed, so both see it.
 """
 
 import asyncio
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from typing import Any
 
 import pytest
@@ -29,6 +29,7 @@ from tests.api.test_fast_paths import (  # noqa: F401  (collected here with thes
     test_downloads,
     test_scenes,
     test_slices,
+    test_slices_and_acks_answer_only_the_sessions_opener,
 )
 from tests.conftest import api_client, fresh_database_url, make_token, settings_for_tests
 
@@ -44,7 +45,8 @@ def file_database(tmp_path) -> Iterator[tuple[Database, str]]:
 
 
 @pytest.fixture
-async def clients(file_database) -> AsyncIterator[Any]:
+def apps(file_database) -> Iterator[tuple[Any, Any]]:
+    """The fast app with the event loop's SQLite classes, the plain one with SQLAlchemy's."""
     database, url = file_database
     blobs = DatabaseBlobs(64)
     fast_state = {
@@ -75,13 +77,24 @@ async def clients(file_database) -> AsyncIterator[Any]:
         for name, value in state.items():
             setattr(app.state, name, value)
         apps.append(app)
-    token = make_token(database, "test admin", [Scope.admin])
-    fast, slow = (api_client(app, token) for app in apps)
-    async with fast, slow:
-        yield fast, slow
+    yield apps[0], apps[1]
     for value in fast_state.values():
         if hasattr(value, "close"):
             value.close()
+
+
+@pytest.fixture
+async def clients(apps, file_database) -> AsyncIterator[Any]:
+    token = make_token(file_database[0], "test admin", [Scope.admin])
+    fast, slow = (api_client(app, token) for app in apps)
+    async with fast, slow:
+        yield fast, slow
+
+
+@pytest.fixture
+def mint(file_database) -> Callable[[str, list[Scope]], str]:
+    """Makes a token in the SQLite file both apps read."""
+    return lambda name, scopes: make_token(file_database[0], name, scopes)
 
 
 @pytest.fixture

@@ -7,10 +7,10 @@ import httpx
 import pytest
 
 from api.deps import get_route_graph
-from api.hygiene import API_POLICY, VIEWER_POLICY
+from api.hygiene import API_POLICY, VIEWER_POLICY, redacted
 from api.main import create_app
 from storage.config import Settings
-from tests.factories import node
+from tests.factories import create, node
 
 pytestmark = pytest.mark.anyio
 
@@ -56,6 +56,68 @@ async def test_each_request_logs_one_json_line(client, caplog):
         200,
     )
     assert line["ms"] >= 0
+
+
+SID = "0123456789abcdef" * 2
+TUS = {"Tus-Resumable": "1.0.0"}
+
+
+@pytest.mark.parametrize(
+    ("path", "logged"),
+    [
+        (f"/api/v1/nodes/a/files/2/sessions/{SID}", "/api/v1/nodes/a/files/2/sessions/01234567…"),
+        (
+            f"/api/v1/nodes/a.b/files/9/sessions/{SID}/slices/3",
+            "/api/v1/nodes/a.b/files/9/sessions/01234567…/slices/3",
+        ),
+        (f"/api/v1/nodes/a/uploads/{SID}", "/api/v1/nodes/a/uploads/01234567…"),
+        (f"/api/v1/nodes/a/uploads/{SID}x/more", "/api/v1/nodes/a/uploads/01234567…/more"),
+        ("/api/v1/nodes/a/files/2/sessions", "/api/v1/nodes/a/files/2/sessions"),
+        ("/api/v1/nodes/a/uploads/01234567", "/api/v1/nodes/a/uploads/01234567"),
+        (f"/api/v1/nodes/{SID}/files/2", f"/api/v1/nodes/{SID}/files/2"),
+        ("/api/v1/nodes/sessions/variables/nvoTemperature", None),
+        ("/api/v1/nodes/uploads/lom/localisation", None),
+        (f"/api/v1/agents/{SID}", "/api/v1/agents/01234567…"),
+        ("/api/v1/agents", None),
+    ],
+)
+def test_the_log_keeps_only_the_start_of_a_session_or_upload_id(path, logged):
+    assert redacted(path) == (path if logged is None else logged)
+
+
+async def test_no_log_line_holds_a_whole_session_or_upload_id(client, caplog):
+    a = await create(client)
+    await client.put(
+        f"/nodes/{a['id']}/files/2",
+        params={"name": "d.bin"},
+        content=b"x" * 40,
+        headers={"content-type": "application/octet-stream"},
+    )
+    with caplog.at_level(logging.INFO, logger="lom.access"):
+        opened = await client.post(
+            f"/nodes/{a['id']}/files/2/sessions", json={"request": "open_to_send"}
+        )
+        url = opened.headers["location"].removeprefix("/api/v1")
+        await client.get(f"{url}/slices/0")  # answered by the fast paths
+        await client.post(f"{url}/ack", json={"window": 0, "next_packet": 6})
+        await client.delete(url, params={"discard": "true"})
+        created = await client.post(
+            f"/nodes/{a['id']}/uploads",
+            headers={**TUS, "Upload-Length": "1", "Upload-Metadata": "filename eC5iaW4="},
+        )
+        upload = created.headers["location"].removeprefix("/api/v1")
+        assert (await client.head(upload, headers=TUS)).status_code == 200
+    lines = [json.loads(r.getMessage()) for r in caplog.records if r.name == "lom.access"]
+    sid = url.rsplit("/", 1)[1]
+    assert [line["path"] for line in lines[1:4]] == [
+        f"/api/v1/nodes/{a['id']}/files/2/sessions/{sid[:8]}…{tail}"
+        for tail in ("/slices/0", "/ack", "")
+    ]
+    assert lines[3]["query"] == "discard=true"
+    uid = upload.rsplit("/", 1)[1]
+    assert lines[-1]["path"] == f"/api/v1/nodes/{a['id']}/uploads/{uid[:8]}…"
+    assert sid not in caplog.text
+    assert uid not in caplog.text
 
 
 async def test_a_bug_is_a_500_problem_without_a_traceback(app):

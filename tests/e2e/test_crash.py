@@ -185,7 +185,8 @@ def test_an_upload_killed_mid_chunk_resumes_from_its_last_offset(backend, tmp_pa
             sender.join()
         assert integrity_problems(url) == []
         with serving(url) as again:
-            tus = {**again.headers, "Tus-Resumable": "1.0.0"}
+            # the client that made the upload resumes it, with its token: it is that token's
+            tus = {**server.headers, "Tus-Resumable": "1.0.0"}
             octets = {**tus, "content-type": "application/offset+octet-stream"}
             offset = int(httpx.head(f"{again}{path}", headers=tus).headers["upload-offset"])
             assert offset == chunk  # the half chunk was never acknowledged: it is not kept

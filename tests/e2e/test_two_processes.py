@@ -65,7 +65,9 @@ def test_a_receive_session_written_through_both_is_published_once(two_servers):
         assert wrote.status_code == 200, wrote.text
         if len(piece) < 32:
             break
-    closed = httpx.delete(f"{two_servers[1]}{path}")
+    # only the opener closes it (through either process): anyone else is told it is not there
+    assert httpx.delete(f"{two_servers[1]}{path}").status_code == 404
+    closed = httpx.delete(f"{two_servers[1]}{path}", headers=writer)
     assert closed.status_code == 200, closed.text
     for url in files:
         download = httpx.get(f"{url}/9")
@@ -101,7 +103,7 @@ def test_a_tus_upload_resumes_on_the_other_process(two_servers):
         )
         assert patched.status_code == 204, patched.text
         offset += len(chunk)
-        head = httpx.head(f"{two_servers[0]}{location}", headers=TUS)
+        head = httpx.head(f"{two_servers[0]}{location}", headers={**TUS, **writer})
         assert head.headers["upload-offset"] == str(offset)  # the length, once done
     downloaded = httpx.get(f"{two_servers[1]}/api/v1/nodes/lab-store/files/10")
     assert hashlib.sha256(downloaded.content).digest() == hashlib.sha256(CONTENT).digest()

@@ -3,6 +3,7 @@
 import sqlite3
 from collections.abc import Iterator
 from datetime import timedelta
+from functools import partial
 from types import SimpleNamespace
 from typing import Any
 
@@ -11,6 +12,7 @@ import pytest
 from sqlalchemy import select, text
 from sqlalchemy.exc import OperationalError
 
+from lom.access import SYSTEM, Principal, Scope
 from lom.errors import LomError
 from lom.file_transfer import FileRequest, SessionOpen
 from lom.node import NodeCreate
@@ -24,6 +26,8 @@ from tests.conftest import fresh_database_url
 
 pytestmark = pytest.mark.anyio
 DATA = bytes(range(200)) * 5
+OPENER = Principal("0" * 12, "opener", frozenset({Scope.read}))
+STRANGER = Principal("1" * 12, "stranger", frozenset(Scope))
 
 
 @pytest.fixture
@@ -31,7 +35,7 @@ def database(tmp_path) -> Iterator[Database]:
     with fresh_database_url("sqlite", tmp_path) as url:
         database = Database.open(Settings(database_url=url))
         with database.write() as s:
-            nodes.create_node(s, NodeCreate(id="a", name="A"))
+            nodes.create_node(s, NodeCreate(id="a", name="A"), actor=SYSTEM)
             files.put(s, DatabaseBlobs(64), "a", 2, name="d.bin", media_type="x/y", data=DATA)
         yield database
         database.dispose()
@@ -48,7 +52,7 @@ def acks(database) -> Iterator[tuple[Acks, Acks]]:
 def _open(database: Database, timeout_ms: int = 30_000) -> str:
     body = SessionOpen(request=FileRequest.OPEN_TO_SEND, window=4, receive_timeout_ms=timeout_ms)
     with database.write() as s:
-        opened = transfers.open_session(s, DatabaseBlobs(64), "a", 2, body, utcnow())
+        opened = transfers.open_session(s, DatabaseBlobs(64), "a", 2, body, utcnow(), caller=OPENER)
     assert opened.session is not None
     return opened.session
 
@@ -82,14 +86,24 @@ async def test_the_same_answers_and_errors(database, acks):
         ("a", 2, 1, 4),
     ]
     for node_id, index, window, packet in steps:
-        one = await outcome(fast.acknowledge(node_id, index, mine, window, packet, now), mine)
-        two = await outcome(slow.acknowledge(node_id, index, theirs, window, packet, now), theirs)
+        one = await outcome(
+            fast.acknowledge(node_id, index, mine, window, packet, now, caller=OPENER), mine
+        )
+        two = await outcome(
+            slow.acknowledge(node_id, index, theirs, window, packet, now, caller=OPENER), theirs
+        )
         assert one == two, (node_id, index, window, packet)
     assert _row(database, mine).acked_window == _row(database, theirs).acked_window == 2
     unknown = "0" * 32
-    assert await outcome(fast.acknowledge("a", 2, unknown, 0, 4, now)) == await outcome(
-        slow.acknowledge("a", 2, unknown, 0, 4, now)
-    )
+    missing = await outcome(fast.acknowledge("a", 2, unknown, 0, 4, now, caller=OPENER))
+    assert missing == await outcome(slow.acknowledge("a", 2, unknown, 0, 4, now, caller=OPENER))
+    # another caller's acknowledgement is a missing session's, and writes nothing
+    for ack in (fast, slow):
+        refused = await outcome(ack.acknowledge("a", 2, mine, 2, 4, now, caller=STRANGER), mine)
+        assert refused == await outcome(
+            ack.acknowledge("a", 2, unknown, 2, 4, now, caller=STRANGER), unknown
+        )
+    assert _row(database, mine).acked_window == 2
 
 
 async def test_the_timeout_restarts_and_reads_back_through_the_orm(database, acks):
@@ -97,10 +111,12 @@ async def test_the_timeout_restarts_and_reads_back_through_the_orm(database, ack
     sid = _open(database, timeout_ms=1000)
     opened = _row(database, sid).expires_at
     later = opened - timedelta(milliseconds=100)  # more than half the timeout gone
-    body = await fast.acknowledge("a", 2, sid, 0, 4, later)
+    body = await fast.acknowledge("a", 2, sid, 0, 4, later, caller=OPENER)
     stored = _row(database, sid)
     assert stored.expires_at == body.expires_at == later + timedelta(seconds=1)
-    gone = await outcome(fast.acknowledge("a", 2, sid, 1, 4, stored.expires_at + timedelta(0, 1)))
+    gone = await outcome(
+        fast.acknowledge("a", 2, sid, 1, 4, stored.expires_at + timedelta(0, 1), caller=OPENER)
+    )
     assert gone[3]["file_status"] == "FS_TIMEOUT_ERR"
     assert _row(database, sid).acked_window == 1  # the failed ack wrote nothing
 
@@ -112,7 +128,7 @@ async def test_a_busy_database_sends_the_ack_to_a_worker(database, acks):
     async with anyio.create_task_group() as group:
         with database.write() as s:
             s.execute(text("UPDATE nodes SET name = 'A!' WHERE id = 'a'"))
-            group.start_soon(fast.acknowledge, "a", 2, sid, 0, 4, utcnow())
+            group.start_soon(partial(fast.acknowledge, caller=OPENER), "a", 2, sid, 0, 4, utcnow())
             await anyio.sleep(0.05)
             assert _row(database, sid).acked_window == 0
     assert _row(database, sid).acked_window == 1
@@ -121,7 +137,7 @@ async def test_a_busy_database_sends_the_ack_to_a_worker(database, acks):
     other = sqlite3.connect(path, isolation_level=None)  # another process's writer
     other.execute("BEGIN IMMEDIATE")
     async with anyio.create_task_group() as group:
-        group.start_soon(fast.acknowledge, "a", 2, sid, 1, 4, utcnow())
+        group.start_soon(partial(fast.acknowledge, caller=OPENER), "a", 2, sid, 1, 4, utcnow())
         await anyio.sleep(0.05)
         other.execute("COMMIT")
     other.close()
@@ -149,9 +165,9 @@ async def test_a_failed_commit_loses_the_ack_and_leaves_nobody_locked_out(databa
     sid = _open(database)
     fast.connection._connection = _FailingCommit(fast.connection.get())  # type: ignore[assignment]
     with pytest.raises(OperationalError):
-        await fast.acknowledge("a", 2, sid, 0, 4, utcnow())
+        await fast.acknowledge("a", 2, sid, 0, 4, utcnow(), caller=OPENER)
     assert _row(database, sid).acked_window == 0
     with database.write() as s:  # SQLite's write lock was released with the connection
         s.execute(text("UPDATE nodes SET name = 'A!' WHERE id = 'a'"))
-    body = await fast.acknowledge("a", 2, sid, 0, 4, utcnow())
+    body = await fast.acknowledge("a", 2, sid, 0, 4, utcnow(), caller=OPENER)
     assert body.window == _row(database, sid).acked_window == 1

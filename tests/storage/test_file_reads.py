@@ -12,7 +12,8 @@ from typing import Any
 import pytest
 from sqlalchemy import update
 
-from lom.errors import LomError
+from lom.access import SYSTEM, Principal, Scope
+from lom.errors import LomError, NotFound
 from lom.file_transfer import FileRequest, SessionOpen
 from lom.node import NodeCreate
 from storage import files, nodes, orm, transfers
@@ -25,6 +26,8 @@ from tests.conftest import fresh_database_url
 
 pytestmark = pytest.mark.anyio
 DATA = bytes((i * 7 + 3) % 256 for i in range(1000))
+OPENER = Principal("0" * 12, "opener", frozenset({Scope.read}))
+STRANGER = Principal("1" * 12, "stranger", frozenset(Scope))
 
 
 @pytest.fixture
@@ -33,7 +36,7 @@ def readers(tmp_path) -> Iterator[tuple[FileReads, FileReads, Database]]:
         database = Database(make_engine(Settings(database_url=url)))
         blobs = DatabaseBlobs(64)
         with database.write() as s:
-            nodes.create_node(s, NodeCreate(id="a", name="A"))
+            nodes.create_node(s, NodeCreate(id="a", name="A"), actor=SYSTEM)
             files.put(s, blobs, "a", 2, name="d.bin", media_type="application/x-d", data=DATA)
         fast = FileReads.for_database(database, blobs)
         assert isinstance(fast, SqliteFileReads)
@@ -68,7 +71,9 @@ async def test_every_range_crossing_chunks(readers):
 def _open(database: Database, request: FileRequest, index: int = 2, **fields: Any) -> str:
     with database.write() as s:
         body = SessionOpen(request=request, window=4, **fields)
-        opened = transfers.open_session(s, DatabaseBlobs(64), "a", index, body, utcnow())
+        opened = transfers.open_session(
+            s, DatabaseBlobs(64), "a", index, body, utcnow(), caller=OPENER
+        )
     assert opened.session is not None
     return opened.session
 
@@ -83,16 +88,24 @@ async def test_slices_and_their_errors(readers):
     receive = _open(database, FileRequest.OPEN_TO_RECEIVE, 5, name="w.bin")
     cases += [("a", 2, ra, 0), ("a", 5, receive, 0)]
     for case in cases:
-        assert await outcome(fast.slice(*case, now)) == await outcome(slow.slice(*case, now)), case
+        mine = await outcome(fast.slice(*case, now, caller=OPENER))
+        assert mine == await outcome(slow.slice(*case, now, caller=OPENER)), case
+    unknown = "0" * 32
+    for index, sid in ((2, send), (2, ra), (5, receive)):  # another's is as missing as none
+        for reader in (fast, slow):
+            theirs = await outcome(reader.slice("a", index, sid, 0, now, caller=STRANGER))
+            missing = await outcome(reader.slice("a", index, unknown, 0, now, caller=STRANGER))
+            assert repr(theirs).replace(sid, unknown) == repr(missing)
+            assert theirs[0] is NotFound
     with database.write() as s:
         for window in range(7):
-            transfers.acknowledge(s, "a", 2, send, window, 4, now)
-    last = await fast.slice("a", 2, send, 31, now)
-    assert last == await slow.slice("a", 2, send, 31, now)
+            transfers.acknowledge(s, "a", 2, send, window, 4, now, caller=OPENER)
+    last = await fast.slice("a", 2, send, 31, now, caller=OPENER)
+    assert last == await slow.slice("a", 2, send, 31, now, caller=OPENER)
     assert last[0] == DATA[992:]
     assert last[1]["Slice-Final"] == "?1"
     with database.write() as s:
         s.execute(update(orm.TransferSession).values(expires_at=now - timedelta(seconds=1)))
-    late = await outcome(fast.slice("a", 2, send, 31, now))
-    assert late == await outcome(slow.slice("a", 2, send, 31, now))
+    late = await outcome(fast.slice("a", 2, send, 31, now, caller=OPENER))
+    assert late == await outcome(slow.slice("a", 2, send, 31, now, caller=OPENER))
     assert late[3]["file_status"] == "FS_TIMEOUT_ERR"
