@@ -26,7 +26,7 @@ err = Console(stderr=True)
 def create(
     name: Annotated[str, typer.Argument(help="Who or what will hold it")],
     scope: Annotated[
-        list[Scope], typer.Option("--scope", "-s", help="read, write, sim or admin; repeatable")
+        list[Scope], typer.Option("--scope", "-s", help=f"{', '.join(Scope)}; repeatable")
     ],
     prefix: Annotated[
         list[str] | None, typer.Option("--prefix", help="Only nodes with this id prefix")

@@ -5,6 +5,12 @@ back with that id (SSE: the ``Last-Event-ID`` header its EventSource sends by
 itself; either: ``?last_event_id=``) gets the entries it missed from the log
 first, then the live ones.  A client too slow to keep up is let go rather
 than buffered for: its EventSource reconnects with its last id and replays.
+
+A WebSocket runs no route dependencies, so its route asks what the SSE
+twin's ``authorize`` asks itself: :func:`socket_caller` for the caller (the
+token came in the Authorization header: browsers cannot send one, so the
+viewer streams over SSE), and :func:`refuse` closes it as the twin would
+answer, with 4000 plus the HTTP status (4401, 4403, 4404, 4422).
 """
 
 from __future__ import annotations
@@ -17,7 +23,11 @@ import orjson
 from fastapi import Depends, Header, Query, Request, WebSocket
 from fastapi.responses import StreamingResponse
 
-from lom.errors import Invalid
+from api import errors
+from api.auth import demand
+from lom.access import Principal
+from lom.access import Scope as Grant
+from lom.errors import Invalid, LomError
 from storage.events import Entry
 from storage.hub import Hub, Subscription
 
@@ -52,6 +62,18 @@ async def last_event_id(
 
 
 LastEventIdDep = Annotated[int | None, Depends(last_event_id)]
+
+
+def socket_caller(websocket: WebSocket) -> Principal:
+    """The socket's caller, as :class:`api.auth.Authenticate` found it, if it may read."""
+    principal: Principal = websocket.scope["state"]["principal"]
+    demand(principal, Grant.read)
+    return principal
+
+
+async def refuse(websocket: WebSocket, exc: LomError) -> None:
+    """Close a socket not yet accepted with what its SSE twin would answer."""
+    await websocket.close(code=4000 + errors.status_for(exc), reason=exc.message[:120])
 
 
 def event_stream(

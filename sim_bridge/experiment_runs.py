@@ -7,6 +7,9 @@ They are CPU-bound, so one runs at a time; a request that would wait longer
 than ``WAIT_S`` gets 503 with Retry-After instead of holding a worker
 thread.  A failure is remembered for ``FAILURE_KEPT_S``, so its waiters and
 retries hear it instead of each running it again.
+
+A caller runs them only on a robot it reaches: one it does not is answered
+as a robot that is not stored (404), so no telling which robots exist.
 """
 
 from __future__ import annotations
@@ -20,10 +23,11 @@ from typing import Any, Final
 
 from sqlalchemy.orm import Session
 
+from lom.access import Act, Principal, RobotRef, allows
 from lom.errors import LomError, Unavailable
 from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
 from sim_bridge import experiments
-from sim_bridge.specs import robot_specs
+from sim_bridge.specs import no_robot, robot_specs
 from storage import robots
 
 KEPT: Final = 16
@@ -44,12 +48,15 @@ class ExperimentRuns:
         self._running: dict[Key, threading.Event] = {}
 
     def plan(
-        self, session: Session, name: ExperimentName, query: ExperimentQuery
+        self, session: Session, caller: Principal, name: ExperimentName, query: ExperimentQuery
     ) -> tuple[Key, dict[str, Any], Callable[[], Computed]]:
-        """What to compute and under which key, read in ``session`` (which may close after)."""
+        """What to compute for ``caller`` and under which key, read in ``session`` (which may
+        close after)."""
         if name == "learning":  # the learning walk needs no robot: its legs are learners
             parameters: dict[str, Any] = {"seeds": query.seeds, "steps": query.steps}
             return (name, query.seeds, query.steps), parameters, _learning(query)
+        if not allows(caller, Act.read, RobotRef(query.robot)):
+            raise no_robot(query.robot)
         parameters = {"robot": query.robot, "seconds": query.seconds}
         specs = robot_specs(session, query.robot)  # 404 for an unknown robot
         state = tuple((m.id, m.etag) for m in robots.members(session, query.robot))

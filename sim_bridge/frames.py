@@ -65,7 +65,14 @@ class Batch:
                 session,
                 events.node_topic(node),
                 "nv",
-                {"t": t, "run": run.id, "values": {node: values_}, "source": "sim"},
+                # the robot: GET /events names the run only to a caller that reaches it
+                {
+                    "t": t,
+                    "run": run.id,
+                    "robot": run.robot,
+                    "values": {node: values_},
+                    "source": "sim",
+                },
             )
         for window in self.frame.get("bandwidth", ()):
             events.emit(session, topic, "bandwidth", window)

@@ -69,11 +69,16 @@ def node_specs(
     return out
 
 
+def no_robot(robot: str) -> NotFound:
+    """What a missing robot answers: also a robot out of the caller's reach."""
+    return NotFound(f"no robot {robot!r} (lom seed elma makes the demo)", loc=("robot",))
+
+
 def robot_specs(session: Session, robot: str) -> list[NodeSpec]:
     """The stored robot's nodes, each with the blocks its reference resolves to."""
     members = robots.members(session, robot)
     if not members:
-        raise NotFound(f"no robot {robot!r} (lom seed elma makes the demo)", loc=("robot",))
+        raise no_robot(robot)
     parsed = []
     for member in members:
         doc = orjson.loads(member.document)

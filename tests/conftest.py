@@ -256,8 +256,9 @@ def api_client(app: Any, token: str | None) -> httpx.AsyncClient:
     )
 
 
-async def socket_close_code(app: Any, path: str, query: str = "") -> int:
-    """Open a WebSocket on ``app`` by raw ASGI; the code it is closed with, before accepting."""
+async def socket_answer(app: Any, path: str, token: str | None = None) -> list[dict[str, Any]]:
+    """What a WebSocket on ``app`` sends a client (with ``token`` as its Bearer header) that
+    connects and then goes away at once; ``path`` may carry a query."""
     sent: list[dict[str, Any]] = []
     inbox = [{"type": "websocket.connect"}]
 
@@ -267,12 +268,14 @@ async def socket_close_code(app: Any, path: str, query: str = "") -> int:
     async def send(message: dict[str, Any]) -> None:
         sent.append(message)
 
+    headers = [(b"authorization", f"Bearer {token}".encode())] if token else []
+    path, _, query = path.partition("?")
     scope = {
         "type": "websocket",
         "path": path,
         "raw_path": path.encode(),
         "query_string": query.encode(),
-        "headers": [],
+        "headers": headers,
         "scheme": "ws",
         "server": ("lom.test", 80),
         "client": ("127.0.0.1", 1),
@@ -281,6 +284,12 @@ async def socket_close_code(app: Any, path: str, query: str = "") -> int:
         "app": app,
     }
     await app(scope, receive, send)
+    return sent
+
+
+async def socket_close_code(app: Any, path: str, query: str = "") -> int:
+    """Open a WebSocket on ``app`` by raw ASGI; the code it is closed with, before accepting."""
+    sent = await socket_answer(app, f"{path}?{query}" if query else path)
     (closed,) = [m for m in sent if m["type"] == "websocket.close"]
     assert not [m for m in sent if m["type"] == "websocket.accept"]
     return int(closed["code"])

@@ -57,3 +57,12 @@ def test_bad_arguments_fail_cleanly(cli_db):
     missing = run("token", "revoke", "000000000000")
     assert missing.exit_code == 1
     assert "no token" in missing.output
+
+
+def test_a_registry_token_is_made_with_its_scope(cli_db):
+    made = run("token", "create", "registrar", "-s", "registry")
+    assert made.exit_code == 0, made.output
+    principal = _check(made.stdout.strip())
+    assert principal.has("registry")
+    assert not principal.has("write")
+    assert not principal.limited

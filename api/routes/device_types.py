@@ -1,14 +1,20 @@
-"""Device-type registry: versions with templates, performance artefacts, life cycle."""
+"""Device-type registry: versions with templates, performance artefacts, life cycle.
+
+Everybody reads it; writing it needs the ``registry`` scope (releases and
+deprecations ``admin``) and a token limited to no nodes: every node made
+from a type carries its template, so the registry spans every node.
+"""
 
 from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Response
+from fastapi import APIRouter, Body, Depends, Response
 
-from api.auth import ADMIN, READ, WRITE
+from api.auth import ADMIN, READ, REGISTRY, CallerDep
 from api.deps import SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
+from lom.access import Spanning
 from lom.device_types import (
     ArtefactCreate,
     ArtefactPublic,
@@ -24,13 +30,22 @@ router = APIRouter(prefix="/device-types", tags=["device types"])
 ARTEFACT = "/{name}/performance-models/{model}/versions/{version}"
 
 
+def unlimited(caller: CallerDep) -> None:
+    """Refuse a token limited to some nodes: what the registry holds reaches every node."""
+    caller.require_unlimited("the device-type registry", Spanning.registry)
+
+
+UNLIMITED = Depends(unlimited)
+"""After the route's scope: a registry write also needs a token limited to no nodes."""
+
+
 @router.get("", dependencies=[READ, *JSON_ONLY])
 def list_device_types(session: SessionDep) -> list[DeviceTypeSummary]:
     """Every device type with its versions and their states."""
     return registry.list_device_types(session)
 
 
-@router.post("", status_code=201, dependencies=[WRITE, *JSON_ONLY])
+@router.post("", status_code=201, dependencies=[REGISTRY, UNLIMITED, *JSON_ONLY])
 def create_device_type(
     session: SessionDep, body: DeviceTypeCreate, response: Response
 ) -> DeviceTypePublic:
@@ -54,7 +69,7 @@ def get_device_type(session: SessionDep, name: Slug, version: Version) -> Device
 
 @router.patch(
     "/{name}/versions/{version}",
-    dependencies=[WRITE, *JSON_ONLY, *MERGE_PATCH_ONLY],
+    dependencies=[REGISTRY, UNLIMITED, *JSON_ONLY, *MERGE_PATCH_ONLY],
     openapi_extra={
         "requestBody": {
             "required": True,
@@ -72,13 +87,13 @@ def patch_device_type(
     return registry.update_device_type(session, name, version, patch)
 
 
-@router.post("/{name}/versions/{version}/release", dependencies=[ADMIN, *JSON_ONLY])
+@router.post("/{name}/versions/{version}/release", dependencies=[ADMIN, UNLIMITED, *JSON_ONLY])
 def release_device_type(session: SessionDep, name: Slug, version: Version) -> DeviceTypePublic:
     """Freeze a draft: from now on the version is immutable."""
     return registry.release_device_type(session, name, version)
 
 
-@router.post("/{name}/versions/{version}/deprecate", dependencies=[ADMIN, *JSON_ONLY])
+@router.post("/{name}/versions/{version}/deprecate", dependencies=[ADMIN, UNLIMITED, *JSON_ONLY])
 def deprecate_device_type(session: SessionDep, name: Slug, version: Version) -> DeviceTypePublic:
     """Flag a released version as not for new designs (it still resolves)."""
     return registry.deprecate_device_type(session, name, version)
@@ -90,7 +105,9 @@ def list_artefacts(session: SessionDep, name: Slug) -> list[ArtefactPublic]:
     return registry.list_artefacts(session, name)
 
 
-@router.post("/{name}/performance-models", status_code=201, dependencies=[WRITE, *JSON_ONLY])
+@router.post(
+    "/{name}/performance-models", status_code=201, dependencies=[REGISTRY, UNLIMITED, *JSON_ONLY]
+)
 def create_artefact(
     session: SessionDep, name: Slug, body: ArtefactCreate, response: Response
 ) -> ArtefactPublic:
@@ -106,7 +123,7 @@ def get_artefact(session: SessionDep, name: Slug, model: Slug, version: Version)
     return registry.get_artefact(session, name, model, version)
 
 
-@router.put(ARTEFACT, dependencies=[WRITE, *JSON_ONLY])
+@router.put(ARTEFACT, dependencies=[REGISTRY, UNLIMITED, *JSON_ONLY])
 def replace_artefact(
     session: SessionDep, name: Slug, model: Slug, version: Version, body: ArtefactCreate
 ) -> ArtefactPublic:
@@ -121,7 +138,7 @@ def artefact_content(session: SessionDep, name: Slug, model: Slug, version: Vers
     return Response(content, media_type=media_type, headers={"ETag": f'"{sha256}"'})
 
 
-@router.post(ARTEFACT + "/release", dependencies=[ADMIN, *JSON_ONLY])
+@router.post(ARTEFACT + "/release", dependencies=[ADMIN, UNLIMITED, *JSON_ONLY])
 def release_artefact(
     session: SessionDep, name: Slug, model: Slug, version: Version
 ) -> ArtefactPublic:
@@ -129,7 +146,7 @@ def release_artefact(
     return registry.release_artefact(session, name, model, version)
 
 
-@router.post(ARTEFACT + "/deprecate", dependencies=[ADMIN, *JSON_ONLY])
+@router.post(ARTEFACT + "/deprecate", dependencies=[ADMIN, UNLIMITED, *JSON_ONLY])
 def deprecate_artefact(
     session: SessionDep, name: Slug, model: Slug, version: Version
 ) -> ArtefactPublic:

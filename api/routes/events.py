@@ -11,9 +11,17 @@ from fastapi.responses import StreamingResponse
 
 from api.auth import READ, CallerDep, require_nodes
 from api.deps import DatabaseDep, HubDep
-from api.streams import LastEventIdDep, event_socket, event_stream, parse_last_event_id
-from lom.access import Principal
-from lom.errors import Invalid
+from api.streams import (
+    Keep,
+    LastEventIdDep,
+    event_socket,
+    event_stream,
+    parse_last_event_id,
+    refuse,
+    socket_caller,
+)
+from lom.access import Act, Principal, RobotRef, allows
+from lom.errors import Invalid, LomError
 from lom.types import NODE_ID_PATTERN
 from storage import events
 from storage.db import Database
@@ -51,34 +59,41 @@ async def stream_events(
     """Server-sent events for the nodes named: ``lom`` (a model changed: the new revision and
     ETag, or ``deleted``) and ``nv`` (variables written, by a request or a simulation), in
     commit order, whichever process served the write.  Reconnect with ``Last-Event-ID`` (or
-    ``?last_event_id=``) to get what was missed, as far back as ``LOM_EVENT_RETENTION_S``."""
+    ``?last_event_id=``) to get what was missed, as far back as ``LOM_EVENT_RETENTION_S``.
+
+    A token limited to some nodes follows only nodes it reaches, checked as the stream
+    opens; its stream ends after a ``lom`` event that could take a followed node out of its
+    reach (model ``node`` or ``import``, or ``deleted``), and its reconnection is checked
+    again.  An ``nv`` event of a simulation names its ``run`` only to a caller that reaches
+    the run's robot."""
     topics = await _topics(database, caller, node)
     subscription = await hub.subscribe(topics, after=resume)
-    return event_stream(request, hub, subscription, first=None, keep=_node_event)
+    return event_stream(request, hub, subscription, first=None, keep=_node_events(caller))
 
 
 @router.websocket("/ws")
 async def events_socket(websocket: WebSocket) -> None:
     """The same events as JSON text frames ``{"event", "id", "data"}``: ``?node=`` (repeated)
-    and ``?last_event_id=``.  Reads need no token here, so a server whose reads need one
-    refuses it (4401): browsers cannot send a WebSocket a header."""
-    if websocket.app.state.settings.reads_need_token:
-        await websocket.close(code=4401, reason="reads need a token: use the SSE stream")
-        return
+    and ``?last_event_id=``.  Refused as the stream is (4401, 4422, 4403 for a node out of
+    reach); a token goes in the Authorization header, which browsers cannot send a WebSocket:
+    the viewer uses the stream.  A limited token's socket is closed (1000) where its stream
+    would end: reconnect with ``?last_event_id=`` to be checked again."""
+    database: Database = websocket.app.state.database
     hub: Hub = websocket.app.state.hub
-    named = websocket.query_params.getlist("node")
     try:
-        topics = _checked(named)
+        caller = socket_caller(websocket)
         resume = parse_last_event_id(websocket.query_params.get("last_event_id"))
-    except Invalid as exc:
-        await websocket.close(code=4422, reason=exc.message[:120])
+        topics = await _topics(database, caller, websocket.query_params.getlist("node"))
+    except LomError as exc:
+        await refuse(websocket, exc)
         return
     subscription = await hub.subscribe(topics, after=resume)
     await websocket.accept()
-    await event_socket(websocket, hub, subscription, first=None, keep=_node_event)
+    await event_socket(websocket, hub, subscription, first=None, keep=_node_events(caller))
 
 
 async def _topics(database: Database, caller: Principal, named: list[str]) -> frozenset[str]:
+    """The topics of the nodes ``named``: each a node id, each one ``caller`` reaches."""
     topics = _checked(named)
     if caller.limited:
 
@@ -100,7 +115,52 @@ def _checked(named: list[str]) -> frozenset[str]:
     return frozenset(events.node_topic(n) for n in named)
 
 
-def _node_event(entry: Entry) -> tuple[dict[str, Any] | None, bool]:
-    if entry.kind not in NODE_KINDS:
-        return None, False
-    return {"event": entry.kind, "id": entry.seq, "data": entry.data}, False
+def _node_events(caller: Principal) -> Keep:
+    """How ``caller``'s stream of node events says each entry, and whether one ends it.
+
+    Reach is checked when a stream opens, and a node's site can change under
+    an open one: so a limited caller's stream ends, once it has sent the
+    ``lom`` event, at any change that could take a followed node out of its
+    reach (its top-level fields, where its site is: model ``node``; an
+    import; a deletion).  The client reconnects (an EventSource does so by
+    itself, with ``Last-Event-ID``) and is checked again.  Its other ``lom``
+    events (a variable written: model ``control``) keep it open.
+    """
+
+    def keep(entry: Entry) -> tuple[dict[str, Any] | None, bool]:
+        if entry.kind not in NODE_KINDS:
+            return None, False
+        data = _shown(caller, entry)
+        ended = caller.limited and entry.kind == "lom" and _may_move(entry.data)
+        return {"event": entry.kind, "id": entry.seq, "data": data}, ended
+
+    return keep
+
+
+REACH_MODELS = frozenset({"node", "import"})
+"""The ``lom`` events' models whose change may move a node out of a caller's reach."""
+
+
+def _may_move(data: dict[str, Any]) -> bool:
+    return bool(data.get("deleted")) or data.get("model") in REACH_MODELS
+
+
+def _shown(caller: Principal, entry: Entry) -> dict[str, Any]:
+    """The entry's data as ``caller`` may see it.
+
+    A simulation's ``nv`` event names its run and robot: the run is a robot's,
+    reached by the robot's site, not by its leg nodes, so a caller that does
+    not reach the robot is not told the run (nor, with no robot named, is
+    any limited caller).  The robot itself is for this check only.
+    """
+    data = entry.data
+    if entry.kind != "nv" or not ({"run", "robot"} & data.keys()):
+        return data
+    robot = data.get("robot")
+    shown = {k: v for k, v in data.items() if k != "robot"}
+    told = not caller.limited  # a run's event naming no robot: only the unlimited are told
+    if robot is not None:
+        told = allows(caller, Act.read, RobotRef(str(robot)))
+    if not told:
+        shown.pop("run", None)
+    return shown

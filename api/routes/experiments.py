@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query
 
-from api.auth import READ
+from api.auth import READ, CallerDep
 from api.deps import DatabaseDep, ExperimentRunsDep
 from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
 
@@ -17,6 +17,7 @@ router = APIRouter(prefix="/experiments", tags=["experiments"])
 def get_experiment(
     database: DatabaseDep,
     runs: ExperimentRunsDep,
+    caller: CallerDep,
     name: ExperimentName,
     query: Annotated[ExperimentQuery, Query()],
 ) -> ExperimentPublic:
@@ -25,8 +26,9 @@ def get_experiment(
     The same shapes as ``lom sim experiment``: every measured value beside
     the chapter's, and the series the viewer plots. A first request runs the
     simulations (about a second for gait and bandwidth, several for learning);
-    one runs at a time, and a request that would wait over a minute gets 503.
+    one runs at a time, and a request that would wait over a minute gets 503.  A robot
+    the token does not reach is answered as one not stored (404).
     """
     with database.read() as session:  # the robot is read, then the session goes back
-        key, parameters, compute = runs.plan(session, name, query)
+        key, parameters, compute = runs.plan(session, caller, name, query)
     return runs.get(name, key, parameters, compute)

@@ -12,10 +12,18 @@ from api.auth import READ, SIM, CallerDep
 from api.deps import DatabaseDep, HubDep, RunsDep
 from api.media import JSON_ONLY
 from api.routes import links
-from api.streams import LastEventIdDep, event_socket, event_stream, parse_last_event_id
-from lom.errors import Conflict, Invalid, NotFound
+from api.streams import (
+    LastEventIdDep,
+    event_socket,
+    event_stream,
+    parse_last_event_id,
+    refuse,
+    socket_caller,
+)
+from lom.access import Act, Principal, RobotRef, allows
+from lom.errors import Conflict, Invalid, LomError, NotFound
 from lom.sims import LegName, LesionSet, SimCreate, SimPublic, SimStart, SimStep
-from sim_bridge.runner import Runs
+from sim_bridge.runner import Runs, no_run
 from storage import events, variables
 from storage.events import Entry
 from storage.hub import Hub
@@ -56,7 +64,9 @@ async def create_run(
 
 @router.get("", dependencies=[READ])
 async def list_runs(runs: RunsDep, caller: CallerDep) -> dict[str, list[SimPublic]]:
-    return {"items": await runs.listing(caller.sites if caller.limited else None)}
+    """Every run of a robot the caller reaches."""
+    found = await runs.listing(caller.sites if caller.limited else None)  # narrowed in SQL
+    return {"items": [run for run in found if allows(caller, Act.read, RobotRef(run.robot))]}
 
 
 @router.get("/{run_id}", dependencies=[READ])
@@ -123,7 +133,12 @@ async def run_bandwidth(
 
 @router.put("/{run_id}/lesions/{leg}", dependencies=[SIM, *JSON_ONLY])
 async def set_lesion(
-    database: DatabaseDep, runs: RunsDep, run_id: RunId, leg: LegName, body: LesionSet
+    database: DatabaseDep,
+    runs: RunsDep,
+    run_id: RunId,
+    leg: LegName,
+    body: LesionSet,
+    caller: CallerDep,
 ) -> SimPublic:
     """Override a leg's ground contact (``on``, ``off``) or hand it back to the model: the
     leg's ``nviGroundOvr``, written as any tool would write it."""
@@ -138,7 +153,7 @@ async def set_lesion(
 
     def write() -> None:
         with database.write() as session:
-            variables.write_input(session, node, "nviGroundOvr", value, if_match=None)
+            variables.write_input(session, node, "nviGroundOvr", value, if_match=None, actor=caller)
 
     await to_thread.run_sync(write)
     return await runs.get(run_id)  # the write reaches the run as an event, before its next step
@@ -151,13 +166,18 @@ async def set_lesion(
     dependencies=[READ],
 )
 async def stream_run(
-    runs: RunsDep, hub: HubDep, run_id: RunId, request: Request, resume: LastEventIdDep
+    runs: RunsDep,
+    hub: HubDep,
+    caller: CallerDep,
+    run_id: RunId,
+    request: Request,
+    resume: LastEventIdDep,
 ) -> StreamingResponse:
     """Server-sent events: ``pose`` (legs' angles, contact, feet) every frame, ``nv`` (the
     variables that changed), ``bandwidth`` (each simulated second) and ``state``, from
     whichever process leads the run.  Each has an id: a client that reconnects with
     ``Last-Event-ID`` gets what it missed first (the last ``LOM_EVENT_RETENTION_S``)."""
-    first = await runs.get(run_id)
+    first = await reachable_run(runs, caller, run_id)
     subscription = await hub.subscribe(_run_topics(first), after=resume)
     return event_stream(request, hub, subscription, first=_snapshot(first), keep=_run_event)
 
@@ -165,22 +185,27 @@ async def stream_run(
 @router.websocket("/{run_id}/ws")
 async def run_socket(websocket: WebSocket, run_id: str) -> None:
     """The stream's messages as JSON text frames: ``{"event", "id", "data"}``; resume with
-    ``?last_event_id=``."""
+    ``?last_event_id=``.  Refused as the stream is: a run the caller does not reach is closed
+    4404 as a missing one."""
     runs: Runs = websocket.app.state.runs
     hub: Hub = websocket.app.state.hub
     try:
-        first = await runs.get(run_id)
-    except NotFound:
-        await websocket.close(code=4404, reason=f"no simulation run {run_id!r}")
-        return
-    try:
+        first = await reachable_run(runs, socket_caller(websocket), run_id)
         resume = parse_last_event_id(websocket.query_params.get("last_event_id"))
-    except Invalid as exc:
-        await websocket.close(code=4422, reason=exc.message[:120])
+    except LomError as exc:
+        await refuse(websocket, exc)
         return
     subscription = await hub.subscribe(_run_topics(first), after=resume)
     await websocket.accept()
     await event_socket(websocket, hub, subscription, first=_snapshot(first), keep=_run_event)
+
+
+async def reachable_run(runs: Runs, caller: Principal, run_id: str) -> SimPublic:
+    """The run, if ``caller`` reaches its robot: one it does not is as missing as one that is."""
+    run = await runs.get(run_id)
+    if not allows(caller, Act.read, RobotRef(run.robot)):
+        raise no_run(run_id)
+    return run
 
 
 def _snapshot(run: SimPublic) -> dict[str, Any]:

@@ -7,8 +7,9 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import StreamingResponse
 
-from api.auth import READ, WRITE, CallerDep
+from api.auth import READ, WRITE, CallerDep, demand
 from api.deps import DatabaseDep, SessionDep, SettingsDep
+from lom.access import Scope, Spanning
 from lom.transfer import Bundle, ImportReport
 from storage import bundle
 from storage.bundle_reader import read_bundle
@@ -47,9 +48,11 @@ def import_bundle(
         bundle.Mode, Query(description="create: existing ids are an error; upsert: replace them")
     ] = "create",
 ) -> ImportReport:
-    """Import nodes and device types, all or nothing."""
-    caller.require_unlimited("an import")
+    """Import nodes and device types, all or nothing; device types need the registry scope."""
+    caller.require_unlimited("an import", Spanning.bundle)
     device_types, items = read_bundle(body)
+    if device_types:
+        demand(caller, Scope.registry)
     return bundle.import_bundle(session, device_types, items, mode=mode)
 
 
@@ -61,5 +64,5 @@ def import_bundle(
 )
 def export_bundle(database: DatabaseDep, caller: CallerDep) -> StreamingResponse:
     """Every device type and node, in the shape ``POST /import`` takes back unchanged."""
-    caller.require_unlimited("an export")
+    caller.require_unlimited("an export", Spanning.bundle)
     return StreamingResponse(bundle.export_stream(database), media_type="application/json")

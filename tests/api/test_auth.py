@@ -113,7 +113,8 @@ async def test_every_write_refuses_no_token_a_bad_one_a_revoked_one_and_a_narrow
     narrow = {
         "write": make_token(database, "sim only", [Scope.sim]),
         "sim": make_token(database, "write only", [Scope.write]),
-        "admin": make_token(database, "write and sim", [Scope.write, Scope.sim]),
+        "registry": make_token(database, "write and sim", [Scope.write, Scope.sim]),
+        "admin": make_token(database, "all but admin", [Scope.write, Scope.sim, Scope.registry]),
     }
     before = snapshot()
     writes = [(m, p, s) for m, p, s in operations(app) if s != "read"]

@@ -29,3 +29,38 @@ def test_every_migration_goes_down_and_up_again(tmp_path):
     upgrade(engine)
     assert "uploads" in inspect(engine).get_table_names()
     engine.dispose()
+
+
+def test_unlimited_writers_keep_writing_the_registry_after_0010(tmp_path):
+    from sqlalchemy import insert, select
+
+    from storage.config import Settings
+    from storage.db import make_engine
+    from storage.types import utcnow
+
+    engine = make_engine(Settings(database_url=f"sqlite:///{tmp_path / 'm.db'}"))
+    upgrade(engine, "0009")
+    tokens = orm.ApiToken.__table__
+    made = {"name": "t", "secret_sha256": "0" * 64, "created_at": utcnow()}
+    with engine.begin() as connection:
+        connection.execute(
+            insert(tokens),
+            [
+                {**made, "id": "a" * 12, "scopes": ["write"], "node_prefixes": [], "sites": []},
+                {**made, "id": "b" * 12, "scopes": ["write"], "node_prefixes": ["x."], "sites": []},
+                {**made, "id": "c" * 12, "scopes": ["read"], "node_prefixes": [], "sites": []},
+            ],
+        )
+    upgrade(engine)
+    with engine.connect() as connection:
+        scopes = dict(connection.execute(select(tokens.c.id, tokens.c.scopes)).all())
+    assert scopes == {"a" * 12: ["registry", "write"], "b" * 12: ["write"], "c" * 12: ["read"]}
+    config = alembic_config()
+    with engine.begin() as connection:
+        config.attributes["connection"] = connection
+        command.downgrade(config, "0009")
+    with engine.connect() as connection:
+        assert connection.execute(
+            select(tokens.c.scopes).where(tokens.c.id == "a" * 12)
+        ).scalar() == ["write"]
+    engine.dispose()

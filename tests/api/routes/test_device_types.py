@@ -4,6 +4,8 @@ import base64
 
 import pytest
 
+from lom.access import Scope
+from tests.conftest import api_client, make_token
 from tests.factories import (
     artefact_body,
     block,
@@ -243,3 +245,85 @@ async def test_content_base64_must_be_strict_base64(client):
         json={**artefact_body(), "content_base64": payload},
     )
     assert response.status_code == 422
+
+
+async def _registry_writes(client, name):
+    """Every registry write, each aimed at a draft an admin made (type ``name``, artefact m)."""
+    await device_type(client, name, release=False, template=LEG_TEMPLATE)
+    made = await client.post(f"/device-types/{name}/performance-models", json=artefact_body("m"))
+    assert made.status_code == 201, made.text
+    artefact = f"/device-types/{name}/performance-models/m/versions/1.0.0"
+    return [
+        ("POST", "/device-types", {"name": unique("dt"), "version": "1.0.0"}, {}),
+        (
+            "PATCH",
+            f"/device-types/{name}/versions/1.0.0",
+            {"template": {"control": {"blocks": [block("injected")]}}},
+            MERGE,
+        ),
+        ("POST", f"/device-types/{name}/performance-models", artefact_body("m2"), {}),
+        ("PUT", artefact, artefact_body("m", content=b"injected"), {}),
+    ]
+
+
+async def test_registry_writes_need_the_registry_scope_and_an_unlimited_token(
+    app, client, database, snapshot
+):
+    name = unique("dt")
+    writes = await _registry_writes(client, name)
+    refused = {
+        "a limited write token": make_token(database, "tenant", [Scope.write], sites=["north"]),
+        "a limited registry token": make_token(
+            database, "tenant registrar", [Scope.registry], node_prefixes=["north."]
+        ),
+        "a plain write token": make_token(database, "integrator", [Scope.write, Scope.sim]),
+    }
+    before = snapshot()
+    for who, token in refused.items():
+        async with api_client(app, token) as c:
+            for method, path, body, headers in writes:
+                answer = await c.request(method, path, json=body, headers=headers)
+                assert answer.status_code == 403, (who, method, path, answer.text)
+                assert answer.headers["content-type"] == "application/problem+json"
+    assert snapshot() == before
+    template = (await client.get(f"/device-types/{name}/versions/1.0.0")).json()["template"]
+    assert template["control"]["blocks"][0]["name"] == "servo"  # nothing injected
+
+    registrar = make_token(database, "registrar", [Scope.registry])
+    async with api_client(app, registrar) as c:
+        for method, path, body, headers in writes:
+            answer = await c.request(method, path, json=body, headers=headers)
+            assert answer.status_code in (200, 201), (method, path, answer.text)
+        template = (await c.get(f"/device-types/{name}/versions/1.0.0")).json()["template"]
+        assert template["control"]["blocks"][0]["name"] == "injected"
+        release = await c.post(f"/device-types/{name}/versions/1.0.0/release")
+        assert release.status_code == 403  # releasing stays the admin's
+        assert "'admin' scope" in release.json()["detail"]
+
+
+async def test_a_limited_admin_may_not_release_or_deprecate(app, client, database, snapshot):
+    name = unique("dt")
+    await device_type(client, name, "1.0.0")
+    await device_type(client, name, "2.0.0", release=False)
+    artefacts = f"/device-types/{name}/performance-models"
+    for model in ("draft", "released"):
+        made = await client.post(artefacts, json=artefact_body(model))
+        assert made.status_code == 201, made.text
+    assert (await client.post(f"{artefacts}/released/versions/1.0.0/release")).status_code == 200
+    paths = [
+        f"/device-types/{name}/versions/2.0.0/release",
+        f"/device-types/{name}/versions/1.0.0/deprecate",
+        f"{artefacts}/draft/versions/1.0.0/release",
+        f"{artefacts}/released/versions/1.0.0/deprecate",
+    ]
+    limited = make_token(database, "site admin", [Scope.admin], sites=["north"])
+    before = snapshot()
+    async with api_client(app, limited) as c:
+        for path in paths:
+            answer = await c.post(path)
+            assert answer.status_code == 403, (path, answer.text)
+            assert "spans every node" in answer.json()["detail"]
+        assert (await c.get(f"/device-types/{name}")).status_code == 200  # reading is open
+    assert snapshot() == before
+    for path in paths:  # the same, by an admin limited to nothing
+        assert (await client.post(path)).status_code == 200, path

@@ -2,6 +2,10 @@
 
 import pytest
 
+from lom.access import Scope
+from sim_bridge.seed import seed
+from tests.conftest import api_client, make_token
+
 pytestmark = pytest.mark.anyio
 
 
@@ -49,3 +53,28 @@ async def test_bad_input_is_refused(client, lab, path, params, status, field):
     assert r.status_code == status, r.text
     assert r.headers["content-type"] == "application/problem+json"
     assert r.json()["field"] == field
+
+
+async def test_a_limited_token_runs_them_only_on_robots_it_reaches(app, client, database):
+    params = {"robot": "elma", "seconds": 10}
+    missing = {}
+    for name in ("gait", "bandwidth"):  # nothing seeded yet
+        answer = await client.get(f"/experiments/{name}", params=params)
+        assert answer.status_code == 404
+        missing[name] = answer.json()
+    with database.write() as s:
+        seed(s, app.state.blobs)
+    north = make_token(database, "north", [Scope.read], sites=["north"])
+    by_prefix = make_token(database, "elma nodes", [Scope.read], node_prefixes=["elma-"])
+    for token in (north, by_prefix):  # a robot is reached by its site
+        async with api_client(app, token) as c:
+            for name in ("gait", "bandwidth"):
+                refused = await c.get(f"/experiments/{name}", params=params)
+                assert refused.status_code == 404, refused.text
+                assert refused.json() == missing[name]  # no telling it is there
+            learning = await c.get("/experiments/learning", params={"seeds": 1, "steps": 50})
+            assert learning.status_code == 200  # no robot in it
+    async with api_client(app, make_token(database, "elma", [Scope.read], sites=["elma"])) as c:
+        reached = await c.get("/experiments/gait", params=params)
+    assert reached.status_code == 200, reached.text
+    assert reached.json()["parameters"] == params

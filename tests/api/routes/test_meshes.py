@@ -7,9 +7,11 @@ import pygltflib
 import pytest
 import trimesh
 
+from lom.access import Scope
 from models3d import elma, kinematics
 from sim_bridge.seed import seed
 from storage import variables
+from tests.conftest import api_client, make_token
 from tests.factories import problem_fields
 from tests.gltf_validator import assert_valid
 
@@ -203,3 +205,31 @@ async def test_a_mesh_in_millimetres_is_drawn_in_metres(client, seeded):
     got = await client.get("/nodes/elma-leg-l1/localisation/mesh", params={"format": "stl"})
     mesh = trimesh.load(io.BytesIO(got.content), file_type="stl")
     assert np.allclose(mesh.extents, (0.1, 0.1, 0.1), atol=1e-6)
+
+
+async def test_a_token_out_of_a_robots_reach_gets_none_of_its_poses_scene_or_animation(
+    app, client, database, seeded, snapshot
+):
+    samples = {"samples": [{"t": 1.0, "node": "elma-leg-l1", "joints": {"alpha": 5.0}}]}
+    assert (await client.post("/robots/elma/poses", json=samples)).status_code == 201
+    calls = [
+        ("GET", "/robots/elma/scene.glb"),
+        ("GET", "/robots/elma/scene.stl"),
+        ("GET", "/robots/elma/animation.glb"),
+        ("POST", "/robots/elma/poses"),
+    ]
+    north = make_token(database, "north", [Scope.sim], sites=["north"])
+    by_prefix = make_token(database, "elma nodes", [Scope.sim], node_prefixes=["elma-"])
+    before = snapshot()
+    for token in (north, by_prefix):  # a robot is reached by its site, not its nodes' ids
+        async with api_client(app, token) as c:
+            for method, path in calls:
+                answer = await c.request(method, path, json=samples if method == "POST" else None)
+                assert answer.status_code == 403, (method, path, answer.text)
+                assert answer.json()["field"] == "robot"
+            assert (await c.head("/robots/elma/scene.glb")).status_code == 403
+    assert snapshot() == before
+    async with api_client(app, make_token(database, "elma", [Scope.sim], sites=["elma"])) as c:
+        for method, path in calls:
+            answer = await c.request(method, path, json=samples if method == "POST" else None)
+            assert answer.status_code in (200, 201), (method, path, answer.text)

@@ -4,11 +4,14 @@ Running ones (a driver on its own thread) are tested against a real server in
 tests/e2e/test_sims_live.py; here the test's single connection is shared.
 """
 
+from typing import Any
+
 import pytest
 
+from lom.access import Scope
 from models3d import elma as geometry
 from sim_bridge.seed import seed
-from tests.conftest import socket_close_code
+from tests.conftest import api_client, make_token, socket_answer, socket_close_code
 from tests.factories import problem_fields
 
 pytestmark = pytest.mark.anyio
@@ -239,3 +242,61 @@ async def test_a_run_socket_with_a_bad_event_id_is_closed_with_4422(client, seed
     run = await create(client)
     path = f"/api/v1/sims/{run['id']}/ws"
     assert await socket_close_code(app, path, "last_event_id=-3") == 4422
+
+
+def closed(sent: list[dict[str, Any]]) -> tuple[int, str]:
+    """The code and reason of a socket closed before it was accepted."""
+    assert sent, "nothing sent"
+    assert sent[0]["type"] == "websocket.close", sent
+    return sent[0]["code"], sent[0].get("reason", "")
+
+
+@pytest.mark.parametrize("reads_need_token", [False, True])
+async def test_a_run_socket_out_of_reach_is_closed_as_a_missing_run(
+    app_with, database, admin_token, reads_need_token
+):
+    app = app_with(reads_need_token=reads_need_token)
+    with database.write() as s:
+        seed(s, app.state.blobs)
+    async with api_client(app, admin_token) as admin:
+        run = await create(admin)
+    elsewhere = make_token(database, "north", [Scope.read], sites=["north"])
+    by_prefix = make_token(database, "elma nodes", [Scope.sim], node_prefixes=["elma-"])
+    at_elma = make_token(database, "elma", [Scope.read], sites=["elma"])
+    path = f"/api/v1/sims/{run['id']}/ws"
+
+    missing = closed(await socket_answer(app, "/api/v1/sims/sim-999999/ws", admin_token))
+    assert missing == (4404, "no simulation run 'sim-999999'")
+    for token in (elsewhere, by_prefix):  # a robot is reached by its site
+        code, reason = closed(await socket_answer(app, path, token))
+        assert (code, reason) == (4404, f"no simulation run {run['id']!r}")
+        async with api_client(app, token) as c:
+            twin = await c.get(f"/sims/{run['id']}/stream")
+        assert twin.status_code == 404
+        assert twin.json()["detail"] == reason
+
+    sent = await socket_answer(app, path, at_elma)
+    assert sent[0]["type"] == "websocket.accept"
+    assert '"event":"state"' in sent[1]["text"]
+    assert run["id"] in sent[1]["text"]
+    anonymous = await socket_answer(app, path)
+    if reads_need_token:
+        assert closed(anonymous)[0] == 1008  # refused by the token check, as any request
+    else:
+        assert anonymous[0]["type"] == "websocket.accept"
+
+
+async def test_a_limited_token_lists_and_reads_only_the_runs_of_its_robots(
+    app, client, seeded, database
+):
+    run = await create(client)
+    north = make_token(database, "north", [Scope.read], sites=["north"])
+    by_prefix = make_token(database, "elma nodes", [Scope.read], node_prefixes=["elma-"])
+    at_elma = make_token(database, "elma", [Scope.read], sites=["elma", "north"])
+    for token in (north, by_prefix):
+        async with api_client(app, token) as c:
+            assert (await c.get("/sims")).json() == {"items": []}
+            assert (await c.get(f"/sims/{run['id']}")).status_code == 404
+    async with api_client(app, at_elma) as c:
+        assert [r["id"] for r in (await c.get("/sims")).json()["items"]] == [run["id"]]
+        assert (await c.get(f"/sims/{run['id']}")).status_code == 200

@@ -4,7 +4,9 @@ import json
 
 import pytest
 
+from lom.access import Scope
 from sim_bridge.seed import seed
+from tests.conftest import api_client, make_token
 from tests.factories import edge, feature, node, problem_fields, tag, wipe
 
 pytestmark = pytest.mark.anyio
@@ -139,3 +141,19 @@ async def test_malformed_and_unknown_fields_in_bundles(client):
     assert unknown.status_code == 422
     assert problem_fields(unknown) == ["extra"]
     assert json.loads(unknown.text)["status"] == 422
+
+
+async def test_a_bundle_with_device_types_needs_the_registry_scope(app, client, database, snapshot):
+    with database.write() as s:
+        seed(s, app.state.blobs)
+    exported = (await client.get("/export")).json()
+    writer = make_token(database, "integrator", [Scope.write])
+    before = snapshot()
+    async with api_client(app, writer) as c:
+        wiped_types = {"device_types": exported["device_types"], "nodes": []}
+        refused = await c.post("/import", json=wiped_types, params={"mode": "upsert"})
+        assert refused.status_code == 403, refused.text
+        assert "registry" in refused.json()["detail"]
+        assert snapshot() == before
+        plain = await c.post("/import", json={"nodes": [{"id": "plain-1", "name": "P"}]})
+        assert plain.status_code == 200, plain.text  # nodes alone are a writer's
