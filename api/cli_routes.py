@@ -10,6 +10,7 @@ from pydantic import ValidationError
 from rich.console import Console
 
 from api.cli_mesh import fail
+from lom.access import SYSTEM
 from lom.agents import AgentPublic, AgentTask
 from lom.errors import LomError, from_validation
 from lom.routes import MAX_K, Route
@@ -72,10 +73,10 @@ def _send(task: AgentTask, as_json: bool) -> None:
     jobs = AgentJobs(database, max_budget=settings.agent_max_budget, threaded=False)
     try:
         with database.write() as session:
-            job_id, _ = jobs.submit(session, task)
-        jobs.start(job_id, task, task.budget or settings.agent_max_budget)
+            job_id, _ = jobs.submit(session, task, sender=SYSTEM)  # the server's own job
+        jobs.start(job_id, task, task.budget or settings.agent_max_budget, reach=SYSTEM.reach)
         with database.read() as session:
-            job = agents.get(session, job_id)
+            job = agents.get(session, job_id, SYSTEM)
     except LomError as exc:
         fail(exc)
     finally:

@@ -13,6 +13,12 @@ route: the same cost as the central search.  A visit costs one unit of
 budget; when the budget runs out before the task is done, the agent says
 so.  Nodes out of service are visited (the agent must read one to learn
 that) but never passed through.
+
+A node the reader does not find (deleted since a neighbour named it, or
+outside the reach of the token that sent the agent) is no visit: the agent
+passes over it as if it had never been named, and lists it nowhere.  An
+agent sent by a limited token reads only nodes within its reach, and hears
+of no exit out of it, so its trace and result hold none of the others.
 """
 
 from __future__ import annotations
@@ -82,6 +88,13 @@ class AgentPublic(Model):
     trace: Annotated[list[str], Field(description="Nodes visited, in order")]
     created_at: UtcDatetime
     updated_at: UtcDatetime
+    limited_to_reach: Annotated[
+        bool,
+        Field(
+            description="True when the token that sent it is limited to some nodes (by id "
+            "prefix or site): the agent walked only the nodes it reaches, as if no other existed"
+        ),
+    ] = False
 
 
 # ---------------------------------------------------------------------- what a node tells
@@ -167,11 +180,11 @@ def run(
             )
         view = read(node_id)
         state.visited.add(node_id)
+        if view is None:
+            continue  # gone since a neighbour named it, or out of reach: as never named
         state.trace.append(node_id)
         if progress is not None and len(state.trace) % every == 0:
             progress(len(state.trace), state.trace)
-        if view is None:
-            continue  # removed since a neighbour named it
         found = _satisfies(task, view)
         if found is not None and view.in_service:
             return Outcome(

@@ -13,6 +13,10 @@ from lom.types import Model
 MAX_K: Final = 10
 """Most alternative routes one request may ask for (Yen's cost grows with k)."""
 MAX_HOPS: Final = 10_000
+LIMITED: Final = (
+    "True when the caller's token is limited to some nodes (by id prefix or site): only the "
+    "nodes it reaches counted, as if no other existed"
+)
 
 
 class RouteLeg(Model):
@@ -65,13 +69,32 @@ class RouteAnswer(Route):
         list[Route], Field(description="With k > 1: the 2nd to k-th best loopless routes")
     ] = Field(default_factory=list)
     adjacency_revision: Annotated[int, Field(description="Adjacency revision searched")]
+    limited_to_reach: Annotated[
+        bool,
+        Field(
+            description="True when the caller's token is limited to some nodes (by id prefix "
+            "or site): the search used only the nodes it reaches, as if no other existed, so "
+            "a route through any other is not found"
+        ),
+    ] = False
 
 
 class RouteGraphPublic(Model):
+    """The graph the searches use; for a limited token, only the part it reaches."""
+
     revision: Annotated[int, Field(description="Adjacency revision the graph holds")]
-    nodes: int
-    arcs: int
-    landmarks: Annotated[int, Field(description="Landmarks in use (fewer while computing)")]
-    landmarks_wanted: int
-    stale_landmarks: int
-    bytes: Annotated[int, Field(description="Memory held by the graph's arrays")]
+    nodes: Annotated[int, Field(description="Nodes (a limited token's: those it reaches)")]
+    arcs: Annotated[
+        int, Field(description="Arcs (a limited token's: those with both ends within reach)")
+    ]
+    landmarks: Annotated[
+        int | None,
+        Field(description="Landmarks in use (fewer while computing); null for a limited token"),
+    ]
+    landmarks_wanted: Annotated[int | None, Field(description="Null for a limited token")]
+    stale_landmarks: Annotated[int | None, Field(description="Null for a limited token")]
+    bytes: Annotated[
+        int | None,
+        Field(description="Memory held by the graph's arrays; null for a limited token"),
+    ]
+    limited_to_reach: Annotated[bool, Field(description=LIMITED)] = False

@@ -19,55 +19,60 @@ from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from lom import agents
+from lom.access import Principal, Reach
 from lom.adjacency import EDGE_KINDS
 from lom.agents import AgentPublic, AgentTask, Exit, NodeView, Outcome
 from lom.errors import Invalid, LomError, NotFound
 from storage import orm
 from storage.db import Database
+from storage.nodes import reaches
+from storage.transfers import require_opener
 from storage.types import utcnow
 
 PROGRESS_EVERY: Final = 500
 """Visits between two progress writes."""
+JOB_ID_BYTES: Final = 16
+"""128 random bits: a job sent without a token is read by whoever holds its id."""
 log = logging.getLogger(__name__)
 
 
-_WAY = (orm.Edge.difficulty, orm.Edge.kind, orm.Edge.step_free, orm.Edge.label)
+def view(session: Session, node_id: str, reach: Reach | None = None) -> NodeView | None:
+    """What an agent learns at ``node_id``: its exits, features and tags (None: no such node).
 
-
-def view(session: Session, node_id: str) -> NodeView | None:
-    """What an agent learns at ``node_id``: its exits, features and tags (None: no such node)."""
-    node = session.execute(
-        select(orm.Node.pk, orm.Node.name, orm.Node.floor, orm.Node.in_service).where(
-            orm.Node.id == node_id
-        )
-    ).one_or_none()
+    With a ``reach`` (the limited token's that sent it), a node outside it is
+    as absent, and so is every exit towards one: the agent never hears of it.
+    """
+    found = select(orm.Node.pk, orm.Node.name, orm.Node.floor, orm.Node.in_service).where(
+        orm.Node.id == node_id
+    )
+    node = session.execute(found if reach is None else found.where(reaches(reach))).one_or_none()
     if node is None:
         return None
+    ahead = (
+        select(
+            orm.Edge.dst_id, orm.Edge.difficulty, orm.Edge.kind, orm.Edge.step_free, orm.Edge.label
+        )
+        .where(orm.Edge.src_pk == node.pk)
+        .order_by(orm.Edge.position)
+    )
+    if reach is not None:  # the far end must be within reach too
+        ahead = ahead.join(orm.Node, orm.Node.id == orm.Edge.dst_id).where(reaches(reach))
     exits = [
         Exit(dst, float(w), kind, bool(sf), label, node_id, reversed=False)
-        for dst, w, kind, sf, label in session.execute(
-            select(
-                orm.Edge.dst_id,
-                orm.Edge.difficulty,
-                orm.Edge.kind,
-                orm.Edge.step_free,
-                orm.Edge.label,
-            )
-            .where(orm.Edge.src_pk == node.pk)
-            .order_by(orm.Edge.position)
-        )
+        for dst, w, kind, sf, label in session.execute(ahead)
     ]
     # a neighbour's two-way edge towards this node is a way back to that neighbour
+    back = (
+        select(orm.Node.id, orm.Edge.difficulty, orm.Edge.kind, orm.Edge.step_free, orm.Edge.label)
+        .join(orm.Node, orm.Node.pk == orm.Edge.src_pk)
+        .where(orm.Edge.dst_id == node_id, orm.Edge.direction == "both")
+        .order_by(orm.Node.id, orm.Edge.position)
+    )
+    if reach is not None:  # the neighbour is the edge's owner
+        back = back.where(reaches(reach))
     exits += [
         Exit(owner, float(w), kind, bool(sf), label, owner, reversed=True)
-        for owner, w, kind, sf, label in session.execute(
-            select(
-                orm.Node.id, orm.Edge.difficulty, orm.Edge.kind, orm.Edge.step_free, orm.Edge.label
-            )
-            .join(orm.Node, orm.Node.pk == orm.Edge.src_pk)
-            .where(orm.Edge.dst_id == node_id, orm.Edge.direction == "both")
-            .order_by(orm.Node.id, orm.Edge.position)
-        )
+        for owner, w, kind, sf, label in session.execute(back)
     ]
     features = [
         {"guid": guid, "kind": kind, "label": label, "node": node_id}
@@ -81,11 +86,22 @@ def view(session: Session, node_id: str) -> NodeView | None:
     return NodeView(node_id, node.name, node.floor, bool(node.in_service), exits, features, tags)
 
 
-def get(session: Session, job_id: str) -> AgentPublic:
+def get(session: Session, job_id: str, caller: Principal) -> AgentPublic:
+    """The job, for the caller that sent it; anyone else is told, alike, that there is none.
+
+    A job whose row names no sender (one from before jobs had owners) is
+    nobody's, as a transfer session is: no caller reads it, not even one
+    without a token.  ``limited_to_reach`` is the sender's: only the sender
+    reads a job, and a token's reach never changes, so it is the reach the
+    agent walked in.
+    """
+    missing = NotFound(f"no agent {job_id!r}", loc=("id",))
     row = session.get(orm.AgentJob, job_id)
     if row is None:
-        raise NotFound(f"no agent {job_id!r}", loc=("id",))
-    return AgentPublic.model_validate(row, from_attributes=True)
+        raise missing
+    require_opener(caller, row.token_id, missing)
+    job = AgentPublic.model_validate(row, from_attributes=True)
+    return job.model_copy(update={"limited_to_reach": True}) if caller.limited else job
 
 
 class AgentJobs:
@@ -100,11 +116,18 @@ class AgentJobs:
         self._closed = threading.Event()
 
     def submit(
-        self, session: Session, task: AgentTask, *, token_id: str | None = None
+        self, session: Session, task: AgentTask, *, sender: Principal
     ) -> tuple[str, threading.Event]:
         """Check and record the task in ``session``'s transaction; run it once that commits.
 
-        Returns the job id and an event set when the agent stops.
+        The job is ``sender``'s alone: its row records the sender's
+        :attr:`Principal.key`, and only that key reads it (there is no default:
+        a job is never anyone's by omission).  An edge kind to avoid that is
+        not a standard one must be on some edge, but not for a limited sender:
+        whether an edge outside its reach has a kind is not its to learn, so
+        any well-formed kind is accepted (avoiding one no edge it reaches has
+        avoids nothing).  Returns the job id and an event set when the agent
+        stops.
         """
         budget = task.budget or self._max_budget
         if budget > self._max_budget:
@@ -120,11 +143,11 @@ class AgentJobs:
         ):
             raise NotFound(f"no node {task.to!r}", loc=("to",))
         unknown = sorted(set(task.avoid) - set(EDGE_KINDS))
-        if unknown:
+        if unknown and not sender.limited:
             present = set(session.scalars(select(orm.Edge.kind).where(orm.Edge.kind.in_(unknown))))
             if missing := [k for k in unknown if k not in present]:
                 raise Invalid(f"unknown edge kind {missing[0]!r}", loc=("avoid",))
-        job_id = secrets.token_hex(16)
+        job_id = secrets.token_hex(JOB_ID_BYTES)
         now = utcnow()
         session.execute(
             insert(orm.AgentJob),
@@ -140,7 +163,7 @@ class AgentJobs:
                     "trace": [],
                     "created_at": now,
                     "updated_at": now,
-                    "token_id": token_id,
+                    "token_id": sender.key,
                 }
             ],
         )
@@ -148,14 +171,19 @@ class AgentJobs:
         self._done[job_id] = done
         return job_id, done
 
-    def start(self, job_id: str, task: AgentTask, budget: int) -> None:
-        """Run the recorded job (after its row committed)."""
+    def start(self, job_id: str, task: AgentTask, budget: int, *, reach: Reach | None) -> None:
+        """Run the recorded job (after its row committed), within ``reach`` (None: every node).
+
+        ``reach`` is the sender's :attr:`Principal.reach`, never left out by default.
+        """
         done = self._done.pop(job_id, threading.Event())
         if not self._threaded:
-            self._run(job_id, task, budget, done)
+            self._run(job_id, task, budget, done, reach)
             return
         worker = threading.Thread(
-            target=self._run, args=(job_id, task, budget, done), name=f"agent-{job_id[:8]}"
+            target=self._run,
+            args=(job_id, task, budget, done, reach),
+            name=f"agent-{job_id[:8]}",
         )
         self._threads = [t for t in self._threads if t.is_alive()] + [worker]
         worker.start()
@@ -165,11 +193,21 @@ class AgentJobs:
         for worker in self._threads:
             worker.join(timeout=30)
 
-    def _run(self, job_id: str, task: AgentTask, budget: int, done: threading.Event) -> None:
+    def _run(
+        self,
+        job_id: str,
+        task: AgentTask,
+        budget: int,
+        done: threading.Event,
+        reach: Reach | None,
+    ) -> None:
+        def read(node_id: str) -> NodeView | None:
+            return self._read(node_id, reach)
+
         try:
             try:
                 outcome = agents.run(
-                    task, budget, self._read, progress=self._progress(job_id), every=PROGRESS_EVERY
+                    task, budget, read, progress=self._progress(job_id), every=PROGRESS_EVERY
                 )
             except _Stopped:
                 outcome = Outcome("failed", 0, [], message="the server stopped the agent")
@@ -182,11 +220,11 @@ class AgentJobs:
         finally:
             done.set()
 
-    def _read(self, node_id: str) -> NodeView | None:
+    def _read(self, node_id: str, reach: Reach | None) -> NodeView | None:
         if self._closed.is_set():
             raise _Stopped
         with self._database.read() as session:
-            return view(session, node_id)
+            return view(session, node_id, reach)
 
     def _progress(self, job_id: str) -> Callable[[int, list[str]], None]:
         def report(visits: int, trace: list[str]) -> None:

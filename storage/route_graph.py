@@ -16,6 +16,7 @@ import ctypes
 import gc
 import logging
 import threading
+from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -28,13 +29,18 @@ from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import ClauseElement
 
+from lom.access import Reach
 from lom.routing import landmarks as lm
 from lom.routing.graph import EdgeSpec, EdgeTable, Graph
 from lom.routing.search import Constraints, Router
-from storage import adjacency, orm
+from storage import adjacency, nodes, orm
 from storage.db import Database
 
 MANY_NODES: Final = 300_000
+SiteKey = tuple[tuple[str, ...], int]
+"""Sites, and the adjacency revision their node sets were read at."""
+SITE_SETS_KEPT: Final = 16
+"""Sites' node sets kept for limited callers' searches (each 20-odd bytes a node)."""
 """Above this, 8 landmarks by default rather than 16: 64 bytes a node less, ~1.5x slower."""
 LOAD_BATCH: Final = 100_000
 """Edge rows read per batch while loading, to bound the memory a load takes."""
@@ -45,13 +51,44 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
 class GraphStatus:
+    """The graph's revision and size; for a limited caller, the size of its reach only.
+
+    What tells the whole graph's size (its landmarks, wanted by size, and
+    its memory) is None for a limited caller.
+    """
+
     revision: int
     nodes: int
     arcs: int
-    landmarks: int
-    landmarks_wanted: int
-    stale_landmarks: int
-    bytes: int
+    landmarks: int | None
+    landmarks_wanted: int | None
+    stale_landmarks: int | None
+    bytes: int | None
+    limited_to_reach: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Usable:
+    """The nodes a search may pass (``ok``) and those that exist for it (``alive``).
+
+    For an unlimited caller, the graph's own masks; for a limited one, the
+    same masks with every node outside its reach cleared, so a search
+    neither passes those nodes nor learns they are there.
+    """
+
+    ok: npt.NDArray[np.uint8]
+    alive: npt.NDArray[np.uint8]
+    limited: bool
+
+
+def usable(graph: Graph, reach: Reach | None, sited: npt.NDArray[np.bytes_] | None) -> Usable:
+    """What a caller of ``reach`` may search (``sited``: :meth:`RouteGraph.in_sites` of it)."""
+    if reach is None:
+        return Usable(graph.node_ok, graph.alive, limited=False)
+    prefixes, _ = reach
+    ids = sited if sited is not None else _ascii([])
+    ok, alive = graph.restricted(graph.among(prefixes, ids))
+    return Usable(ok, alive, limited=True)
 
 
 class RouteGraph:
@@ -75,6 +112,8 @@ class RouteGraph:
         self._background = background
         self._closed = False
         self._worker: threading.Thread | None = None
+        self._sites: OrderedDict[SiteKey, npt.NDArray[np.bytes_]] = OrderedDict()
+        self._sites_lock = threading.Lock()
         if background and preload:
             self._start_worker()
 
@@ -92,6 +131,31 @@ class RouteGraph:
         if self._worker is not None:
             self._worker.join(timeout=30)
 
+    def in_sites(self, session: Session, reach: Reach | None) -> npt.NDArray[np.bytes_] | None:
+        """Ids of the nodes in the sites ``reach`` names (None: no reach), as of ``session``.
+
+        Read in one indexed query and kept per (sites, adjacency revision):
+        moving a node to another site moves that revision (storage.nodes),
+        so a kept answer is never stale, and a tenant's every search after
+        the first costs one revision probe.
+        """
+        if reach is None:
+            return None
+        _, sites = reach
+        if not sites:
+            return _ascii([])
+        key = (tuple(sorted(sites)), adjacency.revision(session))
+        with self._sites_lock:
+            if (kept := self._sites.get(key)) is not None:
+                self._sites.move_to_end(key)
+                return kept
+        found = _ascii(session.scalars(select(orm.Node.id).where(nodes.reaches(((), sites)))).all())
+        with self._sites_lock:
+            self._sites[key] = found
+            while len(self._sites) > SITE_SETS_KEPT:
+                self._sites.popitem(last=False)
+        return found
+
     @contextmanager
     def routing(self, session: Session) -> Iterator[Router]:
         """The router, current with the revision ``session`` sees, held for one search."""
@@ -104,8 +168,22 @@ class RouteGraph:
     def revision(self) -> int:
         return self._revision
 
-    def status(self, session: Session) -> GraphStatus:
+    def status(self, session: Session, reach: Reach | None = None) -> GraphStatus:
+        """The graph's size and landmarks; for a limited ``reach``, its nodes and arcs only."""
+        sited = self.in_sites(session, reach)
         with self.routing(session) as router:
+            if reach is not None:
+                within = usable(router.graph, reach, sited)
+                return GraphStatus(
+                    revision=self._revision,
+                    nodes=int(np.count_nonzero(within.alive)),
+                    arcs=router.graph.arcs_among(within.alive),
+                    landmarks=None,
+                    landmarks_wanted=None,
+                    stale_landmarks=None,
+                    bytes=None,
+                    limited_to_reach=True,
+                )
             marks = router.landmarks
             return GraphStatus(
                 revision=self._revision,

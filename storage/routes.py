@@ -1,7 +1,8 @@
 """Route requests: search the in-memory graph, then dress the answer from the database.
 
 The search holds the graph's lock only while it runs; names, floors and
-edge labels are read afterwards, for the route's own nodes only.
+edge labels are read afterwards, for the route's own nodes only.  A
+limited caller's search runs over the nodes it reaches alone.
 """
 
 from __future__ import annotations
@@ -12,14 +13,15 @@ from dataclasses import dataclass
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from lom.access import Reach
 from lom.adjacency import EDGE_KINDS
 from lom.errors import Invalid, Issue, NoRoute, NotFound
 from lom.routes import Route, RouteAnswer, RouteLeg, walk
 from lom.routing.graph import Arc
 from lom.routing.search import Constraints, Router
 from lom.routing.steps import Place
-from storage import orm
-from storage.route_graph import RouteGraph
+from storage import orm, route_graph
+from storage.route_graph import RouteGraph, Usable
 
 
 @dataclass(frozen=True, slots=True)
@@ -39,12 +41,21 @@ def route(
     constraints: Constraints,
     *,
     k: int = 1,
+    reach: Reach | None = None,
 ) -> RouteAnswer:
-    """The ``k`` least-difficulty routes from ``start`` to ``end``, best first; exact."""
-    found = search(session, graphs, start, end, constraints, k=k)
+    """The ``k`` least-difficulty routes from ``start`` to ``end``, best first; exact.
+
+    With a ``reach`` (a limited caller's), only the nodes within it are
+    searched: the others are as absent, so a route through them is not found
+    and no answer (nor the reason there is none) names them.
+    """
+    found = search(session, graphs, start, end, constraints, k=k, reach=reach)
     routes = dress(session, found)
     return RouteAnswer(
-        **routes[0].model_dump(), alternatives=routes[1:], adjacency_revision=found.revision
+        **routes[0].model_dump(),
+        alternatives=routes[1:],
+        adjacency_revision=found.revision,
+        limited_to_reach=reach is not None,
     )
 
 
@@ -56,10 +67,12 @@ def search(
     constraints: Constraints,
     *,
     k: int = 1,
+    reach: Reach | None = None,
 ) -> Found:
+    sited = graphs.in_sites(session, reach)  # before the lock: searches wait on it
     with graphs.routing(session) as router:
         graph = router.graph
-        check_kinds(router, constraints.avoid)
+        check_kinds(router, constraints.avoid, limited=reach is not None)
         s, t = graph.index(start), graph.index(end)
         missing = [
             Issue((where,), f"no node {node!r}")
@@ -70,11 +83,13 @@ def search(
             raise NotFound(missing[0].message, issues=missing)
         assert s is not None
         assert t is not None
-        paths = router.k_shortest(s, t, k, constraints) if k > 1 else []
-        if k == 1 and (best := router.shortest(s, t, constraints)) is not None:
+        within = route_graph.usable(graph, reach, sited)
+        ok = within.ok if within.limited else None  # None: the graph's own, as ever
+        paths = router.k_shortest(s, t, k, constraints, node_ok=ok) if k > 1 else []
+        if k == 1 and (best := router.shortest(s, t, constraints, node_ok=ok)) is not None:
             paths = [best]
         if not paths:
-            raise explain(router, s, t, start, end, constraints)
+            raise explain(router, s, t, start, end, constraints, within)
         out = []
         for path in paths:
             legs = []
@@ -92,7 +107,16 @@ def search(
         return Found(paths=out, revision=graphs.revision)
 
 
-def check_kinds(router: Router, kinds: frozenset[str]) -> None:
+def check_kinds(router: Router, kinds: frozenset[str], *, limited: bool) -> None:
+    """Refuse an edge kind no edge has, naming those there are; a limited caller, never.
+
+    Whether some edge has a kind would tell a limited caller of edges outside
+    its reach (another tenant's custom kinds), so for it every well-formed
+    kind is accepted: avoiding a kind no edge within its reach has avoids
+    nothing, exactly as avoiding one no edge has at all.
+    """
+    if limited:
+        return
     unknown = sorted(k for k in kinds if k not in EDGE_KINDS and not router.graph.known_kind(k))
     if unknown:
         known = sorted(set(EDGE_KINDS) | set(router.graph.kinds))
@@ -102,32 +126,48 @@ def check_kinds(router: Router, kinds: frozenset[str]) -> None:
 
 
 def explain(
-    router: Router, s: int, t: int, start: str, end: str, constraints: Constraints
+    router: Router,
+    s: int,
+    t: int,
+    start: str,
+    end: str,
+    constraints: Constraints,
+    within: Usable,
 ) -> NoRoute:
-    """Why there is no route: which constraint (or which closed node) cut it off."""
+    """Why there is no route: which constraint (or which closed node) cut it off.
+
+    Every search here sees only ``within``: for a limited caller, a node
+    outside its reach is as absent, never named, never counted.
+    """
     graph = router.graph
+    ok, alive = within.ok, within.alive
+    nothing = NoRoute(
+        f"no route from {start} to {end} at all: nothing connects them this way",
+        extra={"cut_off_by": []},
+    )
     for node, name in ((s, start), (t, end)):
-        if not graph.node_ok[node]:
+        if not alive[node]:  # outside the reach since it was checked: as absent
+            return nothing
+        if not ok[node]:
             return NoRoute(
                 f"{name} is out of service",
                 loc=("from" if node == s else "to",),
                 extra={"cut_off_by": ["out_of_service"], "out_of_service": [name]},
             )
-    free = router.shortest(s, t, Constraints(), node_ok=graph.alive)
+    free = router.shortest(s, t, Constraints(), node_ok=alive)
     if free is None:
-        return NoRoute(
-            f"no route from {start} to {end} at all: nothing connects them this way",
-            extra={"cut_off_by": []},
-        )
-    closed = [graph.names.name(i) for i in free.nodes if not graph.node_ok[i]]
-    if router.shortest(s, t, Constraints()) is None:
+        return nothing
+    closed = [graph.names.name(i) for i in free.nodes if not ok[i]]
+    if router.shortest(s, t, Constraints(), node_ok=ok) is None:
         return NoRoute(
             f"every route from {start} to {end} passes a node out of service "
             f"(the best one passes {', '.join(closed)})",
             extra={"cut_off_by": ["out_of_service"], "out_of_service": closed},
         )
     active = constraints.active()
-    cutting = [c for c in active if router.shortest(s, t, constraints.relaxed(c)) is not None]
+    cutting = [
+        c for c in active if router.shortest(s, t, constraints.relaxed(c), node_ok=ok) is not None
+    ]
     names = cutting or active
     said = {
         "step_free": "is step-free",
@@ -142,9 +182,9 @@ def explain(
     else:
         then = "only dropping them all finds one"
     extra: dict[str, object] = {"cut_off_by": names}
-    opened = router.shortest(s, t, constraints, node_ok=graph.alive)
+    opened = router.shortest(s, t, constraints, node_ok=alive)
     if opened is not None:  # the constraints leave a way, but through closed nodes
-        shut = [graph.names.name(i) for i in opened.nodes if not graph.node_ok[i]]
+        shut = [graph.names.name(i) for i in opened.nodes if not ok[i]]
         extra = {"cut_off_by": [*names, "out_of_service"], "out_of_service": shut}
         then += f"; so would reopening {', '.join(shut)}"
     return NoRoute(

@@ -2,7 +2,14 @@
 
 import json
 
+import pytest
+
 from api.cli import app
+from lom.access import SYSTEM, Principal
+from lom.errors import NotFound
+from storage import agents, orm
+from storage.config import get_settings
+from storage.db import Database
 from tests.test_cli import runner
 
 
@@ -33,6 +40,22 @@ def test_agent_locate_finds_the_tag(cli_db):
     assert "found at lab-store" in out
     job = json.loads(run("agent", "nearest", "telephone", "--from", "lab-access", "--json"))
     assert job["result"]["found"]["node"] == "lab-office"
+
+
+def test_an_agent_sent_from_the_command_line_is_the_servers_own(cli_db):
+    seeded()
+    job = json.loads(run("agent", "locate", "tag-1001", "--from", "seminar-room", "--json"))
+    database = Database.open(get_settings())
+    try:
+        with database.read() as session:
+            row = session.get(orm.AgentJob, job["id"])
+            assert row is not None
+            assert row.token_id == SYSTEM.key == "server"
+            assert agents.get(session, job["id"], SYSTEM).model_dump(mode="json") == job
+            with pytest.raises(NotFound):  # not the anonymous caller's, holding its id or not
+                agents.get(session, job["id"], Principal.anonymous(may_read=True))
+    finally:
+        database.dispose()
 
 
 def test_bad_routes_and_agents_fail_cleanly(cli_db):

@@ -37,15 +37,23 @@ def send_agent(
 
     The agent moves hop by hop, reading at each node only that node's LOM,
     cheapest first: its route costs the same as ``GET /routes`` finds.
+
+    Sent by a token limited to some nodes (by id prefix or site), it walks
+    only the nodes that token reaches: it never visits nor names another,
+    and its job says ``limited_to_reach: true``.  Such a token may avoid any
+    well-formed edge kind: whether an edge outside its reach has one is not
+    its to learn, so an unknown kind is a 422 only for a token limited to
+    nothing.  The job is its sender's: only the same token (or, for one sent
+    without a token, whoever holds its random 128-bit id) reads it.
     """
     with database.write() as session:  # the job is on record before it starts
         require_nodes(session, caller, {"from": task.start, "to": task.to})
         quotas.check_agent_jobs(session, caller.key, settings.max_agent_jobs_per_token)
-        job_id, done = jobs.submit(session, task, token_id=caller.key)
-    jobs.start(job_id, task, task.budget or settings.agent_max_budget)
+        job_id, done = jobs.submit(session, task, sender=caller)
+    jobs.start(job_id, task, task.budget or settings.agent_max_budget, reach=caller.reach)
     finished = done.wait(settings.agent_wait_s)
     with database.read() as session:
-        job = agents.get(session, job_id)
+        job = agents.get(session, job_id, caller)
     response.headers["Location"] = f"/api/v1/agents/{job_id}"
     if not finished or job.status == "running":
         response.status_code = 202
@@ -53,6 +61,10 @@ def send_agent(
 
 
 @router.get("/{job_id}", dependencies=[READ])
-def get_agent(session: SessionDep, job_id: str) -> AgentPublic:
-    """An agent's status, visits so far and, once it stops, its result and trace."""
-    return agents.get(session, job_id)
+def get_agent(session: SessionDep, caller: CallerDep, job_id: str) -> AgentPublic:
+    """An agent's status, visits so far and, once it stops, its result and trace.
+
+    Only for the token that sent it: to any other caller, the same 404 as
+    for no such job.
+    """
+    return agents.get(session, job_id, caller)

@@ -44,13 +44,27 @@ def find_route(
     Exact: the cost is the least sum of difficulties under the constraints.
     Out-of-service nodes are never passed.  With no route, a 422 names the
     constraint that cut it off.
+
+    For a token limited to some nodes (by id prefix or site), the search
+    uses only the nodes it reaches, as if no other existed: a route through
+    any other is not found, and the 422 is then the one for no route at
+    all, naming and counting no node outside its reach.  The answer says
+    ``limited_to_reach: true``.  Such a token may ``avoid`` any well-formed
+    edge kind: whether an edge outside its reach has one is not its to learn,
+    so an unknown kind is a 422 only for a token limited to nothing.
     """
     require_nodes(session, caller, {"from": start, "to": end})
     constraints = Constraints(step_free=step_free, avoid=kinds(avoid), max_hops=max_hops)
-    return routes.route(session, graphs, start, end, constraints, k=k)
+    return routes.route(session, graphs, start, end, constraints, k=k, reach=caller.reach)
 
 
 @router.get("/graph", dependencies=[READ])
-def graph_status(session: SessionDep, graphs: RouteGraphDep) -> RouteGraphPublic:
-    """The in-memory graph the searches use: its revision, size and landmarks."""
-    return RouteGraphPublic.model_validate(graphs.status(session), from_attributes=True)
+def graph_status(session: SessionDep, graphs: RouteGraphDep, caller: CallerDep) -> RouteGraphPublic:
+    """The in-memory graph the searches use: its revision, size and landmarks.
+
+    For a token limited to some nodes, the nodes it reaches and the arcs
+    between them only (``limited_to_reach: true``); what would tell the
+    whole graph's size (landmarks, memory) is null.
+    """
+    status = graphs.status(session, caller.reach)
+    return RouteGraphPublic.model_validate(status, from_attributes=True)

@@ -257,6 +257,37 @@ class Graph:
         start = int(self.f_start[u])
         return range(start, start + int(self.f_len[u]))
 
+    def among(self, prefixes: Sequence[str], ids: npt.NDArray[np.bytes_]) -> Int64:
+        """Indices of the nodes whose id starts with one of ``prefixes`` or is among ``ids``.
+
+        An index may come twice (by its prefix and among ``ids``): a mask does not mind.
+        """
+        return np.concatenate([self.names.with_prefix(prefixes), self.names.find(ids)])
+
+    def restricted(self, members: Int64) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
+        """(usable, alive) masks as :attr:`node_ok` and :attr:`alive`, for ``members`` only.
+
+        What a search limited to some nodes passes: the others are as absent.
+        Removing nodes only lengthens distances, so landmark bounds stay
+        admissible and the search exact.
+        """
+        ok = np.zeros(self.n, np.uint8)
+        ok[members] = self.node_ok[members]
+        alive = np.zeros(self.n, np.uint8)
+        alive[members] = self.alive[members]
+        return ok, alive
+
+    def arcs_among(self, alive: npt.NDArray[np.uint8]) -> int:
+        """Live arcs with both ends where ``alive`` (a (n,) 0/1 mask) says: O(their arcs)."""
+        heads = np.flatnonzero(alive)
+        lens = self.f_len[heads].astype(np.int64)
+        total = int(lens.sum())
+        if total == 0:
+            return 0
+        before = np.cumsum(lens) - lens
+        slots = np.arange(total) + np.repeat(self.f_start[heads] - before, lens)
+        return int(np.count_nonzero(alive[self.f_dst[slots]]))
+
     def nbytes(self) -> int:
         """Bytes held by the arrays (the names included)."""
         arrays = (

@@ -123,7 +123,7 @@ class Router:
         """The least-cost route from ``s`` to ``t``, or None; exact.
 
         ``node_ok`` replaces the graph's mask of usable nodes (to ask what a
-        closed node cuts off).
+        closed node cuts off, or to search only the nodes a caller reaches).
         """
         g, lm = self.graph, self.landmarks
         ok = g.node_ok if node_ok is None else node_ok
@@ -188,7 +188,13 @@ class Router:
     # ------------------------------------------------------------------ k best
 
     def k_shortest(
-        self, s: int, t: int, k: int, constraints: Constraints = Constraints()
+        self,
+        s: int,
+        t: int,
+        k: int,
+        constraints: Constraints = Constraints(),
+        *,
+        node_ok: npt.NDArray[np.uint8] | None = None,
     ) -> list[Path]:
         """The ``k`` least-cost loopless routes, cheapest first (Yen, 1971).
 
@@ -196,10 +202,11 @@ class Router:
         goes on by the best way that avoids the accepted routes' next arcs
         there and the nodes before the spur, so every route found is
         loopless and none is missed.  Routes differing only in a parallel
-        arc of the same kind and step-free flag count as one.
+        arc of the same kind and step-free flag count as one.  ``node_ok``
+        replaces the graph's mask of usable nodes, as in :meth:`shortest`.
         """
         banned = self.banned_classes(constraints)
-        first = self.shortest(s, t, constraints, banned=banned)
+        first = self.shortest(s, t, constraints, banned=banned, node_ok=node_ok)
         if first is None:
             return []
         accepted = [first]
@@ -226,6 +233,7 @@ class Router:
                     ban_nodes=root[:-1],
                     ban_arcs=np.array(sorted(set(bans)), np.int64),
                     banned=banned,
+                    node_ok=node_ok,
                 )
                 if spur_path is not None:
                     path = self._path(s, np.array(last.arcs[:i] + spur_path.arcs, np.int64))

@@ -2,7 +2,12 @@
 
 import pytest
 
+from lom.access import Scope
+from tests.conftest import api_client, make_token
+from tests.factories import create, edge
+
 pytestmark = pytest.mark.anyio
+MERGE = {"Content-Type": "application/merge-patch+json"}
 TO_SEMINAR = {"from": "lab-access", "to": "seminar-room"}
 
 
@@ -181,3 +186,154 @@ async def test_an_empty_site_has_an_empty_graph_and_no_route(client):
     assert body["nodes"] == 0
     missing = await client.get("/routes", params={"from": "a", "to": "b"})
     assert missing.status_code == 404
+
+
+# -- a token limited to some nodes -------------------------------------------------------
+#
+# Tenant t's rooms (prefix ``t.``): a to b costs 2 through a hall outside its reach, 10
+# through its own middle room; its wing is joined to a only through a corridor outside.
+OUTSIDE = ("o.hall", "o.corridor", "Outside hall", "Secret corridor", "the hall's door")
+
+
+async def estate(client):
+    await create(client, id="o.hall", name="Outside hall")
+    await create(client, id="o.corridor", name="Secret corridor", location={"site": "other"})
+    await create(
+        client,
+        id="t.a",
+        name="Room A",
+        edges=[edge("o.hall", 1.0, "door", label="the hall's door"), edge("o.corridor", 1.0)],
+    )
+    await create(client, id="t.mid", name="Middle room", edges=[edge("t.a", 5.0)])
+    await create(client, id="t.b", name="Room B", edges=[edge("o.hall", 1.0), edge("t.mid", 5.0)])
+    await create(client, id="t.wing", name="Wing", edges=[edge("o.corridor", 1.0)])
+    await create(client, id="t.island", name="Island")
+
+
+@pytest.fixture
+async def tenant(app, database):
+    token = make_token(database, "tenant t", [Scope.read], node_prefixes=["t."])
+    async with api_client(app, token) as c:
+        yield c
+
+
+def names_nothing_outside(text):
+    return not any(word in text for word in OUTSIDE)
+
+
+async def test_a_limited_token_is_routed_only_through_nodes_it_reaches(client, tenant):
+    await estate(client)
+    status, full = await route(client, **{"from": "t.a", "to": "t.b"})
+    assert (status, full["nodes"], full["cost"]) == (200, ["t.a", "o.hall", "t.b"], 2.0)
+    assert full["limited_to_reach"] is False
+    r = await tenant.get("/routes", params={"from": "t.a", "to": "t.b", "k": 3})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert (body["nodes"], body["cost"]) == (["t.a", "t.mid", "t.b"], 10.0)
+    assert body["alternatives"] == []  # the way through the hall is not there for it
+    assert body["limited_to_reach"] is True
+    assert names_nothing_outside(r.text)
+
+
+async def test_when_the_only_way_passes_outside_a_limited_token_finds_no_route(client, tenant):
+    await estate(client)
+    status, full = await route(client, **{"from": "t.a", "to": "t.wing"})
+    assert (status, full["nodes"]) == (200, ["t.a", "o.corridor", "t.wing"])
+    walled = await tenant.get("/routes", params={"from": "t.a", "to": "t.wing"})
+    alone = await tenant.get("/routes", params={"from": "t.a", "to": "t.island"})
+    stepped = await tenant.get(
+        "/routes", params={"from": "t.a", "to": "t.wing", "step_free": "true"}
+    )
+    assert walled.status_code == alone.status_code == stepped.status_code == 422
+    nowhere = {k: v for k, v in alone.json().items() if k not in ("detail", "instance")}
+    for answer in (walled, stepped):
+        assert {k: v for k, v in answer.json().items() if k not in ("detail", "instance")} == (
+            nowhere
+        )
+        assert answer.json()["detail"] == (
+            "no route from t.a to t.wing at all: nothing connects them this way"
+        )
+        assert names_nothing_outside(answer.text)
+    assert alone.json()["cut_off_by"] == []
+
+
+async def test_a_closed_node_outside_reach_is_not_named_to_a_limited_token(client, tenant):
+    await estate(client)
+    r = await client.patch("/nodes/o.corridor", json={"in_service": False}, headers=MERGE)
+    assert r.status_code == 200, r.text
+    status, full = await route(client, **{"from": "t.a", "to": "t.wing"})
+    assert (status, full["out_of_service"]) == (422, ["o.corridor"])
+    r = await tenant.get("/routes", params={"from": "t.a", "to": "t.wing"})
+    assert (r.status_code, r.json()["cut_off_by"]) == (422, [])
+    assert names_nothing_outside(r.text)
+    r = await client.patch("/nodes/t.mid", json={"in_service": False}, headers=MERGE)
+    assert r.status_code == 200, r.text
+    r = await tenant.get("/routes", params={"from": "t.a", "to": "t.b"})
+    # a closed node within reach is still named
+    assert (r.status_code, r.json()["out_of_service"]) == (422, ["t.mid"])
+    assert names_nothing_outside(r.text)
+
+
+async def test_a_site_token_is_routed_within_its_site_as_it_stands_now(app, client, database):
+    north = {"site": "north"}
+    await create(client, id="hall", name="Hall")
+    await create(client, id="n-1", name="North 1", location=north, edges=[edge("hall", 1.0)])
+    await create(client, id="n-2", name="North 2", location=north, edges=[edge("n-1", 4.0)])
+    await create(
+        client,
+        id="n-3",
+        name="North 3",
+        location=north,
+        edges=[edge("hall", 1.0), edge("n-2", 4.0)],
+    )
+    token = make_token(database, "north", [Scope.read], sites=["north"])
+    async with api_client(app, token) as north_only:
+        r = await north_only.get("/routes", params={"from": "n-1", "to": "n-3"})
+        assert (r.json()["nodes"], r.json()["limited_to_reach"]) == (["n-1", "n-2", "n-3"], True)
+        moved = await client.patch(
+            "/nodes/n-2", json={"location": {"site": "south"}}, headers=MERGE
+        )
+        assert moved.status_code == 200, moved.text
+        r = await north_only.get("/routes", params={"from": "n-1", "to": "n-3"})
+        assert (r.status_code, r.json()["cut_off_by"]) == (422, [])  # n-2 left the site
+        assert "n-2" not in r.text
+        assert "hall" not in r.text.lower()
+
+
+async def test_graph_statistics_for_a_limited_token_count_only_what_it_reaches(client, tenant):
+    await estate(client)
+    everything = (await client.get("/routes/graph")).json()
+    assert (everything["nodes"], everything["limited_to_reach"]) == (7, False)
+    assert everything["arcs"] == 2 * 6  # six two-way edges
+    r = await tenant.get("/routes/graph")
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert (body["nodes"], body["arcs"]) == (5, 4)  # t.a, t.mid, t.b, t.wing, t.island
+    assert body["limited_to_reach"] is True
+    assert body["revision"] == everything["revision"]
+    assert [body[k] for k in ("landmarks", "landmarks_wanted", "stale_landmarks", "bytes")] == [
+        None
+    ] * 4
+
+
+async def test_a_limited_token_cannot_tell_which_edge_kinds_exist_outside_its_reach(client, tenant):
+    await estate(client)  # the vault's secret tunnel: a custom kind, only outside t's reach
+    await create(client, id="o.vault", name="Vault", edges=[edge("o.hall", 1.0, "secret-tunnel")])
+    to_b = {"from": "t.a", "to": "t.b"}
+    known = await client.get("/routes", params={**to_b, "avoid": "secret-tunnel"})
+    unknown = await client.get("/routes", params={**to_b, "avoid": "no-such-kind"})
+    assert known.status_code == 200, known.text
+    assert (unknown.status_code, unknown.json()["field"]) == (422, "avoid")
+    assert unknown.json()["detail"].startswith("unknown edge kind 'no-such-kind'; known kinds:")
+    assert "secret-tunnel" in unknown.json()["detail"]  # the unlimited are told every kind
+    for params in (to_b, {**to_b, "max_hops": 1}):  # a route; no route (it needs two hops)
+        secret, none = [
+            await tenant.get("/routes", params={**params, "avoid": kind})
+            for kind in ("secret-tunnel", "no-such-kind")
+        ]
+        assert secret.status_code == none.status_code == (422 if "max_hops" in params else 200)
+        assert secret.headers["content-type"] == none.headers["content-type"]
+        assert secret.text.replace("secret-tunnel", "KIND") == none.text.replace(
+            "no-such-kind", "KIND"
+        )
+        assert names_nothing_outside(secret.text)

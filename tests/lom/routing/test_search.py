@@ -397,3 +397,69 @@ def test_parallel_ways_of_different_kinds_are_different_routes():
 def test_bad_tasks_are_refused(body):
     with pytest.raises(ValueError):  # noqa: PT011 (pydantic's ValidationError)
         AgentTask.model_validate(body)
+
+
+@PROPERTY
+@given(site=sites(), landmarks=st.sampled_from([0, 2]), data=st.data())
+def test_a_search_within_some_nodes_equals_networkx_on_them_alone(site, landmarks, data):
+    # landmarks were computed over every node: they must stay admissible with some removed
+    members = data.draw(st.lists(st.sampled_from(site.ids), unique=True))
+    router = site.graph(landmarks)
+    graph = router.graph
+    ok, alive = graph.restricted(np.array([graph.index(m) for m in members], np.int64))
+    assert [i for i in site.ids if alive[graph.index(i)]] == [i for i in site.ids if i in members]
+    g = site.reference().subgraph(members)
+    for a, b in itertools.permutations(site.ids, 2):
+        path = router.shortest(graph.index(a), graph.index(b), node_ok=ok)
+        expected = nx_cost(g, a, b) if a in members and b in members else None
+        assert (path is None) == (expected is None), (a, b)
+        if path is not None:
+            assert close(path.cost, expected)
+            assert {graph.names.name(i) for i in path.nodes} <= set(members)
+
+
+@PROPERTY
+@given(site=sites(max_nodes=8), k=st.integers(1, 4), data=st.data())
+def test_k_best_routes_within_some_nodes_pass_none_of_the_others(site, k, data):
+    members = data.draw(st.lists(st.sampled_from(site.ids), unique=True, min_size=2))
+    router = site.graph(2)
+    graph = router.graph
+    ok, _ = graph.restricted(np.array([graph.index(m) for m in members], np.int64))
+    g = site.reference().subgraph(members)
+    for a, b in itertools.islice(itertools.permutations(members, 2), 8):
+        found = router.k_shortest(graph.index(a), graph.index(b), k, node_ok=ok)
+        try:
+            expected = [
+                nx.path_weight(g, p, "weight")
+                for p in itertools.islice(nx.shortest_simple_paths(g, a, b, "weight"), k)
+            ]
+        except nx.NetworkXNoPath:
+            expected = []
+        assert [round(p.cost, 9) for p in found] == [round(c, 9) for c in expected]
+        for path in found:
+            assert {graph.names.name(i) for i in path.nodes} <= set(members)
+
+
+def test_an_agent_passes_over_a_node_its_reader_does_not_find():
+    # a - b - c, and a - x - c cheaper; x is not found (deleted, or out of the sender's reach)
+    site = Site(
+        ["a", "b", "c", "x"],
+        [
+            ("a", "b", 2.0, "corridor", True),
+            ("b", "c", 2.0, "corridor", True),
+            ("a", "x", 1.0, "corridor", True),
+            ("x", "c", 1.0, "corridor", True),
+        ],
+    )
+    full = reader(site)
+
+    def read(node_id):
+        return None if node_id == "x" else full(node_id)
+
+    task = AgentTask.model_validate({"task": "route", "from": "a", "to": "c"})
+    outcome = run(task, 10, read)
+    assert outcome.status == "done"
+    assert outcome.result.nodes == ["a", "b", "c"]
+    assert "x" not in outcome.trace
+    assert outcome.visits == len(outcome.trace) == 3
+    assert run(task, 10, full).result.nodes == ["a", "x", "c"]
