@@ -9,7 +9,9 @@ Two halves, because the fast paths answer before FastAPI routes anything:
   (429 with ``Retry-After``).  It knows nothing of routes.
 * :func:`authorize`, the dependency every route declares with its scope
   (``dependencies=[WRITE]``), refuses a caller without that scope (401 when
-  anonymous, else 403) or one limited to nodes the path does not name.
+  anonymous, else 403) or one limited to nodes the path does not name (403;
+  a run whose robot it does not reach: the 404 of a missing run).  What
+  it reaches is :func:`lom.access.allows`'s to say, here as in the services.
 
 A route that declares no scope fails tests/api/test_auth.py, which walks
 the OpenAPI document.
@@ -26,6 +28,7 @@ from sqlalchemy.orm import Session
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from api import errors
+from api.deps import SAFE_METHODS
 from api.problems import problem
 from api.rate import RateLimiter
 from lom.access import Act, Principal, RobotRef, allows
@@ -147,7 +150,7 @@ async def _check_reach(request: Request, principal: Principal) -> None:
         principal.require_site(str(site), loc=("robot",))
     if (run_id := params.get("run_id")) is not None:
         robot = await request.app.state.runs.robot_of(str(run_id))
-        act = Act.read if request.method in ("GET", "HEAD", "OPTIONS") else Act.write
+        act = Act.read if request.method in SAFE_METHODS else Act.write
         if robot is not None and not allows(principal, act, RobotRef(robot)):
             raise no_run(str(run_id))  # as a missing one: no telling which runs exist
     node_id = params.get("node_id")

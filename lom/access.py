@@ -184,10 +184,6 @@ class Principal:
         """Whether the id alone puts the node within reach (no site to look up)."""
         return allows(self, Act.read, NodeRef(node_id, None))
 
-    def reaches(self, node_id: str, site: str | None) -> bool:
-        """Whether this caller may touch the node ``node_id`` of ``site``."""
-        return allows(self, Act.write, NodeRef(node_id, site))
-
     def require_node(self, node_id: str, site: str | None, *, loc: tuple[str, ...]) -> None:
         if not allows(self, Act.write, NodeRef(node_id, site)):
             raise Forbidden(f"this token may not reach node {node_id!r}", loc=loc)
