@@ -94,13 +94,7 @@ _COLUMNS = (
     "name",
     "expires_at",
 )
-# one probe whatever is missing: no row, no node; a row without a session, no session
-_SESSION = f"""
-SELECT {", ".join("n.pk" if c == "node_pk" else f"s.{c}" for c in _COLUMNS)}
-FROM nodes AS n
-LEFT JOIN transfer_sessions AS s ON s.node_pk = n.pk AND s.id = ? AND s.file_index = ?
-WHERE n.id = ?
-"""
+_SESSION = transfers.sqlite_probe(_COLUMNS)
 _FILES = "SELECT count(*) FROM node_files WHERE node_pk = ?"
 _WRITABLE = frozenset({"acked_window", "expires_at"})
 _BUSY = frozenset({"SQLITE_BUSY", "SQLITE_LOCKED"})

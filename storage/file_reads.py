@@ -95,14 +95,23 @@ SELECT f.name, f.media_type, f.sha256, f.size, f.created_at, f.mesh
 FROM nodes AS n LEFT JOIN node_files AS f ON f.node_pk = n.pk AND f.idx = ?
 WHERE n.id = ?
 """
-# one probe whatever is missing: no row, no node; a row without a session, no session
-_SESSION = """
-SELECT s.id, s.token_id, s.request, s.status, s.slice_size, s.window, s.acked_window,
-       s.next_slice, s.rw_ptr, s.rw_length, s.receive_timeout_ms, s.expires_at, s.sha256
-FROM nodes AS n
-LEFT JOIN transfer_sessions AS s ON s.node_pk = n.pk AND s.id = ? AND s.file_index = ?
-WHERE n.id = ?
-"""
+_SESSION = transfers.sqlite_probe(
+    (
+        "id",
+        "token_id",
+        "request",
+        "status",
+        "slice_size",
+        "window",
+        "acked_window",
+        "next_slice",
+        "rw_ptr",
+        "rw_length",
+        "receive_timeout_ms",
+        "expires_at",
+        "sha256",
+    )
+)
 # each chunk row gives only its part of [start, stop): a 32-byte slice copies 32 bytes
 _CHUNKS = """
 SELECT seq, substr(data, max(:start - seq * :size, 0) + 1,

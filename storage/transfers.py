@@ -18,11 +18,12 @@ holds.
 from __future__ import annotations
 
 import secrets
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import and_, bindparam, delete, func, select, update
+from sqlalchemy.dialects import sqlite
 from sqlalchemy.orm import Session
 
 from lom.access import Principal
@@ -58,6 +59,26 @@ _SESSIONS = orm.TransferSession.__table__
 def no_session(sid: str) -> NotFound:
     """What a session that does not exist answers, and one the caller did not open."""
     return NotFound(f"no transfer session {sid!r}", loc=("session",))
+
+
+def sqlite_probe(columns: Sequence[str]) -> str:
+    """The SQLite fast paths' one probe for a session, binding (sid, index, node id).
+
+    A row whatever is missing (none: no node; one without a session: no
+    session), so a stranger's session and a missing one cost the same.
+    ``columns`` are the session's, ``node_pk`` the node's.
+    """
+    node = orm.Node.__table__
+    picked = [node.c.pk if c == "node_pk" else _SESSIONS.c[c] for c in columns]
+    on = and_(
+        _SESSIONS.c.node_pk == node.c.pk,
+        _SESSIONS.c.id == bindparam("sid"),
+        _SESSIONS.c.file_index == bindparam("index"),
+    )
+    probe = select(*picked).select_from(node.outerjoin(_SESSIONS, on))
+    compiled = probe.where(node.c.id == bindparam("node_id")).compile(dialect=sqlite.dialect())
+    assert compiled.positiontup == ["sid", "index", "node_id"], compiled.positiontup
+    return str(compiled)
 
 
 def require_opener(caller: Principal, owner: str | None, missing: NotFound) -> None:
