@@ -8,7 +8,7 @@ VIEWER := var/viewer/index.html
 VIEWER_SOURCES := $(wildcard api/viewer/*.html api/viewer/*.css api/viewer/*.mjs api/viewer/src/*.js)
 BROWSERS := /usr/bin/chromium /usr/bin/firefox-esr /usr/bin/Xvfb
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench bench-smoke clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -47,17 +47,17 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-bench: $(STAMP)  ## bench/import.py, lom_read.py, transfer.py, mesh.py, sim.py, live.py, routes.py, load.py (wrk, locust)
-	command -v wrk >/dev/null || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null \
-		&& apt-get install -y -q wrk >/dev/null; } || echo "no wrk: lom_read uses its asyncio client"
-	$(BIN)/python bench/import.py
-	$(BIN)/python bench/lom_read.py
-	$(BIN)/python bench/transfer.py
-	$(BIN)/python bench/mesh.py
-	$(BIN)/python bench/sim.py
-	$(BIN)/python bench/live.py
-	$(BIN)/python bench/routes.py
-	$(BIN)/python bench/load.py
+BENCHES := import lom_read transfer mesh sim live routes load scale abuse rate_share
+WRK := command -v wrk >/dev/null || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null \
+	&& apt-get install -y -q wrk >/dev/null; } || echo "no wrk: the benches that need it stop"
+
+bench: $(STAMP)  ## every bench/ script in full, each printing its ratio to a peer (wrk, locust)
+	$(WRK)
+	set -e; for b in $(BENCHES); do $(BIN)/python bench/$$b.py; done
+
+bench-smoke: $(STAMP)  ## every bench/ script at tiny sizes, so none rots (CI runs it)
+	$(WRK)
+	set -e; for b in $(BENCHES); do echo "== bench/$$b.py --smoke"; $(BIN)/python bench/$$b.py --smoke; done
 
 clean:
 	rm -rf $(VENV) node_modules var .pytest_cache .mypy_cache .ruff_cache *.egg-info

@@ -6,7 +6,11 @@ Two halves, because the fast paths answer before FastAPI routes anything:
   the ``Authorization: Bearer`` header into a :class:`~lom.access.Principal`
   on ``request.state.principal`` (401 for a bad, revoked or expired token,
   or for no token where reads need one) and applies the caller's rate
-  (429 with ``Retry-After``).  It knows nothing of routes.
+  (429 with ``Retry-After``), debiting what a request cost past one
+  (``request.state.cost``, api.rate) once it answered.  A caller without a
+  token is an :class:`AnonymousCaller` of its address (the socket's, or a
+  trusted proxy's X-Forwarded-For): its own smaller rate and quotas
+  (``LOM_ANONYMOUS_*``).  It knows nothing of routes.
 * :func:`authorize`, the dependency every route declares with its scope
   (``dependencies=[WRITE]``), refuses a caller without that scope (401 when
   anonymous, else 403) or one limited to nodes the path does not name (403;
@@ -19,6 +23,7 @@ the OpenAPI document.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Annotated, Any
 
 import anyio.to_thread
@@ -30,12 +35,15 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from api import errors
 from api.deps import SAFE_METHODS
 from api.problems import problem
-from api.rate import RateLimiter
+from api.rate import RateLimiter, SharedRate, extra_cost
 from lom.access import Act, Principal, RobotRef, allows
 from lom.access import Scope as Grant
 from lom.errors import Forbidden, LomError, RateLimited, Unauthenticated
 from sim_bridge.runner import no_run
 from storage import nodes
+from storage.config import Settings
+from storage.db import Database
+from storage.quotas import anonymous_key
 from storage.tokens import TokenBook
 
 bearer = HTTPBearer(
@@ -54,6 +62,22 @@ def _bearer(scope: Scope) -> str | None:
     return None
 
 
+@dataclass(frozen=True, slots=True)
+class AnonymousCaller(Principal):
+    """A caller without a token, known by its address: what it opens, its quotas and its
+    rate are that address's, not every anonymous caller's."""
+
+    address: str = "?"
+    anonymous_key: str = ""
+
+    @property
+    def key(self) -> str:
+        return self.anonymous_key
+
+
+Limiter = RateLimiter | SharedRate
+
+
 class Authenticate:
     """Sets ``request.state.principal`` for every API request, or answers 401 / 429."""
 
@@ -64,31 +88,82 @@ class Authenticate:
         self.prefix = prefix
         self.reads_need_token = reads_need_token
         self.limiter = limiter
-        self.anonymous = Principal.anonymous(may_read=not reads_need_token)
+        self.may_read = not reads_need_token
+        self._limiters: tuple[Limiter | None, Limiter | None] | None = None
+        self._anonymous: dict[str, AnonymousCaller] = {}
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] not in ("http", "websocket") or not scope["path"].startswith(self.prefix):
             await self.app(scope, receive, send)
             return
+        tokens, anonymous = self._limiters or self._build(scope)
         try:
             token = _bearer(scope)
             if token is None and not self.reads_need_token:
-                principal = self.anonymous  # the common read: nothing to look up
+                principal: Principal = self._anonymous_at(scope)
+                limiter = anonymous
             else:
                 principal = await self._principal(token, scope)
-            if self.limiter is not None:
-                client = scope.get("client")
-                # an anonymous caller is counted by address, so one cannot starve the rest
-                key = principal.token_id or f"anonymous@{client[0] if client else '?'}"
-                if wait := self.limiter.take(key):
-                    raise RateLimited(
-                        f"more than {self.limiter.rate:g} requests a second", retry_after_s=wait
-                    )
+                limiter = tokens
+            if limiter is not None and (wait := await limiter.take_async(principal.key)):
+                raise RateLimited(
+                    f"more than {limiter.rate:g} requests a second "
+                    f"({'LOM_ANONYMOUS_RATE_PER_S' if limiter is anonymous else 'LOM_RATE_PER_S'})",
+                    retry_after_s=wait,
+                )
         except LomError as exc:
             await self._refuse(scope, receive, send, exc)
             return
-        scope.setdefault("state", {})["principal"] = principal
-        await self.app(scope, receive, send)
+        state = scope.setdefault("state", {})
+        state["principal"] = principal
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            if limiter is not None and (extra := extra_cost(state)) > 0:
+                await limiter.charge_async(principal.key, extra)
+
+    def _anonymous_at(self, scope: Scope) -> AnonymousCaller:
+        client = scope.get("client")
+        address = str(client[0]) if client else "?"
+        found = self._anonymous.get(address)
+        if found is None:
+            if len(self._anonymous) > 65_536:
+                self._anonymous.clear()
+            found = AnonymousCaller(
+                None,
+                "anonymous",
+                frozenset({Grant.read}) if self.may_read else frozenset(),
+                address=address,
+                anonymous_key=anonymous_key(address),
+            )
+            self._anonymous[address] = found
+        return found
+
+    def _build(self, scope: Scope) -> tuple[Limiter | None, Limiter | None]:
+        """The token and anonymous limiters, shared through PostgreSQL when the app's
+        database is one (and ``LOM_RATE_SYNC_MS`` is not 0), else this process's."""
+        state = scope["app"].state
+        settings: Settings = state.settings
+        database: Database | None = getattr(state, "database", None)
+        shared = (
+            database is not None
+            and database.engine.dialect.name == "postgresql"
+            and settings.rate_sync_ms > 0
+        )
+
+        def limiter(rate: float, burst: int) -> Limiter | None:
+            if rate <= 0:
+                return None
+            if shared and database is not None:
+                return SharedRate(database, rate, burst, sync_s=settings.rate_sync_ms / 1000)
+            return RateLimiter(rate, burst)
+
+        tokens: Limiter | None = None
+        if self.limiter is not None:
+            tokens = limiter(self.limiter.rate, self.limiter.burst) if shared else self.limiter
+        anonymous = limiter(settings.anonymous_rate_per_s, settings.anonymous_rate_burst)
+        self._limiters = (tokens, anonymous)
+        return self._limiters
 
     async def _principal(self, token: str | None, scope: Scope) -> Principal:
         if token is None:  # an anonymous caller where reads need a token too

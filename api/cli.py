@@ -62,6 +62,8 @@ def serve(
     """Serve the API (OpenAPI docs at /docs)."""
     import uvicorn
 
+    from api import server
+
     settings = get_settings()
     base = uvicorn.config.LOGGING_CONFIG  # uvicorn's own, with our access logger added
     config = {
@@ -84,16 +86,7 @@ def serve(
             },
         },
     }
-    uvicorn.run(
-        "api.main:create_app",
-        factory=True,
-        host=host or settings.host,
-        port=port or settings.port,
-        workers=workers,
-        log_level=settings.log_level,
-        log_config=config,
-        access_log=False,  # api/hygiene.py writes one JSON line a request instead
-    )
+    server.run(server.build(settings, host=host, port=port, workers=workers, log_config=config))
 
 
 @db_app.command("upgrade")
@@ -213,3 +206,37 @@ def nodes_show(node_id: str) -> None:
     except LomError as exc:
         fail(exc)
     typer.echo(json.dumps(json.loads(document), indent=2))
+
+
+@app.command()
+def status(
+    server: Annotated[
+        str | None, typer.Option(help="Base URL; defaults to LOM_HOST:LOM_PORT")
+    ] = None,
+    token: Annotated[
+        str | None, typer.Option(envvar="LOM_TOKEN", show_envvar=True, help="API token")
+    ] = None,
+) -> None:
+    """A running server's health (GET /api/v1/health), with what it has lost or merged.
+
+    The counters are those of the process that answered (``losses.process``).
+    Exits 1 when that process lost frames or messages, 2 when it does not answer.
+    """
+    import httpx
+
+    settings = get_settings()
+    base = (server or f"http://{settings.host}:{settings.port}").rstrip("/")
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    try:
+        answer = httpx.get(f"{base}/api/v1/health", headers=headers, timeout=30)
+    except httpx.TransportError as exc:
+        err.print(f"[red]{base} does not answer: {exc}[/red]")
+        raise typer.Exit(2) from None
+    if answer.is_error:
+        err.print(f"[red]{answer.status_code}: {answer.text}[/red]")
+        raise typer.Exit(2)
+    body = answer.json()
+    typer.echo(json.dumps(body, indent=2))
+    losses = body.get("losses") or {}
+    if losses.get("frames_lost") or losses.get("mqtt_outbox_dropped"):
+        raise typer.Exit(1)

@@ -8,6 +8,8 @@ import secrets
 from collections.abc import Iterator
 from datetime import datetime
 from email.utils import format_datetime, parsedate_to_datetime
+from typing import Final
+from urllib.parse import quote
 
 from starlette.datastructures import Headers
 from starlette.requests import Request
@@ -27,6 +29,37 @@ from storage.file_reads import FileReads
 
 EAGER_BYTES = 1024 * 1024
 """A body (one range, or the whole file) up to this size is read at once, not streamed."""
+INLINE_TYPES: Final = frozenset(
+    {
+        "application/octet-stream",
+        "application/json",
+        "text/plain",
+        "image/png",
+        "image/jpeg",
+        "image/gif",
+        "image/webp",
+        "model/gltf-binary",
+        "model/gltf+json",
+        "model/stl",
+        "model/obj",
+        "application/ply",
+    }
+)
+"""Types a browser shows without running anything; any other file (HTML, SVG, XML, script,
+whatever a client declared) is sent as an attachment, never rendered on the API's origin."""
+
+
+def disposition(name: str, media_type: str) -> str:
+    """``Content-Disposition`` for a file ``name`` of ``media_type`` (RFC 6266)."""
+    kind = "inline" if media_type.strip().lower() in INLINE_TYPES else "attachment"
+    plain = "".join(c if c.isascii() and c.isprintable() and c not in '"\\%' else "_" for c in name)
+    return f"{kind}; filename=\"{plain}\"; filename*=UTF-8''{quote(name, safe='')}"
+
+
+def file_headers(info: FileInfo) -> dict[str, str]:
+    """What every answer carrying a file's bytes (or standing for them) says of them; the
+    nosniff and sandboxing CSP headers are api.hygiene's, on every API answer."""
+    return {"Content-Disposition": disposition(info.name, info.media_type)}
 
 
 async def slice_response(
@@ -82,6 +115,7 @@ async def serve(reads: FileReads, stored: files.Stored, request: Request) -> Res
         "ETag": f'"{info.etag}"',
         "Accept-Ranges": "bytes",
         "Last-Modified": format_datetime(info.created_at, usegmt=True),
+        **file_headers(info),
     }
     if matches(info.etag, parse_etags(headers.get("if-none-match"), weak=True)):
         return Response(status_code=304, headers=common)

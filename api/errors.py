@@ -41,6 +41,10 @@ STATUS: dict[type[errors.LomError], int] = {
     errors.Forbidden: 403,
     errors.TooMany: 429,
     errors.Unavailable: 503,
+    # a work limit is the request's own (it fails alike on any server: ask less); a time
+    # limit depends on the load (the same request may pass later: 503 and Retry-After)
+    errors.OverBudget: 422,
+    errors.OutOfTime: 503,
 }
 _REQUEST_PARTS = {"body", "query", "path", "header", "cookie"}
 
@@ -79,7 +83,7 @@ def headers_for(exc: errors.LomError, status: int) -> dict[str, str] | None:
         return {"WWW-Authenticate": 'Bearer realm="lom"'}
     if isinstance(exc, errors.RateLimited):
         return {"Retry-After": str(exc.retry_after_s)}
-    if status == 503:
+    if status in (429, 503):  # a quota frees, a server quietens: ask again in a second
         return {"Retry-After": "1"}
     return None
 

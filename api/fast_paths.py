@@ -136,7 +136,8 @@ class FastPaths:
         request = Request(scope, receive)
         media = request.headers.get("content-type", "").split(";")[0].strip().lower()
         declared = request.headers.get("content-length", "")
-        if target is None or media != "application/json" or not declared.isdigit():
+        # anything but plain digits is the app's to refuse (api.limits.header_int)
+        if target is None or media != "application/json" or not _plain_digits(declared, 10):
             await self.app(scope, receive, send)
             return
         if int(declared) > _MAX_ACK_BYTES:
@@ -233,9 +234,13 @@ def _replay(body: bytes) -> Receive:
     return receive
 
 
+def _plain_digits(text: str, most_digits: int) -> bool:
+    return text.isascii() and text.isdigit() and len(text) <= most_digits
+
+
 def _number(text: str, most: int) -> int | None:
     """A path number as the routes declare it (0 to ``most``, ASCII digits), else None."""
-    if not (text.isascii() and text.isdigit()) or len(text) > 10:
+    if not _plain_digits(text, 10):
         return None
     value = int(text)
     return value if value <= most else None

@@ -7,8 +7,8 @@ the response and stands in the log line, so a user's report can be matched
 to the server's record.  The line keeps only the first characters of a
 transfer session's or tus upload's id (:func:`redacted`): the id is what
 an anonymous opener proves itself with.  Content-Security-Policy is strict for the API
-(JSON needs none of it), the viewer's own for ``/viewer``, and left off the
-OpenAPI pages, which load FastAPI's Swagger UI from its CDN.
+(JSON needs none of it; ``sandbox`` for the files), the viewer's own for ``/viewer``,
+and left off the OpenAPI pages, which load FastAPI's Swagger UI from its CDN.
 """
 
 from __future__ import annotations
@@ -30,7 +30,9 @@ SECURITY_HEADERS: Final = (
     ("Referrer-Policy", "no-referrer"),
 )
 STATIC: Final = tuple((k.lower().encode(), v.encode()) for k, v in SECURITY_HEADERS)
-API_POLICY: Final = "default-src 'none'; frame-ancestors 'none'"
+API_POLICY: Final = "default-src 'none'; frame-ancestors 'none'; sandbox"
+"""JSON needs none of it; a node file that a browser would render (served as an attachment,
+api.downloads) would run in an opaque origin, without scripts, were it shown after all."""
 VIEWER_POLICY: Final = (
     "default-src 'self'; img-src 'self' data: blob:; connect-src 'self'; "
     "style-src 'self'; script-src 'self'; object-src 'none'; base-uri 'none'; "

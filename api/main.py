@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import gc
-from collections.abc import AsyncIterator
+import logging
+import sys
+from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 
+from anyio import to_thread
 from fastapi import FastAPI
+from sqlalchemy import literal, select
+from sqlalchemy.exc import OperationalError
 from starlette.middleware.cors import CORSMiddleware
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from api import errors, viewer_app
 from api.auth import Authenticate, document_anonymous_reads
@@ -15,7 +23,7 @@ from api.fast_paths import FastPaths
 from api.hygiene import Hygiene
 from api.limits import BodyLimit, BodyLimits
 from api.mqtt import Bridge
-from api.problems import ERRORS
+from api.problems import ERRORS, problem
 from api.rate import RateLimiter
 from api.routes import (
     agents,
@@ -37,6 +45,8 @@ from api.routes import (
 )
 from api.routes import events as event_routes
 from api.tus import TusResumableHeader
+from lom.errors import Unavailable
+from models3d import loader
 from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
 from storage import events, robots
@@ -47,11 +57,13 @@ from storage.config import Settings, get_settings
 from storage.db import Database
 from storage.documents import DocumentReader
 from storage.file_reads import FileReads
+from storage.housekeeping import Housekeeper
 from storage.hub import Hub
 from storage.route_graph import RouteGraph
 from storage.tokens import TokenBook
 
 API_PREFIX = "/api/v1"
+log = logging.getLogger(__name__)
 
 
 def create_app(
@@ -67,6 +79,10 @@ def create_app(
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         owned = database is None
+        # threads take the GIL in turns this long: the event loop waits less behind a route
+        # search, a mesh or a simulation frame on a worker thread (bench/abuse.py)
+        sys.setswitchinterval(config.switch_interval_ms / 1000)
+        app.state.ready = False  # API requests answer 503 until the services have started
         app.state.database = database or Database.open(config)
         app.state.documents = DocumentReader.for_database(
             app.state.database, pool_size=config.db_read_pool_size
@@ -74,51 +90,86 @@ def create_app(
         app.state.blobs = BlobStore.from_settings(config)
         app.state.file_reads = FileReads.for_database(app.state.database, app.state.blobs)
         app.state.acks = Acks.for_database(app.state.database)
-        app.state.hub = Hub(
-            app.state.database, poll_s=config.event_poll_s, retention_s=config.event_retention_s
-        )
-        await app.state.hub.start()
+        app.state.hub = Hub(app.state.database, poll_s=config.event_poll_s)
         app.state.tokens = TokenBook(app.state.database, cache_s=config.token_cache_s)
-        app.state.hub.listen(
-            lambda entry: entry.topic == events.TOKENS,
-            lambda entry: app.state.tokens.forget(str(entry.data.get("token_id"))),
-        )
         app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
         app.state.runs = Runs(app.state.database, config, app.state.hub)
-        await app.state.runs.start()
         app.state.bridge = None
-        if config.mqtt_url:  # optional: a broker away at start-up is tried again, not fatal
-            app.state.bridge = Bridge(
-                config.mqtt_url,
-                config.mqtt_prefix,
-                database=app.state.database,
-                hub=app.state.hub,
-                tokens=app.state.tokens,
-                leases=app.state.runs.leases,
-            )
-            await app.state.bridge.start()
-        app.state.route_graph = RouteGraph(
-            app.state.database, config.route_landmarks, preload=config.route_preload
-        )
+        app.state.route_graph = None
         app.state.experiment_runs = ExperimentRuns()
-        app.state.agent_jobs = AgentJobs(app.state.database, max_budget=config.agent_max_budget)
-        # what start-up built lives as long as the process: keep it out of the
-        # collector's full passes, which otherwise scan it all (tail latency)
-        gc.freeze()
+        app.state.agent_jobs = AgentJobs(
+            app.state.database,
+            max_budget=config.agent_max_budget,
+            threads=config.expensive_threads,
+        )
+        app.state.housekeeper = Housekeeper(app.state.database, app.state.blobs, config)
+        started: list[str] = []
+
+        async def start_services() -> None:
+            """What needs the database to start, once it answers; then the API serves.  Tried
+            again from the first step not done if the database goes meanwhile."""
+            if "hub" not in started:
+                await app.state.hub.start()
+                app.state.hub.listen(
+                    lambda entry: entry.topic == events.TOKENS,
+                    lambda entry: app.state.tokens.forget(str(entry.data.get("token_id"))),
+                )
+                started.append("hub")
+            if "runs" not in started:
+                await app.state.runs.start()  # its hub listeners are taken once however often
+                started.append("runs")
+            # optional: a broker away at start-up is tried again, not fatal
+            if config.mqtt_url and app.state.bridge is None:
+                app.state.bridge = Bridge(
+                    config.mqtt_url,
+                    config.mqtt_prefix,
+                    database=app.state.database,
+                    hub=app.state.hub,
+                    tokens=app.state.tokens,
+                    leases=app.state.runs.leases,
+                    settings=config,
+                )
+                await app.state.bridge.start()
+            if app.state.route_graph is None:
+                app.state.route_graph = RouteGraph(
+                    app.state.database, config.route_landmarks, preload=config.route_preload
+                )
+            await app.state.housekeeper.start()
+            app.state.ready = True
+            # what start-up built lives as long as the process: keep it out of the
+            # collector's full passes, which otherwise scan it all (tail latency)
+            gc.freeze()
+
+        connecting = None
+        if await to_thread.run_sync(_answers, app.state.database):
+            await start_services()
+        else:  # started without its database: serve 503s, and connect when it comes back
+            log.warning("the database is not reachable: serving 503 until it answers")
+            connecting = asyncio.create_task(
+                _when_reachable(app.state.database, config.database_retry_max_s, start_services)
+            )
         try:
             yield
         finally:
+            if connecting is not None:
+                connecting.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await connecting
+            await app.state.housekeeper.aclose()
             if app.state.bridge is not None:
                 await app.state.bridge.aclose()
-            await app.state.runs.aclose()
+            if "runs" in started:
+                await app.state.runs.aclose()
             await app.state.hub.aclose()
-            app.state.route_graph.close()
+            if app.state.route_graph is not None:
+                app.state.route_graph.close()
             app.state.agent_jobs.close()
             app.state.acks.close()
             if app.state.site_store is not None:
                 app.state.site_store.close()
             app.state.file_reads.close()
             await app.state.documents.aclose()
+            loader.shutdown()  # the mesh loaders' processes
             if owned:
                 app.state.database.dispose()
 
@@ -166,6 +217,7 @@ def create_app(
             file_bytes=config.max_file_bytes,
             import_bytes=config.max_body_bytes,
         ),
+        max_json_depth=config.max_json_depth,
     )
     app.add_middleware(
         Authenticate,
@@ -183,6 +235,66 @@ def create_app(
         )
     if not config.reads_need_token:
         document_anonymous_reads(app)
+    app.add_middleware(NotReady, prefix=API_PREFIX, retry_after_s=1)
     app.add_middleware(Hygiene)  # outermost: every answer gets its headers and log line
     errors.register(app)
     return app
+
+
+def _answers(database: Database) -> bool:
+    """Whether the database answers a trivial query now."""
+    try:
+        with database.read() as session:
+            session.execute(select(literal(1)))
+    except (OperationalError, OSError) as exc:
+        log.info("the database does not answer: %s", exc)
+        return False
+    return True
+
+
+async def _when_reachable(
+    database: Database, longest_s: float, then: Callable[[], Awaitable[None]]
+) -> None:
+    """Wait for the database, the pauses doubling up to ``longest_s``, then run ``then``; a
+    start that fails (the database went again) is tried again the same way."""
+    pause = min(0.1, longest_s)
+    while True:
+        if await to_thread.run_sync(_answers, database):
+            try:
+                await then()
+                log.info("the database answers: serving")
+                return
+            except (OperationalError, OSError, Unavailable) as exc:
+                log.warning("start-up failed, trying again: %s", exc)
+        await asyncio.sleep(pause)
+        pause = min(pause * 2, longest_s)
+
+
+class NotReady:
+    """Every API request gets 503 and Retry-After until the app's services have started (the
+    database was away at start-up); a websocket is closed with 1013, try again later."""
+
+    def __init__(self, app: ASGIApp, *, prefix: str, retry_after_s: int) -> None:
+        self.app = app
+        self.prefix = prefix
+        self.retry_after = str(retry_after_s)
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if (
+            scope["type"] in ("http", "websocket")
+            and not getattr(scope["app"].state, "ready", True)
+            and scope["path"].startswith(self.prefix)
+        ):
+            if scope["type"] == "websocket":
+                await send({"type": "websocket.close", "code": 1013})
+                return
+            response = problem(
+                503,
+                "Service Unavailable",
+                "the server is waiting for its database; retry",
+                instance=scope["path"],
+                headers={"Retry-After": self.retry_after},
+            )
+            await response(scope, receive, send)
+            return
+        await self.app(scope, receive, send)

@@ -23,17 +23,30 @@ on a run whichever process leads it.  The answer goes to the request's MQTT 5
 response topic (with its correlation data) or else to ``.../set/result``:
 ``{"ok": true, "value", "etag", "delivered_to"}`` or an RFC 9457 problem.
 
-Messages out are queued (``QUEUE`` at most, the oldest dropped) while the
-broker is away; the bridge reconnects every ``RECONNECT_S``.  Every process
-tries for the lease each ``LEASE_EVERY_S``; a set message sent while no
-process holds it (a leader just died) is lost, as MQTT loses a message to a
-topic nobody subscribes to.
+Messages out are queued (``LOM_MQTT_OUTBOX`` at most, the oldest dropped and
+counted in ``GET /health``) while the broker is away; the bridge reconnects
+every ``RECONNECT_S``.  Every process tries for the lease each
+``LEASE_EVERY_S``.
+
+The set messages are taken on a connection of their own, the *inbox*, that
+only the lease's holder opens: with one client id for every process (from
+the prefix), ``clean_start`` off and a session expiry
+(``LOM_MQTT_SESSION_EXPIRY_S``), subscribed at QoS 1.  The broker keeps that
+session while nobody holds the lease (a leader just died, the next one has
+not come yet), queues the sets sent meanwhile, and hands them, in the order
+they came, to whichever process connects with that id next.  A set is
+acknowledged to the broker only once it is written and answered, so one
+taken by a process that died before answering comes again to the next.
+(A shared subscription would spread one device's writes over processes, and
+a table in the database would need the broker's messages taken by someone
+first: neither keeps a device's order through a lease change by itself.)
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import logging
 import re
 import secrets
@@ -41,6 +54,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 import aiomqtt
+import anyio
 import orjson
 from anyio import to_thread
 from paho.mqtt.packettypes import PacketTypes
@@ -54,6 +68,7 @@ from lom.access import Principal, Scope
 from lom.errors import Issue, LomError, Malformed, Unauthenticated, Unavailable
 from lom.types import IDENTIFIER_PATTERN, NODE_ID_PATTERN
 from storage import variables
+from storage.config import Settings
 from storage.db import Database
 from storage.events import Entry
 from storage.hub import Hub
@@ -64,9 +79,10 @@ log = logging.getLogger(__name__)
 
 BRIDGE_LEASE = 0
 """The lease of the one publishing process (run numbers start at 1)."""
-QUEUE = 10_000
 RECONNECT_S = 1.0
 LEASE_EVERY_S = 1.0
+ANSWER_S = 10.0
+"""The longest one set's write and answer may hold up a shutdown."""
 
 
 class Bridge:
@@ -79,7 +95,9 @@ class Bridge:
         hub: Hub,
         tokens: TokenBook,
         leases: Leases,
+        settings: Settings | None = None,
     ) -> None:
+        settings = settings or Settings()
         parts = urlsplit(url)
         self.host, self.port = parts.hostname or "127.0.0.1", parts.port or 1883
         self.prefix = prefix
@@ -87,11 +105,18 @@ class Bridge:
         self.hub = hub
         self.tokens = tokens
         self.leases = leases
-        self.outbox: asyncio.Queue[Entry] = asyncio.Queue(QUEUE)
+        self.outbox: asyncio.Queue[Entry] = asyncio.Queue(settings.mqtt_outbox)
         self.dropped = 0
+        """Messages out dropped, the oldest first, while the broker was away."""
+        self.rejected = 0
+        """Set messages answered with a problem (refused, or the database away)."""
+        self.session_expiry_s = settings.mqtt_session_expiry_s
+        self.inbox_id = "lom-inbox-" + hashlib.sha256(prefix.encode()).hexdigest()[:16]
+        """The client id of the inbox, the same in every process serving this prefix."""
         self.connected = asyncio.Event()
         self.leading = False
         self._task: asyncio.Task[None] | None = None
+        self._inbox: asyncio.Task[None] | None = None
         self._set = re.compile(rf"^{re.escape(prefix)}/(?P<node>[^/]+)/nv/(?P<name>[^/]+)/set$")
 
     def status(self) -> str:
@@ -110,11 +135,14 @@ class Bridge:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
+        await self._close_inbox()
 
     def _queue(self, entry: Entry) -> None:
         if self.outbox.full():  # a broker away for long: the newest state matters most
             self.outbox.get_nowait()
             self.dropped += 1
+            if self.dropped in (1, 10, 100) or self.dropped % 1000 == 0:
+                log.warning("the MQTT outbox is full: %d messages dropped", self.dropped)
         self.outbox.put_nowait(entry)
 
     async def _run_forever(self) -> None:
@@ -129,31 +157,38 @@ class Bridge:
                     self.connected.set()
                     self.leading = False  # a new session: subscribe afresh when leading
                     async with asyncio.TaskGroup() as group:
-                        group.create_task(self._lead(client))
+                        group.create_task(self._lead())
                         group.create_task(self._publish(client))
-                        group.create_task(self._take(client))
             except* aiomqtt.MqttError as exc:
                 self.connected.clear()
                 self.leading = False
+                await self._close_inbox()
                 log.warning("the MQTT bridge lost %s:%s: %s", self.host, self.port, exc)
                 await asyncio.sleep(RECONNECT_S)
 
     # -- out -------------------------------------------------------------------------------
 
-    async def _lead(self, client: aiomqtt.Client) -> None:
-        sets = f"{self.prefix}/+/nv/+/set"
+    async def _lead(self) -> None:
         while True:
             try:
                 leading = await to_thread.run_sync(self.leases.acquire, BRIDGE_LEASE)
             except Unavailable as exc:  # the database is away: lead nothing until it is back
                 log.warning("the MQTT bridge's lease cannot be checked: %s", exc)
                 leading = False
-            if leading and not self.leading:
-                await client.subscribe(sets, qos=1)
-            elif self.leading and not leading:  # the lease went with its connection
-                await client.unsubscribe(sets)
+            if leading and (self._inbox is None or self._inbox.done()):
+                self._inbox = asyncio.get_running_loop().create_task(self._take_forever())
+            elif not leading and self._inbox is not None:  # the lease went with its connection
+                await self._close_inbox()
             self.leading = leading
             await asyncio.sleep(LEASE_EVERY_S)
+
+    async def _close_inbox(self) -> None:
+        """Close the inbox after the set in hand: the broker keeps the rest for the next."""
+        task, self._inbox = self._inbox, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
 
     async def _publish(self, client: aiomqtt.Client) -> None:
         while True:
@@ -187,24 +222,54 @@ class Bridge:
 
     # -- in --------------------------------------------------------------------------------
 
-    async def _take(self, client: aiomqtt.Client) -> None:
-        async for message in client.messages:
-            topic = message.topic.value
-            found = self._set.match(topic)
-            if found is None:
-                continue
+    async def _take_forever(self) -> None:
+        while True:
+            try:
+                await self._take()
+            except aiomqtt.MqttError as exc:
+                log.warning("the MQTT bridge's inbox lost the broker: %s", exc)
+                await asyncio.sleep(RECONNECT_S)
+
+    async def _take(self) -> None:
+        connect = Properties(PacketTypes.CONNECT)  # type: ignore[no-untyped-call]
+        connect.SessionExpiryInterval = self.session_expiry_s
+        inbox = aiomqtt.Client(
+            self.host,
+            self.port,
+            identifier=self.inbox_id,
+            protocol=aiomqtt.ProtocolVersion.V5,
+            clean_start=False,
+            properties=connect,
+        )
+        inbox._client.manual_ack_set(True)  # acknowledged once answered, not on arrival
+        async with inbox:
+            await inbox.subscribe(f"{self.prefix}/+/nv/+/set", qos=1)
+            async for message in inbox.messages:
+                # a shutdown or a lost lease waits for the set in hand: written, answered
+                # and acknowledged, or (past ANSWER_S) not acknowledged, so it comes again
+                with anyio.move_on_after(ANSWER_S, shield=True):
+                    await self._answer(inbox, message)
+
+    async def _answer(self, client: aiomqtt.Client, message: aiomqtt.Message) -> None:
+        topic = message.topic.value
+        found = self._set.match(topic)
+        if found is not None:
             properties = message.properties
             raw = message.payload
             payload = bytes(raw) if isinstance(raw, bytes | bytearray) else str(raw).encode()
             answer = await self.write(
                 found["node"], found["name"], payload, _user_token(properties), topic
             )
+            if answer.get("ok") is not True:
+                self.rejected += 1
             reply = Properties(PacketTypes.PUBLISH)  # type: ignore[no-untyped-call]
             where = str(getattr(properties, "ResponseTopic", "") or f"{topic}/result")
             correlation = getattr(properties, "CorrelationData", None)
             if correlation:
                 reply.CorrelationData = correlation
             await client.publish(where, orjson.dumps(answer), qos=1, properties=reply)
+        if message.qos > 0:
+            client._client.ack(message.mid, message.qos)
 
     async def write(
         self, node: str, name: str, payload: bytes, token: str | None, topic: str

@@ -8,7 +8,8 @@ from typing import Final
 
 MAX_RANGES: Final = 16
 """More ranges than this (after merging) and the whole file is sent instead."""
-_SPEC = re.compile(r"^(\d*)-(\d*)$")
+_SPEC = re.compile(r"^([0-9]{0,18})-([0-9]{0,18})$")
+"""ASCII digits only (``\\d`` takes any script's), and few enough that ``int`` stays cheap."""
 
 
 @dataclass(frozen=True, slots=True)

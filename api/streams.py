@@ -42,7 +42,7 @@ Keep = Callable[[Entry], tuple[dict[str, Any] | None, bool]]
 def parse_last_event_id(value: str | None) -> int | None:
     if value is None or value == "":
         return None
-    if not value.isdigit() or len(value) > 18:
+    if not (value.isascii() and value.isdigit()) or len(value) > 18:  # not "²"
         raise Invalid("an event id is the number a stream sent", loc=("last_event_id",))
     return int(value)
 

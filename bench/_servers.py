@@ -14,6 +14,13 @@ import httpx
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 STARTUP_SECONDS = 120
+UNLIMITED = {
+    "LOM_RATE_PER_S": "0",
+    "LOM_ANONYMOUS_RATE_PER_S": "0",
+    "LOM_ANONYMOUS_MAX_TRANSFERS": "1000000",
+    "LOM_ANONYMOUS_MAX_AGENT_JOBS": "1000000",
+}
+"""A bench's clients all come from one address, as fast as they can: no rate or quota."""
 
 
 def free_port() -> int:
@@ -61,7 +68,7 @@ def start(
             "--log-level",
             "warning",
         ],
-        env={**os.environ, "LOM_RATE_PER_S": "0", **env},
+        env={**os.environ, **UNLIMITED, **env},
         cwd=ROOT,
     )
     base = f"http://127.0.0.1:{port}"

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from bench import _smoke as smoke
 from bench._site import OUT, site_file
 
 LOM = Path(sys.executable).parent / "lom"
@@ -76,7 +77,7 @@ def peer(path: Path, db: Path) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--nodes", type=int, default=100_000)
-    args = parser.parse_args()
+    args = smoke.parse(parser, nodes=500)
     path = site_file(args.nodes)
     edges = args.nodes * 3
     seconds, peak = ours(path, OUT / f"import-{args.nodes}.db")

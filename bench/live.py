@@ -21,6 +21,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from bench import _smoke as smoke  # noqa: E402
 from bench._site import OUT  # noqa: E402
 
 BIN = Path(sys.executable).parent
@@ -30,7 +31,7 @@ LEGS = ("l1", "l2", "l3", "r1", "r2", "r3")
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--frames", type=int, default=200)
-    args = parser.parse_args()
+    args = smoke.parse(parser, frames=5)
     OUT.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(dir=OUT))
     try:

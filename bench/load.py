@@ -8,7 +8,9 @@ acknowledgements, routes, merge patches with If-Match on a hot set of
 nodes, and the run's state; each user holds one of eight write tokens, and
 the per-token rate limit is on (``--rate`` a second per token).  A 412 (a
 race lost) and a 429 (a token over its rate) are intended; anything else
-at or above 400 is an error, and the target is none.
+at or above 400 is an error, and the target is none.  The server's own
+count of frames lost (the target is none) and merged is read from
+``GET /api/v1/health`` at the end.
 
 Peer, measured in the same run with the same locust: bare Starlette serving
 the LOM bytes from memory (bench/_bare.py) under LOM reads only, the most
@@ -36,6 +38,7 @@ from sqlalchemy.engine import make_url
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from bench import _smoke as smoke  # noqa: E402
 from bench._servers import admin_token, start  # noqa: E402
 from bench._site import OUT, node_id, site_file  # noqa: E402
 
@@ -143,50 +146,63 @@ def ours(
     else:
         url, schema = postgres_url(args.nodes)
     try:
-        setup, *writers = tokens(url, WRITE_TOKENS + 1)
-        env = {
-            "LOM_DATABASE_URL": url,
-            "LOM_RATE_PER_S": str(args.rate),
-            "LOM_RATE_BURST": str(2 * args.rate),
-        }
-        proc, base = start(["api.main:create_app", "--factory"], env, "/api/v1/health")
-        try:
-            auth = {"Authorization": f"Bearer {setup}"}
-            with httpx.Client(base_url=f"{base}/api/v1", headers=auth, timeout=60) as api:
-                path = f"/nodes/{node_id(0)}/files/2"
-                stored = api.put(
-                    f"{path}?name=load.bin",
-                    content=bytes(range(256)) * (FILE_BYTES // 256),
-                    headers={"content-type": "application/octet-stream"},
-                )
-                stored.raise_for_status()
-                run = api.post("/sims", json={"robot": "elma"})
-                run.raise_for_status()
-                run_id = run.json()["id"]
-                api.post(f"/sims/{run_id}/start", json={"speed": 1}).raise_for_status()
-                api.get("/routes", params={"from": node_id(0), "to": node_id(1)})  # load the graph
-                rows = locust(
-                    base,
-                    {
-                        "BENCH_TOKENS": ",".join(writers),
-                        "BENCH_NODES": str(args.nodes),
-                        "BENCH_HOT": str(HOT),
-                        "BENCH_RUN": run_id,
-                        "BENCH_FILE": f"/api/v1{path}",
-                    },
-                    args.users,
-                    args.seconds,
-                    work,
-                )
-                state = api.get(f"/sims/{run_id}").json()
-                api.post(f"/sims/{run_id}/stop")
-        finally:
-            proc.terminate()
-            proc.wait(timeout=30)
-        return rows, {"sim_time_s": state["sim_time_s"], "state": state["state"]}
+        return loaded(url, args, work)
     finally:
         if schema is not None:
             drop_schema(schema)
+
+
+def loaded(
+    url: str, args: argparse.Namespace, work: Path
+) -> tuple[list[dict[str, str]], dict[str, Any]]:
+    """The mixed load against a server over ``url`` (prepared): locust's rows, and the
+    run's state and the server's health at the end (``losses``: frames lost, merged)."""
+    setup, *writers = tokens(url, WRITE_TOKENS + 1)
+    env = {
+        "LOM_DATABASE_URL": url,
+        "LOM_RATE_PER_S": str(args.rate),
+        "LOM_RATE_BURST": str(2 * args.rate),
+    }
+    proc, base = start(["api.main:create_app", "--factory"], env, "/api/v1/health")
+    try:
+        auth = {"Authorization": f"Bearer {setup}"}
+        with httpx.Client(base_url=f"{base}/api/v1", headers=auth, timeout=60) as api:
+            path = f"/nodes/{node_id(0)}/files/2"
+            stored = api.put(
+                f"{path}?name=load.bin",
+                content=bytes(range(256)) * (FILE_BYTES // 256),
+                headers={"content-type": "application/octet-stream"},
+            )
+            stored.raise_for_status()
+            run = api.post("/sims", json={"robot": "elma"})
+            run.raise_for_status()
+            run_id = run.json()["id"]
+            api.post(f"/sims/{run_id}/start", json={"speed": 1}).raise_for_status()
+            api.get("/routes", params={"from": node_id(0), "to": node_id(1)})  # load the graph
+            rows = locust(
+                base,
+                {
+                    "BENCH_TOKENS": ",".join(writers),
+                    "BENCH_NODES": str(args.nodes),
+                    "BENCH_HOT": str(HOT),
+                    "BENCH_RUN": run_id,
+                    "BENCH_FILE": f"/api/v1{path}",
+                },
+                args.users,
+                args.seconds,
+                work,
+            )
+            state = api.get(f"/sims/{run_id}").json()
+            api.post(f"/sims/{run_id}/stop")
+            health = api.get("/health").json()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    return rows, {
+        "sim_time_s": state["sim_time_s"],
+        "state": state["state"],
+        "losses": health.get("losses", {}),
+    }
 
 
 def peer(args: argparse.Namespace, work: Path) -> list[dict[str, str]]:
@@ -232,7 +248,7 @@ def main() -> None:
     parser.add_argument("--users", type=int, default=32)
     parser.add_argument("--rate", type=int, default=500, help="LOM_RATE_PER_S for each token")
     parser.add_argument("--backend", choices=["sqlite", "postgresql", "both"], default="both")
-    args = parser.parse_args()
+    args = smoke.parse(parser, nodes=300, seconds=3, users=4)
     backends = ["sqlite", "postgresql"] if args.backend == "both" else [args.backend]
     work = Path(tempfile.mkdtemp(prefix="load-"))
     try:
@@ -249,6 +265,12 @@ def main() -> None:
             )
             errors += failed
             print(f"    ratio to the peer: {rate / peer_rate:.2f}")
+            losses = sim["losses"]
+            print(
+                f"    frames lost: {losses.get('frames_lost')}, "
+                f"merged: {losses.get('frames_merged')}, "
+                f"samples thinned: {losses.get('samples_thinned')}"
+            )
         print(
             f"unintended errors: {errors} ({'PASS' if errors == 0 else 'MISS'}: the target is none)"
         )

@@ -25,6 +25,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from bench import _smoke as smoke  # noqa: E402
 from bench._servers import start  # noqa: E402
 from bench._site import OUT, node_id, site_file  # noqa: E402
 
@@ -109,7 +110,7 @@ def main() -> None:
     parser.add_argument("--nodes", type=int, default=100_000)
     parser.add_argument("--seconds", type=int, default=15)
     parser.add_argument("--connections", type=int, default=32)
-    args = parser.parse_args()
+    args = smoke.parse(parser, nodes=300, seconds=1, connections=4)
     db = database(args.nodes)
     load = wrk if shutil.which("wrk") else asyncio_load
     results = {}

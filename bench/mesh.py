@@ -31,6 +31,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from bench import _smoke as smoke  # noqa: E402
 from bench._servers import start  # noqa: E402
 from bench._site import OUT  # noqa: E402
 
@@ -199,7 +200,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=int, default=20)  # 500 polls: a p99 of 5 samples
     parser.add_argument("--still", action="store_true", help="no leg moves (for comparison)")
-    args = parser.parse_args()
+    args = smoke.parse(parser, seconds=1)
     if shutil.which("wrk") is None:
         raise SystemExit("bench/mesh.py needs wrk (apt-get install wrk; make bench does)")
     OUT.mkdir(parents=True, exist_ok=True)
@@ -207,7 +208,10 @@ def main() -> None:
     prepare(db)
     env = {"LOM_DATABASE_URL": f"sqlite:///{db}"}
     (OUT / "bench_trimesh_scene.py").write_text(PEER_APP)
-    ours, ours_base = start(["api.main:create_app", "--factory"], env, "/api/v1/health")
+    # each is probed at the scene, so both have loaded their meshes before they are timed
+    ours, ours_base = start(
+        ["api.main:create_app", "--factory"], env, "/api/v1/robots/elma/scene.glb"
+    )
     peer, peer_base = start(
         ["--app-dir", str(OUT), "bench_trimesh_scene:app"], env, "/robots/elma/scene.glb"
     )

@@ -51,8 +51,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-
+from bench import _smoke as smoke  # noqa: E402
 from bench._servers import admin_token  # noqa: E402
+from bench._site import imported_rows  # noqa: E402
 
 BIN = Path(sys.executable).parent
 CACHE = ROOT / "var" / "bench"
@@ -431,12 +432,9 @@ def _node(b: Building, i: int, owned: list[int]) -> dict[str, Any]:
 
 def _render(span: tuple[int, int, Any]) -> tuple[list[dict[str, Any]], ...]:
     """Node, history and edge rows for nodes ``start..stop``, as ``lom import`` builds them."""
-    import orjson
-
     from lom import rules
     from lom.control import NEURON_NV_LIMIT
-    from lom.node import SERVER_FIELDS, NodeCreate, NodePublic
-    from storage import nodes, rows
+    from lom.node import NodeCreate
 
     start, stop, now = span
     assert _BUILDING is not None
@@ -446,35 +444,10 @@ def _render(span: tuple[int, int, Any]) -> tuple[list[dict[str, Any]], ...]:
     for i in range(start, stop):
         node = NodeCreate.model_validate(_node(b, i, declared(b, i, _OWNED)))
         rules.check_node(node, nv_limit=NEURON_NV_LIMIT)
-        public = NodePublic.model_construct(
-            **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
-            revision=1,
-            created_at=now,
-            updated_at=now,
-        )
-        document, offset = rows.render(public)
-        pk = i + 1
-        node_rows.append(
-            {
-                **rows.node_columns(node),
-                "revision": 1,
-                "created_at": now,
-                "updated_at": now,
-                "document": document,
-                "lom_offset": offset,
-                "pk": pk,
-            }
-        )
-        history.append(
-            {
-                "node_pk": pk,
-                "revision": 1,
-                "at": now,
-                "model": "import",
-                "change": nodes.editable(orjson.loads(document)),
-            }
-        )
-        edges += rows.edge_rows(node, pk)
+        node_row, entry, node_edges = imported_rows(node, i + 1, now)
+        node_rows.append(node_row)
+        history.append(entry)
+        edges += node_edges
     return node_rows, history, edges
 
 
@@ -613,6 +586,7 @@ def serve(db: Path, work: Path) -> tuple[subprocess.Popen[bytes], str, Path]:
         "LOM_DATABASE_URL": f"sqlite:///{db}",
         "LOM_LOG_LEVEL": "warning",
         "LOM_RATE_PER_S": "0",  # one client as fast as it can: what the limit stops
+        "LOM_ANONYMOUS_RATE_PER_S": "0",
     }
     with log.open("wb") as out:
         proc = subprocess.Popen(
@@ -987,7 +961,7 @@ def main() -> None:
     parser.add_argument("--rebuild", action="store_true", help="write the databases afresh")
     parser.add_argument("--no-server", action="store_true", help="in process only")
     parser.add_argument("--json", type=Path, help="write the figures there")
-    args = parser.parse_args()
+    args = smoke.parse(parser, sizes="2e3", pairs=20, nx_pairs_1m=5)
     results: dict[str, Any] = {"seed": args.seed, "pairs": args.pairs, "cpus": os.cpu_count()}
     results["sizes"] = {}
     for n in parse_sizes(args.sizes):

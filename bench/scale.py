@@ -35,6 +35,7 @@ from sqlalchemy import create_engine, text
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from bench import _smoke as smoke  # noqa: E402
 from bench._servers import admin_token, start  # noqa: E402
 from bench._site import node_id  # noqa: E402
 from bench.load import drop_schema, postgres_url  # noqa: E402
@@ -130,7 +131,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=int, default=15)
     parser.add_argument("--connections", type=int, default=32)
     parser.add_argument("--trials", type=int, default=3)
-    args = parser.parse_args()
+    args = smoke.parse(parser, nodes=300, seconds=1, connections=4, trials=1)
     url, schema = postgres_url(args.nodes)
     token = admin_token(url)
     env = {"LOM_DATABASE_URL": url}

@@ -35,6 +35,7 @@ import httpx
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from bench import _smoke as smoke  # noqa: E402
 from bench._servers import admin_token, start  # noqa: E402
 from bench._site import OUT  # noqa: E402
 from bench.mesh import wrk  # noqa: E402
@@ -83,18 +84,26 @@ def persisting(db: Path, seconds: float) -> float:
     from sim_bridge.runner import Runs
     from storage.config import Settings
     from storage.db import Database
+    from storage.hub import Hub
 
     settings = Settings(database_url=f"sqlite:///{db}")
     database = Database.open(settings)
 
     async def go() -> float:
-        runs = Runs(database, settings)
-        run = await runs.create(SimCreate(robot="elma"))
-        started = time.monotonic()
-        runs.start(run.id, None)
-        await asyncio.sleep(seconds)
-        await runs.stop(run.id)
-        return run.sim.now / (time.monotonic() - started)
+        hub = Hub(database, poll_s=settings.event_poll_s)
+        await hub.start()
+        runs = Runs(database, settings, hub)
+        await runs.start()
+        try:
+            run = await runs.create(SimCreate(robot="elma"))
+            started = time.monotonic()
+            await runs.call(run.id, "start", {"speed": None})  # None: as fast as it goes
+            await asyncio.sleep(seconds)
+            stopped = await runs.call(run.id, "stop")
+            return float(stopped["sim_time_s"]) / (time.monotonic() - started)
+        finally:
+            await runs.aclose()
+            await hub.aclose()
 
     try:
         return asyncio.run(go())
@@ -180,10 +189,10 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=int, default=10, help="wall seconds per load phase")
     parser.add_argument("--robots", type=int, default=20)
-    args = parser.parse_args()
-    sim_s = 600.0
-    ours = max(headless(sim_s) for _ in range(3))
-    peer = max(bare(sim_s) for _ in range(3))
+    parser.add_argument("--sim-seconds", type=float, default=600.0, help="simulated, headless")
+    args = smoke.parse(parser, seconds=1, robots=2, sim_seconds=5.0)
+    ours = max(headless(args.sim_seconds) for _ in range(3))
+    peer = max(bare(args.sim_seconds) for _ in range(3))
     print("One robot headless (AFSM, tripod, elma profile, 10 ms ticks), best of three:")
     print(f"  lom simulation            {ours:10.0f} simulated s per wall s")
     print(f"  bare six-leg state step   {peer:10.0f} simulated s per wall s")

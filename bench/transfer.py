@@ -32,6 +32,7 @@ import httpx
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+from bench import _smoke as smoke  # noqa: E402
 from bench._servers import start  # noqa: E402
 from bench._site import OUT  # noqa: E402
 
@@ -212,7 +213,7 @@ def memory_under_downloads(proc: subprocess.Popen[bytes], url: str) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seconds", type=int, default=10)
-    args = parser.parse_args()
+    args = smoke.parse(parser, seconds=1)
     files_dir = OUT / "transfer-files"
     files_dir.mkdir(parents=True, exist_ok=True)
     for index, size in ((2, SMALL), (3, LARGE)):

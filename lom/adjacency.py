@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Final, Literal
 
 from pydantic import Field, model_validator
 
@@ -25,13 +25,21 @@ EDGE_KINDS = (
 """Kinds the spoken route steps know; other slugs are accepted as they are."""
 
 Direction = Literal["both", "one_way"]
+MAX_DIFFICULTY: Final = 1e9
+"""Largest difficulty an edge may have: a route of 10^9 such edges still sums far below
+float64's range (1.8e308), so no sum overflows to infinity and reads as "no route"."""
 
 
 class Edge(Model):
     to: NodeId
     difficulty: Annotated[
         float,
-        Field(gt=0, allow_inf_nan=False, description="Cost of going there; finite and > 0"),
+        Field(
+            gt=0,
+            le=MAX_DIFFICULTY,
+            allow_inf_nan=False,
+            description="Cost of going there; > 0 and at most 1e9 (so no route's sum overflows)",
+        ),
     ]
     kind: Annotated[Slug, Field(examples=list(EDGE_KINDS))] = "corridor"
     step_free: Annotated[

@@ -11,8 +11,10 @@ one node), so the first node it visits that satisfies its task is the
 nearest such node and the way it carried there is a least-difficulty
 route: the same cost as the central search.  A visit costs one unit of
 budget; when the budget runs out before the task is done, the agent says
-so.  Nodes out of service are visited (the agent must read one to learn
-that) but never passed through.
+so, as it does when it runs out of wall time (an optional
+:class:`~lom.routing.budget.Budget` of seconds, one unit spent a
+visit).  Nodes out of service are visited (the agent must read one to
+learn that) but never passed through.
 
 A node the reader does not find (deleted since a neighbour named it, or
 outside the reach of the token that sent the agent) is no visit: the agent
@@ -26,16 +28,20 @@ from __future__ import annotations
 import heapq
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal
 
 from pydantic import Field, model_validator
 
+from lom.errors import OutOfTime
 from lom.features import TagId
 from lom.routes import Route, RouteLeg, walk
+from lom.routing.budget import Budget
 from lom.routing.steps import Place
 from lom.types import Model, NodeId, Slug, UtcDatetime
 
 TaskName = Literal["route", "locate", "nearest"]
+MAX_BUDGET: Final = 10_000_000
+"""What the schema allows; LOM_AGENT_MAX_BUDGET (at most this, in practice) is the server's."""
 Status = Literal["running", "done", "exhausted", "failed"]
 
 
@@ -51,7 +57,12 @@ class AgentTask(Model):
     ] = None
     budget: Annotated[
         int | None,
-        Field(ge=1, description="Most node visits; the server's limit when left out"),
+        Field(
+            ge=1,
+            le=MAX_BUDGET,
+            description="Most node visits; the server's limit (LOM_AGENT_MAX_BUDGET, at most "
+            "this) when left out",
+        ),
     ] = None
     step_free: bool = False
     avoid: Annotated[list[Slug], Field(max_length=32)] = Field(default_factory=list)
@@ -157,8 +168,13 @@ def run(
     *,
     progress: Callable[[int, list[str]], None] | None = None,
     every: int = 500,
+    clock: Budget | None = None,
 ) -> Outcome:
-    """Send one agent; ``progress(visits, trace)`` is called every ``every`` visits."""
+    """Send one agent; ``progress(visits, trace)`` is called every ``every`` visits.
+
+    With a ``clock``, each visit spends one unit of it; when its time is up
+    (or it is cancelled) the agent stops as exhausted, saying which limit.
+    """
     state = _Carried()
     state.best[task.start] = 0.0
     heapq.heappush(state.frontier, (0.0, 0, task.start))
@@ -178,6 +194,18 @@ def run(
                 message=f"the budget of {budget} visits ran out before the {task.task} "
                 f"task was done; give a larger budget",
             )
+        if clock is not None:
+            try:
+                clock.spend(1)
+            except OutOfTime:
+                return Outcome(
+                    "exhausted",
+                    len(state.trace),
+                    state.trace,
+                    message=f"the agent ran out of time after {clock.seconds:g} s "
+                    f"({clock.time_setting}) before the {task.task} task was done; "
+                    f"give a smaller budget or a nearer target",
+                )
         view = read(node_id)
         state.visited.add(node_id)
         if view is None:

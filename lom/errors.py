@@ -10,7 +10,8 @@ API maps them to responses in one place (``api/errors.py``)::
     │   ├── BadRequest           a protocol header that cannot be used (tus: 400)
     │   ├── LimitExceeded        more network variables than the device type allows
     │   ├── UnresolvedReference  an edge, connection or perf:// reference points nowhere
-    │   └── NoRoute              no route under the constraints (names those that cut it off)
+    │   ├── NoRoute              no route under the constraints (names those that cut it off)
+    │   └── OverBudget           a request needing more work than a setting allows (ask less)
     ├── Conflict                 the request clashes with what is stored
     │   ├── Duplicate            an id, neuron id, feature guid or version already taken
     │   ├── ReadOnly             an output network variable, a released artefact
@@ -25,6 +26,8 @@ API maps them to responses in one place (``api/errors.py``)::
     ├── TooMany                  a per-token quota: open transfers, agent jobs, runs
     │   └── RateLimited          requests faster than the token's rate (says when to retry)
     └── Unavailable              the store is busy now (a retry may well succeed)
+        ├── OutOfTime            a request that ran past its wall-time limit (load-dependent)
+        └── Cancelled            the client went away, so its work was stopped
 
 Each error carries one or more :class:`Issue` values naming the offending
 field as a path into the request body, e.g. ``("lom", "adjacency", "edges", 2, "to")``.
@@ -110,6 +113,15 @@ class NoRoute(Invalid):
     title = "No route"
 
 
+class OverBudget(Invalid):
+    """More work than a setting allows: the same request fails alike anywhere, so ask less.
+
+    Its ``extra`` names the setting (``limit``) and the parameters to lower (``lower``).
+    """
+
+    title = "Over budget"
+
+
 class Conflict(LomError):
     title = "Conflict"
 
@@ -166,3 +178,15 @@ class RateLimited(TooMany):
 
 class Unavailable(LomError):
     title = "Service Unavailable"
+
+
+class OutOfTime(Unavailable):
+    """Past a wall-time limit: it depends on the load, so the same request may pass later."""
+
+    title = "Out of time"
+
+
+class Cancelled(Unavailable):
+    """The client disconnected and its work was stopped (nobody reads the answer)."""
+
+    title = "Cancelled"

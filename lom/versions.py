@@ -6,7 +6,11 @@ from __future__ import annotations
 def sort_key(version: str) -> tuple[int, int, int, int, tuple[tuple[int, int | str], ...]]:
     core, _, pre = version.partition("-")
     major, minor, patch = (int(p) for p in core.split("."))
-    parts = tuple((0, int(p)) if p.isdigit() else (1, p) for p in pre.split(".")) if pre else ()
+    parts = (
+        tuple((0, int(p)) if p.isascii() and p.isdigit() else (1, p) for p in pre.split("."))
+        if pre
+        else ()
+    )
     return (major, minor, patch, 0 if pre else 1, parts)
 
 

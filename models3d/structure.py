@@ -16,6 +16,8 @@ import re
 import struct
 from typing import Any, Final
 
+import numpy as np
+
 from lom.errors import Invalid
 
 GLB_MAGIC: Final = 0x46546C67
@@ -43,14 +45,20 @@ OBJ_MAX_ELEMENTS: Final = 1_000_000
 """Vertices, and faces, an OBJ may have: text declares no counts, and the loader holds
 about 13 bytes of arrays for each byte of the file, so this is the bound there is."""
 DATA_URI: Final = re.compile(r"^data:[^,]*?(;base64)?,", re.IGNORECASE)
+JSON_MAX_DEPTH: Final = 64
+"""Nesting a glTF's JSON may have (its own tables need about six levels); deeper is refused
+before parsing, so no parser recurses past it."""
+_JSON_STRING: Final = re.compile(rb'"[^"\\]*(?:\\.[^"\\]*)*"', re.DOTALL)
+"""A JSON string, written so that the regex engine runs through it without backtracking."""
 
 
 def check(data: bytes, file_type: str) -> None:
     """Raise :class:`Invalid` when the file's structure promises more than it holds."""
     if file_type == "glb":
-        _glb(data)
+        document, binary = glb_document(data)
+        _gltf(document, bin_length=None if binary is None else len(binary))
     elif file_type == "gltf":
-        _gltf(_json(data, "glTF"), bin_length=None)
+        _gltf(parse_json(data, "glTF"), bin_length=None)
     elif file_type == "ply":
         _ply(data)
     elif file_type == "stl":
@@ -63,17 +71,39 @@ def _refuse(message: str) -> Invalid:
     return Invalid(message, loc=("body",))
 
 
-def _json(data: bytes, label: str) -> dict[str, Any]:
+def json_depth(data: bytes) -> int:
+    """How deep the brackets of a JSON text nest, outside its strings (no parsing)."""
+    bare = np.frombuffer(_JSON_STRING.sub(b'""', data), dtype=np.uint8)
+    depth = deepest = 0
+    for start in range(0, len(bare), 1 << 22):  # in slices: a few MiB of counts at a time
+        window = bare[start : start + (1 << 22)]
+        steps = (window == 0x5B).astype(np.int32) + (window == 0x7B)
+        steps -= (window == 0x5D).astype(np.int32) + (window == 0x7D)
+        running = np.cumsum(steps, dtype=np.int64) + depth
+        if len(running):
+            deepest = max(deepest, int(running.max()))
+            depth = int(running[-1])
+    return deepest
+
+
+def parse_json(data: bytes, label: str) -> dict[str, Any]:
+    """A glTF's JSON object, refused when it does not parse or nests past JSON_MAX_DEPTH."""
+    depth = json_depth(data)
+    if depth > JSON_MAX_DEPTH:
+        raise _refuse(
+            f"the {label} JSON nests {depth} levels deep; at most {JSON_MAX_DEPTH} are read"
+        )
     try:
         found = json.loads(data)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
         raise _refuse(f"the {label} JSON does not parse: {exc}") from exc
     if not isinstance(found, dict):
         raise _refuse(f"the {label} JSON is not an object")
     return found
 
 
-def _glb(data: bytes) -> None:
+def glb_document(data: bytes) -> tuple[dict[str, Any], bytes | None]:
+    """A GLB's JSON and its binary chunk (if any), each chunk checked against the file."""
     if len(data) < 20:
         raise _refuse(f"a GLB file is at least 20 bytes; this one has {len(data)}")
     magic, version, length = struct.unpack_from("<III", data, 0)
@@ -97,8 +127,8 @@ def _glb(data: bytes) -> None:
         offset += 8 + size
     if not chunks or chunks[0][0] != JSON_CHUNK:
         raise _refuse("a GLB file's first chunk must be its JSON")
-    binary = next((len(body) for kind, body in chunks[1:] if kind == BIN_CHUNK), None)
-    _gltf(_json(chunks[0][1], "GLB"), bin_length=binary)
+    binary = next((body for kind, body in chunks[1:] if kind == BIN_CHUNK), None)
+    return parse_json(chunks[0][1], "GLB"), binary
 
 
 def _gltf(document: dict[str, Any], *, bin_length: int | None) -> None:
@@ -135,13 +165,24 @@ def _gltf(document: dict[str, Any], *, bin_length: int | None) -> None:
         width = COMPONENT_BYTES.get(accessor.get("componentType", 0), 4) * ELEMENT_SIZES.get(
             str(accessor.get("type")), 16
         )
-        needed = _count(accessor.get("byteOffset", 0), f"accessors[{i}].byteOffset") + count * width
+        offset = _count(accessor.get("byteOffset", 0), f"accessors[{i}].byteOffset")
+        needed = offset + count * width
         index = accessor.get("bufferView")
         if index is None:
             # no data: the loader makes zeros, so they may not outgrow what the file holds
             length = max(sum(sizes), ZEROS_ALLOWED)
         elif isinstance(index, int) and 0 <= index < len(views):
             length = views[index].get("byteLength", 0)
+            stride = views[index].get("byteStride")
+            if stride is not None:
+                # interleaved: the last element starts (count - 1) strides in
+                where = f"bufferViews[{index}].byteStride"
+                if _count(stride, where) < width or not 4 <= stride <= 252 or stride % 4:
+                    raise _refuse(
+                        f"{where} is {stride}: a stride is a multiple of 4 from 4 to 252, "
+                        f"at least accessors[{i}]'s element of {width} bytes"
+                    )
+                needed = offset + (count - 1) * stride + width if count else offset
         else:
             raise _refuse(f"accessors[{i}] names bufferView {index!r}, which is not there")
         if needed > length:

@@ -6,7 +6,10 @@ request for one being computed waits for it rather than starting another.
 They are CPU-bound, so one runs at a time; a request that would wait longer
 than ``WAIT_S`` gets 503 with Retry-After instead of holding a worker
 thread.  A failure is remembered for ``FAILURE_KEPT_S``, so its waiters and
-retries hear it instead of each running it again.
+retries hear it instead of each running it again; a run stopped by its
+request's budget (out of time, or its client gone) is not a failure of the
+experiment and is not remembered.  With a budget, its deadline bounds the
+waits too, and a cancelled request stops waiting.
 
 A caller runs them only on a robot it reaches: one it does not is answered
 as a robot that is not stored (404), so no telling which robots exist.
@@ -24,8 +27,9 @@ from typing import Any, Final
 from sqlalchemy.orm import Session
 
 from lom.access import Act, Principal, RobotRef, allows
-from lom.errors import LomError, Unavailable
+from lom.errors import Cancelled, LomError, OutOfTime, OverBudget, Unavailable
 from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
+from lom.routing.budget import Budget
 from sim_bridge import experiments
 from sim_bridge.specs import no_robot, robot_specs
 from storage import robots
@@ -34,6 +38,9 @@ KEPT: Final = 16
 """Results kept per process (a learning result with its surfaces is ~200 KB)."""
 WAIT_S: Final = 60.0
 FAILURE_KEPT_S: Final = 30.0
+POLL_S: Final = 0.1
+"""How often a waiting request looks at its budget."""
+STOPPED_BY_BUDGET = (Cancelled, OutOfTime, OverBudget)
 
 Key = tuple[Any, ...]
 
@@ -48,29 +55,42 @@ class ExperimentRuns:
         self._running: dict[Key, threading.Event] = {}
 
     def plan(
-        self, session: Session, caller: Principal, name: ExperimentName, query: ExperimentQuery
-    ) -> tuple[Key, dict[str, Any], Callable[[], Computed]]:
+        self,
+        session: Session,
+        caller: Principal,
+        name: ExperimentName,
+        query: ExperimentQuery,
+        budget: Budget | None = None,
+    ) -> tuple[Key, dict[str, Any], Compute]:
         """What to compute for ``caller`` and under which key, read in ``session`` (which may
-        close after)."""
+        close after); the computation spends from ``budget``."""
         if name == "learning":  # the learning walk needs no robot: its legs are learners
             parameters: dict[str, Any] = {"seeds": query.seeds, "steps": query.steps}
-            return (name, query.seeds, query.steps), parameters, _learning(query)
+            return (name, query.seeds, query.steps), parameters, _learning(query, budget)
         if not allows(caller, Act.read, RobotRef(query.robot)):
             raise no_robot(query.robot)
         parameters = {"robot": query.robot, "seconds": query.seconds}
         specs = robot_specs(session, query.robot)  # 404 for an unknown robot
         state = tuple((m.id, m.etag) for m in robots.members(session, query.robot))
         key = (name, query.robot, query.seconds, state)
-        return key, parameters, _simulated(name, query, lambda: specs)
+        return key, parameters, _simulated(name, query, lambda: specs, budget)
 
     def get(
         self,
         name: ExperimentName,
         key: Key,
         parameters: dict[str, Any],
-        compute: Callable[[], Computed],
+        compute: Compute,
+        budget: Budget | None = None,
     ) -> ExperimentPublic:
-        deadline = time.monotonic() + WAIT_S
+        """The result under ``key``: cached, awaited, or computed here.
+
+        ``budget`` (the one ``compute`` was planned with) bounds the waits.
+        """
+        if budget is not None and budget.deadline is not None:
+            deadline = budget.deadline
+        else:
+            deadline = time.monotonic() + WAIT_S
         while True:
             with self._lock:
                 if key in self._done:
@@ -85,15 +105,17 @@ class ExperimentRuns:
                 if waiting is None:
                     done = self._running[key] = threading.Event()
                     break
-            if not waiting.wait(max(0.0, deadline - time.monotonic())):
+            if not _wait(waiting.wait, deadline, budget):
                 raise _busy()
         try:
-            if not self._computing.acquire(timeout=max(0.0, deadline - time.monotonic())):
+            if not _wait(lambda s: self._computing.acquire(timeout=s), deadline, budget):
                 raise _busy()
             try:
                 started = time.perf_counter()
                 try:
                     result, series = compute()
+                except STOPPED_BY_BUDGET:
+                    raise  # this request's limit, not the experiment's failure
                 except LomError as error:
                     with self._lock:
                         self._failed[key] = (time.monotonic(), error)
@@ -118,20 +140,33 @@ class ExperimentRuns:
             done.set()
 
 
+def _wait(take: Callable[[float], bool], deadline: float, budget: Budget | None) -> bool:
+    """``take(timeout)`` until it succeeds or ``deadline`` passes; a budget's flag stops it."""
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return take(0)
+        if take(min(left, POLL_S)):
+            return True
+        if budget is not None:
+            budget.check()
+
+
 def _busy() -> Unavailable:
     return Unavailable("another experiment is running; try again shortly")
 
 
 Computed = tuple[dict[str, Any], dict[str, Any]]
+Compute = Callable[[], Computed]
 
 
 def _simulated(
-    name: ExperimentName, query: ExperimentQuery, specs: experiments.Specs
-) -> Callable[[], Computed]:
+    name: ExperimentName, query: ExperimentQuery, specs: experiments.Specs, budget: Budget | None
+) -> Compute:
     def run() -> Computed:
         if name == "gait":
-            return experiments.gait(specs, query.seconds), {}
-        result, series = experiments.bandwidth_runs(specs, query.seconds)
+            return experiments.gait(specs, query.seconds, budget), {}
+        result, series = experiments.bandwidth_runs(specs, query.seconds, budget)
         return result, {
             "bandwidth": [
                 {
@@ -147,9 +182,9 @@ def _simulated(
     return run
 
 
-def _learning(query: ExperimentQuery) -> Callable[[], Computed]:
+def _learning(query: ExperimentQuery, budget: Budget | None) -> Compute:
     def run() -> Computed:
-        result, series = experiments.learning(query.seeds, query.steps)
+        result, series = experiments.learning(query.seeds, query.steps, budget=budget)
         by_step = list(zip(*series.step_s, strict=True))
         return result, {
             "mean_step_s": [round(statistics.fmean(s), 4) for s in by_step],

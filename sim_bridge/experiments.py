@@ -4,6 +4,10 @@ Each experiment returns one JSON-ready shape, every measured value next to
 the chapter's (``None`` where the chapter gives none), and the series its
 report plots.  Runs start from the seeded ELMA nodes and their registry
 artefacts, so an experiment measures the same robot the server runs.
+
+Each takes an optional :class:`~lom.routing.budget.Budget` and spends
+from it as it goes (simulated ticks, or a learning walk's ticks), so a run
+stops when its time is up or its client has gone.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Final
 
+from lom.routing.budget import Budget
 from sim_bridge.sim import bandwidth, metrics
 from sim_bridge.sim.gaits import GAITS
 from sim_bridge.sim.learning import PHASES, PathLearner, settle_step
@@ -40,22 +45,33 @@ SURFACE_STEPS: Final = (1, 5, 10, 50, 1000)
 STEP_HZ: Final = 18.0
 """The brain's step-interval pattern generator, one move per leg per tick."""
 
+CHUNK_TICKS: Final = 500
+"""Ticks simulated between two looks at the budget."""
+
 Specs = Callable[[], list[NodeSpec]]
 
 
-def _run(specs: Specs, seconds: float, **config: Any) -> Simulation:
+def _run(specs: Specs, seconds: float, budget: Budget | None, **config: Any) -> Simulation:
     sim = Simulation(RunConfig(**config), specs())
-    sim.run_for(seconds)
+    ticks = round(seconds / sim.clock.dt)  # as run_for counts them
+    while ticks > 0:
+        chunk = min(CHUNK_TICKS, ticks)
+        sim.step(chunk)
+        ticks -= chunk
+        if budget is not None:
+            budget.spend(chunk)
     return sim
 
 
-def gait(specs: Specs, seconds: float = 60.0) -> dict[str, Any]:
+def gait(specs: Specs, seconds: float = 60.0, budget: Budget | None = None) -> dict[str, Any]:
     """Cycle, duty factor and least support of every gait under each profile (AFSM)."""
     runs = []
     for profile in PROFILES:
         for name, g in GAITS.items():
             length = seconds * (3 if name == "single" else 1)
-            sim = _run(specs, WARMUP_S + length, controller="afsm", gait=name, profile=profile)
+            sim = _run(
+                specs, WARMUP_S + length, budget, controller="afsm", gait=name, profile=profile
+            )
             found = metrics.measure(sim, WARMUP_S)
             runs.append(
                 {
@@ -82,7 +98,7 @@ class BandwidthSeries:
 
 
 def bandwidth_runs(
-    specs: Specs, seconds: float = 60.0
+    specs: Specs, seconds: float = 60.0, budget: Budget | None = None
 ) -> tuple[dict[str, Any], list[BandwidthSeries]]:
     """Packets, utilisation and 1-s peaks of every controller and gait (ELMA profile)."""
     runs, series = [], []
@@ -91,7 +107,7 @@ def bandwidth_runs(
             if controller == "learning" and name != "tripod":
                 continue  # its two workspaces swap each half step: a tripod
             length = seconds * (3 if name == "single" else 1)
-            sim = _run(specs, WARMUP_S + length, controller=controller, gait=name)
+            sim = _run(specs, WARMUP_S + length, budget, controller=controller, gait=name)
             report = bandwidth.report(sim.bus, 1.0, since_s=WARMUP_S)
             packets, utilisation, peak = BANDWIDTH_CHAPTER.get((controller, name), (None,) * 3)
             runs.append(
@@ -126,7 +142,7 @@ class LearningSeries:
 
 
 def learning(
-    seeds: int = 20, steps: int = 1000, legs: int = 6
+    seeds: int = 20, steps: int = 1000, legs: int = 6, budget: Budget | None = None
 ) -> tuple[dict[str, Any], LearningSeries]:
     """The learning walk over ``seeds`` seeds: step-time spread by step, and settling."""
     all_steps: list[list[float]] = []
@@ -146,6 +162,8 @@ def learning(
                         if not learner.arrived:
                             learner.move(rng)
             took.append(ticks / STEP_HZ)
+            if budget is not None:
+                budget.spend(ticks)
             if seed == 0 and step in SURFACE_STEPS:
                 surfaces[step] = {
                     phase: [list(col) for col in learners[0].workspaces[phase].visits]

@@ -2,6 +2,12 @@
 
 A leader's domain error travels as its class name, message and issues, and
 is raised again, the same, where the call came in.
+
+Each call carries an idempotency key (the ``reply`` key).  For the ops that
+change a run (``KEYED``), the leader writes the reply in the transaction
+that saves the op's effect, so the reply is in the event log exactly when
+the effect is in the database: a leader (this one or the next) asked again
+with that key answers from the log and does not do the op again.
 """
 
 from __future__ import annotations
@@ -14,6 +20,8 @@ from lom.errors import Issue, LomError, Unavailable
 CONTROL = "control/"
 REPLY = "reply/"
 OPS = frozenset({"start", "pause", "stop", "step", "delete", "bandwidth"})
+KEYED = frozenset({"start", "pause", "stop", "step"})
+"""The ops answered once per key: a repeat gets the stored answer."""
 
 
 def error_data(exc: LomError) -> dict[str, Any]:

@@ -1,9 +1,20 @@
-"""One run's share of a frame's transaction, fenced by the name of its leader."""
+"""One run's share of a frame's transaction, fenced by the name of its leader.
+
+A frame the database does not take (busy, away, late) is not dropped: it is
+held, and the run's next frame carries it, merged (:meth:`Batch.merged_into`):
+the latest value of each variable (the values are those not yet persisted,
+so the newest frame has them all), every pose sample up to
+``LOM_SIM_SAMPLES_HELD``, then the older half thinned to every other one, the
+bandwidth windows of both, the newest state.  :class:`FrameCounts` says how
+many frames were merged, how many samples thinned, and how many frames lost
+(held when their run went away unwritten: it should stay 0).
+"""
 
 from __future__ import annotations
 
+import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from sqlalchemy import update
@@ -14,8 +25,32 @@ from sim_bridge.sim_run import SimRun
 from storage import events, live, orm, pose_log
 from storage.types import utcnow
 
-MAX_SAMPLES_HELD = 50_000
-"""Pose samples kept for a database that will not take them; beyond, the oldest are dropped."""
+
+@dataclass
+class FrameCounts:
+    """This process's frames not written as they were made, since it started."""
+
+    merged: int = 0
+    """Frames the database did not take at once, carried by a later frame."""
+    samples_thinned: int = 0
+    """Pose samples of held frames left out to stay within LOM_SIM_SAMPLES_HELD."""
+    lost: int = 0
+    """Frames held for a run that went (stopped, moved) before they could be written."""
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False, compare=False)
+
+    def add(self, *, merged: int = 0, thinned: int = 0, lost: int = 0) -> None:
+        with self._lock:
+            self.merged += merged
+            self.samples_thinned += thinned
+            self.lost += lost
+
+    def public(self) -> dict[str, int]:
+        with self._lock:
+            return {
+                "frames_merged": self.merged,
+                "frames_lost": self.lost,
+                "samples_thinned": self.samples_thinned,
+            }
 
 
 class Fenced(Exception):
@@ -77,14 +112,64 @@ class Batch:
         for window in self.frame.get("bandwidth", ()):
             events.emit(session, topic, "bandwidth", window)
 
+    frames: int = 1
+    """Frames this batch stands for (more than one once merged)."""
+
+    def merged_into(self, newer: Batch, cap: int) -> tuple[Batch, int]:
+        """``newer`` carrying this held batch too; and how many samples were thinned.
+
+        The values, the state and the checkpoint are the newer batch's (its
+        values are every one not persisted yet); the samples and bandwidth
+        windows of both are kept, within ``cap`` samples.
+        """
+        samples = self.samples + newer.samples
+        thinned = 0
+        if len(samples) > cap:
+            samples, thinned = thinned_samples(samples, cap)
+        prune = [p for p in (self.prune_before, newer.prune_before) if p is not None]
+        frame = dict(newer.frame)
+        windows = [*self.frame.get("bandwidth", ()), *newer.frame.get("bandwidth", ())]
+        if windows:
+            frame["bandwidth"] = windows
+        return (
+            Batch(
+                run=newer.run,
+                changed=newer.changed,
+                marks=newer.marks,
+                samples=samples,
+                prune_before=max(prune) if prune else None,
+                frame=frame,
+                public=newer.public,
+                checkpoint=newer.checkpoint if newer.checkpoint is not None else self.checkpoint,
+                frames=self.frames + newer.frames,
+            ),
+            thinned,
+        )
+
     def done(self) -> None:
         for i, value in self.marks:
             self.run.persisted[i] = value
         if self.checkpoint is not None:
             self.run.saved_at = time.monotonic()
 
-    def restore(self) -> None:
-        run = self.run
-        with run.lock:
-            run.samples[:0] = self.samples
-            del run.samples[:-MAX_SAMPLES_HELD]
+
+Sample = tuple[float, str, dict[str, float]]
+
+
+def thinned_samples(samples: list[Sample], cap: int) -> tuple[list[Sample], int]:
+    """``samples`` (in time order) within ``cap``: the older part thinned to every other
+    sample time, again while it does not fit; the newest kept whole.  Also how many went."""
+    times = sorted({t for t, _, _ in samples})
+    per_time = max(1, len(samples) // max(1, len(times)))
+    keep_times = set(times)
+    older = times[: len(times) // 2]
+    while len(keep_times) * per_time > cap and older:
+        drop = older[1::2]
+        keep_times.difference_update(drop)
+        older = older[::2]
+        if not drop:
+            break
+    kept = [s for s in samples if s[0] in keep_times]
+    if len(kept) > cap:  # the newest half alone does not fit: keep the newest
+        kept = kept[-cap:]
+    return kept, len(samples) - len(kept)

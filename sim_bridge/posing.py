@@ -8,15 +8,16 @@ member's transform (nothing baked), each drawing its own mesh file.  STL,
 OBJ and PLY have no scene graph, so for them the transforms are baked into
 the vertices.
 
-Meshes are read once per content (sha256) and packed into a scene template
-once per robot shape; a request then only computes transforms and writes
-the JSON around the cached buffers (bench/mesh.py measures it).
+Meshes are read once per content (sha256), in a loader process bounded like
+an upload (:mod:`models3d.loader`), and packed into a scene template once per
+robot shape; a request then only computes transforms and writes the JSON
+around the cached buffers (bench/mesh.py measures it).  The caches together
+keep at most ``LOM_POSED_CACHE_BYTES`` of arrays.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 import re
 import threading
 from collections import OrderedDict
@@ -24,7 +25,7 @@ from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from functools import partial
-from typing import Final, Literal, TypeVar, get_args
+from typing import Any, Final, Literal, TypeVar, get_args
 
 import numpy as np
 import orjson
@@ -35,8 +36,10 @@ from lom.errors import Invalid, NotFound
 from lom.files import MEDIA_TYPES, mesh_format
 from lom.localisation import Joint, LocalisationModel
 from lom.poses import PoseSample
-from models3d import gltf, kinematics
+from models3d import gltf, kinematics, validate
+from models3d.cost import MeshLimits
 from storage import files, robots
+from storage.config import get_settings
 
 Format = Literal["glb", "gltf", "stl", "obj", "ply"]
 PoseMode = Literal["current", "neutral"]
@@ -45,31 +48,91 @@ MODES: Final = frozenset(get_args(PoseMode))
 SCENE_FORMATS: Final = frozenset({"glb", "gltf"})
 """Formats that keep the scene graph; the others get the transforms baked in."""
 _NODE_FILE = re.compile(r"^/api/v1/nodes/(?P<node>[^/]+)/files/(?P<index>\d+)$")
-Y_UP_TO_Z_UP: Final = kinematics.rotation("x", 90.0)
+Y_UP_TO_Z_UP: Final = validate.Y_UP_TO_Z_UP
 """``(4, 4) float``: a glTF file's +y up turned to the LOM's +z up."""
 METRES_PER: Final = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
 """The units a mesh representation may declare, in metres."""
 MESH_CACHE = 64
 PART_CACHE = 256
 TEMPLATE_CACHE = 32
+ENTRY_BYTES: Final = 256
+"""What an entry costs besides its arrays (the dict slot, the key, small objects)."""
 
 K = TypeVar("K", bound=Hashable)
 V = TypeVar("V")
 
 
+def weight(value: object) -> int:
+    """Bytes of the arrays and buffers ``value`` holds, through dataclasses, containers and
+    trimesh meshes (with their caches of derived arrays), each object counted once."""
+    seen: set[int] = set()
+    total = 0
+    stack: list[object] = [value]
+    while stack:
+        item = stack.pop()
+        if id(item) in seen:
+            continue
+        seen.add(id(item))
+        if isinstance(item, np.ndarray):
+            total += item.nbytes if item.base is None or id(item.base) not in seen else 0
+            if item.base is not None:
+                seen.add(id(item.base))
+        elif isinstance(item, bytes | bytearray | memoryview | str):
+            total += len(item)
+        elif isinstance(item, trimesh.Trimesh):
+            stack.extend((item.vertices, item.faces))
+            stack.extend(getattr(getattr(item, "_cache", None), "cache", {}).values())
+        elif isinstance(item, dict):
+            stack.extend(item.values())
+        elif isinstance(item, list | tuple | set | frozenset):
+            stack.extend(item)
+        elif hasattr(item, "__dataclass_fields__"):
+            stack.extend(getattr(item, name) for name in item.__dataclass_fields__)
+    return total
+
+
 class _Lru(OrderedDict[K, V]):
-    """A small LRU shared by the worker threads."""
+    """A small LRU shared by the worker threads, bounded in entries and, with the other
+    caches, in bytes (``LOM_POSED_CACHE_BYTES``): the oldest entries go first, its own, then
+    the other caches'.  An entry bigger than the whole budget is made but not kept."""
+
+    every: Final[list[_Lru[Any, Any]]] = []
+    lock: Final = threading.RLock()
+    """One lock for every cache: the byte budget is theirs together."""
 
     def __init__(self, size: int) -> None:
         super().__init__()
         self.size = size
-        self.lock = threading.Lock()
+        self.weights: dict[K, int] = {}
+        self.bytes = 0
+        _Lru.every.append(self)
 
     def put(self, key: K, value: V) -> None:
+        weighs = weight(value) + ENTRY_BYTES
+        budget = get_settings().posed_cache_bytes
         with self.lock:
+            self._drop(key)
+            if weighs > budget:
+                return
             self[key] = value
+            self.weights[key] = weighs
+            self.bytes += weighs
             while len(self) > self.size:
-                self.popitem(last=False)
+                self._drop(next(iter(self)))
+            for cache in [self, *(c for c in _Lru.every if c is not self)]:
+                while cached_bytes() > budget and cache:
+                    cache._drop(next(iter(cache)))
+
+    def _drop(self, key: K) -> None:
+        if key in self:
+            del self[key]
+            self.bytes -= self.weights.pop(key)
+
+    def clear(self) -> None:
+        with self.lock:
+            super().clear()
+            self.weights.clear()
+            self.bytes = 0
 
     def get_or_make(self, key: K, make: Callable[[], V]) -> V:
         with self.lock:
@@ -81,7 +144,21 @@ class _Lru(OrderedDict[K, V]):
         return value
 
 
-_meshes: _Lru[str, trimesh.Trimesh] = _Lru(MESH_CACHE)
+def cached_bytes() -> int:
+    """Bytes the posed-mesh caches hold now, as they weigh their entries."""
+    with _Lru.lock:
+        return sum(c.bytes for c in _Lru.every)
+
+
+@dataclass(frozen=True, slots=True)
+class _Read:
+    """A stored mesh as read once: its triangles in the file's frame (+z up), and colour."""
+
+    mesh: trimesh.Trimesh
+    colour: tuple[float, float, float, float] | None
+
+
+_meshes: _Lru[str, _Read] = _Lru(MESH_CACHE)
 _parts: _Lru[tuple[str, str], Part] = _Lru(PART_CACHE)
 _templates: _Lru[tuple[Hashable, ...], gltf.SceneTemplate] = _Lru(TEMPLATE_CACHE)
 
@@ -375,14 +452,14 @@ def _template(
             if p.mesh is not None:
                 stored, mesh_key = sources[p.id]
                 if mesh_key not in meshes:
-                    mesh = _mesh(store, stored, p.mesh.pose)
+                    mesh, colour = _mesh(store, stored, p.mesh.pose)
                     base = stored.info.name.rsplit(".", 1)[0] or "mesh"
                     taken = {m.name for m in meshes.values()}
                     name, n = base, 1
                     while name in taken:  # two files may share a name: parts may not
                         n += 1
                         name = f"{base}-{n}"
-                    meshes[mesh_key] = gltf.Part(name, mesh, _colour(mesh))
+                    meshes[mesh_key] = gltf.Part(name, mesh, colour or _colour(mesh))
         nodes = [
             gltf.Node(
                 p.id,
@@ -429,20 +506,29 @@ def _source(
 
 def _mesh(
     store: robots.SiteStore, stored: files.Stored, pose: NDArray[np.float64]
-) -> trimesh.Trimesh:
-    def load() -> trimesh.Trimesh:
+) -> tuple[trimesh.Trimesh, tuple[float, float, float, float] | None]:
+    """The stored mesh moved by ``pose``, and its own colour; read in a loader process
+    (bounded like an upload, :mod:`models3d.loader`) once per content."""
+
+    def load() -> _Read:
         data = store.content(stored)
         kind = mesh_format(stored.info.name, stored.info.media_type)
         if kind is None:
             raise Invalid(f"file {stored.info.index} is not a mesh", loc=("localisation",))
-        mesh = flatten(trimesh.load(io.BytesIO(data), file_type=kind, process=False))
-        if kind in ("glb", "gltf"):
-            mesh.apply_transform(Y_UP_TO_Z_UP)  # glTF is +y up, the LOM's frames +z
-        return mesh
+        try:
+            read = validate.read_mesh(data, kind, MeshLimits.of(get_settings()))
+        except Invalid as exc:
+            raise type(exc)(
+                f"mesh file {stored.info.index}: {exc.message}",
+                loc=("localisation",),
+                extra=exc.extra,
+            ) from exc
+        return _Read(trimesh.Trimesh(read.vertices, read.faces, process=False), read.colour)
 
-    mesh = _meshes.get_or_make(stored.info.sha256, load).copy()
+    read = _meshes.get_or_make(stored.info.sha256, load)
+    mesh = read.mesh.copy()
     mesh.apply_transform(pose)
-    return mesh
+    return mesh, read.colour
 
 
 def flatten(loaded: object) -> trimesh.Trimesh:

@@ -36,12 +36,12 @@ from __future__ import annotations
 
 import asyncio
 import bisect
+import contextvars
 import logging
 import os
 import random
 import secrets
 import socket
-import sys
 import time
 from typing import Any
 
@@ -53,8 +53,8 @@ from sqlalchemy.orm import Session
 
 from lom.errors import Conflict, LomError, NotFound, TooMany, Unavailable
 from lom.sims import RunState, SimCreate, SimPublic
-from sim_bridge.forwarding import CONTROL, OPS, REPLY, error_data, rebuilt
-from sim_bridge.frames import Batch, Fenced, fenced_update
+from sim_bridge.forwarding import CONTROL, KEYED, OPS, REPLY, error_data, rebuilt
+from sim_bridge.frames import Batch, Fenced, FrameCounts, fenced_update
 from sim_bridge.sim import codec
 from sim_bridge.sim.fieldbus import Channel
 from sim_bridge.sim.run import NodeSpec, RunConfig, Simulation
@@ -82,9 +82,21 @@ CHUNK_TICKS = 200
 """Ticks stepped under a run's lock at a time: the event loop reads a run between chunks."""
 PACKET_WINDOW_S = 600.0
 """Simulated seconds of packets a run in the server keeps for its bandwidth reports."""
-SWITCH_INTERVAL_S = 0.001
 LIVE: tuple[RunState, ...] = ("created", "running", "paused")
 ENDED: tuple[RunState, ...] = ("stopped", "failed")
+FORWARD_TRIES = 2
+"""A forwarded call whose leader did not answer is sent again (same key) this many times in all."""
+
+
+class Answer:
+    """The idempotency key of the call in hand, and whether its reply is written yet."""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+        self.stored = False
+
+
+_ANSWER: contextvars.ContextVar[Answer | None] = contextvars.ContextVar("lom_answer", default=None)
 
 
 def no_run(run_id: str) -> NotFound:
@@ -110,6 +122,12 @@ class Runs:
         self._creating = asyncio.Lock()
         self._taking = asyncio.Lock()
         self._answering: set[asyncio.Task[None]] = set()
+        self._calls: dict[str, asyncio.Lock] = {}
+        """The keyed calls in hand here, by key."""
+        self._held: dict[str, Batch] = {}
+        """Each run's frames the database has not taken yet, merged into one batch."""
+        self.frame_counts = FrameCounts()
+        """This process's frames merged, thinned and lost (GET /health)."""
 
     def listen(self) -> None:
         """Take calls forwarded here and inputs written anywhere, from the hub."""
@@ -154,12 +172,31 @@ class Runs:
         except NotFound:
             return None
 
-    async def call(self, run_id: str, op: str, args: dict[str, Any] | None = None) -> Any:
-        """Do ``op`` to the run here if this process leads it, else have its leader do it."""
+    async def call(
+        self, run_id: str, op: str, args: dict[str, Any] | None = None, key: str | None = None
+    ) -> Any:
+        """Do ``op`` to the run here if this process leads it, else have its leader do it.
+
+        ``key`` (made up if not given) names the call: its answer is stored in the
+        event log (``reply/<key>``) in the transaction that saves the op's effect, so
+        the same call again, here or at a new leader, gets that answer instead of
+        doing it twice.  A leader that does not answer is asked again, same key.
+        """
         args = args or {}
+        key = key or secrets.token_hex(12)
+        for attempt in range(1, FORWARD_TRIES + 1):
+            try:
+                return await self._call_once(run_id, op, args, key)
+            except _NoAnswer as exc:
+                if attempt == FORWARD_TRIES:
+                    raise Unavailable(str(exc)) from None
+                log.warning("%s; asking again with the same key", exc)
+        raise AssertionError("unreachable")
+
+    async def _call_once(self, run_id: str, op: str, args: dict[str, Any], key: str) -> Any:
         run = self.runs.get(run_id)
         if run is not None:
-            return await self._do(run, op, args)
+            return await self._do(run, op, args, key)
         row = await to_thread.run_sync(self._row, run_id)
         if row.state in ENDED:  # nobody leads it: the row answers
             if op == "delete":
@@ -170,12 +207,71 @@ class Runs:
             if op != "bandwidth":
                 raise Conflict(f"{run_id} has {row.state}; create a new run", loc=("id",))
         elif (taken := await self._lead_now(row.n)) is not None:
-            return await self._do(taken, op, args)  # nobody led it: this process does now
-        return await self._forward(run_id, op, args)
+            return await self._do(taken, op, args, key)  # nobody led it: this process does now
+        return await self._forward(run_id, op, args, key)
 
     # -- this process as a run's leader ----------------------------------------------------
 
-    async def _do(self, run: SimRun, op: str, args: dict[str, Any]) -> Any:
+    async def _do(
+        self,
+        run: SimRun,
+        op: str,
+        args: dict[str, Any],
+        key: str | None = None,
+        answer: Answer | None = None,
+    ) -> Any:
+        """``op`` done once per ``key``: a repeat answers as the first did.  ``answer``
+        says whether this call wrote the reply (a repeat, or a passing error, did not)."""
+        if key is None or op not in KEYED:
+            return await self._op(run, op, args)
+        # the same call again while the first is still in hand (a caller that gave up
+        # waiting) waits for it, then finds its answer stored
+        lock = self._calls.setdefault(key, asyncio.Lock())
+        try:
+            async with lock:
+                return await self._do_once(run, op, args, key, answer)
+        finally:
+            if not lock.locked():
+                self._calls.pop(key, None)
+
+    async def _do_once(
+        self, run: SimRun, op: str, args: dict[str, Any], key: str, answer: Answer | None
+    ) -> Any:
+        stored = await to_thread.run_sync(self._stored_reply, key)
+        if stored is not None:
+            if "error" in stored:
+                raise rebuilt(stored["error"])
+            return stored.get("ok")
+        answer = answer or Answer(key)
+        token = _ANSWER.set(answer)
+        try:
+            result = await self._op(run, op, args)
+        except Unavailable:
+            raise  # passing (busy, moved): the same call again may well succeed
+        except LomError as exc:
+            if not answer.stored:
+                data = {"error": error_data(exc)}
+                await to_thread.run_sync(self._emit, REPLY + key, "reply", data)
+                answer.stored = True
+            raise
+        finally:
+            _ANSWER.reset(token)
+        if not answer.stored:  # nothing was saved (a start of a run running already)
+            await to_thread.run_sync(self._emit, REPLY + key, "reply", {"ok": result})
+            answer.stored = True
+        return result
+
+    def _stored_reply(self, key: str) -> dict[str, Any] | None:
+        """The reply stored for ``key`` (kind ``reply``; a ``passing`` one is not kept)."""
+        with self.database.read() as session:
+            found = session.execute(
+                select(orm.Event.data)
+                .where(orm.Event.topic == REPLY + key, orm.Event.kind == "reply")
+                .limit(1)
+            ).scalar_one_or_none()
+        return found if isinstance(found, dict) else None
+
+    async def _op(self, run: SimRun, op: str, args: dict[str, Any]) -> Any:
         await self.hub.sync()  # inputs committed before this call reach the run first
         if op == "start":
             return (await self.start_run(run, args.get("speed"))).public().model_dump(mode="json")
@@ -209,7 +305,7 @@ class Runs:
             run.state = "running"
             self._drive_soon()
         if changed:
-            await to_thread.run_sync(self._save_state, run)
+            await to_thread.run_sync(self._save_state, run, False, True)
         return run
 
     async def pause(self, run: SimRun) -> SimRun:
@@ -217,7 +313,7 @@ class Runs:
         if run.state == "running":
             run.state = "paused"
             await self._settled()
-            await to_thread.run_sync(self._save_state, run, True)
+            await to_thread.run_sync(self._save_state, run, True, True)
         return run
 
     async def stop(self, run: SimRun) -> SimRun:
@@ -226,7 +322,7 @@ class Runs:
             await self._settled()
             async with run.guard:  # a step in progress ends at its next chunk
                 pass
-            await to_thread.run_sync(self._save_state, run)
+            await to_thread.run_sync(self._save_state, run, False, True)
             await to_thread.run_sync(self.leases.release, run.n)
         return run
 
@@ -249,19 +345,20 @@ class Runs:
                 plan: list[tuple[SimRun, int | None]] = [(run, min(left, chunk))]
                 left -= min(left, chunk)
                 try:
-                    frames = await to_thread.run_sync(self._frames, plan, 0.0)
+                    # no checkpoint before the step's end: a successor redoing a step whose
+                    # answer was never saved starts from the state before it
+                    frames = await to_thread.run_sync(self._frames, plan, 0.0, False)
                 except SimulationError as exc:  # the model could not go on: the run fails
                     await self._fail(run, str(exc))
                     raise Conflict(str(exc), loc=("id",)) from exc
                 for done, frame in frames:
                     if frame is None:
                         await self._ended(done)
-                if run.samples:  # put back: the database was busy
-                    raise Unavailable("the database is busy; the step was not all saved")
+                # a chunk the database did not take is held: the next write carries it
             if run.state == "created":
                 run.state = "paused"
             if run.state not in ENDED:
-                await to_thread.run_sync(self._save_state, run, True)
+                await to_thread.run_sync(self._save_state, run, True, True)
         return run
 
     async def aclose(self) -> None:
@@ -277,18 +374,26 @@ class Runs:
         for run in list(self.runs.values()):
             async with run.guard:
                 pass
+        await to_thread.run_sync(self._flush_held)
         self.leases.close()
 
     # -- forwarding ------------------------------------------------------------------------
 
-    async def _forward(self, run_id: str, op: str, args: dict[str, Any]) -> Any:
-        key = secrets.token_hex(12)
+    async def _forward(self, run_id: str, op: str, args: dict[str, Any], key: str) -> Any:
         subscription = await self.hub.subscribe(frozenset({REPLY + key}))
         try:
-            await to_thread.run_sync(self._emit, CONTROL + run_id, op, {"args": args, "reply": key})
-            entry = await subscription.get(self.settings.sim_forward_timeout_s)
+            # answered already (a repeat of a call whose answer was lost on its way)?
+            stored = await to_thread.run_sync(self._stored_reply, key) if op in KEYED else None
+            entry: Entry | None
+            if stored is not None:
+                entry = Entry(0, REPLY + key, "reply", stored, utcnow())
+            else:
+                await to_thread.run_sync(
+                    self._emit, CONTROL + run_id, op, {"args": args, "reply": key}
+                )
+                entry = await subscription.get(self.settings.sim_forward_timeout_s)
         except TimeoutError:
-            raise Unavailable(
+            raise _NoAnswer(
                 f"no process answered for {run_id} within "
                 f"{self.settings.sim_forward_timeout_s:g} s (its leader may be changing); "
                 "try again"
@@ -313,11 +418,18 @@ class Runs:
         run = self.runs.get(entry.topic[len(CONTROL) :])
         if run is None or entry.kind not in OPS:
             return
+        key = str(entry.data["reply"])
+        answer = Answer(key)
         try:
-            data: dict[str, Any] = {"ok": await self._do(run, entry.kind, entry.data["args"])}
+            data: dict[str, Any] = {
+                "ok": await self._do(run, entry.kind, entry.data["args"], key, answer)
+            }
         except LomError as exc:
             data = {"error": error_data(exc)}
-        await to_thread.run_sync(self._emit, REPLY + entry.data["reply"], "reply", data)
+        if not answer.stored:  # a keyed op's reply was written with its effect
+            # a repeat's or a passing error's answer: for the caller, not kept as the reply
+            kind = "passing" if entry.kind in KEYED else "reply"
+            await to_thread.run_sync(self._emit, REPLY + key, kind, data)
 
     def _emit(self, topic: str, kind: str, data: dict[str, Any]) -> None:
         with self.database.write() as session:
@@ -327,7 +439,9 @@ class Runs:
         return entry.kind == "state" and entry.data.get("state") == "deleted"
 
     def _on_deleted(self, entry: Entry) -> None:
-        self.runs.pop(entry.topic[len("run/") :], None)
+        run_id = entry.topic[len("run/") :]
+        self.runs.pop(run_id, None)
+        self._held.pop(run_id, None)  # a deleted run's frames are wanted by nobody
 
     # -- inputs from outside ---------------------------------------------------------------
 
@@ -391,6 +505,7 @@ class Runs:
         """Stop driving a run another process may lead now; write nothing more of it."""
         log.warning("%s no longer leads %s: %s", self.identity, run.id, why)
         self.runs.pop(run.id, None)
+        self._lose(run)
 
     def _unled(self) -> list[int]:
         with self.database.read() as session:
@@ -406,14 +521,28 @@ class Runs:
             row = session.get(orm.SimRunRow, n, with_for_update=True)
             if row is None or row.state not in LIVE:
                 return None
-            if row.checkpoint is None:  # never stepped: as it was made
-                specs = robot_specs(session, row.robot)
-                run = self._new_run(SimCreate.model_validate(row.request), specs, row.log_offset_s)
-                run.id, run.n, run.created_at = row.id, n, row.created_at
-                run.state = row.state  # it may have started, never stepped
-                run.speed = row.speed
-            else:
-                run = SimRun.restored(row)
+            try:
+                if row.checkpoint is None:  # never stepped: as it was made
+                    specs = robot_specs(session, row.robot)
+                    request = SimCreate.model_validate(row.request)
+                    run = self._new_run(request, specs, row.log_offset_s)
+                    run.id, run.n, run.created_at = row.id, n, row.created_at
+                    run.state = row.state  # it may have started, never stepped
+                    run.speed = row.speed
+                else:
+                    run = SimRun.restored(row)
+            except LomError as exc:  # its robot is gone, say: the run ends, the claims go on
+                log.warning("%s cannot be led again: %s", row.id, exc)
+                row.state, row.error, row.leader = "failed", f"cannot be resumed: {exc}", None
+                row.public = {**row.public, "state": "failed", "error": row.error}
+                row.updated_at = utcnow()
+                events.emit(
+                    session,
+                    events.run_topic(row.id),
+                    "state",
+                    {"state": "failed", "t": row.public.get("sim_time_s"), "error": row.error},
+                )
+                return None
             pose_log.drop_after(session, row.robot, run.sampled_to)
             bus = run.sim.bus
             wanted = [v for v in bus.variables if v.simulated and v.direction == "in"]
@@ -556,8 +685,11 @@ class Runs:
             # whichever process still holds the ended run lets it go
             events.emit(session, events.run_topic(f"sim-{n}"), "state", {"state": "deleted"})
 
-    def _save_state(self, run: SimRun, checkpoint: bool = False) -> None:
-        """Write the run's state (and with ``checkpoint``, its whole model) and say so."""
+    def _save_state(self, run: SimRun, checkpoint: bool = False, answers: bool = False) -> None:
+        """Write the run's state (and with ``checkpoint``, its whole model) and say so; with
+        ``answers``, the reply to the call in hand too (its effect and its answer commit
+        together)."""
+        answer = _ANSWER.get() if answers else None
         with run.lock:
             public = run._public().model_dump(mode="json")
             saved = run.checkpoint() if checkpoint and run.state in LIVE else None
@@ -572,8 +704,12 @@ class Runs:
             values["checkpoint"] = saved
         elif run.state in ENDED:
             values["checkpoint"] = None  # never resumed: no need to keep it
+        held = self._held.pop(run.id, None)
+        written = False
         try:
             with self.database.write() as session:
+                if held is not None:  # the frames not written yet go first, in this transaction
+                    written = self._write_held(session, held)
                 fenced_update(session, run, self.identity, values)
                 events.emit(
                     session,
@@ -581,11 +717,61 @@ class Runs:
                     "state",
                     {"state": run.state, "t": run.sim.now, "error": run.error},
                 )
+                if answer is not None:
+                    events.emit(session, REPLY + answer.key, "reply", {"ok": public})
         except Fenced:
+            if held is not None:
+                self._held[run.id] = held  # counted lost with the run
             self._abandon(run, "another process leads it")
             raise Unavailable(f"{run.id} has moved to another process; try again") from None
+        except BaseException:
+            if held is not None:  # still to be written, by the next frame or save
+                self._held.setdefault(run.id, held)
+            raise
+        if held is not None and written:
+            held.done()
+        if answer is not None:
+            answer.stored = True
         if saved is not None:
             run.saved_at = time.monotonic()
+
+    def _write_held(self, session: Session, held: Batch) -> bool:
+        """Write ``held`` in a savepoint of ``session``; whether it could be (if not, because
+        a node went under the run, its frames are counted lost)."""
+        try:
+            with session.begin_nested():
+                held.write(session, self.identity)
+        except LomError as exc:
+            log.warning("simulation %s lost %d frames: %s", held.run.id, held.frames, exc.message)
+            self.frame_counts.add(lost=held.frames)
+            return False
+        return True
+
+    def _hold(self, batch: Batch) -> None:
+        """Keep a batch the database did not take, for the run's next frame to carry."""
+        self._held[batch.run.id] = batch
+        self.frame_counts.add(merged=1)
+
+    def _lose(self, run: SimRun) -> None:
+        held = self._held.pop(run.id, None)
+        if held is not None:
+            log.warning("simulation %s lost %d frames not yet written", run.id, held.frames)
+            self.frame_counts.add(lost=held.frames)
+
+    def _flush_held(self) -> None:
+        """At shutdown: write what is held, or count it lost."""
+        for run_id, held in list(self._held.items()):
+            try:
+                with self.database.write() as session:
+                    held.write(session, self.identity)
+            except (LomError, SQLAlchemyError, Fenced) as exc:
+                log.warning(
+                    "simulation %s lost %d frames at shutdown: %s", run_id, held.frames, exc
+                )
+                self.frame_counts.add(lost=held.frames)
+            else:
+                held.done()
+            self._held.pop(run_id, None)
 
     async def _fail(self, run: SimRun, error: str) -> None:
         run.state, run.error = "failed", error
@@ -601,9 +787,6 @@ class Runs:
     # -- the driver ------------------------------------------------------------------------
 
     def _drive_soon(self) -> None:
-        # the frames run on a worker thread, holding the GIL in turns with the event
-        # loop: in 1 ms turns (not 5) a request waits less behind a frame
-        sys.setswitchinterval(SWITCH_INTERVAL_S)
         if self._driver is None or self._driver.done():
             self._driver = asyncio.get_running_loop().create_task(self._drive())
             self._driver.add_done_callback(self._driver_ended)
@@ -665,7 +848,7 @@ class Runs:
             await anyio.sleep(max(0.0, delay))
 
     def _frames(
-        self, plan: list[tuple[SimRun, int | None]], budget_s: float
+        self, plan: list[tuple[SimRun, int | None]], budget_s: float, checkpoints: bool = True
     ) -> list[tuple[SimRun, dict[str, Any] | None]]:
         """Step each run (``None``: as far as its share of ``budget_s`` allows), then persist
         them all in one transaction; each run's frame (None: the run failed or moved)."""
@@ -680,16 +863,16 @@ class Runs:
                 done = 0
                 while done < ticks:
                     done += self._step_and_sample(run, min(ticks - done, CHUNK_TICKS))
-        pending = [(run, self._collect(run)) for run, _ in plan]
+        pending = [(run, self._collect(run, checkpoints)) for run, _ in plan]
         try:
             with self.database.write() as session:
                 for _, batch in pending:
                     batch.write(session, self.identity)
         except OperationalError as exc:
-            # the database is busy or gone for now: keep the values for the next frame
-            log.warning("simulations could not persist: %s", exc)
+            # the database is busy or gone for now: the next frame carries these
+            log.warning("simulations could not persist (held for the next frame): %s", exc)
             for _, batch in pending:
-                batch.restore()
+                self._hold(batch)
             return [(run, batch.frame) for run, batch in pending]
         except (LomError, SQLAlchemyError, Fenced):
             return self._frames_apart(pending)
@@ -707,17 +890,19 @@ class Runs:
             try:
                 with self.database.write() as session:
                     batch.write(session, self.identity)
-            except OperationalError as exc:  # busy after all: this run tries again next frame
-                log.warning("simulation %s could not persist: %s", run.id, exc)
-                batch.restore()
+            except OperationalError as exc:  # busy after all: the next frame carries it
+                log.warning("simulation %s could not persist (held): %s", run.id, exc)
+                self._hold(batch)
                 out.append((run, batch.frame))
                 continue
             except Fenced:
+                self._held[run.id] = batch  # counted lost with the run
                 self._abandon(run, "another process leads it")
                 out.append((run, batch.frame))
                 continue
             except (LomError, SQLAlchemyError) as exc:
                 message = exc.message if isinstance(exc, LomError) else str(exc)
+                self.frame_counts.add(lost=batch.frames)
                 run.state, run.error = "failed", message
                 log.warning("simulation %s failed: %s", run.id, message)
                 out.append((run, None))  # said on the loop, by whoever awaited the frame
@@ -749,7 +934,7 @@ class Runs:
             run.samples.append((t, leg.node, joints))
         run.sampled_to = t
 
-    def _collect(self, run: SimRun) -> Batch:
+    def _collect(self, run: SimRun, checkpoints: bool = True) -> Batch:
         """What a frame writes for ``run``: its changed variables, pose samples, pruning,
         events, its state, and now and then its whole model."""
         with run.lock:
@@ -771,10 +956,17 @@ class Runs:
                 run.log_seen = max(0, run.log_seen - bus.forget_before(sim.clock.tick - keep))
             frame = self._frame(run, changed)
             saved = None
-            if time.monotonic() - run.saved_at >= self.settings.sim_checkpoint_s:
+            if checkpoints and time.monotonic() - run.saved_at >= self.settings.sim_checkpoint_s:
                 saved = run.checkpoint()
             public = run._public().model_dump(mode="json")
-            return Batch(run, changed, marks, samples, prune_before, frame, public, saved)
+        batch = Batch(run, changed, marks, samples, prune_before, frame, public, saved)
+        held = self._held.pop(run.id, None)
+        if held is None:
+            return batch
+        merged, thinned = held.merged_into(batch, self.settings.sim_samples_held)
+        if thinned:
+            self.frame_counts.add(thinned=thinned)
+        return merged
 
     def _frame(self, run: SimRun, changed: dict[str, dict[str, Any]]) -> dict[str, Any]:
         """The frame's events: poses, changed values, every bandwidth window completed."""
@@ -814,6 +1006,14 @@ LEASE_CREATE = "lom-create:"
 """With the schema, the key of the transaction lock one creator of runs holds at a time."""
 
 
+class _NoAnswer(Exception):
+    """No process answered a forwarded call in time."""
+
+
 def _number(run_id: str) -> int | None:
     head, _, tail = run_id.partition("-")
-    return int(tail) if head == "sim" and tail.isdigit() and len(tail) < 10 else None
+    return (
+        int(tail)
+        if head == "sim" and tail.isascii() and tail.isdigit() and len(tail) < 10
+        else None
+    )

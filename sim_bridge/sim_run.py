@@ -2,17 +2,17 @@
 
 The leader steps ``sim`` on worker threads under ``lock``; the event loop
 reads it between chunks.  :meth:`SimRun.checkpoint` is the whole run as a
-successor needs it: the model (pickled, with only its last ``RECENT_S`` of
-packets) and where its pose samples and bandwidth windows stand.
+successor needs it: the model (versioned plain data, with only its last
+``RECENT_S`` of packets) and where its pose samples and bandwidth windows stand.
 """
 
 from __future__ import annotations
 
 import asyncio
 import bisect
-import pickle
+import logging
+import random
 import threading
-import zlib
 from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -20,12 +20,19 @@ from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any
 
+from sqlalchemy.orm import object_session
+
 from lom.errors import LomError
 from lom.sims import BandwidthPublic, LegPublic, RunState, SimCreate, SimPublic
+from sim_bridge import checkpoint
 from sim_bridge.sim import bandwidth, codec
 from sim_bridge.sim.codec import Scalar
-from sim_bridge.sim.run import Simulation
+from sim_bridge.sim.fieldbus import Channel
+from sim_bridge.sim.run import NodeSpec, RunConfig, Simulation
+from sim_bridge.specs import robot_specs
 from storage import orm
+
+log = logging.getLogger(__name__)
 
 RECENT_S = 10.0
 """The window of a run's state's bandwidth figures, and of the packets a saved state keeps."""
@@ -122,44 +129,75 @@ class SimRun:
 
     def checkpoint(self) -> bytes:
         """The run's whole state, for a successor (under ``lock``): the model with its last
-        ``RECENT_S`` of packets, and where its pose samples and bandwidth windows stand."""
+        ``RECENT_S`` of packets, and where its pose samples and bandwidth windows stand, in
+        :mod:`sim_bridge.checkpoint`'s versioned format."""
         bus = self.sim.bus
         keep = bisect.bisect_left(bus.log_ticks, bus.clock.tick - round(RECENT_S / bus.clock.dt))
-        logs = bus.log_ticks, bus.log_variables, bus.log_acks
-        bus.log_ticks, bus.log_variables, bus.log_acks = (x[keep:] for x in logs)
-        try:
-            state = {
-                "sim": self.sim,
-                "pose_next": self.pose_next,
-                "pruned_at": self.pruned_at,
-                "window_start": self.window_start,
-                "log_seen": max(0, self.log_seen - keep),
-                "sampled_to": self.sampled_to,
-            }
-            return zlib.compress(pickle.dumps(state, protocol=pickle.HIGHEST_PROTOCOL), 1)
-        finally:
-            bus.log_ticks, bus.log_variables, bus.log_acks = logs
+        extra = {
+            "pose_next": self.pose_next,
+            "pruned_at": self.pruned_at,
+            "window_start": self.window_start,
+            "log_seen": max(0, self.log_seen - keep),
+            "sampled_to": self.sampled_to,
+        }
+        return checkpoint.dumps(self.sim, extra, packets_from=keep)
 
     @classmethod
     def restored(cls, row: orm.SimRunRow) -> SimRun:
-        """The run as its last saved state left it (rows are written by this server alone)."""
+        """The run as its last saved state left it.  A state this server cannot read (a
+        pickle of an older server's) is dropped with a warning: the run starts again from
+        its request and its robot's models, at t = 0."""
         assert row.checkpoint is not None
-        state = pickle.loads(zlib.decompress(row.checkpoint))
-        sim: Simulation = state.pop("sim")
+        request = SimCreate.model_validate(row.request)
+        try:
+            document = checkpoint.loads(row.checkpoint)
+            sim = checkpoint.simulation(document)
+            extra = document["extra"]
+            state = {
+                "pose_next": int(extra["pose_next"]),
+                "pruned_at": float(extra["pruned_at"]),
+                "window_start": int(extra["window_start"]),
+                "log_seen": int(extra["log_seen"]),
+                "sampled_to": float(extra["sampled_to"]),
+            }
+        except (checkpoint.Unreadable, KeyError, TypeError, ValueError) as exc:
+            session = object_session(row)
+            assert session is not None
+            log.warning("%s's saved state is dropped, the run starts again: %s", row.id, exc)
+            sim = fresh_simulation(request, robot_specs(session, row.robot))
+            # this run's own samples start at its offset; earlier runs' stay
+            state = {"sampled_to": row.log_offset_s - 0.5}
         run = cls(
             id=row.id,
             n=row.n,
             robot=row.robot,
-            request=SimCreate.model_validate(row.request),
+            request=request,
             sim=sim,
             log_offset_s=row.log_offset_s,
             created_at=row.created_at,
             state=row.state,  # type: ignore[arg-type]
             speed=row.speed,
-            **state,
+            **state,  # type: ignore[arg-type]
         )
         run.persisted = [None] * len(sim.bus.variables)  # the first frame writes them all
         return run
+
+
+def run_config(request: SimCreate) -> RunConfig:
+    """The model's configuration a request asks for."""
+    return RunConfig(
+        controller=request.controller,
+        gait=request.gait,
+        profile=request.profile,
+        seed=request.seed,
+        tick_s=request.tick_s,
+        channel=Channel(packet_bits=request.packet_bits, ack_bits=request.packet_bits),
+    )
+
+
+def fresh_simulation(request: SimCreate, specs: list[NodeSpec]) -> Simulation:
+    """A server's run at t = 0: seeded by the request, without a record (it keeps a pose log)."""
+    return Simulation(run_config(request), specs, random.Random(request.seed), record=False)
 
 
 def bandwidth_report(run: SimRun, window_s: float, since_s: float) -> dict[str, Any]:

@@ -4,10 +4,11 @@ A receiver acknowledges every window, so with windows of 16 slices the
 acknowledgement cost as much as all the slices of its window together:
 most of it a worker-thread hop and the ORM session around three small
 statements.  On a SQLite file, :class:`SqliteAcks` makes the write on the
-event loop when SQLite's write lock is free at once (its connection never
-waits for it), and otherwise waits its turn in a worker thread like any
-other write.  bench/transfer.py measures it.  Either way only the session's
-opener may acknowledge; anyone else is told there is no such session.
+event loop when this process's write gate (storage.db) and SQLite's write
+lock are both free at once (it never waits for either), and otherwise
+waits its turn in a worker thread like any other write.  bench/transfer.py
+measures it.  Either way only the session's opener may acknowledge; anyone
+else is told there is no such session.
 """
 
 from __future__ import annotations
@@ -118,16 +119,38 @@ class SqliteAcks(Acks):
         *,
         caller: Principal,
     ) -> FileStatusBody:
+        gate = self.database.gate
+        # this process's writers queued, or another process writing: wait off the loop
+        if gate is None or gate.try_enter():
+            try:
+                done = self._write_now(node_id, index, sid, window, next_packet, now, caller)
+            finally:
+                if gate is not None:
+                    gate.leave()
+            if done is not None:
+                return done
+        return await super().acknowledge(
+            node_id, index, sid, window, next_packet, now, caller=caller
+        )
+
+    def _write_now(
+        self,
+        node_id: str,
+        index: int,
+        sid: str,
+        window: int,
+        next_packet: int,
+        now: datetime,
+        caller: Principal,
+    ) -> FileStatusBody | None:
+        """The acknowledgement written here, or None if SQLite's write lock is taken."""
         connection = self.connection.get()
         try:
             connection.execute("BEGIN IMMEDIATE")
         except sqlite3.OperationalError as exc:
             if exc.sqlite_errorname not in _BUSY:
                 raise OperationalError("BEGIN IMMEDIATE", None, exc) from exc
-            # another writer holds the database: wait for it off the loop
-            return await super().acknowledge(
-                node_id, index, sid, window, next_packet, now, caller=caller
-            )
+            return None
         with self._committed(connection):
             return self._write_here(
                 connection, node_id, index, sid, window, next_packet, now, caller

@@ -1,5 +1,8 @@
 """Agent jobs: each agent runs on a worker thread, reading one node per visit, its row the record.
 
+At most ``threads`` agents walk at once in a process, on threads below the event
+loop's priority (``storage.threads``); more wait their turn, their rows "running".
+
 The job's row holds its status, visits so far and trace, so any process
 answers ``GET /agents/{id}``; the process that took the job runs it.
 Progress is written every ``PROGRESS_EVERY`` visits, in its own short
@@ -23,9 +26,11 @@ from lom.access import Principal, Reach
 from lom.adjacency import EDGE_KINDS
 from lom.agents import AgentPublic, AgentTask, Exit, NodeView, Outcome
 from lom.errors import Invalid, LomError, NotFound
+from lom.routing.budget import UNLIMITED, Budget
 from storage import orm
 from storage.db import Database
 from storage.nodes import reaches
+from storage.threads import costly_pool
 from storage.transfers import require_opener
 from storage.types import utcnow
 
@@ -107,12 +112,14 @@ def get(session: Session, job_id: str, caller: Principal) -> AgentPublic:
 class AgentJobs:
     """Starts agents and keeps their rows; ``threaded=False`` runs each in the caller (tests)."""
 
-    def __init__(self, database: Database, *, max_budget: int, threaded: bool = True) -> None:
+    def __init__(
+        self, database: Database, *, max_budget: int, threaded: bool = True, threads: int = 2
+    ) -> None:
         self._database = database
         self._max_budget = max_budget
         self._threaded = threaded
         self._done: dict[str, threading.Event] = {}
-        self._threads: list[threading.Thread] = []
+        self._pool = costly_pool(threads, "agent") if threaded else None
         self._closed = threading.Event()
 
     def submit(
@@ -171,27 +178,31 @@ class AgentJobs:
         self._done[job_id] = done
         return job_id, done
 
-    def start(self, job_id: str, task: AgentTask, budget: int, *, reach: Reach | None) -> None:
+    def start(
+        self,
+        job_id: str,
+        task: AgentTask,
+        budget: int,
+        *,
+        reach: Reach | None,
+        seconds: float | None = None,
+    ) -> None:
         """Run the recorded job (after its row committed), within ``reach`` (None: every node).
 
         ``reach`` is the sender's :attr:`Principal.reach`, never left out by default.
+        The agent stops, exhausted, after ``seconds`` of wall time (None: no limit).
         """
         done = self._done.pop(job_id, threading.Event())
-        if not self._threaded:
-            self._run(job_id, task, budget, done, reach)
+        if self._pool is None:
+            self._run(job_id, task, budget, done, reach, seconds)
             return
-        worker = threading.Thread(
-            target=self._run,
-            args=(job_id, task, budget, done, reach),
-            name=f"agent-{job_id[:8]}",
-        )
-        self._threads = [t for t in self._threads if t.is_alive()] + [worker]
-        worker.start()
+        self._pool.submit(self._run, job_id, task, budget, done, reach, seconds)
 
     def close(self) -> None:
+        """Stop: each agent, running or waiting, ends failed at its next read, and says so."""
         self._closed.set()
-        for worker in self._threads:
-            worker.join(timeout=30)
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
 
     def _run(
         self,
@@ -200,14 +211,27 @@ class AgentJobs:
         budget: int,
         done: threading.Event,
         reach: Reach | None,
+        seconds: float | None = None,
     ) -> None:
         def read(node_id: str) -> NodeView | None:
             return self._read(node_id, reach)
 
+        clock = Budget(
+            UNLIMITED,
+            seconds,
+            kind="agent",
+            time_setting="LOM_AGENT_MAX_SECONDS",
+            lower=("budget",),
+        )
         try:
             try:
                 outcome = agents.run(
-                    task, budget, read, progress=self._progress(job_id), every=PROGRESS_EVERY
+                    task,
+                    budget,
+                    read,
+                    progress=self._progress(job_id),
+                    every=PROGRESS_EVERY,
+                    clock=clock,
                 )
             except _Stopped:
                 outcome = Outcome("failed", 0, [], message="the server stopped the agent")

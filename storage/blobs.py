@@ -5,7 +5,9 @@ the bytes in fixed-size rows of ``blob_chunks``, so every server process
 sees the same files and a range reads only the rows it covers; the
 filesystem backend keeps one file per blob under a directory and seeks.
 Either way the ``blobs`` row is written in the caller's transaction, so a
-file is published with the directory entry that points at it.
+file is published with the directory entry that points at it.  Blobs no file
+points at any more are collected by storage.housekeeping after a grace
+period, under the same per-content lock a writer takes.
 """
 
 from __future__ import annotations
@@ -16,12 +18,22 @@ import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
-from sqlalchemy import select
+from sqlalchemy import delete, func, select
 from sqlalchemy.orm import Session
 
 from storage import orm
 from storage.config import Settings
 from storage.types import utcnow
+
+LOCK_CLASS = 0x4C4F4D42
+"""The advisory locks of blob contents ("LOMB"), with a hash of the sha256 as the second key."""
+
+
+def lock(session: Session, digest: str) -> None:
+    """Hold ``digest``'s lock until the transaction ends (PostgreSQL; SQLite's writers take
+    turns already)."""
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(select(func.pg_advisory_xact_lock(LOCK_CLASS, func.hashtext(digest))))
 
 
 class BlobStore:
@@ -31,13 +43,23 @@ class BlobStore:
         self.chunk_bytes = chunk_bytes
 
     def put(self, session: Session, data: bytes) -> str:
-        """Store ``data`` (once per content) and return its sha256."""
+        """Store ``data`` (once per content) and return its sha256.
+
+        The content's lock (:func:`lock`) is held until the caller's transaction ends, so
+        the collector cannot take a blob between this finding it and a file pointing at it.
+        """
         digest = hashlib.sha256(data).hexdigest()
-        if session.get(orm.Blob, digest) is None:
+        lock(session, digest)
+        if session.scalar(select(orm.Blob.sha256).where(orm.Blob.sha256 == digest)) is None:
             session.add(orm.Blob(sha256=digest, size=len(data), created_at=utcnow()))
             session.flush()
             self._write(session, digest, data)
         return digest
+
+    def remove(self, session: Session, digest: str) -> None:
+        """Forget a blob nothing points at (the caller holds its lock and has checked)."""
+        session.execute(delete(orm.BlobChunk).where(orm.BlobChunk.sha256 == digest))
+        session.execute(delete(orm.Blob).where(orm.Blob.sha256 == digest))
 
     def read(self, session: Session, digest: str, start: int, stop: int) -> Iterator[bytes]:
         """Bytes ``start`` to ``stop`` (exclusive), a chunk at a time."""
@@ -101,6 +123,24 @@ class FilesystemBlobs(BlobStore):
         with tempfile.NamedTemporaryFile(dir=target.parent, delete=False) as handle:
             handle.write(data)
         os.replace(handle.name, target)
+
+    def remove(self, session: Session, digest: str) -> None:
+        """The row, then the file, before the commit: a writer of the same content waits on
+        the lock and writes it afresh."""
+        super().remove(session, digest)
+        self.path(digest).unlink(missing_ok=True)
+
+    def strays(self, older_than: float) -> Iterator[Path]:
+        """Files under the root last written before ``older_than`` (epoch seconds): blobs,
+        and what a writer that died left aside; the caller keeps those with a row."""
+        if not self.root.is_dir():
+            return
+        for path in self.root.glob("??/??/*"):
+            try:
+                if path.is_file() and path.stat().st_mtime < older_than:
+                    yield path
+            except FileNotFoundError:  # taken meanwhile
+                continue
 
     def read(self, session: Session, digest: str, start: int, stop: int) -> Iterator[bytes]:
         with self.path(digest).open("rb") as handle:

@@ -197,6 +197,282 @@ class Settings(BaseSettings):
         Field(description="FastAPI's OpenTelemetry spans and metrics (~50 µs a request)"),
     ] = False
 
+    # --- mesh work (models3d) ---
+    mesh_max_triangles: Annotated[
+        int,
+        Field(
+            ge=1,
+            le=10**9,
+            description="Most triangles a mesh may make after instancing (every glTF node "
+            "drawing a mesh counts it again; about 150 MiB of loader memory a million)",
+        ),
+    ] = 2_000_000
+    mesh_max_nodes: Annotated[
+        int, Field(ge=1, le=10**7, description="Most nodes a glTF mesh file may have")
+    ] = 10_000
+    mesh_max_depth: Annotated[
+        int, Field(ge=1, le=10_000, description="Most levels of nested nodes in a glTF file")
+    ] = 64
+    mesh_max_primitives: Annotated[
+        int,
+        Field(ge=1, le=10**7, description="Most glTF primitives a mesh may draw after instancing"),
+    ] = 10_000
+    mesh_max_texture_pixels: Annotated[
+        int,
+        Field(
+            ge=0,
+            le=10**10,
+            description="Most pixels of all a glTF file's images together, read from their "
+            "headers (4 bytes each once decoded)",
+        ),
+    ] = 33_554_432
+    mesh_max_face_corners: Annotated[
+        int, Field(ge=3, le=10**6, description="Most corners of one OBJ face")
+    ] = 256
+    mesh_load_memory_bytes: Annotated[
+        int,
+        Field(
+            ge=512 << 20,
+            le=1 << 40,
+            description="Address space of a mesh loader process (RLIMIT_AS, about 280 MiB of "
+            "it the interpreter's own): a read needing more is refused with 422",
+        ),
+    ] = 2 << 30
+    mesh_load_seconds: Annotated[
+        float,
+        Field(
+            ge=1,
+            le=3600,
+            description="Wall time one mesh read may take in its loader before it is killed",
+        ),
+    ] = 60.0
+    posed_cache_bytes: Annotated[
+        int,
+        Field(
+            ge=0,
+            le=1 << 40,
+            description="Bytes of arrays the posed-mesh caches (meshes, parts, scene templates) "
+            "keep between requests; an entry bigger than this is not kept",
+        ),
+    ] = 256 << 20
+
+    # --- request cost (routes, agents, experiments) ---
+    route_max_work: Annotated[
+        int,
+        Field(
+            ge=10_000,
+            le=10**10,
+            description="Most units of work one route request may do (node expansions and "
+            "labels, and 1000 a search call: roughly a million a second of one core): over "
+            "it, 422 saying to lower k or max_hops",
+        ),
+    ] = 3_000_000
+    route_max_seconds: Annotated[
+        float,
+        Field(
+            gt=0,
+            le=600,
+            description="Most wall seconds one route request may take, waiting for the "
+            "expensive lane included: over it, 503 with Retry-After",
+        ),
+    ] = 10.0
+    agent_max_seconds: Annotated[
+        float,
+        Field(gt=0, le=3600, description="Most wall seconds one searching agent may run"),
+    ] = 60.0
+    experiment_max_seconds: Annotated[
+        float,
+        Field(
+            gt=0,
+            le=3600,
+            description="Most wall seconds one experiment may compute, waiting included: "
+            "over it, 503 saying to lower seconds, seeds or steps",
+        ),
+    ] = 120.0
+    expensive_threads: Annotated[
+        int,
+        Field(
+            ge=1,
+            le=64,
+            description="Threads route searches may hold at once, and agents as many "
+            "(experiments have one of their own); more wait their turn, so plain requests "
+            "and /health keep answering",
+        ),
+    ] = 2
+
+    # --- connections, rate and edge (uvicorn, rate limits, quotas) ---
+    header_timeout_s: Annotated[
+        float,
+        Field(
+            ge=0.5,
+            le=300,
+            description="Seconds a connection has to send a complete request head (then closed)",
+        ),
+    ] = 10.0
+    max_header_bytes: Annotated[
+        int,
+        Field(
+            ge=4096, le=1024 * 1024, description="Largest request head (request line and headers)"
+        ),
+    ] = 64 * 1024
+    max_headers: Annotated[
+        int, Field(ge=8, le=10_000, description="Most header fields in one request")
+    ] = 100
+    keep_alive_s: Annotated[
+        int, Field(ge=1, le=300, description="Seconds an idle keep-alive connection is kept")
+    ] = 5
+    max_connections: Annotated[
+        int,
+        Field(
+            ge=16,
+            le=1_000_000,
+            description="Open connections a process keeps: past it the idlest is closed",
+        ),
+    ] = 4096
+    max_concurrency: Annotated[
+        int,
+        Field(ge=16, le=1_000_000, description="Requests a process answers at once (then 503)"),
+    ] = 2048
+    backlog: Annotated[
+        int, Field(ge=16, le=65_535, description="Connections the kernel queues unaccepted")
+    ] = 2048
+    forwarded_allow_ips: Annotated[
+        list[str],
+        Field(
+            description="Proxies (addresses or networks, JSON list) whose X-Forwarded-For "
+            "and X-Forwarded-Proto are believed; none by default"
+        ),
+    ] = Field(default_factory=list)
+    rate_sync_ms: Annotated[
+        int,
+        Field(
+            ge=0,
+            le=10_000,
+            description="PostgreSQL: how long a process spends a share of the shared "
+            "rate bucket before settling with the database; 0: per process only",
+        ),
+    ] = 200
+    anonymous_rate_per_s: Annotated[
+        float, Field(ge=0, description="Requests a second per anonymous address; 0: off")
+    ] = 50.0
+    anonymous_rate_burst: Annotated[
+        int, Field(ge=1, description="Requests an anonymous address may make at once")
+    ] = 100
+    anonymous_max_transfers: Annotated[
+        int,
+        Field(
+            ge=0,
+            description="Transfer sessions and tus uploads one anonymous address may have open",
+        ),
+    ] = 4
+    anonymous_max_agent_jobs: Annotated[
+        int, Field(ge=0, description="Agents one anonymous address may have searching at once")
+    ] = 1
+    max_json_depth: Annotated[
+        int,
+        Field(ge=4, le=200, description="Deepest nesting of arrays and objects in a JSON body"),
+    ] = 64
+
+    # --- nothing lost (writers, frames, bridge) ---
+    sqlite_write_queue_ms: Annotated[
+        int,
+        Field(
+            ge=0,
+            le=600_000,
+            description="SQLite: how long a writer waits for its turn behind this process's "
+            "other writers (in arrival order) before a 503; other processes' writers are "
+            "waited for by LOM_SQLITE_BUSY_TIMEOUT_MS",
+        ),
+    ] = 30_000
+    sim_samples_held: Annotated[
+        int,
+        Field(
+            ge=100,
+            le=10_000_000,
+            description="Pose samples a run holds for a database that is late to take them; "
+            "past it, older samples are thinned (counted as merged), never dropped silently",
+        ),
+    ] = 50_000
+    mqtt_session_expiry_s: Annotated[
+        int,
+        Field(
+            ge=0,
+            le=7 * 24 * 3600,
+            description="How long the broker keeps the bridge's session, queueing /set "
+            "messages while no process holds the bridge's lease",
+        ),
+    ] = 3600
+    mqtt_outbox: Annotated[
+        int,
+        Field(
+            ge=1,
+            le=1_000_000,
+            description="Messages held for a broker that is away; past it the oldest are "
+            "dropped and counted (GET /health)",
+        ),
+    ] = 10_000
+
+    switch_interval_ms: Annotated[
+        float,
+        Field(
+            gt=0,
+            le=5,
+            description="How long a thread holds the GIL before another may run: the event "
+            "loop waits at most about this behind a search, a mesh or a frame on a worker "
+            "thread (Python's default is 5)",
+        ),
+    ] = 0.5
+
+    # --- durability (checkpoints, housekeeping, database away) ---
+    housekeeping_every_s: Annotated[
+        float,
+        Field(
+            ge=1,
+            le=3600,
+            description="How often the process holding the housekeeping lease prunes old rows "
+            "and collects unreferenced blobs",
+        ),
+    ] = 60.0
+    housekeeping_batch: Annotated[
+        int,
+        Field(
+            ge=10,
+            le=100_000,
+            description="Rows one housekeeping statement deletes at most: each batch is its own "
+            "short transaction; lower it if writers wait on the pruning",
+        ),
+    ] = 500
+    agent_job_retention_s: Annotated[
+        float,
+        Field(ge=60, le=365 * 86400, description="How long a finished agent job stays readable"),
+    ] = 7 * 86400.0
+    adjacency_retention_s: Annotated[
+        float,
+        Field(
+            ge=60,
+            le=365 * 86400,
+            description="How long adjacency changes are kept for route graphs to catch up by "
+            "patching; a graph older than that reloads whole",
+        ),
+    ] = 86400.0
+    blob_grace_s: Annotated[
+        float,
+        Field(
+            ge=60,
+            le=365 * 86400,
+            description="How long a blob no file points at is kept before it is collected",
+        ),
+    ] = 3600.0
+    database_retry_max_s: Annotated[
+        float,
+        Field(
+            ge=0.1,
+            le=600,
+            description="Longest wait between attempts to reach a database that was away at "
+            "start-up (the waits double up to it)",
+        ),
+    ] = 10.0
+
     @field_validator("database_url")
     @classmethod
     def _psycopg_by_default(cls, url: str) -> str:

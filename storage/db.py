@@ -4,10 +4,19 @@ SQLite gets WAL, foreign keys and a busy timeout on every connection, and
 transactions that write start with ``BEGIN IMMEDIATE``: a deferred
 transaction that reads first and writes later fails with SQLITE_BUSY when a
 writer got in between, which the busy timeout cannot cure.
+
+SQLite's busy handler is not fair: a waiting writer sleeps and retries, and
+a newcomer may take the lock first, again and again, until the waiter's
+timeout runs out (a 503 under load).  So a process's writers of one SQLite
+file take turns at a :class:`WriteGate` first, in the order they came, and
+meet SQLite's busy handler only for writers of other processes.
 """
 
 from __future__ import annotations
 
+import threading
+import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -16,6 +25,7 @@ from typing import Any
 import orjson
 from sqlalchemy import Connection, Engine, create_engine, event
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from storage.config import Settings
@@ -71,12 +81,121 @@ def _configure_sqlite(engine: Engine, busy_timeout_ms: int) -> None:
         connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
 
 
+class WriteQueueTimeout(OperationalError):
+    """A writer waited longer than ``LOM_SQLITE_WRITE_QUEUE_MS`` for its turn.
+
+    An OperationalError, as SQLite's own "database is locked" is: every caller
+    that copes with a busy database copes with this the same way (a 503, a
+    frame kept for the next write).
+    """
+
+
+class WriteGate:
+    """Writers of one SQLite file in one process, one at a time, first come first served.
+
+    A thread that holds the gate may enter again (a nested write).  The event
+    loop's writers only ever :meth:`try_enter`, never wait.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._queue: deque[threading.Event] = deque()
+        self._owner: int | None = None
+        self._depth = 0
+        self.turns = 0
+        """Writers that waited for their turn (the gate was taken when they came)."""
+        self.timeouts = 0
+        """Writers that gave up waiting."""
+        self.longest_wait_s = 0.0
+
+    @property
+    def waiting(self) -> int:
+        return len(self._queue)
+
+    def try_enter(self) -> bool:
+        """Enter at once if nobody holds the gate nor waits for it."""
+        me = threading.get_ident()
+        with self._lock:
+            if self._owner == me:
+                self._depth += 1
+                return True
+            if self._owner is None and not self._queue:
+                self._owner, self._depth = me, 1
+                return True
+            return False
+
+    def enter(self, timeout_s: float) -> None:
+        """Wait for this thread's turn; :class:`WriteQueueTimeout` after ``timeout_s``."""
+        if self.try_enter():
+            return
+        me = threading.get_ident()
+        turn = threading.Event()
+        with self._lock:
+            self._queue.append(turn)
+            self.turns += 1
+        started = time.monotonic()
+        if not turn.wait(timeout_s):
+            with self._lock:
+                if not turn.is_set():  # still queued: leave the queue
+                    self._queue.remove(turn)
+                    self.timeouts += 1
+                    raise WriteQueueTimeout(
+                        "waiting for this process's other SQLite writers",
+                        None,
+                        TimeoutError(
+                            f"no turn to write within {timeout_s * 1000:.0f} ms "
+                            "(LOM_SQLITE_WRITE_QUEUE_MS)"
+                        ),
+                    )
+        with self._lock:  # handed over by leave(): this thread owns the gate now
+            self._owner, self._depth = me, 1
+            self.longest_wait_s = max(self.longest_wait_s, time.monotonic() - started)
+
+    def leave(self) -> None:
+        with self._lock:
+            self._depth -= 1
+            if self._depth > 0:
+                return
+            self._owner = None
+            if self._queue:
+                # the next in line owns it from now: nobody can slip in between
+                self._owner = -1
+                self._queue.popleft().set()
+
+    @contextmanager
+    def held(self, timeout_s: float) -> Iterator[None]:
+        self.enter(timeout_s)
+        try:
+            yield
+        finally:
+            self.leave()
+
+
+_GATES: dict[str, WriteGate] = {}
+_GATES_LOCK = threading.Lock()
+
+
+def gate_for(engine: Engine) -> WriteGate | None:
+    """The one gate of this process for ``engine``'s SQLite file (None: not SQLite)."""
+    url = engine.url
+    if url.get_backend_name() != "sqlite":
+        return None
+    if not url.database or url.database == ":memory:":
+        return WriteGate()  # a database of its own: nobody else in the process shares it
+    key = str(Path(url.database).resolve())
+    with _GATES_LOCK:
+        return _GATES.setdefault(key, WriteGate())
+
+
 class Database:
     """The engine plus the two kinds of transaction a caller may ask for."""
 
-    def __init__(self, engine: Engine) -> None:
+    def __init__(self, engine: Engine, *, write_queue_ms: int = 30_000) -> None:
         self.engine = engine
         self._writer = engine.execution_options(**{WRITE: True})
+        self.gate = gate_for(engine)
+        """SQLite: the turns this process's writers take (None on PostgreSQL)."""
+        self.write_queue_s = write_queue_ms / 1000
         self.on_events: list[Callable[[], None]] = []
         """Called (on the committing thread) after a commit that appended events."""
 
@@ -90,7 +209,7 @@ class Database:
 
     @classmethod
     def open(cls, settings: Settings) -> Database:
-        return cls(make_engine(settings))
+        return cls(make_engine(settings), write_queue_ms=settings.sqlite_write_queue_ms)
 
     @contextmanager
     def read(self) -> Iterator[Session]:
@@ -104,7 +223,19 @@ class Database:
 
     @contextmanager
     def write(self) -> Iterator[Session]:
-        """A session in a transaction committed on success, rolled back on any error."""
+        """A session in a transaction committed on success, rolled back on any error.
+
+        On SQLite the transaction waits its turn at :attr:`gate` first.
+        """
+        if self.gate is None:
+            with self._writing() as session:
+                yield session
+            return
+        with self.gate.held(self.write_queue_s), self._writing() as session:
+            yield session
+
+    @contextmanager
+    def _writing(self) -> Iterator[Session]:
         with (
             Session(self._writer, expire_on_commit=False, info={"lom_wake": self.wake}) as session,
             session.begin(),

@@ -10,7 +10,8 @@ after every row lock the transaction holds, means it can never close a
 deadlock cycle.
 
 On PostgreSQL the commit also NOTIFYs every process's hub (storage.hub);
-the committing process wakes its own hub through ``Database.wake``.
+the committing process wakes its own hub through ``Database.wake``.  Old
+entries are pruned by storage.housekeeping, from one process.
 
 Topics: ``node/<id>`` (``lom`` changes and ``nv`` values of one node),
 ``run/<id>`` (a simulation's ``pose``, ``bandwidth`` and ``state``),
@@ -24,7 +25,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, cast
 
-from sqlalchemy import Table, delete, event, func, insert, select
+from sqlalchemy import Table, event, func, insert, select
 from sqlalchemy.orm import Session
 
 from storage import orm
@@ -123,9 +124,3 @@ def newest(
 
 def last_seq(session: Session) -> int:
     return int(session.scalar(select(func.coalesce(func.max(_EVENTS.c.seq), 0))) or 0)
-
-
-def prune(session: Session, before: datetime) -> int:
-    """Forget entries older than ``before``; how many."""
-    done = session.execute(delete(_EVENTS).where(_EVENTS.c.at < before))
-    return int(done.rowcount)  # type: ignore[attr-defined]

@@ -16,8 +16,10 @@ from sqlalchemy import delete, select
 from sqlalchemy.orm import Session
 
 from lom import files
+from lom.access import SYSTEM
 from lom.errors import Invalid, NotFound, ReadOnly
 from lom.files import Directory, FileInfo, MeshFacts
+from lom.node import NodeCreate
 from storage import nodes, orm, quotas, rows
 from storage.blobs import BlobStore
 from storage.types import utcnow
@@ -105,7 +107,8 @@ def put(
     if not files.FIRST_FREE <= index <= files.MAX_INDEX:
         raise Invalid(f"file indexes run from 0 to {files.MAX_INDEX}", loc=("index",))
     files.check_name(name)
-    pk = nodes.pk_of(session, node_id)
+    stored = nodes.lock(session, node_id)
+    pk = stored.pk
     quotas.check_node_bytes(session, pk, index, len(data), quota)
     digest = blobs.put(session, data)
     session.execute(
@@ -123,6 +126,7 @@ def put(
     )
     session.add(entry)
     session.flush()
+    _moved(session, stored)
     return _info(node_id, entry)
 
 
@@ -140,12 +144,22 @@ def next_free_index(session: Session, node_id: str) -> int:
 def remove(session: Session, node_id: str, index: int) -> None:
     if index in GENERATED:
         raise ReadOnly(f"file {index} is generated from the control model", loc=("index",))
-    pk = nodes.pk_of(session, node_id)
+    stored = nodes.lock(session, node_id)
     done = session.execute(
-        delete(orm.NodeFile).where(orm.NodeFile.node_pk == pk, orm.NodeFile.idx == index)
+        delete(orm.NodeFile).where(orm.NodeFile.node_pk == stored.pk, orm.NodeFile.idx == index)
     )
     if done.rowcount == 0:  # type: ignore[attr-defined]
         raise NotFound(f"node {node_id!r} has no file {index}", loc=("index",))
+    _moved(session, stored)
+
+
+def _moved(session: Session, stored: nodes.Stored) -> None:
+    """A file written or deleted is a change of the node: its revision moves, so its
+    document's ETag does, and a ``lom`` event says so, through the one write path
+    (:func:`storage.nodes.save`) with the content as it was.  The caller was allowed the
+    file write; the save only restamps the node, so it runs as the system."""
+    content = nodes.editable(stored.doc())
+    nodes.save(session, stored, NodeCreate.model_validate(content), actor=SYSTEM, label="files")
 
 
 def _node(session: Session, node_id: str) -> tuple[int, dict[str, object]]:

@@ -10,7 +10,8 @@ A subscription that asks for entries after ``seq`` gets those from the log
 first, then the live ones, with nothing lost or repeated between: replay and
 hand-out never interleave.  A subscriber that falls ``size`` entries behind
 is ended, marked ``lagged``, rather than holding memory for it; a stream
-client resumes from its last id and replays the rest from the log.
+client resumes from its last id and replays the rest from the log.  The log
+is pruned by storage.housekeeping, from one process.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ import contextlib
 import logging
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
-from datetime import timedelta
 
 import psycopg
 from anyio import to_thread
@@ -30,7 +30,6 @@ from sqlalchemy.exc import OperationalError
 from storage import events
 from storage.db import Database
 from storage.events import Entry
-from storage.types import utcnow
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +38,6 @@ REPLAY_LIMIT = 20_000
 """The most entries one subscription replays, the newest: a client further behind resumes
 with a gap rather than a flood."""
 QUEUE = 1024
-PRUNE_EVERY_S = 60.0
 RECONNECT_S = 1.0
 
 
@@ -90,10 +88,9 @@ Listener = Callable[[Entry], None]
 
 
 class Hub:
-    def __init__(self, database: Database, *, poll_s: float, retention_s: float) -> None:
+    def __init__(self, database: Database, *, poll_s: float) -> None:
         self.database = database
         self.poll_s = poll_s
-        self.retention_s = retention_s
         self.last = 0
         """The last entry handed out."""
         self._subscriptions: set[Subscription] = set()
@@ -102,7 +99,6 @@ class Hub:
         self._handing = asyncio.Lock()
         self._tasks: list[asyncio.Task[None]] = []
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._pruned_at = 0.0
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
@@ -154,8 +150,10 @@ class Hub:
         subscription.closed = True
 
     def listen(self, wants: Callable[[Entry], bool], listener: Listener) -> None:
-        """Call ``listener`` on the event loop with each entry it ``wants`` (it must not block)."""
-        self._listeners.append((wants, listener))
+        """Call ``listener`` on the event loop with each entry it ``wants`` (it must not block);
+        a pair already listening is not added again (a start tried twice)."""
+        if (wants, listener) not in self._listeners:
+            self._listeners.append((wants, listener))
 
     async def sync(self) -> None:
         """Hand out every entry committed before this call: a barrier for read-your-writes."""
@@ -191,7 +189,6 @@ class Hub:
             return len(found)
 
     async def _read_forever(self) -> None:
-        loop = asyncio.get_running_loop()
         while True:
             # asyncio.timeout, not wait_for: 3.11's wait_for can swallow a cancellation that
             # meets a wake-up, and the process would never stop
@@ -202,16 +199,9 @@ class Hub:
             try:
                 while await self._read_once() == READ_BATCH:
                     pass
-                if loop.time() - self._pruned_at >= PRUNE_EVERY_S:
-                    self._pruned_at = loop.time()
-                    await to_thread.run_sync(self._prune)
             except OperationalError as exc:  # the database is away: try again at the next wake
                 log.warning("the event log could not be read: %s", exc)
                 await asyncio.sleep(RECONNECT_S)
-
-    def _prune(self) -> None:
-        with self.database.write() as session:
-            events.prune(session, utcnow() - timedelta(seconds=self.retention_s))
 
     async def _listen_forever(self) -> None:
         url = self.database.engine.url.set(drivername="postgresql")

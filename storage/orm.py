@@ -566,3 +566,19 @@ class SimRunRow(Base):
 
     def __repr__(self) -> str:
         return f"SimRunRow(sim-{self.n} {self.robot} {self.state})"
+
+
+class RateBucket(Base):
+    """A caller's rate bucket shared by every server process (PostgreSQL; unlogged there).
+
+    ``level`` is the requests the caller may still make at ``at`` (the database's clock, in
+    epoch seconds); it refills at the caller's rate up to its burst, and may be negative
+    while expensive requests are paid off.  ``granted`` is what the last taker got, so one
+    UPSERT both takes and tells (api.rate.SharedRate)."""
+
+    __tablename__ = "rate_buckets"
+
+    key: Mapped[str] = mapped_column(String(120), primary_key=True)
+    level: Mapped[float] = mapped_column(Float)
+    granted: Mapped[float] = mapped_column(Float)
+    at: Mapped[float] = mapped_column(Float)

@@ -31,6 +31,7 @@ from sqlalchemy.sql import ClauseElement
 
 from lom.access import Reach
 from lom.routing import landmarks as lm
+from lom.routing.budget import Budget
 from lom.routing.graph import EdgeSpec, EdgeTable, Graph
 from lom.routing.search import Constraints, Router
 from storage import adjacency, nodes, orm
@@ -46,6 +47,8 @@ LOAD_BATCH: Final = 100_000
 """Edge rows read per batch while loading, to bound the memory a load takes."""
 RECOMPUTE_DELAY_S: Final = 0.5
 """Stale landmarks wait this long after an edit, so a burst of edits costs one recomputation."""
+LOCK_POLL_S: Final = 0.05
+"""How often a search waiting for the graph looks at its budget's flag and deadline."""
 log = logging.getLogger(__name__)
 
 
@@ -157,12 +160,23 @@ class RouteGraph:
         return found
 
     @contextmanager
-    def routing(self, session: Session) -> Iterator[Router]:
-        """The router, current with the revision ``session`` sees, held for one search."""
-        with self._lock:
+    def routing(self, session: Session, budget: Budget | None = None) -> Iterator[Router]:
+        """The router, current with the revision ``session`` sees, held for one search.
+
+        With a ``budget``, the wait for the lock stops (raising the budget's
+        error) once its time is up or its client has gone.
+        """
+        if budget is None:
+            self._lock.acquire()
+        else:
+            while not self._lock.acquire(timeout=LOCK_POLL_S):
+                budget.check()
+        try:
             self._refresh(session)
             assert self._router is not None
             yield self._router
+        finally:
+            self._lock.release()
 
     @property
     def revision(self) -> int:

@@ -2,7 +2,9 @@
 
 The search holds the graph's lock only while it runs; names, floors and
 edge labels are read afterwards, for the route's own nodes only.  A
-limited caller's search runs over the nodes it reaches alone.
+limited caller's search runs over the nodes it reaches alone.  Every
+search a request makes (the k best, and those that explain a missing
+route) spends from the request's one budget.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from lom.access import Reach
 from lom.adjacency import EDGE_KINDS
 from lom.errors import Invalid, Issue, NoRoute, NotFound
 from lom.routes import Route, RouteAnswer, RouteLeg, walk
+from lom.routing.budget import Budget
 from lom.routing.graph import Arc
 from lom.routing.search import Constraints, Router
 from lom.routing.steps import Place
@@ -42,14 +45,16 @@ def route(
     *,
     k: int = 1,
     reach: Reach | None = None,
+    budget: Budget | None = None,
 ) -> RouteAnswer:
     """The ``k`` least-difficulty routes from ``start`` to ``end``, best first; exact.
 
     With a ``reach`` (a limited caller's), only the nodes within it are
     searched: the others are as absent, so a route through them is not found
-    and no answer (nor the reason there is none) names them.
+    and no answer (nor the reason there is none) names them.  Over its
+    ``budget`` (none: unlimited) the search raises the budget's error.
     """
-    found = search(session, graphs, start, end, constraints, k=k, reach=reach)
+    found = search(session, graphs, start, end, constraints, k=k, reach=reach, budget=budget)
     routes = dress(session, found)
     return RouteAnswer(
         **routes[0].model_dump(),
@@ -68,9 +73,11 @@ def search(
     *,
     k: int = 1,
     reach: Reach | None = None,
+    budget: Budget | None = None,
 ) -> Found:
+    spend = budget or Budget.unlimited()
     sited = graphs.in_sites(session, reach)  # before the lock: searches wait on it
-    with graphs.routing(session) as router:
+    with graphs.routing(session, spend) as router:
         graph = router.graph
         check_kinds(router, constraints.avoid, limited=reach is not None)
         s, t = graph.index(start), graph.index(end)
@@ -85,11 +92,14 @@ def search(
         assert t is not None
         within = route_graph.usable(graph, reach, sited)
         ok = within.ok if within.limited else None  # None: the graph's own, as ever
-        paths = router.k_shortest(s, t, k, constraints, node_ok=ok) if k > 1 else []
-        if k == 1 and (best := router.shortest(s, t, constraints, node_ok=ok)) is not None:
+        paths = router.k_shortest(s, t, k, constraints, node_ok=ok, budget=spend) if k > 1 else []
+        if (
+            k == 1
+            and (best := router.shortest(s, t, constraints, node_ok=ok, budget=spend)) is not None
+        ):
             paths = [best]
         if not paths:
-            raise explain(router, s, t, start, end, constraints, within)
+            raise explain(router, s, t, start, end, constraints, within, spend)
         out = []
         for path in paths:
             legs = []
@@ -133,6 +143,7 @@ def explain(
     end: str,
     constraints: Constraints,
     within: Usable,
+    budget: Budget | None = None,
 ) -> NoRoute:
     """Why there is no route: which constraint (or which closed node) cut it off.
 
@@ -154,11 +165,11 @@ def explain(
                 loc=("from" if node == s else "to",),
                 extra={"cut_off_by": ["out_of_service"], "out_of_service": [name]},
             )
-    free = router.shortest(s, t, Constraints(), node_ok=alive)
+    free = router.shortest(s, t, Constraints(), node_ok=alive, budget=budget)
     if free is None:
         return nothing
     closed = [graph.names.name(i) for i in free.nodes if not ok[i]]
-    if router.shortest(s, t, Constraints(), node_ok=ok) is None:
+    if router.shortest(s, t, Constraints(), node_ok=ok, budget=budget) is None:
         return NoRoute(
             f"every route from {start} to {end} passes a node out of service "
             f"(the best one passes {', '.join(closed)})",
@@ -166,7 +177,9 @@ def explain(
         )
     active = constraints.active()
     cutting = [
-        c for c in active if router.shortest(s, t, constraints.relaxed(c), node_ok=ok) is not None
+        c
+        for c in active
+        if router.shortest(s, t, constraints.relaxed(c), node_ok=ok, budget=budget) is not None
     ]
     names = cutting or active
     said = {
@@ -182,7 +195,7 @@ def explain(
     else:
         then = "only dropping them all finds one"
     extra: dict[str, object] = {"cut_off_by": names}
-    opened = router.shortest(s, t, constraints, node_ok=alive)
+    opened = router.shortest(s, t, constraints, node_ok=alive, budget=budget)
     if opened is not None:  # the constraints leave a way, but through closed nodes
         shut = [graph.names.name(i) for i in opened.nodes if not ok[i]]
         extra = {"cut_off_by": [*names, "out_of_service"], "out_of_service": shut}

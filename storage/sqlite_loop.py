@@ -3,8 +3,10 @@
 Under WAL each statement in autocommit mode is its own snapshot of the
 latest commit (of any process), and an indexed probe takes microseconds,
 while a hop to a worker thread costs 0.3 ms or more here.  Readers open the
-file read-only; a writer never waits on the loop (its busy timeout is 0),
-so a caller that finds the database locked goes to a worker thread instead.
+file read-only; a writer never waits on the loop (its busy timeout is 0,
+and it only tries this process's write gate, storage.db), so a caller that
+finds the database locked, or other writers queued, goes to a worker thread
+instead, where it takes its place in the queue.
 Only the event loop's thread uses these connections.
 """
 

@@ -105,10 +105,10 @@ def create(
         raise Invalid(exc.message, loc=("Upload-Metadata", "filename")) from exc
     node_pk = nodes.pk_of(session, node_id)
     if "index" in metadata:
-        try:
-            index = int(metadata["index"])
-        except ValueError as exc:
-            raise Invalid("index is a whole number", loc=("Upload-Metadata", "index")) from exc
+        text = metadata["index"]
+        if not (text.isascii() and text.isdigit() and len(text) <= 10):  # not "²", " 5", "1_0"
+            raise Invalid("index is a whole number", loc=("Upload-Metadata", "index"))
+        index = int(text)
         if index in files.GENERATED:
             raise ReadOnly(f"file {index} is generated", loc=("Upload-Metadata", "index"))
         if not lom_files.FIRST_FREE <= index <= lom_files.MAX_INDEX:

@@ -157,7 +157,10 @@ def session(database: RollbackDatabase) -> Iterator[Session]:
 
 def settings_for_tests(database_url: str, **overrides: Any) -> Settings:
     """The settings tests run with: no rate limit (the suite is one fast caller)."""
-    return Settings(database_url=database_url, **{"rate_per_s": 0, **overrides})
+    return Settings(
+        database_url=database_url,
+        **{"rate_per_s": 0, "anonymous_rate_per_s": 0, **overrides},
+    )
 
 
 @pytest.fixture
@@ -189,7 +192,7 @@ def build_app(database: RollbackDatabase, database_url: str, **overrides: Any) -
     application.state.site_store = None  # scenes go through the route, in the transaction
     # runs share the test's one connection: step them (in the request), never start them;
     # the hub is read when a request syncs it, never in the background
-    application.state.hub = Hub(database, poll_s=1.0, retention_s=600.0)
+    application.state.hub = Hub(database, poll_s=1.0)
     application.state.runs = Runs(database, settings, application.state.hub)
     application.state.runs.listen()
     application.state.route_graph = RouteGraph(database, background=False)
@@ -303,6 +306,8 @@ def snapshot(database: RollbackDatabase) -> Any:
         out = {}
         with database.read() as s:
             for table in orm.Base.metadata.sorted_tables:
+                if table.name == "rate_buckets":  # what callers spent, not what is stored
+                    continue
                 rows = s.execute(table.select()).all()
                 out[table.name] = sorted((tuple(r) for r in rows), key=repr)
         return out

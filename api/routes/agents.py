@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Request, Response
 
 from api.auth import READ, CallerDep, require_nodes
 from api.deps import AgentJobsDep, DatabaseDep, SessionDep, SettingsDep
 from api.routes import links
 from lom.agents import AgentPublic, AgentTask
+from lom.routing.budget import PER_REQUEST
 from storage import agents, quotas
 
 router = APIRouter(prefix="/agents", tags=["agents"])
@@ -27,6 +28,7 @@ router = APIRouter(prefix="/agents", tags=["agents"])
 )
 def send_agent(
     task: AgentTask,
+    request: Request,
     response: Response,
     database: DatabaseDep,
     jobs: AgentJobsDep,
@@ -45,15 +47,32 @@ def send_agent(
     its to learn, so an unknown kind is a 422 only for a token limited to
     nothing.  The job is its sender's: only the same token (or, for one sent
     without a token, whoever holds its random 128-bit id) reads it.
+
+    An agent stops, exhausted, after ``LOM_AGENT_MAX_SECONDS`` of wall time
+    or its budget of visits (at most ``LOM_AGENT_MAX_BUDGET``), whichever
+    comes first.
     """
     with database.write() as session:  # the job is on record before it starts
         require_nodes(session, caller, {"from": task.start, "to": task.to})
-        quotas.check_agent_jobs(session, caller.key, settings.max_agent_jobs_per_token)
+        quotas.check_agent_jobs(
+            session,
+            caller.key,
+            settings.max_agent_jobs_per_token,
+            anonymous_limit=settings.anonymous_max_agent_jobs,
+        )
         job_id, done = jobs.submit(session, task, sender=caller)
-    jobs.start(job_id, task, task.budget or settings.agent_max_budget, reach=caller.reach)
+    jobs.start(
+        job_id,
+        task,
+        task.budget or settings.agent_max_budget,
+        reach=caller.reach,
+        seconds=settings.agent_max_seconds,
+    )
     finished = done.wait(settings.agent_wait_s)
     with database.read() as session:
         job = agents.get(session, job_id, caller)
+    # the rate limiter's charge: the visits made by the time of the answer
+    request.state.cost = 1.0 + job.visits / PER_REQUEST["agent"]
     response.headers["Location"] = f"/api/v1/agents/{job_id}"
     if not finished or job.status == "running":
         response.status_code = 202

@@ -12,6 +12,7 @@ from api.deps import DatabaseDep, SessionDep
 from lom import snvt
 from lom.device_types import ArtefactPublic
 from lom.errors import NotFound
+from sim_bridge.frames import FrameCounts
 from storage import migrate, registry
 
 router = APIRouter()
@@ -43,13 +44,29 @@ def resolve(
 
 @router.get("/health", tags=["health"], dependencies=[READ])
 def health(database: DatabaseDep, request: Request) -> dict[str, Any]:
-    """Liveness, the database's schema revision, and the MQTT bridge's connection (null: off)."""
+    """Liveness, the database's schema revision, the MQTT bridge's connection (null: off),
+    and what this process has not written as it came (``losses``).
+
+    ``losses`` are this process's counters since it started (``losses.process`` names it):
+    behind a load balancer, each process answers for its own, so ask each of them.
+    """
     with database.read() as session:
         session.execute(text("SELECT 1"))
-    bridge = getattr(request.app.state, "bridge", None)
+    state = request.app.state
+    bridge = getattr(state, "bridge", None)
+    runs = getattr(state, "runs", None)
+    gate = database.gate
+    losses: dict[str, Any] = {
+        "process": None if runs is None else runs.identity,
+        **(FrameCounts() if runs is None else runs.frame_counts).public(),
+        "mqtt_outbox_dropped": None if bridge is None else bridge.dropped,
+        "mqtt_sets_rejected": None if bridge is None else bridge.rejected,
+        "sqlite_write_timeouts": None if gate is None else gate.timeouts,
+    }
     return {
         "status": "ok",
         "database": database.engine.dialect.name,
         "schema_revision": migrate.current(database.engine),
         "mqtt": None if bridge is None else bridge.status(),
+        "losses": losses,
     }

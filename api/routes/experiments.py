@@ -4,20 +4,24 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 
 from api.auth import READ, CallerDep
-from api.deps import DatabaseDep, ExperimentRunsDep
+from api.deps import DatabaseDep, ExperimentRunsDep, SettingsDep
+from api.lane import run_costly
 from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
+from lom.routing.budget import UNLIMITED, Budget
 
 router = APIRouter(prefix="/experiments", tags=["experiments"])
 
 
 @router.get("/{name}", dependencies=[READ])
-def get_experiment(
+async def get_experiment(
+    request: Request,
     database: DatabaseDep,
     runs: ExperimentRunsDep,
     caller: CallerDep,
+    settings: SettingsDep,
     name: ExperimentName,
     query: Annotated[ExperimentQuery, Query()],
 ) -> ExperimentPublic:
@@ -28,7 +32,23 @@ def get_experiment(
     simulations (about a second for gait and bandwidth, several for learning);
     one runs at a time, and a request that would wait over a minute gets 503.  A robot
     the token does not reach is answered as one not stored (404).
+
+    It runs in the expensive lane under ``LOM_EXPERIMENT_MAX_SECONDS``
+    (waiting included: over it, 503 saying to lower seconds, seeds or
+    steps), and stops when the client disconnects.
     """
-    with database.read() as session:  # the robot is read, then the session goes back
-        key, parameters, compute = runs.plan(session, caller, name, query)
-    return runs.get(name, key, parameters, compute)
+    budget = Budget(
+        UNLIMITED,  # the query's maxima bound the work
+        settings.experiment_max_seconds,
+        kind="experiment",
+        time_setting="LOM_EXPERIMENT_MAX_SECONDS",
+        lower=("seeds", "steps") if name == "learning" else ("seconds",),
+    )
+
+    def run() -> ExperimentPublic:
+        budget.check()
+        with database.read() as session:  # the robot is read, then the session goes back
+            key, parameters, compute = runs.plan(session, caller, name, query, budget)
+        return runs.get(name, key, parameters, compute, budget)
+
+    return await run_costly(request, budget, run, "experiments")

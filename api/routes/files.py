@@ -9,11 +9,12 @@ from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Res
 from api import downloads
 from api.auth import READ, WRITE
 from api.deps import BlobsDep, FileReadsDep, SessionDep, SettingsDep
+from api.limits import header_int
 from api.routes import get_and_head
 from lom import files as lom_files
 from lom.files import Directory, FileInfo
 from lom.types import NodeId
-from models3d.validate import inspect_upload
+from models3d.validate import inspector
 from storage import files
 
 router = APIRouter(prefix="/nodes/{node_id}/files", tags=["files"])
@@ -23,8 +24,8 @@ Index = Annotated[int, Path(ge=0, le=lom_files.MAX_INDEX)]
 async def upload_body(request: Request, settings: SettingsDep) -> bytes:
     """The request body, refused with 413 as soon as it passes the file size limit."""
     limit = settings.max_file_bytes
-    declared = request.headers.get("content-length", "")
-    if declared.isdigit() and int(declared) > limit:
+    declared = header_int("Content-Length", request.headers.get("content-length"))
+    if declared is not None and declared > limit:
         raise HTTPException(413, f"files are at most {limit} bytes")
     body = bytearray()
     async for chunk in request.stream():
@@ -100,7 +101,7 @@ def upload(
     media = request.headers.get("content-type", "application/octet-stream").split(";")[0]
     if media in ("", "application/octet-stream"):
         media = lom_files.MEDIA_TYPES.get(lom_files.extension(name), "application/octet-stream")
-    facts = inspect_upload(body, name, media)
+    facts = inspector(settings)(body, name, media)
     return files.put(
         session,
         blobs,

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 
 from api.auth import READ, CallerDep, require_nodes
-from api.deps import RouteGraphDep, SessionDep
+from api.deps import DatabaseDep, RouteGraphDep, SessionDep, SettingsDep
+from api.lane import run_costly
 from lom.routes import MAX_HOPS, MAX_K, RouteAnswer, RouteGraphPublic
+from lom.routing.budget import Budget
 from lom.routing.search import Constraints
 from lom.types import NodeId
 from storage import routes
+from storage.config import Settings
 
 router = APIRouter(prefix="/routes", tags=["routes"])
 
@@ -20,11 +23,25 @@ def kinds(value: str | None) -> frozenset[str]:
     return frozenset(k.strip() for k in (value or "").split(",") if k.strip())
 
 
+def route_budget(settings: Settings) -> Budget:
+    """One route request's allowance, from LOM_ROUTE_MAX_WORK and LOM_ROUTE_MAX_SECONDS."""
+    return Budget(
+        settings.route_max_work,
+        settings.route_max_seconds,
+        kind="route",
+        work_setting="LOM_ROUTE_MAX_WORK",
+        time_setting="LOM_ROUTE_MAX_SECONDS",
+        lower=("k", "max_hops"),
+    )
+
+
 @router.get("", dependencies=[READ])
-def find_route(
-    session: SessionDep,
+async def find_route(
+    request: Request,
+    database: DatabaseDep,
     graphs: RouteGraphDep,
     caller: CallerDep,
+    settings: SettingsDep,
     start: Annotated[NodeId, Query(alias="from", description="Node to start at")],
     end: Annotated[NodeId, Query(alias="to", description="Node to reach")],
     step_free: Annotated[bool, Query(description="Only step-free edges: no stairs")] = False,
@@ -36,7 +53,9 @@ def find_route(
             max_length=1000,
         ),
     ] = None,
-    max_hops: Annotated[int | None, Query(ge=1, le=MAX_HOPS)] = None,
+    max_hops: Annotated[
+        int | None, Query(ge=1, le=MAX_HOPS, description="Most legs a route may have")
+    ] = None,
     k: Annotated[int, Query(ge=1, le=MAX_K, description="How many best loopless routes")] = 1,
 ) -> RouteAnswer:
     """The least-difficulty route (or the ``k`` best), with its legs and spoken steps.
@@ -52,10 +71,24 @@ def find_route(
     ``limited_to_reach: true``.  Such a token may ``avoid`` any well-formed
     edge kind: whether an edge outside its reach has one is not its to learn,
     so an unknown kind is a 422 only for a token limited to nothing.
+
+    The search runs under a budget of work (``LOM_ROUTE_MAX_WORK``: over
+    it, 422 with ``limit`` and what to ``lower``, k or max_hops) and of wall
+    time (``LOM_ROUTE_MAX_SECONDS``, waiting for a turn included: 503), and
+    stops when the client disconnects.
     """
-    require_nodes(session, caller, {"from": start, "to": end})
+    budget = route_budget(settings)
     constraints = Constraints(step_free=step_free, avoid=kinds(avoid), max_hops=max_hops)
-    return routes.route(session, graphs, start, end, constraints, k=k, reach=caller.reach)
+
+    def search() -> RouteAnswer:
+        budget.check()  # it may have waited out its time, or its client, in the queue
+        with database.read() as session:
+            require_nodes(session, caller, {"from": start, "to": end})
+            return routes.route(
+                session, graphs, start, end, constraints, k=k, reach=caller.reach, budget=budget
+            )
+
+    return await run_costly(request, budget, search)
 
 
 @router.get("/graph", dependencies=[READ])

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
 from typing import Annotated, Any
 
 from anyio import to_thread
-from fastapi import APIRouter, Body, Path, Query, Request, Response, WebSocket
+from fastapi import APIRouter, Body, Header, Path, Query, Request, Response, WebSocket
 from fastapi.responses import StreamingResponse
 
 from api.auth import READ, SIM, CallerDep
@@ -31,6 +32,17 @@ from storage.hub import Hub
 router = APIRouter(prefix="/sims", tags=["simulation"])
 RunId = Annotated[str, Path(pattern=r"^sim-[0-9]{1,9}$", examples=["sim-1"])]
 MAX_WINDOWS = 10_000
+IdempotencyKey = Annotated[
+    str | None,
+    Header(
+        alias="Idempotency-Key",
+        min_length=1,
+        max_length=128,
+        pattern=r"^[\x21-\x7e]+$",
+        description="Names the call: the same call again with this key (a retry after a "
+        "timeout, say) is answered as the first was, and not done twice",
+    ),
+]
 OVERRIDE = {"model": -1, "off": 0, "on": 1}
 
 
@@ -83,28 +95,49 @@ async def delete_run(runs: RunsDep, run_id: RunId) -> Response:
 
 @router.post("/{run_id}/start", dependencies=[SIM, *JSON_ONLY])
 async def start_run(
-    runs: RunsDep, run_id: RunId, body: Annotated[SimStart | None, Body()] = None
+    runs: RunsDep,
+    run_id: RunId,
+    body: Annotated[SimStart | None, Body()] = None,
+    idempotency_key: IdempotencyKey = None,
 ) -> SimPublic:
     """Run in real time times ``speed``, or as fast as the machine allows (``"max"``)."""
     speed = (body or SimStart()).factor()
-    return SimPublic.model_validate(await runs.call(run_id, "start", {"speed": speed}))
+    key = call_key(run_id, "start", idempotency_key)
+    return SimPublic.model_validate(await runs.call(run_id, "start", {"speed": speed}, key))
 
 
 @router.post("/{run_id}/pause", dependencies=[SIM])
-async def pause_run(runs: RunsDep, run_id: RunId) -> SimPublic:
-    return SimPublic.model_validate(await runs.call(run_id, "pause"))
+async def pause_run(
+    runs: RunsDep, run_id: RunId, idempotency_key: IdempotencyKey = None
+) -> SimPublic:
+    key = call_key(run_id, "pause", idempotency_key)
+    return SimPublic.model_validate(await runs.call(run_id, "pause", None, key))
 
 
 @router.post("/{run_id}/stop", dependencies=[SIM])
-async def stop_run(runs: RunsDep, run_id: RunId) -> SimPublic:
+async def stop_run(
+    runs: RunsDep, run_id: RunId, idempotency_key: IdempotencyKey = None
+) -> SimPublic:
     """Stop for good: the last frame is persisted, the run can be read but not restarted."""
-    return SimPublic.model_validate(await runs.call(run_id, "stop"))
+    key = call_key(run_id, "stop", idempotency_key)
+    return SimPublic.model_validate(await runs.call(run_id, "stop", None, key))
 
 
 @router.post("/{run_id}/step", dependencies=[SIM, *JSON_ONLY])
-async def step_run(runs: RunsDep, run_id: RunId, body: SimStep) -> SimPublic:
-    """Advance a run that is not running by ``ticks`` and persist where it ends."""
-    return SimPublic.model_validate(await runs.call(run_id, "step", {"ticks": body.ticks}))
+async def step_run(
+    runs: RunsDep, run_id: RunId, body: SimStep, idempotency_key: IdempotencyKey = None
+) -> SimPublic:
+    """Advance a run that is not running by ``ticks`` and persist where it ends (with an
+    ``Idempotency-Key``, once: the same step again answers as the first did)."""
+    key = call_key(run_id, "step", idempotency_key)
+    return SimPublic.model_validate(await runs.call(run_id, "step", {"ticks": body.ticks}, key))
+
+
+def call_key(run_id: str, op: str, given: str | None) -> str | None:
+    """A client's key, kept to its run and op (another run's answer is never returned)."""
+    if given is None:
+        return None
+    return hashlib.sha256(f"{run_id}\n{op}\n{given}".encode()).hexdigest()[:32]
 
 
 @router.get("/{run_id}/bandwidth", dependencies=[READ])

@@ -9,6 +9,7 @@ from fastapi.responses import StreamingResponse
 
 from api.auth import READ, WRITE, CallerDep, demand
 from api.deps import DatabaseDep, SessionDep, SettingsDep
+from api.limits import header_int
 from lom.access import Scope, Spanning
 from lom.transfer import Bundle, ImportReport
 from storage import bundle
@@ -23,8 +24,8 @@ async def raw_json_body(request: Request, settings: SettingsDep) -> bytes:
     media = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if media != "application/json":
         raise HTTPException(415, f"send the bundle as application/json, not {media or 'nothing'}")
-    declared = request.headers.get("content-length")
-    if declared is not None and declared.isdigit() and int(declared) > settings.max_body_bytes:
+    declared = header_int("Content-Length", request.headers.get("content-length"))
+    if declared is not None and declared > settings.max_body_bytes:
         raise HTTPException(413, f"bundles larger than {settings.max_body_bytes} bytes are refused")
     body = await request.body()
     if len(body) > settings.max_body_bytes:

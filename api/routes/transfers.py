@@ -19,7 +19,7 @@ from lom.access import Scope
 from lom.errors import Invalid
 from lom.file_transfer import MAX_SLICE, Ack, FileRequest, FileStatusBody, Position, SessionOpen
 from lom.types import NodeId
-from models3d.validate import inspect_upload
+from models3d.validate import inspector
 from storage import quotas, transfers
 from storage.types import utcnow
 
@@ -66,7 +66,13 @@ def open_session(
     if body.window > settings.max_window:
         raise Invalid(f"windows are at most {settings.max_window} slices", loc=("window",))
     now = utcnow()
-    quotas.check_transfers(session, caller.key, settings.max_transfers_per_token, now)
+    quotas.check_transfers(
+        session,
+        caller.key,
+        settings.max_transfers_per_token,
+        now,
+        anonymous_limit=settings.anonymous_max_transfers,
+    )
     opened = transfers.open_session(session, blobs, node_id, index, body, now, caller=caller)
     return file_status(opened, 201, {"Location": f"{request.url.path}/{opened.session}"})
 
@@ -182,7 +188,7 @@ def close(
             utcnow(),
             caller=caller,
             discard=discard,
-            inspect=inspect_upload,
+            inspect=inspector(settings),
             quota=settings.node_quota_bytes,
         )
     )

@@ -13,11 +13,12 @@ from fastapi import APIRouter, Depends, Header, HTTPException, Path, Request, Re
 
 from api.auth import READ, WRITE, CallerDep
 from api.deps import BlobsDep, SessionDep, SettingsDep
+from api.limits import header_int
 from api.problems import problem
 from api.tus import TUS_VERSION
 from lom.errors import BadRequest, Invalid
 from lom.types import NodeId
-from models3d.validate import inspect_upload
+from models3d.validate import inspector
 from storage import quotas, uploads
 from storage.types import utcnow
 
@@ -73,19 +74,26 @@ def create(
 
     An upload of no bytes is published at once.
     """
-    if upload_length is None or not upload_length.isdigit():
+    length = header_int("Upload-Length", upload_length)
+    if length is None:
         raise BadRequest("Upload-Length is a whole number of bytes", loc=("Upload-Length",))
-    quotas.check_transfers(session, caller.key, settings.max_transfers_per_token, utcnow())
+    quotas.check_transfers(
+        session,
+        caller.key,
+        settings.max_transfers_per_token,
+        utcnow(),
+        anonymous_limit=settings.anonymous_max_transfers,
+    )
     row, finished = uploads.create(
         session,
         blobs,
         node_id,
-        length=int(upload_length),
+        length=length,
         metadata_header=upload_metadata,
         now=utcnow(),
         max_bytes=settings.max_file_bytes,
         expires_s=settings.upload_expires_s,
-        check=inspect_upload,
+        check=inspector(settings),
         quota=settings.node_quota_bytes,
         caller=caller,
     )
@@ -107,7 +115,12 @@ def create(
 def _refused(request: Request, refused: Invalid) -> Response:
     # returned, not raised: the upload's removal must commit with this answer
     return problem(
-        422, "Not a valid mesh", refused.message, instance=request.url.path, headers=_headers()
+        422,
+        "Not a valid mesh",
+        refused.message,
+        instance=request.url.path,
+        headers=_headers(),
+        **refused.extra,  # a limit's setting and measured value
     )
 
 
@@ -156,18 +169,19 @@ def append(
     upload_checksum: Annotated[str | None, Header(alias="Upload-Checksum")] = None,
 ) -> Response:
     """Append a chunk at ``Upload-Offset``; the last one publishes the file."""
-    if not upload_offset.isdigit():
+    at = header_int("Upload-Offset", upload_offset or None)
+    if at is None:
         raise BadRequest("Upload-Offset is a whole number", loc=("Upload-Offset",))
     done = uploads.append(
         session,
         blobs,
         node_id,
         uid,
-        offset=int(upload_offset),
+        offset=at,
         data=data,
         checksum=upload_checksum,
         now=utcnow(),
-        check=inspect_upload,
+        check=inspector(settings),
         caller=caller,
         quota=settings.node_quota_bytes,
     )

@@ -24,6 +24,7 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
+from lom.adjacency import MAX_DIFFICULTY
 from lom.routing.names import NodeNames
 
 SLACK: Final = 1 / 16
@@ -128,6 +129,8 @@ class Graph:
         src = np.concatenate([owner, to[two]]).astype(np.int32)
         dst = np.concatenate([to, owner[two]]).astype(np.int32)
         w = np.concatenate([edges.difficulty, edges.difficulty[two]]).astype(np.float64)
+        # rows stored before difficulties were bounded: held at the bound, so no sum overflows
+        np.minimum(w, MAX_DIFFICULTY, out=w)
         arc_cls = np.concatenate([cls_, cls_[two]])
         pos = np.concatenate([edges.position, edges.position[two]]).astype(np.int16)
         flags = np.concatenate(
@@ -341,9 +344,10 @@ class Graph:
             if v is None:
                 raise KeyError(edge.to)
             cls_ = self.kind_code(edge.kind) * 2 + int(edge.step_free)
-            self._insert(u, v, edge.difficulty, cls_, edge.position, 0)
+            w = min(edge.difficulty, MAX_DIFFICULTY)  # as in build
+            self._insert(u, v, w, cls_, edge.position, 0)
             if edge.two_way:
-                self._insert(v, u, edge.difficulty, cls_, edge.position, MIRROR)
+                self._insert(v, u, w, cls_, edge.position, MIRROR)
 
     def remove_node(self, node_id: str) -> None:
         """Forget a deleted node: its arcs go, its index stays (dead) until a rebuild."""

@@ -26,6 +26,12 @@ Arrays (``m`` arc slots, ``n`` nodes, see :class:`lom.routing.graph.Graph`):
 an arc's ends, difficulty and class (kind and step-free bit);
 ``r_start, r_len`` (n,) and ``r_arc`` (m,) int32: each node's incoming arcs.
 ``node_ok`` (n,) uint8 and ``banned`` (classes,) uint8 are the masks.
+
+Budgets: the searches take ``budget``, the most expansions (labels, for
+``hop_limited``) they may make, and ``stop``, a (1,) uint8 flag another
+thread sets to stop them (out of time, or the client gone), read every
+``CHECK_EVERY`` expansions.  Over either, they return ``STOPPED``
+as their status, and what they counted so far.
 """
 
 from __future__ import annotations
@@ -36,6 +42,11 @@ import numpy as np
 from numba import njit
 
 INF = np.inf
+DONE = 0
+STOPPED = 1
+"""Statuses: the search finished (found or not), or it was stopped by its budget or flag."""
+CHECK_MASK = 255
+"""Expansions between two reads of the stop flag, less one (lom.routing.budget.CHECK_EVERY)."""
 
 
 @njit(cache=True, inline="always")
@@ -148,8 +159,10 @@ def bidirectional(
     ps: Any,
     ban_node: Any,
     gen: int,
+    budget: int,
+    stop: Any,
 ) -> Any:
-    """Exact bidirectional A* (ALT) from ``s`` to ``t``: (cost, meeting node, nodes expanded).
+    """Exact bidirectional A* (ALT) from ``s`` to ``t``: (cost, meeting node, expanded, status).
 
     The meeting node is -1 when ``t`` cannot be reached.  ``df, dr`` (n,)
     float64 and ``pf, pr`` (n,) int32 (the arc slot each node was reached by)
@@ -158,13 +171,13 @@ def bidirectional(
     ``ban_arcs`` (which must leave ``s``).
     """
     if not node_ok[s] or not node_ok[t] or ban_node[s] == gen or ban_node[t] == gen:
-        return INF, -1, 0
+        return INF, -1, 0, DONE
     if s == t:
         sf[s] = gen
         pf[s] = -1
         sr[s] = gen
         pr[s] = -1
-        return 0.0, s, 0
+        return 0.0, s, 0, DONE
     hkf = np.empty(256, np.float64)
     hvf = np.empty(256, np.int64)
     nf = 0
@@ -189,6 +202,8 @@ def bidirectional(
     while nf > 0 and nr > 0:
         if hkf[0] + hkr[0] >= mu:
             break
+        if expanded >= budget or ((expanded & CHECK_MASK) == 0 and stop[0] != 0):
+            return INF, -1, expanded, STOPPED
         if hkf[0] <= hkr[0]:
             key, u, nf = _pop(hkf, hvf, nf)
             if key > df[u] + pot[u]:
@@ -238,7 +253,7 @@ def bidirectional(
                     if sf[v] == gen and nd + df[v] < mu:
                         mu = nd + df[v]
                         meet = v
-    return mu, meet, expanded
+    return mu, meet, expanded, DONE
 
 
 @njit(cache=True, nogil=True)
@@ -281,11 +296,12 @@ def hops_to(
     gen: int,
     hops: Any,
     hs: Any,
-) -> None:
+) -> int:
     """Fewest hops from every node to ``t`` (breadth-first over incoming arcs), up to ``max_hops``.
 
     Writes ``hops`` (n,) int32 where the stamp ``hs`` equals ``gen``; other
-    nodes are further than ``max_hops``.
+    nodes are further than ``max_hops``.  Returns the nodes it reached (at
+    most every node once: its work).
     """
     queue = np.empty(1024, np.int64)
     head = 0
@@ -314,6 +330,7 @@ def hops_to(
                 queue = grown
             queue[tail] = v
             tail += 1
+    return tail
 
 
 @njit(cache=True, nogil=True)
@@ -339,8 +356,12 @@ def hop_limited(
     hs: Any,
     best_hops: Any,
     bs: Any,
+    budget: int,
+    stop: Any,
 ) -> Any:
-    """Exact least-cost path from ``s`` to ``t`` of at most ``max_hops`` arcs: (cost, arcs).
+    """Exact least-cost path from ``s`` to ``t`` of at most ``max_hops`` arcs.
+
+    Returns (cost, arcs, labels popped, status).
 
     Label-setting A* over (node, hops): labels leave the heap in order of
     cost plus the forward landmark bound, which is the order of cost at any
@@ -351,7 +372,7 @@ def hop_limited(
     """
     empty = np.empty(0, np.int64)
     if hs[s] != gen or hops[s] > max_hops or ban_node[s] == gen or not node_ok[s]:
-        return INF, empty
+        return INF, empty, 0, DONE
     # labels: node, hops, cost, parent label, arc from the parent
     cap = 1024
     l_node = np.empty(cap, np.int64)
@@ -369,7 +390,11 @@ def hop_limited(
     hv = np.empty(256, np.int64)
     nh = 0
     hk, hv, nh = _push(hk, hv, nh, 0.0, 0)
+    popped = 0
     while nh > 0:
+        if popped >= budget or ((popped & CHECK_MASK) == 0 and stop[0] != 0):
+            return INF, empty, popped, STOPPED
+        popped += 1
         _, label, nh = _pop(hk, hv, nh)
         u = l_node[label]
         h = l_hops[label]
@@ -385,7 +410,7 @@ def hop_limited(
                 out[i] = l_arc[label]
                 label = l_parent[label]
                 i -= 1
-            return found, out
+            return found, out, popped, DONE
         for e in range(f_start[u], f_start[u] + f_len[u]):
             if banned[f_cls[e]] or _arc_banned(e, s, f_src, ban_arcs):
                 continue
@@ -412,7 +437,7 @@ def hop_limited(
             key = cost + _forward_bound(v, t, lf, lt, scale)
             hk, hv, nh = _push(hk, hv, nh, key, count)
             count += 1
-    return INF, empty
+    return INF, empty, popped, DONE
 
 
 @njit(cache=True, inline="always")

@@ -2,6 +2,8 @@
 
 :class:`Router` owns the per-search scratch arrays, so one router serves
 one search at a time; the graph's holder serialises searches and edits.
+Every search spends from a :class:`~lom.routing.budget.Budget` (unlimited
+when none is given): over it, or stopped by its flag, the search raises.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from lom.routing import kernels
+from lom.routing.budget import SEARCH_UNITS, Budget
 from lom.routing.graph import Graph
 from lom.routing.landmarks import Landmarks
 
@@ -119,33 +122,38 @@ class Router:
         ban_arcs: npt.NDArray[np.int64] = NO_BANS,
         banned: npt.NDArray[np.uint8] | None = None,
         node_ok: npt.NDArray[np.uint8] | None = None,
+        budget: Budget | None = None,
     ) -> Path | None:
         """The least-cost route from ``s`` to ``t``, or None; exact.
 
         ``node_ok`` replaces the graph's mask of usable nodes (to ask what a
         closed node cuts off, or to search only the nodes a caller reaches).
+        The search's expansions are spent from ``budget``.
         """
         g, lm = self.graph, self.landmarks
+        if budget is None:
+            budget = Budget.unlimited()
         ok = g.node_ok if node_ok is None else node_ok
         if banned is None:
             banned = self.banned_classes(constraints)
         ban_list = list(ban_nodes)
         gen = self._next_gen()
         self.ban_node[ban_list] = gen
-        _, meet, _ = kernels.bidirectional(
+        _, meet, expanded, status = kernels.bidirectional(
             s, t, g.f_start, g.f_len, g.f_src, g.f_dst, g.f_w, g.f_cls,
             g.r_start, g.r_len, g.r_arc, ok, banned, ban_arcs,
             lm.lf, lm.lt, lm.scale,
             self.df, self.dr, self.pf, self.pr, self.sf, self.sr, self.pot, self.ps,
-            self.ban_node, gen,
+            self.ban_node, gen, budget.left, budget.stop,
         )  # fmt: skip
+        _account(budget, expanded + SEARCH_UNITS, status)
         if meet < 0:
             return None
         arcs = kernels.join_path(s, t, meet, g.f_src, g.f_dst, self.pf, self.pr)
         limit = constraints.max_hops
         if limit is None or arcs.size <= limit:
             return self._path(s, arcs)
-        return self._hop_limited(s, t, limit, banned, ban_list, ban_arcs, ok)
+        return self._hop_limited(s, t, limit, banned, ban_list, ban_arcs, ok, budget)
 
     def _hop_limited(
         self,
@@ -156,6 +164,7 @@ class Router:
         ban_list: list[int],
         ban_arcs: npt.NDArray[np.int64],
         ok: npt.NDArray[np.uint8],
+        budget: Budget,
     ) -> Path | None:
         g, lm = self.graph, self.landmarks
         if self._hop_arrays is None:
@@ -164,14 +173,17 @@ class Router:
         hops, hs, best, bs = self._hop_arrays
         gen = self._next_gen()
         self.ban_node[ban_list] = gen
-        kernels.hops_to(
+        reached = kernels.hops_to(
             t, limit, g.r_start, g.r_len, g.r_arc, g.f_src, g.f_cls, ok, banned,
             self.ban_node, gen, hops, hs,
         )  # fmt: skip
-        cost, arcs = kernels.hop_limited(
+        _account(budget, reached, kernels.DONE)
+        cost, arcs, popped, status = kernels.hop_limited(
             s, t, limit, g.f_start, g.f_len, g.f_src, g.f_dst, g.f_w, g.f_cls, ok,
             banned, ban_arcs, lm.lf, lm.lt, lm.scale, self.ban_node, gen, hops, hs, best, bs,
+            budget.left, budget.stop,
         )  # fmt: skip
+        _account(budget, popped, status)
         if not np.isfinite(cost):
             return None
         return self._path(s, arcs)
@@ -195,6 +207,7 @@ class Router:
         constraints: Constraints = Constraints(),
         *,
         node_ok: npt.NDArray[np.uint8] | None = None,
+        budget: Budget | None = None,
     ) -> list[Path]:
         """The ``k`` least-cost loopless routes, cheapest first (Yen, 1971).
 
@@ -203,10 +216,13 @@ class Router:
         there and the nodes before the spur, so every route found is
         loopless and none is missed.  Routes differing only in a parallel
         arc of the same kind and step-free flag count as one.  ``node_ok``
-        replaces the graph's mask of usable nodes, as in :meth:`shortest`.
+        replaces the graph's mask of usable nodes, as in :meth:`shortest`;
+        every spur search spends from the one ``budget``.
         """
+        if budget is None:
+            budget = Budget.unlimited()
         banned = self.banned_classes(constraints)
-        first = self.shortest(s, t, constraints, banned=banned, node_ok=node_ok)
+        first = self.shortest(s, t, constraints, banned=banned, node_ok=node_ok, budget=budget)
         if first is None:
             return []
         accepted = [first]
@@ -234,6 +250,7 @@ class Router:
                     ban_arcs=np.array(sorted(set(bans)), np.int64),
                     banned=banned,
                     node_ok=node_ok,
+                    budget=budget,
                 )
                 if spur_path is not None:
                     path = self._path(s, np.array(last.arcs[:i] + spur_path.arcs, np.int64))
@@ -258,3 +275,10 @@ class Router:
     def _key(self, path: Path) -> tuple[tuple[int, int], ...]:
         g = self.graph
         return tuple((int(g.f_dst[a]), int(g.f_cls[a])) for a in path.arcs)
+
+
+def _account(budget: Budget, work: int, status: int) -> None:
+    """Spend a kernel's work; a kernel that stopped early was over the budget or flagged."""
+    budget.spend(work)
+    if status == kernels.STOPPED:
+        raise budget.over()  # the flag was not set (spend checked it): the work ran out

@@ -56,6 +56,13 @@ class Servo:
     def moving(self) -> bool:
         return self.position != self.target
 
+    def to_state(self) -> list[float]:
+        """Where it is and where it goes; its slew and limit come from the run's models."""
+        return [self.position, self.target]
+
+    def from_state(self, state: list[float]) -> None:
+        self.position, self.target = float(state[0]), float(state[1])
+
 
 class GroundContact:
     """Whether the foot would touch flat ground, from the leg's angles.
@@ -107,6 +114,12 @@ class Suppressor:
     def __call__(self, main: float, tick: int) -> float:
         return self.value if tick < self.until else main
 
+    def to_state(self) -> list[float]:
+        return [self.until, self.value]
+
+    def from_state(self, state: list[float]) -> None:
+        self.until, self.value = int(state[0]), float(state[1])
+
 
 class Inhibitor:
     """Blocks a machine's output for exactly ``period`` ticks after each inhibiting signal."""
@@ -122,3 +135,9 @@ class Inhibitor:
 
     def passes(self, tick: int) -> bool:
         return tick >= self.until
+
+    def to_state(self) -> int:
+        return self.until
+
+    def from_state(self, state: int) -> None:
+        self.until = int(state)

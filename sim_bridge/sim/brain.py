@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any
 
 from sim_bridge.sim.blocks import Inhibitor
 from sim_bridge.sim.clock import Clock
@@ -42,6 +43,12 @@ class Every:
         self.next_tick = self._start + round(self.k * self.period / self.dt)
         return True
 
+    def to_state(self) -> list[int]:
+        return [self._start, self.k, self.next_tick]
+
+    def from_state(self, state: list[int]) -> None:
+        self._start, self.k, self.next_tick = (int(v) for v in state)
+
 
 class Timetable:
     """Fires at the ticks nearest to each of ``times`` (seconds into a cycle), cycle after
@@ -61,6 +68,12 @@ class Timetable:
         cycles, i = divmod(self.k, len(self.times))
         self.next_tick = self.start + round((cycles * self.cycle_s + self.times[i]) / self.dt)
         return True
+
+    def to_state(self) -> list[int]:
+        return [self.start, self.k, self.next_tick]
+
+    def from_state(self, state: list[int]) -> None:
+        self.start, self.k, self.next_tick = (int(v) for v in state)
 
 
 class Brain:
@@ -121,6 +134,52 @@ class Brain:
             self.trigger_every = Every(period, dt, start)
             # released in time for the group to be down before the next one lifts
             self.hold_ticks = max(1, clock.ticks(period) - math.ceil(lower_s / dt) - 1)
+
+    def to_state(self) -> dict[str, Any]:
+        """The machines' timers, counters and phase; the tables are the run's models'."""
+        return {
+            "inhibition": self.inhibition.to_state(),
+            "obstacle_seen": self._obstacle_seen,
+            "balance": self.balance.to_state(),
+            "sequencer": self.sequencer.to_state(),
+            "entries": self.entries.to_state(),
+            "trigger_every": (
+                self.trigger_every.to_state() if hasattr(self, "trigger_every") else None
+            ),
+            "wake": self.wake,
+            "count": self.count,
+            "half_steps": self.half_steps,
+            "beats": self.beats,
+            "half_step_ticks": list(self.half_step_ticks),
+            "first_count_tick": self.first_count_tick,
+            "sent_balance": dict(self._sent_balance),
+            "group": self.group,
+            "phase": self.phase,
+            "release_at": self.release_at,
+            "polls": [[at, leg] for at, leg in self.polls],
+            "landing": list(self.landing),
+        }
+
+    def from_state(self, state: Mapping[str, Any]) -> None:
+        self.inhibition.from_state(state["inhibition"])
+        self._obstacle_seen = state["obstacle_seen"]
+        self.balance.from_state(state["balance"])
+        self.sequencer.from_state(state["sequencer"])
+        self.entries.from_state(state["entries"])
+        if state["trigger_every"] is not None:
+            self.trigger_every.from_state(state["trigger_every"])
+        self.wake = int(state["wake"])
+        self.count = int(state["count"])
+        self.half_steps = int(state["half_steps"])
+        self.beats = int(state["beats"])
+        self.half_step_ticks = [int(t) for t in state["half_step_ticks"]]
+        self.first_count_tick = int(state["first_count_tick"])
+        self._sent_balance = {leg: float(v) for leg, v in state["sent_balance"].items()}
+        self.group = int(state["group"])
+        self.phase = str(state["phase"])
+        self.release_at = int(state["release_at"])
+        self.polls = [(int(at), str(leg)) for at, leg in state["polls"]]
+        self.landing = [str(leg) for leg in state["landing"]]
 
     @property
     def triggers(self) -> int:

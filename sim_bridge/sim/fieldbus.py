@@ -25,6 +25,7 @@ import bisect
 from array import array
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 from lom.control import ControlModel
 from lom.errors import Invalid, NotFound, ReadOnly
@@ -202,6 +203,39 @@ class Bus:
         if cut:
             del self.log_ticks[:cut], self.log_variables[:cut], self.log_acks[:cut]
         return cut
+
+    def to_state(self) -> dict[str, Any]:
+        """The values, what was sent and is held or pending, and the packet log, as plain data;
+        the variables and their connections are the run's models'."""
+        return {
+            "values": list(self.values),
+            "sent": list(self._sent),
+            "min_send": list(self._min_send),
+            "next_send": list(self._next_send),
+            "held": list(self._held),
+            "woken": sorted(self.woken),
+            "pending": [[index, value] for index, value in self._pending],
+            "log_ticks": self.log_ticks.tolist(),
+            "log_variables": self.log_variables.tolist(),
+            "log_acks": self.log_acks.tolist(),
+        }
+
+    def from_state(self, state: Mapping[str, Any]) -> None:
+        """Take back what :meth:`to_state` gave, on a bus built from the same models."""
+        count = len(self.variables)
+        lists = ("values", "sent", "min_send", "next_send")
+        if any(len(state[key]) != count for key in lists):
+            raise ValueError(f"the saved bus has not {count} variables")
+        self.values = list(state["values"])
+        self._sent = list(state["sent"])
+        self._min_send = [int(v) for v in state["min_send"]]
+        self._next_send = [int(v) for v in state["next_send"]]
+        self._held = [int(v) for v in state["held"]]
+        self.woken = set(state["woken"])
+        self._pending = [(int(index), value) for index, value in state["pending"]]
+        self.log_ticks = array("l", state["log_ticks"])
+        self.log_variables = array("l", state["log_variables"])
+        self.log_acks = array("b", state["log_acks"])
 
     def _record(self, index: int, *, ack: bool) -> None:
         self.log_ticks.append(self.clock.tick)

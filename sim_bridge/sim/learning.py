@@ -34,8 +34,9 @@ not carry over to it.
 from __future__ import annotations
 
 import random
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Final, Literal
+from typing import Any, Final, Literal
 
 TILES: Final = 8
 DIRECTIONS: Final = ((0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1), (-1, 0), (-1, 1))
@@ -142,6 +143,33 @@ class PathLearner:
         self.phase: Phase = "protract"
         self.column, self.row = START["protract"]
         self.updates = 0
+
+    def to_state(self) -> dict[str, Any]:
+        """Where the foot is and both workspaces' probabilities and visits, as plain data."""
+        return {
+            "phase": self.phase,
+            "column": self.column,
+            "row": self.row,
+            "updates": self.updates,
+            "workspaces": {
+                phase: {"probabilities": space.probabilities, "visits": space.visits}
+                for phase, space in self.workspaces.items()
+            },
+        }
+
+    def from_state(self, state: Mapping[str, Any]) -> None:
+        phase = state["phase"]
+        if phase not in PHASES:
+            raise ValueError(f"no phase {phase!r}")
+        self.phase = phase
+        self.column, self.row = int(state["column"]), int(state["row"])
+        self.updates = int(state["updates"])
+        for name, space in self.workspaces.items():
+            saved = state["workspaces"][name]
+            space.probabilities = [
+                [[float(p) for p in tile] for tile in column] for column in saved["probabilities"]
+            ]
+            space.visits = [[int(v) for v in column] for column in saved["visits"]]
 
     def begin(self, phase: Phase) -> None:
         self.phase = phase

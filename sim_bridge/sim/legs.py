@@ -24,7 +24,7 @@ sequencer.  Which of them drive the servos depends on the run's controller:
 from __future__ import annotations
 
 import random
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -166,6 +166,44 @@ class Leg:
         self._published = [0.0, 0.0]
         self.quiet_until = 0
         """Until this tick, stepping changes nothing unless an update reaches the node."""
+
+    def to_state(self) -> dict[str, Any]:
+        """The servos, machines, learner and what was last seen and published; the rest is
+        the run's models'."""
+        return {
+            "alpha": self.alpha.to_state(),
+            "beta": self.beta.to_state(),
+            "up": self.up.to_state(),
+            "learner": self.learner.to_state() if self.learner is not None else None,
+            "learnt": list(self.learnt) if self.learnt is not None else None,
+            "index": self.index,
+            "contact": self.contact,
+            "state": self.state,
+            "trigger_seen": self._trigger_seen,
+            "count_seen": self._count_seen,
+            "beat_seen": self._beat_seen,
+            "published": list(self._published),
+            "quiet_until": self.quiet_until,
+        }
+
+    def from_state(self, state: Mapping[str, Any]) -> None:
+        self.alpha.from_state(state["alpha"])
+        self.beta.from_state(state["beta"])
+        self.up.from_state(state["up"])
+        if (self.learner is None) != (state["learner"] is None):
+            raise ValueError(f"{self.node}'s saved learner does not fit its controller")
+        if self.learner is not None:
+            self.learner.from_state(state["learner"])
+        learnt = state["learnt"]
+        self.learnt = (int(learnt[0]), float(learnt[1])) if learnt is not None else None
+        self.index = int(state["index"])
+        self.contact = bool(state["contact"])
+        self.state = int(state["state"])
+        self._trigger_seen = state["trigger_seen"]
+        self._count_seen = state["count_seen"]
+        self._beat_seen = state["beat_seen"]
+        self._published = [float(v) for v in state["published"]]
+        self.quiet_until = int(state["quiet_until"])
 
     def step(self) -> None:
         tick = self.clock.tick

@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import random
 from array import array
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 from numpy.typing import NDArray
@@ -98,6 +98,13 @@ class Record:
         """``(changes, 5) float``: the record as rows."""
         return np.frombuffer(self.data, dtype=np.float64).reshape(-1, self.FIELDS)
 
+    def to_state(self) -> dict[str, Any]:
+        return {"data": self.data.tolist(), "last": [list(entry) for entry in self.last]}
+
+    def from_state(self, state: Mapping[str, Any]) -> None:
+        self.data = array("d", state["data"])
+        self.last = [(float(a), float(b), bool(c)) for a, b, c in state["last"]]
+
 
 class Simulation:
     def __init__(
@@ -110,6 +117,7 @@ class Simulation:
         record: bool = True,
     ) -> None:
         self.config = config
+        self.nodes = tuple(nodes)  # what a saved state rebuilds the run from
         # a leg at rest whose inputs did not change is not stepped: its step would change
         # nothing (tested: the record and the packet log come out the same either way)
         self.skip_quiet = skip_quiet
@@ -181,6 +189,36 @@ class Simulation:
             inhibit_s=_inhibit_s(brains[0]),
         )
         self.record = Record(self.legs) if record else None
+
+    def to_state(self) -> dict[str, Any]:
+        """Everything a run changes as it steps, as plain data: the clock, the generator, the
+        bus, the brain, the legs and the record.  What the constructor derives from the
+        config and the nodes is not in it: :meth:`from_state` goes on a run built from them."""
+        version, internal, gauss = self.rng.getstate()
+        return {
+            "tick": self.clock.tick,
+            "rng": [version, list(internal), gauss],
+            "bus": self.bus.to_state(),
+            "brain": self.brain.to_state(),
+            "legs": [leg.to_state() for leg in self.legs],
+            "record": self.record.to_state() if self.record is not None else None,
+        }
+
+    def from_state(self, state: Mapping[str, Any]) -> None:
+        """Take back what :meth:`to_state` gave, on a run built from the same config and nodes."""
+        if len(state["legs"]) != len(self.legs):
+            raise ValueError("the saved run has not six legs")
+        self.clock.tick = int(state["tick"])
+        version, internal, gauss = state["rng"]
+        self.rng.setstate((int(version), tuple(int(v) for v in internal), gauss))
+        self.bus.from_state(state["bus"])
+        self.brain.from_state(state["brain"])
+        for leg, saved in zip(self.legs, state["legs"], strict=True):
+            leg.from_state(saved)
+        if (self.record is None) != (state["record"] is None):
+            raise ValueError("the saved run's record does not fit this run")
+        if self.record is not None:
+            self.record.from_state(state["record"])
 
     def _group_s(self, lower_s: float) -> float:
         """A group's slot in the pattern generators' tables.

@@ -264,7 +264,8 @@ async def test_a_caller_over_its_rate_gets_429_with_retry_after(app_with, databa
         assert [(await c.get("/health")).status_code for _ in range(2)] == [200, 200]
         over = await c.get("/health")
         assert over.status_code == 429
-        assert over.headers["retry-after"] == "2"
+        # 2 s for a whole request at 0.5/s, less what refilled while the test ran
+        assert over.headers["retry-after"] in ("1", "2")
         assert over.headers["content-type"] == "application/problem+json"
         assert (await other.get("/health")).status_code == 200  # a bucket each
 

@@ -22,7 +22,16 @@ from tests.factories import create
 
 pytestmark = pytest.mark.anyio
 OCTETS = {"content-type": "application/octet-stream"}
-COMPARED = ("content-type", "etag", "content-range", "accept-ranges", "cache-control")
+COMPARED = (
+    "content-type",
+    "etag",
+    "content-range",
+    "accept-ranges",
+    "cache-control",
+    "content-disposition",
+    "content-security-policy",
+    "x-content-type-options",
+)
 DATA = bytes(range(256)) * 4 + b"tail"  # 1,028 bytes: ranges and slices cross 64-byte chunks
 
 
@@ -116,6 +125,50 @@ async def test_downloads(clients, method, suffix, headers):
     assert put.status_code == 200
     await same(fast, slow, method, f"/nodes/{a['id']}/files{suffix}", **headers)
     await same(fast, slow, method, f"/nodes/nobody/files{suffix}", **headers)
+
+
+@pytest.mark.parametrize(
+    ("name", "media", "shown"),
+    [
+        ("x.html", "text/html", False),
+        ("x.svg", "image/svg+xml", False),
+        ("x.xml", "application/xml", False),
+        ("x.js", "text/javascript", False),
+        ("x.txt", "TEXT/HTML", False),  # the declared type decides, whatever its case
+        ("über.xhtml", "application/xhtml+xml", False),
+        ("x.png", "image/png", True),
+        ("x.html", "application/octet-stream", True),  # a browser only downloads that
+    ],
+)
+@pytest.mark.parametrize(
+    ("method", "headers"),
+    [
+        ("GET", {}),
+        ("HEAD", {}),
+        ("GET", {"range": "bytes=0-3"}),
+        ("GET", {"range": "bytes=0-1,5-6"}),
+    ],
+)
+async def test_files_a_browser_would_render_are_attachments(
+    clients, name, media, shown, method, headers
+):
+    fast, slow = clients
+    a = await create(fast)
+    page = b"<html><script>alert(document.cookie)</script></html>"
+    put = await fast.put(
+        f"/nodes/{a['id']}/files/2",
+        params={"name": name},
+        content=page,
+        headers={"content-type": media},
+    )
+    assert put.status_code == 200, put.text
+    got = await same(fast, slow, method, f"/nodes/{a['id']}/files/2", **headers)
+    assert got.status_code in (200, 206)
+    disposition = got.headers["content-disposition"]
+    assert disposition.startswith("inline;" if shown else "attachment;"), disposition
+    assert got.headers["x-content-type-options"] == "nosniff"
+    assert "sandbox" in got.headers["content-security-policy"]
+    assert "default-src 'none'" in got.headers["content-security-policy"]
 
 
 async def _sending(client) -> tuple[dict[str, Any], str]:

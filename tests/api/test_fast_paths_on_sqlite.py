@@ -27,6 +27,7 @@ from tests.api.test_fast_paths import (  # noqa: F401  (collected here with thes
     test_acknowledgements_that_change_nothing,
     test_documents,
     test_downloads,
+    test_files_a_browser_would_render_are_attachments,
     test_scenes,
     test_slices,
     test_slices_and_acks_answer_only_the_sessions_opener,

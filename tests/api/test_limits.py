@@ -5,12 +5,14 @@ from __future__ import annotations
 from datetime import timedelta
 from typing import Any
 
+import httpx
 import pytest
 from sqlalchemy import insert
 
 from lom.access import Scope
 from sim_bridge.seed import seed, seed_copies
 from storage import orm
+from storage.quotas import anonymous_key
 from storage.types import utcnow
 from tests.conftest import api_client, make_token
 from tests.factories import create
@@ -175,3 +177,90 @@ async def test_more_simulation_runs_than_the_setting_is_429(limited, database, a
         assert (await c.post("/sims", json={"robot": "elma"})).status_code == 201
         body = _problem(await c.post("/sims", json={"robot": "elma-2"}), 429)
         assert "LOM_SIM_MAX_RUNS" in body["detail"]
+
+
+def _from(app: Any, address: str, token: str | None = None) -> Any:
+    """A client of ``app`` whose requests come from ``address``."""
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    transport = httpx.ASGITransport(app=app, client=(address, 4321))
+    return httpx.AsyncClient(
+        transport=transport, base_url="http://lom.test/api/v1", headers=headers
+    )
+
+
+async def test_each_anonymous_address_has_its_own_small_transfer_quota(limited, snapshot):
+    async with limited(anonymous_max_transfers=1, max_transfers_per_token=8) as admin:
+        await create(admin, id="n1", name="N")
+        await admin.put("/nodes/n1/files/2?name=a.bin", content=b"x" * 100, headers=OCTETS)
+        url = "/nodes/n1/files/2/sessions"
+        opening = {"request": "open_to_send"}
+        async with _from(admin.app, "10.0.0.1") as one, _from(admin.app, "10.0.0.2") as two:
+            first = await one.post(url, json=opening)
+            assert first.status_code == 201, first.text
+            before = snapshot()
+            refused = _problem(await one.post(url, json=opening), 429)
+            assert "LOM_ANONYMOUS_MAX_TRANSFERS" in refused["detail"]
+            assert snapshot() == before
+            # another address is not locked out by the first, and tokens keep their own
+            assert (await two.post(url, json=opening)).status_code == 201
+            assert [(await admin.post(url, json=opening)).status_code for _ in range(2)] == [
+                201,
+                201,
+            ]
+            # what an address opened is its own: another sees no such session
+            mine = first.headers["location"].removeprefix("/api/v1")
+            assert (await two.get(mine)).status_code == 404
+            assert (await one.get(mine)).status_code == 200
+            assert (await one.delete(mine)).is_success
+            assert (await one.post(url, json=opening)).status_code == 201
+
+
+async def test_each_anonymous_address_has_its_own_small_agent_quota(limited, database):
+    async with limited(anonymous_max_agent_jobs=1) as admin:
+        await create(admin, id="n1", name="N")
+        now = utcnow()
+        with database.write() as s:  # one of 10.0.0.1's still searching
+            s.execute(
+                insert(orm.AgentJob),
+                [
+                    {
+                        "id": "b" * 32,
+                        "task": {},
+                        "status": "running",
+                        "budget": 10,
+                        "visits": 0,
+                        "trace": [],
+                        "created_at": now - timedelta(seconds=1),
+                        "updated_at": now,
+                        "token_id": anonymous_key("10.0.0.1"),
+                    }
+                ],
+            )
+        task = {"task": "nearest", "from": "n1", "kind": "telephone"}
+        async with _from(admin.app, "10.0.0.1") as one, _from(admin.app, "10.0.0.2") as two:
+            refused = _problem(await one.post("/agents", json=task), 429)
+            assert "LOM_ANONYMOUS_MAX_AGENT_JOBS" in refused["detail"]
+            assert (await two.post("/agents", json=task)).status_code == 201
+
+
+async def test_each_anonymous_address_has_its_own_smaller_rate(limited):
+    c = limited(rate_per_s=100, anonymous_rate_per_s=0.5, anonymous_rate_burst=2)
+    async with c, _from(c.app, "10.0.0.1") as one, _from(c.app, "10.0.0.2") as two:
+        assert [(await one.get("/health")).status_code for _ in range(2)] == [200, 200]
+        over = _problem(await one.get("/health"), 429)
+        assert "LOM_ANONYMOUS_RATE_PER_S" in over["detail"]
+        assert (await two.get("/health")).status_code == 200
+        # a token is not an anonymous address: its rate is LOM_RATE_PER_S
+        assert [(await c.get("/health")).status_code for _ in range(5)] == [200] * 5
+
+
+async def test_the_json_depth_is_the_setting(limited, snapshot):
+    async with limited(max_json_depth=8) as c:
+        await create(c, id="n1", name="N")
+        before = snapshot()
+        deep = {"id": "n2", "name": "N", "lom": {"a": [[[[[[[[1]]]]]]]]}}
+        refused = _problem(await c.post("/nodes", json=deep), 422, "")
+        assert "LOM_MAX_JSON_DEPTH" in refused["detail"]
+        assert snapshot() == before
+        shallow = await c.post("/nodes", json={"id": "n3", "name": "N", "lom": {"a": [[1]]}})
+        assert "LOM_MAX_JSON_DEPTH" not in shallow.text

@@ -4,6 +4,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -19,7 +20,8 @@ from storage.config import Settings, get_settings
 from storage.db import Database
 from tests.conftest import fresh_database_url, make_token
 
-STARTUP_SECONDS = 30
+STARTUP_SECONDS = 90
+"""Generous: five people share two cores, and an import of the app alone can take 15 s."""
 
 
 def _free_port() -> int:
@@ -33,6 +35,8 @@ class Served(str):
 
     token: str
     process: subprocess.Popen[bytes]
+    output: Path
+    """The server's stdout, as a file."""
 
     @property
     def headers(self) -> dict[str, str]:
@@ -50,29 +54,40 @@ def admin_token(url: str) -> str:
 
 @contextmanager
 def serving(url: str, *, workers: int = 1, **env: str) -> Iterator[Served]:
-    """A uvicorn process (with ``workers``) over the database at ``url`` (and ``env``); its
-    base URL while it runs."""
+    """``lom serve`` (with ``workers``) over the database at ``url`` (and ``env``), on a free
+    loopback port; its base URL while it runs.  Its stdout (the access log, when
+    ``LOM_ACCESS_LOG=true`` is given) goes to the file ``base.output``."""
     port = _free_port()
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "uvicorn",
-            "api.main:create_app",
-            "--factory",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--log-level",
-            "warning",
-            *(["--workers", str(workers)] if workers > 1 else []),
-        ],
-        env={**os.environ, "LOM_DATABASE_URL": url, "LOM_RATE_PER_S": "0", **env},
-    )
+    output = Path(tempfile.mkstemp(prefix="lom-serve-", suffix=".log")[1])
+    with output.open("wb") as sink:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                "from api.cli import app; app()",
+                "serve",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(port),
+                "--workers",
+                str(workers),
+            ],
+            env={
+                **os.environ,
+                "LOM_DATABASE_URL": url,
+                "LOM_RATE_PER_S": "0",
+                "LOM_ANONYMOUS_RATE_PER_S": "0",
+                "LOM_LOG_LEVEL": "warning",
+                "LOM_ACCESS_LOG": "false",
+                **env,
+            },
+            stdout=sink,
+        )
     base = Served(f"http://127.0.0.1:{port}")
     base.token = admin_token(url)
     base.process = proc
+    base.output = output
     try:
         deadline = time.monotonic() + STARTUP_SECONDS
         while True:
@@ -82,12 +97,13 @@ def serving(url: str, *, workers: int = 1, **env: str) -> Iterator[Served]:
             except httpx.TransportError:
                 pass
             if proc.poll() is not None or time.monotonic() > deadline:
-                pytest.fail("uvicorn did not come up")
+                pytest.fail("lom serve did not come up")
             time.sleep(0.1)
         yield base
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+        output.unlink(missing_ok=True)
 
 
 @contextmanager

@@ -205,3 +205,68 @@ def test_two_processes_publish_each_event_once_and_take_each_set_once(backend, t
         assert len(answers) == 3
         assert all(a["ok"] for a in answers)
         assert published == [10.0, 20.0, 30.0]
+
+
+def test_sets_sent_while_the_bridge_changes_hands_are_each_answered_once_in_order(
+    backend, tmp_path
+):
+    """The bridge's holder dies; sets sent before, while nobody holds the lease and after
+    the next process took it are every one written and answered once, in the order sent."""
+    prefix = f"lomtest{secrets.token_hex(4)}"
+    env = {"LOM_MQTT_URL": f"mqtt://{BROKER[0]}:{BROKER[1]}", "LOM_MQTT_PREFIX": prefix}
+    reply = f"{prefix}/replies/x"
+    lamp = f"{prefix}/lab-light-1/nv/nviLamp"
+    with (
+        seeded_database(backend, tmp_path) as url,
+        serving(url, **env) as one,
+        serving(url, **env) as two,
+    ):
+
+        def state(server: Any) -> str | None:
+            try:
+                return str(httpx.get(f"{server}/api/v1/health").json()["mqtt"])
+            except httpx.TransportError:
+                return None
+
+        wait_for(lambda: sorted(str(state(s)) for s in (one, two)) == ["connected", "leading"])
+        leader, heir = (one, two) if state(one) == "leading" else (two, one)
+        broker = Broker(reply, lamp)
+        sent: list[bytes] = []
+
+        def send(levels: range) -> None:
+            for level in levels:
+                sent.append(
+                    broker.set(
+                        f"{lamp}/set",
+                        {"value": float(level), "state": 1},
+                        token=one.token,
+                        reply=reply,
+                    )
+                )
+
+        def answered() -> int:
+            while not broker.got.empty():
+                broker.seen.append(broker.got.get())
+            return sum(1 for t, _, _ in broker.seen if t == reply)
+
+        try:
+            send(range(1, 11))
+            wait_for(lambda: answered() >= 10)
+            leader.process.kill()  # dies holding the lease
+            leader.process.wait(10)
+            send(range(11, 21))  # nobody holds the lease yet
+            wait_for(lambda: state(heir) == "leading")
+            send(range(21, 31))
+            wait_for(lambda: answered() >= 30, seconds=30)
+            time.sleep(2.0)  # anything doubled would have come by now
+            answered()
+        finally:
+            broker.close()
+    answers = [(p, c) for t, p, c in broker.seen if t == reply]
+    assert [c for _, c in answers] == sent  # each once, in the order sent
+    assert all(p["ok"] for p, _ in answers), answers
+    assert [p["value"]["value"] for p, _ in answers] == [float(i) for i in range(1, 31)]
+    # out, a value may come twice across the change (at least once): its id tells repeats
+    published = {p["id"]: p["value"]["value"] for t, p, _ in broker.seen if t == lamp}
+    assert list(published) == sorted(published)
+    assert list(published.values()) == [float(i) for i in range(1, 31)]

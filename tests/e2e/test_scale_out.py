@@ -333,3 +333,36 @@ def test_a_websocket_client_of_one_process_sees_writes_through_another_and_resum
     with connect(f"{socket_url}&last_event_id={first['id']}") as ws:
         (again,) = nv_events(ws, 1)
     assert again["id"] == second["id"]
+
+
+def test_a_step_sent_again_with_its_idempotency_key_runs_once_even_at_a_new_leader(
+    postgres_url,
+):
+    with (
+        serving(postgres_url) as leader,
+        serving(postgres_url, LOM_SIM_CLAIM_S="30") as heir,
+        client(leader) as cl,
+        client(heir) as ch,
+    ):
+        run = cl.post("/sims", json={"robot": "elma-2"}).json()["id"]
+        once = {"Idempotency-Key": "step-one"}
+        first = ch.post(f"/sims/{run}/step", json={"ticks": 50}, headers=once)  # forwarded
+        assert first.status_code == 200, first.text
+        assert first.json()["sim_time_s"] == pytest.approx(0.5)
+        for again in (ch, cl):  # the same call again, forwarded or at the leader itself
+            repeat = again.post(f"/sims/{run}/step", json={"ticks": 50}, headers=once)
+            assert repeat.status_code == 200
+            assert repeat.json() == first.json()
+        assert ch.get(f"/sims/{run}").json()["sim_time_s"] == pytest.approx(0.5)
+        second = {"Idempotency-Key": "step-two"}
+        stepped = ch.post(f"/sims/{run}/step", json={"ticks": 50}, headers=second)
+        assert stepped.json()["sim_time_s"] == pytest.approx(1.0)  # another key: another step
+        kill(leader)
+        # the heir takes the run from its last saved state, which the step saved with its answer
+        repeat = ch.post(f"/sims/{run}/step", json={"ticks": 50}, headers=second)
+        assert repeat.status_code == 200, repeat.text
+        assert repeat.json()["sim_time_s"] == pytest.approx(1.0)
+        assert ch.get(f"/sims/{run}").json()["sim_time_s"] == pytest.approx(1.0)
+        bad = ch.post(f"/sims/{run}/step", json={"ticks": 1}, headers={"Idempotency-Key": ""})
+        assert bad.status_code == 422
+        assert ch.delete(f"/sims/{run}").status_code == 204

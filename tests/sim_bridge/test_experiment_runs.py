@@ -5,8 +5,9 @@ import time
 
 import pytest
 
-from lom.errors import NoRoute, Unavailable
-from sim_bridge import experiment_runs
+from lom.errors import Cancelled, NoRoute, OutOfTime, Unavailable
+from lom.routing.budget import UNLIMITED, Budget
+from sim_bridge import experiment_runs, experiments
 from sim_bridge.experiment_runs import ExperimentRuns
 
 
@@ -64,3 +65,43 @@ def test_a_second_experiment_waits_its_turn_or_hears_503(monkeypatch):
     release.set()
     first.join(5)
     assert runs.get("gait", ("b",), {}, lambda: ({"ok": True}, {})).result == {"ok": True}
+
+
+def test_a_run_stopped_by_its_budget_is_not_remembered_as_a_failure():
+    runs = ExperimentRuns()
+    budget = Budget(UNLIMITED, 1e-6, time_setting="LOM_EXPERIMENT_MAX_SECONDS")
+
+    def late():
+        budget.spend(1)
+        return {}, {}
+
+    with pytest.raises(OutOfTime):
+        runs.get("gait", ("k",), {}, late, budget)
+    assert runs.get("gait", ("k",), {}, lambda: ({"ok": True}, {})).result == {"ok": True}
+
+
+def test_a_cancelled_learning_walk_stops_at_its_next_step():
+    budget = Budget(UNLIMITED, None, kind="experiment")
+    budget.cancel()
+    with pytest.raises(Cancelled):
+        experiments.learning(50, 2000, budget=budget)
+    assert 0 < budget.used < 1000  # one step's ticks, not fifty seeds' worth
+
+
+def test_a_waiting_request_gives_up_when_its_client_has_gone():
+    runs = ExperimentRuns()
+    release = threading.Event()
+    first = threading.Thread(
+        target=lambda: runs.get("gait", ("a",), {}, lambda: (release.wait(10), ({}, {}))[1])
+    )
+    first.start()
+    time.sleep(0.05)
+    budget = Budget(UNLIMITED, None)
+    threading.Timer(0.1, budget.cancel).start()
+    try:
+        with pytest.raises(Cancelled):
+            runs.get("gait", ("b",), {}, lambda: ({}, {}), budget)
+        assert first.is_alive()  # it gave up while the running one still held its turn
+    finally:
+        release.set()
+        first.join(10)

@@ -1,11 +1,20 @@
 """The adjacency's revision: it moves with every change to the graph, and says what changed."""
 
+import itertools
+import json
+
 import pytest
+from sqlalchemy import select
 
 from lom.access import SYSTEM
+from lom.adjacency import MAX_DIFFICULTY
+from lom.errors import Invalid
 from lom.node import NodeCreate
+from lom.routing.search import Constraints
 from lom.transfer import Bundle
-from storage import adjacency, bundle, nodes, variables
+from storage import adjacency, bundle, nodes, orm, routes, variables
+from storage.bundle_reader import read_bundle
+from storage.route_graph import RouteGraph
 
 
 def node(node_id: str, *to: str) -> NodeCreate:
@@ -92,3 +101,46 @@ def test_a_wiped_counter_starts_again(session):
     session.execute(delete(orm.AdjacencyRevision))
     nodes.create_node(session, node("z"), actor=SYSTEM)
     assert adjacency.revision(session) == 1
+
+
+@pytest.mark.parametrize("difficulty", [1.7e308, 1e9 * 1.000001])
+def test_an_import_with_a_difficulty_past_the_bound_is_refused_and_stores_nothing(
+    session, difficulty
+):
+    edges = [{"to": "a", "difficulty": 1.0}, {"to": "a", "difficulty": difficulty}]
+    data = json.dumps(
+        {
+            "nodes": [
+                {"id": "a", "name": "a"},
+                {"id": "b", "name": "b", "lom": {"adjacency": {"edges": edges}}},
+            ]
+        }
+    ).encode()
+    device_types, items = read_bundle(data)  # validated as the import reads them
+    with pytest.raises(Invalid) as refused:
+        bundle.import_bundle(session, device_types, items, mode="create")
+    assert refused.value.issues[0].loc == ("nodes", 1, "lom", "adjacency", "edges", 1, "difficulty")
+    assert session.scalar(select(orm.Edge.difficulty).where(orm.Edge.difficulty > 1e9)) is None
+
+
+def test_the_largest_difficulties_add_up_without_overflow(database, session):
+    chain = ["c0", "c1", "c2", "c3"]
+    nodes.create_node(session, node("c0"), actor=SYSTEM)
+    for a, b in itertools.pairwise(chain):
+        nodes.create_node(
+            session,
+            NodeCreate.model_validate(
+                {
+                    "id": b,
+                    "name": b,
+                    "lom": {"adjacency": {"edges": [{"to": a, "difficulty": MAX_DIFFICULTY}]}},
+                }
+            ),
+            actor=SYSTEM,
+        )
+    graphs = RouteGraph(database, landmarks=0, background=False)
+    try:
+        found = routes.route(session, graphs, "c0", "c3", Constraints())
+    finally:
+        graphs.close()
+    assert found.cost == 3 * MAX_DIFFICULTY

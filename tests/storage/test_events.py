@@ -36,7 +36,7 @@ def emit(database: Database, *entries: tuple[str, str, dict[str, Any]]) -> None:
 
 
 async def test_a_subscriber_gets_committed_entries_in_order_and_nothing_rolled_back(committed):
-    hub = Hub(committed, poll_s=0.05, retention_s=600)
+    hub = Hub(committed, poll_s=0.05)
     await hub.start()
     try:
         sub = await hub.subscribe(frozenset({"node/a"}))
@@ -57,7 +57,7 @@ async def test_a_subscriber_gets_committed_entries_in_order_and_nothing_rolled_b
 
 async def test_a_subscription_after_an_id_replays_then_goes_live_without_a_gap(committed):
     emit(committed, *[("run/x", "pose", {"i": i}) for i in range(5)])
-    hub = Hub(committed, poll_s=0.05, retention_s=600)
+    hub = Hub(committed, poll_s=0.05)
     await hub.start()
     try:
         with committed.read() as s:
@@ -78,7 +78,7 @@ async def test_a_subscriber_that_falls_behind_is_let_go_marked_lagged(committed,
     from storage import hub as hub_module
 
     monkeypatch.setattr(hub_module, "QUEUE", 3)
-    hub = Hub(committed, poll_s=0.05, retention_s=600)
+    hub = Hub(committed, poll_s=0.05)
     await hub.start()
     try:
         sub = await hub.subscribe(frozenset({"run/y"}))
@@ -94,7 +94,7 @@ async def test_a_subscriber_that_falls_behind_is_let_go_marked_lagged(committed,
 async def test_listeners_hear_every_process_and_sync_is_a_barrier(committed, engine):
     other = Database(engine)  # another process, as far as the hub can tell: it is not woken
     heard: list[int] = []
-    hub = Hub(committed, poll_s=30, retention_s=600)
+    hub = Hub(committed, poll_s=30)
     await hub.start()
     try:
         hub.listen(lambda e: e.topic == events.TOKENS, lambda e: heard.append(e.data["i"]))
@@ -117,7 +117,7 @@ async def test_a_client_too_far_behind_gets_the_newest_entries_not_the_oldest(
 
     monkeypatch.setattr(hub_module, "REPLAY_LIMIT", 3)
     emit(committed, *[("run/z", "pose", {"i": i}) for i in range(6)])
-    hub = Hub(committed, poll_s=0.05, retention_s=600)
+    hub = Hub(committed, poll_s=0.05)
     await hub.start()
     try:
         sub = await hub.subscribe(frozenset({"run/z"}), after=0)

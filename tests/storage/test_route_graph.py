@@ -1,13 +1,16 @@
 """The graph in memory follows the database: patched by revision, reloaded after an import."""
 
 import itertools
+import threading
 import time
 
 import pytest
 from sqlalchemy import update
 
 from lom.access import SYSTEM
+from lom.errors import Cancelled, NoRoute, OverBudget
 from lom.node import NodeCreate
+from lom.routing.budget import UNLIMITED, Budget
 from lom.routing.search import Constraints
 from lom.transfer import Bundle
 from storage import bundle, nodes, orm, routes
@@ -129,3 +132,55 @@ def test_many_new_edges_on_one_node_grow_its_run(session, graphs, line):
     )
     assert cost(session, graphs, "p0", "p11") == 11.0
     assert cost(session, graphs, "hub", "p2") == 3.0
+
+
+def test_a_route_over_its_budget_is_refused_and_the_graph_stays_usable(session, graphs, line):
+    needed = Budget(UNLIMITED, None)
+    routes.route(session, graphs, "p0", "p11", Constraints(), k=3, budget=needed)
+    short = Budget(needed.used - 1, None, work_setting="LOM_ROUTE_MAX_WORK", lower=("k",))
+    with pytest.raises(OverBudget) as refused:
+        routes.route(session, graphs, "p0", "p11", Constraints(), k=3, budget=short)
+    assert refused.value.extra["limit"] == "LOM_ROUTE_MAX_WORK"
+    assert cost(session, graphs, "p0", "p11") == 11.0
+
+
+def test_the_searches_explaining_no_route_spend_from_the_same_budget(session, graphs, line):
+    explained = Budget(UNLIMITED, None)
+    with pytest.raises(NoRoute):
+        routes.route(session, graphs, "p0", "p11", Constraints(max_hops=3), budget=explained)
+    searched = Budget(UNLIMITED, None)
+    routes.route(session, graphs, "p0", "p3", Constraints(max_hops=3), budget=searched)
+    assert explained.used > searched.used
+    with pytest.raises(OverBudget):
+        routes.route(
+            session,
+            graphs,
+            "p0",
+            "p11",
+            Constraints(max_hops=3),
+            budget=Budget(explained.used - 1, None),
+        )
+
+
+def test_a_cancelled_search_stops_waiting_for_the_graph(database, session, graphs, line):
+    assert cost(session, graphs, "p0", "p11") == 11.0
+    held, release = threading.Event(), threading.Event()
+
+    def hold() -> None:
+        with database.read() as other, graphs.routing(other):
+            held.set()
+            release.wait(30)
+
+    holder = threading.Thread(target=hold)
+    holder.start()
+    try:
+        assert held.wait(30)
+        budget = Budget(UNLIMITED, None)
+        threading.Timer(0.1, budget.cancel).start()
+        with pytest.raises(Cancelled):
+            routes.route(session, graphs, "p0", "p11", Constraints(), budget=budget)
+        assert holder.is_alive()  # it gave up while the graph was still held
+    finally:
+        release.set()
+        holder.join(30)
+    assert cost(session, graphs, "p0", "p11") == 11.0

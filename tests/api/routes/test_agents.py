@@ -333,3 +333,22 @@ def test_a_job_is_never_anyones_by_omission():
         parameter = inspect.signature(method).parameters[name]
         assert parameter.kind is inspect.Parameter.KEYWORD_ONLY
         assert parameter.default is inspect.Parameter.empty
+
+
+async def test_an_agent_out_of_wall_time_stops_exhausted_naming_the_setting(
+    app_with, lab, database
+):
+    application = app_with(agent_max_seconds=1e-6)
+    token = make_token(database, "reader", [Scope.read])
+    async with api_client(application, token) as c:
+        status, job = await send(c, task="locate", tag="tag-1001", **{"from": "seminar-room"})
+    assert status == 201
+    assert job["status"] == "exhausted"
+    assert job["result"] is None
+    assert "LOM_AGENT_MAX_SECONDS" in job["message"]
+    assert job["visits"] <= 1
+
+
+def test_an_agents_budget_has_a_maximum_in_the_openapi_document(app):
+    budget = app.openapi()["components"]["schemas"]["AgentTask"]["properties"]["budget"]
+    assert budget["anyOf"][0]["maximum"] == 10_000_000

@@ -78,3 +78,16 @@ async def test_a_limited_token_runs_them_only_on_robots_it_reaches(app, client, 
         reached = await c.get("/experiments/gait", params=params)
     assert reached.status_code == 200, reached.text
     assert reached.json()["parameters"] == params
+
+
+async def test_an_experiment_out_of_time_is_a_503_saying_what_to_lower(app_with, database):
+    application = app_with(experiment_max_seconds=0.05)
+    token = make_token(database, "reader", [Scope.read])
+    async with api_client(application, token) as c:
+        r = await c.get("/experiments/learning", params={"seeds": 50, "steps": 2000})
+    assert r.status_code == 503
+    body = r.json()
+    assert body["title"] == "Out of time"
+    assert body["limit"] == "LOM_EXPERIMENT_MAX_SECONDS"
+    assert body["lower"] == ["seeds", "steps"]
+    assert r.headers["Retry-After"]

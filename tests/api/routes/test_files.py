@@ -1,7 +1,6 @@
 """Node files: directory, downloads with byte ranges, plain uploads, mesh checks."""
 
 import hashlib
-import io
 
 import pytest
 import trimesh
@@ -229,24 +228,14 @@ async def test_delete_then_404(client):
     assert (await client.delete(f"/nodes/{a['id']}/files/2")).status_code == 404
 
 
-def test_filesystem_backend_reads_ranges(tmp_path):
+def test_filesystem_backend_reads_ranges(tmp_path, session):
     from storage.blobs import FilesystemBlobs
 
-    class NoSession:
-        def get(self, *_):
-            return None
-
-        def add(self, _):
-            pass
-
-        def flush(self):
-            pass
-
     blobs = FilesystemBlobs(tmp_path, chunk_bytes=100)
-    digest = blobs.put(NoSession(), DATA)
+    digest = blobs.put(session, DATA)
     assert blobs.path(digest).read_bytes() == DATA
-    assert b"".join(blobs.read(NoSession(), digest, 90, 310)) == DATA[90:310]
-    assert io.BytesIO(DATA).getvalue() == DATA
+    assert b"".join(blobs.read(session, digest, 90, 310)) == DATA[90:310]
+    assert blobs.put(session, DATA) == digest  # the same bytes are stored once
 
 
 @pytest.mark.parametrize(

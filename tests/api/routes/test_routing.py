@@ -337,3 +337,83 @@ async def test_a_limited_token_cannot_tell_which_edge_kinds_exist_outside_its_re
             "no-such-kind", "KIND"
         )
         assert names_nothing_outside(secret.text)
+
+
+# ---------------------------------------------------------------------- budgets
+
+
+def spying(application):
+    """Each answered request's ``request.state.cost``, as the rate limiter reads it."""
+    seen: list[float | None] = []
+
+    @application.middleware("http")
+    async def spy(request, call_next):
+        response = await call_next(request)
+        seen.append(getattr(request.state, "cost", None))
+        return response
+
+    return seen
+
+
+async def test_a_route_over_its_work_budget_is_a_422_naming_the_setting(app_with, lab, database):
+    application = app_with(route_max_work=10_000)
+    costs = spying(application)
+    token = make_token(database, "reader", [Scope.read])
+    async with api_client(application, token) as c:
+        cheap = await c.get("/routes", params=TO_SEMINAR)
+        assert cheap.status_code == 200, cheap.text
+        r = await c.get("/routes", params={**TO_SEMINAR, "k": 10})
+    assert r.status_code == 422
+    assert r.headers["content-type"] == "application/problem+json"
+    body = r.json()
+    assert body["title"] == "Over budget"
+    assert body["limit"] == "LOM_ROUTE_MAX_WORK"
+    assert body["lower"] == ["k", "max_hops"]
+    assert body["budget"] == 10_000
+    assert "LOM_ROUTE_MAX_WORK" in body["detail"]
+    assert costs[0] is not None
+    assert costs[0] >= 1.0
+    assert costs[1] > costs[0]  # the refused one did more work, and is charged for it
+
+
+async def test_a_route_out_of_time_is_a_503_naming_the_setting(app_with, lab, database):
+    application = app_with(route_max_seconds=1e-6)
+    token = make_token(database, "reader", [Scope.read])
+    async with api_client(application, token) as c:
+        r = await c.get("/routes", params={**TO_SEMINAR, "k": 3})
+    assert r.status_code == 503
+    assert r.headers["Retry-After"]
+    body = r.json()
+    assert body["title"] == "Out of time"
+    assert body["limit"] == "LOM_ROUTE_MAX_SECONDS"
+    assert body["lower"] == ["k", "max_hops"]
+
+
+def test_the_costly_parameters_have_maxima_in_the_openapi_document(app):
+    doc = app.openapi()
+    params = {p["name"]: p["schema"] for p in doc["paths"]["/api/v1/routes"]["get"]["parameters"]}
+    assert params["k"]["maximum"] == 10
+    assert params["max_hops"]["anyOf"][0]["maximum"] == 10_000
+    experiment = {
+        p["name"]: p["schema"]
+        for p in doc["paths"]["/api/v1/experiments/{name}"]["get"]["parameters"]
+    }
+    assert experiment["seconds"]["maximum"] == 300
+    assert experiment["seeds"]["maximum"] == 50
+    assert experiment["steps"]["maximum"] == 2000
+    task = doc["components"]["schemas"]["AgentTask"]["properties"]["budget"]
+    assert task["anyOf"][0]["maximum"] == 10_000_000
+
+
+async def test_a_difficulty_past_the_bound_is_a_422_naming_the_field(client):
+    r = await client.post(
+        "/nodes",
+        json={
+            "id": "far",
+            "name": "Far",
+            "lom": {"adjacency": {"edges": [{"to": "far", "difficulty": 1.7e308}]}},
+        },
+    )
+    assert r.status_code == 422
+    assert r.json()["field"].endswith("edges[0].difficulty")
+    assert (await client.get("/nodes/far")).status_code == 404
