@@ -80,7 +80,9 @@ def fresh_database_url(backend: str, tmp: Path) -> Iterator[str]:
             pytest.fail(f"PostgreSQL is required (LOM_REQUIRE_POSTGRES=1) but: {problem}")
         pytest.skip(f"PostgreSQL not reachable: {problem}")
     schema = f"lom_test_{secrets.token_hex(4)}"
-    admin = create_engine(PG_ADMIN_URL, isolation_level="AUTOCOMMIT")
+    # pinged at checkout: the schema is dropped at the end on a connection that may have
+    # outlived a restart of the cluster (tests/e2e/test_database_away.py restarts it)
+    admin = create_engine(PG_ADMIN_URL, isolation_level="AUTOCOMMIT", pool_pre_ping=True)
     with admin.connect() as conn:
         conn.execute(text(f'CREATE SCHEMA "{schema}"'))
     url = make_url(PG_ADMIN_URL).update_query_dict({"options": f"-csearch_path={schema}"})

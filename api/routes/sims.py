@@ -38,7 +38,7 @@ IdempotencyKey = Annotated[
         alias="Idempotency-Key",
         min_length=1,
         max_length=128,
-        pattern=r"^[\x21-\x7e]+$",
+        pattern=r"^[!-~]+$",  # visible ASCII
         description="Names the call: the same call again with this key (a retry after a "
         "timeout, say) is answered as the first was, and not done twice",
     ),

@@ -68,6 +68,12 @@ def _send(app: Any, token: str, case: Any) -> httpx.Response:
         raise AssertionError("the schema declares no cookie")
     if "data" in request and isinstance(request["data"], bytes | str):
         request["content"] = request.pop("data")  # raw bodies: httpx's name for them
+    # a header value schemathesis makes of Latin-1 characters goes as those bytes, as a
+    # client may send it (httpx encodes str values as ASCII only)
+    request["headers"] = {
+        name: value if value.isascii() else value.encode("latin-1")
+        for name, value in (request.get("headers") or {}).items()
+    }
 
     async def send() -> httpx.Response:
         async with api_client(app, token) as client:

@@ -16,6 +16,7 @@ import pytest
 from sqlalchemy import create_engine, text
 from websockets.sync.client import connect
 
+from storage.leases import LEASE_CLASS
 from tests.e2e.conftest import Served, seeded_database, serving
 from tests.e2e.test_crash import kill
 from tests.e2e.test_sims_live import wait_for
@@ -268,8 +269,14 @@ def test_a_call_to_a_run_whose_leader_died_is_answered_at_once(postgres_url):
     def leased(n: int) -> bool:
         with engine.connect() as conn:
             found = conn.execute(
-                text("SELECT count(*) FROM pg_locks WHERE locktype = 'advisory' AND objid = :n"),
-                {"n": n},
+                # this schema's lease of run n only: pg_locks is the whole cluster's, and a
+                # server of another test may still be stopping with a run of its own
+                text(
+                    "SELECT count(*) FROM pg_locks WHERE locktype = 'advisory' AND objsubid = 2"
+                    " AND objid = :n AND classid::bigint ="
+                    " (hashtext(:lease || current_schema())::bigint & 4294967295)"
+                ),
+                {"n": n, "lease": LEASE_CLASS},
             )
             return bool(found.scalar_one())
 
@@ -284,6 +291,7 @@ def test_a_call_to_a_run_whose_leader_died_is_answered_at_once(postgres_url):
             n = int(run.removeprefix("sim-"))
             assert cl.post(f"/sims/{run}/start", json={"speed": 1}).status_code == 200
             wait_for(lambda: ch.get(f"/sims/{run}").json()["sim_time_s"] > 1)
+            assert leased(n)  # the leader's lease, as the query below looks for it
             kill(leader)
             wait_for(lambda: not leased(n))  # the database has seen the leader go
             paused = ch.post(f"/sims/{run}/pause")
