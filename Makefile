@@ -7,6 +7,7 @@ NODE_STAMP := node_modules/.package-lock.json
 VIEWER := var/viewer/index.html
 VIEWER_SOURCES := $(wildcard api/viewer/*.html api/viewer/*.css api/viewer/*.mjs api/viewer/src/*.js)
 BROWSERS := /usr/bin/chromium /usr/bin/firefox-esr /usr/bin/Xvfb
+KERNELS := lom/routing/__pycache__/.kernels-stamp
 
 .PHONY: run test lint bench bench-smoke clean
 
@@ -15,6 +16,12 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
+
+# the route search's numba kernels, compiled into numba's cache once (10-15 s) so that
+# a server or a test loads them in half a second rather than compiling on its first search
+$(KERNELS): $(STAMP) lom/routing/kernels.py
+	$(BIN)/python -c 'from storage.route_graph import warm_kernels; warm_kernels()'
+	touch $(KERNELS)
 
 # the Node tools the tests use (the Khronos glTF validator), pinned by package-lock.json
 $(NODE_STAMP): package.json package-lock.json
@@ -33,13 +40,13 @@ $(BROWSERS) &:
 		|| { apt-get update -q >/dev/null \
 		&& DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium firefox-esr xvfb >/dev/null; }
 
-run: $(STAMP) $(VIEWER)  ## migrate, seed the ELMA demo on an empty database, serve on LOM_HOST:LOM_PORT
+run: $(STAMP) $(KERNELS) $(VIEWER)  ## migrate, seed the ELMA demo on an empty database, serve on LOM_HOST:LOM_PORT
 	$(BIN)/lom db upgrade
 	$(BIN)/lom seed elma
 	$(BIN)/lom token first-admin
 	$(BIN)/lom serve
 
-test: $(STAMP) $(NODE_STAMP) $(VIEWER) $(BROWSERS)  ## the whole suite, on SQLite and (when reachable, required in CI) PostgreSQL
+test: $(STAMP) $(KERNELS) $(NODE_STAMP) $(VIEWER) $(BROWSERS)  ## the whole suite, on SQLite and (when reachable, required in CI) PostgreSQL
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 lint: $(STAMP)
@@ -51,11 +58,11 @@ BENCHES := import lom_read transfer mesh sim live routes load scale abuse rate_s
 WRK := command -v wrk >/dev/null || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null \
 	&& apt-get install -y -q wrk >/dev/null; } || echo "no wrk: the benches that need it stop"
 
-bench: $(STAMP)  ## every bench/ script in full, each printing its ratio to a peer (wrk, locust)
+bench: $(STAMP) $(KERNELS)  ## every bench/ script in full, each printing its ratio to a peer (wrk, locust)
 	$(WRK)
 	set -e; for b in $(BENCHES); do $(BIN)/python bench/$$b.py; done
 
-bench-smoke: $(STAMP)  ## every bench/ script at tiny sizes, so none rots (CI runs it)
+bench-smoke: $(STAMP) $(KERNELS)  ## every bench/ script at tiny sizes, so none rots (CI runs it)
 	$(WRK)
 	set -e; for b in $(BENCHES); do echo "== bench/$$b.py --smoke"; $(BIN)/python bench/$$b.py --smoke; done
 

@@ -117,13 +117,17 @@ class RouteGraph:
         self._worker: threading.Thread | None = None
         self._sites: OrderedDict[SiteKey, npt.NDArray[np.bytes_]] = OrderedDict()
         self._sites_lock = threading.Lock()
-        if background and preload:
+        if background:
             self._start_worker()
+        else:  # what the worker would do first, here
+            warm_kernels()
 
     def _start_worker(self) -> None:
-        # started by the first load unless preloading: its work (compiling the kernels,
-        # loading the graph) holds the GIL in parts, which a server that only serves
-        # reads should not pay (bench/lom_read.py: 11,000 against 6,600 reads/s)
+        # at once: it readies the kernels (from numba's cache, which `make` fills: half a
+        # second) so that no search's wall-time budget pays their compiling; the graph
+        # itself it loads at start only when preloading, as that holds the GIL in parts,
+        # which a server that only serves reads should not pay (bench/lom_read.py:
+        # 11,000 against 6,600 reads/s)
         if self._worker is None and self._background and not self._closed:
             self._worker = threading.Thread(target=self._work, name="route-graph", daemon=True)
             self._worker.start()
@@ -271,7 +275,7 @@ class RouteGraph:
             self._recompute(router)
 
     def _work(self) -> None:
-        _warm_kernels()
+        warm_kernels()
         if self._preload:  # so the first search finds the graph loaded
             try:
                 with self._database.read() as session, self.routing(session):
@@ -349,8 +353,12 @@ _warmed = threading.Lock()
 _warm = False
 
 
-def _warm_kernels() -> None:
-    """Compile (or load from numba's cache) every kernel before the first search needs it."""
+def warm_kernels() -> None:
+    """Compile (or load from numba's cache) every kernel before the first search needs it.
+
+    Compiling takes 10-15 s of a core; loading them from the cache (under
+    ``lom/routing/__pycache__``, filled by ``make``), half a second.
+    """
     global _warm
     with _warmed:
         if _warm:

@@ -22,13 +22,12 @@ async def test_a_route_agent_matches_the_central_search(client, lab):
             client, task="route", to="seminar-room", step_free=step_free, **{"from": "lab-office"}
         )
         assert status == 201
-        central = (
-            await client.get(
-                "/routes",
-                params={"from": "lab-office", "to": "seminar-room", "step_free": step_free},
-            )
-        ).json()
-        assert job["status"] == "done"
+        answer = await client.get(
+            "/routes", params={"from": "lab-office", "to": "seminar-room", "step_free": step_free}
+        )
+        assert answer.status_code == 200, answer.text
+        central = answer.json()
+        assert job["status"] == "done", job
         assert job["result"]["cost"] == central["cost"]
         assert job["result"]["nodes"] == central["nodes"]
         assert job["result"]["steps"] == central["steps"]
