@@ -70,7 +70,7 @@ def route(
 def _send(task: AgentTask, as_json: bool) -> None:
     settings = get_settings()
     database = Database.open(settings)
-    jobs = AgentJobs(database, max_budget=settings.agent_max_budget, threaded=False)
+    jobs = AgentJobs(database, max_budget=settings.agent_max_budget)
     try:
         with database.write() as session:
             job_id, _ = jobs.submit(session, task, sender=SYSTEM)  # the server's own job

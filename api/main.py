@@ -100,7 +100,8 @@ def create_app(
         app.state.agent_jobs = AgentJobs(
             app.state.database,
             max_budget=config.agent_max_budget,
-            threads=config.expensive_threads,
+            settings=config,
+            processes=config.expensive_threads,
         )
         app.state.housekeeper = Housekeeper(app.state.database, app.state.blobs, config)
         started: list[str] = []

@@ -1,20 +1,34 @@
-"""Agent jobs: each agent runs on a worker thread, reading one node per visit, its row the record.
+"""Agent jobs: each agent walks in a worker process, reading one node per visit, its row the record.
 
-At most ``threads`` agents walk at once in a process, on threads below the event
-loop's priority (``storage.threads``); more wait their turn, their rows "running".
+An agent's walk is Python from end to end (a few statements a visit), so on
+a thread of the server it would hold the interpreter's lock in turns with the
+event loop and slow every other request down (``bench/abuse.py``: ``/health``
+p99 7-9x its idle figure under eight agent clients).  So the server walks
+agents in ``processes`` workers of its own (fresh interpreters, below the
+server's priority, each with its own connections to the database); more
+wait their turn, their rows "running".  Tests and the ``lom`` command walk
+them in the calling thread instead.
 
 The job's row holds its status, visits so far and trace, so any process
-answers ``GET /agents/{id}``; the process that took the job runs it.
+answers ``GET /agents/{id}``; the worker that walks the job writes it.
 Progress is written every ``PROGRESS_EVERY`` visits, in its own short
-transaction, so a long search never holds one open.
+transaction, so a long search never holds one open.  Workers end with the
+server: told at its shutdown (each agent then ends failed, saying why), or
+within a second of its death.
 """
 
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import os
 import secrets
 import threading
+import time
 from collections.abc import Callable
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from multiprocessing.synchronize import Event as ProcessEvent
 from typing import Final
 
 from sqlalchemy import insert, select, update
@@ -28,9 +42,10 @@ from lom.agents import AgentPublic, AgentTask, Exit, NodeView, Outcome
 from lom.errors import Invalid, LomError, NotFound
 from lom.routing.budget import UNLIMITED, Budget
 from storage import orm
+from storage.config import Settings
 from storage.db import Database
 from storage.nodes import reaches
-from storage.threads import costly_pool
+from storage.threads import lower_priority
 from storage.transfers import require_opener
 from storage.types import utcnow
 
@@ -38,6 +53,9 @@ PROGRESS_EVERY: Final = 500
 """Visits between two progress writes."""
 JOB_ID_BYTES: Final = 16
 """128 random bits: a job sent without a token is read by whoever holds its id."""
+PARENT_POLL_S: Final = 1.0
+"""How often a worker looks whether the server that started it is still there."""
+STOPPED: Final = "the server stopped the agent"
 log = logging.getLogger(__name__)
 
 
@@ -110,17 +128,31 @@ def get(session: Session, job_id: str, caller: Principal) -> AgentPublic:
 
 
 class AgentJobs:
-    """Starts agents and keeps their rows; ``threaded=False`` runs each in the caller (tests)."""
+    """Starts agents and keeps their rows.
+
+    With ``settings`` (the server's), agents walk in ``processes`` worker
+    processes that open the database those settings name; without, each
+    walks in the thread that starts it (tests, the ``lom`` command).
+    """
 
     def __init__(
-        self, database: Database, *, max_budget: int, threaded: bool = True, threads: int = 2
+        self,
+        database: Database,
+        *,
+        max_budget: int,
+        settings: Settings | None = None,
+        processes: int = 2,
     ) -> None:
         self._database = database
         self._max_budget = max_budget
-        self._threaded = threaded
+        self._settings = settings
+        self._processes = processes
         self._done: dict[str, threading.Event] = {}
-        self._pool = costly_pool(threads, "agent") if threaded else None
-        self._closed = threading.Event()
+        self._lock = threading.Lock()
+        self._closed = False
+        context = multiprocessing.get_context("spawn")  # never a fork of a threaded server
+        self._stopping: ProcessEvent = context.Event()
+        self._pool: ProcessPoolExecutor | None = None
 
     def submit(
         self, session: Session, task: AgentTask, *, sender: Principal
@@ -193,23 +225,94 @@ class AgentJobs:
         The agent stops, exhausted, after ``seconds`` of wall time (None: no limit).
         """
         done = self._done.pop(job_id, threading.Event())
-        if self._pool is None:
-            self._run(job_id, task, budget, done, reach, seconds)
+        if self._settings is None:
+            Walker(self._database, self._stopping.is_set).run(job_id, task, budget, reach, seconds)
+            done.set()
             return
-        self._pool.submit(self._run, job_id, task, budget, done, reach, seconds)
+        pool: ProcessPoolExecutor | None = None
+        try:
+            try:
+                pool = self._workers()
+                future = pool.submit(_walk, job_id, task, budget, reach, seconds)
+            except BrokenProcessPool:  # a worker died since the last job: a fresh pool takes it
+                self._discard(pool)
+                pool = self._workers()
+                future = pool.submit(_walk, job_id, task, budget, reach, seconds)
+        except (BrokenProcessPool, RuntimeError) as exc:  # shutting down, or no worker starts
+            self._ended(job_id, done, exc, pool)
+            return
+        future.add_done_callback(lambda f: self._ended(job_id, done, _failure(f), pool))
 
     def close(self) -> None:
         """Stop: each agent, running or waiting, ends failed at its next read, and says so."""
-        self._closed.set()
-        if self._pool is not None:
-            self._pool.shutdown(wait=True)
+        with self._lock:
+            self._closed = True
+            pool, self._pool = self._pool, None
+        self._stopping.set()
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
 
-    def _run(
+    def _workers(self) -> ProcessPoolExecutor:
+        """The pool, started on first use, and again after a worker died (the pool breaks)."""
+        assert self._settings is not None
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("the server is stopping")
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(
+                    self._processes,
+                    mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_start_worker,
+                    initargs=(self._settings, self._stopping, os.getpid()),
+                )
+            return self._pool
+
+    def _discard(self, pool: ProcessPoolExecutor | None) -> None:
+        """Forget ``pool`` (broken: a worker died) if it is still the one in use."""
+        with self._lock:
+            if pool is None or self._pool is not pool:
+                return
+            self._pool = None
+        pool.shutdown(wait=False, cancel_futures=True)
+
+    def _ended(
+        self,
+        job_id: str,
+        done: threading.Event,
+        failure: BaseException | None,
+        pool: ProcessPoolExecutor | None,
+    ) -> None:
+        """The walk is over: when its worker could not finish it, the row says so."""
+        try:
+            if failure is not None:
+                if isinstance(failure, BrokenProcessPool):
+                    self._discard(pool)  # the next job starts a fresh pool
+                stopped = self._closed or failure is _CANCELLED
+                message = STOPPED if stopped else f"the agent's worker failed: {failure}"
+                if not stopped:
+                    log.error("agent %s: %s", job_id, failure)
+                Walker(self._database, lambda: False).finish(
+                    job_id, Outcome("failed", 0, [], message=message), only_running=True
+                )
+        except SQLAlchemyError as exc:
+            log.error("agent %s: its outcome was not recorded: %s", job_id, exc)
+        finally:
+            done.set()
+
+
+class Walker:
+    """Walks agents through ``database``, in whichever process holds it; stops once
+    ``stopping()`` is true (the server is shutting down)."""
+
+    def __init__(self, database: Database, stopping: Callable[[], bool]) -> None:
+        self._database = database
+        self._stopping = stopping
+
+    def run(
         self,
         job_id: str,
         task: AgentTask,
         budget: int,
-        done: threading.Event,
         reach: Reach | None,
         seconds: float | None = None,
     ) -> None:
@@ -234,18 +337,16 @@ class AgentJobs:
                     clock=clock,
                 )
             except _Stopped:
-                outcome = Outcome("failed", 0, [], message="the server stopped the agent")
+                outcome = Outcome("failed", 0, [], message=STOPPED)
             except (SQLAlchemyError, LomError) as exc:  # the store failed it: say so, not hang
                 log.warning("agent %s failed: %s", job_id, exc)
                 outcome = Outcome("failed", 0, [], message=f"the agent could not read on: {exc}")
-            self._write(job_id, outcome)
+            self.finish(job_id, outcome)
         except SQLAlchemyError as exc:  # not even the outcome could be written
             log.error("agent %s: its outcome was not recorded: %s", job_id, exc)
-        finally:
-            done.set()
 
     def _read(self, node_id: str, reach: Reach | None) -> NodeView | None:
-        if self._closed.is_set():
+        if self._stopping():
             raise _Stopped
         with self._database.read() as session:
             return view(session, node_id, reach)
@@ -262,12 +363,14 @@ class AgentJobs:
 
         return report
 
-    def _write(self, job_id: str, outcome: Outcome) -> None:
+    def finish(self, job_id: str, outcome: Outcome, *, only_running: bool = False) -> None:
+        """Record the job's outcome (``only_running``: unless it already has one)."""
+        done = update(orm.AgentJob).where(orm.AgentJob.id == job_id)
+        if only_running:
+            done = done.where(orm.AgentJob.status == "running")
         with self._database.write() as session:
             session.execute(
-                update(orm.AgentJob)
-                .where(orm.AgentJob.id == job_id)
-                .values(
+                done.values(
                     status=outcome.status,
                     visits=outcome.visits,
                     trace=outcome.trace,
@@ -280,3 +383,38 @@ class AgentJobs:
 
 class _Stopped(Exception):
     """The server is shutting down: the agent stops where it is."""
+
+
+_CANCELLED = _Stopped("never started: the server stopped")
+
+
+def _failure(future: Future[None]) -> BaseException | None:
+    if future.cancelled():
+        return _CANCELLED
+    return future.exception()
+
+
+# ---------------------------------------------------------------------- in a worker process
+
+_walker: Walker | None = None
+
+
+def _start_worker(settings: Settings, stopping: ProcessEvent, parent: int) -> None:
+    """A worker's start: below the server's priority, its own database, watching its parent."""
+    global _walker
+    lower_priority()
+    _walker = Walker(Database.open(settings), stopping.is_set)
+    threading.Thread(target=_watch_parent, args=(parent,), name="parent", daemon=True).start()
+
+
+def _watch_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)  # the server died without telling: an agent of nobody's
+
+
+def _walk(
+    job_id: str, task: AgentTask, budget: int, reach: Reach | None, seconds: float | None
+) -> None:
+    assert _walker is not None, "not in a worker started by AgentJobs"
+    _walker.run(job_id, task, budget, reach, seconds)

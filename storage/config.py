@@ -294,9 +294,9 @@ class Settings(BaseSettings):
         Field(
             ge=1,
             le=64,
-            description="Threads route searches may hold at once, and agents as many "
-            "(experiments have one of their own); more wait their turn, so plain requests "
-            "and /health keep answering",
+            description="Threads route searches may hold at once, and worker processes "
+            "agents may walk in as many (experiments have one thread of their own); more "
+            "wait their turn, so plain requests and /health keep answering",
         ),
     ] = 2
 

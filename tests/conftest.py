@@ -200,7 +200,7 @@ def build_app(database: RollbackDatabase, database_url: str, **overrides: Any) -
     application.state.route_graph = RouteGraph(database, background=False)
     application.state.experiment_runs = ExperimentRuns()
     # agents share the test's one connection too: each runs inside its request
-    application.state.agent_jobs = AgentJobs(database, max_budget=100_000, threaded=False)
+    application.state.agent_jobs = AgentJobs(database, max_budget=100_000)
     return application
 
 

@@ -3,6 +3,7 @@
 import time
 
 import httpx
+import psutil
 import pytest
 
 from tests.e2e.conftest import seeded_database, serving
@@ -52,3 +53,35 @@ def test_agent_jobs_run_in_the_background_and_report_progress(backend, tmp_path)
         assert job["status"] == "done"
         assert job["result"]["found"]["node"] == "lab-store"
         assert job["visits"] == len(job["trace"])
+
+
+def agent_workers(server: psutil.Process) -> list[psutil.Process]:
+    """The server's agent worker processes (spawned by multiprocessing)."""
+    return [
+        p
+        for p in server.children(recursive=True)
+        if any("spawn_main" in part for part in p.cmdline())
+    ]
+
+
+def test_a_dead_agent_worker_is_replaced_and_workers_end_with_their_server(backend, tmp_path):
+    locate = {"task": "locate", "from": "seminar-room", "tag": "tag-1001"}
+    with (
+        seeded_database(backend, tmp_path) as url,
+        serving(url) as base,
+        httpx.Client(base_url=f"{base}/api/v1", headers=base.headers) as c,
+    ):
+        server = psutil.Process(base.process.pid)
+        assert c.post("/agents", json=locate).json()["status"] == "done"
+        workers = agent_workers(server)
+        assert workers, "agents walk in worker processes"
+        for worker in workers:
+            worker.kill()
+        psutil.wait_procs(workers, timeout=10)
+        job = c.post("/agents", json=locate).json()
+        assert (job["status"], job["result"]["found"]["node"]) == ("done", "lab-store")
+        workers = agent_workers(server)
+        assert workers
+        base.process.kill()  # no shutdown: the workers notice their parent is gone
+        _, alive = psutil.wait_procs(workers, timeout=10)
+        assert not alive
