@@ -41,6 +41,8 @@ UP_ROOT = "Z-up"
 """The scene's root node (no node id has capitals, so it never clashes with a member)."""
 Z_UP_TO_Y_UP = (-math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5))
 """(x, y, z, w): a quarter turn about x taking +z (our up) to +y (glTF's up)."""
+NEUTRAL_GREY = (0.7, 0.7, 0.72, 1.0)
+"""A part's base colour (RGBA, 0 to 1) when its file's material gives none."""
 TRANSFORM_DIGITS = 12
 """Decimal places kept in node transforms: far below 1e-6 m, quaternions unit to 1e-11."""
 
@@ -51,7 +53,7 @@ class Part:
 
     name: str
     mesh: trimesh.Trimesh
-    colour: tuple[float, float, float, float] = (0.7, 0.7, 0.72, 1.0)
+    colour: tuple[float, float, float, float] = NEUTRAL_GREY
 
 
 @dataclass(frozen=True, slots=True)

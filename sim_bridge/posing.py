@@ -459,7 +459,7 @@ def _template(
                     while name in taken:  # two files may share a name: parts may not
                         n += 1
                         name = f"{base}-{n}"
-                    meshes[mesh_key] = gltf.Part(name, mesh, colour or _colour(mesh))
+                    meshes[mesh_key] = gltf.Part(name, mesh, colour or gltf.NEUTRAL_GREY)
         nodes = [
             gltf.Node(
                 p.id,
@@ -537,18 +537,6 @@ def flatten(loaded: object) -> trimesh.Trimesh:
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise Invalid("the mesh file holds no triangles", loc=("localisation",))
     return mesh
-
-
-def _colour(mesh: trimesh.Trimesh) -> tuple[float, float, float, float]:
-    """The mesh's own base colour when it has one, else a neutral grey."""
-    visual = getattr(mesh, "visual", None)
-    material = getattr(visual, "material", None)
-    factor = getattr(material, "baseColorFactor", None)
-    if factor is not None and len(factor) == 4:
-        scale = 255.0 if max(factor) > 1 else 1.0
-        r, g, b, a = (float(c) / scale for c in factor)
-        return (r, g, b, a)
-    return (0.7, 0.7, 0.72, 1.0)
 
 
 def animation(store: robots.SiteStore, site: str, samples: Sequence[PoseSample]) -> bytes:
