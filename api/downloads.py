@@ -24,7 +24,7 @@ from lom.file_transfer import Ack
 from lom.files import FileInfo
 from sim_bridge.posing import Posed
 from storage import files
-from storage.acks import Acks
+from storage.acks import Acks, WindowAck
 from storage.file_reads import FileReads
 
 EAGER_BYTES = 1024 * 1024
@@ -81,7 +81,7 @@ async def ack_response(
 
     Like a slice, answered here for the route and ``api.fast_paths`` alike."""
     body = await acks.acknowledge(
-        node_id, index, sid, ack.window, ack.next_packet, now, caller=caller
+        WindowAck(node_id, index, sid, ack.window, ack.next_packet, now), caller=caller
     )
     return file_status(body)
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import sqlite3
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
@@ -30,41 +31,40 @@ from storage.db import Database
 from storage.sqlite_loop import LoopConnection, sqlite_path, storable_datetime, stored_datetime
 
 
+@dataclass(frozen=True, slots=True)
+class WindowAck:
+    """Window ``window`` of send session ``sid`` on file ``index`` of node ``node_id``
+    acknowledged at ``now``, ``next_packet`` the first of its slices not received."""
+
+    node_id: str
+    index: int
+    sid: str
+    window: int
+    next_packet: int
+    now: datetime
+
+
 class Acks:
     """Acknowledgements through the database's writing transactions, in a worker thread."""
 
     def __init__(self, database: Database) -> None:
         self.database = database
 
-    async def acknowledge(
-        self,
-        node_id: str,
-        index: int,
-        sid: str,
-        window: int,
-        next_packet: int,
-        now: datetime,
-        *,
-        caller: Principal,
-    ) -> FileStatusBody:
+    async def acknowledge(self, ack: WindowAck, *, caller: Principal) -> FileStatusBody:
         """``caller``'s acknowledgement of a window of the session it opened."""
-        return await to_thread.run_sync(
-            self._write, node_id, index, sid, window, next_packet, now, caller
-        )
+        return await to_thread.run_sync(self._write, ack, caller)
 
-    def _write(
-        self,
-        node_id: str,
-        index: int,
-        sid: str,
-        window: int,
-        next_packet: int,
-        now: datetime,
-        caller: Principal,
-    ) -> FileStatusBody:
+    def _write(self, ack: WindowAck, caller: Principal) -> FileStatusBody:
         with self.database.write() as session:
             return transfers.acknowledge(
-                session, node_id, index, sid, window, next_packet, now, caller=caller
+                session,
+                ack.node_id,
+                ack.index,
+                ack.sid,
+                ack.window,
+                ack.next_packet,
+                ack.now,
+                caller=caller,
             )
 
     def close(self) -> None:
@@ -108,41 +108,20 @@ class SqliteAcks(Acks):
         super().__init__(database)
         self.connection = LoopConnection(path, writable=True)
 
-    async def acknowledge(
-        self,
-        node_id: str,
-        index: int,
-        sid: str,
-        window: int,
-        next_packet: int,
-        now: datetime,
-        *,
-        caller: Principal,
-    ) -> FileStatusBody:
+    async def acknowledge(self, ack: WindowAck, *, caller: Principal) -> FileStatusBody:
         gate = self.database.gate
         # this process's writers queued, or another process writing: wait off the loop
         if gate is None or gate.try_enter():
             try:
-                done = self._write_now(node_id, index, sid, window, next_packet, now, caller)
+                done = self._write_now(ack, caller)
             finally:
                 if gate is not None:
                     gate.leave()
             if done is not None:
                 return done
-        return await super().acknowledge(
-            node_id, index, sid, window, next_packet, now, caller=caller
-        )
+        return await super().acknowledge(ack, caller=caller)
 
-    def _write_now(
-        self,
-        node_id: str,
-        index: int,
-        sid: str,
-        window: int,
-        next_packet: int,
-        now: datetime,
-        caller: Principal,
-    ) -> FileStatusBody | None:
+    def _write_now(self, ack: WindowAck, caller: Principal) -> FileStatusBody | None:
         """The acknowledgement written here, or None if SQLite's write lock is taken."""
         connection = self.connection.get()
         try:
@@ -152,9 +131,7 @@ class SqliteAcks(Acks):
                 raise OperationalError("BEGIN IMMEDIATE", None, exc) from exc
             return None
         with self._committed(connection):
-            return self._write_here(
-                connection, node_id, index, sid, window, next_packet, now, caller
-            )
+            return self._write_here(connection, ack, caller)
 
     @contextmanager
     def _committed(self, connection: sqlite3.Connection) -> Iterator[None]:
@@ -175,25 +152,18 @@ class SqliteAcks(Acks):
             raise OperationalError(statement, None, exc) from exc
 
     def _write_here(
-        self,
-        connection: sqlite3.Connection,
-        node_id: str,
-        index: int,
-        sid: str,
-        window: int,
-        next_packet: int,
-        now: datetime,
-        caller: Principal,
+        self, connection: sqlite3.Connection, ack: WindowAck, caller: Principal
     ) -> FileStatusBody:
-        found = connection.execute(_SESSION, (sid, index, node_id)).fetchone()
+        sid = ack.sid
+        found = connection.execute(_SESSION, (sid, ack.index, ack.node_id)).fetchone()
         if found is None:
-            raise NotFound(f"no node {node_id!r}", loc=("id",))
+            raise NotFound(f"no node {ack.node_id!r}", loc=("id",))
         values: dict[str, Any] = dict(zip(_COLUMNS, found, strict=True))
         if values["id"] is None:
             raise transfers.no_session(sid)
         transfers.require_opener(caller, values["token_id"], transfers.no_session(sid))
         values["expires_at"] = stored_datetime(values["expires_at"])
-        changes = acknowledgement(transfers.state_of(values), window, next_packet, now)
+        changes = acknowledgement(transfers.state_of(values), ack.window, ack.next_packet, ack.now)
         if changes:
             assert changes.keys() <= _WRITABLE
             stored = {

@@ -17,7 +17,7 @@ from lom.errors import LomError
 from lom.file_transfer import FileRequest, SessionOpen
 from lom.node import NodeCreate
 from storage import files, nodes, orm, transfers
-from storage.acks import Acks, SqliteAcks
+from storage.acks import Acks, SqliteAcks, WindowAck
 from storage.blobs import DatabaseBlobs
 from storage.config import Settings
 from storage.db import Database
@@ -87,21 +87,27 @@ async def test_the_same_answers_and_errors(database, acks):
     ]
     for node_id, index, window, packet in steps:
         one = await outcome(
-            fast.acknowledge(node_id, index, mine, window, packet, now, caller=OPENER), mine
+            fast.acknowledge(WindowAck(node_id, index, mine, window, packet, now), caller=OPENER),
+            mine,
         )
         two = await outcome(
-            slow.acknowledge(node_id, index, theirs, window, packet, now, caller=OPENER), theirs
+            slow.acknowledge(WindowAck(node_id, index, theirs, window, packet, now), caller=OPENER),
+            theirs,
         )
         assert one == two, (node_id, index, window, packet)
     assert _row(database, mine).acked_window == _row(database, theirs).acked_window == 2
     unknown = "0" * 32
-    missing = await outcome(fast.acknowledge("a", 2, unknown, 0, 4, now, caller=OPENER))
-    assert missing == await outcome(slow.acknowledge("a", 2, unknown, 0, 4, now, caller=OPENER))
+    missing = await outcome(fast.acknowledge(WindowAck("a", 2, unknown, 0, 4, now), caller=OPENER))
+    assert missing == await outcome(
+        slow.acknowledge(WindowAck("a", 2, unknown, 0, 4, now), caller=OPENER)
+    )
     # another caller's acknowledgement is a missing session's, and writes nothing
     for ack in (fast, slow):
-        refused = await outcome(ack.acknowledge("a", 2, mine, 2, 4, now, caller=STRANGER), mine)
+        refused = await outcome(
+            ack.acknowledge(WindowAck("a", 2, mine, 2, 4, now), caller=STRANGER), mine
+        )
         assert refused == await outcome(
-            ack.acknowledge("a", 2, unknown, 2, 4, now, caller=STRANGER), unknown
+            ack.acknowledge(WindowAck("a", 2, unknown, 2, 4, now), caller=STRANGER), unknown
         )
     assert _row(database, mine).acked_window == 2
 
@@ -111,11 +117,13 @@ async def test_the_timeout_restarts_and_reads_back_through_the_orm(database, ack
     sid = _open(database, timeout_ms=1000)
     opened = _row(database, sid).expires_at
     later = opened - timedelta(milliseconds=100)  # more than half the timeout gone
-    body = await fast.acknowledge("a", 2, sid, 0, 4, later, caller=OPENER)
+    body = await fast.acknowledge(WindowAck("a", 2, sid, 0, 4, later), caller=OPENER)
     stored = _row(database, sid)
     assert stored.expires_at == body.expires_at == later + timedelta(seconds=1)
     gone = await outcome(
-        fast.acknowledge("a", 2, sid, 1, 4, stored.expires_at + timedelta(0, 1), caller=OPENER)
+        fast.acknowledge(
+            WindowAck("a", 2, sid, 1, 4, stored.expires_at + timedelta(0, 1)), caller=OPENER
+        )
     )
     assert gone[3]["file_status"] == "FS_TIMEOUT_ERR"
     assert _row(database, sid).acked_window == 1  # the failed ack wrote nothing
@@ -128,7 +136,9 @@ async def test_a_busy_database_sends_the_ack_to_a_worker(database, acks):
     async with anyio.create_task_group() as group:
         with database.write() as s:
             s.execute(text("UPDATE nodes SET name = 'A!' WHERE id = 'a'"))
-            group.start_soon(partial(fast.acknowledge, caller=OPENER), "a", 2, sid, 0, 4, utcnow())
+            group.start_soon(
+                partial(fast.acknowledge, WindowAck("a", 2, sid, 0, 4, utcnow()), caller=OPENER)
+            )
             await anyio.sleep(0.05)
             assert _row(database, sid).acked_window == 0
     assert _row(database, sid).acked_window == 1
@@ -137,7 +147,9 @@ async def test_a_busy_database_sends_the_ack_to_a_worker(database, acks):
     other = sqlite3.connect(path, isolation_level=None)  # another process's writer
     other.execute("BEGIN IMMEDIATE")
     async with anyio.create_task_group() as group:
-        group.start_soon(partial(fast.acknowledge, caller=OPENER), "a", 2, sid, 1, 4, utcnow())
+        group.start_soon(
+            partial(fast.acknowledge, WindowAck("a", 2, sid, 1, 4, utcnow()), caller=OPENER)
+        )
         await anyio.sleep(0.05)
         other.execute("COMMIT")
     other.close()
@@ -165,9 +177,9 @@ async def test_a_failed_commit_loses_the_ack_and_leaves_nobody_locked_out(databa
     sid = _open(database)
     fast.connection._connection = _FailingCommit(fast.connection.get())  # type: ignore[assignment]
     with pytest.raises(OperationalError):
-        await fast.acknowledge("a", 2, sid, 0, 4, utcnow(), caller=OPENER)
+        await fast.acknowledge(WindowAck("a", 2, sid, 0, 4, utcnow()), caller=OPENER)
     assert _row(database, sid).acked_window == 0
     with database.write() as s:  # SQLite's write lock was released with the connection
         s.execute(text("UPDATE nodes SET name = 'A!' WHERE id = 'a'"))
-    body = await fast.acknowledge("a", 2, sid, 0, 4, utcnow(), caller=OPENER)
+    body = await fast.acknowledge(WindowAck("a", 2, sid, 0, 4, utcnow()), caller=OPENER)
     assert body.window == _row(database, sid).acked_window == 1
