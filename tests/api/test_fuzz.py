@@ -4,6 +4,13 @@ Every operation is fuzzed through the app over the test's rolled-back
 database, as an admin (so the checks reach past the token check), on both
 backends.  The schema is taken from an app built here: the one the test
 calls is the fixture's, with the same routes.
+
+Schemathesis's coverage phase (each schema's boundaries and one-off
+violations: over a thousand cases for ``POST /nodes``) runs on SQLite only:
+most of its cases are refused by validation, which no backend sees, and on
+both backends it took half the suite's fuzzing time.  The random fuzzing,
+which reaches the stores with what they must keep (NUL bytes, huge
+numbers, deep documents), runs on both.
 """
 
 from __future__ import annotations
@@ -12,6 +19,7 @@ import asyncio
 from typing import Any
 
 import httpx
+import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
 from hypothesis.stateful import run_state_machine_as_test
@@ -22,6 +30,7 @@ from schemathesis.checks import (
     response_schema_conformance,
     status_code_conformance,
 )
+from schemathesis.config import SchemathesisConfig
 from schemathesis.core.transport import Response
 
 from api.main import create_app
@@ -42,21 +51,34 @@ CHECKS = [
     response_schema_conformance,
     response_headers_conformance,
 ]
-schema = schemathesis.openapi.from_dict(create_app(Settings(database_url="sqlite://")).openapi())
+DOCUMENT = create_app(Settings(database_url="sqlite://")).openapi()
+schema = schemathesis.openapi.from_dict(DOCUMENT)
+fuzzing_only = schemathesis.openapi.from_dict(
+    DOCUMENT, config=SchemathesisConfig.from_dict({"phases": {"coverage": {"enabled": False}}})
+)
 # a stream that opens lasts as long as its client: its bad input is tested in test_events
 STREAMS = r"/(start|stream|events)$"
-
-
-@schema.exclude(path_regex=STREAMS).parametrize()
-@settings(
+HYPOTHESIS = settings(
     max_examples=EXAMPLES,
     deadline=None,
     suppress_health_check=list(HealthCheck),
     derandomize=True,
 )
+
+
+@schema.exclude(path_regex=STREAMS).parametrize()
+@HYPOTHESIS
+@pytest.mark.parametrize("backend", ["sqlite"], indirect=True)
 def test_no_server_error_and_no_answer_outside_the_schema(
     case: Any, app: Any, admin_token: str
 ) -> None:
+    case.validate_response(_send(app, admin_token, case), checks=CHECKS)
+
+
+@fuzzing_only.exclude(path_regex=STREAMS).parametrize()
+@HYPOTHESIS
+@pytest.mark.parametrize("backend", ["postgresql"], indirect=True)
+def test_no_server_error_on_postgresql_either(case: Any, app: Any, admin_token: str) -> None:
     case.validate_response(_send(app, admin_token, case), checks=CHECKS)
 
 
