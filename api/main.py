@@ -59,6 +59,7 @@ from storage.documents import DocumentReader
 from storage.file_reads import FileReads
 from storage.housekeeping import Housekeeper
 from storage.hub import Hub
+from storage.processes import BudgetedWorker
 from storage.route_graph import RouteGraph
 from storage.tokens import TokenBook
 
@@ -96,7 +97,7 @@ def create_app(
         app.state.runs = Runs(app.state.database, config, app.state.hub)
         app.state.bridge = None
         app.state.route_graph = None
-        app.state.experiment_runs = ExperimentRuns()
+        app.state.experiment_runs = ExperimentRuns(BudgetedWorker("experiments"))
         app.state.agent_jobs = AgentJobs(
             app.state.database,
             max_budget=config.agent_max_budget,
@@ -165,6 +166,7 @@ def create_app(
             if app.state.route_graph is not None:
                 app.state.route_graph.close()
             app.state.agent_jobs.close()
+            app.state.experiment_runs.close()
             app.state.acks.close()
             if app.state.site_store is not None:
                 app.state.site_store.close()

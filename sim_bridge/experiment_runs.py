@@ -13,6 +13,13 @@ waits too, and a cancelled request stops waiting.
 
 A caller runs them only on a robot it reaches: one it does not is answered
 as a robot that is not stored (404), so no telling which robots exist.
+
+The server computes them in a worker process of their own
+(:class:`storage.processes.BudgetedWorker`): a simulation is Python from end
+to end, and on one of the server's threads it would take the interpreter's
+lock in turns with the event loop and slow every other request down.
+Without a worker (tests, the ``lom`` command) they compute in the calling
+thread.
 """
 
 from __future__ import annotations
@@ -31,8 +38,10 @@ from lom.errors import Cancelled, LomError, OutOfTime, OverBudget, Unavailable
 from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
 from lom.routing.budget import Budget
 from sim_bridge import experiments
+from sim_bridge.sim.run import NodeSpec
 from sim_bridge.specs import no_robot, robot_specs
 from storage import robots
+from storage.processes import BudgetedWorker
 
 KEPT: Final = 16
 """Results kept per process (a learning result with its surfaces is ~200 KB)."""
@@ -46,7 +55,10 @@ Key = tuple[Any, ...]
 
 
 class ExperimentRuns:
-    def __init__(self) -> None:
+    """The process's experiments: computed in ``worker`` (None: in the calling thread)."""
+
+    def __init__(self, worker: BudgetedWorker | None = None) -> None:
+        self._worker = worker
         self._lock = threading.Lock()
         self._computing = threading.Lock()
         """Held by the one computation running."""
@@ -66,14 +78,28 @@ class ExperimentRuns:
         close after); the computation spends from ``budget``."""
         if name == "learning":  # the learning walk needs no robot: its legs are learners
             parameters: dict[str, Any] = {"seeds": query.seeds, "steps": query.steps}
-            return (name, query.seeds, query.steps), parameters, _learning(query, budget)
+            compute = self._compute(learning, (query.seeds, query.steps), budget)
+            return (name, query.seeds, query.steps), parameters, compute
         if not allows(caller, Act.read, RobotRef(query.robot)):
             raise no_robot(query.robot)
         parameters = {"robot": query.robot, "seconds": query.seconds}
         specs = robot_specs(session, query.robot)  # 404 for an unknown robot
         state = tuple((m.id, m.etag) for m in robots.members(session, query.robot))
         key = (name, query.robot, query.seconds, state)
-        return key, parameters, _simulated(name, query, lambda: specs, budget)
+        return key, parameters, self._compute(SIMULATED[name], (specs, query.seconds), budget)
+
+    def close(self) -> None:
+        """Stop the worker (a computation in it ends the request with 503)."""
+        if self._worker is not None:
+            self._worker.close()
+
+    def _compute(
+        self, fn: Callable[..., Computed], args: tuple[Any, ...], budget: Budget | None
+    ) -> Compute:
+        worker = self._worker
+        if worker is None:
+            return lambda: fn(*args, budget=budget)
+        return lambda: worker.call(fn, args, budget or Budget.unlimited())
 
     def get(
         self,
@@ -160,36 +186,40 @@ Computed = tuple[dict[str, Any], dict[str, Any]]
 Compute = Callable[[], Computed]
 
 
-def _simulated(
-    name: ExperimentName, query: ExperimentQuery, specs: experiments.Specs, budget: Budget | None
-) -> Compute:
-    def run() -> Computed:
-        if name == "gait":
-            return experiments.gait(specs, query.seconds, budget), {}
-        result, series = experiments.bandwidth_runs(specs, query.seconds, budget)
-        return result, {
-            "bandwidth": [
-                {
-                    "controller": s.controller,
-                    "gait": s.gait,
-                    "t": s.window_start_s,
-                    "utilisation_pct": [round(u, 4) for u in s.utilisation_pct],
-                }
-                for s in series
-            ]
-        }
-
-    return run
+def gait(specs: list[NodeSpec], seconds: float, *, budget: Budget | None) -> Computed:
+    """The gait experiment on ``specs`` (the robot's nodes)."""
+    return experiments.gait(lambda: specs, seconds, budget), {}
 
 
-def _learning(query: ExperimentQuery, budget: Budget | None) -> Compute:
-    def run() -> Computed:
-        result, series = experiments.learning(query.seeds, query.steps, budget=budget)
-        by_step = list(zip(*series.step_s, strict=True))
-        return result, {
-            "mean_step_s": [round(statistics.fmean(s), 4) for s in by_step],
-            "spread_step_s": [round(statistics.pstdev(s), 4) for s in by_step],
-            "surfaces": {str(step): phases for step, phases in series.surfaces.items()},
-        }
+def bandwidth(specs: list[NodeSpec], seconds: float, *, budget: Budget | None) -> Computed:
+    """The bandwidth experiment on ``specs``, with each window's utilisation as its series."""
+    result, series = experiments.bandwidth_runs(lambda: specs, seconds, budget)
+    return result, {
+        "bandwidth": [
+            {
+                "controller": s.controller,
+                "gait": s.gait,
+                "t": s.window_start_s,
+                "utilisation_pct": [round(u, 4) for u in s.utilisation_pct],
+            }
+            for s in series
+        ]
+    }
 
-    return run
+
+def learning(seeds: int, steps: int, *, budget: Budget | None) -> Computed:
+    """The learning walk: each step's mean and spread over the seeds, and the surfaces."""
+    result, series = experiments.learning(seeds, steps, budget=budget)
+    by_step = list(zip(*series.step_s, strict=True))
+    return result, {
+        "mean_step_s": [round(statistics.fmean(s), 4) for s in by_step],
+        "spread_step_s": [round(statistics.pstdev(s), 4) for s in by_step],
+        "surfaces": {str(step): phases for step, phases in series.surfaces.items()},
+    }
+
+
+SIMULATED: Final[dict[ExperimentName, Callable[..., Computed]]] = {
+    "gait": gait,
+    "bandwidth": bandwidth,
+}
+"""The experiments run on a stored robot, by name (learning needs none)."""

@@ -68,6 +68,7 @@ class Budget:
         work_setting: str = "",
         time_setting: str = "",
         lower: Sequence[str] = (),
+        stop: npt.NDArray[np.uint8] | None = None,
     ) -> None:
         self.work = work
         self.used = 0
@@ -76,7 +77,8 @@ class Budget:
         self.work_setting = work_setting
         self.time_setting = time_setting
         self.lower = tuple(lower)
-        self.stop: npt.NDArray[np.uint8] = np.zeros(1, np.uint8)
+        self.stop: npt.NDArray[np.uint8] = np.zeros(1, np.uint8) if stop is None else stop
+        """The flag (one byte; ``stop``: one the caller gives, say in shared memory)."""
         self.started = time.monotonic()
         self.deadline = None if seconds is None else self.started + seconds
         if self.deadline is not None:

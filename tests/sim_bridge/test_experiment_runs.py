@@ -105,3 +105,33 @@ def test_a_waiting_request_gives_up_when_its_client_has_gone():
     finally:
         release.set()
         first.join(10)
+
+
+def test_in_a_worker_process_the_same_results_and_the_same_stops(session):
+    from lom.access import SYSTEM
+    from lom.experiments import ExperimentQuery
+    from sim_bridge.seed import seed
+    from storage.blobs import DatabaseBlobs
+    from storage.processes import BudgetedWorker
+
+    seed(session, DatabaseBlobs(chunk_bytes=64 * 1024))
+    here, there = ExperimentRuns(), ExperimentRuns(BudgetedWorker("experiments"))
+    try:
+        for name, query in (
+            ("learning", ExperimentQuery(seeds=2, steps=60)),
+            ("gait", ExperimentQuery(seconds=10)),
+        ):
+            answers = [
+                runs.get(name, *runs.plan(session, SYSTEM, name, query)) for runs in (here, there)
+            ]
+            assert answers[0].result == answers[1].result
+            assert answers[0].series == answers[1].series
+        budget = Budget(
+            UNLIMITED, 0.2, kind="experiment", time_setting="LOM_EXPERIMENT_MAX_SECONDS"
+        )
+        query = ExperimentQuery(seeds=50, steps=2000)
+        with pytest.raises(OutOfTime):
+            there.get("learning", *there.plan(session, SYSTEM, "learning", query, budget), budget)
+        assert budget.used > 0  # the worker's ticks, charged to the request
+    finally:
+        there.close()
