@@ -4,8 +4,9 @@ An agent's walk is Python from end to end (a few statements a visit), so on
 a thread of the server it would hold the interpreter's lock in turns with the
 event loop and slow every other request down (``bench/abuse.py``: ``/health``
 p99 7-9x its idle figure under eight agent clients).  So the server walks
-agents in ``processes`` workers of its own (fresh interpreters, below the
-server's priority, each with its own connections to the database); more
+agents in ``processes`` worker processes (:class:`storage.processes.BudgetedWorker`:
+fresh interpreters below the server's priority, each with its own
+connections to the database), a thread of the server waiting on each; more
 wait their turn, their rows "running".  Tests and the ``lom`` command walk
 them in the calling thread instead.
 
@@ -13,22 +14,17 @@ The job's row holds its status, visits so far and trace, so any process
 answers ``GET /agents/{id}``; the worker that walks the job writes it.
 Progress is written every ``PROGRESS_EVERY`` visits, in its own short
 transaction, so a long search never holds one open.  Workers end with the
-server: told at its shutdown (each agent then ends failed, saying why), or
+server: killed at its shutdown (each agent then ends failed, saying why), or
 within a second of its death.
 """
 
 from __future__ import annotations
 
 import logging
-import multiprocessing
-import os
+import queue
 import secrets
 import threading
-import time
 from collections.abc import Callable
-from concurrent.futures import Future, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
-from multiprocessing.synchronize import Event as ProcessEvent
 from typing import Final
 
 from sqlalchemy import insert, select, update
@@ -39,13 +35,14 @@ from lom import agents
 from lom.access import Principal, Reach
 from lom.adjacency import EDGE_KINDS
 from lom.agents import AgentPublic, AgentTask, Exit, NodeView, Outcome
-from lom.errors import Invalid, LomError, NotFound
+from lom.errors import Invalid, LomError, NotFound, Unavailable
 from lom.routing.budget import UNLIMITED, Budget
 from storage import orm
 from storage.config import Settings
 from storage.db import Database
 from storage.nodes import reaches
-from storage.threads import lower_priority
+from storage.processes import BudgetedWorker
+from storage.threads import costly_pool
 from storage.transfers import require_opener
 from storage.types import utcnow
 
@@ -53,8 +50,6 @@ PROGRESS_EVERY: Final = 500
 """Visits between two progress writes."""
 JOB_ID_BYTES: Final = 16
 """128 random bits: a job sent without a token is read by whoever holds its id."""
-PARENT_POLL_S: Final = 1.0
-"""How often a worker looks whether the server that started it is still there."""
 STOPPED: Final = "the server stopped the agent"
 log = logging.getLogger(__name__)
 
@@ -148,11 +143,12 @@ class AgentJobs:
         self._settings = settings
         self._processes = processes
         self._done: dict[str, threading.Event] = {}
-        self._lock = threading.Lock()
-        self._closed = False
-        context = multiprocessing.get_context("spawn")  # never a fork of a threaded server
-        self._stopping: ProcessEvent = context.Event()
-        self._pool: ProcessPoolExecutor | None = None
+        self._closing = threading.Event()
+        self._threads = costly_pool(processes, "agent") if settings is not None else None
+        self._idle: queue.SimpleQueue[BudgetedWorker] = queue.SimpleQueue()
+        self._workers = [BudgetedWorker("agents") for _ in range(processes if settings else 0)]
+        for worker in self._workers:
+            self._idle.put(worker)
 
     def submit(
         self, session: Session, task: AgentTask, *, sender: Principal
@@ -225,107 +221,79 @@ class AgentJobs:
         The agent stops, exhausted, after ``seconds`` of wall time (None: no limit).
         """
         done = self._done.pop(job_id, threading.Event())
-        if self._settings is None:
-            Walker(self._database, self._stopping.is_set).run(job_id, task, budget, reach, seconds)
+        walk = (job_id, task, budget, reach)
+        if self._threads is None:
+            Walker(self._database).run(*walk, clock=_clock(seconds))
             done.set()
             return
-        pool: ProcessPoolExecutor | None = None
         try:
-            try:
-                pool = self._workers()
-                future = pool.submit(_walk, job_id, task, budget, reach, seconds)
-            except BrokenProcessPool:  # a worker died since the last job: a fresh pool takes it
-                self._discard(pool)
-                pool = self._workers()
-                future = pool.submit(_walk, job_id, task, budget, reach, seconds)
-        except (BrokenProcessPool, RuntimeError) as exc:  # shutting down, or no worker starts
-            self._ended(job_id, done, exc, pool)
-            return
-        future.add_done_callback(lambda f: self._ended(job_id, done, _failure(f), pool))
+            self._threads.submit(self._walk_there, walk, seconds, done)
+        except RuntimeError:  # shut down meanwhile
+            self._failed(job_id, STOPPED)
+            done.set()
 
     def close(self) -> None:
-        """Stop: each agent, running or waiting, ends failed at its next read, and says so."""
-        with self._lock:
-            self._closed = True
-            pool, self._pool = self._pool, None
-        self._stopping.set()
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+        """Stop: each agent, walking or waiting, ends failed, and says so."""
+        self._closing.set()
+        for worker in self._workers:
+            worker.close()  # a walk in it ends at once
+        if self._threads is not None:
+            self._threads.shutdown(wait=True)  # those waiting see the closing and say so
 
-    def _workers(self) -> ProcessPoolExecutor:
-        """The pool, started on first use, and again after a worker died (the pool breaks)."""
-        assert self._settings is not None
-        with self._lock:
-            if self._closed:
-                raise RuntimeError("the server is stopping")
-            if self._pool is None:
-                self._pool = ProcessPoolExecutor(
-                    self._processes,
-                    mp_context=multiprocessing.get_context("spawn"),
-                    initializer=_start_worker,
-                    initargs=(self._settings, self._stopping, os.getpid()),
-                )
-            return self._pool
-
-    def _discard(self, pool: ProcessPoolExecutor | None) -> None:
-        """Forget ``pool`` (broken: a worker died) if it is still the one in use."""
-        with self._lock:
-            if pool is None or self._pool is not pool:
-                return
-            self._pool = None
-        pool.shutdown(wait=False, cancel_futures=True)
-
-    def _ended(
+    def _walk_there(
         self,
-        job_id: str,
+        walk: tuple[str, AgentTask, int, Reach | None],
+        seconds: float | None,
         done: threading.Event,
-        failure: BaseException | None,
-        pool: ProcessPoolExecutor | None,
     ) -> None:
-        """The walk is over: when its worker could not finish it, the row says so."""
+        """One job, on one of the pool's threads, walked by the worker process it takes."""
+        job_id = walk[0]
+        worker = self._idle.get()  # as many threads as workers: one is always idle
         try:
-            if failure is not None:
-                if isinstance(failure, BrokenProcessPool):
-                    self._discard(pool)  # the next job starts a fresh pool
-                stopped = self._closed or failure is _CANCELLED
-                message = STOPPED if stopped else f"the agent's worker failed: {failure}"
-                if not stopped:
-                    log.error("agent %s: %s", job_id, failure)
-                Walker(self._database, lambda: False).finish(
-                    job_id, Outcome("failed", 0, [], message=message), only_running=True
-                )
+            if self._closing.is_set():
+                raise Unavailable("the server is stopping")
+            worker.call(_walk, (self._settings, *walk), _clock(seconds))
+        except LomError as exc:  # the worker died, was stopped, or did not stop in time
+            if not self._closing.is_set():
+                log.error("agent %s: %s", job_id, exc)
+            self._failed(job_id, STOPPED if self._closing.is_set() else f"the agent failed: {exc}")
+        except Exception:
+            log.exception("agent %s", job_id)
+            self._failed(job_id, "the agent failed: a bug in the server (logged)")
+        finally:
+            self._idle.put(worker)
+            done.set()
+
+    def _failed(self, job_id: str, message: str) -> None:
+        try:
+            Walker(self._database).finish(
+                job_id, Outcome("failed", 0, [], message=message), only_running=True
+            )
         except SQLAlchemyError as exc:
             log.error("agent %s: its outcome was not recorded: %s", job_id, exc)
-        finally:
-            done.set()
+
+
+def _clock(seconds: float | None) -> Budget:
+    """An agent's wall-time allowance (its visits are counted by the walk itself)."""
+    return Budget(
+        UNLIMITED, seconds, kind="agent", time_setting="LOM_AGENT_MAX_SECONDS", lower=("budget",)
+    )
 
 
 class Walker:
-    """Walks agents through ``database``, in whichever process holds it; stops once
-    ``stopping()`` is true (the server is shutting down)."""
+    """Walks agents through ``database``, in whichever process holds it."""
 
-    def __init__(self, database: Database, stopping: Callable[[], bool]) -> None:
+    def __init__(self, database: Database) -> None:
         self._database = database
-        self._stopping = stopping
 
     def run(
-        self,
-        job_id: str,
-        task: AgentTask,
-        budget: int,
-        reach: Reach | None,
-        seconds: float | None = None,
+        self, job_id: str, task: AgentTask, budget: int, reach: Reach | None, *, clock: Budget
     ) -> None:
+        """Walk the job, ``budget`` visits at most, until ``clock`` stops it; write the outcome."""
+
         def read(node_id: str) -> NodeView | None:
             return self._read(node_id, reach)
 
-        clock = Budget(
-            UNLIMITED,
-            seconds,
-            kind="agent",
-            time_setting="LOM_AGENT_MAX_SECONDS",
-            lower=("budget",),
-        )
         try:
             try:
                 outcome = agents.run(
@@ -336,8 +304,6 @@ class Walker:
                     every=PROGRESS_EVERY,
                     clock=clock,
                 )
-            except _Stopped:
-                outcome = Outcome("failed", 0, [], message=STOPPED)
             except (SQLAlchemyError, LomError) as exc:  # the store failed it: say so, not hang
                 log.warning("agent %s failed: %s", job_id, exc)
                 outcome = Outcome("failed", 0, [], message=f"the agent could not read on: {exc}")
@@ -346,8 +312,6 @@ class Walker:
             log.error("agent %s: its outcome was not recorded: %s", job_id, exc)
 
     def _read(self, node_id: str, reach: Reach | None) -> NodeView | None:
-        if self._stopping():
-            raise _Stopped
         with self._database.read() as session:
             return view(session, node_id, reach)
 
@@ -381,40 +345,23 @@ class Walker:
             )
 
 
-class _Stopped(Exception):
-    """The server is shutting down: the agent stops where it is."""
-
-
-_CANCELLED = _Stopped("never started: the server stopped")
-
-
-def _failure(future: Future[None]) -> BaseException | None:
-    if future.cancelled():
-        return _CANCELLED
-    return future.exception()
-
-
 # ---------------------------------------------------------------------- in a worker process
 
-_walker: Walker | None = None
-
-
-def _start_worker(settings: Settings, stopping: ProcessEvent, parent: int) -> None:
-    """A worker's start: below the server's priority, its own database, watching its parent."""
-    global _walker
-    lower_priority()
-    _walker = Walker(Database.open(settings), stopping.is_set)
-    threading.Thread(target=_watch_parent, args=(parent,), name="parent", daemon=True).start()
-
-
-def _watch_parent(parent: int) -> None:
-    while os.getppid() == parent:
-        time.sleep(PARENT_POLL_S)
-    os._exit(1)  # the server died without telling: an agent of nobody's
+_databases: dict[str, Database] = {}
+"""The worker's database, opened at its first walk and kept (by URL)."""
 
 
 def _walk(
-    job_id: str, task: AgentTask, budget: int, reach: Reach | None, seconds: float | None
+    settings: Settings,
+    job_id: str,
+    task: AgentTask,
+    visits: int,
+    reach: Reach | None,
+    *,
+    budget: Budget,
 ) -> None:
-    assert _walker is not None, "not in a worker started by AgentJobs"
-    _walker.run(job_id, task, budget, reach, seconds)
+    """One job walked in this worker, its clock ``budget`` (the server's, shared)."""
+    database = _databases.get(settings.database_url)
+    if database is None:
+        database = _databases[settings.database_url] = Database.open(settings)
+    Walker(database).run(job_id, task, visits, reach, clock=budget)

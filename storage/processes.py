@@ -33,7 +33,7 @@ import numpy as np
 
 from lom.errors import LomError, Unavailable
 from lom.routing.budget import RUNNING, Budget
-from storage.threads import lower_priority
+from storage.threads import lowest_priority
 
 T = TypeVar("T")
 
@@ -86,12 +86,12 @@ class BudgetedWorker:
                     budget.check()  # raises: stopped
                 if self._process is None or not self._process.is_alive():
                     self._kill()
-                    raise Unavailable(f"the {self.name} worker died; try again")
+                    raise self._gone()
             try:
                 kind, answer, used = conn.recv()
             except (EOFError, OSError) as exc:
                 self._kill()
-                raise Unavailable(f"the {self.name} worker died; try again") from exc
+                raise self._gone() from exc
         budget.used = used
         if kind == "error":
             raise answer
@@ -100,13 +100,22 @@ class BudgetedWorker:
         return answer  # type: ignore[no-any-return]
 
     def close(self) -> None:
+        """Kill the worker, busy or not: a call in it ends with :class:`Unavailable`."""
+        self._closed = True
+        process = self._process
+        if process is not None:
+            process.kill()  # not under the lock: a call holds it until its worker answers
         with self._lock:
-            self._closed = True
             self._kill()
+
+    def _gone(self) -> Unavailable:
+        if self._closed:
+            return Unavailable("the server is stopping")
+        return Unavailable(f"the {self.name} worker died; try again")
 
     def _started(self) -> Connection:
         if self._closed:
-            raise Unavailable("the server is stopping")
+            raise self._gone()
         if self._conn is not None and self._process is not None and self._process.is_alive():
             return self._conn
         self._kill()
@@ -117,12 +126,22 @@ class BudgetedWorker:
             name=f"lom-{self.name}",
             daemon=True,
         )
-        process.start()
+        # started from a thread of its own below the server's priority, which the new
+        # process inherits: even its start (an interpreter importing the work) yields
+        starter = threading.Thread(target=_start_below, args=(process,), name="starter")
+        starter.start()
+        starter.join()
         theirs.close()
-        if not (mine.poll(START_S) and mine.recv() == "ready"):
-            process.kill()
+        self._process, self._conn = process, mine  # from now on, close() kills it
+        try:
+            ready = mine.poll(START_S) and mine.recv() == "ready"
+        except (EOFError, OSError):
+            ready = False
+        if not ready or self._closed:
+            self._kill()
+            if self._closed:
+                raise self._gone()
             raise Unavailable(f"the {self.name} worker did not start; try again")
-        self._process, self._conn = process, mine
         return mine
 
     def _kill(self) -> None:
@@ -161,9 +180,14 @@ class _Allowance:
         return copy
 
 
+def _start_below(process: BaseProcess) -> None:
+    lowest_priority()
+    process.start()
+
+
 def _serve(conn: Connection, stop: Any, parent: int) -> None:
     """The worker's loop: each call's answer, or the error it raised, and the work it used."""
-    lower_priority()
+    lowest_priority()  # inherited already; again, should the start have been elsewhere
     threading.Thread(target=_watch_parent, args=(parent,), name="parent", daemon=True).start()
     flag = np.frombuffer(stop, dtype=np.uint8)
     conn.send("ready")

@@ -85,3 +85,31 @@ def test_a_dead_agent_worker_is_replaced_and_workers_end_with_their_server(backe
         base.process.kill()  # no shutdown: the workers notice their parent is gone
         _, alive = psutil.wait_procs(workers, timeout=10)
         assert not alive
+
+
+def test_agents_walking_when_their_server_stops_end_failed_saying_so(backend, tmp_path):
+    from bench.abuse import grid_id, write_grid  # the bench's site, written as import would
+    from storage import orm
+    from storage.config import Settings
+    from storage.db import Database
+
+    with seeded_database(backend, tmp_path) as url:
+        write_grid(url, 100)  # 10,000 rooms: a walk through them all takes seconds
+        lost = {"task": "locate", "from": grid_id(0, 0), "tag": "nowhere"}  # visits them all
+        with (
+            serving(url, LOM_AGENT_WAIT_S="0") as base,
+            httpx.Client(base_url=f"{base}/api/v1", headers=base.headers) as c,
+        ):
+            jobs = [c.post("/agents", json=lost).json() for _ in range(3)]
+            assert [j["status"] for j in jobs] == ["running"] * 3  # two walk, one waits
+            base.process.terminate()  # a clean shutdown, while they walk
+            base.process.wait(timeout=30)
+        database = Database.open(Settings(database_url=url))
+        try:
+            with database.read() as s:
+                for job in jobs:
+                    row = s.get(orm.AgentJob, job["id"])
+                    assert row is not None
+                    assert (row.status, row.message) == ("failed", "the server stopped the agent")
+        finally:
+            database.dispose()
