@@ -71,7 +71,11 @@ class BudgetedWorker:
             conn = self._started()
             self._stop[0] = RUNNING
             left = None if budget.deadline is None else max(0.0, budget.deadline - time.monotonic())
-            conn.send((fn, args, _Allowance(budget, left)))
+            try:
+                conn.send((fn, args, _Allowance(budget, left)))
+            except OSError as exc:  # it died since its last answer (or is being closed)
+                self._kill()
+                raise self._gone() from exc
             told: float | None = None
             while not conn.poll(POLL_S):
                 flag = int(budget.stop[0])

@@ -117,3 +117,10 @@ def test_a_closed_worker_takes_no_more_work(worker):
     worker.close()
     with pytest.raises(Unavailable, match="stopping"):
         worker.call(count, (1,), Budget.unlimited())
+
+
+def test_a_worker_that_died_idle_is_replaced_before_the_next_call(worker):
+    first = worker.call(count, (1,), Budget.unlimited())
+    os.kill(first, 9)
+    time.sleep(0.2)
+    assert worker.call(count, (1,), Budget.unlimited()) not in (first, os.getpid())
