@@ -6,9 +6,12 @@ from pathlib import Path
 
 from alembic import command
 from alembic.config import Config
-from sqlalchemy import Engine
+from sqlalchemy import Column, Engine, MetaData, String, Table, select
+from sqlalchemy.orm import Session
 
 MIGRATIONS = Path(__file__).parent / "migrations"
+APPLIED = Table("alembic_version", MetaData(), Column("version_num", String(32), primary_key=True))
+"""Alembic's own record of the revision applied (its default table): read here, never written."""
 
 
 def alembic_config(url: str | None = None) -> Config:
@@ -25,6 +28,12 @@ def upgrade(engine: Engine, revision: str = "head") -> None:
     with engine.begin() as connection:
         config.attributes["connection"] = connection
         command.upgrade(config, revision)
+
+
+def applied(session: Session) -> str | None:
+    """The revision the database is at, read in ``session``: one select, which ``/health``
+    also takes as its sign of life (a MigrationContext costs four times as much)."""
+    return session.scalar(select(APPLIED.c.version_num))
 
 
 def current(engine: Engine) -> str | None:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
-from sqlalchemy import text
 
 from api.auth import READ
 from api.deps import DatabaseDep, SessionDep
@@ -51,7 +50,7 @@ def health(database: DatabaseDep, request: Request) -> dict[str, Any]:
     behind a load balancer, each process answers for its own, so ask each of them.
     """
     with database.read() as session:
-        session.execute(text("SELECT 1"))
+        revision = migrate.applied(session)  # the database answers: it is alive
     state = request.app.state
     bridge = getattr(state, "bridge", None)
     runs = getattr(state, "runs", None)
@@ -66,7 +65,7 @@ def health(database: DatabaseDep, request: Request) -> dict[str, Any]:
     return {
         "status": "ok",
         "database": database.engine.dialect.name,
-        "schema_revision": migrate.current(database.engine),
+        "schema_revision": revision,
         "mqtt": None if bridge is None else bridge.status(),
         "losses": losses,
     }

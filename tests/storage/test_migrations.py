@@ -64,3 +64,24 @@ def test_unlimited_writers_keep_writing_the_registry_after_0010(tmp_path):
             select(tokens.c.scopes).where(tokens.c.id == "a" * 12)
         ).scalar() == ["write"]
     engine.dispose()
+
+
+def test_the_applied_revision_read_in_a_session_is_alembics_own(tmp_path):
+    from alembic.script import ScriptDirectory
+    from sqlalchemy.orm import Session
+
+    from storage.config import Settings
+    from storage.db import make_engine
+    from storage.migrate import applied, current
+
+    engine = make_engine(Settings(database_url=f"sqlite:///{tmp_path / 'm.db'}"))
+    config = alembic_config()
+    head = ScriptDirectory.from_config(config).get_current_head()
+    upgrade(engine)
+    with Session(engine) as session:
+        assert applied(session) == current(engine) == head
+    with engine.begin() as connection:
+        config.attributes["connection"] = connection
+        command.downgrade(config, "-1")
+    with Session(engine) as session:
+        assert applied(session) == current(engine) != head
