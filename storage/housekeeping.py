@@ -11,6 +11,10 @@ Every ``housekeeping_every_s`` each process tries the housekeeping lease
 * agent jobs finished more than ``agent_job_retention_s`` ago;
 * transfer sessions and tus uploads a day past their expiry (their slices
   and chunks go with them);
+* shared rate buckets (api.rate) untouched for :data:`RATE_BUCKET_IDLE`: by
+  then a bucket has refilled, so a caller without a row is as one with a
+  full bucket (unless its rate is so low that a day does not pay off one
+  dear request's debt);
 * blobs no file and no open transfer session points at, created more than
   ``blob_grace_s`` ago, and (filesystem backend) files under the blob
   directory without a row, as old.  Each blob goes in its own transaction
@@ -51,6 +55,8 @@ log = logging.getLogger(__name__)
 LEASE = 0
 """The housekeeping lease's number among the run leases: runs are numbered from 1."""
 MAX_BATCHES = 200
+RATE_BUCKET_IDLE = timedelta(days=1)
+"""A shared rate bucket untouched this long goes (it has refilled long since)."""
 """Batches one kind gets in a pass; the rest waits for the next pass."""
 _DIGEST = re.compile(r"[0-9a-f]{64}")
 
@@ -114,6 +120,9 @@ class Housekeeper:
             ),
             "uploads": self._by_key(
                 orm.Upload.id, orm.Upload.expires_at < now - uploads.PURGE_AFTER
+            ),
+            "rate_buckets": self._by_key(  # at: the database's clock, in epoch seconds
+                orm.RateBucket.key, orm.RateBucket.at < (now - RATE_BUCKET_IDLE).timestamp()
             ),
         }
         blobs, blob_bytes = self._blobs(now - timedelta(seconds=s.blob_grace_s))

@@ -94,6 +94,23 @@ def test_old_rows_go_in_batches_and_new_ones_stay(database, keeper):
     assert after["passes"] == before.get("passes", 0) + 1
 
 
+def test_rate_buckets_idle_for_a_day_go_and_busy_ones_stay(database, keeper):
+    now = utcnow()
+    with database.write() as s:
+        s.execute(
+            insert(orm.RateBucket),
+            [
+                {"key": "idle", "level": -5.0, "granted": 1.0, "at": (now - 2 * LATER).timestamp()},
+                {"key": "busy", "level": 3.0, "granted": 1.0, "at": (now + LATER).timestamp()},
+            ],
+        )
+    done = keeper(database, DatabaseBlobs(64)).run_once(now + LATER)
+    assert done is not None
+    assert done["rate_buckets"] == 1
+    with database.read() as s:
+        assert list(s.scalars(select(orm.RateBucket.key))) == ["busy"]
+
+
 def test_nothing_young_is_pruned(database, keeper):
     with database.write() as s:
         events.emit(s, "node/a", "lom", {})
