@@ -1,19 +1,31 @@
 """``lom files``: a node's files through a running server's HTTP API.
 
-``get`` downloads slice by slice through the LonMark-style session API and
-checks the sha256; ``put`` uploads with tus and resumes where the server
-says it stopped (also in a later run, from the ``FILE.lom-upload`` note it
-leaves beside the file until the upload is done).  A session or an upload
-answers only the token that opened it, so each command keeps to one token;
-a note left by another token's run is dropped and the upload starts afresh.
+``get`` downloads with HTTP Range: one streamed request, resumed where it
+broke off (also in a later run, from the ``NAME.<sha256>.part`` file it
+writes beside the target), the sha256 checked before the part takes the
+final name, so a failed download never leaves a file under that name.
+``get --sessions`` fetches it the fieldbus way instead, slice by slice
+through the LonMark-style session API.  ``put`` uploads with tus and
+resumes where the server says it stopped (also in a later run, from the
+``FILE.lom-upload`` note it leaves beside the file until the upload is
+done).  A session or an upload answers only the token that opened it, so
+each command keeps to one token; a note left by another token's run is
+dropped and the upload starts afresh.
+
+Told 429 or 503, every command waits the answer's ``Retry-After`` and sends
+again (:data:`RETRIES` times at most): the server's rate limit paces the
+project's own client, it does not stop it.
 """
 
 from __future__ import annotations
 
 import base64
 import hashlib
+import os
+import time
+from email.utils import parsedate_to_datetime
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, Final
 
 import httpx
 import typer
@@ -26,6 +38,11 @@ from storage.config import get_settings
 app = typer.Typer(help="A node's files, through a running server.", no_args_is_help=True)
 err = Console(stderr=True)
 TUS = {"Tus-Resumable": "1.0.0"}
+RETRIES: Final = 30
+"""Times a request refused with 429 or 503, or cut off, is sent again."""
+LONGEST_WAIT_S: Final = 60.0
+"""The longest Retry-After honoured; a longer one is waited this long."""
+CHUNK: Final = 256 * 1024
 
 Server = Annotated[str | None, typer.Option(help="Base URL; defaults to LOM_HOST:LOM_PORT")]
 Token = Annotated[
@@ -81,44 +98,161 @@ def list_files(node: str, server: Server = None, token: Token = None) -> None:
 def get_file(
     node: str,
     index: int,
-    output: Annotated[Path | None, typer.Option("--output", "-o")] = None,
-    slice_size: Annotated[int, typer.Option("--slice", min=1, max=228)] = 32,
-    window: Annotated[int, typer.Option(min=1, max=16)] = 6,
+    output: Annotated[
+        Path | None, typer.Option("--output", "-o", help="the stored file's name by default")
+    ] = None,
+    sessions: Annotated[
+        bool,
+        typer.Option("--sessions", help="slice by slice, the LonMark way, not with HTTP Range"),
+    ] = False,
+    slice_size: Annotated[int, typer.Option("--slice", min=1, max=228)] = 228,
+    window: Annotated[int, typer.Option(min=1, max=16)] = 16,
     server: Server = None,
     token: Token = None,
 ) -> None:
-    """Download a file slice by slice, acknowledging each window, and check its sha256."""
+    """Download a file (resumably, with HTTP Range) and check its sha256."""
     with _client(server, token) as c:
-        opened = c.post(
-            f"/nodes/{node}/files/{index}/sessions",
-            json={"request": "open_to_send", "slice_size": slice_size, "window": window},
-        )
-        _fail(opened)
-        status = opened.json()
-        url = opened.headers["location"].removeprefix("/api/v1")
-        target = output or Path(f"{node}-{index}.bin")
-        digest = hashlib.sha256()
-        with target.open("wb") as out, _bar() as bar:
-            task = bar.add_task(f"{node}/{index}", total=status["size"])
-            n = 0
-            while True:
-                got = c.get(f"{url}/slices/{n}")
-                _fail(got)
-                out.write(got.content)
-                digest.update(got.content)
-                bar.advance(task, len(got.content))
-                final = got.headers.get("slice-final") == "?1"
-                if final or (n + 1) % window == 0:
-                    _fail(c.post(f"{url}/ack", json={"window": n // window, "next_packet": window}))
-                if final:
-                    break
-                n += 1
-        _fail(c.delete(url))
-    expected = status["etag"].removeprefix("sha256:")
-    if digest.hexdigest() != expected:
-        err.print(f"[red]sha256 mismatch:[/red] got {digest.hexdigest()}, expected {expected}")
+        listed = _send(c, "GET", f"/nodes/{node}/files")
+        _fail(listed)
+        info = next((f for f in listed.json()["files"] if f["index"] == index), None)
+        if info is None:
+            err.print(f"[red]error 404:[/red] node {node!r} has no file {index}", highlight=False)
+            raise typer.Exit(1)
+        target = output or _stored_name(info, node, index)
+        part = target.with_name(f"{target.name}.{info['sha256'][:16]}.part")
+        for stale in target.parent.glob(f"{target.name}.*.part"):
+            if stale != part:  # a part of an earlier version of the file
+                stale.unlink()
+        resumed = not sessions and part.exists() and part.stat().st_size > 0
+        fetch = _by_sessions if sessions else _by_range
+        digest = fetch(c, node, index, info, part, slice_size=slice_size, window=window)
+        if digest != info["sha256"] and resumed:
+            part.unlink()  # resumed from a part that was not this file's: once more, whole
+            digest = _by_range(c, node, index, info, part)
+    if digest != info["sha256"]:
+        part.unlink(missing_ok=True)
+        err.print(f"[red]sha256 mismatch:[/red] got {digest}, expected {info['sha256']}")
         raise typer.Exit(1)
-    err.print(f"{target}: {status['size']} bytes, sha256 {expected[:16]}… verified")
+    os.replace(part, target)
+    err.print(f"{target}: {info['size']} bytes, sha256 {info['sha256'][:16]}… verified")
+
+
+def _stored_name(info: dict[str, Any], node: str, index: int) -> Path:
+    """The stored file's name as a plain name here (no directories), else NODE-INDEX.bin."""
+    name = Path(str(info.get("name") or "")).name
+    return Path(name if name not in ("", ".", "..") else f"{node}-{index}.bin")
+
+
+def _by_range(
+    c: httpx.Client, node: str, index: int, info: dict[str, Any], part: Path, **_: int
+) -> str:
+    """Stream the file into ``part`` from where it stops; the sha256 of all it then holds."""
+    url = f"/nodes/{node}/files/{index}"
+    digest = hashlib.sha256()
+    have = part.stat().st_size if part.exists() else 0
+    if have > info["size"]:
+        have = 0
+    with part.open("r+b" if have else "wb") as out, _bar() as bar:
+        if have:
+            for piece in iter(lambda: out.read(CHUNK), b""):  # what an earlier run fetched
+                digest.update(piece)
+        task = bar.add_task(f"{node}/{index}", total=info["size"], completed=have)
+        for attempt in range(RETRIES + 1):
+            if have == info["size"]:
+                break
+            headers = {"Range": f"bytes={have}-", "If-Range": info["etag"]} if have else {}
+            try:
+                with c.stream("GET", url, headers=headers) as r:
+                    if r.status_code in (429, 503) and attempt < RETRIES:
+                        _wait(r)
+                        continue
+                    resumed = r.status_code == 206 and r.headers.get(
+                        "content-range", ""
+                    ).startswith(f"bytes {have}-")
+                    if r.status_code == 200 and have:  # changed meanwhile: all of it again
+                        out.seek(0)
+                        out.truncate()
+                        digest, have = hashlib.sha256(), 0
+                        bar.update(task, completed=0)
+                    elif not (r.status_code == 200 or (have and resumed)):
+                        r.read()
+                        _fail(r)
+                        err.print(f"[red]unexpected answer {r.status_code}[/red] to a download")
+                        raise typer.Exit(1)
+                    for piece in r.iter_bytes(CHUNK):
+                        out.write(piece)
+                        digest.update(piece)
+                        have += len(piece)
+                        bar.update(task, completed=have)
+            except httpx.TransportError as exc:  # cut off: on from what arrived
+                if attempt == RETRIES:
+                    err.print(f"[red]error:[/red] {exc}; run it again to resume")
+                    raise typer.Exit(1) from exc
+                time.sleep(1)
+    return digest.hexdigest()
+
+
+def _by_sessions(
+    c: httpx.Client,
+    node: str,
+    index: int,
+    info: dict[str, Any],
+    part: Path,
+    *,
+    slice_size: int,
+    window: int,
+) -> str:
+    """Fetch the file slice by slice, acknowledging each window; the sha256 of what came."""
+    opened = _send(
+        c,
+        "POST",
+        f"/nodes/{node}/files/{index}/sessions",
+        json={"request": "open_to_send", "slice_size": slice_size, "window": window},
+    )
+    _fail(opened)
+    url = opened.headers["location"].removeprefix("/api/v1")
+    digest = hashlib.sha256()
+    with part.open("wb") as out, _bar() as bar:
+        task = bar.add_task(f"{node}/{index}", total=opened.json()["size"])
+        n = 0
+        while True:
+            got = _send(c, "GET", f"{url}/slices/{n}")
+            _fail(got)
+            out.write(got.content)
+            digest.update(got.content)
+            bar.advance(task, len(got.content))
+            final = got.headers.get("slice-final") == "?1"
+            if final or (n + 1) % window == 0:
+                ack = {"window": n // window, "next_packet": window}
+                _fail(_send(c, "POST", f"{url}/ack", json=ack))
+            if final:
+                break
+            n += 1
+    _fail(_send(c, "DELETE", url))
+    return digest.hexdigest()
+
+
+def _send(c: httpx.Client, method: str, url: str, **kwargs: Any) -> httpx.Response:
+    """The request, sent again after its Retry-After while the server answers 429 or 503."""
+    for _ in range(RETRIES):
+        response = c.request(method, url, **kwargs)
+        if response.status_code not in (429, 503):
+            return response
+        _wait(response)
+    return c.request(method, url, **kwargs)
+
+
+def _wait(response: httpx.Response) -> None:
+    """Sleep as long as the answer's Retry-After says (seconds or a date; 1 s without)."""
+    value = response.headers.get("retry-after", "1").strip()
+    try:
+        seconds = float(value)
+    except ValueError:
+        try:
+            seconds = parsedate_to_datetime(value).timestamp() - time.time()
+        except (TypeError, ValueError):
+            seconds = 1.0
+    time.sleep(min(max(seconds, 0.0), LONGEST_WAIT_S))
 
 
 @app.command("put")

@@ -1,12 +1,15 @@
-"""``lom files`` against a real server: put (resumable), list, get slice by slice."""
+"""``lom files`` against a real server: put (resumable), list, get (Range, or slice by slice)."""
 
 import base64
+import hashlib
+import json
 
 import httpx
 import pytest
 from typer.testing import CliRunner
 
 from api.cli import app
+from tests.e2e.conftest import seeded_database, serving
 
 pytestmark = pytest.mark.e2e
 runner = CliRunner()
@@ -27,7 +30,10 @@ def test_put_list_get(server, tmp_path):
     out = tmp_path / "copy.bin"
     got = runner.invoke(
         app,
-        ["files", "get", "lab-office", "20", "-o", str(out), "--slice", "32", "--server", server],
+        [
+            *("files", "get", "lab-office", "20", "-o", str(out)),
+            *("--sessions", "--slice", "32", "--server", server),
+        ],
     )
     assert got.exit_code == 0, got.output
     assert "verified" in got.output
@@ -66,7 +72,66 @@ def test_put_resumes_an_interrupted_upload(server, tmp_path):
     assert httpx.get(f"{server}/api/v1/nodes/lab-office/files/21").content == DATA
 
 
-def test_errors_exit_non_zero(server):
+def test_errors_exit_non_zero_and_leave_no_file(server, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     missing = runner.invoke(app, ["files", "get", "lab-office", "99", "--server", server])
     assert missing.exit_code == 1
     assert "404" in missing.output
+    assert not list(tmp_path.iterdir())
+
+
+BIG = hashlib.shake_256(b"lom").digest(3 * 1024 * 1024)
+"""3 MiB that do not compress."""
+
+
+def test_a_big_file_comes_both_ways_through_a_tight_rate_limit(backend, tmp_path, monkeypatch):
+    with (
+        seeded_database(backend, tmp_path) as url,
+        serving(url, LOM_RATE_PER_S="100", LOM_RATE_BURST="100", LOM_ACCESS_LOG="true") as server,
+        httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c,
+    ):
+        small = BIG[: 100 * 1024]  # slice by slice: some 480 requests, far past the burst
+        for index, data in ((22, BIG), (23, small)):
+            stored = c.put(
+                f"/nodes/lab-office/files/{index}?name=leg-{index}.bin",
+                content=data,
+                headers={"content-type": "application/octet-stream"},
+            )
+            assert stored.status_code in (200, 201), stored.text
+        monkeypatch.chdir(tmp_path)
+        env = {"LOM_TOKEN": server.token}
+        got = runner.invoke(app, ["files", "get", "lab-office", "22", "--server", server], env=env)
+        assert got.exit_code == 0, got.output
+        assert (tmp_path / "leg-22.bin").read_bytes() == BIG  # named as stored
+        got = runner.invoke(
+            app, ["files", "get", "lab-office", "23", "--sessions", "--server", server], env=env
+        )
+        assert got.exit_code == 0, got.output
+        assert (tmp_path / "leg-23.bin").read_bytes() == small
+        assert not list(tmp_path.glob("*.part"))
+        logged = [json.loads(line) for line in server.output.read_text().splitlines() if line]
+        assert any(line.get("status") == 429 for line in logged)  # refused, waited, went on
+
+
+def test_a_download_resumes_from_its_part_and_a_wrong_part_is_fetched_again(server, tmp_path):
+    data = BIG[:100_000]
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c:
+        c.put(
+            "/nodes/lab-office/files/24?name=half.bin",
+            content=data,
+            headers={"content-type": "application/octet-stream"},
+        )
+    out = tmp_path / "half.bin"
+    part = tmp_path / f"half.bin.{hashlib.sha256(data).hexdigest()[:16]}.part"
+    stale = tmp_path / "half.bin.0123456789abcdef.part"  # an earlier version's
+    for first in (data[:40_000], b"not these bytes" * 100):
+        part.write_bytes(first)
+        stale.write_bytes(b"old")
+        got = runner.invoke(
+            app, ["files", "get", "lab-office", "24", "-o", str(out), "--server", server]
+        )
+        assert got.exit_code == 0, got.output
+        assert out.read_bytes() == data
+        assert not part.exists()
+        assert not stale.exists()
+        out.unlink()
