@@ -80,7 +80,7 @@ def _bar() -> Progress:
 def list_files(node: str, server: Server = None, token: Token = None) -> None:
     """The node's files: index, name, type, size, sha256."""
     with _client(server, token) as c:
-        response = c.get(f"/nodes/{node}/files")
+        response = _send(c, "GET", f"/nodes/{node}/files")
         _fail(response)
     table = Table("index", "name", "type", "size", "sha256")
     for f in response.json()["files"]:
@@ -275,7 +275,9 @@ def put_file(
     with _client(server, token) as c:
         url, offset = _resume(c, note)
         if url is None:
-            created = c.post(
+            created = _send(
+                c,
+                "POST",
                 f"/nodes/{node}/uploads",
                 headers={**TUS, "Upload-Length": str(len(data)), "Upload-Metadata": metadata},
             )
@@ -287,7 +289,9 @@ def put_file(
             while offset < len(data):
                 piece = data[offset : offset + chunk]
                 checksum = base64.b64encode(hashlib.sha256(piece).digest()).decode()
-                sent = c.patch(
+                sent = _send(
+                    c,
+                    "PATCH",
                     url,
                     content=piece,
                     headers={
@@ -308,7 +312,7 @@ def _resume(c: httpx.Client, note: Path) -> tuple[str | None, int]:
     if not note.exists():
         return None, 0
     url = note.read_text().strip()
-    head = c.head(url, headers=TUS)
+    head = _send(c, "HEAD", url, headers=TUS)
     if head.status_code != 200:
         note.unlink()
         return None, 0
