@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Iterator
-from contextlib import contextmanager
+from importlib.metadata import version
 from pathlib import Path
 from typing import Annotated
 
@@ -14,18 +13,16 @@ from rich.console import Console
 from rich.progress import MofNCompleteColumn, Progress, SpinnerColumn, TimeElapsedColumn
 from rich.table import Table
 
+from api.cli_common import database, err, fail
 from api.cli_files import app as files_app
 from api.cli_mesh import app as mesh_app
-from api.cli_mesh import fail
 from api.cli_routes import agent_app, route
 from api.cli_sim import app as sim_app
 from api.cli_tokens import app as token_app
 from lom.errors import LomError
-from storage import bundle, migrate, nodes
-from storage.bundle_reader import read_bundle
 from storage.config import get_settings
-from storage.db import Database
 
+DISTRIBUTION = "lom-server"
 app = typer.Typer(
     help="LOM server: Local Object Models of control-network nodes.", no_args_is_help=True
 )
@@ -41,16 +38,24 @@ app.add_typer(sim_app, name="sim")
 app.add_typer(agent_app, name="agent")
 app.add_typer(token_app, name="token")
 app.command("route")(route)
-err = Console(stderr=True)
 
 
-@contextmanager
-def _database() -> Iterator[Database]:
-    database = Database.open(get_settings())
-    try:
-        yield database
-    finally:
-        database.dispose()
+def _version(asked: bool) -> None:
+    if asked:
+        typer.echo(f"lom {version(DISTRIBUTION)}")
+        raise typer.Exit
+
+
+@app.callback()
+def main(
+    show_version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    """LOM server: Local Object Models of control-network nodes."""
 
 
 @app.command()
@@ -59,12 +64,23 @@ def serve(
     port: Annotated[int | None, typer.Option(help="Defaults to LOM_PORT")] = None,
     workers: Annotated[int, typer.Option(min=1)] = 1,
 ) -> None:
-    """Serve the API (OpenAPI docs at /docs)."""
+    """Serve the API (OpenAPI docs at /docs).
+
+    A database that answers but holds no schema stops it at once, saying to
+    run ``lom db upgrade``; one that does not answer yet is waited for (the
+    API answers 503 meanwhile).
+    """
     import uvicorn
+    from sqlalchemy.exc import OperationalError
 
     from api import server
 
     settings = get_settings()
+    try:
+        with database():  # exits when not migrated
+            pass
+    except OperationalError:
+        pass  # away: the server starts, answers 503 and connects when it comes
     base = uvicorn.config.LOGGING_CONFIG  # uvicorn's own, with our access logger added
     config = {
         **base,
@@ -92,9 +108,11 @@ def serve(
 @db_app.command("upgrade")
 def db_upgrade(revision: Annotated[str, typer.Argument()] = "head") -> None:
     """Apply the migrations up to REVISION (the newest by default)."""
-    with _database() as database:
-        migrate.upgrade(database.engine, revision)
-        err.print(f"database at revision {migrate.current(database.engine)}")
+    from storage import migrate
+
+    with database(migrated=False) as opened:
+        migrate.upgrade(opened.engine, revision)
+        err.print(f"database at revision {migrate.current(opened.engine)}")
 
 
 @seed_app.command("elma")
@@ -110,7 +128,7 @@ def seed_elma(
 
     blobs = BlobStore.from_settings(get_settings())
     try:
-        with _database() as database, database.write() as session:
+        with database() as opened, opened.write() as session:
             report = seed(session, blobs, only_if_empty=not force)
             copies = seed_copies(session, blobs, robots) if report is not None else []
     except LomError as exc:
@@ -132,6 +150,9 @@ def import_file(
     ] = False,
 ) -> None:
     """Import a bundle {"nodes": [...], "device_types": [...]}, all or nothing."""
+    from storage import bundle
+    from storage.bundle_reader import read_bundle
+
     columns = [
         SpinnerColumn(),
         *Progress.get_default_columns()[:1],
@@ -141,8 +162,8 @@ def import_file(
     try:
         with (
             Progress(*columns, console=err) as progress,
-            _database() as database,
-            database.write() as session,
+            database() as opened,
+            opened.write() as session,
         ):
             task = progress.add_task(f"importing {file.name}", total=None)
             device_types, items = read_bundle(file.read_bytes())
@@ -165,10 +186,12 @@ def export(
     ] = None,
 ) -> None:
     """Write every device type and node as one JSON document."""
+    from storage import bundle
+
     target = output.open("wb") if output else sys.stdout.buffer
     try:
-        with _database() as database:
-            for chunk in bundle.export_stream(database):
+        with database() as opened:
+            for chunk in bundle.export_stream(opened):
                 target.write(chunk)
     finally:
         if output:
@@ -183,7 +206,9 @@ def nodes_list(
     name_prefix: Annotated[str | None, typer.Option()] = None,
 ) -> None:
     """A table of nodes."""
-    with _database() as database, database.read() as session:
+    from storage import nodes
+
+    with database() as opened, opened.read() as session:
         page = nodes.list_nodes(
             session,
             nodes.NodeFilters(kind=kind, device_type=device_type, name_prefix=name_prefix),
@@ -200,8 +225,10 @@ def nodes_list(
 @nodes_app.command("show")
 def nodes_show(node_id: str) -> None:
     """One node's document, as GET /api/v1/nodes/ID returns it."""
+    from storage import nodes
+
     try:
-        with _database() as database, database.read() as session:
+        with database() as opened, opened.read() as session:
             document, _ = nodes.get_document(session, node_id)
     except LomError as exc:
         fail(exc)

@@ -3,23 +3,20 @@
 from __future__ import annotations
 
 import json
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 from pydantic import ValidationError
 from rich.console import Console
 
-from api.cli_mesh import fail
-from lom.access import SYSTEM
-from lom.agents import AgentPublic, AgentTask
+from api.cli_common import database, fail
 from lom.errors import LomError, from_validation
-from lom.routes import MAX_K, Route
-from lom.routing.search import Constraints
-from storage import agents, routes
-from storage.agents import AgentJobs
+from lom.routes import MAX_K
 from storage.config import get_settings
-from storage.db import Database
-from storage.route_graph import RouteGraph
+
+if TYPE_CHECKING:
+    from lom.agents import AgentPublic, AgentTask
+    from lom.routes import Route
 
 agent_app = typer.Typer(help="Send a searching agent into the network.", no_args_is_help=True)
 out = Console()
@@ -41,24 +38,27 @@ def route(
     as_json: Annotated[bool, typer.Option("--json", help="The API's answer, as JSON")] = False,
 ) -> None:
     """The least-difficulty route between two nodes, in words."""
+    from lom.routing.search import Constraints
+    from storage import routes
+    from storage.route_graph import RouteGraph
+
     kinds = frozenset(a.strip() for a in avoid.split(",") if a.strip())
-    database = Database.open(get_settings())
-    graphs = RouteGraph(database, background=False)  # one search: no landmarks to wait for
-    try:
-        with database.read() as session:
-            answer = routes.route(
-                session,
-                graphs,
-                start,
-                end,
-                Constraints(step_free=step_free, avoid=kinds, max_hops=max_hops),
-                k=k,
-            )
-    except LomError as exc:
-        fail(exc)
-    finally:
-        graphs.close()
-        database.dispose()
+    with database() as opened:
+        graphs = RouteGraph(opened, background=False)  # one search: no landmarks to wait for
+        try:
+            with opened.read() as session:
+                answer = routes.route(
+                    session,
+                    graphs,
+                    start,
+                    end,
+                    Constraints(step_free=step_free, avoid=kinds, max_hops=max_hops),
+                    k=k,
+                )
+        except LomError as exc:
+            fail(exc)
+        finally:
+            graphs.close()
     if as_json:
         typer.echo(answer.model_dump_json(indent=2))
         return
@@ -68,19 +68,21 @@ def route(
 
 
 def _send(task: AgentTask, as_json: bool) -> None:
+    from lom.access import SYSTEM
+    from storage import agents
+    from storage.agents import AgentJobs
+
     settings = get_settings()
-    database = Database.open(settings)
-    jobs = AgentJobs(database, max_budget=settings.agent_max_budget)
     try:
-        with database.write() as session:
-            job_id, _ = jobs.submit(session, task, sender=SYSTEM)  # the server's own job
-        jobs.start(job_id, task, task.budget or settings.agent_max_budget, reach=SYSTEM.reach)
-        with database.read() as session:
-            job = agents.get(session, job_id, SYSTEM)
+        with database() as opened:
+            jobs = AgentJobs(opened, max_budget=settings.agent_max_budget)
+            with opened.write() as session:
+                job_id, _ = jobs.submit(session, task, sender=SYSTEM)  # the server's own job
+            jobs.start(job_id, task, task.budget or settings.agent_max_budget, reach=SYSTEM.reach)
+            with opened.read() as session:
+                job = agents.get(session, job_id, SYSTEM)
     except LomError as exc:
         fail(exc)
-    finally:
-        database.dispose()
     _report(job, as_json)
 
 
@@ -134,6 +136,8 @@ def agent_route(
 
 
 def _task(task: str, start: str, budget: int | None, step_free: bool, **target: str) -> AgentTask:
+    from lom.agents import AgentTask
+
     body = {"task": task, "from": start, "budget": budget, "step_free": step_free, **target}
     try:
         return AgentTask.model_validate(body)

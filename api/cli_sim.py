@@ -5,21 +5,17 @@ from __future__ import annotations
 import json
 from enum import StrEnum
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
-from rich.console import Console
 
-from api.cli_mesh import fail
+from api.cli_common import database, err, fail
 from lom.errors import LomError
-from sim_bridge import experiments, report
-from sim_bridge.sim.run import NodeSpec
-from sim_bridge.specs import robot_specs
-from storage.config import get_settings
-from storage.db import Database
+
+if TYPE_CHECKING:
+    from sim_bridge.sim.run import NodeSpec
 
 app = typer.Typer(help="ELMA's simulation, offline.", no_args_is_help=True)
-err = Console(stderr=True)
 
 
 class Experiment(StrEnum):
@@ -43,16 +39,16 @@ def experiment(
     steps: Annotated[int, typer.Option(min=50, max=5000, help="Learning: steps a seed")] = 1000,
 ) -> None:
     """Rerun one of the chapter's experiments and write its JSON (and report)."""
+    from sim_bridge import experiments, report
+    from sim_bridge.specs import robot_specs
+
     specs: list[NodeSpec] = []
     if which != Experiment.learning:
-        database = Database.open(get_settings())
         try:
-            with database.read() as session:
+            with database() as opened, opened.read() as session:
                 specs = robot_specs(session, robot)
         except LomError as exc:
             fail(exc)
-        finally:
-            database.dispose()
     try:
         if which == Experiment.gait:
             result = experiments.gait(lambda: specs, seconds)

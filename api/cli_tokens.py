@@ -9,17 +9,13 @@ from pydantic import ValidationError
 from rich.console import Console
 from rich.table import Column, Table
 
-from api.cli_mesh import fail
+from api.cli_common import database, err, fail
 from lom.access import Scope, TokenCreate
 from lom.errors import LomError, from_validation
-from storage import tokens
 from storage.config import get_settings
-from storage.db import Database
-from storage.types import utcnow
 
 app = typer.Typer(help="API tokens.", no_args_is_help=True)
 out = Console()
-err = Console(stderr=True)
 
 
 @app.command("create")
@@ -40,12 +36,11 @@ def create(
         spec = TokenCreate(name=name, scopes=scope, node_prefixes=prefix or [], sites=site or [])
     except ValidationError as exc:
         fail(from_validation(exc))
-    database = Database.open(get_settings())
-    try:
-        with database.write() as session:
-            made = tokens.create(session, spec, utcnow())
-    finally:
-        database.dispose()
+    from storage import tokens
+    from storage.types import utcnow
+
+    with database() as opened, opened.write() as session:
+        made = tokens.create(session, spec, utcnow())
     err.print(
         f"token {made.id} ({', '.join(made.scopes)}) for {made.name};"
         " keep it, it is not shown again:"
@@ -56,12 +51,10 @@ def create(
 @app.command("list")
 def list_(revoked: Annotated[bool, typer.Option(help="Revoked ones too")] = False) -> None:
     """The tokens: id, name, scopes, reach, when made, revoked."""
-    database = Database.open(get_settings())
-    try:
-        with database.read() as session:
-            found = tokens.list_tokens(session, revoked=revoked)
-    finally:
-        database.dispose()
+    from storage import tokens
+
+    with database() as opened, opened.read() as session:
+        found = tokens.list_tokens(session, revoked=revoked)
     table = Table("name", "scopes", "reaches", "created", "revoked")
     table.columns.insert(0, Column("id", no_wrap=True, min_width=12))  # copied into revoke
     for t in found:
@@ -82,34 +75,35 @@ def revoke(
     token_id: Annotated[str, typer.Argument(help="The token's id (lom token list)")],
 ) -> None:
     """Revoke a token; servers refuse it within LOM_TOKEN_CACHE_S."""
-    database = Database.open(get_settings())
+    from storage import tokens
+    from storage.types import utcnow
+
     try:
-        with database.write() as session:
+        with database() as opened, opened.write() as session:
             tokens.revoke(session, token_id, utcnow())
     except LomError as exc:
         fail(exc)
-    finally:
-        database.dispose()
     err.print(f"revoked {token_id}")
 
 
 @app.command("first-admin")
 def first_admin() -> None:
     """On a server with no tokens at all, make a local admin token and print it (make run)."""
+    from storage import tokens
+    from storage.types import utcnow
+
     settings = get_settings()
-    database = Database.open(settings)
-    try:
-        with database.write() as session:
-            if tokens.count(session):
-                err.print("tokens exist already; `lom token create NAME -s admin` makes another")
-                return
-            made = tokens.create(
-                session, TokenCreate(name="local admin (make run)", scopes=[Scope.admin]), utcnow()
-            )
-    finally:
-        database.dispose()
+    with database() as opened, opened.write() as session:
+        if tokens.count(session):
+            err.print("tokens exist already; `lom token create NAME -s admin` makes another")
+            return
+        made = tokens.create(
+            session, TokenCreate(name="local admin (make run)", scopes=[Scope.admin]), utcnow()
+        )
     err.print("the local admin token, shown this once (send it as 'Authorization: Bearer …'):")
     print(made.token)
-    err.print(
-        f"the viewer with it: http://{settings.host}:{settings.port}/viewer/#token={made.token}"
+    err.print(  # one line, never wrapped: it is copied whole
+        f"the viewer with it: http://{settings.host}:{settings.port}/viewer/#token={made.token}",
+        soft_wrap=True,
+        highlight=False,
     )

@@ -43,6 +43,14 @@ def _json_loads(value: Any) -> Any:
     return orjson.loads(value) if isinstance(value, str | bytes) else value
 
 
+def sqlite_file(database_url: str) -> Path | None:
+    """The file a SQLite URL names (None: another database, or SQLite in memory)."""
+    url = make_url(database_url)
+    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
+        return Path(str(url.database))
+    return None
+
+
 def make_engine(settings: Settings, **kwargs: Any) -> Engine:
     """Create the engine for ``settings.database_url``.
 
@@ -56,8 +64,8 @@ def make_engine(settings: Settings, **kwargs: Any) -> Engine:
         kwargs.setdefault("pool_size", settings.db_pool_size)
         kwargs.setdefault("pool_pre_ping", True)
         return create_engine(url, **kwargs)
-    if url.database and url.database != ":memory:":
-        Path(url.database).parent.mkdir(parents=True, exist_ok=True)
+    if (path := sqlite_file(settings.database_url)) is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
     engine = create_engine(url, **kwargs)
     _configure_sqlite(engine, settings.sqlite_busy_timeout_ms)
     return engine

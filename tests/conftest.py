@@ -65,13 +65,18 @@ def _postgres_reachable() -> str | None:
 
 
 @contextmanager
-def fresh_database_url(backend: str, tmp: Path) -> Iterator[str]:
-    """A migrated, empty database for ``backend``; removed afterwards."""
+def fresh_database_url(backend: str, tmp: Path, *, migrated: bool = True) -> Iterator[str]:
+    """A migrated, empty database for ``backend``; removed afterwards.
+
+    Not ``migrated``: a PostgreSQL schema holding no table, or a SQLite file
+    not yet made.
+    """
     if backend == "sqlite":
         url = f"sqlite:///{tmp / 'lom.db'}"
-        engine = make_engine(Settings(database_url=url))
-        upgrade(engine)
-        engine.dispose()
+        if migrated:
+            engine = make_engine(Settings(database_url=url))
+            upgrade(engine)
+            engine.dispose()
         yield url
         return
     problem = _postgres_reachable()
@@ -87,9 +92,10 @@ def fresh_database_url(backend: str, tmp: Path) -> Iterator[str]:
         conn.execute(text(f'CREATE SCHEMA "{schema}"'))
     url = make_url(PG_ADMIN_URL).update_query_dict({"options": f"-csearch_path={schema}"})
     rendered = url.render_as_string(hide_password=False)
-    engine = make_engine(Settings(database_url=rendered))
-    upgrade(engine)
-    engine.dispose()
+    if migrated:
+        engine = make_engine(Settings(database_url=rendered))
+        upgrade(engine)
+        engine.dispose()
     try:
         yield rendered
     finally:

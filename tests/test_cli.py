@@ -1,6 +1,8 @@
 """The lom command, against a real database of each kind."""
 
 import json
+import subprocess
+import sys
 
 from typer.testing import CliRunner
 
@@ -48,3 +50,45 @@ def test_missing_node_and_bad_file_fail_cleanly(cli_db, tmp_path):
     not_json = tmp_path / "not.json"
     not_json.write_text("{nodes")
     assert run("import", str(not_json)).exit_code == 1
+
+
+def test_version_and_a_quick_start():
+    from importlib.metadata import version
+
+    shown = run("--version")
+    assert shown.exit_code == 0
+    assert shown.output.strip() == f"lom {version('lom-server')}"
+    # what `lom --help` and the HTTP commands load: no database, 3D, plot or numba library
+    probe = "import sys, api.cli; print(sorted(m for m in HEAVY if m in sys.modules))"
+    loaded = subprocess.run(
+        [sys.executable, "-c", f"HEAVY = {HEAVY!r}; {probe}"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert loaded.stdout.strip() == "[]"
+
+
+HEAVY = ("sqlalchemy", "numba", "trimesh", "matplotlib", "numpy", "fastapi", "uvicorn", "scipy")
+
+
+def test_a_database_without_its_schema_is_named_in_one_line(backend, tmp_path, monkeypatch):
+    from storage.config import get_settings
+    from tests.conftest import fresh_database_url
+
+    with fresh_database_url(backend, tmp_path, migrated=False) as url:
+        monkeypatch.setenv("LOM_DATABASE_URL", url)
+        get_settings.cache_clear()
+        try:
+            for args in (("nodes", "list"), ("token", "first-admin"), ("serve",)):
+                refused = run(*args)
+                assert refused.exit_code == 2, refused.output
+                assert "run `lom db upgrade` first" in refused.output
+                assert len(refused.output.strip().splitlines()) == 1
+                assert "Traceback" not in refused.output
+            if backend == "sqlite":
+                assert not list(tmp_path.iterdir())  # no empty file made on the way
+            assert run("db", "upgrade").exit_code == 0
+            assert run("nodes", "list").exit_code == 0
+        finally:
+            get_settings.cache_clear()
