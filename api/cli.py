@@ -70,10 +70,9 @@ def serve(
     run ``lom db upgrade``; one that does not answer yet is waited for (the
     API answers 503 meanwhile).
     """
-    import uvicorn
     from sqlalchemy.exc import OperationalError
 
-    from api import server
+    from api import logs, server
 
     settings = get_settings()
     try:
@@ -81,27 +80,7 @@ def serve(
             pass
     except OperationalError:
         pass  # away: the server starts, answers 503 and connects when it comes
-    base = uvicorn.config.LOGGING_CONFIG  # uvicorn's own, with our access logger added
-    config = {
-        **base,
-        "formatters": {**base["formatters"], "access_json": {"format": "%(message)s"}},
-        "handlers": {
-            **base["handlers"],
-            "access_json": {
-                "class": "logging.StreamHandler",
-                "formatter": "access_json",
-                "stream": "ext://sys.stdout",
-            },
-        },
-        "loggers": {
-            **base["loggers"],
-            "lom.access": {
-                "handlers": ["access_json"] if settings.access_log else [],
-                "level": "INFO" if settings.access_log else "WARNING",
-                "propagate": False,
-            },
-        },
-    }
+    config = logs.logging_config(settings.log_format, access_log=settings.access_log)
     server.run(server.build(settings, host=host, port=port, workers=workers, log_config=config))
 
 

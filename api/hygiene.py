@@ -19,10 +19,11 @@ import secrets
 import time
 from typing import Final
 
-import orjson
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-log = logging.getLogger("lom.access")
+from api.logs import ACCESS_LOGGER
+
+log = logging.getLogger(ACCESS_LOGGER)
 REQUEST_ID: Final = re.compile(rb"^[A-Za-z0-9._:-]{1,64}$")
 SECURITY_HEADERS: Final = (
     ("X-Content-Type-Options", "nosniff"),
@@ -104,17 +105,20 @@ class Hygiene:
         finally:
             if log.isEnabledFor(logging.INFO):
                 client = scope.get("client")
+                fields = {
+                    "request_id": request_id,
+                    "method": scope["method"],
+                    "path": redacted(path),
+                    "query": scope.get("query_string", b"").decode("latin-1") or None,
+                    "status": status,
+                    "ms": round((time.perf_counter() - started) * 1e3, 2),
+                    "client": client[0] if client else None,
+                }
+                # api.logs renders the fields as JSON or text (LOM_LOG_FORMAT)
                 log.info(
-                    orjson.dumps(
-                        {
-                            "request_id": request_id,
-                            "method": scope["method"],
-                            "path": redacted(path),
-                            "query": scope.get("query_string", b"").decode("latin-1") or None,
-                            "status": status,
-                            "ms": round((time.perf_counter() - started) * 1e3, 2),
-                            "client": client[0] if client else None,
-                        }
-                    ).decode(),
-                    extra={"request_id": request_id},
+                    "%s %s %s",
+                    fields["method"],
+                    fields["path"],
+                    status,
+                    extra={"request_id": request_id, "access": fields},
                 )

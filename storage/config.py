@@ -189,9 +189,13 @@ class Settings(BaseSettings):
     rate_burst: Annotated[
         int, Field(ge=1, description="Requests a token may make at once above its rate")
     ] = 400
-    access_log: Annotated[
-        bool, Field(description="One JSON line per request on stdout (lom serve)")
-    ] = True
+    access_log: Annotated[bool, Field(description="One line per request on stdout (lom serve)")] = (
+        True
+    )
+    log_format: Annotated[
+        Literal["json", "text"],
+        Field(description="lom serve's log lines: JSON objects or plain text, each timed"),
+    ] = "json"
     telemetry: Annotated[
         bool,
         Field(description="FastAPI's OpenTelemetry spans and metrics (~50 µs a request)"),

@@ -1,6 +1,5 @@
 """Request ids, security headers, access-log lines, CORS off by default, no tracebacks."""
 
-import json
 import logging
 
 import httpx
@@ -8,6 +7,7 @@ import pytest
 
 from api.deps import get_route_graph
 from api.hygiene import API_POLICY, VIEWER_POLICY, redacted
+from api.logs import FORMATTERS
 from api.main import create_app
 from storage.config import Settings
 from tests.factories import create, node
@@ -42,10 +42,10 @@ async def test_a_plain_client_request_id_is_kept(client, given, kept):
     assert (response.headers["x-request-id"] == given) is kept
 
 
-async def test_each_request_logs_one_json_line(client, caplog):
+async def test_each_request_logs_one_line_with_its_fields(client, caplog):
     with caplog.at_level(logging.INFO, logger="lom.access"):
         response = await client.get("/nodes?limit=2", headers={"X-Request-ID": "find-me"})
-    lines = [json.loads(r.getMessage()) for r in caplog.records if r.name == "lom.access"]
+    lines = [r.access for r in caplog.records if r.name == "lom.access"]  # api.logs renders
     assert len(lines) == 1
     line = lines[0]
     assert line["request_id"] == "find-me" == response.headers["x-request-id"]
@@ -107,7 +107,8 @@ async def test_no_log_line_holds_a_whole_session_or_upload_id(client, caplog):
         )
         upload = created.headers["location"].removeprefix("/api/v1")
         assert (await client.head(upload, headers=TUS)).status_code == 200
-    lines = [json.loads(r.getMessage()) for r in caplog.records if r.name == "lom.access"]
+    records = [r for r in caplog.records if r.name == "lom.access"]
+    lines = [r.access for r in records]
     sid = url.rsplit("/", 1)[1]
     assert [line["path"] for line in lines[1:4]] == [
         f"/api/v1/nodes/{a['id']}/files/2/sessions/{sid[:8]}…{tail}"
@@ -116,8 +117,10 @@ async def test_no_log_line_holds_a_whole_session_or_upload_id(client, caplog):
     assert lines[3]["query"] == "discard=true"
     uid = upload.rsplit("/", 1)[1]
     assert lines[-1]["path"] == f"/api/v1/nodes/{a['id']}/uploads/{uid[:8]}…"
-    assert sid not in caplog.text
-    assert uid not in caplog.text
+    for formatter in FORMATTERS.values():  # nor any line either format writes
+        written = "\n".join(formatter().format(r) for r in records)
+        assert sid not in written
+        assert uid not in written
 
 
 async def test_a_bug_is_a_500_problem_without_a_traceback(app):

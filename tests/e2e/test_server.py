@@ -181,3 +181,33 @@ def test_a_connection_and_a_rename_of_its_target_never_both_win(server):
             statuses = (renamed.result(), connected.result())
         assert not (statuses[0] == 200 and statuses[1] == 201), statuses
         assert all(s in (200, 201, 409, 422) for s in statuses), statuses
+
+
+def test_the_access_log_in_either_format_carries_time_and_level(backend, tmp_path):
+    import json
+    import re
+    import time
+
+    from tests.e2e.conftest import seeded_database, serving
+
+    with seeded_database(backend, tmp_path) as url:
+        for log_format in ("json", "text"):
+            with serving(url, LOM_ACCESS_LOG="true", LOM_LOG_FORMAT=log_format) as base:
+                httpx.get(f"{base}/api/v1/health", headers={"X-Request-ID": "probe-1"})
+                time.sleep(0.2)
+                lines = [line for line in base.output.read_text().splitlines() if "probe-1" in line]
+            assert len(lines) == 1, lines
+            if log_format == "json":
+                line = json.loads(lines[0])
+                assert (line["level"], line["path"], line["status"]) == (
+                    "INFO",
+                    "/api/v1/health",
+                    200,
+                )
+                assert line["time"].endswith("Z")
+            else:
+                assert re.fullmatch(
+                    r"\S+Z INFO lom\.access GET /api/v1/health 200 [\d.]+ ms 127\.0\.0\.1 "
+                    r"id=probe-1",
+                    lines[0],
+                )
