@@ -8,7 +8,7 @@ to the server's record.  The line keeps only the first characters of a
 transfer session's or tus upload's id (:func:`redacted`): the id is what
 an anonymous opener proves itself with.  Content-Security-Policy is strict for the API
 (JSON needs none of it; ``sandbox`` for the files), the viewer's own for ``/viewer``,
-and left off the OpenAPI pages, which load FastAPI's Swagger UI from its CDN.
+and the docs pages' own, which lets them load from this server alone.
 """
 
 from __future__ import annotations
@@ -40,7 +40,15 @@ VIEWER_POLICY: Final = (
     "form-action 'self'; frame-ancestors 'none'"
 )
 DOC_PAGES: Final = ("/docs", "/redoc")
-POLICY_BYTES: Final = {p: p.encode() for p in (API_POLICY, VIEWER_POLICY)}
+DOCS_POLICY: Final = (
+    "default-src 'self'; img-src 'self' data:; connect-src 'self'; "
+    "style-src 'self' 'unsafe-inline'; script-src 'self' 'unsafe-inline'; "
+    "worker-src 'self' blob:; object-src 'none'; base-uri 'none'; frame-ancestors 'none'"
+)
+"""Swagger UI and ReDoc from this server only (api.docs_pages): Swagger UI starts from an
+inline script, both style inline, ReDoc searches in a blob worker; nothing from elsewhere,
+not even the logo ReDoc would fetch from its CDN."""
+POLICY_BYTES: Final = {p: p.encode() for p in (API_POLICY, VIEWER_POLICY, DOCS_POLICY)}
 KEPT_ID_CHARS: Final = 8
 """Of a session's, upload's or agent job's id, what the access log keeps: enough to match
 lines up.  An anonymous caller's id is its only key, so the rest is not written down."""
@@ -54,11 +62,11 @@ def redacted(path: str) -> str:
     return _OPENED_ID.sub(r"\1…", path, count=1)
 
 
-def policy_for(path: str) -> str | None:
+def policy_for(path: str) -> str:
     if path.startswith("/viewer"):
         return VIEWER_POLICY
     if path.startswith(DOC_PAGES):
-        return None
+        return DOCS_POLICY
     return API_POLICY
 
 
@@ -67,8 +75,7 @@ def headers_for(path: str, request_id: str | None) -> dict[str, str]:
     found = dict(SECURITY_HEADERS)
     if request_id:
         found["X-Request-ID"] = request_id
-    if (policy := policy_for(path)) is not None:
-        found["Content-Security-Policy"] = policy
+    found["Content-Security-Policy"] = policy_for(path)
     return found
 
 
@@ -88,9 +95,11 @@ class Hygiene:
         policy = policy_for(path)
         status = 500  # what the log says if the app never starts a response
 
-        extra = [(b"x-request-id", request_id.encode()), *STATIC]
-        if policy is not None:
-            extra.append((b"content-security-policy", POLICY_BYTES[policy]))
+        extra = [
+            (b"x-request-id", request_id.encode()),
+            *STATIC,
+            (b"content-security-policy", POLICY_BYTES[policy]),
+        ]
 
         async def stamped(message: Message) -> None:
             nonlocal status

@@ -17,7 +17,7 @@ from sqlalchemy.exc import OperationalError
 from starlette.middleware.cors import CORSMiddleware
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from api import errors, viewer_app
+from api import docs_pages, errors, openapi, viewer_app
 from api.auth import Authenticate, document_anonymous_reads
 from api.fast_paths import FastPaths
 from api.hygiene import Hygiene
@@ -184,6 +184,8 @@ def create_app(
         version="0.1.0",
         summary="Local Object Models of the nodes of a control network",
         lifespan=lifespan,
+        docs_url=None,  # api.docs_pages serves them, with their assets from this server
+        redoc_url=None,
     )
     app.state.settings = config
     # the routes viewers poll come first: matching is a scan in this order
@@ -207,6 +209,7 @@ def create_app(
         tokens,
     ):
         app.include_router(module.router, prefix=API_PREFIX, responses=ERRORS)
+    docs_pages.add(app)
     app.add_route(viewer_app.PREFIX, viewer_app.to_viewer, include_in_schema=False)
     app.mount(viewer_app.PREFIX, viewer_app.viewer(config.viewer_dir), name="viewer")
     app.add_middleware(TusResumableHeader, prefix=API_PREFIX)
@@ -238,6 +241,7 @@ def create_app(
         )
     if not config.reads_need_token:
         document_anonymous_reads(app)
+    openapi.serve_whole(app)
     app.add_middleware(NotReady, prefix=API_PREFIX, retry_after_s=1)
     app.add_middleware(Hygiene)  # outermost: every answer gets its headers and log line
     errors.register(app)

@@ -24,3 +24,14 @@ await build({
 });
 await copyFile(join(here, "index.html"), join(out, "index.html"));
 await copyFile(join(here, "style.css"), join(out, "assets", "style.css"));
+
+// the API docs' pages (/docs, /redoc) load these from the server itself, never a CDN
+await mkdir(join(out, "docs"), { recursive: true });
+for (const [from, name] of [
+  ["node_modules/swagger-ui-dist/swagger-ui-bundle.js", "swagger-ui-bundle.js"],
+  ["node_modules/swagger-ui-dist/swagger-ui.css", "swagger-ui.css"],
+  ["node_modules/swagger-ui-dist/favicon-32x32.png", "favicon.png"],
+  ["node_modules/redoc/bundles/redoc.standalone.js", "redoc.standalone.js"],
+]) {
+  await copyFile(from, join(out, "docs", name));
+}

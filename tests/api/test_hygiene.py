@@ -6,7 +6,7 @@ import httpx
 import pytest
 
 from api.deps import get_route_graph
-from api.hygiene import API_POLICY, VIEWER_POLICY, redacted
+from api.hygiene import API_POLICY, DOCS_POLICY, VIEWER_POLICY, redacted
 from api.logs import FORMATTERS
 from api.main import create_app
 from storage.config import Settings
@@ -31,7 +31,7 @@ async def test_every_answer_has_a_request_id_and_security_headers(client):
     viewer = await client.get("http://lom.test/viewer/")
     assert viewer.headers["content-security-policy"] == VIEWER_POLICY
     docs = await client.get("http://lom.test/docs")
-    assert "content-security-policy" not in docs.headers  # Swagger UI comes from its CDN
+    assert docs.headers["content-security-policy"] == DOCS_POLICY  # from this server alone
 
 
 @pytest.mark.parametrize(
