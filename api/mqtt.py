@@ -299,7 +299,7 @@ class Bridge:
         with self.database.write() as session:
             require_nodes(session, principal, {"node": node})
             written, tag = variables.write_input(
-                session, node, name, value, if_match=None, actor=principal
+                session, node, name, value, if_match=None, actor=principal, source="mqtt"
             )
         return {
             "ok": True,

@@ -62,7 +62,7 @@ def main() -> None:
             with database.write() as session:
                 for node, values in frame_values(k).items():
                     if node != "elma-head":  # the brain's inputs arrive by delivery
-                        variables.report_outputs(session, node, values)
+                        variables.report_outputs(session, node, values, source="sim")
 
         timings = {}
         for name, write in (("ours", ours), ("peer", peer)):

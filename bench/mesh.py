@@ -187,6 +187,7 @@ def _walk(db: str, stop: Any, moves: Any) -> None:
                 session,
                 f"elma-leg-{leg}",
                 {"nvoAlphaPos": 30 * math.sin(phase), "nvoBetaPos": 20 * math.cos(phase)},
+                source="sim",
             )
         with moves.get_lock():
             moves.value += 1

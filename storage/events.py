@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 from sqlalchemy import Table, event, func, insert, select
 from sqlalchemy.orm import Session
@@ -52,6 +52,9 @@ def run_topic(run_id: str) -> str:
 
 
 TOKENS = "tokens"
+WriteSource = Literal["rest", "mqtt", "sim"]
+"""How a network variable's value came, in its ``nv`` event: an API call, a message to the
+MQTT bridge, or a simulation's frame."""
 
 
 @dataclass(frozen=True, slots=True)

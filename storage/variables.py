@@ -20,6 +20,7 @@ from lom.access import SYSTEM, Principal
 from lom.errors import Forbidden, Invalid, NotFound, ReadOnly
 from lom.node import NodeCreate
 from storage import events, nodes, rows
+from storage.events import WriteSource
 from storage.types import utcnow
 
 MAX_HOPS = 64
@@ -53,13 +54,15 @@ def write_input(
     *,
     if_match: frozenset[str] | None,
     actor: Principal,
+    source: WriteSource,
 ) -> tuple[dict[str, Any], str]:
     """Set input ``name`` of ``node_id`` and deliver it along its connections.
 
     Returns the variable as stored, with the variables the value reached, and
     the node's new ETag.  ``actor`` writes every node the value reaches: a
     limited one whose value would leave its reach is refused, and nothing is
-    written.
+    written.  ``source`` is how the value came, as the ``nv`` events (and the
+    MQTT bridge's republished values) say.
     """
     nv, _ = get_variable(session, node_id, name)
     if nv["direction"] != "in":
@@ -67,14 +70,18 @@ def write_input(
             f"{name} is an output of {node_id!r}; only the node itself updates it", loc=("name",)
         )
     checked = _checked(nv, value, ("value",))
-    stored_nv, tag = _set_values(session, node_id, {name: checked}, if_match=if_match, actor=actor)[
-        name
-    ]
-    delivered = _deliver(session, node_id, name, stored_nv["connections"], checked, actor)
+    stored_nv, tag = _set_values(
+        session, node_id, {name: checked}, if_match=if_match, actor=actor, source=source
+    )[name]
+    delivered = _deliver(
+        session, node_id, name, stored_nv["connections"], checked, actor, source=source
+    )
     return {**stored_nv, "delivered_to": delivered}, tag
 
 
-def report_outputs(session: Session, node_id: str, values: Mapping[str, Any]) -> str:
+def report_outputs(
+    session: Session, node_id: str, values: Mapping[str, Any], *, source: WriteSource
+) -> str:
     """The node reports new values of its outputs (a servo's position, a sensor's reading).
 
     Each is checked against its type, the node is saved once, and each value
@@ -92,9 +99,17 @@ def report_outputs(session: Session, node_id: str, values: Mapping[str, Any]) ->
             raise ReadOnly(f"{name} is an input; the network writes it", loc=(name,))
         checked[name] = _checked(nv, value, (name,))
     if checked:
-        written = _set_values(session, node_id, checked, if_match=None, actor=SYSTEM)
+        written = _set_values(session, node_id, checked, if_match=None, actor=SYSTEM, source=source)
         for name, (stored_nv, _) in written.items():
-            _deliver(session, node_id, name, stored_nv["connections"], checked[name], SYSTEM)
+            _deliver(
+                session,
+                node_id,
+                name,
+                stored_nv["connections"],
+                checked[name],
+                SYSTEM,
+                source=source,
+            )
     # read last: a connection may lead back to this node
     return nodes.find(session, node_id).etag
 
@@ -111,6 +126,8 @@ def _deliver(
     links: list[dict[str, str]],
     value: Any,
     actor: Principal,
+    *,
+    source: WriteSource,
 ) -> list[dict[str, str]]:
     """Pass ``value`` hop by hop along the connections from ``node_id``/``name``.
 
@@ -138,7 +155,7 @@ def _deliver(
                 loc=("value",),
             )
         written, _ = _set_values(
-            session, target_node, {target_nv: value}, if_match=None, actor=actor
+            session, target_node, {target_nv: value}, if_match=None, actor=actor, source=source
         )[target_nv]
         delivered.append({"node": target_node, "nv": target_nv})
         for link in written["connections"]:
@@ -153,6 +170,7 @@ def _set_values(
     *,
     if_match: frozenset[str] | None,
     actor: Principal,
+    source: WriteSource,
 ) -> dict[str, tuple[dict[str, Any], str]]:
     """Set variables of one node in one save: each as stored, with the node's new ETag."""
     stored = nodes.lock_for_write(session, node_id, if_match)
@@ -175,7 +193,7 @@ def _set_values(
         session,
         events.node_topic(node_id),
         "nv",
-        {"node": node_id, "values": {node_id: dict(values)}, "source": "rest"},
+        {"node": node_id, "values": {node_id: dict(values)}, "source": source},
     )
     tag = nodes.etag(public.revision, public.created_at)
     out = {}

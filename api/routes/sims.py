@@ -186,7 +186,9 @@ async def set_lesion(
 
     def write() -> None:
         with database.write() as session:
-            variables.write_input(session, node, "nviGroundOvr", value, if_match=None, actor=caller)
+            variables.write_input(
+                session, node, "nviGroundOvr", value, if_match=None, actor=caller, source="rest"
+            )
 
     await to_thread.run_sync(write)
     return await runs.get(run_id)  # the write reaches the run as an event, before its next step

@@ -54,6 +54,6 @@ def write_variable(
     A simulation running the node gets it too (as an event, whichever process leads it), as
     a tool on its network would send it: writing a leg's ``nviGroundOvr`` induces a lesion."""
     written, tag = variables.write_input(
-        session, node_id, name, body.value, if_match=if_match, actor=caller
+        session, node_id, name, body.value, if_match=if_match, actor=caller, source="rest"
     )
     return json_body(written, tag)

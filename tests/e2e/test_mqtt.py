@@ -130,7 +130,7 @@ def test_a_set_message_lesions_a_leg_as_the_rest_write_would(bridged):
             assert answer["ok"] is True
             assert answer["value"] == {"value": 0.0, "state": 0}
             _, published, _ = broker.wait(
-                lambda t, p, c: t != reply and p["source"] == "rest", "the value published"
+                lambda t, p, c: t != reply and p["source"] == "mqtt", "the value published"
             )
             assert published["value"] == {"value": 0.0, "state": 0}
             stepped = api.post(f"/sims/{run}/step", json={"ticks": 50}).json()

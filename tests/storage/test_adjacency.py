@@ -69,7 +69,13 @@ def test_other_changes_leave_it_alone(session):
     )
     before = adjacency.revision(session)
     variables.write_input(
-        session, "lamp", "nviOn", {"value": 100, "state": 1}, if_match=None, actor=SYSTEM
+        session,
+        "lamp",
+        "nviOn",
+        {"value": 100, "state": 1},
+        if_match=None,
+        actor=SYSTEM,
+        source="rest",
     )
     nodes.patch_node(session, "lamp", {"name": "Reading lamp"}, if_match=None, actor=SYSTEM)
     assert adjacency.changes_since(session, before) == (before, set())

@@ -28,7 +28,9 @@ def seeded(database, app):
 def _set_angles(database, node_id: str, alpha: float, beta: float) -> None:
     """The leg reports new servo positions, as the simulation will."""
     with database.write() as s:
-        variables.report_outputs(s, node_id, {"nvoAlphaPos": alpha, "nvoBetaPos": beta})
+        variables.report_outputs(
+            s, node_id, {"nvoAlphaPos": alpha, "nvoBetaPos": beta}, source="sim"
+        )
 
 
 def _local(node: pygltflib.Node) -> np.ndarray:

@@ -184,7 +184,7 @@ async def test_a_node_reports_its_outputs_checked_and_delivered(client, database
         ],
     )
     with database.write() as s:
-        tag = variables.report_outputs(s, source["id"], {"nvoLevel": 12.345})
+        tag = variables.report_outputs(s, source["id"], {"nvoLevel": 12.345}, source="rest")
     got = await client.get(f"/nodes/{source['id']}/nv/nvoLevel")
     assert got.json()["value"] == pytest.approx(12.34)  # quantised to the type's 0.02
     assert got.headers["etag"] == f'"{tag}"'
@@ -198,6 +198,6 @@ async def test_a_node_reports_its_outputs_checked_and_delivered(client, database
         ({"nope": 1}, "nope"),
     ):
         with pytest.raises(LomError) as refused, database.write() as s:
-            variables.report_outputs(s, source["id"], bad)
+            variables.report_outputs(s, source["id"], bad, source="rest")
         assert refused.value.issues[0].loc[0] == field
     assert snapshot() == before
