@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import base64
 import hashlib
+import math
 import os
 import time
 from email.utils import parsedate_to_datetime
@@ -252,6 +253,8 @@ def _wait(response: httpx.Response) -> None:
             seconds = parsedate_to_datetime(value).timestamp() - time.time()
         except (TypeError, ValueError):
             seconds = 1.0
+    if not math.isfinite(seconds):
+        seconds = 1.0
     time.sleep(min(max(seconds, 0.0), LONGEST_WAIT_S))
 
 
