@@ -8,6 +8,7 @@ VIEWER := var/viewer/index.html
 VIEWER_SOURCES := $(wildcard api/viewer/*.html api/viewer/*.css api/viewer/*.mjs api/viewer/src/*.js)
 BROWSERS := /usr/bin/chromium /usr/bin/firefox-esr /usr/bin/Xvfb
 KERNELS := lom/routing/__pycache__/.kernels-stamp
+OPENAPI_CLIENT := .venv-openapi-client/bin/openapi-python-client
 
 .PHONY: run test lint bench bench-smoke clean
 
@@ -22,6 +23,13 @@ $(STAMP): pyproject.toml
 $(KERNELS): $(STAMP) lom/routing/kernels.py
 	$(BIN)/python -c 'from storage.route_graph import warm_kernels; warm_kernels()'
 	touch $(KERNELS)
+
+# openapi-python-client, which tests/e2e/test_generated_client.py generates a client with, in
+# a venv of its own: it pins httpx and typer below the versions the project uses
+$(OPENAPI_CLIENT): tests/e2e/openapi-client-requirements.txt
+	test -x .venv-openapi-client/bin/python || $(PYTHON) -m venv .venv-openapi-client
+	.venv-openapi-client/bin/python -m pip install --quiet -r $<
+	touch $(OPENAPI_CLIENT)
 
 # the Node tools the tests use (the Khronos glTF validator), pinned by package-lock.json
 $(NODE_STAMP): package.json package-lock.json
@@ -46,7 +54,7 @@ run: $(STAMP) $(KERNELS) $(VIEWER)  ## migrate, seed the ELMA demo on an empty d
 	$(BIN)/lom token first-admin
 	$(BIN)/lom serve
 
-test: $(STAMP) $(KERNELS) $(NODE_STAMP) $(VIEWER) $(BROWSERS)  ## the whole suite, on SQLite and (when reachable, required in CI) PostgreSQL
+test: $(STAMP) $(KERNELS) $(OPENAPI_CLIENT) $(NODE_STAMP) $(VIEWER) $(BROWSERS)  ## the whole suite, on SQLite and (when reachable, required in CI) PostgreSQL
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
 
 lint: $(STAMP)
@@ -67,4 +75,4 @@ bench-smoke: $(STAMP) $(KERNELS)  ## every bench/ script at tiny sizes, so none 
 	set -e; for b in $(BENCHES); do echo "== bench/$$b.py --smoke"; $(BIN)/python bench/$$b.py --smoke; done
 
 clean:
-	rm -rf $(VENV) node_modules var .pytest_cache .mypy_cache .ruff_cache *.egg-info
+	rm -rf $(VENV) .venv-openapi-client node_modules var .pytest_cache .mypy_cache .ruff_cache *.egg-info

@@ -23,6 +23,7 @@ from starlette.responses import Response
 
 from api import hygiene
 from api.problems import field_name, problem
+from api.routes import allowed
 from lom import errors
 from lom.errors import Issue, Loc
 
@@ -144,14 +145,17 @@ def _detail(issues: Sequence[Issue], where: set[Any], fallback: str) -> str:
 
 async def http_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, StarletteHTTPException)
+    headers = dict(exc.headers or {})
     if exc.status_code == 304:
-        return Response(status_code=304, headers=dict(exc.headers or {}))
+        return Response(status_code=304, headers=headers)
+    if exc.status_code == 405:  # every method the path answers, not one route's
+        headers["Allow"] = ", ".join(allowed(request.app.router.routes, request.scope))
     return problem(
         exc.status_code,
         _title(exc.status_code),
         str(exc.detail),
         instance=request.url.path,
-        headers=dict(exc.headers or {}) or None,
+        headers=headers or None,
     )
 
 

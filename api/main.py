@@ -184,6 +184,7 @@ def create_app(
         version="0.1.0",
         summary="Local Object Models of the nodes of a control network",
         lifespan=lifespan,
+        generate_unique_id_function=openapi.operation_id,
         docs_url=None,  # api.docs_pages serves them, with their assets from this server
         redoc_url=None,
     )

@@ -9,6 +9,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict
 from starlette.responses import Response
 
+from api.openapi import component
 from lom.errors import Issue, Loc
 
 PROBLEM_JSON = "application/problem+json"
@@ -86,10 +87,7 @@ class Problem(BaseModel):
 
 
 def _documented(description: str) -> dict[str, Any]:
-    return {
-        "description": description,
-        "content": {PROBLEM_JSON: {"schema": Problem.model_json_schema()}},
-    }
+    return {"description": description, "content": {PROBLEM_JSON: {"schema": component(Problem)}}}
 
 
 ERRORS: dict[int | str, dict[str, Any]] = {

@@ -1,11 +1,14 @@
-"""Responses that carry an already-rendered JSON document and its validator."""
+"""Responses that carry an already-rendered JSON document and its validator, or stream one
+that is rendered as it goes."""
 
 from __future__ import annotations
 
 import json
+from collections.abc import AsyncIterator, Generator
 from typing import Any
 
-from starlette.responses import Response
+from anyio import CancelScope, to_thread
+from starlette.responses import Response, StreamingResponse
 
 from lom.file_transfer import FileStatusBody
 
@@ -46,3 +49,23 @@ def not_modified(tag: str) -> Response:
 
 def matches(tag: str, candidates: frozenset[str] | None) -> bool:
     return candidates is not None and ("*" in candidates or tag in candidates)
+
+
+def streamed(chunks: Generator[bytes, None, None], media_type: str = JSON) -> StreamingResponse:
+    """Stream what ``chunks`` renders, each piece made in a worker thread.
+
+    Starlette does the same for a plain iterator, but a client that leaves halfway
+    leaves the generator open, holding what it holds (a database snapshot), until
+    the garbage collector closes it on whatever thread.  Here it is closed at once,
+    in a worker thread, before the response ends.
+    """
+
+    async def pieces() -> AsyncIterator[bytes]:
+        try:
+            while (piece := await to_thread.run_sync(next, chunks, None)) is not None:
+                yield piece
+        finally:
+            with CancelScope(shield=True):
+                await to_thread.run_sync(chunks.close)
+
+    return StreamingResponse(pieces(), media_type=media_type)

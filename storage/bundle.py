@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import gc
 import json
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any, Literal
 
@@ -378,7 +378,7 @@ EXPORT_TAIL = b"]}"
 EXPORT_BATCH = 1000
 
 
-def export_stream(database: Database, *, batch: int = EXPORT_BATCH) -> Iterator[bytes]:
+def export_stream(database: Database, *, batch: int = EXPORT_BATCH) -> Generator[bytes, None, None]:
     """The whole export document, piece by piece, from one consistent snapshot."""
     with database.snapshot() as session:
         yield export_head(session)

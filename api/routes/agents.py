@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request, Response
+from fastapi import Request, Response
 
 from api.auth import READ, CallerDep, require_nodes
 from api.deps import AgentJobsDep, DatabaseDep, SessionDep, SettingsDep
-from api.routes import links
+from api.routes import links, resource_router
 from lom.agents import AgentPublic, AgentTask
 from lom.routing.budget import PER_REQUEST
 from storage import agents, quotas
 
-router = APIRouter(prefix="/agents", tags=["agents"])
+router = resource_router(prefix="/agents", tags=["agents"])
 
 
 @router.post(
@@ -20,7 +20,7 @@ router = APIRouter(prefix="/agents", tags=["agents"])
     responses={
         201: {
             "description": "The agent's result",
-            "links": links("job_id", "get_agent_api_v1_agents__job_id__get"),
+            "links": links("job_id", "getAgent"),
         },
         202: {"model": AgentPublic, "description": "Still searching: poll the job"},
     },

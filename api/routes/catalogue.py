@@ -4,17 +4,18 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, Request
+from fastapi import Query, Request
 
 from api.auth import READ
 from api.deps import DatabaseDep, SessionDep
+from api.routes import resource_router
 from lom import snvt
 from lom.device_types import ArtefactPublic
 from lom.errors import NotFound
 from sim_bridge.frames import FrameCounts
 from storage import migrate, registry
 
-router = APIRouter()
+router = resource_router()
 
 
 @router.get("/snvt", tags=["catalogue"], dependencies=[READ])
@@ -33,7 +34,7 @@ def get_standard_type(name: str) -> dict[str, Any]:
 
 
 @router.get("/resolve", tags=["device types"], dependencies=[READ])
-def resolve(
+def resolve_reference(
     session: SessionDep,
     ref: Annotated[str, Query(max_length=300, examples=["perf://elma-leg/leg-afsm@1.0.0"])],
 ) -> ArtefactPublic:
@@ -42,7 +43,7 @@ def resolve(
 
 
 @router.get("/health", tags=["health"], dependencies=[READ])
-def health(database: DatabaseDep, request: Request) -> dict[str, Any]:
+def get_health(database: DatabaseDep, request: Request) -> dict[str, Any]:
     """Liveness, the database's schema revision, the MQTT bridge's connection (null: off),
     and what this process has not written as it came (``losses``).
 

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Depends, Response
+from fastapi import Body, Depends, Response
 
 from api.auth import ADMIN, READ, REGISTRY, CallerDep
 from api.deps import SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
+from api.openapi import component
+from api.routes import resource_router
 from lom.access import Spanning
 from lom.device_types import (
     ArtefactCreate,
@@ -26,7 +28,7 @@ from lom.device_types import (
 from lom.types import Slug, Version
 from storage import registry
 
-router = APIRouter(prefix="/device-types", tags=["device types"])
+router = resource_router(prefix="/device-types", tags=["device types"])
 ARTEFACT = "/{name}/performance-models/{model}/versions/{version}"
 
 
@@ -56,7 +58,7 @@ def create_device_type(
 
 
 @router.get("/{name}", dependencies=[READ, *JSON_ONLY])
-def device_type_versions(session: SessionDep, name: Slug) -> list[DeviceTypePublic]:
+def list_device_type_versions(session: SessionDep, name: Slug) -> list[DeviceTypePublic]:
     """All versions of a device type, oldest first."""
     return registry.device_type_versions(session, name)
 
@@ -73,7 +75,7 @@ def get_device_type(session: SessionDep, name: Slug, version: Version) -> Device
     openapi_extra={
         "requestBody": {
             "required": True,
-            "content": {MERGE_PATCH: {"schema": DeviceTypeUpdate.model_json_schema()}},
+            "content": {MERGE_PATCH: {"schema": component(DeviceTypeUpdate)}},
         }
     },
 )
@@ -132,7 +134,9 @@ def replace_artefact(
 
 
 @router.get(ARTEFACT + "/content", dependencies=[READ, *JSON_ONLY])
-def artefact_content(session: SessionDep, name: Slug, model: Slug, version: Version) -> Response:
+def get_artefact_content(
+    session: SessionDep, name: Slug, model: Slug, version: Version
+) -> Response:
     """The artefact's bytes."""
     content, media_type, sha256 = registry.artefact_content(session, name, model, version)
     return Response(content, media_type=media_type, headers={"ETag": f'"{sha256}"'})

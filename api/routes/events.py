@@ -6,11 +6,12 @@ import re
 from typing import Annotated, Any
 
 from anyio import to_thread
-from fastapi import APIRouter, Query, Request, WebSocket
+from fastapi import Query, Request, WebSocket
 from fastapi.responses import StreamingResponse
 
 from api.auth import READ, CallerDep, require_nodes
 from api.deps import DatabaseDep, HubDep
+from api.routes import resource_router
 from api.streams import (
     Keep,
     LastEventIdDep,
@@ -28,7 +29,7 @@ from storage.db import Database
 from storage.events import Entry
 from storage.hub import Hub
 
-router = APIRouter(prefix="/events", tags=["events"])
+router = resource_router(prefix="/events", tags=["events"])
 MAX_NODES = 100
 NODE_KINDS = frozenset({"lom", "nv"})
 Nodes = Annotated[

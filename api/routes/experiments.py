@@ -4,15 +4,16 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request
+from fastapi import Query, Request
 
 from api.auth import READ, CallerDep
 from api.deps import DatabaseDep, ExperimentRunsDep, SettingsDep
 from api.lane import run_costly
+from api.routes import resource_router
 from lom.experiments import ExperimentName, ExperimentPublic, ExperimentQuery
 from lom.routing.budget import UNLIMITED, Budget
 
-router = APIRouter(prefix="/experiments", tags=["experiments"])
+router = resource_router(prefix="/experiments", tags=["experiments"])
 
 
 @router.get("/{name}", dependencies=[READ])

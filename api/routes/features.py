@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query
+from fastapi import Query
 
 from api.auth import READ, CallerDep
 from api.deps import PageSize, SessionDep
+from api.routes import resource_router
 from lom.features import (
     FeaturePage,
     LocatedFeature,
@@ -20,11 +21,11 @@ from lom.features import (
 from lom.types import Guid, Slug
 from storage import features
 
-router = APIRouter(prefix="/features", tags=["features"])
+router = resource_router(prefix="/features", tags=["features"])
 
 
 @router.get("/static", dependencies=[READ])
-def list_static(
+def list_static_features(
     session: SessionDep,
     caller: CallerDep,
     limit: PageSize,
@@ -38,13 +39,13 @@ def list_static(
 
 
 @router.get("/static/{guid}", dependencies=[READ])
-def get_static(session: SessionDep, caller: CallerDep, guid: Guid) -> LocatedFeature:
+def get_static_feature(session: SessionDep, caller: CallerDep, guid: Guid) -> LocatedFeature:
     """A static feature by its globally unique id, with the node that holds it."""
     return features.static_feature(session, guid, reach=caller.reach)
 
 
 @router.get("/dynamic", dependencies=[READ])
-def find_dynamic(
+def find_dynamic_features(
     session: SessionDep,
     caller: CallerDep,
     limit: PageSize,
@@ -59,6 +60,8 @@ def find_dynamic(
 
 
 @router.get("/dynamic/{tag}/sightings", dependencies=[READ])
-def sightings(session: SessionDep, caller: CallerDep, tag: TagId, limit: PageSize) -> SightingPage:
+def list_sightings(
+    session: SessionDep, caller: CallerDep, tag: TagId, limit: PageSize
+) -> SightingPage:
     """Where the tag has been seen, newest first (a limited caller: in its nodes only)."""
     return SightingPage(items=features.tag_sightings(session, tag, limit=limit, reach=caller.reach))

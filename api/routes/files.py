@@ -4,20 +4,20 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response
+from fastapi import Depends, HTTPException, Path, Query, Request, Response
 
 from api import downloads
 from api.auth import READ, WRITE
 from api.deps import BlobsDep, FileReadsDep, SessionDep, SettingsDep
 from api.limits import header_int
-from api.routes import get_and_head
+from api.routes import resource_router
 from lom import files as lom_files
 from lom.files import Directory, FileInfo
 from lom.types import NodeId
 from models3d.validate import inspector
 from storage import files
 
-router = APIRouter(prefix="/nodes/{node_id}/files", tags=["files"])
+router = resource_router(prefix="/nodes/{node_id}/files", tags=["files"])
 Index = Annotated[int, Path(ge=0, le=lom_files.MAX_INDEX)]
 
 
@@ -44,8 +44,7 @@ def list_files(session: SessionDep, node_id: NodeId) -> Directory:
     return files.directory(session, node_id)
 
 
-@get_and_head(
-    router,
+@router.get(
     "/{index}",
     response_class=Response,
     responses={
@@ -55,7 +54,7 @@ def list_files(session: SessionDep, node_id: NodeId) -> Directory:
     },
     dependencies=[READ],
 )
-async def download(
+async def get_file(
     request: Request, reads: FileReadsDep, node_id: NodeId, index: Index
 ) -> Response:
     """The file's bytes, with single and multiple byte ranges, If-Range and If-None-Match.
@@ -78,7 +77,7 @@ async def download(
     },
     dependencies=[WRITE],
 )
-def upload(
+def put_file(
     request: Request,
     session: SessionDep,
     blobs: BlobsDep,
@@ -116,7 +115,7 @@ def upload(
 
 
 @router.delete("/{index}", status_code=204, dependencies=[WRITE])
-def remove(session: SessionDep, node_id: NodeId, index: Index) -> Response:
+def delete_file(session: SessionDep, node_id: NodeId, index: Index) -> Response:
     """Delete the file at ``index`` (the generated files 0 and 1 cannot be deleted)."""
     files.remove(session, node_id, index)
     return Response(status_code=204)

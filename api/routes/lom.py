@@ -7,18 +7,20 @@ loop, and FastAPI must see each body type itself, not a string naming a local.
 from collections.abc import Callable
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Body, Request, Response
+from fastapi import Body, Request, Response
 
 from api import fast_paths
 from api.auth import READ, WRITE, CallerDep
 from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
+from api.openapi import component
 from api.responses import json_body, matches, not_modified
+from api.routes import resource_router
 from lom.lom import MODEL_PATHS, MODEL_TYPES, LocalObjectModel
 from lom.types import Model, NodeId
 from storage import nodes
 
-router = APIRouter(prefix="/nodes/{node_id}/lom", tags=["lom"])
+router = resource_router(prefix="/nodes/{node_id}/lom", tags=["lom"])
 
 
 @router.get("", responses={200: {"model": LocalObjectModel}}, dependencies=[READ])
@@ -78,7 +80,7 @@ def _model_routes(path: str, model: type[Model]) -> None:
         openapi_extra={
             "requestBody": {
                 "required": True,
-                "content": {MERGE_PATCH: {"schema": model.model_json_schema()}},
+                "content": {MERGE_PATCH: {"schema": component(model)}},
             }
         },
     )

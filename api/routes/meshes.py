@@ -7,14 +7,14 @@ import math
 from typing import Annotated, Any
 
 from anyio import CapacityLimiter, to_thread
-from fastapi import APIRouter, Path, Query, Request, Response
+from fastapi import Path, Query, Request, Response
 
 from api import downloads
 from api.auth import READ, SIM
 from api.deps import BlobsDep, DatabaseDep, FileReadsDep, SessionDep, parse_etags
 from api.media import JSON_ONLY
 from api.responses import matches, not_modified
-from api.routes import get_and_head
+from api.routes import resource_router
 from lom import files as lom_files
 from lom.errors import Invalid, NotFound
 from lom.poses import PoseRecording
@@ -23,7 +23,7 @@ from sim_bridge import posing
 from storage import pose_log, robots
 from storage.types import utcnow
 
-router = APIRouter(tags=["meshes"])
+router = resource_router(tags=["meshes"])
 RENDERING = CapacityLimiter(1)
 """Rendering is short pure-Python work: on more threads it only fights for the GIL
 (measured: four threads gave half the rate of one, at twice the CPU per scene)."""
@@ -55,14 +55,13 @@ def _given_angles(request: Request) -> dict[str, float]:
     return out
 
 
-@get_and_head(
-    router,
+@router.get(
     "/nodes/{node_id}/localisation/mesh",
     response_class=Response,
     responses=MESH_RESPONSES,
     dependencies=[READ],
 )
-async def node_mesh(
+async def get_node_mesh(
     request: Request,
     database: DatabaseDep,
     blobs: BlobsDep,
@@ -85,14 +84,13 @@ async def node_mesh(
     return await downloads.serve(reads, stored, request)
 
 
-@get_and_head(
-    router,
+@router.get(
     "/robots/{robot}/scene.{format}",
     response_class=Response,
     responses=MESH_RESPONSES,
     dependencies=[READ],
 )
-async def robot_scene(
+async def get_robot_scene(
     request: Request,
     database: DatabaseDep,
     blobs: BlobsDep,
@@ -134,14 +132,13 @@ def record_poses(
     return {"recorded": pose_log.record(session, robot, body.samples)}
 
 
-@get_and_head(
-    router,
+@router.get(
     "/robots/{robot}/animation.glb",
     response_class=Response,
     responses=MESH_RESPONSES,
     dependencies=[READ],
 )
-async def robot_animation(
+async def get_robot_animation(
     request: Request,
     database: DatabaseDep,
     blobs: BlobsDep,

@@ -5,19 +5,20 @@ from __future__ import annotations
 from typing import Annotated, Any
 from urllib.parse import urlencode
 
-from fastapi import APIRouter, Body, Query, Request, Response
+from fastapi import Body, Query, Request, Response
 
 from api import fast_paths
 from api.auth import ADMIN, READ, WRITE, CallerDep
 from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, NodePageSize, PageSize, SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
+from api.openapi import component
 from api.responses import document
-from api.routes import links
+from api.routes import links, resource_router
 from lom.node import MAX_REVISION, HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
 from lom.types import NO_NUL, NodeId
 from storage import nodes, rows
 
-router = APIRouter(prefix="/nodes", tags=["nodes"])
+router = resource_router(prefix="/nodes", tags=["nodes"])
 
 NodeIdPath = Annotated[NodeId, "node id"]
 DOCUMENT: dict[int | str, dict[str, Any]] = {
@@ -66,14 +67,14 @@ CREATED: dict[int | str, dict[str, Any]] = {
         **DOCUMENT[200],
         "links": links(
             "node_id",
-            "get_node_api_v1_nodes__node_id__get",
-            "patch_node_api_v1_nodes__node_id__patch",
-            "replace_node_api_v1_nodes__node_id__put",
-            "node_history_api_v1_nodes__node_id__history_get",
-            "get_lom_api_v1_nodes__node_id__lom_get",
-            "list_variables_api_v1_nodes__node_id__nv_get",
-            "list_files_api_v1_nodes__node_id__files_get",
-            "delete_node_api_v1_nodes__node_id__delete",
+            "getNode",
+            "patchNode",
+            "replaceNode",
+            "getNodeHistory",
+            "getLom",
+            "listVariables",
+            "listFiles",
+            "deleteNode",
         ),
     }
 }
@@ -115,7 +116,7 @@ def replace_node(
     openapi_extra={
         "requestBody": {
             "required": True,
-            "content": {MERGE_PATCH: {"schema": NodeUpdate.model_json_schema()}},
+            "content": {MERGE_PATCH: {"schema": component(NodeUpdate)}},
         }
     },
 )
@@ -144,7 +145,7 @@ def delete_node(
 
 
 @router.get("/{node_id}/history", dependencies=[READ, *JSON_ONLY])
-def node_history(
+def get_node_history(
     session: SessionDep,
     limit: PageSize,
     node_id: NodeIdPath,

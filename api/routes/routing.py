@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request
+from fastapi import Query, Request
 
 from api.auth import READ, CallerDep, require_nodes
 from api.deps import DatabaseDep, RouteGraphDep, SessionDep, SettingsDep
 from api.lane import run_costly
+from api.routes import resource_router
 from lom.routes import MAX_HOPS, MAX_K, RouteAnswer, RouteGraphPublic
 from lom.routing.budget import Budget
 from lom.routing.search import Constraints
@@ -16,7 +17,7 @@ from lom.types import NodeId
 from storage import routes
 from storage.config import Settings
 
-router = APIRouter(prefix="/routes", tags=["routes"])
+router = resource_router(prefix="/routes", tags=["routes"])
 
 
 def kinds(value: str | None) -> frozenset[str]:
@@ -92,7 +93,9 @@ async def find_route(
 
 
 @router.get("/graph", dependencies=[READ])
-def graph_status(session: SessionDep, graphs: RouteGraphDep, caller: CallerDep) -> RouteGraphPublic:
+def get_route_graph(
+    session: SessionDep, graphs: RouteGraphDep, caller: CallerDep
+) -> RouteGraphPublic:
     """The in-memory graph the searches use: its revision, size and landmarks.
 
     For a token limited to some nodes, the nodes it reaches and the arcs

@@ -6,13 +6,13 @@ import hashlib
 from typing import Annotated, Any
 
 from anyio import to_thread
-from fastapi import APIRouter, Body, Header, Path, Query, Request, Response, WebSocket
+from fastapi import Body, Header, Path, Query, Request, Response, WebSocket
 from fastapi.responses import StreamingResponse
 
 from api.auth import READ, SIM, CallerDep
 from api.deps import DatabaseDep, HubDep, RunsDep
 from api.media import JSON_ONLY
-from api.routes import links
+from api.routes import links, resource_router
 from api.streams import (
     LastEventIdDep,
     event_socket,
@@ -29,7 +29,7 @@ from storage import events, variables
 from storage.events import Entry
 from storage.hub import Hub
 
-router = APIRouter(prefix="/sims", tags=["simulation"])
+router = resource_router(prefix="/sims", tags=["simulation"])
 RunId = Annotated[str, Path(pattern=r"^sim-[0-9]{1,9}$", examples=["sim-1"])]
 MAX_WINDOWS = 10_000
 IdempotencyKey = Annotated[
@@ -47,13 +47,13 @@ OVERRIDE = {"model": -1, "off": 0, "on": 1}
 
 
 RUN = (
-    "get_run_api_v1_sims__run_id__get",
-    "step_run_api_v1_sims__run_id__step_post",
-    "start_run_api_v1_sims__run_id__start_post",
-    "pause_run_api_v1_sims__run_id__pause_post",
-    "stop_run_api_v1_sims__run_id__stop_post",
-    "run_bandwidth_api_v1_sims__run_id__bandwidth_get",
-    "delete_run_api_v1_sims__run_id__delete",
+    "getRun",
+    "stepRun",
+    "startRun",
+    "pauseRun",
+    "stopRun",
+    "getRunBandwidth",
+    "deleteRun",
 )  # not the stream: it lasts as long as the run
 
 
@@ -141,7 +141,7 @@ def call_key(run_id: str, op: str, given: str | None) -> str | None:
 
 
 @router.get("/{run_id}/bandwidth", dependencies=[READ])
-async def run_bandwidth(
+async def get_run_bandwidth(
     runs: RunsDep,
     run_id: RunId,
     window_s: Annotated[float, Query(ge=0.01, le=3600, allow_inf_nan=False)] = 1.0,

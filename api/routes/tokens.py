@@ -4,16 +4,16 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Query, Request, Response
+from fastapi import Path, Query, Request, Response
 
 from api.auth import ADMIN, CallerDep
 from api.deps import SessionDep
-from api.routes import links
+from api.routes import links, resource_router
 from lom.access import ID_HEX, TokenCreate, TokenCreated, TokenPublic
 from storage import tokens
 from storage.types import utcnow
 
-router = APIRouter(prefix="/tokens", tags=["tokens"])
+router = resource_router(prefix="/tokens", tags=["tokens"])
 TokenId = Annotated[str, Path(pattern=rf"^[0-9a-f]{{{ID_HEX}}}$")]
 
 
@@ -23,7 +23,7 @@ TokenId = Annotated[str, Path(pattern=rf"^[0-9a-f]{{{ID_HEX}}}$")]
     responses={
         201: {
             "description": "The token, its secret included",
-            "links": links("token_id", "revoke_token_api_v1_tokens__token_id__delete"),
+            "links": links("token_id", "revokeToken"),
         }
     },
     dependencies=[ADMIN],

@@ -4,19 +4,22 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi import Depends, HTTPException, Query, Request
 from fastapi.responses import StreamingResponse
 
 from api.auth import READ, WRITE, CallerDep, demand
 from api.deps import DatabaseDep, SessionDep, SettingsDep
 from api.limits import header_int
+from api.openapi import component
+from api.responses import streamed
+from api.routes import resource_router
 from lom.access import Scope, Spanning
 from lom.transfer import Bundle, ImportReport
 from storage import bundle
 from storage.bundle_reader import read_bundle
 
-router = APIRouter(tags=["import/export"])
-BUNDLE_SCHEMA = {"application/json": {"schema": Bundle.model_json_schema()}}
+router = resource_router(tags=["import/export"])
+BUNDLE_SCHEMA = {"application/json": {"schema": component(Bundle)}}
 
 
 async def raw_json_body(request: Request, settings: SettingsDep) -> bytes:
@@ -66,4 +69,4 @@ def import_bundle(
 def export_bundle(database: DatabaseDep, caller: CallerDep) -> StreamingResponse:
     """Every device type and node, in the shape ``POST /import`` takes back unchanged."""
     caller.require_unlimited("an export", Spanning.bundle)
-    return StreamingResponse(bundle.export_stream(database), media_type="application/json")
+    return streamed(bundle.export_stream(database))

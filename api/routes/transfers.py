@@ -8,12 +8,13 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request, Response
+from fastapi import Depends, HTTPException, Path, Query, Request, Response
 
 from api import downloads
 from api.auth import READ, WRITE, CallerDep, demand
 from api.deps import AcksDep, BlobsDep, FileReadsDep, SessionDep, SettingsDep
 from api.responses import file_status
+from api.routes import resource_router
 from lom import files as lom_files
 from lom.access import Scope
 from lom.errors import Invalid
@@ -23,7 +24,7 @@ from models3d.validate import inspector
 from storage import quotas, transfers
 from storage.types import utcnow
 
-router = APIRouter(prefix="/nodes/{node_id}/files/{index}/sessions", tags=["file transfer"])
+router = resource_router(prefix="/nodes/{node_id}/files/{index}/sessions", tags=["file transfer"])
 Index = Annotated[int, Path(ge=0, le=lom_files.MAX_INDEX)]
 SessionId = Annotated[str, Path(pattern=r"^[0-9a-f]{32}$")]
 SliceNumber = Annotated[int, Path(ge=0, le=2**31 - 1)]
@@ -78,7 +79,7 @@ def open_session(
 
 
 @router.get("/{sid}", response_model=FileStatusBody, dependencies=[READ])
-def session_status(
+def get_session(
     session: SessionDep, caller: CallerDep, node_id: NodeId, index: Index, sid: SessionId
 ) -> Response:
     """The session's file status (the nvoFileStatus a LonWorks initiator polls)."""
@@ -86,7 +87,7 @@ def session_status(
 
 
 @router.put("/{sid}/position", response_model=FileStatusBody, dependencies=[READ])
-def set_position(
+def set_session_position(
     session: SessionDep,
     caller: CallerDep,
     node_id: NodeId,
@@ -153,7 +154,7 @@ def write_slice(
 
 
 @router.post("/{sid}/ack", response_model=FileStatusBody, dependencies=[READ])
-async def acknowledge(
+async def acknowledge_slices(
     acks: AcksDep, caller: CallerDep, node_id: NodeId, index: Index, sid: SessionId, body: Ack
 ) -> Response:
     """The receiver acknowledges a window (next_packet = window size) or asks for a resend.
@@ -165,7 +166,7 @@ async def acknowledge(
 
 
 @router.delete("/{sid}", response_model=FileStatusBody, dependencies=[READ])
-def close(
+def close_session(
     session: SessionDep,
     settings: SettingsDep,
     blobs: BlobsDep,

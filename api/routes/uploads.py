@@ -9,12 +9,13 @@ from __future__ import annotations
 from email.utils import format_datetime
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, Header, HTTPException, Path, Request, Response
+from fastapi import Depends, Header, HTTPException, Path, Request, Response
 
 from api.auth import READ, WRITE, CallerDep
 from api.deps import BlobsDep, SessionDep, SettingsDep
 from api.limits import header_int
 from api.problems import problem
+from api.routes import resource_router
 from api.tus import TUS_VERSION
 from lom.errors import BadRequest, Invalid
 from lom.types import NodeId
@@ -36,7 +37,7 @@ async def tus_resumable(request: Request) -> None:
 
 
 TUS = Depends(tus_resumable)
-router = APIRouter(prefix="/nodes/{node_id}/uploads", tags=["uploads (tus)"])
+router = resource_router(prefix="/nodes/{node_id}/uploads", tags=["uploads (tus)"])
 
 
 def _headers(**extra: str) -> dict[str, str]:
@@ -44,7 +45,7 @@ def _headers(**extra: str) -> dict[str, str]:
 
 
 @router.options("", status_code=204, dependencies=[READ, TUS])
-def capabilities(settings: SettingsDep, node_id: NodeId) -> Response:
+def upload_options(settings: SettingsDep, node_id: NodeId) -> Response:
     """What this tus server offers."""
     return Response(
         status_code=204,
@@ -60,7 +61,7 @@ def capabilities(settings: SettingsDep, node_id: NodeId) -> Response:
 
 
 @router.post("", status_code=201, dependencies=[WRITE, TUS])
-def create(
+def create_upload(
     request: Request,
     session: SessionDep,
     blobs: BlobsDep,
@@ -125,7 +126,9 @@ def _refused(request: Request, refused: Invalid) -> Response:
 
 
 @router.head("/{uid}", dependencies=[READ, TUS])
-def offset(session: SessionDep, caller: CallerDep, node_id: NodeId, uid: UploadId) -> Response:
+def upload_offset(
+    session: SessionDep, caller: CallerDep, node_id: NodeId, uid: UploadId
+) -> Response:
     """How much has arrived: the client resumes from ``Upload-Offset`` (the length when done)."""
     row = uploads.get(session, node_id, uid, utcnow(), caller=caller)
     return Response(
@@ -156,7 +159,7 @@ async def chunk_body(request: Request, settings: SettingsDep) -> bytes:
 
 
 @router.patch("/{uid}", dependencies=[WRITE, TUS])
-def append(
+def append_upload(
     request: Request,
     session: SessionDep,
     blobs: BlobsDep,
@@ -191,7 +194,9 @@ def append(
 
 
 @router.delete("/{uid}", status_code=204, dependencies=[WRITE, TUS])
-def terminate(session: SessionDep, caller: CallerDep, node_id: NodeId, uid: UploadId) -> Response:
+def delete_upload(
+    session: SessionDep, caller: CallerDep, node_id: NodeId, uid: UploadId
+) -> Response:
     """Abandon the upload and what it received; a finished one is forgotten, its file kept."""
     uploads.terminate(session, node_id, uid, utcnow(), caller=caller)
     return Response(status_code=204, headers=_headers())

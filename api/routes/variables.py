@@ -4,16 +4,17 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Response
+from fastapi import Response
 
 from api.auth import READ, WRITE, CallerDep
 from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
 from api.media import JSON_ONLY
 from api.responses import json_body, matches, not_modified
+from api.routes import resource_router
 from lom.types import Identifier, Model, NodeId
 from storage import variables
 
-router = APIRouter(prefix="/nodes/{node_id}/nv", tags=["network variables"])
+router = resource_router(prefix="/nodes/{node_id}/nv", tags=["network variables"])
 
 
 class ValueWrite(Model):
