@@ -9,6 +9,7 @@ from fastapi import Depends, Header, Query, Request
 from sqlalchemy.orm import Session
 
 from lom.errors import Invalid
+from lom.types import NO_NUL
 from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
 from storage.acks import Acks
@@ -109,7 +110,7 @@ def _page_size(default: int) -> Any:
         ] = default,
     ) -> int:
         if limit > settings.max_page:
-            raise Invalid(f"at most {settings.max_page} items a page", loc=("limit",))
+            raise Invalid(f"at most {settings.max_page} items a page", loc=("limit",), part="query")
         return limit
 
     return Depends(limit_param)
@@ -117,6 +118,11 @@ def _page_size(default: int) -> Any:
 
 PageSize = Annotated[int, _page_size(100)]
 NodePageSize = Annotated[int, _page_size(50)]
+Cursor = Annotated[
+    str | None,
+    Query(max_length=400, pattern=NO_NUL, description="The next_cursor of the page before"),
+]
+"""Where a list's page starts (see :mod:`lom.pages`)."""
 
 
 def get_session(request: Request, database: DatabaseDep) -> Iterator[Session]:

@@ -22,10 +22,11 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 
 from api import hygiene
+from api.deps import SAFE_METHODS
 from api.problems import field_name, problem
 from api.routes import allowed
 from lom import errors
-from lom.errors import Issue, Loc
+from lom.errors import Issue, Loc, Part
 
 STATUS: dict[type[errors.LomError], int] = {
     errors.Malformed: 400,
@@ -47,7 +48,14 @@ STATUS: dict[type[errors.LomError], int] = {
     errors.OverBudget: 422,
     errors.OutOfTime: 503,
 }
-_REQUEST_PARTS = {"body", "query", "path", "header", "cookie"}
+_REQUEST_PARTS: dict[str, Part] = {
+    "body": "body",
+    "query": "query",
+    "path": "path",
+    "header": "header",
+    "cookie": "header",
+}
+"""FastAPI's first ``loc`` member: where in the request the field is."""
 
 
 def status_for(exc: errors.LomError) -> int:
@@ -66,7 +74,9 @@ def _relative(request: Request, loc: Loc) -> Loc:
 
 async def lom_error(request: Request, exc: Exception) -> Response:
     assert isinstance(exc, errors.LomError)
-    issues = [Issue(_relative(request, i.loc), i.message) for i in exc.issues]
+    issues = [
+        _placed(request, Issue(_relative(request, i.loc), i.message, i.part)) for i in exc.issues
+    ]
     status = status_for(exc)
     return problem(
         status,
@@ -77,6 +87,15 @@ async def lom_error(request: Request, exc: Exception) -> Response:
         headers=headers_for(exc, status),
         **exc.extra,
     )
+
+
+def _placed(request: Request, issue: Issue) -> Issue:
+    """A read has no body, so a field its error names is a path segment or a query parameter
+    (the domain names ``from`` or ``cursor`` without knowing how they came)."""
+    if issue.part != "body" or request.method not in SAFE_METHODS or not issue.loc:
+        return issue
+    part: Part = "path" if issue.loc[0] in request.path_params else "query"
+    return Issue(issue.loc, issue.message, part)
 
 
 def headers_for(exc: errors.LomError, status: int) -> dict[str, str] | None:
@@ -93,9 +112,11 @@ def _issues(request: Request, details: Sequence[Any], *, strip_part: bool) -> li
     out = []
     for d in details:
         loc = tuple(d.get("loc", ()))
+        part: Part = "body"
         if strip_part and loc and loc[0] in _REQUEST_PARTS:
+            part = _REQUEST_PARTS[loc[0]]
             loc = loc[1:]
-        out.append(Issue(_relative(request, loc), d.get("msg", "invalid")))
+        out.append(Issue(_relative(request, loc), d.get("msg", "invalid"), part))
     return out
 
 

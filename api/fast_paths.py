@@ -89,6 +89,9 @@ class FastPaths:
         if not path.startswith(self.nodes):
             await self.app(scope, receive, send)
             return
+        if scope["query_string"]:  # none of these takes one: the route says what is wrong
+            await self.app(scope, receive, send)
+            return
         parts = path[len(self.nodes) :].split("/")
         if scope["method"] == "POST":
             await self._post(scope, receive, send, parts)

@@ -65,7 +65,7 @@ from api.auth import demand, require_nodes
 from api.errors import status_for
 from api.problems import problem_body
 from lom.access import Principal, Scope
-from lom.errors import Issue, LomError, Malformed, Unauthenticated, Unavailable
+from lom.errors import LomError, Malformed, Unauthenticated, Unavailable
 from lom.types import IDENTIFIER_PATTERN, NODE_ID_PATTERN
 from storage import variables
 from storage.config import Settings
@@ -283,7 +283,7 @@ class Bridge:
                 raise Malformed(f"{name!r} is not a network variable's name", loc=("name",))
             return await to_thread.run_sync(self._write, node, name, value, token)
         except LomError as exc:
-            issues = [Issue(i.loc, i.message) for i in exc.issues]
+            issues = list(exc.issues)
             return problem_body(
                 status_for(exc), exc.title, exc.message, issues=issues, instance=topic
             )

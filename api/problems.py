@@ -64,11 +64,16 @@ def problem_body(
         body["instance"] = instance
     if issues:
         body["field"] = field_name(issues[0].loc)
-        body["errors"] = [
-            {"field": field_name(i.loc), "pointer": pointer(i.loc), "detail": i.message}
-            for i in issues
-        ]
+        body["errors"] = [_error(i) for i in issues]
     return body
+
+
+def _error(issue: Issue) -> dict[str, str]:
+    """A body field is named with a JSON ``pointer`` into the body (as RFC 9457's examples
+    do); a query parameter, header or path segment with ``in``, as OpenAPI says where a
+    parameter is: a pointer names only what is in the document it points into."""
+    where = {"pointer": pointer(issue.loc)} if issue.part == "body" else {"in": issue.part}
+    return {"field": field_name(issue.loc), **where, "detail": issue.message}
 
 
 class Problem(BaseModel):
@@ -83,7 +88,8 @@ class Problem(BaseModel):
     instance: str | None = None
     field: str | None = None
     errors: list[dict[str, str]] | None = None
-    """One per offending field: its ``field``, JSON ``pointer`` and ``detail``."""
+    """One per offending field: its ``field``, its ``detail``, and a JSON ``pointer`` into the
+    body or, for a query parameter, header or path segment, ``in`` (query, header, path)."""
 
 
 def _documented(description: str) -> dict[str, Any]:

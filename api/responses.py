@@ -6,11 +6,14 @@ from __future__ import annotations
 import json
 from collections.abc import AsyncIterator, Generator
 from typing import Any
+from urllib.parse import urlencode
 
 from anyio import CancelScope, to_thread
+from starlette.requests import Request
 from starlette.responses import Response, StreamingResponse
 
 from lom.file_transfer import FileStatusBody
+from lom.pages import CURSOR_FIELD, Page
 
 JSON = "application/json"
 
@@ -30,6 +33,20 @@ def json_body(
     return document(
         json.dumps(value, separators=(",", ":")).encode(), tag, status=status, headers=headers
     )
+
+
+def page(request: Request, found: Page) -> Response:
+    """A page of a list, with its :func:`next_link`."""
+    return document(found.model_dump_json().encode(), headers=next_link(request, found))
+
+
+def next_link(request: Request, found: Page) -> dict[str, str]:
+    """``Link: <...>; rel="next"`` (RFC 8288) when there is more: the request's own URL
+    with ``cursor`` set to the page's ``next_cursor``."""
+    if found.next_cursor is None:
+        return {}
+    query = urlencode({**request.query_params, CURSOR_FIELD: found.next_cursor})
+    return {"Link": f'<{request.url.path}?{query}>; rel="next"'}
 
 
 def file_status(

@@ -13,6 +13,7 @@ from pydantic import Field
 
 from lom.control import NEURON_NV_LIMIT
 from lom.lom import LomTemplate
+from lom.pages import Page
 from lom.performance import Sha256
 from lom.types import Label, LongText, Model, Slug, UtcDatetime, Version
 
@@ -61,6 +62,10 @@ class DeviceTypeSummary(Model):
     versions: list[str]
     latest: str
     states: dict[str, State]
+
+
+class DeviceTypePage(Page):
+    items: list[DeviceTypeSummary]
 
 
 class ArtefactCreate(Model):

@@ -30,18 +30,21 @@ API maps them to responses in one place (``api/errors.py``)::
         └── Cancelled            the client went away, so its work was stopped
 
 Each error carries one or more :class:`Issue` values naming the offending
-field as a path into the request body, e.g. ``("lom", "adjacency", "edges", 2, "to")``.
+field as a path into the request body, e.g. ``("lom", "adjacency", "edges", 2, "to")``,
+or, when its :data:`Part` says so, a query parameter or a header by its name.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import ValidationError
 
 Loc = tuple[str | int, ...]
+Part = Literal["body", "query", "header", "path"]
+"""Where in a request a field is (OpenAPI's ``in``, and the body)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,6 +53,7 @@ class Issue:
 
     loc: Loc
     message: str
+    part: Part = "body"
 
 
 class LomError(Exception):
@@ -62,18 +66,21 @@ class LomError(Exception):
         message: str,
         *,
         loc: Loc = (),
+        part: Part = "body",
         issues: Sequence[Issue] = (),
         extra: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(message)
         self.message = message
-        self.issues: tuple[Issue, ...] = tuple(issues) or ((Issue(loc, message),) if loc else ())
+        self.issues: tuple[Issue, ...] = tuple(issues) or (
+            (Issue(loc, message, part),) if loc else ()
+        )
         self.extra: dict[str, Any] = extra or {}
         """Further members for the problem body (a LonMark file status, an expected offset)."""
 
     def at(self, prefix: Loc) -> LomError:
         """The same error with every issue's path under ``prefix`` (a list item, say)."""
-        moved = [Issue((*prefix, *i.loc), i.message) for i in self.issues] or [
+        moved = [Issue((*prefix, *i.loc), i.message, i.part) for i in self.issues] or [
             Issue(prefix, self.message)
         ]
         return type(self)(self.message, issues=moved)

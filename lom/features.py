@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field, StringConstraints
 
+from lom.pages import Page
 from lom.types import Guid, Label, Model, ShortText, Slug, UtcDatetime, Vec3
 
 TagId = Annotated[
@@ -58,15 +59,13 @@ class LocatedTag(Tag):
     sightings: list[Sighting] = Field(default_factory=list)
 
 
-class FeaturePage(Model):
+class FeaturePage(Page):
     items: list[LocatedFeature]
-    next_after: Annotated[str | None, Field(description="Pass back as after= for more")] = None
 
 
-class TagPage(Model):
+class TagPage(Page):
     items: list[LocatedTag]
-    next_after: Annotated[str | None, Field(description="Pass back as after= for more")] = None
 
 
-class SightingPage(Model):
+class SightingPage(Page):
     items: list[Sighting]

@@ -13,6 +13,7 @@ from typing import Annotated, Any
 from pydantic import Field
 
 from lom.lom import LocalObjectModel
+from lom.pages import Page
 from lom.types import Finite, Label, Model, NeuronId, NodeId, ShortText, Slug, UtcDatetime, Version
 
 
@@ -73,9 +74,8 @@ class NodeSummary(NodeBase):
     updated_at: UtcDatetime
 
 
-class NodePage(Model):
+class NodePage(Page):
     items: list[NodeSummary]
-    next_cursor: str | None = None
 
 
 class NodeUpdate(Model):
@@ -102,6 +102,5 @@ class HistoryEntry(Model):
     change: Annotated[dict[str, Any], Field(description="Merge patch from the previous revision")]
 
 
-class HistoryPage(Model):
+class HistoryPage(Page):
     items: list[HistoryEntry]
-    next_after: Annotated[int | None, Field(description="Pass back as after= for more")] = None

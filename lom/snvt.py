@@ -18,6 +18,7 @@ from decimal import Decimal
 from typing import Any
 
 from lom.errors import Invalid, Loc
+from lom.pages import Page, decode_int_cursor, encode_cursor
 
 USER_TYPE_PREFIX = "UNVT_"
 
@@ -269,3 +270,19 @@ def lookup(name: str) -> StandardType | None:
 
 def is_user_defined(name: str) -> bool:
     return name.startswith(USER_TYPE_PREFIX)
+
+
+class StandardTypePage(Page):
+    items: list[dict[str, Any]]
+
+
+def page(*, limit: int, cursor: str | None) -> StandardTypePage:
+    """The catalogue in type-number order, a page at a time, each as it describes itself."""
+    after = -1 if cursor is None else decode_int_cursor(cursor)
+    numbers = sorted(n for n in BY_NUMBER if n > after)
+    shown = numbers[:limit]
+    items = [BY_NUMBER[n].describe() for n in shown]
+    more = len(numbers) > limit
+    return StandardTypePage(
+        items=items, next_cursor=encode_cursor(str(shown[-1])) if more else None
+    )

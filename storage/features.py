@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from typing import Any, TypeVar
 
-from sqlalchemy import Select, select
+from sqlalchemy import Select, and_, or_, select
 from sqlalchemy.orm import Session
 
 from lom.access import Reach
-from lom.errors import NotFound
-from lom.features import FeaturePage, LocatedFeature, LocatedTag, Sighting, TagPage
+from lom.errors import Invalid, NotFound
+from lom.features import FeaturePage, LocatedFeature, LocatedTag, Sighting, SightingPage, TagPage
+from lom.pages import CURSOR_FIELD, decode_cursor, decode_int_cursor, encode_cursor
 from storage import orm
 from storage.nodes import reaches
 
@@ -39,7 +40,7 @@ def static_features(
     session: Session,
     *,
     kind: str | None,
-    after: str | None,
+    cursor: str | None,
     limit: int,
     reach: Reach | None = None,
 ) -> FeaturePage:
@@ -52,11 +53,12 @@ def static_features(
     )
     if kind is not None:
         query = query.where(orm.StaticFeature.kind == kind)
-    if after is not None:
-        query = query.where(orm.StaticFeature.guid > after)
+    if cursor is not None:
+        query = query.where(orm.StaticFeature.guid > decode_cursor(cursor))
     found = session.execute(query.order_by(orm.StaticFeature.guid).limit(limit + 1)).all()
     items = [_feature(f, node) for f, node in found[:limit]]
-    return FeaturePage(items=items, next_after=items[-1].guid if len(found) > limit else None)
+    more = len(found) > limit
+    return FeaturePage(items=items, next_cursor=encode_cursor(items[-1].guid) if more else None)
 
 
 def _feature(f: orm.StaticFeature, node_id: str) -> LocatedFeature:
@@ -79,7 +81,7 @@ def tag_location(
     if row is None:
         raise NotFound(f"tag {tag!r} is in no node's domain", loc=("tag",))
     located = _tag(row[0], row[1])
-    located.sightings = tag_sightings(session, tag, limit=sightings, reach=reach)
+    located.sightings = tag_sightings(session, tag, limit=sightings, reach=reach).items
     return located
 
 
@@ -87,7 +89,7 @@ def tags(
     session: Session,
     *,
     kind: str | None,
-    after: str | None,
+    cursor: str | None,
     limit: int,
     reach: Reach | None = None,
 ) -> TagPage:
@@ -97,23 +99,44 @@ def tags(
     )
     if kind is not None:
         query = query.where(orm.Tag.kind == kind)
-    if after is not None:
-        query = query.where(orm.Tag.tag > after)
+    if cursor is not None:
+        query = query.where(orm.Tag.tag > decode_cursor(cursor))
     found = session.execute(query.order_by(orm.Tag.tag).limit(limit + 1)).all()
     items = [_tag(t, n) for t, n in found[:limit]]
-    return TagPage(items=items, next_after=items[-1].tag if len(found) > limit else None)
+    more = len(found) > limit
+    return TagPage(items=items, next_cursor=encode_cursor(items[-1].tag) if more else None)
 
 
 def tag_sightings(
-    session: Session, tag: str, *, limit: int, reach: Reach | None = None
-) -> list[Sighting]:
+    session: Session,
+    tag: str,
+    *,
+    limit: int,
+    cursor: str | None = None,
+    reach: Reach | None = None,
+) -> SightingPage:
+    """The tag's sightings, newest first, a page at a time."""
     query = select(orm.Sighting).where(orm.Sighting.tag == tag)
     if reach is not None:  # only sightings in nodes the caller reaches
         query = query.join(orm.Node, orm.Node.id == orm.Sighting.node_id).where(reaches(reach))
+    if cursor is not None:  # older than the last one given: (seen_at, pk) before it
+        last = session.get(orm.Sighting, decode_int_cursor(cursor))
+        if last is None or last.tag != tag:
+            raise Invalid("not a cursor this server issued", loc=(CURSOR_FIELD,), part="query")
+        query = query.where(
+            or_(
+                orm.Sighting.seen_at < last.seen_at,
+                and_(orm.Sighting.seen_at == last.seen_at, orm.Sighting.pk < last.pk),
+            )
+        )
     found = session.scalars(
-        query.order_by(orm.Sighting.seen_at.desc(), orm.Sighting.pk.desc()).limit(limit)
+        query.order_by(orm.Sighting.seen_at.desc(), orm.Sighting.pk.desc()).limit(limit + 1)
     ).all()
-    return [Sighting(node=s.node_id, reader=s.reader, seen_at=s.seen_at) for s in found]
+    items = [Sighting(node=s.node_id, reader=s.reader, seen_at=s.seen_at) for s in found[:limit]]
+    more = len(found) > limit
+    return SightingPage(
+        items=items, next_cursor=encode_cursor(str(found[limit - 1].pk)) if more else None
+    )
 
 
 def _tag(t: orm.Tag, node_id: str) -> LocatedTag:

@@ -9,7 +9,6 @@ commit: the request owns the transaction.
 
 from __future__ import annotations
 
-import base64
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -57,6 +56,7 @@ from lom.node import (
     NodePublic,
     NodeSummary,
 )
+from lom.pages import decode_cursor, decode_int_cursor, encode_cursor
 from lom.types import Model
 from storage import adjacency, events, orm, registry, rows, tokens
 from storage.types import utcnow
@@ -216,33 +216,19 @@ def list_nodes(
     return NodePage(items=items, next_cursor=encode_cursor(items[-1].id) if more else None)
 
 
-def encode_cursor(last_id: str) -> str:
-    return base64.urlsafe_b64encode(last_id.encode()).decode().rstrip("=")
-
-
-def decode_cursor(cursor: str) -> str:
-    try:
-        padded = cursor + "=" * (-len(cursor) % 4)
-        after = base64.b64decode(padded, altchars=b"-_", validate=True).decode()
-    except ValueError as exc:  # binascii.Error and UnicodeDecodeError are ValueErrors
-        raise Invalid("not a cursor this server issued", loc=("cursor",)) from exc
-    if "\x00" in after:
-        raise Invalid("not a cursor this server issued", loc=("cursor",))
-    return after
-
-
-def history(session: Session, node_id: str, *, after: int | None, limit: int) -> HistoryPage:
-    """History entries oldest first, and the revision to continue after (if any)."""
+def history(session: Session, node_id: str, *, cursor: str | None, limit: int) -> HistoryPage:
+    """History entries oldest first, a page at a time."""
     query = select(orm.HistoryEntry).where(orm.HistoryEntry.node_pk == pk_of(session, node_id))
-    if after is not None:
-        query = query.where(orm.HistoryEntry.revision > after)
+    if cursor is not None:
+        query = query.where(orm.HistoryEntry.revision > decode_int_cursor(cursor))
     found = session.scalars(query.order_by(orm.HistoryEntry.revision).limit(limit + 1)).all()
     entries = [
         HistoryEntry(revision=h.revision, at=h.at, model=h.model, change=h.change)
         for h in found[:limit]
     ]
     more = len(found) > limit
-    return HistoryPage(items=entries, next_after=entries[-1].revision if more else None)
+    last = str(entries[-1].revision) if more else None
+    return HistoryPage(items=entries, next_cursor=None if last is None else encode_cursor(last))
 
 
 # -- writes -------------------------------------------------------------------------------
@@ -939,7 +925,7 @@ def lock_for_write(session: Session, node_id: str, if_match: frozenset[str] | No
         if if_match is None:
             raise
         raise PreconditionFailed(
-            f"If-Match was given but there is no node {node_id!r}", loc=("If-Match",)
+            f"If-Match was given but there is no node {node_id!r}", loc=("If-Match",), part="header"
         ) from None
     return stored
 
@@ -981,6 +967,7 @@ def check_precondition(stored: Stored, if_match: frozenset[str] | None, body_rev
         raise PreconditionFailed(
             f'If-Match does not match the node\'s current ETag "{stored.etag}"',
             loc=("If-Match",),
+            part="header",
         )
     if body_revision is not None and (
         isinstance(body_revision, bool) or not isinstance(body_revision, int)

@@ -23,6 +23,7 @@ from lom.device_types import (
     ArtefactPublic,
     DeviceTypeCreate,
     DeviceTypeExport,
+    DeviceTypePage,
     DeviceTypePublic,
     DeviceTypeSummary,
     DeviceTypeUpdate,
@@ -40,6 +41,7 @@ from lom.errors import (
 )
 from lom.lom import LocalObjectModel
 from lom.node import NodeCreate
+from lom.pages import decode_cursor, encode_cursor
 from lom.performance import PerfRef, VirtualReference
 from storage import orm
 from storage.types import utcnow
@@ -50,14 +52,22 @@ API = "/api/v1"
 # -- device types -------------------------------------------------------------------------
 
 
-def list_device_types(session: Session) -> list[DeviceTypeSummary]:
+def list_device_types(session: Session, *, limit: int, cursor: str | None) -> DeviceTypePage:
+    """Device types in name order, a page at a time, each with its versions and states."""
+    names = select(orm.DeviceType.name).distinct().order_by(orm.DeviceType.name)
+    if cursor is not None:
+        names = names.where(orm.DeviceType.name > decode_cursor(cursor))
+    page = list(session.scalars(names.limit(limit + 1)))
+    more = len(page) > limit
     rows = session.execute(
-        select(orm.DeviceType.name, orm.DeviceType.version, orm.DeviceType.state)
+        select(orm.DeviceType.name, orm.DeviceType.version, orm.DeviceType.state).where(
+            orm.DeviceType.name.in_(page[:limit])
+        )
     ).all()
     grouped: dict[str, dict[str, State]] = {}
     for name, version, state in rows:
         grouped.setdefault(name, {})[version] = State(state)
-    return [
+    items = [
         DeviceTypeSummary(
             name=name,
             versions=sorted(states, key=versions.sort_key),
@@ -66,6 +76,7 @@ def list_device_types(session: Session) -> list[DeviceTypeSummary]:
         )
         for name, states in sorted(grouped.items())
     ]
+    return DeviceTypePage(items=items, next_cursor=encode_cursor(page[limit - 1]) if more else None)
 
 
 def device_type_versions(session: Session, name: str) -> list[DeviceTypePublic]:

@@ -62,7 +62,9 @@ def parse_metadata(header: str) -> dict[str, str]:
             out[key] = base64.b64decode(value.strip(), validate=True).decode() if value else ""
         except (binascii.Error, UnicodeDecodeError) as exc:
             raise Invalid(
-                f"Upload-Metadata {key!r} is not base64 text", loc=("Upload-Metadata", key)
+                f"Upload-Metadata {key!r} is not base64 text",
+                loc=("Upload-Metadata", key),
+                part="header",
             ) from exc
     return out
 
@@ -94,26 +96,36 @@ def create(
 ) -> tuple[orm.Upload, Appended | None]:
     """A new upload of ``caller``'s; one of no bytes is finished at once (see the Appended)."""
     if length > max_bytes:
-        raise TooLarge(f"files are at most {max_bytes} bytes", loc=("Upload-Length",))
+        raise TooLarge(
+            f"files are at most {max_bytes} bytes", loc=("Upload-Length",), part="header"
+        )
     metadata = parse_metadata(metadata_header)
     name = metadata.get("filename")
     if not name:
-        raise Invalid("Upload-Metadata needs a filename", loc=("Upload-Metadata", "filename"))
+        raise Invalid(
+            "Upload-Metadata needs a filename", loc=("Upload-Metadata", "filename"), part="header"
+        )
     try:
         lom_files.check_name(name)
     except Invalid as exc:
-        raise Invalid(exc.message, loc=("Upload-Metadata", "filename")) from exc
+        raise Invalid(exc.message, loc=("Upload-Metadata", "filename"), part="header") from exc
     node_pk = nodes.pk_of(session, node_id)
     if "index" in metadata:
         text = metadata["index"]
         if not (text.isascii() and text.isdigit() and len(text) <= 10):  # not "²", " 5", "1_0"
-            raise Invalid("index is a whole number", loc=("Upload-Metadata", "index"))
+            raise Invalid(
+                "index is a whole number", loc=("Upload-Metadata", "index"), part="header"
+            )
         index = int(text)
         if index in files.GENERATED:
-            raise ReadOnly(f"file {index} is generated", loc=("Upload-Metadata", "index"))
+            raise ReadOnly(
+                f"file {index} is generated", loc=("Upload-Metadata", "index"), part="header"
+            )
         if not lom_files.FIRST_FREE <= index <= lom_files.MAX_INDEX:
             raise Invalid(
-                f"file indexes run to {lom_files.MAX_INDEX}", loc=("Upload-Metadata", "index")
+                f"file indexes run to {lom_files.MAX_INDEX}",
+                loc=("Upload-Metadata", "index"),
+                part="header",
             )
     else:
         index = files.next_free_index(session, node_id)
@@ -185,6 +197,7 @@ def append(
         raise Conflict(
             f"Upload-Offset is {row.offset}, not {offset}",
             loc=("Upload-Offset",),
+            part="header",
             extra={"upload_offset": row.offset},
         )
     if row.offset + len(data) > row.length:
@@ -256,15 +269,19 @@ def _verify(header: str, data: bytes) -> None:
         raise BadRequest(
             f"unsupported checksum algorithm {algorithm!r}; use sha1 or sha256",
             loc=("Upload-Checksum",),
+            part="header",
         )
     try:
         expected = base64.b64decode(encoded.strip(), validate=True)
     except binascii.Error as exc:
-        raise BadRequest("Upload-Checksum is not base64", loc=("Upload-Checksum",)) from exc
+        raise BadRequest(
+            "Upload-Checksum is not base64", loc=("Upload-Checksum",), part="header"
+        ) from exc
     if digest(data).digest() != expected:
         raise ChecksumMismatch(
             "the chunk does not match its Upload-Checksum; it was discarded",
             loc=("Upload-Checksum",),
+            part="header",
         )
 
 

@@ -2,24 +2,51 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any
+from urllib.parse import parse_qsl
 
 from fastapi import APIRouter
+from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
 from starlette.routing import BaseRoute, Match
 from starlette.types import Message, Receive, Scope, Send
 
+from lom.errors import Invalid, Issue
+
 
 class Route(APIRoute):
-    """An :class:`~fastapi.routing.APIRoute` that answers ``HEAD`` wherever it answers ``GET``.
+    """An :class:`~fastapi.routing.APIRoute` that answers ``HEAD`` wherever it answers ``GET``
+    and refuses query parameters it does not take.
 
     RFC 9110 (section 9.3.2) asks a server to answer HEAD as it would GET, status
     and headers alike, with no content.  Starlette's own routes do; FastAPI's do not
     (405).  The endpoint runs as for GET and sees ``request.method == "HEAD"`` (so
     one that can skip reading its content does); the body it sends is dropped and
     a stream it starts ends as soon as its headers are out.  OpenAPI lists the GET.
+
+    FastAPI ignores a query parameter it was not told of, so ``/nodes?q=kind==place``
+    answered every node and ``/history?since=`` started at the first revision: here
+    it is a 422 naming it.  A route that takes parameters of any name (a mesh's joint
+    angles) says so in OpenAPI, with a query parameter whose schema is an object.
     """
+
+    def __init__(self, path: str, endpoint: Callable[..., Any], **kwargs: Any) -> None:
+        super().__init__(path, endpoint, **kwargs)
+        self.query_names = frozenset(_query_names(self.dependant))
+        extra = (self.openapi_extra or {}).get("parameters", ())
+        self.any_query = any(
+            p.get("in") == "query" and p.get("schema", {}).get("type") == "object" for p in extra
+        )
+
+    def unknown_query(self, scope: Scope) -> list[str]:
+        """The query parameters in ``scope`` this route does not take, in order."""
+        if self.any_query or not scope.get("query_string"):
+            return []
+        names = dict.fromkeys(
+            k for k, _ in parse_qsl(scope["query_string"].decode("latin-1"), keep_blank_values=True)
+        )
+        return [name for name in names if name not in self.query_names]
 
     def matches(self, scope: Scope) -> tuple[Match, Scope]:
         if _head_as_get(self, scope):
@@ -27,6 +54,15 @@ class Route(APIRoute):
         return super().matches(scope)
 
     async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
+        unknown = self.unknown_query(scope) if scope["type"] == "http" else []
+        if unknown:
+            more = f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""
+            raise Invalid(
+                f"{unknown[0]}: not a query parameter of this operation{more}",
+                issues=[
+                    Issue((n,), "not a query parameter of this operation", "query") for n in unknown
+                ],
+            )
         if not _head_as_get(self, scope):
             await super().handle(scope, receive, send)
             return
@@ -47,6 +83,17 @@ class Route(APIRoute):
             return await receive()
 
         await self.app(scope, then_gone, headers_only)
+
+
+NOT_TAKEN = "not a query parameter of this operation"
+
+
+def _query_names(dependant: Dependant) -> set[str]:
+    """The query parameters ``dependant`` and its dependencies take, by the name sent."""
+    names = {field.alias for field in dependant.query_params}
+    for dependency in dependant.dependencies:
+        names |= _query_names(dependency)
+    return names
 
 
 def _head_as_get(route: APIRoute, scope: Scope) -> bool:

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import Query, Request
+from fastapi import Query, Request, Response
 
 from api.auth import READ
-from api.deps import DatabaseDep, SessionDep
+from api.deps import Cursor, DatabaseDep, PageSize, SessionDep
+from api.responses import page
 from api.routes import resource_router
 from lom import snvt
 from lom.device_types import ArtefactPublic
@@ -18,10 +19,10 @@ from storage import migrate, registry
 router = resource_router()
 
 
-@router.get("/snvt", tags=["catalogue"], dependencies=[READ])
-def list_standard_types() -> list[dict[str, Any]]:
-    """The standard network-variable types this server checks values against."""
-    return [t.describe() for t in sorted(snvt.CATALOGUE.values(), key=lambda t: t.number)]
+@router.get("/snvt", tags=["catalogue"], response_model=snvt.StandardTypePage, dependencies=[READ])
+def list_standard_types(request: Request, limit: PageSize, cursor: Cursor = None) -> Response:
+    """The standard network-variable types this server checks values against, by number."""
+    return page(request, snvt.page(limit=limit, cursor=cursor))
 
 
 @router.get("/snvt/{name}", tags=["catalogue"], dependencies=[READ])

@@ -9,20 +9,21 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import Body, Depends, Response
+from fastapi import Body, Depends, Request, Response
 
 from api.auth import ADMIN, READ, REGISTRY, CallerDep
-from api.deps import SessionDep
+from api.deps import Cursor, PageSize, SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.openapi import component
+from api.responses import page
 from api.routes import resource_router
 from lom.access import Spanning
 from lom.device_types import (
     ArtefactCreate,
     ArtefactPublic,
     DeviceTypeCreate,
+    DeviceTypePage,
     DeviceTypePublic,
-    DeviceTypeSummary,
     DeviceTypeUpdate,
 )
 from lom.types import Slug, Version
@@ -41,10 +42,12 @@ UNLIMITED = Depends(unlimited)
 """After the route's scope: a registry write also needs a token limited to no nodes."""
 
 
-@router.get("", dependencies=[READ, *JSON_ONLY])
-def list_device_types(session: SessionDep) -> list[DeviceTypeSummary]:
-    """Every device type with its versions and their states."""
-    return registry.list_device_types(session)
+@router.get("", response_model=DeviceTypePage, dependencies=[READ, *JSON_ONLY])
+def list_device_types(
+    request: Request, session: SessionDep, limit: PageSize, cursor: Cursor = None
+) -> Response:
+    """Device types in name order, a page at a time, with their versions and states."""
+    return page(request, registry.list_device_types(session, limit=limit, cursor=cursor))
 
 
 @router.post("", status_code=201, dependencies=[REGISTRY, UNLIMITED, *JSON_ONLY])
@@ -58,9 +61,9 @@ def create_device_type(
 
 
 @router.get("/{name}", dependencies=[READ, *JSON_ONLY])
-def list_device_type_versions(session: SessionDep, name: Slug) -> list[DeviceTypePublic]:
+def list_device_type_versions(session: SessionDep, name: Slug) -> dict[str, list[DeviceTypePublic]]:
     """All versions of a device type, oldest first."""
-    return registry.device_type_versions(session, name)
+    return {"items": registry.device_type_versions(session, name)}
 
 
 @router.get("/{name}/versions/{version}", dependencies=[READ, *JSON_ONLY])
@@ -102,9 +105,9 @@ def deprecate_device_type(session: SessionDep, name: Slug, version: Version) -> 
 
 
 @router.get("/{name}/performance-models", dependencies=[READ, *JSON_ONLY])
-def list_artefacts(session: SessionDep, name: Slug) -> list[ArtefactPublic]:
+def list_artefacts(session: SessionDep, name: Slug) -> dict[str, list[ArtefactPublic]]:
     """The performance-model artefacts registered for a device type."""
-    return registry.list_artefacts(session, name)
+    return {"items": registry.list_artefacts(session, name)}
 
 
 @router.post(

@@ -39,6 +39,17 @@ MESH_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
+JOINT_ANGLES = {
+    "name": "angles",
+    "in": "query",
+    "style": "form",
+    "explode": True,  # each joint its own parameter: ?alpha=10&beta=-5
+    "description": "Joint angles in degrees, by joint name (checked against its limits)",
+    "schema": {"type": "object", "additionalProperties": {"type": "number"}},
+}
+"""How OpenAPI spells parameters of any name; api.routes.Route takes them on its word."""
+
+
 def _given_angles(request: Request) -> dict[str, float]:
     """Query parameters other than format and pose are joint angles in degrees."""
     out = {}
@@ -60,6 +71,7 @@ def _given_angles(request: Request) -> dict[str, float]:
     response_class=Response,
     responses=MESH_RESPONSES,
     dependencies=[READ],
+    openapi_extra={"parameters": [JOINT_ANGLES]},
 )
 async def get_node_mesh(
     request: Request,

@@ -3,18 +3,25 @@
 from __future__ import annotations
 
 from typing import Annotated, Any
-from urllib.parse import urlencode
 
 from fastapi import Body, Query, Request, Response
 
 from api import fast_paths
 from api.auth import ADMIN, READ, WRITE, CallerDep
-from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, NodePageSize, PageSize, SessionDep
+from api.deps import (
+    Cursor,
+    DocumentsDep,
+    IfMatchDep,
+    IfNoneMatchDep,
+    NodePageSize,
+    PageSize,
+    SessionDep,
+)
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.openapi import component
-from api.responses import document
+from api.responses import document, page
 from api.routes import links, resource_router
-from lom.node import MAX_REVISION, HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
+from lom.node import HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
 from lom.types import NO_NUL, NodeId
 from storage import nodes, rows
 
@@ -32,7 +39,7 @@ def list_nodes(
     session: SessionDep,
     caller: CallerDep,
     limit: NodePageSize,
-    cursor: Annotated[str | None, Query(max_length=400, pattern=NO_NUL)] = None,
+    cursor: Cursor = None,
     device_type: Annotated[str | None, Query(max_length=64, pattern=NO_NUL)] = None,
     device_type_version: Annotated[str | None, Query(max_length=64, pattern=NO_NUL)] = None,
     kind: Annotated[str | None, Query(max_length=64, pattern=NO_NUL)] = None,
@@ -42,7 +49,7 @@ def list_nodes(
     room: Annotated[str | None, Query(max_length=200, pattern=NO_NUL)] = None,
     name_prefix: Annotated[str | None, Query(max_length=200, pattern=NO_NUL)] = None,
 ) -> Response:
-    """Nodes ordered by id, a page at a time; pass ``next_cursor`` back as ``cursor``."""
+    """Nodes ordered by id, a page at a time."""
     filters = nodes.NodeFilters(
         device_type=device_type,
         device_type_version=device_type_version,
@@ -54,12 +61,7 @@ def list_nodes(
         name_prefix=name_prefix,
         reach=caller.reach,
     )
-    page = nodes.list_nodes(session, filters, limit=limit, cursor=cursor)
-    headers = {}
-    if page.next_cursor:
-        params = {**request.query_params, "cursor": page.next_cursor}
-        headers["Link"] = f'<{request.url.path}?{urlencode(params)}>; rel="next"'
-    return document(page.model_dump_json().encode(), headers=headers)
+    return page(request, nodes.list_nodes(session, filters, limit=limit, cursor=cursor))
 
 
 CREATED: dict[int | str, dict[str, Any]] = {
@@ -144,17 +146,16 @@ def delete_node(
     return Response(status_code=204)
 
 
-@router.get("/{node_id}/history", dependencies=[READ, *JSON_ONLY])
+@router.get("/{node_id}/history", response_model=HistoryPage, dependencies=[READ, *JSON_ONLY])
 def get_node_history(
+    request: Request,
     session: SessionDep,
     limit: PageSize,
     node_id: NodeIdPath,
-    after: Annotated[
-        int | None, Query(ge=0, le=MAX_REVISION, description="Continue after this revision")
-    ] = None,
-) -> HistoryPage:
+    cursor: Cursor = None,
+) -> Response:
     """Every revision of the node, oldest first, with the merge patch that made it."""
-    return nodes.history(session, node_id, after=after, limit=limit)
+    return page(request, nodes.history(session, node_id, cursor=cursor, limit=limit))
 
 
 def _written(public: NodePublic) -> Response:

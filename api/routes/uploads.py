@@ -77,7 +77,9 @@ def create_upload(
     """
     length = header_int("Upload-Length", upload_length)
     if length is None:
-        raise BadRequest("Upload-Length is a whole number of bytes", loc=("Upload-Length",))
+        raise BadRequest(
+            "Upload-Length is a whole number of bytes", loc=("Upload-Length",), part="header"
+        )
     quotas.check_transfers(
         session,
         caller.key,
@@ -174,7 +176,7 @@ def append_upload(
     """Append a chunk at ``Upload-Offset``; the last one publishes the file."""
     at = header_int("Upload-Offset", upload_offset or None)
     if at is None:
-        raise BadRequest("Upload-Offset is a whole number", loc=("Upload-Offset",))
+        raise BadRequest("Upload-Offset is a whole number", loc=("Upload-Offset",), part="header")
     done = uploads.append(
         session,
         blobs,

@@ -109,11 +109,14 @@ async def test_nul_characters_are_refused_everywhere(client, snapshot):
     assert snapshot() == before
 
 
-async def test_history_offsets_are_bounded(client):
+@pytest.mark.parametrize(
+    "cursor", ["MTAwMDAwMDAwMDAwMDAwMDAwMDAwMDAwMDAwMDAwMA", "bm9kZS0x", "%%%"]
+)
+async def test_a_history_cursor_not_ours_is_refused_naming_it(client, cursor):
     a = await create(client)
-    response = await client.get(f"/nodes/{a['id']}/history", params={"after": 10**30})
+    response = await client.get(f"/nodes/{a['id']}/history", params={"cursor": cursor})
     assert response.status_code == 422
-    assert problem_fields(response) == ["after"]
+    assert problem_fields(response) == ["cursor"]
 
 
 async def test_bundle_with_a_repeated_top_level_key_is_refused(client, snapshot):
@@ -173,22 +176,22 @@ async def test_fast_read_ids_match_whole(client):
     assert response.status_code == 422
 
 
-async def test_features_and_tags_page_with_after(client):
+async def test_features_and_tags_page_with_a_cursor(client):
     await create(
         client,
         features=[feature(f"urn:page:{i}") for i in range(5)],
         tags=[tag(f"tag-page-{i}") for i in range(5)],
     )
-    seen, after = [], None
+    seen, cursor = [], None
     while True:
-        params = {"limit": 2, **({"after": after} if after else {})}
+        params = {"limit": 2, **({"cursor": cursor} if cursor else {})}
         page = (await client.get("/features/static", params=params)).json()
         seen += [f["guid"] for f in page["items"]]
-        if not (after := page["next_after"]):
+        if not (cursor := page["next_cursor"]):
             break
     assert seen == [f"urn:page:{i}" for i in range(5)]
     first = (await client.get("/features/dynamic", params={"limit": 3})).json()
-    rest = (await client.get("/features/dynamic", params={"after": first["next_after"]})).json()
+    rest = (await client.get("/features/dynamic", params={"cursor": first["next_cursor"]})).json()
     assert [t["tag"] for t in first["items"] + rest["items"]] == [f"tag-page-{i}" for i in range(5)]
 
 

@@ -699,7 +699,7 @@ async def test_the_reach_walk_every_operation_aimed_outside_is_refused_and_chang
     app, client, database, admin_token, snapshot
 ):
     world = await _walk_world(app, client, database, admin_token)
-    registry_name = (await client.get("/device-types")).json()[0]["name"]
+    registry_name = (await client.get("/device-types")).json()["items"][0]["name"]
     calls = _calls(app.openapi(), world, registry_name)
     assert len(calls) > 90
     token = make_token(database, "limited admin", [Scope.admin], node_prefixes=["in."])

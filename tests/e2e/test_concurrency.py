@@ -83,7 +83,7 @@ def test_sixteen_writers_with_if_match_lose_no_update(server):
     assert sorted(r for _, r in won) == list(range(start + 1, start + successes + 1))
     with httpx.Client(base_url=api, headers=server.headers) as c:
         final = c.get(f"/nodes/{node}").json()
-        history = c.get(f"/nodes/{node}/history", params={"after": start, "limit": 1000})
+        history = c.get(f"/nodes/{node}/history", params={"limit": 1000})
     assert final["revision"] == start + successes
     assert final["location"]["x"] == untouched[1] + successes  # no increment lost
     changes = {h["revision"]: h["change"] for h in history.json()["items"]}

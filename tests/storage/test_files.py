@@ -35,7 +35,7 @@ def test_writing_and_deleting_a_file_moves_the_revision_and_emits(database):
     with database.read() as s:
         after, etag2 = nodes.get_document(s, node_id)
         found = lom_events(s, node_id, seq)
-        history = nodes.history(s, node_id, after=None, limit=10).items
+        history = nodes.history(s, node_id, cursor=None, limit=10).items
 
     assert len({etag0, etag1, etag2}) == 3
     assert [e.data["revision"] for e in found] == [2, 3]

@@ -36,10 +36,11 @@ async def test_create_list_and_show_versions(client):
     await device_type(client, name, "1.0.0", release=False, template=LEG_TEMPLATE)
     await device_type(client, name, "1.10.0", release=False)
     await device_type(client, name, "1.2.0", release=False)
-    listed = {d["name"]: d for d in (await client.get("/device-types")).json()}
+    pages = (await client.get("/device-types", params={"limit": 1000})).json()
+    listed = {d["name"]: d for d in pages["items"]}
     assert listed[name]["versions"] == ["1.0.0", "1.2.0", "1.10.0"]
     assert listed[name]["latest"] == "1.10.0"
-    versions = (await client.get(f"/device-types/{name}")).json()
+    versions = (await client.get(f"/device-types/{name}")).json()["items"]
     assert [v["state"] for v in versions] == ["draft", "draft", "draft"]
     one = (await client.get(f"/device-types/{name}/versions/1.0.0")).json()
     assert one["template"]["control"]["blocks"][0]["name"] == "servo"

@@ -80,3 +80,179 @@ async def test_a_405_allows_every_method_of_the_path(client, method, path, allow
     assert answer.status_code == 405
     assert answer.headers["allow"] == allow
     assert answer.headers["content-type"] == "application/problem+json"
+
+
+def response_schema(document: dict[str, Any], op: dict[str, Any]) -> dict[str, Any] | None:
+    content = op["responses"].get("200", {}).get("content", {}).get("application/json")
+    if not content or "schema" not in content:
+        return None
+    schema: dict[str, Any] = content["schema"]
+    while "$ref" in schema:
+        schema = document["components"]["schemas"][schema["$ref"].rsplit("/", 1)[1]]
+    return schema
+
+
+def test_every_list_is_an_envelope_and_every_paged_one_has_a_cursor(app):
+    document = app.openapi()
+    paged = []
+    for path, ops in document["paths"].items():
+        op = ops.get("get")
+        schema = op and response_schema(document, op)
+        if schema is None:
+            continue
+        assert schema.get("type") != "array", f"GET {path} answers a bare array"
+        parameters = {p["name"] for p in op.get("parameters", ())}
+        if "limit" in parameters:
+            assert "cursor" in parameters, path
+            pages = (
+                [
+                    document["components"]["schemas"][s["$ref"].rsplit("/", 1)[1]]
+                    for s in schema["anyOf"]
+                ]
+                if "anyOf" in schema
+                else [schema]
+            )  # /features/dynamic: one tag, or a page of them
+            assert any({"items", "next_cursor"} <= set(s["properties"]) for s in pages), path
+            paged.append(path)
+    assert len(paged) >= 7, paged
+
+
+async def test_every_paged_list_is_walked_through_its_link_headers(app, client):
+    for i in range(3):
+        await create(
+            client,
+            id=f"page-{i}",
+            name=f"Page {i}",
+            features=[{"guid": f"urn:page:{i}", "kind": "door", "label": "Door"}],
+            tags=[{"tag": f"tag-page-{i}", "kind": "person"}],
+        )
+        for name in ("Page", "Page!"):
+            changed = await client.patch(f"/nodes/page-{i}", json={"name": f"{name} {i}"})
+            changed.raise_for_status()
+        made = await client.post("/device-types", json={"name": f"page-dt-{i}", "version": "1.0.0"})
+        assert made.status_code == 201, made.text
+    document = app.openapi()
+    walked = {}
+    for path, ops in document["paths"].items():
+        parameters = {p["name"] for p in ops.get("get", {}).get("parameters", ())}
+        if "cursor" not in parameters:
+            continue
+        path = path.removeprefix("/api/v1").replace("{node_id}", "page-0")
+        if "{" in path:
+            path = url(path)
+        whole = await client.get(path, params={"limit": 1000})
+        assert whole.status_code == 200, (path, whole.text)
+        assert "link" not in whole.headers
+        everything = whole.json()["items"]
+        seen, pages = [], 0
+        answer = await client.get(path, params={"limit": 1})
+        while True:
+            assert answer.status_code == 200, (path, answer.text)
+            body = answer.json()
+            seen += body["items"]
+            pages += 1
+            if body["next_cursor"] is None:
+                assert "link" not in answer.headers, path
+                break
+            link = answer.headers["link"]
+            assert link.endswith('>; rel="next"'), link
+            assert f"cursor={body['next_cursor']}" in link, link
+            assert "limit=1" in link, link
+            answer = await client.get("http://lom.test" + link[1 : link.index(">")])
+        assert seen == everything, path
+        walked[path] = pages
+    many = [path for path, pages in walked.items() if pages >= 3]
+    assert {"/nodes", "/nodes/page-0/history", "/features/static", "/device-types"} <= set(many)
+    assert "/snvt" in many, walked
+    assert len(walked) >= 7, walked
+
+
+async def test_every_operation_refuses_a_query_parameter_it_does_not_take(app, client):
+    await create(client, id="lab-office", name="Office")
+    refused = 0
+    for method, path, _ in operations(app):
+        if path in STREAMS or (method, path) == ("get", "/nodes/{node_id}/localisation/mesh"):
+            continue
+        answer = await client.request(method.upper(), url(path), params={"q": "kind==place"})
+        assert answer.status_code == 422, (method, path, answer.status_code, answer.text[:200])
+        refused += 1
+        if method == "head":  # the problem is not sent
+            continue
+        problem = answer.json()
+        assert problem["field"] == "q", (method, path, problem)
+        assert problem["errors"] == [
+            {"field": "q", "in": "query", "detail": "not a query parameter of this operation"}
+        ]
+    assert refused > 80
+
+
+async def test_every_unknown_parameter_is_named_and_the_known_ones_still_work(client):
+    answer = await client.get("/nodes", params={"limit": 5, "q": "x", "since": "2026"})
+    assert answer.status_code == 422
+    assert [e["field"] for e in answer.json()["errors"]] == ["q", "since"]
+    assert answer.json()["detail"] == "q: not a query parameter of this operation (and 1 more)"
+    assert (await client.get("/nodes", params={"limit": 5})).status_code == 200
+
+
+async def test_the_fast_paths_refuse_an_unknown_parameter_too(client):
+    await create(client, id="lab-office", name="Office")
+    for path in ("/nodes/lab-office", "/nodes/lab-office/lom", "/robots/elma/scene.glb"):
+        answer = await client.get(path, params={"bogus": "1"})
+        assert answer.status_code == 422, path
+        assert answer.json()["field"] == "bogus", path
+
+
+async def test_a_mesh_takes_joint_angles_of_any_name_and_checks_them(client):
+    await create(client, id="lab-office", name="Office")
+    mesh = "/nodes/lab-office/localisation/mesh"
+    answer = await client.get(mesh, params={"alpha": "x"})
+    assert answer.status_code == 422
+    assert answer.json()["errors"] == [
+        {"field": "alpha", "in": "query", "detail": "alpha is an angle in degrees, not 'x'"}
+    ]
+    # a number passes the parameter check; the office has no mesh to turn
+    assert (await client.get(mesh, params={"alpha": "10"})).status_code == 404
+
+
+@pytest.mark.parametrize(
+    ("request_args", "field", "part"),
+    [
+        ({"method": "GET", "url": "/nodes", "params": {"limit": 0}}, "limit", "query"),
+        ({"method": "GET", "url": "/nodes", "params": {"cursor": "%%%"}}, "cursor", "query"),
+        (
+            {"method": "GET", "url": "/routes", "params": {"from": "nowhere", "to": "x"}},
+            "from",
+            "query",
+        ),
+        (
+            {
+                "method": "PUT",
+                "url": "/nodes/lab-office",
+                "json": {"id": "lab-office", "name": "O"},
+                "headers": {"If-Match": '"stale"'},
+            },
+            "If-Match",
+            "header",
+        ),
+    ],
+)
+async def test_a_parameter_or_header_is_named_with_in_not_a_body_pointer(
+    client, request_args, field, part
+):
+    await create(client, id="lab-office", name="Office")
+    answer = await client.request(**request_args)
+    assert answer.status_code in (404, 412, 422), answer.text
+    problem = answer.json()
+    assert problem["field"] == field
+    assert problem["errors"][0] == {
+        "field": field,
+        "in": part,
+        "detail": problem["errors"][0]["detail"],
+    }
+
+
+async def test_a_body_field_keeps_its_pointer(client):
+    answer = await client.post("/nodes", json={"id": "x", "name": 5})
+    assert answer.status_code == 422
+    assert answer.json()["errors"][0]["pointer"] == "#/name"
+    assert "in" not in answer.json()["errors"][0]

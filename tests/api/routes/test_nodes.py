@@ -211,11 +211,13 @@ async def test_history_pages(client):
         )
     page = (await client.get(f"/nodes/{a['id']}/history", params={"limit": 2})).json()
     assert [h["revision"] for h in page["items"]] == [1, 2]
-    rest = (
-        await client.get(f"/nodes/{a['id']}/history", params={"after": page["next_after"]})
-    ).json()
+    following = await client.get(
+        f"/nodes/{a['id']}/history", params={"cursor": page["next_cursor"]}
+    )
+    rest = following.json()
     assert [h["revision"] for h in rest["items"]] == [3, 4, 5]
-    assert rest["next_after"] is None
+    assert rest["next_cursor"] is None
+    assert "link" not in following.headers
 
 
 async def test_list_paginates_with_cursor_and_link(client):
