@@ -182,8 +182,8 @@ class Authenticate:
         status = errors.status_for(exc)
         response = problem(
             status,
-            exc.title,
             exc.message,
+            kind=type(exc),
             instance=scope["path"],
             headers=errors.headers_for(exc, status),
         )

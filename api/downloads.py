@@ -20,6 +20,7 @@ from api.deps import parse_etags
 from api.problems import problem
 from api.responses import file_status, matches
 from lom.access import Principal
+from lom.errors import OutOfRange
 from lom.file_transfer import Ack
 from lom.files import FileInfo
 from sim_bridge.posing import Posed
@@ -128,8 +129,8 @@ async def serve(reads: FileReads, stored: files.Stored, request: Request) -> Res
         except ranges.Unsatisfiable as exc:
             return problem(
                 416,
-                "Range Not Satisfiable",
                 f"{exc}; the file has {size} bytes",
+                kind=OutOfRange,
                 instance=path,
                 headers={**common, "Content-Range": f"bytes */{size}"},
             )

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import sqlite3
 from collections.abc import Awaitable, Callable, Sequence
-from http import HTTPStatus
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -59,7 +58,12 @@ _REQUEST_PARTS: dict[str, Part] = {
 
 
 def status_for(exc: errors.LomError) -> int:
-    for cls in type(exc).__mro__:
+    return status_of(type(exc))
+
+
+def status_of(kind: type[errors.LomError]) -> int:
+    """The HTTP status a problem of ``kind`` answers with."""
+    for cls in kind.__mro__:
         if cls in STATUS:
             return STATUS[cls]
     return 500
@@ -80,8 +84,8 @@ async def lom_error(request: Request, exc: Exception) -> Response:
     status = status_for(exc)
     return problem(
         status,
-        exc.title,
         exc.message,
+        kind=type(exc),
         issues=issues,
         instance=request.url.path,
         headers=headers_for(exc, status),
@@ -90,11 +94,11 @@ async def lom_error(request: Request, exc: Exception) -> Response:
 
 
 def _placed(request: Request, issue: Issue) -> Issue:
-    """A read has no body, so a field its error names is a path segment or a query parameter
-    (the domain names ``from`` or ``cursor`` without knowing how they came)."""
+    """A read has no body, so a field its error names is a query parameter it sent or else a
+    path segment (the domain names ``from`` or ``index`` without knowing how they came)."""
     if issue.part != "body" or request.method not in SAFE_METHODS or not issue.loc:
         return issue
-    part: Part = "path" if issue.loc[0] in request.path_params else "query"
+    part: Part = "query" if issue.loc[0] in request.query_params else "path"
     return Issue(issue.loc, issue.message, part)
 
 
@@ -127,16 +131,16 @@ async def request_validation_error(request: Request, exc: Exception) -> Response
         ctx = details[0].get("ctx", {})
         return problem(
             400,
-            "Malformed JSON",
             f"the body is not JSON: {ctx.get('error', '')}".strip(),
+            kind=errors.Malformed,
             instance=request.url.path,
         )
     issues = _issues(request, details, strip_part=True)
     where = {d.get("loc", ("body",))[0] for d in details}
     return problem(
         422,
-        "Invalid request",
         _detail(issues, where, "invalid request"),
+        kind=errors.Invalid,
         issues=issues,
         instance=request.url.path,
     )
@@ -148,8 +152,8 @@ async def validation_error(request: Request, exc: Exception) -> Response:
     issues = _issues(request, exc.errors(), strip_part=False)
     return problem(
         422,
-        "Invalid value",
         _detail(issues, {"body"}, "invalid value"),
+        kind=errors.Invalid,
         issues=issues,
         instance=request.url.path,
     )
@@ -173,18 +177,10 @@ async def http_error(request: Request, exc: Exception) -> Response:
         headers["Allow"] = ", ".join(allowed(request.app.router.routes, request.scope))
     return problem(
         exc.status_code,
-        _title(exc.status_code),
         str(exc.detail),
         instance=request.url.path,
         headers=headers or None,
     )
-
-
-def _title(status: int) -> str:
-    try:
-        return HTTPStatus(status).phrase
-    except ValueError:
-        return "Checksum Mismatch" if status == 460 else "Error"
 
 
 # Constraint (PostgreSQL name, or SQLite "table.column") -> the field it guards.
@@ -213,15 +209,15 @@ async def integrity_error(request: Request, exc: Exception) -> Response:
         "read the current state and try again"
     )
     issues = [Issue((field,), detail)] if field else []
-    return problem(409, "Conflict", detail, issues=issues, instance=request.url.path)
+    return problem(409, detail, kind=errors.Conflict, issues=issues, instance=request.url.path)
 
 
 async def unavailable(request: Request, exc: Exception) -> Response:
     """The database is locked, deadlocked, busy or gone: a retry later may well succeed."""
     return problem(
         503,
-        "Service Unavailable",
-        f"the database could not serve this request now ({type(exc).__name__}); retry",
+        kind=errors.Unavailable,
+        detail=f"the database could not serve this request now ({type(exc).__name__}); retry",
         instance=request.url.path,
         headers={"Retry-After": "1"},
     )
@@ -230,7 +226,10 @@ async def unavailable(request: Request, exc: Exception) -> Response:
 async def unstorable(request: Request, exc: Exception) -> Response:
     """A value the database refuses (it slipped past validation)."""
     return problem(
-        422, "Invalid value", "a value in the request cannot be stored", instance=request.url.path
+        422,
+        "a value in the request cannot be stored",
+        kind=errors.Invalid,
+        instance=request.url.path,
     )
 
 
@@ -244,7 +243,6 @@ async def internal_error(request: Request, exc: Exception) -> Response:
     request_id = getattr(request.state, "request_id", None)
     return problem(
         500,
-        "Internal Server Error",
         "the server failed to handle this request",
         instance=request.url.path,
         headers=hygiene.headers_for(request.url.path, request_id),

@@ -26,7 +26,7 @@ from fastapi import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api.problems import problem
-from lom.errors import BadRequest, Issue
+from lom.errors import BadRequest, Issue, LimitExceeded, TooLarge
 
 MAX_HEADER_DIGITS: Final = 18
 """Digits a header integer may have: below 2**63, and far below int()'s own limit."""
@@ -109,14 +109,12 @@ class BodyLimit:
         try:
             length = header_int("Content-Length", declared)
         except BadRequest as exc:
-            await problem(400, exc.title, exc.message, issues=exc.issues, instance=scope["path"])(
-                scope, receive, send
-            )
+            await problem(
+                400, exc.message, kind=type(exc), issues=exc.issues, instance=scope["path"]
+            )(scope, receive, send)
             return
         if length is not None and length > limit:
-            await problem(413, "Content too large", detail, instance=scope["path"])(
-                scope, receive, send
-            )
+            await problem(413, detail, kind=TooLarge, instance=scope["path"])(scope, receive, send)
             return
         if _is_json(scope):
             await self._json(scope, receive, send, limit, detail)
@@ -147,7 +145,7 @@ class BodyLimit:
             chunk = message.get("body", b"")
             received += len(chunk)
             if received > limit:
-                await problem(413, "Content too large", detail, instance=scope["path"])(
+                await problem(413, detail, kind=TooLarge, instance=scope["path"])(
                     scope, receive, send
                 )
                 return
@@ -163,8 +161,8 @@ class BodyLimit:
             )
             await problem(
                 422,
-                "Limit exceeded",
                 message_text,
+                kind=LimitExceeded,
                 issues=[Issue((), message_text)],  # the body itself: field ""
                 instance=scope["path"],
             )(scope, receive, send)

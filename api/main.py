@@ -23,6 +23,7 @@ from api.fast_paths import FastPaths
 from api.hygiene import Hygiene
 from api.limits import BodyLimit, BodyLimits
 from api.mqtt import Bridge
+from api.prefix import API_PREFIX
 from api.problems import ERRORS, problem
 from api.rate import RateLimiter
 from api.routes import (
@@ -63,7 +64,6 @@ from storage.processes import BudgetedWorker
 from storage.route_graph import RouteGraph
 from storage.tokens import TokenBook
 
-API_PREFIX = "/api/v1"
 log = logging.getLogger(__name__)
 
 
@@ -298,8 +298,8 @@ class NotReady:
                 return
             response = problem(
                 503,
-                "Service Unavailable",
                 "the server is waiting for its database; retry",
+                kind=Unavailable,
                 instance=scope["path"],
                 headers={"Retry-After": self.retry_after},
             )

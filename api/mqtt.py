@@ -285,11 +285,11 @@ class Bridge:
         except LomError as exc:
             issues = list(exc.issues)
             return problem_body(
-                status_for(exc), exc.title, exc.message, issues=issues, instance=topic
+                status_for(exc), exc.message, kind=type(exc), issues=issues, instance=topic
             )
         except SQLAlchemyError as exc:  # the database is away: the device may try again
             log.warning("an MQTT write to %s/%s failed: %s", node, name, exc)
-            return problem_body(503, "Service Unavailable", "the database cannot be written now")
+            return problem_body(503, "the database cannot be written now", kind=Unavailable)
 
     def _write(self, node: str, name: str, value: Any, token: str | None) -> dict[str, Any]:
         if token is None:

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from http import HTTPStatus
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 from starlette.responses import Response
 
 from api.openapi import component
-from lom.errors import Issue, Loc
+from api.prefix import API_PREFIX
+from lom.errors import Issue, Loc, LomError
 
 PROBLEM_JSON = "application/problem+json"
 
@@ -31,18 +33,38 @@ def pointer(loc: Loc) -> str:
     return "#/" + "/".join(str(p).replace("~", "~0").replace("/", "~1") for p in loc)
 
 
+PROBLEM_TYPES = f"{API_PREFIX}/problems/"
+"""Where each of our problem types is documented (``GET /problems/{slug}``)."""
+
+
+def problem_type(kind: type[LomError] | None) -> str:
+    """``kind``'s problem ``type`` URI; ``about:blank`` for a bare HTTP status."""
+    return "about:blank" if kind is None else PROBLEM_TYPES + kind.slug
+
+
+def title_of(kind: type[LomError] | None, status: int) -> str:
+    """A problem's title: its kind's, or, for ``about:blank``, the status phrase (RFC 9457
+    section 4.2.1 asks exactly that of ``about:blank``)."""
+    if kind is not None:
+        return kind.title
+    try:
+        return HTTPStatus(status).phrase
+    except ValueError:
+        return "Error"
+
+
 def problem(
     status: int,
-    title: str,
     detail: str,
     *,
+    kind: type[LomError] | None = None,
     issues: Sequence[Issue] = (),
-    type_: str = "about:blank",
     instance: str | None = None,
     headers: dict[str, str] | None = None,
     **extra: Any,
 ) -> Response:
-    body = problem_body(status, title, detail, issues=issues, type_=type_, instance=instance)
+    """An RFC 9457 answer: of ``kind`` (one of ours), or of the bare ``status`` when None."""
+    body = problem_body(status, detail, kind=kind, issues=issues, instance=instance)
     body.update(extra)
     return Response(
         json.dumps(body).encode(), status_code=status, media_type=PROBLEM_JSON, headers=headers
@@ -51,15 +73,19 @@ def problem(
 
 def problem_body(
     status: int,
-    title: str,
     detail: str,
     *,
+    kind: type[LomError] | None = None,
     issues: Sequence[Issue] = (),
-    type_: str = "about:blank",
     instance: str | None = None,
 ) -> dict[str, Any]:
     """An RFC 9457 problem as a dict: for answers that are not HTTP (the MQTT bridge)."""
-    body: dict[str, Any] = {"type": type_, "title": title, "status": status, "detail": detail}
+    body: dict[str, Any] = {
+        "type": problem_type(kind),
+        "title": title_of(kind, status),
+        "status": status,
+        "detail": detail,
+    }
     if instance is not None:
         body["instance"] = instance
     if issues:
@@ -81,7 +107,11 @@ class Problem(BaseModel):
 
     model_config = ConfigDict(extra="allow")  # members a problem adds: file_status, cut_off_by …
 
-    type: str = "about:blank"
+    type: str = Field(
+        "about:blank",
+        description="One of ours, documented at its URI (GET /api/v1/problems/{slug}), or "
+        "about:blank with the status phrase as its title",
+    )
     title: str
     status: int
     detail: str

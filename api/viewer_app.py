@@ -29,7 +29,6 @@ def viewer(directory: Path) -> ASGIApp:
     async def not_built(request: Request) -> Response:
         return problem(
             503,
-            "Viewer not built",
             f"no viewer in {directory}: `make run` builds it (npm ci && npm run build:viewer)",
             instance=request.url.path,
         )

@@ -36,6 +36,7 @@ or, when its :data:`Part` says so, a query parameter or a header by its name.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -57,9 +58,20 @@ class Issue:
 
 
 class LomError(Exception):
-    """Base of every deliberate domain error."""
+    """Base of every deliberate domain error.
+
+    Each kind is a problem type of its own: its ``title`` is the problem's, the same
+    for every occurrence, and its ``slug`` (the class name in kebab case) names its
+    documentation (RFC 9457 section 3.1.1: a ``type`` URI of the server's own).
+    """
 
     title = "LOM error"
+    slug = "lom-error"
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "slug" not in cls.__dict__:
+            cls.slug = re.sub(r"(?<!^)(?=[A-Z])", "-", cls.__name__).lower()
 
     def __init__(
         self,
@@ -86,6 +98,17 @@ class LomError(Exception):
         return type(self)(self.message, issues=moved)
 
 
+def kinds() -> dict[str, type[LomError]]:
+    """Every kind of :class:`LomError` (not the base), by its ``slug``."""
+    found: dict[str, type[LomError]] = {}
+    waiting: list[type[LomError]] = list(LomError.__subclasses__())
+    while waiting:
+        kind = waiting.pop()
+        found[kind.slug] = kind
+        waiting.extend(kind.__subclasses__())
+    return dict(sorted(found.items()))
+
+
 def from_validation(exc: ValidationError, prefix: Loc = ()) -> Invalid:
     """A pydantic error as an :class:`Invalid` whose paths start at ``prefix``."""
     issues = [Issue((*prefix, *e["loc"]), e["msg"]) for e in exc.errors()]
@@ -93,30 +116,44 @@ def from_validation(exc: ValidationError, prefix: Loc = ()) -> Invalid:
 
 
 class NotFound(LomError):
+    """A node, device type, artefact, tag ... does not exist."""
+
     title = "Not found"
 
 
 class Invalid(LomError):
+    """A value breaks a rule the schema alone cannot express."""
+
     title = "Invalid value"
 
 
 class Malformed(Invalid):
+    """The body is not JSON at all."""
+
     title = "Malformed JSON"
 
 
 class BadRequest(Invalid):
+    """A protocol header that cannot be used (tus: 400)."""
+
     title = "Bad request"
 
 
 class LimitExceeded(Invalid):
+    """More network variables than the device type allows."""
+
     title = "Limit exceeded"
 
 
 class UnresolvedReference(Invalid):
+    """An edge, connection or perf:// reference points nowhere."""
+
     title = "Unresolved reference"
 
 
 class NoRoute(Invalid):
+    """No route under the constraints (names those that cut it off)."""
+
     title = "No route"
 
 
@@ -130,60 +167,88 @@ class OverBudget(Invalid):
 
 
 class Conflict(LomError):
+    """The request clashes with what is stored."""
+
     title = "Conflict"
 
 
 class Duplicate(Conflict):
+    """An id, neuron id, feature guid or version already taken."""
+
     title = "Already exists"
 
 
 class ReadOnly(Conflict):
+    """An output network variable, a released artefact."""
+
     title = "Read-only"
 
 
 class InUse(Conflict):
+    """Deleting a node that other nodes still point to."""
+
     title = "In use"
 
 
 class PreconditionFailed(LomError):
+    """If-Match or a body ``revision`` is stale."""
+
     title = "Precondition failed"
 
 
 class Gone(LomError):
+    """A transfer session timed out."""
+
     title = "Gone"
 
 
 class OutOfRange(LomError):
+    """A seek or slice past the end of a file."""
+
     title = "Range not satisfiable"
 
 
 class TooLarge(LomError):
+    """A slice or file over its limit."""
+
     title = "Content too large"
 
 
 class ChecksumMismatch(LomError):
+    """A tus chunk whose Upload-Checksum does not match."""
+
     title = "Checksum mismatch"
 
 
 class Unauthenticated(LomError):
+    """No token where one is needed, or one that is bad or revoked."""
+
     title = "Unauthorized"
 
 
 class Forbidden(LomError):
+    """The token lacks the scope, or may not reach the node."""
+
     title = "Forbidden"
 
 
 class TooMany(LomError):
+    """A per-token quota: open transfers, agent jobs, runs."""
+
     title = "Too many requests"
 
 
 class RateLimited(TooMany):
+    """Requests faster than the token's rate (says when to retry)."""
+
     def __init__(self, message: str, *, retry_after_s: int) -> None:
         super().__init__(message)
         self.retry_after_s = retry_after_s
 
 
 class Unavailable(LomError):
+    """The store is busy now (a retry may well succeed)."""
+
     title = "Service Unavailable"
 
 

@@ -9,6 +9,7 @@ from urllib.parse import parse_qsl
 from fastapi import APIRouter
 from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
+from pydantic import BaseModel
 from starlette.routing import BaseRoute, Match
 from starlette.types import Message, Receive, Scope, Send
 
@@ -90,7 +91,13 @@ NOT_TAKEN = "not a query parameter of this operation"
 
 def _query_names(dependant: Dependant) -> set[str]:
     """The query parameters ``dependant`` and its dependencies take, by the name sent."""
-    names = {field.alias for field in dependant.query_params}
+    names: set[str] = set()
+    for field in dependant.query_params:
+        model = field.field_info.annotation
+        if isinstance(model, type) and issubclass(model, BaseModel):  # a model of parameters
+            names |= {f.alias or name for name, f in model.model_fields.items()}
+        else:
+            names.add(field.alias)
     for dependency in dependant.dependencies:
         names |= _query_names(dependency)
     return names

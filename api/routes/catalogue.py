@@ -1,18 +1,23 @@
-"""Read-only catalogues: standard network-variable types, perf:// resolution, health."""
+"""Read-only catalogues: standard network-variable types, problem types, perf:// resolution,
+health."""
 
 from __future__ import annotations
 
+import inspect
 from typing import Annotated, Any
 
-from fastapi import Query, Request, Response
+from fastapi import Path, Query, Request, Response
 
 from api.auth import READ
 from api.deps import Cursor, DatabaseDep, PageSize, SessionDep
+from api.errors import status_of
+from api.problems import problem_type
 from api.responses import page
 from api.routes import resource_router
-from lom import snvt
+from lom import errors, snvt
 from lom.device_types import ArtefactPublic
 from lom.errors import NotFound
+from lom.types import Model
 from sim_bridge.frames import FrameCounts
 from storage import migrate, registry
 
@@ -32,6 +37,37 @@ def get_standard_type(name: str) -> dict[str, Any]:
     if found is None:
         raise NotFound(f"no standard type {name!r}", loc=("name",))
     return found.describe()
+
+
+class ProblemType(Model):
+    """What a problem ``type`` of ours means (RFC 9457 section 3.1.1)."""
+
+    type: str
+    title: str
+    status: int
+    description: str
+
+
+def _problem_type(kind: type[errors.LomError]) -> ProblemType:
+    about = inspect.getdoc(kind) or kind.title
+    return ProblemType(
+        type=problem_type(kind), title=kind.title, status=status_of(kind), description=about
+    )
+
+
+@router.get("/problems", tags=["catalogue"], dependencies=[READ])
+def list_problem_types() -> dict[str, list[ProblemType]]:
+    """Every problem type this server answers with besides ``about:blank``."""
+    return {"items": [_problem_type(kind) for kind in errors.kinds().values()]}
+
+
+@router.get("/problems/{slug}", tags=["catalogue"], dependencies=[READ])
+def get_problem_type(slug: Annotated[str, Path(max_length=64)]) -> ProblemType:
+    """What the problem type ``…/problems/{slug}`` means: the page its ``type`` URI names."""
+    kind = errors.kinds().get(slug)
+    if kind is None:
+        raise NotFound(f"no problem type {slug!r}", loc=("slug",), part="path")
+    return _problem_type(kind)
 
 
 @router.get("/resolve", tags=["device types"], dependencies=[READ])

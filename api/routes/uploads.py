@@ -119,8 +119,8 @@ def _refused(request: Request, refused: Invalid) -> Response:
     # returned, not raised: the upload's removal must commit with this answer
     return problem(
         422,
-        "Not a valid mesh",
         refused.message,
+        kind=type(refused),
         instance=request.url.path,
         headers=_headers(),
         **refused.extra,  # a limit's setting and measured value

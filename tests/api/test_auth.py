@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 from sqlalchemy.exc import OperationalError
 
-from api.main import API_PREFIX
+from api.prefix import API_PREFIX
 from lom.access import Scope, TokenCreate
 from storage import tokens
 from storage.tokens import TokenBook
@@ -45,6 +45,7 @@ PARAMS = {
     "guid": "g-1",
     "tag": "t-1",
     "token_id": "0" * 12,
+    "slug": "not-found",
 }
 TOKEN_SHAPED_BUT_UNKNOWN = "lom_000000000000_" + "A" * 43
 

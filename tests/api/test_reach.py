@@ -442,6 +442,8 @@ FILTERED = frozenset(
         ("get", "/features/dynamic"),
         ("get", "/snvt"),
         ("get", "/snvt/{name}"),
+        ("get", "/problems"),
+        ("get", "/problems/{slug}"),
         ("get", "/resolve"),
         ("get", "/health"),
     }

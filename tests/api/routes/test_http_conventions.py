@@ -256,3 +256,40 @@ async def test_a_body_field_keeps_its_pointer(client):
     assert answer.status_code == 422
     assert answer.json()["errors"][0]["pointer"] == "#/name"
     assert "in" not in answer.json()["errors"][0]
+
+
+async def test_a_problem_of_ours_has_a_type_that_documents_it(client):
+    missing = (await client.get("/nodes/no-such-node")).json()
+    assert missing["type"] == "/api/v1/problems/not-found"
+    assert missing["title"] == "Not found"
+    about = await client.get("http://lom.test" + missing["type"])
+    assert about.status_code == 200
+    assert about.json() == {
+        "type": missing["type"],
+        "title": "Not found",
+        "status": 404,
+        "description": about.json()["description"],
+    }
+    assert "does not exist" in about.json()["description"]
+
+
+async def test_about_blank_is_only_ever_titled_with_the_status_phrase(client):
+    unknown = (await client.get("/no/such/path")).json()
+    assert unknown["type"] == "about:blank"
+    assert unknown["title"] == "Not Found"
+    refused = (await client.request("PUT", "/health")).json()
+    assert (refused["type"], refused["title"]) == ("about:blank", "Method Not Allowed")
+
+
+async def test_every_problem_type_is_listed_and_each_resolves(client):
+    listed = (await client.get("/problems")).json()["items"]
+    slugs = [t["type"].rsplit("/", 1)[1] for t in listed]
+    assert {"not-found", "invalid", "no-route", "over-budget", "rate-limited"} <= set(slugs)
+    assert "lom-error" not in slugs
+    for kind in listed:
+        one = await client.get("http://lom.test" + kind["type"])
+        assert one.json() == kind
+        assert kind["title"], kind
+        assert kind["description"], kind
+        assert 400 <= kind["status"] < 600, kind
+    assert (await client.get("/problems/no-such-kind")).json()["field"] == "slug"
