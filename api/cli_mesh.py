@@ -33,11 +33,13 @@ def animate(
     settings = get_settings()
     try:
         with log.open(encoding="utf-8") as lines:
-            samples = sorted(read_lines(lines), key=lambda s: s.t)
+            samples = list(read_lines(lines))
         if not samples:
             raise Invalid(f"{log} holds no samples", loc=("log",))
         with database() as opened, opened.read() as session:
             store = robots.SessionStore(session, BlobStore.from_settings(settings))
+            posing.check_samples(store, robot, samples)  # the limits POST .../poses keeps
+            samples.sort(key=lambda s: s.t)
             data = posing.animation(store, robot, samples)
     except LomError as exc:
         fail(exc)
