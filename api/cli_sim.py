@@ -51,8 +51,8 @@ def experiment(
             fail(exc)
     try:
         if which == Experiment.gait:
-            result = experiments.gait(lambda: specs, seconds)
-            written = report.gait_report(result, report_dir) if report_dir else None
+            result, footfalls = experiments.gait_runs(lambda: specs, seconds)
+            written = report.gait_report(result, footfalls, report_dir) if report_dir else None
         elif which == Experiment.bandwidth:
             result, series = experiments.bandwidth_runs(lambda: specs, seconds)
             written = report.bandwidth_report(result, series, report_dir) if report_dir else None

@@ -23,7 +23,7 @@ from sim_bridge.sim import bandwidth, metrics
 from sim_bridge.sim.gaits import GAITS
 from sim_bridge.sim.learning import PHASES, PathLearner, settle_step
 from sim_bridge.sim.profiles import PROFILES
-from sim_bridge.sim.run import CONTROLLERS, NodeSpec, RunConfig, Simulation
+from sim_bridge.sim.run import CONTROLLERS, LEG_CODES, NodeSpec, RunConfig, Simulation
 
 WARMUP_S: Final = 20.0
 GAIT_CHAPTER: Final = {
@@ -63,9 +63,35 @@ def _run(specs: Specs, seconds: float, budget: Budget | None, **config: Any) -> 
     return sim
 
 
+FOOTFALL_CYCLES: Final = 3
+"""Cycles a footfall diagram shows, from the warm-up's end."""
+
+
+@dataclass(frozen=True, slots=True)
+class GaitSeries:
+    """What a footfall diagram draws: when each foot was down, for one profile and gait."""
+
+    profile: str
+    gait: str
+    cycle_s: float
+    chapter_cycle_s: float | None
+    shown_s: float
+    """How long after the warm-up the diagram runs."""
+    stances: dict[str, list[tuple[float, float]]]
+    """Per leg (L1 ... R3), each time on the ground as (start, length) in seconds after the
+    warm-up, cut to the span shown."""
+
+
 def gait(specs: Specs, seconds: float = 60.0, budget: Budget | None = None) -> dict[str, Any]:
     """Cycle, duty factor and least support of every gait under each profile (AFSM)."""
-    runs = []
+    return gait_runs(specs, seconds, budget)[0]
+
+
+def gait_runs(
+    specs: Specs, seconds: float = 60.0, budget: Budget | None = None
+) -> tuple[dict[str, Any], list[GaitSeries]]:
+    """:func:`gait`, with each run's footfalls for its diagram."""
+    runs, series = [], []
     for profile in PROFILES:
         for name, g in GAITS.items():
             length = seconds * (3 if name == "single" else 1)
@@ -73,20 +99,52 @@ def gait(specs: Specs, seconds: float = 60.0, budget: Budget | None = None) -> d
                 specs, WARMUP_S + length, budget, controller="afsm", gait=name, profile=profile
             )
             found = metrics.measure(sim, WARMUP_S)
+            chapter = GAIT_CHAPTER.get((profile, name))
             runs.append(
                 {
                     "profile": profile,
                     "controller": "afsm",
                     "gait": name,
                     "cycle_s": round(found.cycle_s, 4),
-                    "chapter_cycle_s": GAIT_CHAPTER.get((profile, name)),
+                    "chapter_cycle_s": chapter,
                     "duty_factor": round(found.duty_factor, 4),
                     "chapter_duty_factor": round(g.duty_factor, 4),
                     "min_stance_legs": found.min_stance_legs,
                     "chapter_min_stance_legs": g.min_stance,
                 }
             )
-    return {"runs": runs}
+            shown = min(length, FOOTFALL_CYCLES * found.cycle_s)
+            series.append(
+                GaitSeries(
+                    profile,
+                    name,
+                    found.cycle_s,
+                    chapter,
+                    shown,
+                    _stances(metrics.contacts(sim), sim.clock.dt, WARMUP_S, shown),
+                )
+            )
+    return {"runs": runs}, series
+
+
+def _stances(
+    down: Any, dt: float, start_s: float, shown_s: float
+) -> dict[str, list[tuple[float, float]]]:
+    """``down`` (ticks, 6) as each leg's (start, length) spans on the ground, in seconds from
+    ``start_s``, over ``shown_s``."""
+    first, last = round(start_s / dt), round((start_s + shown_s) / dt)
+    out: dict[str, list[tuple[float, float]]] = {}
+    for k, leg in enumerate(LEG_CODES):
+        column = [bool(v) for v in down[first:last, k]]
+        spans, began = [], None
+        for i, on in enumerate([*column, False]):
+            if on and began is None:
+                began = i
+            elif not on and began is not None:
+                spans.append((began * dt, (i - began) * dt))
+                began = None
+        out[leg] = spans
+    return out
 
 
 @dataclass(frozen=True, slots=True)

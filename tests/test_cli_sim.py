@@ -43,6 +43,7 @@ def test_gait(database_env, tmp_path):
     assert elma_tripod["chapter_cycle_s"] == 2.9
     assert set(elma_tripod) >= {"controller", "cycle_s", "duty_factor", "min_stance_legs"}
     assert (tmp_path / "r" / "gait.md").read_text().startswith("# Gaits")
+    assert (tmp_path / "r" / "footfall.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_bandwidth(database_env, tmp_path):
