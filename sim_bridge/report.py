@@ -128,22 +128,12 @@ def bandwidth_figures(series: list[BandwidthSeries]) -> Figure:
                 ax.axhline(mean, color="tab:green", label=f"measured mean {mean:.2f} %")
         _, chapter_mean, chapter_peak = BANDWIDTH_CHAPTER.get((controller, gait), (None,) * 3)
         given = []
-        if chapter_mean is not None:
-            ax.axhline(
-                chapter_mean,
-                color="tab:red",
-                linestyle="--",
-                label=f"chapter's mean {chapter_mean} %",
-            )
-            given.append(f"mean {chapter_mean} %")
-        if chapter_peak is not None:
-            ax.axhline(
-                chapter_peak,
-                color="tab:red",
-                linestyle=":",
-                label=f"chapter's peak {chapter_peak} %",
-            )
-            given.append(f"peak {chapter_peak} %")
+        for what, value, style in (("mean", chapter_mean, "--"), ("peak", chapter_peak, ":")):
+            if value is not None:
+                ax.axhline(
+                    value, color="tab:red", linestyle=style, label=f"chapter's {what} {value} %"
+                )
+                given.append(f"{what} {value} %")
         chapter = "chapter: " + ", ".join(given) if given else "the chapter gives no value"
         ax.set_ylabel("channel use (%)")
         ax.set_title(f"{controller}, {gait} gait (cf. the chapter's {figure_name}; {chapter})")
