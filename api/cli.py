@@ -10,7 +10,16 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.progress import MofNCompleteColumn, Progress, SpinnerColumn, TimeElapsedColumn
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    SpinnerColumn,
+    TaskID,
+    TaskProgressColumn,
+    TextColumn,
+    TimeElapsedColumn,
+)
 from rich.table import Table
 
 from api.cli_common import database, err, fail
@@ -121,6 +130,46 @@ def seed_elma(
         )
 
 
+class BarProgress:
+    """An import's phases as rich progress bars on stderr: a bar with a count and a
+    percentage where the phase knows its size, a spinner where it does not."""
+
+    def __init__(self) -> None:
+        self.bars = Progress(
+            SpinnerColumn(),
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TaskProgressColumn(),
+            TimeElapsedColumn(),
+            console=err,
+        )
+        self.task: TaskID | None = None
+
+    def __enter__(self) -> BarProgress:
+        self.bars.__enter__()
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, *rest: object) -> None:
+        if kind is None:  # a phase a failure cut short stays as far as it got
+            self._done()
+        self.bars.__exit__(None, None, None)
+
+    def phase(self, name: str, total: int | None) -> None:
+        self._done()
+        self.task = self.bars.add_task(name, total=total)
+
+    def advance(self, done: int) -> None:
+        if self.task is not None:
+            self.bars.advance(self.task, done)
+
+    def _done(self) -> None:
+        """The phase running is over: a spinner's stops (shown as done)."""
+        task = next((t for t in self.bars.tasks if t.id == self.task), None)
+        if task is not None and task.total is None:
+            self.bars.update(task.id, total=1, completed=1)
+
+
 @app.command("import")
 def import_file(
     file: Annotated[Path, typer.Argument(exists=True, dir_okay=False, help="A JSON bundle")],
@@ -132,27 +181,18 @@ def import_file(
     from storage import bundle
     from storage.bundle_reader import read_bundle
 
-    columns = [
-        SpinnerColumn(),
-        *Progress.get_default_columns()[:1],
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    ]
     try:
-        with (
-            Progress(*columns, console=err) as progress,
-            database() as opened,
-            opened.write() as session,
-        ):
-            task = progress.add_task(f"importing {file.name}", total=None)
+        with BarProgress() as progress, database() as opened, opened.write() as session:
+            progress.phase(f"parsing {file.name}", None)
             device_types, items = read_bundle(file.read_bytes())
             report = bundle.import_bundle(
                 session,
                 device_types,
                 items,
                 mode="upsert" if upsert else "create",
-                progress=lambda n: progress.advance(task, n),
+                progress=progress,
             )
+            progress.phase("committing", None)
     except LomError as exc:
         fail(exc)
     err.print(report.model_dump_json(indent=2))

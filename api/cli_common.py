@@ -22,7 +22,8 @@ from storage.config import get_settings
 if TYPE_CHECKING:
     from storage.db import Database
 
-err = Console(stderr=True)
+err = Console(stderr=True, soft_wrap=True)
+"""Messages and errors: never hard-wrapped, so a log or a pipe gets each on one line."""
 NOT_MIGRATED_EXIT = 2
 """The exit code of a command whose database has no schema yet."""
 

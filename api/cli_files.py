@@ -34,10 +34,10 @@ from rich.console import Console
 from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColumn
 from rich.table import Table
 
+from api.cli_common import err
 from storage.config import get_settings
 
 app = typer.Typer(help="A node's files, through a running server.", no_args_is_help=True)
-err = Console(stderr=True)
 TUS = {"Tus-Resumable": "1.0.0"}
 RETRIES: Final = 30
 """Times a request refused with 429 or 503, or cut off, is sent again."""

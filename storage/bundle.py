@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import gc
 import json
-from collections.abc import Callable, Generator, Iterable, Iterator, Sequence
+from collections.abc import Generator, Iterable, Iterator, Sequence, Sized
 from contextlib import contextmanager
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import orjson
 from sqlalchemy import select
@@ -54,18 +54,37 @@ def collector_paused() -> Iterator[None]:
             gc.enable()
 
 
+class ImportProgress(Protocol):
+    """Told how an import goes: each phase as it begins (with how many items it has, when
+    known), then each item done."""
+
+    def phase(self, name: str, total: int | None) -> None: ...
+
+    def advance(self, done: int) -> None: ...
+
+
+class _Silent:
+    def phase(self, name: str, total: int | None) -> None:
+        pass
+
+    def advance(self, done: int) -> None:
+        pass
+
+
 def import_bundle(
     session: Session,
     device_types: Sequence[DeviceTypeExport],
     items: Iterable[NodeCreate],
     *,
     mode: Mode = "create",
-    progress: Callable[[int], None] | None = None,
+    progress: ImportProgress | None = None,
 ) -> ImportReport:
     """Import device types, then nodes as they stream in, all in the caller's transaction."""
+    told = progress or _Silent()
     with collector_paused():
         versions, artefacts = registry.import_all(session, device_types, loc=("device_types",))
-        stream = _Stream(session, mode, progress)
+        told.phase("validating and writing nodes", len(items) if isinstance(items, Sized) else None)
+        stream = _Stream(session, mode, told)
         batch: list[tuple[int, NodeCreate]] = []
         for i, node in enumerate(items):
             batch.append((i, node))
@@ -94,7 +113,7 @@ class _Stream:
     one by one through :func:`storage.nodes.save` at the end.
     """
 
-    def __init__(self, session: Session, mode: Mode, progress: Callable[[int], None] | None):
+    def __init__(self, session: Session, mode: Mode, progress: ImportProgress):
         self.session = session
         self.mode = mode
         self.progress = progress
@@ -141,8 +160,7 @@ class _Stream:
             actor=SYSTEM,  # an import is an unlimited caller's (Spanning.bundle)
         )
         self._write(fresh)
-        if self.progress:
-            self.progress(len(batch))
+        self.progress.advance(len(batch))
 
     def _unique(self, fresh: list[tuple[int, NodeCreate]]) -> None:
         """Neuron ids, guids and tags: unique in the bundle and against the store."""
@@ -270,13 +288,15 @@ class _Stream:
         self.created += len(fresh)
 
     def finish(self) -> None:
+        if self.replaced:
+            self.progress.phase("replacing nodes that exist", len(self.replaced))
         for i, node in self.replaced:
             try:
                 nodes.save(self.session, nodes.lock(self.session, node.id), node, actor=SYSTEM)
             except LomError as exc:
                 raise exc.at(("nodes", i)) from exc
-            if self.progress:
-                self.progress(0)
+            self.progress.advance(1)
+        self.progress.phase("checking edges and connections", None)
         self._check_edges()
         self._check_links()
         rows.insert_rows(self.session, orm.Edge, [e for _, _, e in self.edges])

@@ -37,6 +37,9 @@ def test_upgrade_seed_list_show_export_import(cli_db, tmp_path):
     upserted = run("import", str(out), "--upsert")
     assert upserted.exit_code == 0, upserted.output
     assert '"nodes_replaced": 19' in upserted.output
+    for phase in ("parsing site.json", "validating and writing nodes", "replacing nodes"):
+        assert phase in upserted.output, upserted.output
+    assert "19/19" in upserted.output
 
 
 def test_missing_node_and_bad_file_fail_cleanly(cli_db, tmp_path):
@@ -92,3 +95,12 @@ def test_a_database_without_its_schema_is_named_in_one_line(backend, tmp_path, m
             assert run("nodes", "list").exit_code == 0
         finally:
             get_settings.cache_clear()
+
+
+def test_a_cut_short_bundle_is_named_with_where_it_ends(cli_db, tmp_path):
+    bundle = tmp_path / "cut.json"
+    bundle.write_bytes(b'{"nodes": [{"id": "a", "name": "A"}, {"id": "b"')
+    refused = run("import", str(bundle))
+    assert refused.exit_code == 1
+    assert "it ends at byte 47, before the document does (cut short?)" in refused.output
+    assert "TAPE_ERROR" not in refused.output

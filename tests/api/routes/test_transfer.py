@@ -157,3 +157,30 @@ async def test_a_bundle_with_device_types_needs_the_registry_scope(app, client, 
         assert snapshot() == before
         plain = await c.post("/import", json={"nodes": [{"id": "plain-1", "name": "P"}]})
         assert plain.status_code == 200, plain.text  # nodes alone are a writer's
+
+
+@pytest.mark.parametrize(
+    ("body", "offset", "why"),
+    [
+        (
+            b'{"nodes": [{"id": "a", "name": "A"}',
+            35,
+            "it ends at byte 35, before the document does",
+        ),
+        (b'{"nodes": [{"id": "a", "name": "A",}]}', 35, "Expecting property name"),
+        (b'{"nodes": [{"id": "\xff"}]}', 19, "not UTF-8 at byte 19"),
+    ],
+)
+async def test_a_bundle_that_is_not_json_is_refused_with_where_it_breaks(
+    client, snapshot, body, offset, why
+):
+    before = snapshot()
+    refused = await client.post(
+        "/import", content=body, headers={"content-type": "application/json"}
+    )
+    assert refused.status_code == 400, refused.text
+    problem = refused.json()
+    assert problem["byte_offset"] == offset
+    assert why in problem["detail"]
+    assert problem["type"].endswith("/problems/malformed")
+    assert snapshot() == before
