@@ -88,6 +88,19 @@ class ExperimentRuns:
         key = (name, query.robot, query.seconds, state)
         return key, parameters, self._compute(SIMULATED[name], (specs, query.seconds), budget)
 
+    def latest(self, caller: Principal) -> list[ExperimentPublic]:
+        """The last result of each experiment this process computed, of a robot ``caller``
+        reaches, most recent first: what a viewer shows before anything is asked."""
+        with self._lock:
+            done = list(reversed(self._done.values()))  # the latest used last
+        seen: dict[str, ExperimentPublic] = {}
+        for found in done:
+            robot = found.parameters.get("robot")
+            if robot is not None and not allows(caller, Act.read, RobotRef(robot)):
+                continue
+            seen.setdefault(found.name, found)
+        return list(seen.values())
+
     def close(self) -> None:
         """Stop the worker (a computation in it ends the request with 503)."""
         if self._worker is not None:

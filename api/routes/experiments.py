@@ -16,6 +16,15 @@ from lom.routing.budget import UNLIMITED, Budget
 router = resource_router(prefix="/experiments", tags=["experiments"])
 
 
+@router.get("", dependencies=[READ])
+def list_experiments(
+    runs: ExperimentRunsDep, caller: CallerDep
+) -> dict[str, list[ExperimentPublic]]:
+    """The last result of each experiment this server process has computed (of robots the
+    caller reaches), most recent first; nothing is run to answer."""
+    return {"items": runs.latest(caller)}
+
+
 @router.get("/{name}", dependencies=[READ])
 async def get_experiment(
     request: Request,

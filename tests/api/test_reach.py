@@ -443,6 +443,7 @@ FILTERED = frozenset(
         ("get", "/snvt"),
         ("get", "/snvt/{name}"),
         ("get", "/problems"),
+        ("get", "/experiments"),
         ("get", "/problems/{slug}"),
         ("get", "/resolve"),
         ("get", "/health"),

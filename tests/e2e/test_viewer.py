@@ -199,13 +199,18 @@ def test_the_experiments_show_beside_the_chapters_values(page, server):
     page.get_by_label("Seconds a run").fill("10")
     page.get_by_role("button", name="Run bandwidth").click()
     page.wait_for_selector('[data-experiment="bandwidth"] table')
-    cells = page.locator('[data-experiment="bandwidth"] td').all_inner_texts()
-    assert any("(chapter: 15.1)" in c for c in cells)  # centralised tripod, Figure 3-16
+    chapter = page.locator('[data-experiment="bandwidth"] td.chapter').all_inner_texts()
+    assert "15.1" in chapter  # centralised tripod, Figure 3-16
+    assert "(chapter" not in page.locator('[data-experiment="bandwidth"] table').inner_text()
     page.get_by_label("Seeds").fill("2")
     page.get_by_label("Steps").fill("50")
     page.get_by_role("button", name="Run learning").click()
     page.wait_for_selector('[data-experiment="learning"] .surfaces canvas')
     assert page.locator('[data-experiment="learning"] .surfaces canvas').count() >= 8
+    page.reload()  # what was computed is shown on load, nothing asked
+    ready(page, "experiments")
+    assert page.locator('[data-experiment="bandwidth"] table').count() == 1
+    assert page.locator('[data-experiment="learning"] table').count() == 1
     assert page.errors == []
 
 
@@ -219,4 +224,93 @@ def test_without_webgl_the_variables_and_controls_still_work(page, server):
     ready(page, "robot")
     assert "needs WebGL" in page.locator("#robot-stage").inner_text()
     assert page.locator("#legs article.leg").count() == 6
+    assert page.errors == []
+
+
+def test_each_floor_fits_with_labels_in_view_and_apart(page, server):
+    page.goto(f"{server}/viewer/#building")
+    ready(page, "building")
+    floors = page.locator("#floors button").all()
+    assert len(floors) >= 2
+    for button in floors:
+        button.click()
+        page.wait_for_function(
+            "f => window.lomViewer.building.floor === f", arg=button.get_attribute("data-floor")
+        )
+        boxes = page.evaluate(
+            """() => {
+              const svg = document.getElementById('plan');
+              const extent = (b) => ({ x0: b.x, y0: b.y, x1: b.x + b.width, y1: b.y + b.height });
+              const labels = [...svg.querySelectorAll('.node text, .stub-label')].map(
+                (t) => ({ text: t.textContent, ...extent(t.getBBox()) }));
+              return { view: extent(svg.viewBox.baseVal), labels };
+            }"""
+        )
+        view, labels = boxes["view"], boxes["labels"]
+        assert labels, button.inner_text()
+        for b in labels:  # nothing runs off the plan
+            assert view["x0"] <= b["x0"], (b, view)
+            assert b["x1"] <= view["x1"], (b, view)
+            assert view["y0"] <= b["y0"], (b, view)
+            assert b["y1"] <= view["y1"], (b, view)
+        tangled = [
+            (a["text"], b["text"])
+            for i, a in enumerate(labels)
+            for b in labels[i + 1 :]
+            if a["x0"] < b["x1"] - 0.05
+            and b["x0"] < a["x1"] - 0.05
+            and a["y0"] < b["y1"] - 0.05
+            and b["y0"] < a["y1"] - 0.05
+        ]
+        assert tangled == [], (button.inner_text(), tangled)
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=ARTIFACTS / f"floor-{button.get_attribute('data-floor')}.png")
+    floors[0].click()
+    page.locator('[data-node="lab-office"] circle').first.click()
+    spot = page.locator('[data-node="lab-office"] circle').first
+    assert spot.evaluate("c => getComputedStyle(c).fill") == "rgb(232, 89, 12)"  # picked: orange
+    page.screenshot(path=ARTIFACTS / "picked.png")
+    assert page.errors == []
+
+
+def test_a_run_already_going_is_shown_on_load_and_its_recording_replays(page, server):
+    api = httpx.Client(base_url=f"{server}/api/v1", headers=server.headers, timeout=30)
+    for run in api.get("/sims").json()["items"]:  # one run at a time on a robot
+        if run["robot"] == "elma" and run["state"] not in ("stopped", "failed"):
+            api.post(f"/sims/{run['id']}/stop").raise_for_status()
+    made = api.post("/sims", json={"robot": "elma", "gait": "single"}).raise_for_status().json()
+    try:
+        api.post(f"/sims/{made['id']}/start", json={"speed": 4}).raise_for_status()
+        page.goto(f"{server}/viewer/#robot&token={server.token}")
+        ready(page, "robot")
+        page.wait_for_function(f"() => window.lomViewer.robot.run?.id === '{made['id']}'")
+        form = page.locator("#sim-controls")
+        assert form.locator("select[name=gait]").input_value() == "single"
+        assert form.get_by_role("button", name="Start").is_disabled()
+        assert form.get_by_role("button", name="Pause").is_enabled()
+        page.wait_for_function("() => window.lomViewer.robot.poses > 5")  # it streams
+        labels = page.evaluate(
+            "() => { const out = []; window.lomViewer.robot.world.traverse("
+            "(o) => o.isSprite && out.push(o.name)); return out.sort(); }"
+        )
+        assert labels == [f"label {leg}" for leg in ("L1", "L2", "L3", "R1", "R2", "R3")]
+        alpha = page.locator('[data-node="elma-leg-l1"] dd[data-nv="nvoAlphaPos"]').inner_text()
+        assert alpha.endswith("°"), alpha
+        contact = page.locator('[data-node="elma-leg-l1"] dd[data-nv="nviGroundOvr"]')
+        assert contact.inner_text() in ("model",) or contact.inner_text().endswith("%)")
+        with page.expect_download() as download:
+            form.get_by_role("button", name="Download recording (GLB)").click()
+        saved = Path(download.value.path())
+        assert saved.read_bytes()[:4] == b"glTF"
+        assert download.value.suggested_filename.startswith("elma-")
+        form.get_by_role("button", name="Replay last minute").click()
+        page.wait_for_function("() => window.lomViewer.robot.replaying?.clip")
+        assert page.evaluate("() => window.lomViewer.robot.world.visible") is False
+        assert page.evaluate("() => window.lomViewer.robot.replaying.clip.duration") > 0
+        ARTIFACTS.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=ARTIFACTS / "replaying.png")
+        form.get_by_role("button", name="End replay").click()
+        assert page.evaluate("() => window.lomViewer.robot.world.visible") is True
+    finally:
+        api.post(f"/sims/{made['id']}/stop")
     assert page.errors == []

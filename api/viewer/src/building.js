@@ -14,7 +14,13 @@ const KIND_COLOURS = {
   outdoor: "#82c91e",
 };
 const OTHER = "#868e96";
-const MARGIN = 2;
+const MARGIN = 1.5;
+const MIN_WIDTH = 16; // plan units a view shows at the least: two nodes do not fill the screen
+const MIN_HEIGHT = 10;
+const CHAR_WIDTH = 0.33; // of the 0.6-unit label font, roughly
+const LABEL_HEIGHT = 0.8;
+const STUB = 1.1; // length of a stub to another floor
+const STUB_ANGLES = [-45, -135, 45, 135, -90, 90, 0, 180]; // a node's stubs fan out
 
 function el(name, attributes = {}, parent = null) {
   const node = document.createElementNS(SVG, name);
@@ -86,6 +92,7 @@ export class Building {
     this.features = group(features.items.filter((f) => this.nodes.has(f.node)));
     this.tags = group(tags.items.filter((t) => this.nodes.has(t.node)));
     const floors = [...new Set(page.items.map((n) => n.location.floor ?? ""))].sort();
+    this.extent = fit([...this.nodes.values()]); // one scale for every floor of the site
     this.floorButtons(floors);
     this.show(floors[0] ?? "");
     say(`${site}: ${this.nodes.size} nodes, ${this.edges.length} edges`);
@@ -110,14 +117,28 @@ export class Building {
       b.setAttribute("aria-pressed", String(b.dataset.floor === floor));
     }
     const here = [...this.nodes.values()].filter((n) => (n.location.floor ?? "") === floor);
-    const xs = here.map((n) => n.location.x ?? 0);
-    const ys = here.map((n) => n.location.y ?? 0);
-    const [x0, x1] = [Math.min(...xs, 0) - MARGIN, Math.max(...xs, 1) + MARGIN];
-    const [y0, y1] = [Math.min(...ys, 0) - MARGIN, Math.max(...ys, 1) + MARGIN];
-    this.svg.setAttribute("viewBox", `${x0} ${-y1} ${x1 - x0} ${y1 - y0}`); // north up
+    const { x0, y0, width, height } = this.extent;
+    this.svg.setAttribute("viewBox", `${x0} ${y0} ${width} ${height}`); // north up
+    this.svg.setAttribute("preserveAspectRatio", "xMidYMid meet");
     this.svg.replaceChildren();
     const at = (n) => [n.location.x ?? 0, -(n.location.y ?? 0)];
+    // labels go where they cover no node and no label already placed, and stay in view
+    const taken = here.map((n) => {
+      const [x, y] = at(n);
+      return box(x - 0.5, y - 0.5, x + 0.5, y + 0.5);
+    });
+    const place = (text, candidates) => {
+      const width = CHAR_WIDTH * text.length;
+      const boxes = candidates.map((c) => ({ ...c, box: labelBox(c, width) }));
+      const free = boxes.find((c) => inside(c.box, this.extent) && !taken.some((t) => overlaps(t, c.box)));
+      const chosen = free ?? boxes.find((c) => inside(c.box, this.extent)) ?? boxes[0];
+      taken.push(chosen.box);
+      const { box: _, ...attributes } = chosen;
+      return attributes;
+    };
     const edges = el("g", { class: "edges" }, this.svg);
+    const stubs = new Map(); // node id -> stubs drawn from it so far
+    const stubLabels = [];
     for (const e of this.edges) {
       const a = this.nodes.get(e.from);
       const b = this.nodes.get(e.to);
@@ -129,12 +150,15 @@ export class Building {
       const title = `${e.kind}: ${a.name} → ${b.name}${e.two_way ? " (both ways)" : ""}`;
       if (fa !== fb) {
         // to another floor: a stub at this floor's end, saying where it leads
-        const [here, there] = fa === floor ? [a, b] : [b, a];
-        const [x, y] = at(here);
-        const stub = el("line", { class: `edge stub kind-${e.kind}`, x1: x, y1: y, x2: x + 0.9, y2: y - 0.9, stroke: colour }, edges);
+        const [mine, there] = fa === floor ? [a, b] : [b, a];
+        const k = stubs.get(mine.id) ?? 0;
+        stubs.set(mine.id, k + 1);
+        const turn = (STUB_ANGLES[k % STUB_ANGLES.length] * Math.PI) / 180;
+        const [x, y] = at(mine);
+        const [dx, dy] = [Math.cos(turn), Math.sin(turn)];
+        const stub = el("line", { class: `edge stub kind-${e.kind}`, x1: x, y1: y, x2: x + STUB * dx, y2: y + STUB * dy, stroke: colour }, edges);
         el("title", {}, stub).textContent = title;
-        el("text", { class: "stub-label", x: x + 1.0, y: y - 1.0, fill: colour }, edges).textContent =
-          `${e.kind} to floor ${there.location.floor ?? "?"}`;
+        stubLabels.push({ x: x + (STUB + 0.15) * dx, y: y + (STUB + 0.15) * dy, dx, colour, text: `${e.kind} to floor ${there.location.floor ?? "?"}` });
         continue;
       }
       const [ax, ay] = at(a);
@@ -153,7 +177,7 @@ export class Building {
       const [x, y] = at(n);
       const g = el("g", { class: "node", tabindex: "0", role: "button", "data-node": n.id, "aria-label": n.name }, layer);
       el("circle", { class: "spot", cx: x, cy: y, r: 0.45 }, g);
-      el("text", labelAt(n, here, at), g).textContent = n.name;
+      el("text", place(n.name, nodeLabelSpots(x, y)), g).textContent = n.name;
       el("title", {}, g).textContent = `${n.name} (${n.id})`;
       (this.features.get(n.id) ?? []).forEach((f, i) => {
         const square = el("rect", { class: "feature", x: x - 0.9 - i * 0.6, y: y + 0.5, width: 0.45, height: 0.45 }, g);
@@ -172,6 +196,12 @@ export class Building {
           this.pick(n.id);
         }
       });
+    }
+    const labels = el("g", { class: "stub-labels" }, this.svg);
+    for (const stub of stubLabels) {
+      const anchor = stub.dx < -0.1 ? "end" : stub.dx > 0.1 ? "start" : "middle";
+      const spots = [{ x: stub.x, y: stub.y + 0.2, "text-anchor": anchor }, { x: stub.x, y: stub.y + 0.9, "text-anchor": anchor }, { x: stub.x, y: stub.y - 0.5, "text-anchor": anchor }];
+      el("text", { class: "stub-label", fill: stub.colour, ...place(stub.text, spots) }, labels).textContent = stub.text;
     }
     this.drawRoute();
   }
@@ -233,21 +263,48 @@ export class Building {
   }
 }
 
-const CHAR_WIDTH = 0.33; // of the 0.6-unit label font, roughly
+function nodeLabelSpots(x, y) {
+  // right of the node, left, below, above, then further out
+  return [
+    { x: x + 0.6, y: y + 0.2 },
+    { x: x - 0.6, y: y + 0.2, "text-anchor": "end" },
+    { x, y: y + 1.3, "text-anchor": "middle" },
+    { x, y: y - 0.8, "text-anchor": "middle" },
+    { x: x + 0.6, y: y + 1.1 },
+    { x: x - 0.6, y: y - 0.7, "text-anchor": "end" },
+  ];
+}
 
-function labelAt(node, others, at) {
-  // right of the node, unless that covers a neighbour; then left; then below
-  const [x, y] = at(node);
-  const width = CHAR_WIDTH * node.name.length;
-  const covers = (x0, x1, y0, y1) =>
-    others.some((o) => {
-      if (o === node) return false;
-      const [ox, oy] = at(o);
-      return ox + 0.5 > x0 && ox - 0.5 < x1 && oy + 0.5 > y0 && oy - 0.5 < y1;
-    });
-  if (!covers(x + 0.5, x + 0.6 + width, y - 1.0, y)) return { x: x + 0.6, y: y - 0.4 };
-  if (!covers(x - 0.6 - width, x - 0.5, y - 1.0, y)) return { x: x - 0.6, y: y - 0.4, "text-anchor": "end" };
-  return { x, y: y + 1.2, "text-anchor": "middle" };
+function labelBox(spot, width) {
+  // a label's extent from its anchor point (the text's baseline)
+  const anchor = spot["text-anchor"] ?? "start";
+  const x0 = anchor === "end" ? spot.x - width : anchor === "middle" ? spot.x - width / 2 : spot.x;
+  return box(x0, spot.y - LABEL_HEIGHT * 0.75, x0 + width, spot.y + LABEL_HEIGHT * 0.25);
+}
+
+function box(x0, y0, x1, y1) {
+  return { x0, y0, x1, y1 };
+}
+
+function overlaps(a, b) {
+  return a.x0 < b.x1 && b.x0 < a.x1 && a.y0 < b.y1 && b.y0 < a.y1;
+}
+
+function inside(b, extent) {
+  return b.x0 >= extent.x0 && b.y0 >= extent.y0 && b.x1 <= extent.x0 + extent.width && b.y1 <= extent.y0 + extent.height;
+}
+
+function fit(nodes) {
+  // the plan's extent in SVG units (y down): every node of the site with room for its
+  // label either side, at least MIN_WIDTH by MIN_HEIGHT, centred on the nodes
+  const xs = nodes.length ? nodes.map((n) => n.location.x ?? 0) : [0];
+  const ys = nodes.length ? nodes.map((n) => -(n.location.y ?? 0)) : [0];
+  const longest = Math.max(0, ...nodes.map((n) => n.name.length)) * CHAR_WIDTH;
+  let [x0, x1] = [Math.min(...xs) - longest - MARGIN, Math.max(...xs) + longest + MARGIN];
+  let [y0, y1] = [Math.min(...ys) - STUB - 2 * MARGIN, Math.max(...ys) + STUB + 2 * MARGIN];
+  if (x1 - x0 < MIN_WIDTH) [x0, x1] = [(x0 + x1 - MIN_WIDTH) / 2, (x0 + x1 + MIN_WIDTH) / 2];
+  if (y1 - y0 < MIN_HEIGHT) [y0, y1] = [(y0 + y1 - MIN_HEIGHT) / 2, (y0 + y1 + MIN_HEIGHT) / 2];
+  return { x0, y0, width: x1 - x0, height: y1 - y0 };
 }
 
 function group(items) {

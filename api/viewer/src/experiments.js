@@ -8,22 +8,33 @@ const COLUMNS = {
   bandwidth: ["controller", "gait", "packets_per_s", "utilisation_pct", "peak_pct"],
 };
 
-function cell(row, column) {
-  const ours = row[column];
-  const theirs = row[`chapter_${column}`];
-  if (theirs === undefined) return String(ours);
-  return theirs === null ? `${ours} (chapter: –)` : `${ours} (chapter: ${theirs})`;
-}
-
 function table(rows, columns, caption) {
+  // each measured column, then the chapter's value for it where the chapter has that
+  // column: the chapter's values stand apart, once, and a blank says it gives none
+  const shown = columns.flatMap((c) => (rows.some((r) => `chapter_${c}` in r) ? [c, `chapter_${c}`] : [c]));
   const t = document.createElement("table");
-  t.createCaption().textContent = caption;
+  t.createCaption().textContent = `${caption}. A blank: the chapter gives no value.`;
   const head = t.createTHead().insertRow();
-  for (const c of columns) head.append(Object.assign(document.createElement("th"), { scope: "col", textContent: c.replaceAll("_", " ") }));
+  for (const c of shown) {
+    const chapter = c.startsWith("chapter_");
+    const th = Object.assign(document.createElement("th"), {
+      scope: "col",
+      textContent: chapter ? "chapter" : c.replaceAll("_", " "),
+    });
+    if (chapter) {
+      th.className = "chapter";
+      th.title = `The chapter's ${c.slice("chapter_".length).replaceAll("_", " ")}`;
+    }
+    head.append(th);
+  }
   const body = t.createTBody();
   for (const row of rows) {
     const tr = body.insertRow();
-    for (const c of columns) tr.insertCell().textContent = cell(row, c);
+    for (const c of shown) {
+      const td = tr.insertCell();
+      td.textContent = row[c] === null || row[c] === undefined ? "" : String(row[c]);
+      if (c.startsWith("chapter_")) td.className = "chapter";
+    }
   }
   return t;
 }
@@ -42,7 +53,14 @@ export class Experiments {
         say(`Refused: ${error.message}`);
       });
     });
-    this.ready = Promise.resolve();
+    this.ready = this.latest();
+  }
+
+  async latest() {
+    // what the server computed last (for anyone) is shown at once, nothing run to get it
+    const { items } = await api("/experiments");
+    for (const found of [...items].reverse()) this.show(found); // the latest ends on top
+    if (items.length) say(`Experiments: the last ${items.map((f) => f.name).join(", ")} results`);
   }
 
   async run(name) {
@@ -63,9 +81,9 @@ export class Experiments {
     section.dataset.experiment = found.name;
     section.append(Object.assign(document.createElement("h2"), { textContent: `${found.name} (${Object.entries(found.parameters).map(([k, v]) => `${k} ${v}`).join(", ")})` }));
     if (found.name === "gait") {
-      section.append(table(found.result.runs, COLUMNS.gait, "Cycle time, duty factor and least support per gait, AFSM; the chapter's values in brackets (Brooks' 2.4 s for Genghis)"));
+      section.append(table(found.result.runs, COLUMNS.gait, "Cycle time, duty factor and least support per gait, AFSM, each beside the chapter's (Brooks' 2.4 s for Genghis)"));
     } else if (found.name === "bandwidth") {
-      section.append(table(found.result.runs, COLUMNS.bandwidth, "Channel use per controller and gait, ELMA profile; the chapter's Figures 3-15, 3-16 and 4-7 in brackets"));
+      section.append(table(found.result.runs, COLUMNS.bandwidth, "Channel use per controller and gait, ELMA profile, beside the chapter's Figures 3-15, 3-16 and 4-7"));
       const canvas = Object.assign(document.createElement("canvas"), { width: 720, height: 200 });
       canvas.setAttribute("role", "img");
       canvas.setAttribute("aria-label", "Channel use over time of the chosen run");
@@ -86,7 +104,7 @@ export class Experiments {
         spread_s: r.cycle_std_by_step[step],
         chapter_spread_s: r.chapter_cycle_std_by_step[step] ?? null,
       }));
-      section.append(table(rows, ["step", "spread_s"], "Spread of the step time over seeds (s); the chapter's in brackets"));
+      section.append(table(rows, ["step", "spread_s"], "Spread of the step time over seeds (s), beside the chapter's"));
       section.append(Object.assign(document.createElement("p"), {
         textContent: `Median settling step: ${r.median_settle_step} (chapter: about ${r.chapter_median_settle_step}); unsettled seeds: ${r.unsettled_seeds}.`,
       }));

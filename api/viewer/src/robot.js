@@ -19,6 +19,7 @@ const SHOWN = [
 ];
 const LESION = { model: { value: 0, state: -1 }, off: { value: 0, state: 0 }, on: { value: 100, state: 1 } };
 const CHART_SECONDS = 60;
+const REPLAY_SECONDS = 60; // what "Replay" and the download hold: the run's last minute
 const DEG = Math.PI / 180;
 
 function turn(group, degrees) {
@@ -33,12 +34,50 @@ function place(frame, pose) {
   frame.quaternion.set(q.x, q.y, q.z, q.w);
 }
 
-function shown(value) {
-  if (typeof value === "number") return value.toFixed(1);
+const UNITS = { deg: "°", degC: " °C", "%": " %", s: " s", m: " m", "m/s": " m/s" };
+
+function fieldOf(type, name) {
+  // a type's field as the server's SNVT catalogue describes it: by name, or a scalar's one
+  return type?.fields?.find((f) => f.name === name) ?? (type?.structured ? null : type?.fields?.[0]);
+}
+
+function unitOf(type, field) {
+  const unit = fieldOf(type, field)?.unit;
+  return unit ? (UNITS[unit] ?? ` ${unit}`) : "";
+}
+
+function shown(value, type) {
+  if (typeof value === "number") {
+    const whole = (fieldOf(type)?.resolution ?? 0.1) >= 1; // a count shows no decimals
+    return `${value.toFixed(whole ? 0 : 1)}${unitOf(type)}`;
+  }
   if (value && typeof value === "object" && "state" in value) {
-    return value.state === -1 ? "model" : `${value.state ? "on" : "off"} (${value.value})`;
+    const level = `${value.value}${unitOf(type, "value")}`;
+    return value.state === -1 ? "model" : `${value.state ? "on" : "off"} (${level})`;
   }
   return value === undefined || value === null ? "–" : String(value);
+}
+
+function label(text) {
+  // a name drawn in the 3D view, always facing the camera and never hidden by the meshes
+  const canvas = Object.assign(document.createElement("canvas"), { width: 128, height: 64 });
+  const g = canvas.getContext("2d");
+  g.fillStyle = "rgba(32, 38, 46, 0.85)";
+  g.beginPath();
+  g.roundRect(4, 8, 120, 48, 12);
+  g.fill();
+  g.fillStyle = "#fff";
+  g.font = "bold 34px system-ui, sans-serif";
+  g.textAlign = "center";
+  g.textBaseline = "middle";
+  g.fillText(text, 64, 33);
+  const texture = new THREE.CanvasTexture(canvas);
+  texture.colorSpace = THREE.SRGBColorSpace;
+  const sprite = new THREE.Sprite(new THREE.SpriteMaterial({ map: texture, depthTest: false }));
+  sprite.scale.set(0.08, 0.04, 1);
+  sprite.renderOrder = 1;
+  sprite.name = `label ${text}`;
+  return sprite;
 }
 
 export class Robot {
@@ -49,10 +88,12 @@ export class Robot {
     this.joints = new Map(); // node id -> { joint name: group }
     this.cards = new Map(); // node id -> { nv name: <dd> }
     this.legNames = new Map(); // node id -> "l1" ...
+    this.types = new Map(); // node id -> { nv name: its SNVT, as the catalogue describes it }
     this.run = null;
     this.stream = null;
     this.bandwidth = [];
     this.poses = 0;
+    this.replaying = null; // { mixer, scene, clip } while a recording plays
     this.stage();
     this.controls();
     this.ready = this.load(this.form.robot.value);
@@ -94,8 +135,11 @@ export class Robot {
     canvas.setAttribute("role", "img");
     canvas.setAttribute("aria-label", "The robot in 3D: drag or use the arrow keys to move, scroll to zoom");
     this.orbit.listenToKeyEvents(canvas);
+    this.clock = new THREE.Clock();
     this.renderer.setAnimationLoop(() => {
+      const dt = this.clock.getDelta();
       if (this.root.hidden) return; // no drawing for a hidden tab
+      this.replaying?.mixer.update(dt);
       this.orbit.update();
       this.renderer.render(this.scene, this.camera);
     });
@@ -162,11 +206,20 @@ export class Robot {
     );
     if (!current()) return;
     const legs = page.items.filter((n) => Object.keys(this.joints.get(n.id) ?? {}).length);
+    this.catalogue ??= api("/snvt?limit=1000").then((c) => new Map(c.items.map((t) => [t.name, t])));
+    const catalogue = await this.catalogue;
     this.cardsFor(legs);
-    await Promise.all(legs.map((n) => this.readVariables(n.id)));
+    for (const node of legs) {
+      const frame = this.frames.get(node.id);
+      const tag = label(this.legNames.get(node.id).toUpperCase());
+      tag.position.set(0, 0, 0.06); // above the hip, in the leg's z-up frame
+      frame.add(tag);
+    }
+    await Promise.all(legs.map((n) => this.readVariables(n.id, catalogue)));
     if (!current()) return;
     this.floor();
     say(`${site}: ${page.items.length} nodes, ${legs.length} legs`);
+    await this.adopt(site);
   }
 
   clearScene() {
@@ -186,7 +239,8 @@ export class Robot {
     this.run = null;
     this.bandwidth = [];
     const form = this.form;
-    for (const name of ["start", "pause", "step", "stop"]) form[name].disabled = true;
+    this.endReplay();
+    for (const name of ["start", "pause", "step", "stop", "replay", "recording"]) form[name].disabled = true;
     form.run.value = "";
   }
 
@@ -238,8 +292,10 @@ export class Robot {
     }
   }
 
-  async readVariables(nodeId) {
+  async readVariables(nodeId, catalogue) {
     const { items } = await api(`/nodes/${nodeId}/nv`);
+    const known = catalogue ?? (await this.catalogue);
+    this.types.set(nodeId, Object.fromEntries(items.map((v) => [v.name, known.get(v.type)])));
     const values = Object.fromEntries(items.map((v) => [v.name, v.value]));
     this.showValues(nodeId, values, false);
     for (const group of Object.values(this.joints.get(nodeId) ?? {})) {
@@ -254,7 +310,7 @@ export class Robot {
     for (const [name, value] of Object.entries(values)) {
       const cell = card.fields[name];
       if (!cell) continue;
-      cell.textContent = shown(value);
+      cell.textContent = shown(value, this.types.get(nodeId)?.[name]);
       if (flash) {
         cell.classList.remove("changed");
         void cell.offsetWidth; // restart the highlight
@@ -310,6 +366,8 @@ export class Robot {
     form.start.addEventListener("click", act(async () => this.update(await post("start", { speed: 1 }))));
     form.pause.addEventListener("click", act(async () => this.update(await post("pause"))));
     form.stop.addEventListener("click", act(async () => this.update(await post("stop"))));
+    form.replay.addEventListener("click", act(() => (this.replaying ? this.endReplay() : this.replay())));
+    form.recording.addEventListener("click", act(() => this.download()));
     form.step.addEventListener(
       "click",
       act(async () => {
@@ -324,6 +382,19 @@ export class Robot {
     });
   }
 
+  async adopt(site) {
+    // a run already going on this robot (from another tab, the CLI, a restart) is shown at
+    // once: its pose, its controls, its stream; "Create run" would only have taken it over
+    const runs = await api("/sims");
+    const live = runs.items.find((r) => r.robot === site && r.state !== "stopped" && r.state !== "failed");
+    if (!live || site !== this.site) return;
+    for (const name of ["controller", "gait", "profile"]) this.form[name].value = live[name];
+    this.bandwidth = [];
+    this.update(live);
+    this.listen(live.id);
+    say(`${site}: showing run ${live.id.slice(0, 8)}, ${live.state}`);
+  }
+
   async create() {
     const form = this.form;
     const body = {
@@ -335,7 +406,7 @@ export class Robot {
     if (body.robot !== this.site) await (this.ready = this.load(body.robot));
     // a robot has one run at a time: take over a live one rather than be refused
     const runs = await api("/sims");
-    const live = (runs.items ?? runs).find(
+    const live = runs.items.find(
       (r) => r.robot === body.robot && r.state !== "stopped" && r.state !== "failed",
     );
     const run = live ?? (await api("/sims", { method: "POST", body }));
@@ -354,6 +425,8 @@ export class Robot {
     form.step.disabled = !live || run.state === "running";
     form.stop.disabled = !live;
     form.run.value = `run ${run.id.slice(0, 8)}: ${run.state}, ${run.controller}/${run.gait}/${run.profile}, t = ${run.sim_time_s.toFixed(2)} s`;
+    form.recording.disabled = false; // what a run recorded can be replayed or downloaded
+    form.replay.disabled = false;
     for (const leg of run.legs ?? []) this.pose(leg);
   }
 
@@ -386,6 +459,70 @@ export class Robot {
       // EventSource reconnects by itself after a hiccup; only a refusal closes it
       if (stream.readyState === EventSource.CLOSED) say("The simulation's stream closed.");
     };
+  }
+
+  // ---------------------------------------------------------------- the recording
+
+  recordingUrl() {
+    // the run's poses are in the robot's log from log_offset_s on, in its own clock
+    const run = this.run;
+    const end = run.log_offset_s + run.sim_time_s;
+    const from = Math.max(run.log_offset_s, end - REPLAY_SECONDS);
+    return `${API}/robots/${encodeURIComponent(run.robot)}/animation.glb?from=${from.toFixed(3)}&to=${end.toFixed(3)}`;
+  }
+
+  async fetchRecording() {
+    const response = await fetch(this.recordingUrl(), { headers: authHeaders() });
+    if (!response.ok) {
+      const problem = await response.json().catch(() => null);
+      throw new ApiError(response.status, problem);
+    }
+    return response.arrayBuffer();
+  }
+
+  async download() {
+    const data = await this.fetchRecording();
+    const link = Object.assign(document.createElement("a"), {
+      href: URL.createObjectURL(new Blob([data], { type: "model/gltf-binary" })),
+      download: `${this.run.robot}-${this.run.id.slice(0, 8)}.glb`,
+    });
+    link.click();
+    setTimeout(() => URL.revokeObjectURL(link.href), 10_000);
+    say(`Downloaded ${link.download}: ${data.byteLength.toLocaleString()} bytes, any glTF viewer replays it`);
+  }
+
+  async replay() {
+    if (!this.renderer) return;
+    const data = await this.fetchRecording();
+    const gltf = await new GLTFLoader().parseAsync(data, "");
+    const clip = gltf.animations[0];
+    if (!clip) throw new ApiError(404, { detail: "the recording holds no animation" });
+    const mixer = new THREE.AnimationMixer(gltf.scene);
+    const action = mixer.clipAction(clip);
+    action.setLoop(THREE.LoopOnce, 1);
+    action.clampWhenFinished = true;
+    mixer.addEventListener("finished", () => this.endReplay());
+    this.world.visible = false; // the live robot steps aside while the recording plays
+    this.scene.add(gltf.scene);
+    this.replaying = { mixer, scene: gltf.scene, clip };
+    action.play();
+    this.form.replay.textContent = "End replay";
+    this.form.replay.setAttribute("aria-pressed", "true");
+    say(`Replaying ${clip.duration.toFixed(1)} s of run ${this.run.id.slice(0, 8)}`);
+  }
+
+  endReplay() {
+    const replaying = this.replaying;
+    if (!replaying) return;
+    this.replaying = null;
+    this.scene.remove(replaying.scene);
+    replaying.scene.traverse((o) => {
+      o.geometry?.dispose();
+      for (const m of [o.material].flat()) m?.dispose();
+    });
+    this.world.visible = true;
+    this.form.replay.textContent = "Replay last minute";
+    this.form.replay.setAttribute("aria-pressed", "false");
   }
 
   pose(leg) {

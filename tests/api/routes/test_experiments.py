@@ -91,3 +91,14 @@ async def test_an_experiment_out_of_time_is_a_503_saying_what_to_lower(app_with,
     assert body["limit"] == "LOM_EXPERIMENT_MAX_SECONDS"
     assert body["lower"] == ["seeds", "steps"]
     assert r.headers["Retry-After"]
+
+
+async def test_the_last_results_are_listed_without_running_anything(app, client, lab, database):
+    assert (await client.get("/experiments")).json() == {"items": []}
+    gait = (await client.get("/experiments/gait", params={"seconds": 10})).json()
+    learning = (await client.get("/experiments/learning", params={"seeds": 1, "steps": 50})).json()
+    listed = (await client.get("/experiments")).json()["items"]
+    assert listed == [learning, gait]  # the latest first, one of each
+    north = make_token(database, "north", [Scope.read], sites=["north"])
+    async with api_client(app, north) as c:  # the robot's result is not its to see
+        assert (await c.get("/experiments")).json()["items"] == [learning]
