@@ -66,17 +66,10 @@ def database(*, migrated: bool = True) -> Iterator[Database]:
 
 def require_migrated(opened: Database) -> None:
     """Exit 2 with one line when ``opened`` holds no schema (no revision applied)."""
-    from sqlalchemy.exc import OperationalError, ProgrammingError
-
     from storage import migrate
 
-    try:
-        with opened.read() as session:
-            revision = migrate.applied(session)
-    except (OperationalError, ProgrammingError) as exc:
-        if "alembic_version" not in str(exc):
-            raise
-        revision = None
+    with opened.read() as session:
+        revision = migrate.applied(session) if migrate.schema_present(session) else None
     if revision is None:
         _not_migrated("it holds no schema")
 

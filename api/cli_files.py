@@ -125,8 +125,10 @@ def get_file(
             if stale != part:  # a part of an earlier version of the file
                 stale.unlink()
         resumed = not sessions and part.exists() and part.stat().st_size > 0
-        fetch = _by_sessions if sessions else _by_range
-        digest = fetch(c, node, index, info, part, slice_size=slice_size, window=window)
+        if sessions:
+            digest = _by_sessions(c, node, index, info, part, slice_size=slice_size, window=window)
+        else:
+            digest = _by_range(c, node, index, info, part)
         if digest != info["sha256"] and resumed:
             part.unlink()  # resumed from a part that was not this file's: once more, whole
             digest = _by_range(c, node, index, info, part)
@@ -144,9 +146,7 @@ def _stored_name(info: dict[str, Any], node: str, index: int) -> Path:
     return Path(name if name not in ("", ".", "..") else f"{node}-{index}.bin")
 
 
-def _by_range(
-    c: httpx.Client, node: str, index: int, info: dict[str, Any], part: Path, **_: int
-) -> str:
+def _by_range(c: httpx.Client, node: str, index: int, info: dict[str, Any], part: Path) -> str:
     """Stream the file into ``part`` from where it stops; the sha256 of all it then holds."""
     url = f"/nodes/{node}/files/{index}"
     digest = hashlib.sha256()

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from alembic import command
 from alembic.config import Config
-from sqlalchemy import Column, Engine, MetaData, String, Table, select
+from sqlalchemy import Column, Engine, MetaData, String, Table, inspect, select
 from sqlalchemy.orm import Session
 
 MIGRATIONS = Path(__file__).parent / "migrations"
@@ -34,6 +34,11 @@ def applied(session: Session) -> str | None:
     """The revision the database is at, read in ``session``: one select, which ``/health``
     also takes as its sign of life (a MigrationContext costs four times as much)."""
     return session.scalar(select(APPLIED.c.version_num))
+
+
+def schema_present(session: Session) -> bool:
+    """Whether the database holds the migrations' own table (``lom db upgrade`` ran)."""
+    return inspect(session.connection()).has_table(APPLIED.name, schema=APPLIED.schema)
 
 
 def current(engine: Engine) -> str | None:
