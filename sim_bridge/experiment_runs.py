@@ -200,8 +200,24 @@ Compute = Callable[[], Computed]
 
 
 def gait(specs: list[NodeSpec], seconds: float, *, budget: Budget | None) -> Computed:
-    """The gait experiment on ``specs`` (the robot's nodes)."""
-    return experiments.gait(lambda: specs, seconds, budget), {}
+    """The gait experiment on ``specs`` (the robot's nodes), with each run's footfalls."""
+    result, series = experiments.gait_runs(lambda: specs, seconds, budget)
+    return result, {
+        "footfalls": [
+            {
+                "profile": s.profile,
+                "gait": s.gait,
+                "cycle_s": round(s.cycle_s, 4),
+                "chapter_cycle_s": s.chapter_cycle_s,
+                "shown_s": round(s.shown_s, 4),
+                "stances": {
+                    leg: [[round(a, 4), round(b, 4)] for a, b in spans]
+                    for leg, spans in s.stances.items()
+                },
+            }
+            for s in series
+        ]
+    }
 
 
 def bandwidth(specs: list[NodeSpec], seconds: float, *, budget: Budget | None) -> Computed:

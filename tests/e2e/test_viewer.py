@@ -197,6 +197,9 @@ def test_the_experiments_show_beside_the_chapters_values(page, server):
     page.goto(f"{server}/viewer/#experiments")
     ready(page, "experiments")
     page.get_by_label("Seconds a run").fill("10")
+    page.get_by_role("button", name="Run gait").click()
+    page.wait_for_selector('[data-experiment="gait"] .footfalls canvas')
+    assert page.locator('[data-experiment="gait"] .footfalls canvas').count() == 6
     page.get_by_role("button", name="Run bandwidth").click()
     page.wait_for_selector('[data-experiment="bandwidth"] table')
     chapter = page.locator('[data-experiment="bandwidth"] td.chapter').all_inner_texts()

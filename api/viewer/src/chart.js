@@ -64,3 +64,42 @@ export function heatMap(canvas, grid) {
     }
   }
 }
+
+export function footfalls(canvas, run) {
+  // legs against time, a bar while each foot is down; the measured cycle (green) and the
+  // chapter's (red, dashed) marked from the first lift-off
+  const g = canvas.getContext("2d");
+  const { width: w, height: h } = canvas;
+  const left = 34;
+  const bottom = 18;
+  const legs = Object.keys(run.stances);
+  const row = (h - bottom - 4) / legs.length;
+  const px = (t) => left + (t / run.shown_s) * (w - left - 8);
+  g.clearRect(0, 0, w, h);
+  g.font = "11px system-ui";
+  legs.forEach((leg, i) => {
+    const y = 4 + (legs.length - 1 - i) * row;
+    g.fillStyle = "#5c6670";
+    g.fillText(leg.toUpperCase(), 6, y + row * 0.65);
+    g.fillStyle = "#1c7ed6";
+    for (const [start, length] of run.stances[leg]) g.fillRect(px(start), y + row * 0.15, px(start + length) - px(start), row * 0.7);
+  });
+  const lifts = legs.flatMap((leg) => run.stances[leg].slice(0, 1).map(([s, l]) => s + l));
+  const from = lifts.length ? Math.min(...lifts) : 0;
+  const mark = (t, colour, dashed) => {
+    if (t > run.shown_s) return;
+    g.strokeStyle = colour;
+    g.setLineDash(dashed ? [5, 3] : []);
+    g.lineWidth = 2;
+    g.beginPath();
+    g.moveTo(px(t), 2);
+    g.lineTo(px(t), h - bottom);
+    g.stroke();
+    g.setLineDash([]);
+  };
+  mark(from + run.cycle_s, "#2f9e44", false);
+  if (run.chapter_cycle_s !== null) mark(from + run.chapter_cycle_s, "#e03131", true);
+  g.fillStyle = "#5c6670";
+  g.fillText("0", left, h - 5);
+  g.fillText(`${run.shown_s.toFixed(1)} s after the warm-up`, w - 150, h - 5);
+}

@@ -1,7 +1,7 @@
 // Experiments view: the chapter's gait, bandwidth and learning experiments rerun by the
 // server on the stored robot, each measured value beside the chapter's, with their plots.
 import { ApiError, api, say } from "./api.js";
-import { heatMap, lineChart } from "./chart.js";
+import { footfalls, heatMap, lineChart } from "./chart.js";
 
 const COLUMNS = {
   gait: ["profile", "gait", "cycle_s", "duty_factor", "min_stance_legs"],
@@ -82,6 +82,19 @@ export class Experiments {
     section.append(Object.assign(document.createElement("h2"), { textContent: `${found.name} (${Object.entries(found.parameters).map(([k, v]) => `${k} ${v}`).join(", ")})` }));
     if (found.name === "gait") {
       section.append(table(found.result.runs, COLUMNS.gait, "Cycle time, duty factor and least support per gait, AFSM, each beside the chapter's (Brooks' 2.4 s for Genghis)"));
+      const diagrams = document.createElement("div");
+      diagrams.className = "footfalls";
+      for (const run of found.series.footfalls ?? []) {
+        const figure = document.createElement("figure");
+        const canvas = Object.assign(document.createElement("canvas"), { width: 460, height: 120 });
+        canvas.setAttribute("role", "img");
+        const chapter = run.chapter_cycle_s === null ? "the chapter gives none" : `the chapter's ${run.chapter_cycle_s} s dashed red`;
+        canvas.setAttribute("aria-label", `Footfalls of ${run.profile}, ${run.gait} gait: each leg's time on the ground; measured cycle ${run.cycle_s} s in green, ${chapter}`);
+        footfalls(canvas, run);
+        figure.append(canvas, Object.assign(document.createElement("figcaption"), { textContent: `${run.profile}, ${run.gait}: cycle ${run.cycle_s} s (green), chapter ${run.chapter_cycle_s ?? "none"}${run.chapter_cycle_s === null ? "" : " s (red)"}` }));
+        diagrams.append(figure);
+      }
+      section.append(diagrams);
     } else if (found.name === "bandwidth") {
       section.append(table(found.result.runs, COLUMNS.bandwidth, "Channel use per controller and gait, ELMA profile, beside the chapter's Figures 3-15, 3-16 and 4-7"));
       const canvas = Object.assign(document.createElement("canvas"), { width: 720, height: 200 });

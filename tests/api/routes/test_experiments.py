@@ -19,6 +19,16 @@ async def test_gait_runs_on_the_stored_robot_and_is_cached(client, lab, app):
     assert abs(runs[("genghis", "tripod")]["cycle_s"] - 2.4) < 0.05
     again = await client.get("/experiments/gait", params={"seconds": 10})
     assert again.json() == body  # cached: the same run, the same took_s
+    footfalls = {(f["profile"], f["gait"]): f for f in body["series"]["footfalls"]}
+    assert set(footfalls) == set(runs)
+    tripod = footfalls[("elma", "tripod")]
+    assert tripod["chapter_cycle_s"] == 2.9
+    assert sorted(tripod["stances"]) == ["l1", "l2", "l3", "r1", "r2", "r3"]
+    for spans in tripod["stances"].values():  # each foot down at least once, inside the span
+        assert spans
+        assert all(
+            start >= 0 and start + length <= tripod["shown_s"] + 0.02 for start, length in spans
+        )
 
 
 async def test_bandwidth_gives_a_series_per_run(client, lab):
