@@ -38,9 +38,9 @@ def decode_cursor(cursor: str) -> str:
         padded = cursor + "=" * (-len(cursor) % 4)
         key = base64.b64decode(padded, altchars=b"-_", validate=True).decode()
     except ValueError as exc:  # binascii.Error and UnicodeDecodeError are ValueErrors
-        raise _not_ours() from exc
+        raise not_a_cursor() from exc
     if "\x00" in key:
-        raise _not_ours()
+        raise not_a_cursor()
     return key
 
 
@@ -48,9 +48,9 @@ def decode_int_cursor(cursor: str) -> int:
     """A cursor whose key is a whole number (a revision, a row)."""
     key = decode_cursor(cursor)
     if not key.isascii() or not key.isdigit() or len(key) > 18:  # below 2**63
-        raise _not_ours()
+        raise not_a_cursor()
     return int(key)
 
 
-def _not_ours() -> Invalid:
+def not_a_cursor() -> Invalid:
     return Invalid("not a cursor this server issued", loc=(CURSOR_FIELD,), part="query")

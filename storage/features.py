@@ -8,9 +8,9 @@ from sqlalchemy import Select, and_, or_, select
 from sqlalchemy.orm import Session
 
 from lom.access import Reach
-from lom.errors import Invalid, NotFound
+from lom.errors import NotFound
 from lom.features import FeaturePage, LocatedFeature, LocatedTag, Sighting, SightingPage, TagPage
-from lom.pages import CURSOR_FIELD, decode_cursor, decode_int_cursor, encode_cursor
+from lom.pages import decode_cursor, decode_int_cursor, encode_cursor, not_a_cursor
 from storage import orm
 from storage.nodes import reaches
 
@@ -122,7 +122,7 @@ def tag_sightings(
     if cursor is not None:  # older than the last one given: (seen_at, pk) before it
         last = session.get(orm.Sighting, decode_int_cursor(cursor))
         if last is None or last.tag != tag:
-            raise Invalid("not a cursor this server issued", loc=(CURSOR_FIELD,), part="query")
+            raise not_a_cursor()
         query = query.where(
             or_(
                 orm.Sighting.seen_at < last.seen_at,
