@@ -53,4 +53,5 @@ def decode_int_cursor(cursor: str) -> int:
 
 
 def not_a_cursor() -> Invalid:
+    """The refusal of a cursor this server did not issue (or cannot follow any more)."""
     return Invalid("not a cursor this server issued", loc=(CURSOR_FIELD,), part="query")
