@@ -73,6 +73,8 @@ def _located(data: bytes) -> tuple[int, str] | None:
         if not text[exc.pos :].strip():
             return offset, f"it ends at byte {offset}, before the document does (cut short?)"
         return offset, f"{exc.msg} at byte {offset} (line {exc.lineno}, column {exc.colno})"
+    except RecursionError:  # nested deeper than Python's parser goes: simdjson's word stands
+        return None
     return None
 
 

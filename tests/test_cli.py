@@ -104,3 +104,12 @@ def test_a_cut_short_bundle_is_named_with_where_it_ends(cli_db, tmp_path):
     assert refused.exit_code == 1
     assert "it ends at byte 47, before the document does (cut short?)" in refused.output
     assert "TAPE_ERROR" not in refused.output
+
+
+def test_a_bundle_nested_past_any_parser_is_refused_in_one_line(cli_db, tmp_path):
+    bundle = tmp_path / "deep.json"
+    bundle.write_bytes(b'{"nodes": ' + b"[" * 100_000 + b"]" * 100_000 + b"}")
+    refused = run("import", str(bundle))
+    assert refused.exit_code == 1
+    assert refused.output.count("error:") == 1, refused.output
+    assert "Traceback" not in refused.output

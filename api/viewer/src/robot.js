@@ -439,6 +439,7 @@ export class Robot {
       const { legs, t } = JSON.parse(event.data);
       for (const leg of legs) this.pose(leg);
       this.poses += 1;
+      if (this.run) this.run.sim_time_s = t; // where a replay or a download ends
       if (this.run) this.form.run.value = this.form.run.value.replace(/t = [\d.]+ s/, `t = ${t.toFixed(2)} s`);
     });
     stream.addEventListener("nv", (event) => {
