@@ -87,10 +87,12 @@ BIG = hashlib.shake_256(b"lom").digest(3 * 1024 * 1024)
 def test_a_big_file_comes_both_ways_through_a_tight_rate_limit(backend, tmp_path, monkeypatch):
     with (
         seeded_database(backend, tmp_path) as url,
-        serving(url, LOM_RATE_PER_S="100", LOM_RATE_BURST="100", LOM_ACCESS_LOG="true") as server,
+        serving(url, LOM_RATE_PER_S="30", LOM_RATE_BURST="30", LOM_ACCESS_LOG="true") as server,
         httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c,
     ):
-        small = BIG[: 100 * 1024]  # slice by slice: some 480 requests, far past the burst
+        # slice by slice: some 150 requests, five times the burst, sent faster than 30 a
+        # second on any backend (a rate the client could keep under would prove nothing)
+        small = BIG[: 30 * 1024]
         for index, data in ((22, BIG), (23, small)):
             stored = c.put(
                 f"/nodes/lab-office/files/{index}?name=leg-{index}.bin",

@@ -276,8 +276,13 @@ def test_each_floor_fits_with_labels_in_view_and_apart(page, server):
     assert page.errors == []
 
 
-def test_a_run_already_going_is_shown_on_load_and_its_recording_replays(page, server):
-    api = httpx.Client(base_url=f"{server}/api/v1", headers=server.headers, timeout=30)
+@pytest.fixture
+def api(server):
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers, timeout=30) as c:
+        yield c
+
+
+def test_a_run_already_going_is_shown_on_load_and_its_recording_replays(page, server, api):
     for run in api.get("/sims").json()["items"]:  # one run at a time on a robot
         if run["robot"] == "elma" and run["state"] not in ("stopped", "failed"):
             api.post(f"/sims/{run['id']}/stop").raise_for_status()
