@@ -244,7 +244,8 @@ async def test_each_anonymous_address_has_its_own_small_agent_quota(limited, dat
 
 
 async def test_each_anonymous_address_has_its_own_smaller_rate(limited):
-    c = limited(rate_per_s=100, anonymous_rate_per_s=0.5, anonymous_rate_burst=2)
+    # one token in 20 s: however slow the machine, the third request finds none refilled
+    c = limited(rate_per_s=100, anonymous_rate_per_s=0.05, anonymous_rate_burst=2)
     async with c, _from(c.app, "10.0.0.1") as one, _from(c.app, "10.0.0.2") as two:
         assert [(await one.get("/health")).status_code for _ in range(2)] == [200, 200]
         over = _problem(await one.get("/health"), 429)
