@@ -93,12 +93,15 @@ def site(n: int, edges_per_node: int = 3, seed: int = 7) -> dict[str, Any]:
     return {"nodes": nodes}
 
 
-def site_file(n: int) -> Path:
-    """The site as a JSON file, written once and reused."""
+def site_file(n: int, seed: int = 7) -> Path:
+    """The site as a JSON file, written once and reused.
+
+    Another ``seed`` gives the same nodes with other edges and values: an
+    update of every node, for an upsert to write."""
     OUT.mkdir(exist_ok=True)
-    path = OUT / f"site-{n}.json"
+    path = OUT / (f"site-{n}.json" if seed == 7 else f"site-{n}-seed{seed}.json")
     if not path.exists():
-        path.write_text(json.dumps(site(n), separators=(",", ":")))
+        path.write_text(json.dumps(site(n, seed=seed), separators=(",", ":")))
     return path
 
 

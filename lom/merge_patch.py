@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import orjson
+
 
 def apply(target: Any, patch: Any) -> Any:
     """Return ``target`` with ``patch`` merged in; neither argument is changed."""
@@ -35,13 +37,32 @@ def diff(old: dict[str, Any], new: dict[str, Any]) -> dict[str, Any]:
 
 
 def same(a: Any, b: Any) -> bool:
-    """JSON equality: unlike ``==``, ``true`` is not ``1`` and ``1`` is not ``1.0``."""
+    """JSON equality: unlike ``==``, ``true`` is not ``1`` and ``1`` is not ``1.0``.
+
+    ``==`` decides unequal documents, and the same text decides equal ones
+    (both at C speed, which an upsert of a whole site needs); only what
+    passes the one and fails the other (``1`` against ``1.0``, ``-0.0``
+    against ``0.0``) is compared step by step.
+    """
+    if a != b:
+        return False
+    try:
+        if orjson.dumps(a, option=orjson.OPT_SORT_KEYS) == orjson.dumps(
+            b, option=orjson.OPT_SORT_KEYS
+        ):
+            return True
+    except TypeError:  # not a JSON document: no text to compare
+        pass
+    return _same(a, b)
+
+
+def _same(a: Any, b: Any) -> bool:
     if type(a) is not type(b):
         return False
     if isinstance(a, dict):
-        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     if isinstance(a, list):
-        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b, strict=True))
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
     return bool(a == b)
 
 

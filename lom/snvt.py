@@ -118,9 +118,11 @@ class StandardType:
         return len(self.fields) > 1
 
     def default(self) -> Any:
+        """The value a variable of this type starts with, quantised as any value written is
+        (``SNVT_switch``'s state is ``0``, not ``0.0``)."""
         if self.structured:
-            return {f.name: f.default for f in self.fields}
-        return self.fields[0].default
+            return self.coerce({f.name: f.default for f in self.fields})
+        return self.coerce(self.fields[0].default)
 
     def coerce(self, value: Any, loc: Loc = ("value",)) -> Any:
         """Return ``value`` checked and quantised, or raise :class:`Invalid` at ``loc``."""

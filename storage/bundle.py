@@ -1,10 +1,12 @@
 """Import and export of whole sites: ``{"nodes": [...], "device_types": [...]}``.
 
 Import is all or nothing: it runs in the caller's one transaction and any
-broken rule raises before anything is committed.  New nodes are written in
-bulk (rules checked against the bundle and the store together, rows built by
-:mod:`storage.rows` exactly as for a single write); nodes that already exist
-are replaced one by one through :func:`storage.nodes.save` when ``upsert``.
+broken rule raises before anything is committed.  Nodes are written in bulk,
+a batch at a time: the rules of :func:`storage.nodes.save` are checked
+against the bundle and the store together, and rows are built by
+:mod:`storage.rows` exactly as for a single write.  With ``upsert``, nodes
+that exist are replaced as a save would replace each (tests/storage/
+test_bundle.py holds the two to the same rows, history and events).
 """
 
 from __future__ import annotations
@@ -13,10 +15,11 @@ import gc
 import json
 from collections.abc import Generator, Iterable, Iterator, Sequence, Sized
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
 import orjson
-from sqlalchemy import select
+from sqlalchemy import bindparam, select, update
 from sqlalchemy.orm import Session
 
 from lom import rules
@@ -24,10 +27,11 @@ from lom.access import SYSTEM
 from lom.control import NvRef
 from lom.device_types import DeviceTypeExport
 from lom.errors import Duplicate, Issue, Loc, LomError, UnresolvedReference
+from lom.features import Tag
 from lom.node import SERVER_FIELDS, NodeCreate, NodePublic
 from lom.performance import VirtualReference
 from lom.transfer import ImportReport
-from storage import adjacency, events, nodes, orm, registry, rows
+from storage import adjacency, nodes, orm, registry, rows
 from storage.db import Database
 from storage.types import utcnow
 
@@ -78,39 +82,55 @@ def import_bundle(
     *,
     mode: Mode = "create",
     progress: ImportProgress | None = None,
+    batch: int = BATCH,
 ) -> ImportReport:
-    """Import device types, then nodes as they stream in, all in the caller's transaction."""
+    """Import device types, then nodes as they stream in, all in the caller's transaction.
+
+    ``batch`` nodes are checked and written at a time."""
     told = progress or _Silent()
     with collector_paused():
         versions, artefacts = registry.import_all(session, device_types, loc=("device_types",))
         told.phase("validating and writing nodes", len(items) if isinstance(items, Sized) else None)
         stream = _Stream(session, mode, told)
-        batch: list[tuple[int, NodeCreate]] = []
+        taken: list[tuple[int, NodeCreate]] = []
         for i, node in enumerate(items):
-            batch.append((i, node))
-            if len(batch) == BATCH:
-                stream.add(batch)
-                batch = []
-        stream.add(batch)
+            taken.append((i, node))
+            if len(taken) == batch:
+                stream.add(taken)
+                taken = []
+        stream.add(taken)
         stream.finish()
     return ImportReport(
         device_types=len(device_types),
         device_type_versions=versions,
         performance_models=artefacts,
         nodes_created=stream.created,
-        nodes_replaced=len(stream.replaced),
+        nodes_replaced=stream.replaced,
         edges=stream.edge_count,
     )
 
 
+@dataclass(slots=True)
+class _Replacement:
+    """A bundle's node that replaces a stored one: checked, pinned and stamped."""
+
+    i: int
+    node: NodeCreate
+    stored: nodes.Stored
+    old: dict[str, Any]
+    sighted: list[Tag]
+
+
 class _Stream:
-    """New nodes are written batch by batch; what needs the whole bundle waits for finish().
+    """Nodes are written batch by batch; what needs the whole bundle waits for finish().
 
     Within the bundle, ids, neuron ids, guids and tags are checked against
-    what came before; against the store, per batch.  Edges are written
-    last, once every node they may lead to exists, and connections are
-    checked then too.  Nodes that already exist (``upsert``) are replaced
-    one by one through :func:`storage.nodes.save` at the end.
+    what came before; against the store, per batch, where a value held by a
+    node the same batch replaces counts as the bundle's.  Every batch runs
+    the rules of :func:`storage.nodes.save` for all its nodes at once: the
+    nodes it replaces (``upsert``) are locked, checked and rewritten
+    together, then the new ones are inserted.  Edges and connections are
+    written last, once every node they may lead to exists, and checked then.
     """
 
     def __init__(self, session: Session, mode: Mode, progress: ImportProgress):
@@ -122,15 +142,19 @@ class _Stream:
         self.neuron: dict[str, int] = {}
         self.guids: dict[str, int] = {}
         self.tags: dict[str, int] = {}
-        self.replaced: list[tuple[int, NodeCreate]] = []
-        self.edges: list[tuple[int, int, dict[str, Any]]] = []
+        self.edges: list[tuple[int, int, str]] = []
+        self.late: dict[type[orm.Base], list[dict[str, Any]]] = {orm.Edge: [], orm.Connection: []}
         self.links: list[tuple[Loc, NvRef, str]] = []
+        self.rewired: dict[str, int] = {}
+        self.moved: list[str] = []
         self.references: dict[tuple[str, str], LomError | None] = {}
+        self.device_types: dict[tuple[str, str | None], orm.DeviceType] = {}
         self.created = 0
+        self.replaced = 0
 
     @property
     def edge_count(self) -> int:
-        return len(self.edges) + sum(len(n.lom.adjacency.edges) for _, n in self.replaced)
+        return len(self.edges)
 
     def add(self, batch: list[tuple[int, NodeCreate]]) -> None:
         if not batch:
@@ -141,32 +165,80 @@ class _Stream:
                 issues.append(Issue(("nodes", i, "id"), f"node {node.id!r} appears twice"))
             self.ids.add(node.id)
         _raise(Duplicate, issues)
-        existing = nodes.existing_ids(self.session, [n.id for _, n in batch])
-        fresh = []
+        ids = [n.id for _, n in batch]
+        if self.mode == "upsert":
+            stored = nodes.lock_many(self.session, ids)
+        else:
+            stored = {}
+            existing = nodes.existing_ids(self.session, ids)
+            issues = [
+                Issue(("nodes", i, "id"), f"node {node.id!r} already exists")
+                for i, node in batch
+                if node.id in existing
+            ]
+            _raise(Duplicate, issues)
+        fresh: list[tuple[int, NodeCreate]] = []
+        replacing: list[_Replacement] = []
         for i, node in batch:
-            if node.id in existing:
-                if self.mode == "create":
-                    issues.append(Issue(("nodes", i, "id"), f"node {node.id!r} already exists"))
-                self.replaced.append((i, node))
+            if node.id in stored:
+                replacing.append(self._replacement(i, node, stored[node.id]))
             else:
-                fresh.append((i, _prepare(self.session, i, node)))
-        _raise(Duplicate, issues)
-        self._unique(fresh)
-        self._references(fresh)
+                fresh.append((i, self._prepared(i, node)))
+        every = fresh + [(r.i, r.node) for r in replacing]
+        self._unique(every, replacing=set(stored))
+        self._references(every)
         nodes.release_tags(
             self.session,
-            [t.tag for _, n in fresh for t in n.lom.dynamic_features.tags],
-            own_pk=None,
+            [t.tag for _, n in every for t in n.lom.dynamic_features.tags],
+            own_pks=[s.pk for s in stored.values()],
             actor=SYSTEM,  # an import is an unlimited caller's (Spanning.bundle)
         )
+        self._rewrite(replacing)
         self._write(fresh)
         self.progress.advance(len(batch))
 
-    def _unique(self, fresh: list[tuple[int, NodeCreate]]) -> None:
-        """Neuron ids, guids and tags: unique in the bundle and against the store."""
+    def _find_type(self, session: Session, name: str, version: str | None) -> orm.DeviceType:
+        """:func:`storage.registry.find_for_node`, asked once per type and version."""
+        key = (name, version)
+        if key not in self.device_types:
+            self.device_types[key] = registry.find_for_node(session, name, version)
+        return self.device_types[key]
+
+    def _prepared(self, i: int, node: NodeCreate) -> NodeCreate:
+        """A new node filled from its device type, pinned and checked."""
+        try:
+            node = nodes.instantiate(self.session, node, find=self._find_type)
+            node, limit = nodes.pin_device_type(self.session, node, find=self._find_type)
+            rules.check_node(node, nv_limit=limit)
+        except LomError as exc:
+            raise exc.at(("nodes", i)) from exc
+        for tag in node.lom.dynamic_features.tags:
+            # as for a single write: a tag entering a domain was seen now
+            tag.last_seen = tag.last_seen or self.now
+        return node
+
+    def _replacement(self, i: int, node: NodeCreate, stored: nodes.Stored) -> _Replacement:
+        """A node that replaces a stored one, as :func:`storage.nodes.save` prepares it."""
+        old = orjson.loads(stored.document)
+        if node.device_type == old["device_type"] and node.device_type_version is None:
+            node = node.model_copy(update={"device_type_version": old["device_type_version"]})
+        try:
+            node, limit = nodes.pin_device_type(self.session, node, find=self._find_type)
+            rules.check_node(node, nv_limit=limit)
+        except LomError as exc:
+            raise exc.at(("nodes", i)) from exc
+        node, sighted = nodes.stamp(old, node, self.now)
+        return _Replacement(i, node, stored, old, sighted)
+
+    def _unique(self, batch: list[tuple[int, NodeCreate]], *, replacing: set[str]) -> None:
+        """Neuron ids, guids and tags: unique in the bundle and against the store.
+
+        A value that a node in ``replacing`` holds is that node's to give up:
+        its new state is in the bundle, and checked there.
+        """
         issues: list[Issue] = []
         wanted: dict[str, list[tuple[Loc, str]]] = {"neuron": [], "guid": []}
-        for i, node in fresh:
+        for i, node in batch:
             found: list[tuple[dict[str, int], str, Loc, str]] = []
             if node.neuron_id is not None:
                 found.append((self.neuron, node.neuron_id, ("nodes", i, "neuron_id"), "neuron"))
@@ -194,7 +266,11 @@ class _Stream:
             ("guid", orm.StaticFeature.guid, orm.StaticFeature.node_pk),
         ):
             values = [v for _, v in wanted[kind]]
-            held = dict(_held(self.session, column, values, join=holder_join))
+            held = {
+                v: holder
+                for v, holder in _held(self.session, column, values, join=holder_join)
+                if holder not in replacing
+            }
             issues += [
                 Issue(loc, f"{kind} {v!r} belongs to {held[v]!r}")
                 for loc, v in wanted[kind]
@@ -202,8 +278,8 @@ class _Stream:
             ]
         _raise(Duplicate, issues)
 
-    def _references(self, fresh: list[tuple[int, NodeCreate]]) -> None:
-        for i, node in fresh:
+    def _references(self, batch: list[tuple[int, NodeCreate]]) -> None:
+        for i, node in batch:
             ref = node.lom.performance.reference
             if ref is None:
                 continue
@@ -214,12 +290,99 @@ class _Stream:
             if error is not None:
                 raise error.at(("nodes", i))
 
+    def _children(
+        self, i: int, node: NodeCreate, pk: int, models: Iterable[str]
+    ) -> dict[type[orm.Base], list[dict[str, Any]]]:
+        """The node's child rows of ``models``; its edges and connections wait for finish().
+
+        Every edge and connection is checked there, written or kept."""
+        self.edges += [(i, j, e.to) for j, e in enumerate(node.lom.adjacency.edges)]
+        self.links += [
+            (("nodes", i, *loc), target, nv_type)
+            for loc, _, target, nv_type in rules.connections(node)
+        ]
+        models = set(models)
+        out: dict[type[orm.Base], list[dict[str, Any]]] = {}
+        for table, new in rows.child_rows(node, pk).items():
+            if rows.MODEL_OF[table] not in models:
+                continue
+            if table in self.late:
+                self.late[table] += new
+            else:
+                out[table] = new
+        return out
+
+    def _rewrite(self, replacing: list[_Replacement]) -> None:
+        """Replace stored nodes in bulk, with what :func:`storage.nodes.save` writes for each."""
+        if not replacing:
+            return
+        updates: list[dict[str, Any]] = []
+        changed: dict[str, list[int]] = {m: [] for m in rows.CHILD_MODELS}
+        written: dict[type[orm.Base], list[dict[str, Any]]] = {t: [] for t in rows.CHILD_ORDER}
+        history: list[dict[str, Any]] = []
+        sightings: list[dict[str, Any]] = []
+        new_neuron_ids: list[int] = []
+        for r in replacing:
+            node, pk, revision = r.node, r.stored.pk, r.stored.revision + 1
+            public = NodePublic.model_construct(
+                **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
+                revision=revision,
+                created_at=r.stored.created_at,
+                updated_at=self.now,
+            )
+            document, offset = rows.render(public)
+            updates.append(
+                {
+                    **rows.node_columns(node),
+                    "b_pk": pk,
+                    "revision": revision,
+                    "updated_at": self.now,
+                    "document": document,
+                    "lom_offset": offset,
+                }
+            )
+            if r.old.get("neuron_id") != node.neuron_id:
+                new_neuron_ids.append(pk)
+            models, change = nodes.changes(r.stored, document, r.old)
+            for model in models:
+                changed[model].append(pk)
+            for table, new_rows in self._children(r.i, node, pk, models).items():
+                written[table] += new_rows
+            if "control" in models:
+                self.rewired[node.id] = r.i
+            if nodes.moves_graph(r.old, node, models):
+                self.moved.append(node.id)
+            label = nodes.label_of(change)
+            history.append(
+                {
+                    "node_pk": pk,
+                    "revision": revision,
+                    "at": self.now,
+                    "model": label,
+                    "change": change,
+                }
+            )
+            sightings += rows.sighting_rows(node.id, r.sighted, self.now)
+            nodes.announce(
+                self.session,
+                node.id,
+                revision=revision,
+                created_at=r.stored.created_at,
+                model=label,
+                created=False,
+            )
+        _update_nodes(self.session, updates, new_neuron_ids=new_neuron_ids)
+        rows.delete_children(self.session, changed)
+        for table in rows.CHILD_ORDER:
+            rows.insert_rows(self.session, table, written[table])
+        rows.insert_rows(self.session, orm.HistoryEntry, history)
+        rows.insert_rows(self.session, orm.Sighting, sightings)
+        self.replaced += len(replacing)
+
     def _write(self, fresh: list[tuple[int, NodeCreate]]) -> None:
+        """Insert new nodes in bulk."""
         node_rows = []
         for _, node in fresh:
-            for tag in node.lom.dynamic_features.tags:
-                # as for a single write: a tag entering a domain was seen now
-                tag.last_seen = tag.last_seen or self.now
             public = NodePublic.model_construct(
                 **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
                 revision=node.revision or 1,
@@ -238,34 +401,22 @@ class _Stream:
                 }
             )
         pks = rows.allocate_pks(self.session, orm.Node, len(node_rows))
-        children: dict[type[orm.Base], list[dict[str, Any]]] = {
-            orm.Node: node_rows,
-            orm.StaticFeature: [],
-            orm.Tag: [],
-            orm.NetworkVariable: [],
-            orm.Connection: [],
-            orm.HistoryEntry: [],
-            orm.Sighting: [],
-        }
+        written: dict[type[orm.Base], list[dict[str, Any]]] = {t: [] for t in rows.CHILD_ORDER}
+        history: list[dict[str, Any]] = []
+        sightings: list[dict[str, Any]] = []
         for pk, (i, node), row in zip(pks, fresh, node_rows, strict=True):
             row["pk"] = pk
-            children[orm.StaticFeature] += rows.feature_rows(node, pk)
-            children[orm.Tag] += rows.tag_rows(node, pk)
-            variables, links = rows.variable_rows(node, pk)
-            children[orm.NetworkVariable] += variables
-            children[orm.Connection] += links
-            self.edges += [(i, j, e) for j, e in enumerate(rows.edge_rows(node, pk))]
-            self.links += [
-                (("nodes", i, *loc), target, nv_type)
-                for loc, _, target, nv_type in rules.connections(node)
-            ]
-            events.emit(
+            for table, new_rows in self._children(i, node, pk, rows.CHILD_MODELS).items():
+                written[table] += new_rows
+            nodes.announce(
                 self.session,
-                events.node_topic(node.id),
-                "lom",
-                {"node": node.id, "revision": row["revision"], "model": "import", "created": True},
+                node.id,
+                revision=row["revision"],
+                created_at=row["created_at"],
+                model="import",
+                created=True,
             )
-            children[orm.HistoryEntry].append(
+            history.append(
                 {
                     "node_pk": pk,
                     "revision": row["revision"],
@@ -274,43 +425,33 @@ class _Stream:
                     "change": nodes.editable(orjson.loads(row["document"])),
                 }
             )
-            children[orm.Sighting] += [
-                {
-                    "tag": t.tag,
-                    "node_id": node.id,
-                    "reader": t.reader,
-                    "seen_at": t.last_seen or self.now,
-                }
-                for t in node.lom.dynamic_features.tags
-            ]
-        for table, new_rows in children.items():
-            rows.insert_rows(self.session, table, new_rows)
+            sightings += rows.sighting_rows(node.id, node.lom.dynamic_features.tags, self.now)
+        rows.insert_rows(self.session, orm.Node, node_rows)
+        for table in rows.CHILD_ORDER:
+            rows.insert_rows(self.session, table, written[table])
+        rows.insert_rows(self.session, orm.HistoryEntry, history)
+        rows.insert_rows(self.session, orm.Sighting, sightings)
         self.created += len(fresh)
 
     def finish(self) -> None:
-        if self.replaced:
-            self.progress.phase("replacing nodes that exist", len(self.replaced))
-        for i, node in self.replaced:
-            try:
-                nodes.save(self.session, nodes.lock(self.session, node.id), node, actor=SYSTEM)
-            except LomError as exc:
-                raise exc.at(("nodes", i)) from exc
-            self.progress.advance(1)
         self.progress.phase("checking edges and connections", None)
         self._check_edges()
         self._check_links()
-        rows.insert_rows(self.session, orm.Edge, [e for _, _, e in self.edges])
+        self._check_incoming()
+        for table in rows.CHILD_ORDER:
+            if table in self.late:
+                rows.insert_rows(self.session, table, self.late[table])
         if self.created:  # new nodes came in a batch at a time: a holder of the graph reloads
             adjacency.bump(self.session, adjacency.WHOLE_GRAPH)
+        elif self.moved:
+            adjacency.bump(self.session, self.moved)
 
     def _check_edges(self) -> None:
-        known = nodes.existing_ids(
-            self.session, {e["dst_id"] for _, _, e in self.edges}, share=True
-        )
+        known = nodes.existing_ids(self.session, {to for _, _, to in self.edges}, share=True)
         issues = [
-            Issue(("nodes", i, "lom", "adjacency", "edges", j, "to"), f"no node {e['dst_id']!r}")
-            for i, j, e in self.edges
-            if e["dst_id"] not in known
+            Issue(("nodes", i, "lom", "adjacency", "edges", j, "to"), f"no node {to!r}")
+            for i, j, to in self.edges
+            if to not in known
         ]
         _raise(UnresolvedReference, issues)
 
@@ -335,6 +476,44 @@ class _Stream:
         ]
         _raise(UnresolvedReference, issues)
 
+    def _check_incoming(self) -> None:
+        """Variables that nodes outside the bundle feed keep their name, direction and type.
+
+        (Connections from the bundle's own nodes are its links, checked above.)"""
+        incoming = [
+            found
+            for found in nodes.incoming_connections(self.session, self.rewired)
+            if found[0] not in self.ids
+        ]
+        variables = nodes.variable_kinds(self.session, {target for _, target, _, _ in incoming})
+        for source, target, name, source_type in incoming:
+            if nodes.misfits(variables.get((target, name)), source_type):
+                raise nodes.in_use(repr(source), target, name, source_type).at(
+                    ("nodes", self.rewired[target])
+                )
+
+
+def _update_nodes(
+    session: Session, updates: list[dict[str, Any]], *, new_neuron_ids: list[int]
+) -> None:
+    """Rewrite the rows of nodes this transaction has locked, by primary key (``b_pk``).
+
+    Neuron ids are unique, and one may move between two nodes of the batch:
+    it is first taken from every node in ``new_neuron_ids`` (those whose
+    neuron id changes), so the order of the updates cannot make a clash that
+    the end state does not have.
+    """
+    table = rows.table_of(orm.Node)
+    for chunk in rows.chunks(new_neuron_ids):
+        session.execute(update(table).where(table.c.pk.in_(chunk)).values(neuron_id=None))
+    columns = [name for name in updates[0] if name != "b_pk"]
+    statement = (
+        update(table)
+        .where(table.c.pk == bindparam("b_pk"))
+        .values({name: bindparam(name) for name in columns})
+    )
+    session.execute(statement, updates)
+
 
 MAX_ISSUES = 100
 """A broken bundle reports at most this many problems."""
@@ -354,15 +533,6 @@ def _held(session: Session, column: Any, values: list[str], *, join: Any) -> lis
             query = query.join(orm.Node, orm.Node.pk == join)
         out += [(v, h) for v, h in session.execute(query)]
     return out
-
-
-def _prepare(session: Session, i: int, node: NodeCreate) -> NodeCreate:
-    try:
-        node, limit = nodes.pin_device_type(session, nodes.instantiate(session, node))
-        rules.check_node(node, nv_limit=limit)
-    except LomError as exc:
-        raise exc.at(("nodes", i)) from exc
-    return node
 
 
 def _reference_error(session: Session, ref: VirtualReference) -> LomError | None:

@@ -89,7 +89,7 @@ def write_values(
             raise NotFound(f"node {node_id!r} has no network variable {name!r}", loc=(node_id,))
         doc["revision"], doc["updated_at"] = revision + 1, stamp
         rendered = orjson.dumps(doc)
-        offset = rendered.index(rows.LOM_KEY) + len(rows.LOM_KEY)
+        offset = rows.lom_offset(rendered)
         node_rows.append(
             {"p": pk, "r": revision, "nr": revision + 1, "u": at, "d": rendered, "o": offset}
         )

@@ -10,15 +10,17 @@ commit: the request owns the transaction.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
+import orjson
 from pydantic import TypeAdapter
 from sqlalchemy import (
     ColumnElement,
     Row,
+    Select,
     bindparam,
     delete,
     false,
@@ -33,7 +35,7 @@ from sqlalchemy.orm import Session
 
 from lom import access, merge_patch, rules
 from lom.access import NodeRef, Principal, Reach
-from lom.control import NEURON_NV_LIMIT
+from lom.control import NEURON_NV_LIMIT, ControlModel, FunctionalBlock
 from lom.errors import (
     Conflict,
     Duplicate,
@@ -46,6 +48,7 @@ from lom.errors import (
     PreconditionFailed,
     UnresolvedReference,
 )
+from lom.features import Tag
 from lom.lom import MODEL_PATHS, MODEL_TYPES
 from lom.node import (
     SERVER_FIELDS,
@@ -388,11 +391,18 @@ def _detach(session: Session, other_id: str, gone: str, actor: Principal) -> Non
     save(session, stored, NodeCreate.model_validate(content), actor=actor)
 
 
-def instantiate(session: Session, data: NodeCreate) -> NodeCreate:
+TypeFinder = Callable[[Session, str, str | None], orm.DeviceType]
+"""How a write finds a node's device type: :func:`storage.registry.find_for_node`, or a
+memo of it for a bulk write."""
+
+
+def instantiate(
+    session: Session, data: NodeCreate, *, find: TypeFinder = registry.find_for_node
+) -> NodeCreate:
     """Fill what a new node leaves out from its device type's template."""
     if data.device_type is None:
         return data
-    dt = registry.find_for_node(session, data.device_type, data.device_type_version)
+    dt = find(session, data.device_type, data.device_type_version)
     given = data.lom.model_fields_set if "lom" in data.model_fields_set else set()
     template = dt.template
     lom = data.lom.model_copy(
@@ -438,13 +448,13 @@ def save(
     rules.check_node(data, nv_limit=nv_limit)
     check_unique(session, data, own_pk=stored.pk if stored else None, actor=actor)
     check_references(session, data, actor=actor, old=old)
-    data, sighted = _stamp(old, data, now)
+    data, sighted = stamp(old, data, now)
     if stored is not None:
         _check_incoming_connections(session, data, actor)
     release_tags(
         session,
         [t.tag for t in data.lom.dynamic_features.tags],
-        own_pk=stored.pk if stored else None,
+        own_pks=[stored.pk] if stored else [],
         actor=actor,
     )
 
@@ -479,6 +489,7 @@ def save(
             ],
         ).scalar_one()
         changed = set(rows.CHILD_MODELS)
+        change = editable(orjson.loads(document))
     else:
         pk = stored.pk
         done = session.execute(
@@ -495,30 +506,12 @@ def save(
         )
         if done.rowcount != 1:  # type: ignore[attr-defined]
             raise PreconditionFailed(f"node {data.id!r} changed while this request ran")
-        new_lom = public.lom.model_dump(mode="json")
-        old_lom = old["lom"] if old is not None else {}
-        changed = {m for m in rows.CHILD_MODELS if not merge_patch.same(old_lom[m], new_lom[m])}
+        changed, change = changes(stored, document, old)
     write_children(session, data, pk, changed, replace=stored is not None)
-    service_moved = old is not None and old.get("in_service", True) != data.in_service
-    site_moved = old is not None and (old.get("location") or {}).get("site") != data.location.site
-    # a new node counts: a new place to route to; a site moved: whose reach it is in
-    if "adjacency" in changed or service_moved or site_moved:
+    if moves_graph(old, data, changed):
         adjacency.bump(session, [data.id])
     if sighted:
-        session.execute(
-            insert(orm.Sighting),
-            [
-                {
-                    "tag": t.tag,
-                    "node_id": data.id,
-                    "reader": t.reader,
-                    "seen_at": t.last_seen or now,
-                }
-                for t in sighted
-            ],
-        )
-    new_content = editable(public.model_dump(mode="json"))
-    change = merge_patch.diff(editable(old) if old else {}, new_content)
+        session.execute(insert(orm.Sighting), rows.sighting_rows(data.id, sighted, now))
     session.execute(
         insert(orm.HistoryEntry),
         [
@@ -526,50 +519,91 @@ def save(
                 "node_pk": pk,
                 "revision": revision,
                 "at": now,
-                "model": label or _label(change),
+                "model": label or label_of(change),
                 "change": change,
             }
         ],
     )
-    events.emit(
+    announce(
         session,
-        events.node_topic(data.id),
-        "lom",
-        {
-            "node": data.id,
-            "revision": revision,
-            "etag": etag(revision, created),
-            "model": label or _label(change),
-            "created": stored is None,
-        },
+        data.id,
+        revision=revision,
+        created_at=created,
+        model=label or label_of(change),
+        created=stored is None,
     )
     return public
+
+
+def announce(
+    session: Session,
+    node_id: str,
+    *,
+    revision: int,
+    created_at: datetime,
+    model: str,
+    created: bool,
+) -> None:
+    """Tell the node's subscribers it was written (when the transaction commits)."""
+    events.emit(
+        session,
+        events.node_topic(node_id),
+        "lom",
+        {
+            "node": node_id,
+            "revision": revision,
+            "etag": etag(revision, created_at),
+            "model": model,
+            "created": created,
+        },
+    )
+
+
+def moves_graph(old: dict[str, Any] | None, data: NodeCreate, changed: Iterable[str]) -> bool:
+    """Whether writing ``data`` over ``old`` (its models in ``changed`` differing) changes the
+    route graph: its edges, whether it is in service, or its site, which decides whose reach
+    it is in.  A new node (``old`` None, every model changed) is a new place to route to."""
+    if "adjacency" in changed or old is None:
+        return True
+    service_moved = old.get("in_service", True) != data.in_service
+    return service_moved or (old.get("location") or {}).get("site") != data.location.site
+
+
+def changes(
+    stored: Stored, document: bytes, old: dict[str, Any] | None = None
+) -> tuple[set[str], dict[str, Any]]:
+    """What writing ``document`` over ``stored`` changes: the models with child rows that
+    differ, and the merge patch of the editable fields.
+
+    ``old`` is ``stored``'s document parsed, if the caller has it.  A LOM
+    rendered to the same bytes is the same LOM, so a node written again as
+    it stands costs no comparison of its models.
+    """
+    old = old if old is not None else stored.doc()
+    new = orjson.loads(document)
+    if rows.lom_slice(stored.document, rows.lom_offset(stored.document)) == rows.lom_slice(
+        document, rows.lom_offset(document)
+    ):
+        top = merge_patch.diff(
+            {k: v for k, v in editable(old).items() if k != "lom"},
+            {k: v for k, v in editable(new).items() if k != "lom"},
+        )
+        return set(), top
+    changed = {m for m in rows.CHILD_MODELS if not merge_patch.same(old["lom"][m], new["lom"][m])}
+    return changed, merge_patch.diff(editable(old), editable(new))
 
 
 def write_children(
     session: Session, data: NodeCreate, pk: int, changed: Iterable[str], *, replace: bool
 ) -> None:
     """Write the child rows of the models in ``changed`` (deleting the old ones first)."""
-    variables, links = rows.variable_rows(data, pk)
-    plan: dict[str, list[tuple[type[orm.Base], Any, list[dict[str, Any]]]]] = {
-        "adjacency": [(orm.Edge, orm.Edge.src_pk, rows.edge_rows(data, pk))],
-        "static_features": [
-            (orm.StaticFeature, orm.StaticFeature.node_pk, rows.feature_rows(data, pk))
-        ],
-        "dynamic_features": [(orm.Tag, orm.Tag.node_pk, rows.tag_rows(data, pk))],
-        # connections hang off variables: out first, in last
-        "control": [
-            (orm.Connection, orm.Connection.node_pk, links),
-            (orm.NetworkVariable, orm.NetworkVariable.node_pk, variables),
-        ],
-    }
-    for model in changed:
-        steps = plan[model]
-        if replace:
-            for table, key, _ in steps:
-                session.execute(delete(rows.table_of(table)).where(key == pk))
-        for table, _, new_rows in reversed(steps):
-            rows.insert_rows(session, table, new_rows)
+    changed = set(changed)
+    if replace:
+        rows.delete_children(session, {model: [pk] for model in changed})
+    new = rows.child_rows(data, pk)
+    for table in rows.CHILD_ORDER:
+        if rows.MODEL_OF[table] in changed:
+            rows.insert_rows(session, table, new[table])
 
 
 # -- reach ----------------------------------------------------------------------------------
@@ -801,32 +835,64 @@ def variable_kinds(
 
 def _check_incoming_connections(session: Session, data: NodeCreate, actor: Principal) -> None:
     """Variables other nodes feed must keep their name, direction and type."""
-    incoming = session.execute(
-        select(orm.Node.id, orm.Connection.target_nv, orm.NetworkVariable.type)
-        .join(
-            orm.NetworkVariable,
-            (orm.NetworkVariable.node_pk == orm.Connection.node_pk)
-            & (orm.NetworkVariable.name == orm.Connection.source_nv),
-        )
-        .join(orm.Node, orm.Node.pk == orm.Connection.node_pk)
-        .where(orm.Connection.target_node == data.id, orm.Node.id != data.id)
-    ).all()
-    mine = {nv.name: nv for nv in data.lom.control.variables()}
-    for source, name, source_type in incoming:
-        nv = mine.get(name)
-        if nv is None or nv.direction != "in" or nv.type != source_type:
+    mine = {(data.id, nv.name): (nv.direction, nv.type) for nv in data.lom.control.variables()}
+    for source, target, name, source_type in incoming_connections(session, [data.id]):
+        if misfits(mine.get((target, name)), source_type):
             who = repr(source) if reached(session, actor, {source}) else "another node"
-            raise InUse(
-                f"{who} is connected to {data.id}/{name} ({source_type} input); "
-                "remove that connection first",
-                loc=("lom", "control"),
+            raise in_use(who, target, name, source_type)
+
+
+def incoming_connections(
+    session: Session, node_ids: Iterable[str]
+) -> list[tuple[str, str, str, str]]:
+    """(source node, target node, target variable, source type) of every connection that
+    another node has into one of ``node_ids``."""
+    out: list[tuple[str, str, str, str]] = []
+    for chunk in rows.chunks(sorted(set(node_ids))):
+        out += [
+            (source, target, name, source_type)
+            for source, target, name, source_type in session.execute(
+                select(
+                    orm.Node.id,
+                    orm.Connection.target_node,
+                    orm.Connection.target_nv,
+                    orm.NetworkVariable.type,
+                )
+                .join(
+                    orm.NetworkVariable,
+                    (orm.NetworkVariable.node_pk == orm.Connection.node_pk)
+                    & (orm.NetworkVariable.name == orm.Connection.source_nv),
+                )
+                .join(orm.Node, orm.Node.pk == orm.Connection.node_pk)
+                .where(
+                    orm.Connection.target_node.in_(chunk), orm.Node.id != orm.Connection.target_node
+                )
             )
+        ]
+    return out
+
+
+def misfits(target: tuple[str, str] | None, source_type: str) -> bool:
+    """Whether a connection from a ``source_type`` output no longer fits the variable it feeds,
+    given that variable's (direction, type), or None if it is gone."""
+    return target is None or target != ("in", source_type)
+
+
+def in_use(who: str, target: str, name: str, source_type: str) -> InUse:
+    return InUse(
+        f"{who} is connected to {target}/{name} ({source_type} input); "
+        "remove that connection first",
+        loc=("lom", "control"),
+    )
 
 
 def release_tags(
-    session: Session, tags: list[str], *, own_pk: int | None, actor: Principal
+    session: Session, tags: list[str], *, own_pks: Sequence[int], actor: Principal
 ) -> None:
-    """Tags entering a node's domain (``own_pk``; None for a new node) leave their holders.
+    """Tags entering the domains of nodes being written leave their other holders.
+
+    ``own_pks`` are the stored nodes being written (none for new ones): what
+    they hold now is theirs to rewrite, so they are not holders to release from.
 
     A limited actor takes a tag only from a holder it reaches: one held
     elsewhere is refused without naming where.
@@ -836,7 +902,7 @@ def release_tags(
         for holder, tag in session.execute(
             select(orm.Node.id, orm.Tag.tag)
             .join(orm.Node, orm.Node.pk == orm.Tag.node_pk)
-            .where(orm.Tag.tag.in_(chunk), _not_pk(orm.Tag.node_pk, own_pk))
+            .where(orm.Tag.tag.in_(chunk), orm.Tag.node_pk.not_in(own_pks))
         ):
             leaving.setdefault(holder, set()).add(tag)
     beyond = set(leaving) - reached(session, actor, set(leaving))
@@ -872,18 +938,25 @@ def release_tags(
             ) from exc
 
 
-def pin_device_type(session: Session, data: NodeCreate) -> tuple[NodeCreate, int]:
+def pin_device_type(
+    session: Session, data: NodeCreate, *, find: TypeFinder = registry.find_for_node
+) -> tuple[NodeCreate, int]:
     """``data`` with its device-type version resolved, and the NV limit that type sets."""
     if data.device_type is None:
         return data, NEURON_NV_LIMIT
-    dt = registry.find_for_node(session, data.device_type, data.device_type_version)
+    dt = find(session, data.device_type, data.device_type_version)
     return data.model_copy(update={"device_type_version": dt.version}), dt.max_network_variables
 
 
-def _stamp(
+def stamp(
     old: dict[str, Any] | None, data: NodeCreate, now: datetime
-) -> tuple[NodeCreate, list[Any]]:
-    """Time-stamp variables whose value changed and tags that were seen; list the sightings."""
+) -> tuple[NodeCreate, list[Tag]]:
+    """Time-stamp variables whose value changed and tags that were seen; list the sightings.
+
+    ``data`` itself is left as it was: what is stamped is copied, and only
+    that (its block, control model and LOM along with it), so a node written
+    again as it stands copies nothing.
+    """
     old_nvs: dict[str, dict[str, Any]] = {}
     old_tags: dict[str, dict[str, Any]] = {}
     if old is not None:
@@ -891,26 +964,59 @@ def _stamp(
             for nv in block["network_variables"]:
                 old_nvs[nv["name"]] = nv
         old_tags = {t["tag"]: t for t in old["lom"]["dynamic_features"]["tags"]}
-    lom = data.lom.model_copy(deep=True)
-    for nv in lom.control.variables():
+    changed: set[str] = set()  # variables, by name (unique in a node)
+    for nv in data.lom.control.variables():
         before = old_nvs.get(nv.name)
         if before is None or (
             nv.updated_at is not None and _iso(nv.updated_at) != before["updated_at"]
         ):
             continue
         if not merge_patch.same(before["value"], nv.value):
-            nv.updated_at = now
-    sighted = []
-    for tag in lom.dynamic_features.tags:
+            changed.add(nv.name)
+    seen: set[str] = set()  # tags, by tag
+    seen_now: set[str] = set()  # of those, the ones seen now
+    for tag in data.lom.dynamic_features.tags:
         before = old_tags.get(tag.tag)
-        seen_changed = before is None or _iso(tag.last_seen) != before["last_seen"]
-        if before is not None and tag.reader != before["reader"] and not seen_changed:
-            tag.last_seen, seen_changed = now, True
-        if before is None and tag.last_seen is None:
-            tag.last_seen = now
-        if seen_changed:
-            sighted.append(tag)
-    return data.model_copy(update={"lom": lom}), sighted
+        if before is None:
+            seen.add(tag.tag)
+            if tag.last_seen is None:
+                seen_now.add(tag.tag)
+        elif _iso(tag.last_seen) != before["last_seen"]:
+            seen.add(tag.tag)
+        elif tag.reader != before["reader"]:
+            seen.add(tag.tag)
+            seen_now.add(tag.tag)
+    lom = data.lom
+    if changed:
+        lom = lom.model_copy(update={"control": _stamped_control(lom.control, changed, now)})
+    if seen_now:
+        dynamic = lom.dynamic_features
+        tags = [
+            t.model_copy(update={"last_seen": now}) if t.tag in seen_now else t
+            for t in dynamic.tags
+        ]
+        lom = lom.model_copy(update={"dynamic_features": dynamic.model_copy(update={"tags": tags})})
+    if lom is not data.lom:
+        data = data.model_copy(update={"lom": lom})
+    return data, [t for t in lom.dynamic_features.tags if t.tag in seen]
+
+
+def _stamped_control(control: ControlModel, names: set[str], now: datetime) -> ControlModel:
+    """``control`` with the variables named in ``names`` updated ``now``."""
+
+    def stamped(block: FunctionalBlock) -> FunctionalBlock:
+        if not any(nv.name in names for nv in block.network_variables):
+            return block
+        variables = [
+            nv.model_copy(update={"updated_at": now}) if nv.name in names else nv
+            for nv in block.network_variables
+        ]
+        return block.model_copy(update={"network_variables": variables})
+
+    node_object = stamped(control.node_object) if control.node_object else None
+    return control.model_copy(
+        update={"node_object": node_object, "blocks": [stamped(b) for b in control.blocks]}
+    )
 
 
 def _iso(value: datetime | None) -> str | None:
@@ -948,10 +1054,29 @@ def lock(session: Session, node_id: str) -> Stored:
     return _stored(session, node_id, for_update=True)
 
 
-def _stored(session: Session, node_id: str, *, for_update: bool = False) -> Stored:
-    query = select(
+def lock_many(session: Session, node_ids: Iterable[str]) -> dict[str, Stored]:
+    """The rows of those of ``node_ids`` that exist, by id, each locked FOR UPDATE.
+
+    They are locked in id order, as every writer of several nodes does, so two
+    such writers wait for each other instead of deadlocking.
+    """
+    found: dict[str, Stored] = {}
+    for chunk in rows.chunks(sorted(set(node_ids))):
+        query = (
+            _select_stored().where(orm.Node.id.in_(chunk)).order_by(orm.Node.id).with_for_update()
+        )
+        found.update((row.id, _as_stored(row)) for row in session.execute(query))
+    return found
+
+
+def _select_stored() -> Select[int, str, int, datetime, bytes]:
+    return select(
         orm.Node.pk, orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document
-    ).where(orm.Node.id == node_id)
+    )
+
+
+def _stored(session: Session, node_id: str, *, for_update: bool = False) -> Stored:
+    query = _select_stored().where(orm.Node.id == node_id)
     row = session.execute(query.with_for_update() if for_update else query).one_or_none()
     if row is None:
         raise NotFound(f"no node {node_id!r}", loc=("id",))
@@ -985,7 +1110,8 @@ def editable(doc: dict[str, Any] | None) -> dict[str, Any]:
     return {k: v for k, v in doc.items() if k not in SERVER_FIELDS}
 
 
-def _label(change: dict[str, Any]) -> str:
+def label_of(change: dict[str, Any]) -> str:
+    """The history label of a change: the one model it touches, or ``node``."""
     lom = change.get("lom")
     top = set(change) - {"lom"}
     if not top and isinstance(lom, dict) and len(lom) == 1:

@@ -7,18 +7,42 @@ that the cached document says what the rows say.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from datetime import datetime
 from typing import Any, TypeVar, cast
 
-from sqlalchemy import Table, func, select
+from sqlalchemy import Table, delete, func, select
 from sqlalchemy.orm import Session
 
+from lom.features import Tag
 from lom.node import NodeCreate, NodePublic
 from storage import orm
 
-CHILD_MODELS = ("control", "static_features", "dynamic_features", "adjacency")
-"""Models whose content lives (partly) in child rows."""
+CHILD_TABLES: dict[str, tuple[tuple[type[orm.Base], str], ...]] = {
+    "control": ((orm.Connection, "node_pk"), (orm.NetworkVariable, "node_pk")),
+    "static_features": ((orm.StaticFeature, "node_pk"),),
+    "dynamic_features": ((orm.Tag, "node_pk"),),
+    "adjacency": ((orm.Edge, "src_pk"),),
+}
+"""Models whose content lives (partly) in child rows: their tables, keyed by the node's pk.
+
+Connections hang off variables, so they are deleted first and inserted last
+(:data:`CHILD_ORDER`)."""
+
+CHILD_MODELS = tuple(CHILD_TABLES)
+
+CHILD_ORDER: tuple[type[orm.Base], ...] = (
+    orm.StaticFeature,
+    orm.Tag,
+    orm.NetworkVariable,
+    orm.Connection,
+    orm.Edge,
+)
+"""Child tables in the order their rows may be inserted."""
+
+MODEL_OF: dict[type[orm.Base], str] = {
+    table: model for model, tables in CHILD_TABLES.items() for table, _ in tables
+}
 
 
 def name_key(name: str) -> str:
@@ -37,7 +61,12 @@ def render(node: NodePublic) -> tuple[bytes, int]:
     and no key before it is named ``lom``.
     """
     document = node.model_dump_json().encode()
-    return document, document.index(LOM_KEY) + len(LOM_KEY)
+    return document, lom_offset(document)
+
+
+def lom_offset(document: bytes) -> int:
+    """Where the LOM starts in a document :func:`render` wrote."""
+    return document.index(LOM_KEY) + len(LOM_KEY)
 
 
 CHUNK = 5000
@@ -196,6 +225,35 @@ def tag_rows(node: NodeCreate, node_pk: int) -> list[dict[str, Any]]:
             "last_seen": t.last_seen,
         }
         for i, t in enumerate(node.lom.dynamic_features.tags)
+    ]
+
+
+def child_rows(node: NodeCreate, node_pk: int) -> dict[type[orm.Base], list[dict[str, Any]]]:
+    """Every child row of the node, by table."""
+    variables, links = variable_rows(node, node_pk)
+    return {
+        orm.StaticFeature: feature_rows(node, node_pk),
+        orm.Tag: tag_rows(node, node_pk),
+        orm.NetworkVariable: variables,
+        orm.Connection: links,
+        orm.Edge: edge_rows(node, node_pk),
+    }
+
+
+def delete_children(session: Session, changed: Mapping[str, Sequence[int]]) -> None:
+    """Delete the child rows of each model in ``changed`` for the nodes with those pks."""
+    for model, pks in changed.items():
+        for table, key in CHILD_TABLES[model]:
+            core = table_of(table)
+            for chunk in chunks(pks):
+                session.execute(delete(core).where(core.c[key].in_(chunk)))
+
+
+def sighting_rows(node_id: str, tags: Iterable[Tag], now: datetime) -> list[dict[str, Any]]:
+    """Sightings of ``tags`` in node ``node_id``'s domain (seen ``now`` if not said when)."""
+    return [
+        {"tag": t.tag, "node_id": node_id, "reader": t.reader, "seen_at": t.last_seen or now}
+        for t in tags
     ]
 
 

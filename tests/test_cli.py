@@ -37,7 +37,7 @@ def test_upgrade_seed_list_show_export_import(cli_db, tmp_path):
     upserted = run("import", str(out), "--upsert")
     assert upserted.exit_code == 0, upserted.output
     assert '"nodes_replaced": 19' in upserted.output
-    for phase in ("parsing site.json", "validating and writing nodes", "replacing nodes"):
+    for phase in ("parsing site.json", "validating and writing nodes", "checking edges"):
         assert phase in upserted.output, upserted.output
     assert "19/19" in upserted.output
 
