@@ -52,3 +52,22 @@ def test_diff_is_the_patch_that_turns_old_into_new(old, new):
 
 def test_diff_of_equal_documents_is_empty():
     assert merge_patch.diff({"a": {"b": 1}}, {"a": {"b": 1}}) == {}
+
+
+SAME = [
+    ({"a": [1, {"b": "c"}]}, {"a": [1, {"b": "c"}]}, True),
+    ({"a": 1, "b": 2}, {"b": 2, "a": 1}, True),  # key order is not content
+    ({"a": 1}, {"a": 1.0}, False),
+    ({"a": [True]}, {"a": [1]}, False),
+    ({"a": 0.0}, {"a": -0.0}, True),  # equal numbers, written differently
+    ({"a": {"b": None}}, {"a": {}}, False),
+    ({"a": 2**70}, {"a": 2**70}, True),  # past what orjson writes
+    ([1, 2], [2, 1], False),
+]
+
+
+@pytest.mark.parametrize(("a", "b", "expected"), SAME)
+def test_same_is_json_equality(a, b, expected):
+    assert merge_patch.same(a, b) is expected
+    assert merge_patch.same(b, a) is expected
+    assert (merge_patch.diff({"x": a}, {"x": b}) == {}) is expected
