@@ -24,7 +24,7 @@ the OpenAPI document.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import anyio.to_thread
 from fastapi import Depends, FastAPI, Request, Security
@@ -33,7 +33,7 @@ from sqlalchemy.orm import Session
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from api import errors
-from api.deps import SAFE_METHODS
+from api.deps import SAFE_METHODS, services_of
 from api.problems import problem
 from api.rate import RateLimiter, SharedRate, extra_cost
 from lom.access import Act, Principal, RobotRef, allows
@@ -42,15 +42,16 @@ from lom.errors import Forbidden, LomError, RateLimited, Unauthenticated
 from sim_bridge.runner import no_run
 from storage import nodes
 from storage.config import Settings
-from storage.db import Database
 from storage.quotas import anonymous_key
-from storage.tokens import TokenBook
 
 bearer = HTTPBearer(
     auto_error=False,
     scheme_name="token",
     description="A LOM API token (`lom token create`), as `Authorization: Bearer lom_…`",
 )
+
+if TYPE_CHECKING:  # api.services imports this module (through api.mqtt)
+    from api.services import Services
 
 
 def _bearer(scope: Scope) -> str | None:
@@ -142,9 +143,9 @@ class Authenticate:
     def _build(self, scope: Scope) -> tuple[Limiter | None, Limiter | None]:
         """The token and anonymous limiters, shared through PostgreSQL when the app's
         database is one (and ``LOM_RATE_SYNC_MS`` is not 0), else this process's."""
-        state = scope["app"].state
-        settings: Settings = state.settings
-        database: Database | None = getattr(state, "database", None)
+        settings: Settings = scope["app"].state.settings
+        services: Services | None = getattr(scope["app"].state, "services", None)
+        database = None if services is None else services.database
         shared = (
             database is not None
             and database.engine.dialect.name == "postgresql"
@@ -170,7 +171,7 @@ class Authenticate:
             raise Unauthenticated("this server needs a token for every request")
         if not token:
             raise Unauthenticated("the Authorization header must be 'Bearer <token>'")
-        book: TokenBook = scope["app"].state.tokens
+        book = services_of(scope["app"]).tokens
         if (known := book.cached(token)) is not None:
             return known
         return await anyio.to_thread.run_sync(book.check, token)
@@ -224,7 +225,7 @@ async def _check_reach(request: Request, principal: Principal) -> None:
     if (site := params.get("robot")) is not None:
         principal.require_site(str(site), loc=("robot",))
     if (run_id := params.get("run_id")) is not None:
-        robot = await request.app.state.runs.robot_of(str(run_id))
+        robot = await services_of(request.app).runs.robot_of(str(run_id))
         act = Act.read if request.method in SAFE_METHODS else Act.write
         if robot is not None and not allows(principal, act, RobotRef(robot)):
             raise no_run(str(run_id))  # as a missing one: no telling which runs exist
@@ -248,7 +249,7 @@ def require_nodes(session: Session, principal: Principal, named: dict[str, str |
 
 
 def _site_of(request: Request, node_id: str) -> str | None:
-    with request.app.state.database.read() as session:
+    with services_of(request.app).database.read() as session:
         return nodes.site_of(session, node_id)
 
 

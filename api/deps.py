@@ -1,14 +1,14 @@
-"""Dependencies, as named aliases; tests swap them with ``app.dependency_overrides``."""
+"""Dependencies, as named aliases over the app's :class:`api.services.Services`."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from typing import Annotated, Any
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING, Annotated, Any, TypeVar
 
 from fastapi import Depends, Header, Query, Request
 from sqlalchemy.orm import Session
 
-from lom.errors import Invalid
+from lom.errors import Invalid, Unavailable
 from lom.types import NO_NUL
 from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
@@ -21,6 +21,10 @@ from storage.documents import DocumentReader
 from storage.file_reads import FileReads
 from storage.hub import Hub
 from storage.route_graph import RouteGraph
+from storage.tokens import TokenBook
+
+if TYPE_CHECKING:  # api.services imports what imports this module
+    from api.services import Services
 
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
@@ -29,75 +33,42 @@ SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 # hand-off to a worker thread on every request.
 
 
-async def get_database(request: Request) -> Database:
-    database: Database = request.app.state.database
-    return database
+def services_of(app: Any) -> Services:
+    """The services the app was built over (:mod:`api.services`)."""
+    services: Services = app.state.services
+    return services
 
 
-async def get_documents(request: Request) -> DocumentReader:
-    documents: DocumentReader = request.app.state.documents
-    return documents
+T = TypeVar("T")
 
 
-async def get_blobs(request: Request) -> BlobStore:
-    blobs: BlobStore = request.app.state.blobs
-    return blobs
+def _service(pick: Callable[[Services], T]) -> Any:
+    """A dependency on one of the services."""
+
+    async def service(request: Request) -> T:
+        return pick(services_of(request.app))
+
+    return Depends(service)
 
 
-async def get_file_reads(request: Request) -> FileReads:
-    reads: FileReads = request.app.state.file_reads
-    return reads
+def _route_graph(services: Services) -> RouteGraph:
+    if services.route_graph is None:  # only before start-up, when requests are refused
+        raise Unavailable("the route graph is not loaded yet; retry")
+    return services.route_graph
 
 
-async def get_acks(request: Request) -> Acks:
-    acks: Acks = request.app.state.acks
-    return acks
-
-
-async def get_runs(request: Request) -> Runs:
-    runs: Runs = request.app.state.runs
-    return runs
-
-
-async def get_hub(request: Request) -> Hub:
-    hub: Hub = request.app.state.hub
-    return hub
-
-
-async def get_route_graph(request: Request) -> RouteGraph:
-    graphs: RouteGraph = request.app.state.route_graph
-    return graphs
-
-
-async def get_agent_jobs(request: Request) -> AgentJobs:
-    jobs: AgentJobs = request.app.state.agent_jobs
-    return jobs
-
-
-async def get_experiment_runs(request: Request) -> ExperimentRuns:
-    runs: ExperimentRuns = request.app.state.experiment_runs
-    return runs
-
-
-DatabaseDep = Annotated[Database, Depends(get_database)]
-ExperimentRunsDep = Annotated[ExperimentRuns, Depends(get_experiment_runs)]
-AgentJobsDep = Annotated[AgentJobs, Depends(get_agent_jobs)]
-RouteGraphDep = Annotated[RouteGraph, Depends(get_route_graph)]
-RunsDep = Annotated[Runs, Depends(get_runs)]
-HubDep = Annotated[Hub, Depends(get_hub)]
-FileReadsDep = Annotated[FileReads, Depends(get_file_reads)]
-AcksDep = Annotated[Acks, Depends(get_acks)]
-BlobsDep = Annotated[BlobStore, Depends(get_blobs)]
-DocumentsDep = Annotated[DocumentReader, Depends(get_documents)]
-
-
-async def _settings(request: Request) -> Settings:
-    """The settings the app was built with (create_app's, else the environment's)."""
-    settings: Settings = request.app.state.settings
-    return settings
-
-
-SettingsDep = Annotated[Settings, Depends(_settings)]
+DatabaseDep = Annotated[Database, _service(lambda s: s.database)]
+ExperimentRunsDep = Annotated[ExperimentRuns, _service(lambda s: s.experiment_runs)]
+AgentJobsDep = Annotated[AgentJobs, _service(lambda s: s.agent_jobs)]
+RouteGraphDep = Annotated[RouteGraph, _service(_route_graph)]
+RunsDep = Annotated[Runs, _service(lambda s: s.runs)]
+HubDep = Annotated[Hub, _service(lambda s: s.hub)]
+FileReadsDep = Annotated[FileReads, _service(lambda s: s.file_reads)]
+AcksDep = Annotated[Acks, _service(lambda s: s.acks)]
+BlobsDep = Annotated[BlobStore, _service(lambda s: s.blobs)]
+DocumentsDep = Annotated[DocumentReader, _service(lambda s: s.documents)]
+TokensDep = Annotated[TokenBook, _service(lambda s: s.tokens)]
+SettingsDep = Annotated[Settings, _service(lambda s: s.settings)]
 PAGE_CEILING = 10_000
 """What the schema allows; LOM_MAX_PAGE (at most this) is what the server allows."""
 

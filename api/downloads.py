@@ -16,7 +16,7 @@ from starlette.requests import Request
 from starlette.responses import Response, StreamingResponse
 
 from api import ranges
-from api.deps import parse_etags
+from api.deps import parse_etags, services_of
 from api.problems import problem
 from api.responses import file_status, matches
 from lom.access import Principal
@@ -109,7 +109,7 @@ async def respond(reads: FileReads, node_id: str, index: int, request: Request) 
 async def serve(reads: FileReads, stored: files.Stored, request: Request) -> Response:
     """``stored`` (a node file, or bytes made for this request) with validators and ranges."""
     method, headers, path = request.method, request.headers, request.url.path
-    max_ranges = request.app.state.settings.max_ranges
+    max_ranges = services_of(request.app).settings.max_ranges
     info = stored.info
     size = info.size
     common = {

@@ -32,7 +32,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import downloads, errors
 from api.auth import caller
-from api.deps import parse_etags
+from api.deps import parse_etags, services_of
 from api.responses import document, matches, not_modified
 from lom.file_transfer import Ack
 from lom.files import MAX_INDEX
@@ -67,7 +67,7 @@ def _limited(scope: Scope) -> bool:
 
 
 class FastPaths:
-    """ASGI middleware serving the hot reads from ``app.state``."""
+    """ASGI middleware serving the hot reads with the app's services."""
 
     def __init__(self, app: ASGIApp, prefix: str) -> None:
         self.app = app
@@ -108,7 +108,7 @@ class FastPaths:
 
     async def _scene(self, scope: Scope, receive: Receive, send: Send, rest: str) -> None:
         request = Request(scope, receive)
-        store = getattr(request.app.state, "site_store", None)
+        store = services_of(request.app).site_store
         site, _, leaf = rest.partition("/")
         fmt = leaf.removeprefix("scene.")
         query = request.query_params
@@ -157,7 +157,7 @@ class FastPaths:
         node_id, index, sid, _ = target
         try:
             response = await downloads.ack_response(
-                request.app.state.acks, caller(request), node_id, index, sid, ack, utcnow()
+                services_of(request.app).acks, caller(request), node_id, index, sid, ack, utcnow()
             )
         except errors.HANDLED as exc:
             response = await errors.handle(request, exc)
@@ -175,13 +175,13 @@ class FastPaths:
                 return None  # the app's validation says what is wrong
             etags = parse_etags(request.headers.get("if-none-match"), weak=True)
             part: Part = "node" if len(parts) == 1 else "lom"
-            return await respond(request.app.state.documents, node_id, etags, part)
+            return await respond(services_of(request.app).documents, node_id, etags, part)
         if parts[1] != "files" or not _NODE_ID.fullmatch(node_id):
             return None
         index = _number(parts[2], MAX_INDEX)
         if index is None:
             return None
-        reads = request.app.state.file_reads
+        reads = services_of(request.app).file_reads
         if len(parts) == 3:
             return await downloads.respond(reads, node_id, index, request)
         target = _session_target(parts, "slices", 7)
@@ -206,7 +206,7 @@ async def _scene_response(
     if posed is None:
         return None
     stored = downloads.generated(posed, f"scene.{fmt}", request.url.path)
-    return await downloads.serve(request.app.state.file_reads, stored, request)
+    return await downloads.serve(services_of(request.app).file_reads, stored, request)
 
 
 def _session_target(parts: list[str], leaf: str, length: int) -> tuple[str, int, str, int] | None:

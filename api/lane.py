@@ -30,6 +30,7 @@ from typing import Literal, TypeVar
 import anyio
 from fastapi import Request
 
+from api.deps import services_of
 from lom.routing.budget import Budget
 from storage.threads import costly_pool
 
@@ -77,7 +78,7 @@ def lane_of(request: Request, name: LaneName) -> Lane:
 
 
 def _turns(request: Request, name: LaneName) -> int:
-    threads: int = request.app.state.settings.expensive_threads
+    threads = services_of(request.app).settings.expensive_threads
     return threads if name == "searches" else EXPERIMENT_TURNS
 
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import gc
 import logging
 import sys
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
+from typing import Any
 
 from anyio import to_thread
 from fastapi import FastAPI
@@ -22,7 +22,6 @@ from api.auth import Authenticate, document_anonymous_reads
 from api.fast_paths import FastPaths
 from api.hygiene import Hygiene
 from api.limits import BodyLimit, BodyLimits
-from api.mqtt import Bridge
 from api.prefix import API_PREFIX
 from api.problems import ERRORS, problem
 from api.rate import RateLimiter
@@ -45,33 +44,28 @@ from api.routes import (
     variables,
 )
 from api.routes import events as event_routes
+from api.services import Services
+from api.services import build as build_services
 from api.tus import TusResumableHeader
 from lom.errors import Unavailable
-from models3d import loader
-from sim_bridge.experiment_runs import ExperimentRuns
-from sim_bridge.runner import Runs
-from storage import events, robots
-from storage.acks import Acks
-from storage.agents import AgentJobs
-from storage.blobs import BlobStore
 from storage.config import Settings, get_settings
 from storage.db import Database
-from storage.documents import DocumentReader
-from storage.file_reads import FileReads
-from storage.housekeeping import Housekeeper
-from storage.hub import Hub
-from storage.processes import BudgetedWorker
-from storage.route_graph import RouteGraph
-from storage.tokens import TokenBook
 
 log = logging.getLogger(__name__)
 
 
 def create_app(
-    settings: Settings | None = None, database: Database | None = None, *, fast_paths: bool = True
+    settings: Settings | None = None,
+    database: Database | None = None,
+    *,
+    services: Services | None = None,
+    fast_paths: bool = True,
 ) -> FastAPI:
-    """Build the app; ``database`` lets a caller (a test) hand in one it owns.
+    """Build the app over the services :func:`api.services.build` makes.
 
+    The lifespan builds them over ``database``, or over one it opens and
+    disposes of; ``services`` hands in ones already built (a test's, over
+    its transaction), which the app uses from the start and never stops.
     ``fast_paths=False`` leaves the hot reads (documents, file downloads,
     transfer slices) to their FastAPI routes: the same answers, several
     times the overhead; tests compare the two.
@@ -79,76 +73,21 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        owned = database is None
+        if services is not None:
+            yield
+            return
         # threads take the GIL in turns this long: the event loop waits less behind a route
         # search, a mesh or a simulation frame on a worker thread (bench/abuse.py)
         sys.setswitchinterval(config.switch_interval_ms / 1000)
-        app.state.ready = False  # API requests answer 503 until the services have started
-        app.state.database = database or Database.open(config)
-        app.state.documents = DocumentReader.for_database(
-            app.state.database, pool_size=config.db_read_pool_size
-        )
-        app.state.blobs = BlobStore.from_settings(config)
-        app.state.file_reads = FileReads.for_database(app.state.database, app.state.blobs)
-        app.state.acks = Acks.for_database(app.state.database)
-        app.state.hub = Hub(app.state.database, poll_s=config.event_poll_s)
-        app.state.tokens = TokenBook(app.state.database, cache_s=config.token_cache_s)
-        app.state.site_store = robots.loop_store(app.state.database, app.state.blobs)
-        app.state.runs = Runs(app.state.database, config, app.state.hub)
-        app.state.bridge = None
-        app.state.route_graph = None
-        app.state.experiment_runs = ExperimentRuns(BudgetedWorker("experiments"))
-        app.state.agent_jobs = AgentJobs(
-            app.state.database,
-            max_budget=config.agent_max_budget,
-            settings=config,
-            processes=config.expensive_threads,
-        )
-        app.state.housekeeper = Housekeeper(app.state.database, app.state.blobs, config)
-        started: list[str] = []
-
-        async def start_services() -> None:
-            """What needs the database to start, once it answers; then the API serves.  Tried
-            again from the first step not done if the database goes meanwhile."""
-            if "hub" not in started:
-                await app.state.hub.start()
-                app.state.hub.listen(
-                    lambda entry: entry.topic == events.TOKENS,
-                    lambda entry: app.state.tokens.forget(str(entry.data.get("token_id"))),
-                )
-                started.append("hub")
-            if "runs" not in started:
-                await app.state.runs.start()  # its hub listeners are taken once however often
-                started.append("runs")
-            # optional: a broker away at start-up is tried again, not fatal
-            if config.mqtt_url and app.state.bridge is None:
-                app.state.bridge = Bridge(
-                    config.mqtt_url,
-                    config.mqtt_prefix,
-                    database=app.state.database,
-                    hub=app.state.hub,
-                    tokens=app.state.tokens,
-                    leases=app.state.runs.leases,
-                    settings=config,
-                )
-                await app.state.bridge.start()
-            if app.state.route_graph is None:
-                app.state.route_graph = RouteGraph(
-                    app.state.database, config.route_landmarks, preload=config.route_preload
-                )
-            await app.state.housekeeper.start()
-            app.state.ready = True
-            # what start-up built lives as long as the process: keep it out of the
-            # collector's full passes, which otherwise scan it all (tail latency)
-            gc.freeze()
-
+        built = build_services(config, database or Database.open(config))
+        app.state.services = built  # API requests answer 503 until it is ready
         connecting = None
-        if await to_thread.run_sync(_answers, app.state.database):
-            await start_services()
+        if await to_thread.run_sync(_answers, built.database):
+            await built.start()
         else:  # started without its database: serve 503s, and connect when it comes back
             log.warning("the database is not reachable: serving 503 until it answers")
             connecting = asyncio.create_task(
-                _when_reachable(app.state.database, config.database_retry_max_s, start_services)
+                _when_reachable(built.database, config.database_retry_max_s, built.start)
             )
         try:
             yield
@@ -157,26 +96,11 @@ def create_app(
                 connecting.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
                     await connecting
-            await app.state.housekeeper.aclose()
-            if app.state.bridge is not None:
-                await app.state.bridge.aclose()
-            if "runs" in started:
-                await app.state.runs.aclose()
-            await app.state.hub.aclose()
-            if app.state.route_graph is not None:
-                app.state.route_graph.close()
-            app.state.agent_jobs.close()
-            app.state.experiment_runs.close()
-            app.state.acks.close()
-            if app.state.site_store is not None:
-                app.state.site_store.close()
-            app.state.file_reads.close()
-            await app.state.documents.aclose()
-            loader.shutdown()  # the mesh loaders' processes
-            if owned:
-                app.state.database.dispose()
+            await built.aclose()
+            if database is None:
+                built.database.dispose()
 
-    config = settings or get_settings()
+    config = services.settings if services is not None else settings or get_settings()
     enabled = config.telemetry
     app = FastAPI(
         telemetry={"tracing": enabled, "metrics": enabled, "logs": enabled},
@@ -189,6 +113,8 @@ def create_app(
         redoc_url=None,
     )
     app.state.settings = config
+    if services is not None:
+        app.state.services = services
     # the routes viewers poll come first: matching is a scan in this order
     for module in (
         lom,
@@ -278,6 +204,11 @@ async def _when_reachable(
         pause = min(pause * 2, longest_s)
 
 
+def _ready(app: Any) -> bool:
+    services: Services | None = getattr(app.state, "services", None)
+    return services is not None and services.ready
+
+
 class NotReady:
     """Every API request gets 503 and Retry-After until the app's services have started (the
     database was away at start-up); a websocket is closed with 1013, try again later."""
@@ -290,7 +221,7 @@ class NotReady:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if (
             scope["type"] in ("http", "websocket")
-            and not getattr(scope["app"].state, "ready", True)
+            and not _ready(scope["app"])
             and scope["path"].startswith(self.prefix)
         ):
             if scope["type"] == "websocket":

@@ -28,7 +28,7 @@ from lom.errors import NotFound
 from lom.file_transfer import FileStatusBody, acknowledgement
 from storage import transfers
 from storage.db import Database
-from storage.sqlite_loop import LoopConnection, sqlite_path, storable_datetime, stored_datetime
+from storage.sqlite_loop import LoopConnection, storable_datetime, stored_datetime
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,11 +69,6 @@ class Acks:
 
     def close(self) -> None:
         return None
-
-    @staticmethod
-    def for_database(database: Database) -> Acks:
-        path = sqlite_path(database)
-        return Acks(database) if path is None else SqliteAcks(database, path)
 
 
 _COLUMNS = (

@@ -198,6 +198,10 @@ def gate_for(engine: Engine) -> WriteGate | None:
 class Database:
     """The engine plus the two kinds of transaction a caller may ask for."""
 
+    shares_one_connection = False
+    """Whether every session is on one connection (a test's transaction): then nothing
+    may read it from another thread or connection (see api.services.Wiring)."""
+
     def __init__(self, engine: Engine, *, write_queue_ms: int = 30_000) -> None:
         self.engine = engine
         self._writer = engine.execution_options(**{WRITE: True})

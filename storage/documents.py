@@ -21,7 +21,7 @@ from psycopg_pool import AsyncConnectionPool
 from lom.errors import NotFound, Unavailable
 from storage import nodes, rows
 from storage.db import Database
-from storage.sqlite_loop import LoopConnection, sqlite_path, stored_datetime
+from storage.sqlite_loop import LoopConnection, stored_datetime
 
 _SQLITE_BY_ID = "SELECT document, lom_offset, revision, created_at FROM nodes WHERE id = ?"
 _PG_BY_ID = "SELECT document, lom_offset, revision, created_at FROM nodes WHERE id = %s"
@@ -57,13 +57,6 @@ class DocumentReader:
 
     async def aclose(self) -> None:
         self.close()
-
-    @staticmethod
-    def for_database(database: Database, *, pool_size: int = 4) -> DocumentReader:
-        if database.postgres:
-            return PostgresDocumentReader(database, pool_size)
-        path = sqlite_path(database)
-        return DocumentReader(database) if path is None else SqliteDocumentReader(database, path)
 
 
 class PostgresDocumentReader(DocumentReader):

@@ -25,7 +25,7 @@ from lom.file_transfer import FileRequest, FileStatus, SessionState, check_alive
 from storage import files, transfers
 from storage.blobs import BlobStore, DatabaseBlobs
 from storage.db import Database
-from storage.sqlite_loop import LoopConnection, sqlite_path, stored_datetime
+from storage.sqlite_loop import LoopConnection, stored_datetime
 
 Read = Callable[[files.Stored, int, int], Iterator[bytes]]
 """Bytes ``start`` to ``stop`` of a stored file, a chunk at a time."""
@@ -81,13 +81,6 @@ class FileReads:
             return transfers.read_slice(
                 session, self.blobs, node_id, index, sid, n, now, caller=caller
             )
-
-    @staticmethod
-    def for_database(database: Database, blobs: BlobStore) -> FileReads:
-        path = sqlite_path(database)
-        if path is not None and isinstance(blobs, DatabaseBlobs):
-            return SqliteFileReads(database, blobs, path)
-        return FileReads(database, blobs)
 
 
 _ENTRY = """

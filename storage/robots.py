@@ -18,9 +18,8 @@ from sqlalchemy.orm import Session
 
 from lom.errors import NotFound
 from storage import files, nodes, orm
-from storage.blobs import BlobStore, DatabaseBlobs
-from storage.db import Database
-from storage.sqlite_loop import LoopConnection, sqlite_path, stored_datetime
+from storage.blobs import BlobStore
+from storage.sqlite_loop import LoopConnection, stored_datetime
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,11 +223,3 @@ class SqliteSiteStore:
 
     def close(self) -> None:
         self.connection.close()
-
-
-def loop_store(database: Database, blobs: BlobStore) -> SqliteSiteStore | None:
-    """The event loop's store for a SQLite file with the database blob backend, else None."""
-    path = sqlite_path(database)
-    if path is None or not isinstance(blobs, DatabaseBlobs):
-        return None
-    return SqliteSiteStore(path)

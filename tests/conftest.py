@@ -26,23 +26,15 @@ from sqlalchemy.engine import make_url
 from sqlalchemy.exc import InterfaceError, OperationalError
 from sqlalchemy.orm import Session
 
-from api.deps import get_database, get_documents
+from api import services
+from api.deps import services_of
 from api.main import create_app
 from lom.access import Scope, TokenCreate
-from sim_bridge.experiment_runs import ExperimentRuns
-from sim_bridge.runner import Runs
 from storage import orm, tokens
-from storage.acks import Acks
-from storage.agents import AgentJobs
 from storage.blobs import DatabaseBlobs
 from storage.config import Settings, get_settings
 from storage.db import Database, make_engine
-from storage.documents import DocumentReader
-from storage.file_reads import FileReads
-from storage.hub import Hub
 from storage.migrate import upgrade
-from storage.route_graph import RouteGraph
-from storage.tokens import TokenBook
 from storage.types import utcnow
 
 PG_ADMIN_URL = os.environ.get(
@@ -125,6 +117,8 @@ def engine(database_url: str) -> Iterator[Engine]:
 class RollbackDatabase(Database):
     """Every session joins one outer transaction, rolled back when the test ends."""
 
+    shares_one_connection = True
+
     def __init__(self, engine: Engine, connection: Connection) -> None:
         super().__init__(engine)
         self.connection = connection
@@ -167,7 +161,7 @@ def settings_for_tests(database_url: str, **overrides: Any) -> Settings:
     """The settings tests run with: no rate limit (the suite is one fast caller)."""
     return Settings(
         database_url=database_url,
-        **{"rate_per_s": 0, "anonymous_rate_per_s": 0, **overrides},
+        **{"rate_per_s": 0, "anonymous_rate_per_s": 0, "token_cache_s": 0, **overrides},
     )
 
 
@@ -183,31 +177,18 @@ def make_token(database: Database, name: str, scopes: list[Scope], **limits: lis
 
 
 def build_app(database: RollbackDatabase, database_url: str, **overrides: Any) -> Any:
-    """The app over the test's transaction, with ``overrides`` to its settings."""
+    """The app over the test's transaction, with ``overrides`` to its settings.
+
+    Its services are built as the server's are (:func:`api.services.build`);
+    over the test's one connection that means inline: the data is
+    uncommitted, so nothing may read it through another connection, and
+    runs, agents and route searches do their work inside the request.
+    """
     settings = settings_for_tests(database_url, **overrides)
-    application = create_app(settings, database=database)
-    application.dependency_overrides[get_database] = lambda: database
-    application.state.database = database  # for api.fast_paths, which has no dependencies
-    # the test's data is uncommitted, so documents are read through its own connection
-    # (the fast read routes take the reader from app.state, the others by dependency)
-    reader = DocumentReader(database)
-    application.dependency_overrides[get_documents] = lambda: reader
-    application.state.documents = reader
-    application.state.blobs = DatabaseBlobs(chunk_bytes=64)  # tiny chunks: ranges cross rows
-    application.state.file_reads = FileReads(database, application.state.blobs)
-    application.state.acks = Acks(database)
-    application.state.tokens = TokenBook(database, cache_s=0)
-    application.state.site_store = None  # scenes go through the route, in the transaction
-    # runs share the test's one connection: step them (in the request), never start them;
-    # the hub is read when a request syncs it, never in the background
-    application.state.hub = Hub(database, poll_s=1.0)
-    application.state.runs = Runs(database, settings, application.state.hub)
-    application.state.runs.listen()
-    application.state.route_graph = RouteGraph(database, background=False)
-    application.state.experiment_runs = ExperimentRuns()
-    # agents share the test's one connection too: each runs inside its request
-    application.state.agent_jobs = AgentJobs(database, max_budget=100_000)
-    return application
+    # tiny chunks: ranges cross rows
+    built = services.build(settings, database, blobs=DatabaseBlobs(chunk_bytes=64))
+    assert built.wiring is services.Wiring.INLINE
+    return create_app(settings, services=built)
 
 
 @pytest.fixture
@@ -232,9 +213,8 @@ def app_with(database: RollbackDatabase, database_url: str) -> Iterator[Any]:
 
 
 def close_app(application: Any) -> None:
-    """What the lifespan would close: the route graph, the runs' leases."""
-    application.state.route_graph.close()
-    application.state.runs.leases.close()
+    """What the lifespan would close: what the services hold open."""
+    services_of(application).close()
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 from fastapi import Path, Query, Request, Response
 
 from api.auth import READ
-from api.deps import Cursor, DatabaseDep, PageSize, SessionDep
+from api.deps import Cursor, DatabaseDep, PageSize, SessionDep, services_of
 from api.errors import status_of
 from api.problems import problem_type
 from api.responses import page
@@ -89,9 +89,8 @@ def get_health(database: DatabaseDep, request: Request) -> dict[str, Any]:
     """
     with database.read() as session:
         revision = migrate.applied(session)  # the database answers: it is alive
-    state = request.app.state
-    bridge = getattr(state, "bridge", None)
-    runs = getattr(state, "runs", None)
+    services = services_of(request.app)
+    bridge, runs = services.bridge, services.runs
     gate = database.gate
     losses: dict[str, Any] = {
         "process": None if runs is None else runs.identity,

@@ -10,7 +10,7 @@ from fastapi import Query, Request, WebSocket
 from fastapi.responses import StreamingResponse
 
 from api.auth import READ, CallerDep, require_nodes
-from api.deps import DatabaseDep, HubDep
+from api.deps import DatabaseDep, HubDep, services_of
 from api.routes import resource_router
 from api.streams import (
     Keep,
@@ -27,7 +27,6 @@ from lom.types import NODE_ID_PATTERN
 from storage import events
 from storage.db import Database
 from storage.events import Entry
-from storage.hub import Hub
 
 router = resource_router(prefix="/events", tags=["events"])
 MAX_NODES = 100
@@ -79,8 +78,8 @@ async def events_socket(websocket: WebSocket) -> None:
     reach); a token goes in the Authorization header, which browsers cannot send a WebSocket:
     the viewer uses the stream.  A limited token's socket is closed (1000) where its stream
     would end: reconnect with ``?last_event_id=`` to be checked again."""
-    database: Database = websocket.app.state.database
-    hub: Hub = websocket.app.state.hub
+    services = services_of(websocket.app)
+    database, hub = services.database, services.hub
     try:
         caller = socket_caller(websocket)
         resume = parse_last_event_id(websocket.query_params.get("last_event_id"))

@@ -10,7 +10,7 @@ from fastapi import Body, Header, Path, Query, Request, Response, WebSocket
 from fastapi.responses import StreamingResponse
 
 from api.auth import READ, SIM, CallerDep
-from api.deps import DatabaseDep, HubDep, RunsDep
+from api.deps import DatabaseDep, HubDep, RunsDep, services_of
 from api.media import JSON_ONLY
 from api.routes import links, resource_router
 from api.streams import (
@@ -27,7 +27,6 @@ from lom.sims import LegName, LesionSet, SimCreate, SimPublic, SimStart, SimStep
 from sim_bridge.runner import Runs, no_run
 from storage import events, variables
 from storage.events import Entry
-from storage.hub import Hub
 
 router = resource_router(prefix="/sims", tags=["simulation"])
 RunId = Annotated[str, Path(pattern=r"^sim-[0-9]{1,9}$", examples=["sim-1"])]
@@ -222,8 +221,8 @@ async def run_socket(websocket: WebSocket, run_id: str) -> None:
     """The stream's messages as JSON text frames: ``{"event", "id", "data"}``; resume with
     ``?last_event_id=``.  Refused as the stream is: a run the caller does not reach is closed
     4404 as a missing one."""
-    runs: Runs = websocket.app.state.runs
-    hub: Hub = websocket.app.state.hub
+    services = services_of(websocket.app)
+    runs, hub = services.runs, services.hub
     try:
         first = await reachable_run(runs, socket_caller(websocket), run_id)
         resume = parse_last_event_id(websocket.query_params.get("last_event_id"))

@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import Path, Query, Request, Response
 
 from api.auth import ADMIN, CallerDep
-from api.deps import SessionDep
+from api.deps import SessionDep, services_of
 from api.routes import links, resource_router
 from lom.access import ID_HEX, TokenCreate, TokenCreated, TokenPublic
 from storage import tokens
@@ -56,5 +56,5 @@ def revoke_token(
     """Revoke the token: refused from now on here, within LOM_TOKEN_CACHE_S elsewhere."""
     caller.require_unlimited("revoking tokens")
     tokens.revoke(session, token_id, utcnow())
-    request.app.state.tokens.forget(token_id)
+    services_of(request.app).tokens.forget(token_id)
     return Response(status_code=204)

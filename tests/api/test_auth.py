@@ -302,7 +302,7 @@ async def test_a_token_that_cannot_be_checked_now_is_503_not_500(app, admin_toke
             raise OperationalError("SELECT", {}, Exception("database is locked"))
             yield
 
-    app.state.tokens = TokenBook(Down(), cache_s=0)  # type: ignore[arg-type]
+    app.state.services.tokens = TokenBook(Down(), cache_s=0)  # type: ignore[arg-type]
     async with api_client(app, admin_token) as c:
         answer = await c.get("/nodes")
     assert answer.status_code == 503

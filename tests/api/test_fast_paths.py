@@ -14,10 +14,10 @@ from typing import Any
 import httpx
 import pytest
 
-from api.deps import get_database, get_documents
+from api.deps import services_of
 from api.main import create_app
 from lom.access import Scope
-from tests.conftest import api_client, make_token, settings_for_tests
+from tests.conftest import api_client, make_token
 from tests.factories import create
 
 pytestmark = pytest.mark.anyio
@@ -38,11 +38,7 @@ DATA = bytes(range(256)) * 4 + b"tail"  # 1,028 bytes: ranges and slices cross 6
 @pytest.fixture
 def apps(app: Any, database: Any, database_url: str) -> tuple[Any, Any]:
     """The app with its fast paths, and one without them over the same state."""
-    plain = create_app(settings_for_tests(database_url), database=database, fast_paths=False)
-    plain.dependency_overrides[get_database] = lambda: database
-    plain.dependency_overrides[get_documents] = lambda: app.state.documents
-    for name in ("database", "documents", "blobs", "file_reads", "acks", "tokens"):
-        setattr(plain.state, name, getattr(app.state, name))
+    plain = create_app(services=services_of(app), fast_paths=False)
     return app, plain
 
 
@@ -308,7 +304,7 @@ def elma(database, app):
     from sim_bridge.seed import seed
 
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
 
 
 SCENE_REQUESTS = [

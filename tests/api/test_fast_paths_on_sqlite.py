@@ -11,16 +11,16 @@ from typing import Any
 
 import pytest
 
+from api import services
 from api.main import create_app
 from lom.access import Scope
 from storage import orm, robots
-from storage.acks import Acks, SqliteAcks
+from storage.acks import SqliteAcks
 from storage.blobs import DatabaseBlobs
 from storage.config import Settings
 from storage.db import Database
-from storage.documents import DocumentReader, SqliteDocumentReader
-from storage.file_reads import FileReads, SqliteFileReads
-from storage.tokens import TokenBook
+from storage.documents import SqliteDocumentReader
+from storage.file_reads import SqliteFileReads
 from tests.api.test_fast_paths import (  # noqa: F401  (collected here with these fixtures)
     test_a_scene_whose_mesh_is_a_generated_or_missing_file,
     test_acknowledgements_move_the_window,
@@ -46,42 +46,22 @@ def file_database(tmp_path) -> Iterator[tuple[Database, str]]:
 
 
 @pytest.fixture
-def apps(file_database) -> Iterator[tuple[Any, Any]]:
-    """The fast app with the event loop's SQLite classes, the plain one with SQLAlchemy's."""
+async def apps(file_database) -> AsyncIterator[tuple[Any, Any]]:
+    """The fast app with the event loop's SQLite classes, started as a server starts it; the
+    plain one with SQLAlchemy's, inline."""
     database, url = file_database
+    settings = settings_for_tests(url)
     blobs = DatabaseBlobs(64)
-    fast_state = {
-        "database": database,
-        "blobs": blobs,
-        "documents": DocumentReader.for_database(database),
-        "file_reads": FileReads.for_database(database, blobs),
-        "acks": Acks.for_database(database),
-        "site_store": robots.loop_store(database, blobs),
-        "tokens": TokenBook(database, cache_s=0),
-    }
-    assert isinstance(fast_state["documents"], SqliteDocumentReader)
-    assert isinstance(fast_state["file_reads"], SqliteFileReads)
-    assert isinstance(fast_state["acks"], SqliteAcks)
-    assert isinstance(fast_state["site_store"], robots.SqliteSiteStore)
-    plain_state = {
-        "database": database,
-        "blobs": blobs,
-        "documents": DocumentReader(database),
-        "file_reads": FileReads(database, blobs),
-        "acks": Acks(database),
-        "site_store": None,
-        "tokens": TokenBook(database, cache_s=0),
-    }
-    apps = []
-    for state, fast_paths in ((fast_state, True), (plain_state, False)):
-        app = create_app(settings_for_tests(url), database=database, fast_paths=fast_paths)
-        for name, value in state.items():
-            setattr(app.state, name, value)
-        apps.append(app)
-    yield apps[0], apps[1]
-    for value in fast_state.values():
-        if hasattr(value, "close"):
-            value.close()
+    fast = services.build(settings, database, blobs=blobs)
+    plain = services.build(settings, database, wiring=services.Wiring.INLINE, blobs=blobs)
+    assert isinstance(fast.documents, SqliteDocumentReader)
+    assert isinstance(fast.file_reads, SqliteFileReads)
+    assert isinstance(fast.acks, SqliteAcks)
+    assert isinstance(fast.site_store, robots.SqliteSiteStore)
+    await fast.start()
+    yield create_app(services=fast), create_app(services=plain, fast_paths=False)
+    await fast.aclose()
+    plain.close()
 
 
 @pytest.fixture

@@ -33,11 +33,11 @@ from schemathesis.checks import (
 from schemathesis.config import SchemathesisConfig
 from schemathesis.core.transport import Response
 
+from api import services
+from api.deps import services_of
 from api.main import create_app
-from sim_bridge.runner import Runs
 from sim_bridge.seed import seed
 from storage.config import Settings
-from storage.route_graph import RouteGraph
 from tests.conftest import api_client
 
 EXAMPLES = 8
@@ -107,7 +107,7 @@ def _send(app: Any, token: str, case: Any) -> httpx.Response:
 def test_stateful_workflows_along_the_links(app: Any, database: Any, admin_token: str) -> None:
     """Create, then follow the 201's links (read, patch, step, revoke, delete …) at random."""
     with database.write() as s:
-        seed(s, app.state.blobs)  # a robot to make runs of, nodes to read
+        seed(s, app.state.services.blobs)  # a robot to make runs of, nodes to read
     # runs are stepped in tests, never started: they share the test's one connection
     machine = schema.exclude(path_regex=STREAMS).as_state_machine()
 
@@ -116,13 +116,11 @@ def test_stateful_workflows_along_the_links(app: Any, database: Any, admin_token
         # (and fresh in-memory runs and route graph, which would remember the last one)
         def setup(self) -> None:
             self.savepoint = database.connection.begin_nested()
-            app.state.runs.leases.close()
-            app.state.runs = Runs(database, app.state.settings, app.state.hub)
-            app.state.runs.listen()
-            app.state.route_graph = RouteGraph(database, background=False)
+            last = services_of(app)
+            last.close()  # the fixture closes the one left at the end
+            app.state.services = services.build(last.settings, database, blobs=last.blobs)
 
         def teardown(self) -> None:
-            app.state.route_graph.close()
             self.savepoint.rollback()
 
         def call(self, case: Any, **kwargs: Any) -> Any:

@@ -1,15 +1,14 @@
 """Request ids, security headers, access-log lines, CORS off by default, no tracebacks."""
 
 import logging
+from typing import Any
 
 import httpx
 import pytest
 
-from api.deps import get_route_graph
+from api.deps import services_of
 from api.hygiene import API_POLICY, DOCS_POLICY, VIEWER_POLICY, redacted
 from api.logs import FORMATTERS
-from api.main import create_app
-from storage.config import Settings
 from tests.factories import create, node
 
 pytestmark = pytest.mark.anyio
@@ -123,11 +122,13 @@ async def test_no_log_line_holds_a_whole_session_or_upload_id(client, caplog):
         assert uid not in written
 
 
-async def test_a_bug_is_a_500_problem_without_a_traceback(app):
-    def broken():
+class Broken:
+    def __getattr__(self, name: str) -> Any:
         raise RuntimeError("secret internals at /srv/lom/storage/nodes.py line 42")
 
-    app.dependency_overrides[get_route_graph] = broken
+
+async def test_a_bug_is_a_500_problem_without_a_traceback(app, monkeypatch):
+    monkeypatch.setattr(services_of(app), "route_graph", Broken())
     transport = httpx.ASGITransport(app=app, raise_app_exceptions=False)
     async with httpx.AsyncClient(transport=transport, base_url="http://lom.test") as c:
         response = await c.get("/api/v1/routes/graph")
@@ -140,14 +141,11 @@ async def test_a_bug_is_a_500_problem_without_a_traceback(app):
     assert "Traceback" not in response.text
 
 
-async def test_cors_is_off_unless_configured(client, database, database_url):
+async def test_cors_is_off_unless_configured(client, app_with):
     preflight = {"Origin": "https://elsewhere.example", "Access-Control-Request-Method": "GET"}
     response = await client.options("/nodes", headers=preflight)
     assert "access-control-allow-origin" not in response.headers
-    app = create_app(
-        Settings(database_url=database_url, cors_origins=["https://elsewhere.example"]),
-        database=database,
-    )
+    app = app_with(cors_origins=["https://elsewhere.example"])
     transport = httpx.ASGITransport(app=app)
     async with httpx.AsyncClient(transport=transport, base_url="http://lom.test") as c:
         allowed = await c.options("/api/v1/nodes", headers=preflight)

@@ -172,8 +172,8 @@ async def test_more_simulation_runs_than_the_setting_is_429(limited, database, a
     async with limited(sim_max_runs=1) as c:
         app = c.app
         with database.write() as s:
-            seed(s, app.state.blobs)
-            seed_copies(s, app.state.blobs, 2)
+            seed(s, app.state.services.blobs)
+            seed_copies(s, app.state.services.blobs, 2)
         assert (await c.post("/sims", json={"robot": "elma"})).status_code == 201
         body = _problem(await c.post("/sims", json={"robot": "elma-2"}), 429)
         assert "LOM_SIM_MAX_RUNS" in body["detail"]

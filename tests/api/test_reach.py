@@ -564,7 +564,7 @@ async def _walk_world(
     from sim_bridge.seed import seed
 
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
     await create(
         client,
         id=IN,

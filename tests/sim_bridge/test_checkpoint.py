@@ -160,7 +160,7 @@ def test_an_old_pickled_state_restarts_the_run_from_its_request(database, app, c
     """The decision for pickles left in a database: dropped with a warning, never loaded."""
     request = SimCreate(controller="afsm", seed=4)
     with database.write() as session:
-        seed(session, app.state.blobs)
+        seed(session, app.state.services.blobs)
         row = row_of(request, zlib.compress(pickle.dumps({"sim": "anything"})))
         row.log_offset_s = 20.0
         session.add(row)

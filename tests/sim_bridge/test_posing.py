@@ -12,8 +12,8 @@ from storage import files, robots
 
 @pytest.fixture
 def store(session, app):
-    seed(session, app.state.blobs)
-    return robots.SessionStore(session, app.state.blobs)
+    seed(session, app.state.services.blobs)
+    return robots.SessionStore(session, app.state.services.blobs)
 
 
 def test_a_file_changed_after_the_versions_were_read_is_in_the_scenes_tag(store, session):

@@ -15,12 +15,12 @@ pytestmark = pytest.mark.anyio
 
 async def test_a_run_whose_robot_is_gone_fails_and_the_claims_go_on(database, app):
     with database.write() as session:
-        seed(session, app.state.blobs)
-    made = await app.state.runs.create(SimCreate(controller="afsm", seed=1))
-    await app.state.runs.aclose()  # its process goes, leaving the run to whoever comes next
+        seed(session, app.state.services.blobs)
+    made = await app.state.services.runs.create(SimCreate(controller="afsm", seed=1))
+    await app.state.services.runs.aclose()  # its process goes, leaving the run to the next
     with database.write() as session:  # and its robot is gone meanwhile
         session.execute(update(orm.SimRunRow).values(robot="gone-robot"))
-    heir = Runs(database, app.state.settings, app.state.hub)
+    heir = Runs(database, app.state.settings, app.state.services.hub)
     try:
         await heir.start()  # claims at once: this raised when the robot's specs were not found
         with database.read() as session:

@@ -27,14 +27,14 @@ LEG_VARIABLES = {
 @pytest.fixture
 def seeded(database, app):
     with database.write() as s:
-        report = seed(s, app.state.blobs)
+        report = seed(s, app.state.services.blobs)
     return report
 
 
 async def test_seed_writes_the_robot_and_the_lab_once(database, app, seeded):
     assert seeded.nodes_created == 19
     with database.write() as s:
-        assert seed(s, app.state.blobs) is None
+        assert seed(s, app.state.services.blobs) is None
 
 
 async def test_each_leg_has_the_variables_the_simulation_drives(client, seeded):
@@ -113,7 +113,7 @@ async def test_more_robots_are_copies_wired_among_themselves(database, app, seed
     from sim_bridge.seed import seed_copies
 
     with database.write() as s:
-        assert seed_copies(s, app.state.blobs, 3) == ["elma-2", "elma-3"]
+        assert seed_copies(s, app.state.services.blobs, 3) == ["elma-2", "elma-3"]
     head = (await client.get("/nodes/elma-3-head")).json()
     assert head["location"]["site"] == "elma-3"
     triggers = [

@@ -21,6 +21,7 @@ from storage.acks import Acks, SqliteAcks, WindowAck
 from storage.blobs import DatabaseBlobs
 from storage.config import Settings
 from storage.db import Database
+from storage.sqlite_loop import sqlite_path
 from storage.types import utcnow
 from tests.conftest import fresh_database_url
 
@@ -43,8 +44,9 @@ def database(tmp_path) -> Iterator[Database]:
 
 @pytest.fixture
 def acks(database) -> Iterator[tuple[Acks, Acks]]:
-    fast = Acks.for_database(database)
-    assert isinstance(fast, SqliteAcks)
+    path = sqlite_path(database)
+    assert path is not None
+    fast = SqliteAcks(database, path)
     yield fast, Acks(database)
     fast.close()
 

@@ -11,7 +11,8 @@ from lom.errors import NotFound
 from lom.node import NodeCreate
 from storage import nodes, orm
 from storage.db import Database
-from storage.documents import DocumentReader, PostgresDocumentReader
+from storage.documents import DocumentReader, PostgresDocumentReader, SqliteDocumentReader
+from storage.sqlite_loop import sqlite_path
 from tests.factories import node
 
 pytestmark = pytest.mark.anyio
@@ -31,10 +32,15 @@ def stored(engine: Any) -> Any:
 
 async def test_every_reader_gives_the_session_s_answer(stored):
     expected = await DocumentReader(stored).get("reader-1")
-    reader = DocumentReader.for_database(stored, pool_size=2)
+    path = sqlite_path(stored)
+    reader = (
+        PostgresDocumentReader(stored, 2)
+        if stored.postgres
+        else DocumentReader(stored)
+        if path is None
+        else SqliteDocumentReader(stored, path)
+    )
     try:
-        if stored.postgres:
-            assert isinstance(reader, PostgresDocumentReader)
         found = await reader.get("reader-1")
         assert (found.body, found.lom_offset, found.etag) == (
             expected.body,

@@ -21,6 +21,7 @@ from storage.blobs import DatabaseBlobs
 from storage.config import Settings
 from storage.db import Database, make_engine
 from storage.file_reads import FileReads, SqliteFileReads
+from storage.sqlite_loop import sqlite_path
 from storage.types import utcnow
 from tests.conftest import fresh_database_url
 
@@ -38,8 +39,9 @@ def readers(tmp_path) -> Iterator[tuple[FileReads, FileReads, Database]]:
         with database.write() as s:
             nodes.create_node(s, NodeCreate(id="a", name="A"), actor=SYSTEM)
             files.put(s, blobs, "a", 2, name="d.bin", media_type="application/x-d", data=DATA)
-        fast = FileReads.for_database(database, blobs)
-        assert isinstance(fast, SqliteFileReads)
+        path = sqlite_path(database)
+        assert path is not None
+        fast = SqliteFileReads(database, blobs, path)
         yield fast, FileReads(database, blobs), database
         fast.close()
         database.dispose()

@@ -12,7 +12,7 @@ from storage.types import utcnow
 
 @pytest.fixture
 def seeded(session, app):
-    seed(session, app.state.blobs)
+    seed(session, app.state.services.blobs)
 
 
 def test_values_land_in_the_document_and_the_rows_alike(session, seeded):

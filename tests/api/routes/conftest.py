@@ -7,4 +7,4 @@ from sim_bridge.seed import seed
 def lab(database, app):
     """The seeded demo: ELMA and the laboratory building."""
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)

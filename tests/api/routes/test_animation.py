@@ -22,7 +22,7 @@ TICKS = 12
 @pytest.fixture
 def seeded(database, app):
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
 
 
 def walk() -> list[dict]:

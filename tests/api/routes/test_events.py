@@ -171,7 +171,7 @@ class Follower:
                 await asyncio.sleep(0.01)
 
     async def __aenter__(self) -> "Follower":
-        await self.app.state.hub.sync()  # the stream starts from now: earlier events are done
+        await self.app.state.services.hub.sync()  # the stream starts now: earlier events are done
         self.task = asyncio.create_task(self.app(self.scope, self.receive, self.send))
         await self.until(lambda: self.opened or self.ended)
         assert self.opened, self.sent
@@ -185,7 +185,7 @@ class Follower:
 
 async def heard(app: Any, follower: Follower, condition: Callable[[list[dict[str, Any]]], bool]):
     """Hand the stream what was committed, and wait until what it sent meets ``condition``."""
-    await app.state.hub.sync()
+    await app.state.services.hub.sync()
     await follower.until(lambda: condition(follower.events()))
 
 
@@ -252,7 +252,7 @@ async def test_a_run_is_named_on_node_events_only_to_who_reaches_its_robot(
     app, client, database, admin_token, transport
 ):
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
     made = await client.post("/sims", json={})
     assert made.status_code == 201, made.text
     run = made.json()["id"]

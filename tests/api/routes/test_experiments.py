@@ -73,7 +73,7 @@ async def test_a_limited_token_runs_them_only_on_robots_it_reaches(app, client, 
         assert answer.status_code == 404
         missing[name] = answer.json()
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
     north = make_token(database, "north", [Scope.read], sites=["north"])
     by_prefix = make_token(database, "elma nodes", [Scope.read], node_prefixes=["elma-"])
     for token in (north, by_prefix):  # a robot is reached by its site

@@ -5,6 +5,7 @@ import hashlib
 import pytest
 import trimesh
 
+from tests.conftest import api_client
 from tests.factories import block, create, nv, problem_fields
 
 pytestmark = pytest.mark.anyio
@@ -207,14 +208,11 @@ async def test_generated_files_are_read_only_and_unknown_ones_404(client, snapsh
     assert snapshot() == before
 
 
-async def test_too_large_a_body_is_413(client, app, snapshot):
-    from api.deps import _settings
-    from storage.config import Settings
-
-    app.dependency_overrides[_settings] = lambda: Settings(max_file_bytes=100)
-    a = await create(client)
-    before = snapshot()
-    response = await _put(client, a["id"], 2, DATA)
+async def test_too_large_a_body_is_413(app_with, admin_token, snapshot):
+    async with api_client(app_with(max_file_bytes=100), admin_token) as client:
+        a = await create(client)
+        before = snapshot()
+        response = await _put(client, a["id"], 2, DATA)
     assert response.status_code == 413
     assert response.headers["content-type"].startswith("application/problem+json")
     assert snapshot() == before

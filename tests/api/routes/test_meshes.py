@@ -22,7 +22,7 @@ LEG_NODES = [f"elma-leg-{leg}" for leg in elma.LEGS]
 @pytest.fixture
 def seeded(database, app):
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
 
 
 def _set_angles(database, node_id: str, alpha: float, beta: float) -> None:

@@ -19,12 +19,12 @@ import httpx
 import pytest
 from sqlalchemy import update
 
-from api.deps import get_database, get_documents
+from api.deps import services_of
 from api.main import create_app
 from lom.access import Scope
 from storage import orm
 from storage.types import utcnow
-from tests.conftest import api_client, make_token, settings_for_tests
+from tests.conftest import api_client, make_token
 from tests.factories import create
 
 pytestmark = pytest.mark.anyio
@@ -42,11 +42,7 @@ def server(request: pytest.FixtureRequest, app: Any, database: Any, database_url
     """The test app, or one like it without ``api.fast_paths`` (over the same state)."""
     if request.param == "fast paths":
         return app
-    plain = create_app(settings_for_tests(database_url), database=database, fast_paths=False)
-    plain.dependency_overrides[get_database] = lambda: database
-    plain.dependency_overrides[get_documents] = lambda: app.state.documents
-    for name in ("database", "documents", "blobs", "file_reads", "acks", "tokens"):
-        setattr(plain.state, name, getattr(app.state, name))
+    plain = create_app(services=services_of(app), fast_paths=False)
     return plain
 
 

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.anyio
 @pytest.fixture
 def seeded(database, app):
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
 
 
 async def create(client, **body) -> dict:
@@ -257,7 +257,7 @@ async def test_a_run_socket_out_of_reach_is_closed_as_a_missing_run(
 ):
     app = app_with(reads_need_token=reads_need_token)
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
     async with api_client(app, admin_token) as admin:
         run = await create(admin)
     elsewhere = make_token(database, "north", [Scope.read], sites=["north"])

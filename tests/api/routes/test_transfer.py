@@ -14,7 +14,7 @@ pytestmark = pytest.mark.anyio
 
 async def test_export_imports_back_unchanged(client, database, app):
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
     first = await client.get("/export")
     assert first.status_code == 200
     exported = first.json()
@@ -124,7 +124,7 @@ async def test_import_moves_tags_out_of_existing_domains(client):
 
 async def test_device_type_that_differs_from_the_stored_one_conflicts(client, database, app):
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
     exported = (await client.get("/export")).json()
     exported["device_types"][0]["versions"][0]["max_network_variables"] = 10
     response = await client.post("/import", json={"device_types": exported["device_types"]})
@@ -145,7 +145,7 @@ async def test_malformed_and_unknown_fields_in_bundles(client):
 
 async def test_a_bundle_with_device_types_needs_the_registry_scope(app, client, database, snapshot):
     with database.write() as s:
-        seed(s, app.state.blobs)
+        seed(s, app.state.services.blobs)
     exported = (await client.get("/export")).json()
     writer = make_token(database, "integrator", [Scope.write])
     before = snapshot()
