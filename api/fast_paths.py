@@ -34,6 +34,7 @@ from api import downloads, errors
 from api.auth import caller
 from api.deps import parse_etags, services_of
 from api.responses import document, matches, not_modified
+from lom.access import Scope as Grant
 from lom.file_transfer import Ack
 from lom.files import MAX_INDEX
 from lom.types import NODE_ID_PATTERN
@@ -60,10 +61,16 @@ async def respond(
     return document(found.body if part == "node" else found.lom, found.etag)
 
 
-def _limited(scope: Scope) -> bool:
-    """A caller limited to some nodes (or none known): the routes check what it reaches."""
+ROUTES_SCOPE = Grant.read
+"""The scope every route these paths stand in for requires (tests/api/test_fast_paths.py
+holds each route's declaration to it)."""
+
+
+def _routed(scope: Scope) -> bool:
+    """Whether the router must answer: for a caller limited to some nodes (the routes check
+    what it reaches), one without the routes' scope (they refuse it), or none known."""
     principal = scope.get("state", {}).get("principal")
-    return principal is None or bool(principal.limited)
+    return principal is None or bool(principal.limited) or not principal.has(ROUTES_SCOPE)
 
 
 class FastPaths:
@@ -78,7 +85,7 @@ class FastPaths:
         if (
             scope["type"] != "http"
             or scope["method"] not in ("GET", "HEAD", "POST")
-            or _limited(scope)
+            or _routed(scope)
         ):
             await self.app(scope, receive, send)
             return

@@ -14,8 +14,11 @@ from typing import Any
 import httpx
 import pytest
 
+from api import fast_paths
 from api.deps import services_of
 from api.main import create_app
+from api.prefix import API_PREFIX
+from lom import access
 from lom.access import Scope
 from tests.conftest import api_client, make_token
 from tests.factories import create
@@ -347,3 +350,34 @@ async def test_a_scene_whose_mesh_is_a_generated_or_missing_file(clients, elma, 
 
     # files 0 and 1 exist but are the control model's JSON; file 9 is not there at all
     assert answer.status_code == (422 if index < 2 else 404)
+
+
+FAST_OPERATIONS = [
+    ("get", "/nodes/{node_id}"),
+    ("get", "/nodes/{node_id}/lom"),
+    ("get", "/nodes/{node_id}/files/{index}"),
+    ("get", "/nodes/{node_id}/files/{index}/sessions/{sid}/slices/{n}"),
+    ("post", "/nodes/{node_id}/files/{index}/sessions/{sid}/ack"),
+    ("get", "/robots/{robot}/scene.{format}"),
+]
+
+
+def test_the_fast_paths_check_the_scope_of_the_routes_they_stand_in_for(app):
+    paths = app.openapi()["paths"]
+    for method, path in FAST_OPERATIONS:
+        security = paths[API_PREFIX + path][method]["security"]
+        assert security[0] == {"token": [fast_paths.ROUTES_SCOPE.value]}, (method, path)
+
+
+async def test_a_token_without_read_is_refused_on_the_fast_paths_too(
+    apps, clients, mint, monkeypatch
+):
+    """Every scope implies read today; one that did not must not read through a fast path."""
+    monkeypatch.setitem(access.IMPLIED, Scope.sim, frozenset({Scope.sim}))
+    admin, _ = clients
+    a = await create(admin)
+    token = mint("simulation only", [Scope.sim])
+    async with api_client(apps[0], token) as fast, api_client(apps[1], token) as slow:
+        for url in (f"/nodes/{a['id']}", f"/nodes/{a['id']}/lom", "/robots/elma/scene.glb"):
+            refused = await same(fast, slow, "GET", url)
+            assert refused.status_code == 403, (url, refused.text)

@@ -23,6 +23,7 @@ from storage.documents import SqliteDocumentReader
 from storage.file_reads import SqliteFileReads
 from tests.api.test_fast_paths import (  # noqa: F401  (collected here with these fixtures)
     test_a_scene_whose_mesh_is_a_generated_or_missing_file,
+    test_a_token_without_read_is_refused_on_the_fast_paths_too,
     test_acknowledgements_move_the_window,
     test_acknowledgements_that_change_nothing,
     test_documents,
