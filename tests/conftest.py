@@ -13,6 +13,7 @@ PostgreSQL tests skip when the server is unreachable, unless
 from __future__ import annotations
 
 import os
+import re
 import secrets
 from collections.abc import AsyncIterator, Iterator
 from contextlib import contextmanager
@@ -21,7 +22,7 @@ from typing import Any
 
 import httpx
 import pytest
-from sqlalchemy import Connection, Engine, create_engine, text
+from sqlalchemy import Connection, Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import InterfaceError, OperationalError
 from sqlalchemy.orm import Session
@@ -122,22 +123,54 @@ class RollbackDatabase(Database):
     def __init__(self, engine: Engine, connection: Connection) -> None:
         super().__init__(engine)
         self.connection = connection
+        self._kinds: list[str] = []
+        """The kinds of the sessions open now, innermost last."""
+        event.listen(connection, "before_cursor_execute", self._refuse_writes_in_reads)
 
     @contextmanager
-    def _session(self) -> Iterator[Session]:
-        with (
-            Session(
+    def _session(self, kind: str) -> Iterator[Session]:
+        self._kinds.append(kind)
+        try:
+            with Session(
                 bind=self.connection,
                 join_transaction_mode="create_savepoint",
                 expire_on_commit=False,
-            ) as session,
-            session.begin(),
-        ):
+            ) as session:
+                session.begin()
+                try:
+                    yield session
+                    if kind == "write":
+                        session.commit()
+                finally:
+                    session.rollback()  # a read leaves nothing behind, as in production
+        finally:
+            self._kinds.pop()
+
+    @contextmanager
+    def read(self) -> Iterator[Session]:
+        with self._session("read") as session:
             yield session
 
-    read = _session  # type: ignore[assignment]
-    write = _session  # type: ignore[assignment]
-    snapshot = _session  # type: ignore[assignment]
+    @contextmanager
+    def write(self) -> Iterator[Session]:
+        with self._session("write") as session:
+            yield session
+
+    @contextmanager
+    def snapshot(self) -> Iterator[Session]:
+        with self._session("read") as session:
+            yield session
+
+    def _refuse_writes_in_reads(self, *args: Any) -> None:
+        statement: str = args[2]
+        if self._kinds and self._kinds[-1] == "read" and _WRITES.match(statement):
+            raise AssertionError(
+                "a write inside database.read(), which production rolls back: "
+                + " ".join(statement.split())[:120]
+            )
+
+
+_WRITES = re.compile(r"\s*(INSERT|UPDATE|DELETE|CREATE|DROP|ALTER)\b", re.IGNORECASE)
 
 
 @pytest.fixture

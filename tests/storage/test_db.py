@@ -3,6 +3,7 @@
 import threading
 import time
 
+import pytest
 from sqlalchemy import select
 
 from storage import orm
@@ -124,3 +125,30 @@ def test_one_process_writers_never_meet_the_busy_handler(tmp_path) -> None:
     finally:
         database.dispose()
         other.dispose()
+
+
+def test_what_a_read_writes_is_lost(tmp_path) -> None:
+    """Production's read() rolls back: a write there would vanish, so the tests' database
+    refuses one outright (below)."""
+    database = Database.open(Settings(database_url=f"sqlite:///{tmp_path / 'read.db'}"))
+    upgrade(database.engine)
+    try:
+        with database.read() as session:
+            session.add(orm.AdjacencyChange(revision=1, node_id="lost", at=utcnow()))
+            session.flush()
+        with database.read() as session:
+            assert session.scalars(select(orm.AdjacencyChange)).all() == []
+    finally:
+        database.dispose()
+
+
+def test_the_tests_database_refuses_a_write_inside_a_read(database) -> None:
+    with database.read() as session:
+        session.add(orm.AdjacencyChange(revision=1, node_id="lost", at=utcnow()))
+        with pytest.raises(AssertionError, match=r"a write inside database\.read"):
+            session.flush()
+    with database.write() as session:  # a write inside write() is kept, a read inside it too
+        session.add(orm.AdjacencyChange(revision=1, node_id="kept", at=utcnow()))
+        session.flush()
+    with database.read() as session:
+        assert [c.node_id for c in session.scalars(select(orm.AdjacencyChange))] == ["kept"]
