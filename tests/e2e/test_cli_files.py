@@ -137,3 +137,29 @@ def test_a_download_resumes_from_its_part_and_a_wrong_part_is_fetched_again(serv
         assert not part.exists()
         assert not stale.exists()
         out.unlink()
+
+
+def test_three_mib_come_slice_by_slice_with_the_rate_limit_on(tmp_path, monkeypatch):
+    """Some 14,700 requests of 228-byte slices, with a limit a fast client meets: the file
+    comes whole and checked.  (SQLite only: PostgreSQL answers slices a quarter as fast, so
+    the same file there takes a minute; the test above covers both backends.)"""
+    with (
+        seeded_database("sqlite", tmp_path) as url,
+        serving(url, LOM_RATE_PER_S="1000", LOM_RATE_BURST="200") as server,
+        httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c,
+    ):
+        stored = c.put(
+            "/nodes/lab-office/files/25?name=big.bin",
+            content=BIG,
+            headers={"content-type": "application/octet-stream"},
+        )
+        assert stored.status_code in (200, 201), stored.text
+        monkeypatch.chdir(tmp_path)
+        got = runner.invoke(
+            app,
+            ["files", "get", "lab-office", "25", "--sessions", "--server", server],
+            env={"LOM_TOKEN": server.token},
+        )
+        assert got.exit_code == 0, got.output
+        assert (tmp_path / "big.bin").read_bytes() == BIG
+        assert not list(tmp_path.glob("*.part"))
