@@ -17,6 +17,7 @@ from starlette.responses import Response, StreamingResponse
 
 from api import ranges
 from api.deps import parse_etags, services_of
+from api.prefix import API_PREFIX
 from api.problems import problem
 from api.responses import file_status, matches
 from lom.access import Principal
@@ -97,7 +98,7 @@ def generated(posed: Posed, name: str, path: str) -> files.Stored:
         sha256=hashlib.sha256(posed.data).hexdigest(),
         etag=posed.etag,
         created_at=posed.updated_at,
-        href=path,
+        href=path.removeprefix(f"{API_PREFIX}/"),
     )
     return files.Stored(info, posed.data)
 

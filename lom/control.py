@@ -55,7 +55,7 @@ class NetworkVariable(Model):
     @classmethod
     def _known_type(cls, name: str) -> str:
         if snvt.lookup(name) is None and not snvt.is_user_defined(name):
-            raise ValueError(f"unknown standard type {name!r} (see GET /api/v1/snvt)")
+            raise ValueError(f"unknown standard type {name!r} (the API lists them at snvt)")
         return name
 
     @field_validator("type_number")

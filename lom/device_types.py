@@ -89,7 +89,13 @@ class ArtefactPublic(Model):
     created_at: UtcDatetime
     released_at: UtcDatetime | None = None
     deprecated_at: UtcDatetime | None = None
-    href: Annotated[str, Field(description="Where to fetch the artefact's bytes")]
+    href: Annotated[
+        str,
+        Field(
+            description="Where its bytes are, relative to the API's root",
+            examples=["device-types/servo/performance-models/afsm/versions/1.0.0/content"],
+        ),
+    ]
 
 
 class ArtefactExport(ArtefactCreate):
@@ -114,3 +120,9 @@ class DeviceTypeExport(Model):
     name: Slug
     versions: list[DeviceTypeVersionExport] = Field(default_factory=list)
     performance_models: list[ArtefactExport] = Field(default_factory=list)
+
+
+def artefact_content_uri(device_type: str, model: str, version: str) -> str:
+    """Where an artefact's bytes are, relative to the API's root (as lom.files.node_file_uri
+    names a node's file)."""
+    return f"device-types/{device_type}/performance-models/{model}/versions/{version}/content"

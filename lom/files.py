@@ -8,6 +8,7 @@ characters, as in SNVT_file_status.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from datetime import datetime
 from typing import Annotated, Final, Literal
@@ -23,6 +24,24 @@ CP_TEMPLATE: Final = 0
 CP_VALUES: Final = 1
 FIRST_FREE: Final = 2
 MAX_INDEX: Final = 65535
+
+_NODE_FILE = re.compile(r"^nodes/(?P<node>[^/?#]+)/files/(?P<index>\d{1,5})$")
+
+
+def node_file_uri(node_id: str, index: int) -> str:
+    """How a stored model refers to a node's file: a reference relative to the API's root,
+    so that no stored document depends on where the API is served."""
+    return f"nodes/{node_id}/files/{index}"
+
+
+def node_file_in(uri: str) -> tuple[str, int] | None:
+    """(node id, index) of a :func:`node_file_uri` reference; None for any other URI."""
+    found = _NODE_FILE.match(uri)
+    if found is None or int(found["index"]) > MAX_INDEX:
+        return None
+    return found["node"], int(found["index"])
+
+
 """SNVT_file_req addresses files by an unsigned 16-bit index."""
 
 MEDIA_TYPES: Final = {
@@ -97,7 +116,13 @@ class FileInfo(Model):
     etag: str
     created_at: datetime
     generated: Annotated[bool, Field(description="Derived from the control model")] = False
-    href: str
+    href: Annotated[
+        str,
+        Field(
+            description="Where its bytes are, relative to the API's root: nodes/{id}/files/{index}",
+            examples=["nodes/elma-leg-l1/files/2"],
+        ),
+    ]
     mesh: MeshFacts | None = None
 
 

@@ -51,7 +51,16 @@ class Pose(Model):
 
 class MeshRepresentation(Model):
     kind: Literal["mesh"] = "mesh"
-    uri: Annotated[str, Field(min_length=1, max_length=2000, description="Where the mesh is")]
+    uri: Annotated[
+        str,
+        Field(
+            min_length=1,
+            max_length=2000,
+            description="Where the mesh is: a node's file as nodes/{id}/files/{index}, relative "
+            "to the API's root (what the server poses scenes from), or any URL",
+            examples=["nodes/elma-leg-l1/files/2"],
+        ),
+    ]
     media_type: Annotated[str, Field(max_length=100)] = "model/gltf-binary"
     units: Units = "m"
     pose: Pose = Field(default_factory=Pose)

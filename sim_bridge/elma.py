@@ -17,6 +17,7 @@ import json
 from typing import Any, Final
 
 from lom.device_types import ArtefactExport, DeviceTypeExport, DeviceTypeVersionExport, State
+from lom.files import node_file_uri
 from lom.node import NodeCreate
 from models3d import elma as geometry
 from models3d import gltf
@@ -126,7 +127,7 @@ LEG_COLOUR: Final = (0.16, 0.42, 0.78, 1.0)
 def mesh_representation(node_id: str, label: str) -> dict[str, Any]:
     return {
         "kind": "mesh",
-        "uri": f"/api/v1/nodes/{node_id}/files/{MESH_INDEX}",
+        "uri": node_file_uri(node_id, MESH_INDEX),
         "media_type": "model/gltf-binary",
         "units": "m",
         "label": label,

@@ -18,7 +18,6 @@ keep at most ``LOM_POSED_CACHE_BYTES`` of arrays.
 from __future__ import annotations
 
 import hashlib
-import re
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
@@ -33,7 +32,7 @@ import trimesh
 from numpy.typing import NDArray
 
 from lom.errors import Invalid, NotFound
-from lom.files import MEDIA_TYPES, mesh_format
+from lom.files import MEDIA_TYPES, mesh_format, node_file_in
 from lom.localisation import Joint, LocalisationModel
 from lom.poses import PoseSample
 from models3d import gltf, kinematics, validate
@@ -47,7 +46,6 @@ FORMATS: Final = frozenset(get_args(Format))
 MODES: Final = frozenset(get_args(PoseMode))
 SCENE_FORMATS: Final = frozenset({"glb", "gltf"})
 """Formats that keep the scene graph; the others get the transforms baked in."""
-_NODE_FILE = re.compile(r"^/api/v1/nodes/(?P<node>[^/]+)/files/(?P<index>\d+)$")
 Y_UP_TO_Z_UP: Final = validate.Y_UP_TO_Z_UP
 """``(4, 4) float``: a glTF file's +y up turned to the LOM's +z up."""
 METRES_PER: Final = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "ft": 0.3048}
@@ -215,12 +213,12 @@ def part_of(member: robots.Member) -> Part:
     for representation in localisation.representations:
         if representation.kind != "mesh":
             continue
-        found = _NODE_FILE.match(representation.uri)
+        found = node_file_in(representation.uri)
         if found is not None:
             # the mesh's own pose in the node's frame, after scaling its units to metres
             scale = np.diag([*[METRES_PER[representation.units]] * 3, 1.0])
             placed = kinematics.pose_matrix(representation.pose) @ scale
-            mesh = MeshFile(found["node"], int(found["index"]), placed)
+            mesh = MeshFile(*found, placed)
             break
     pose = localisation.pose
     return Part(

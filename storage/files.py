@@ -24,7 +24,6 @@ from storage import nodes, orm, quotas, rows
 from storage.blobs import BlobStore
 from storage.types import utcnow
 
-API = "/api/v1"
 GENERATED = {files.CP_TEMPLATE: "cp-template", files.CP_VALUES: "cp-values"}
 
 
@@ -199,7 +198,7 @@ def info(
         sha256=digest,
         etag=etag(digest),
         created_at=created_at,
-        href=f"{API}/nodes/{node_id}/files/{index}",
+        href=files.node_file_uri(node_id, index),
         mesh=MeshFacts.model_validate(mesh) if mesh is not None else None,
     )
 
@@ -247,6 +246,6 @@ def _generated(node_id: str, index: int, document: dict[str, object]) -> Stored:
         etag=etag(digest),
         created_at=datetime.fromisoformat(updated),
         generated=True,
-        href=f"{API}/nodes/{node_id}/files/{index}",
+        href=files.node_file_uri(node_id, index),
     )
     return Stored(info, content)

@@ -29,6 +29,7 @@ from lom.device_types import (
     DeviceTypeUpdate,
     DeviceTypeVersionExport,
     State,
+    artefact_content_uri,
 )
 from lom.errors import (
     Conflict,
@@ -45,9 +46,6 @@ from lom.pages import decode_cursor, encode_cursor
 from lom.performance import PerfRef, VirtualReference
 from storage import orm
 from storage.types import utcnow
-
-API = "/api/v1"
-
 
 # -- device types -------------------------------------------------------------------------
 
@@ -414,10 +412,6 @@ def decode_content(text: str) -> bytes:
 
 
 def artefact_public(row: orm.PerformanceArtefact) -> ArtefactPublic:
-    base = (
-        f"{API}/device-types/{row.device_type}/performance-models/{row.model}"
-        f"/versions/{row.version}"
-    )
     return ArtefactPublic(
         device_type=row.device_type,
         model=row.model,
@@ -431,7 +425,7 @@ def artefact_public(row: orm.PerformanceArtefact) -> ArtefactPublic:
         created_at=row.created_at,
         released_at=row.released_at,
         deprecated_at=row.deprecated_at,
-        href=f"{base}/content",
+        href=artefact_content_uri(row.device_type, row.model, row.version),
     )
 
 

@@ -6,7 +6,7 @@ from collections.abc import Callable, Iterable
 from typing import Any
 from urllib.parse import parse_qsl
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from fastapi.dependencies.models import Dependant
 from fastapi.routing import APIRoute
 from pydantic import BaseModel
@@ -133,6 +133,12 @@ def allowed(routes: Iterable[BaseRoute], scope: Scope) -> list[str]:
         for method in METHODS
         if any(r.matches({**scope, "method": method})[0] is Match.FULL for r in routes)
     ]
+
+
+def location(request: Request, route: str, **params: Any) -> str:
+    """The path of what ``route`` (a route function's name) answers for, made by the router:
+    where a 201 says the new resource is."""
+    return str(request.app.url_path_for(route, **params))
 
 
 def links(parameter: str, *operation_ids: str) -> dict[str, Any]:

@@ -6,7 +6,7 @@ from fastapi import Request, Response
 
 from api.auth import READ, CallerDep, require_nodes
 from api.deps import AgentJobsDep, DatabaseDep, SessionDep, SettingsDep
-from api.routes import links, resource_router
+from api.routes import links, location, resource_router
 from lom.agents import AgentPublic, AgentTask
 from lom.routing.budget import PER_REQUEST
 from storage import agents, quotas
@@ -73,7 +73,7 @@ def send_agent(
         job = agents.get(session, job_id, caller)
     # the rate limiter's charge: the visits made by the time of the answer
     request.state.cost = 1.0 + job.visits / PER_REQUEST["agent"]
-    response.headers["Location"] = f"/api/v1/agents/{job_id}"
+    response.headers["Location"] = location(request, "get_agent", job_id=job_id)
     if not finished or job.status == "running":
         response.status_code = 202
     return job

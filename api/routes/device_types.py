@@ -16,7 +16,7 @@ from api.deps import Cursor, PageSize, SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.openapi import component
 from api.responses import page
-from api.routes import resource_router
+from api.routes import location, resource_router
 from lom.access import Spanning
 from lom.device_types import (
     ArtefactCreate,
@@ -52,11 +52,13 @@ def list_device_types(
 
 @router.post("", status_code=201, dependencies=[REGISTRY, UNLIMITED, *JSON_ONLY])
 def create_device_type(
-    session: SessionDep, body: DeviceTypeCreate, response: Response
+    request: Request, session: SessionDep, body: DeviceTypeCreate, response: Response
 ) -> DeviceTypePublic:
     """Register a new version of a device type, as a draft."""
     created = registry.create_device_type(session, body)
-    response.headers["Location"] = f"/api/v1/device-types/{created.name}/versions/{created.version}"
+    response.headers["Location"] = location(
+        request, "get_device_type", name=created.name, version=created.version
+    )
     return created
 
 
@@ -114,11 +116,13 @@ def list_artefacts(session: SessionDep, name: Slug) -> dict[str, list[ArtefactPu
     "/{name}/performance-models", status_code=201, dependencies=[REGISTRY, UNLIMITED, *JSON_ONLY]
 )
 def create_artefact(
-    session: SessionDep, name: Slug, body: ArtefactCreate, response: Response
+    request: Request, session: SessionDep, name: Slug, body: ArtefactCreate, response: Response
 ) -> ArtefactPublic:
     """Register a performance-model artefact (a draft) under ``perf://name/model@version``."""
     created = registry.create_artefact(session, name, body)
-    response.headers["Location"] = created.href.removesuffix("/content")
+    response.headers["Location"] = location(
+        request, "get_artefact", name=name, model=created.model, version=created.version
+    )
     return created
 
 

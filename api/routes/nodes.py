@@ -20,7 +20,7 @@ from api.deps import (
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.openapi import component
 from api.responses import document, page
-from api.routes import links, resource_router
+from api.routes import links, location, resource_router
 from lom.node import HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
 from lom.types import NO_NUL, NodeId
 from storage import nodes, rows
@@ -83,12 +83,15 @@ CREATED: dict[int | str, dict[str, Any]] = {
 
 
 @router.post("", status_code=201, responses=CREATED, dependencies=[WRITE, *JSON_ONLY])
-def create_node(session: SessionDep, node: NodeCreate, caller: CallerDep) -> Response:
+def create_node(
+    request: Request, session: SessionDep, node: NodeCreate, caller: CallerDep
+) -> Response:
     """Create a node; LOM models left out come from its device type's template."""
     public = nodes.create_node(session, node, actor=caller)
     body, _ = rows.render(public)
     tag = nodes.etag(public.revision, public.created_at)
-    return document(body, tag, status=201, headers={"Location": f"/api/v1/nodes/{public.id}"})
+    where = location(request, "get_node", node_id=public.id)
+    return document(body, tag, status=201, headers={"Location": where})
 
 
 @router.get("/{node_id}", responses=DOCUMENT, dependencies=[READ, *JSON_ONLY])

@@ -12,7 +12,7 @@ from fastapi.responses import StreamingResponse
 from api.auth import READ, SIM, CallerDep
 from api.deps import DatabaseDep, HubDep, RunsDep, services_of
 from api.media import JSON_ONLY
-from api.routes import links, resource_router
+from api.routes import links, location, resource_router
 from api.streams import (
     LastEventIdDep,
     event_socket,
@@ -63,13 +63,13 @@ RUN = (
     dependencies=[SIM, *JSON_ONLY],
 )
 async def create_run(
-    runs: RunsDep, body: SimCreate, response: Response, caller: CallerDep
+    request: Request, runs: RunsDep, body: SimCreate, response: Response, caller: CallerDep
 ) -> SimPublic:
     """A run of the robot's nodes, each behaving as its performance model's reference says.
     This process leads it; any process answers for it."""
     caller.require_site(body.robot, loc=("robot",))
     run = await runs.create(body)
-    response.headers["Location"] = f"/api/v1/sims/{run.id}"
+    response.headers["Location"] = location(request, "get_run", run_id=run.id)
     return run
 
 

@@ -8,7 +8,7 @@ from fastapi import Path, Query, Request, Response
 
 from api.auth import ADMIN, CallerDep
 from api.deps import SessionDep, services_of
-from api.routes import links, resource_router
+from api.routes import links, location, resource_router
 from lom.access import ID_HEX, TokenCreate, TokenCreated, TokenPublic
 from storage import tokens
 from storage.types import utcnow
@@ -29,12 +29,12 @@ TokenId = Annotated[str, Path(pattern=rf"^[0-9a-f]{{{ID_HEX}}}$")]
     dependencies=[ADMIN],
 )
 def create_token(
-    session: SessionDep, caller: CallerDep, body: TokenCreate, response: Response
+    request: Request, session: SessionDep, caller: CallerDep, body: TokenCreate, response: Response
 ) -> TokenCreated:
     """A new token; its secret is in this answer and nowhere else, ever."""
     caller.require_unlimited("making tokens")  # else a limited admin could mint an unlimited one
     created = tokens.create(session, body, utcnow())
-    response.headers["Location"] = f"/api/v1/tokens/{created.id}"
+    response.headers["Location"] = location(request, "revoke_token", token_id=created.id)
     response.headers["Cache-Control"] = "no-store"
     return created
 

@@ -342,7 +342,7 @@ async def test_a_scene_whose_mesh_is_a_generated_or_missing_file(clients, elma, 
     localisation = (await slow.get("/nodes/elma-leg-l1/lom/localisation")).json()
     for rep in localisation["representations"]:
         if rep["kind"] == "mesh":
-            rep["uri"] = f"/api/v1/nodes/elma-leg-l1/files/{index}"
+            rep["uri"] = f"nodes/elma-leg-l1/files/{index}"
     put = await slow.put("/nodes/elma-leg-l1/lom/localisation", json=localisation)
     assert put.status_code == 200, put.text
 

@@ -85,3 +85,43 @@ def test_the_applied_revision_read_in_a_session_is_alembics_own(tmp_path):
         command.downgrade(config, "-1")
     with Session(engine) as session:
         assert applied(session) == current(engine) != head
+
+
+def test_0012_takes_the_api_prefix_out_of_the_stored_mesh_uris(tmp_path):
+    from sqlalchemy import select
+
+    from sim_bridge.seed import seed
+    from storage.blobs import DatabaseBlobs
+    from storage.config import Settings
+    from storage.db import Database, make_engine
+
+    engine = make_engine(Settings(database_url=f"sqlite:///{tmp_path / 'm.db'}"))
+    upgrade(engine)
+    database = Database(engine)
+    with database.write() as session:
+        seed(session, DatabaseBlobs(64 * 1024))
+
+    def stored() -> tuple[dict[str, bytes], dict[str, object], dict[str, object]]:
+        with engine.connect() as connection:
+            rows = connection.execute(
+                select(orm.Node.id, orm.Node.document, orm.Node.localisation)
+            ).all()
+            templates = dict(
+                connection.execute(select(orm.DeviceType.name, orm.DeviceType.template)).all()
+            )
+        return {i: d for i, d, _ in rows}, {i: loc for i, _, loc in rows}, templates
+
+    documents, localisations, templates = stored()
+    leg = documents["elma-leg-l1"]
+    assert b'"uri":"nodes/elma-leg-l1/files/2"' in leg
+    config = alembic_config()
+    with engine.begin() as connection:
+        config.attributes["connection"] = connection
+        command.downgrade(config, "0011")
+    old_documents, old_localisations, _ = stored()
+    assert b'"uri":"/api/v1/nodes/elma-leg-l1/files/2"' in old_documents["elma-leg-l1"]
+    assert old_documents["elma-leg-l1"].replace(b"/api/v1/nodes/", b"nodes/") == leg
+    assert old_localisations["elma-leg-l1"]["representations"][0]["uri"].startswith("/api/v1/")
+    upgrade(engine)
+    assert stored() == (documents, localisations, templates)
+    engine.dispose()

@@ -192,7 +192,8 @@ export class Robot {
         this.joints.set(node.id, joints);
         const mesh = (loc.representations ?? []).find((r) => r.kind === "mesh");
         if (mesh) {
-          const gltf = await loader.loadAsync(mesh.uri);
+          // a node's file is named relative to the API's root; any other URL as it is
+          const gltf = await loader.loadAsync(new URL(mesh.uri, new URL(`${API}/`, location.href)).href);
           if (!current()) return;
           // each file turns its own z-up frame to y-up; here the world does that once
           gltf.scene.getObjectByName("Z-up")?.quaternion.identity();

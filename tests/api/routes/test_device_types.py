@@ -170,7 +170,7 @@ async def test_artefacts_register_fetch_release_and_resolve(client):
     meta = created.json()
     assert meta["sha256"] == sha256(content)
     assert meta["ref"] == f"perf://{name}/servo@1.0.0"
-    fetched = await client.get(meta["href"].removeprefix("/api/v1"))
+    fetched = await client.get("/" + meta["href"])  # relative to the API root
     assert fetched.content == content
     assert fetched.headers["etag"] == f'"{sha256(content)}"'
     resolved = await client.get("/resolve", params={"ref": meta["ref"]})

@@ -166,8 +166,8 @@ async def _store(client, node_id: str, index: int, mesh: trimesh.Trimesh, name: 
 async def test_meshes_with_the_same_file_name_stay_apart(client, seeded):
     await _store(client, "elma-leg-l1", 3, trimesh.creation.box(extents=(1, 1, 1)), "chassis-2.glb")
     await _store(client, "elma-leg-l2", 3, trimesh.creation.icosphere(radius=2.0), "chassis.glb")
-    await _point_mesh_at(client, "elma-leg-l1", "/api/v1/nodes/elma-leg-l1/files/3")
-    await _point_mesh_at(client, "elma-leg-l2", "/api/v1/nodes/elma-leg-l2/files/3")
+    await _point_mesh_at(client, "elma-leg-l1", "nodes/elma-leg-l1/files/3")
+    await _point_mesh_at(client, "elma-leg-l2", "nodes/elma-leg-l2/files/3")
     doc = pygltflib.GLTF2.load_from_bytes((await client.get("/robots/elma/scene.glb")).content)
     names = [m.name for m in doc.meshes]
     assert len(names) == len(set(names)) == 5
@@ -182,11 +182,11 @@ async def test_meshes_with_the_same_file_name_stay_apart(client, seeded):
 
 async def test_a_mesh_outside_the_robot_and_circular_poses_are_refused(client, seeded):
     await _store(client, "lab-store", 5, trimesh.creation.box(), "box.glb")
-    await _point_mesh_at(client, "elma-leg-l1", "/api/v1/nodes/lab-store/files/5")
+    await _point_mesh_at(client, "elma-leg-l1", "nodes/lab-store/files/5")
     outside = await client.get("/robots/elma/scene.glb")
     assert outside.status_code == 422
     assert "not part of robot" in outside.json()["detail"]
-    await _point_mesh_at(client, "elma-leg-l1", "/api/v1/nodes/elma-leg-l1/files/2")
+    await _point_mesh_at(client, "elma-leg-l1", "nodes/elma-leg-l1/files/2")
     head = (await client.get("/nodes/elma-head/lom/localisation")).json()
     head["pose"]["parent"] = "elma-leg-l1"
     assert (await client.put("/nodes/elma-head/lom/localisation", json=head)).status_code == 200
@@ -200,7 +200,7 @@ async def test_a_mesh_in_millimetres_is_drawn_in_metres(client, seeded):
     localisation = (await client.get("/nodes/elma-leg-l1/lom/localisation")).json()
     for rep in localisation["representations"]:
         if rep["kind"] == "mesh":
-            rep["uri"], rep["units"] = "/api/v1/nodes/elma-leg-l1/files/3", "mm"
+            rep["uri"], rep["units"] = "nodes/elma-leg-l1/files/3", "mm"
     assert (
         await client.put("/nodes/elma-leg-l1/lom/localisation", json=localisation)
     ).status_code == 200
