@@ -11,12 +11,12 @@ from rich.console import Console
 
 from api.cli_common import database, fail
 from lom.errors import LomError, from_validation
-from lom.routes import MAX_K
+from lom.routing.answers import MAX_K
 from storage.config import get_settings
 
 if TYPE_CHECKING:
     from lom.agents import AgentPublic, AgentTask
-    from lom.routes import Route
+    from lom.routing.answers import Route
 
 agent_app = typer.Typer(help="Send a searching agent into the network.", no_args_is_help=True)
 out = Console()
@@ -39,7 +39,7 @@ def route(
 ) -> None:
     """The least-difficulty route between two nodes, in words."""
     from lom.routing.search import Constraints
-    from storage import routes
+    from storage import route_search
     from storage.route_graph import RouteGraph
 
     kinds = frozenset(a.strip() for a in avoid.split(",") if a.strip())
@@ -47,7 +47,7 @@ def route(
         graphs = RouteGraph(opened, background=False)  # one search: no landmarks to wait for
         try:
             with opened.read() as session:
-                answer = routes.route(
+                answer = route_search.route(
                     session,
                     graphs,
                     start,

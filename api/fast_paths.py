@@ -185,7 +185,7 @@ class FastPaths:
             return await respond(services_of(request.app).documents, node_id, etags, part)
         if parts[1] != "files" or not _NODE_ID.fullmatch(node_id):
             return None
-        index = _number(parts[2], MAX_INDEX)
+        index = _path_int(parts[2], MAX_INDEX)
         if index is None:
             return None
         reads = services_of(request.app).file_reads
@@ -221,8 +221,8 @@ def _session_target(parts: list[str], leaf: str, length: int) -> tuple[str, int,
     if len(parts) != length or parts[1:4:2] != ["files", "sessions"] or parts[5] != leaf:
         return None
     node_id, sid = parts[0], parts[4]
-    index = _number(parts[2], MAX_INDEX)
-    n = _number(parts[6], _MAX_SLICE_NUMBER) if length == 7 else 0
+    index = _path_int(parts[2], MAX_INDEX)
+    n = _path_int(parts[6], _MAX_SLICE_NUMBER) if length == 7 else 0
     if index is None or n is None or not _NODE_ID.fullmatch(node_id):
         return None
     if not _SESSION_ID.fullmatch(sid):
@@ -248,7 +248,7 @@ def _plain_digits(text: str, most_digits: int) -> bool:
     return text.isascii() and text.isdigit() and len(text) <= most_digits
 
 
-def _number(text: str, most: int) -> int | None:
+def _path_int(text: str, most: int) -> int | None:
     """A path number as the routes declare it (0 to ``most``, ASCII digits), else None."""
     if not _plain_digits(text, 10):
         return None

@@ -27,6 +27,7 @@ from api.problems import ERRORS, problem
 from api.rate import RateLimiter
 from api.routes import (
     agents,
+    bundle,
     catalogue,
     device_types,
     experiments,
@@ -38,7 +39,6 @@ from api.routes import (
     routing,
     sims,
     tokens,
-    transfer,
     transfers,
     uploads,
     variables,
@@ -131,7 +131,7 @@ def create_app(
         experiments,
         features,
         device_types,
-        transfer,
+        bundle,
         catalogue,
         tokens,
     ):

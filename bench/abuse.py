@@ -127,7 +127,7 @@ def most_expensive(
     side: int, kinds: tuple[str, ...] = KINDS
 ) -> list[tuple[str, str, dict[str, Any]]]:
     """The dearest requests the schema allows, as (method, path, params or body)."""
-    from lom.routes import MAX_HOPS, MAX_K
+    from lom.routing.answers import MAX_HOPS, MAX_K
     from storage.config import Settings
 
     budget = Settings.model_fields["agent_max_budget"].default  # the most the server gives

@@ -171,7 +171,7 @@ class Walker:
 
 
 def _walk(db: str, stop: Any, moves: Any) -> None:
-    from models3d import elma
+    from models3d import elma_body
     from storage import variables
     from storage.config import Settings
     from storage.db import Database
@@ -180,7 +180,7 @@ def _walk(db: str, stop: Any, moves: Any) -> None:
     tick = 0
     next_at = time.monotonic()
     while not stop.is_set():
-        leg = elma.LEGS[tick % 6]
+        leg = elma_body.LEGS[tick % 6]
         phase = tick * 0.04 * 2 * math.pi / 2.4
         with database.write() as session:
             variables.report_outputs(

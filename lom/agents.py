@@ -34,7 +34,7 @@ from pydantic import Field, model_validator
 
 from lom.errors import OutOfTime
 from lom.features import TagId
-from lom.routes import Route, RouteLeg, walk
+from lom.routing.answers import Route, RouteLeg, walk
 from lom.routing.budget import Budget
 from lom.routing.steps import Place
 from lom.types import Model, NodeId, Slug, UtcDatetime

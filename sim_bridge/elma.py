@@ -19,8 +19,7 @@ from typing import Any, Final
 from lom.device_types import ArtefactExport, DeviceTypeExport, DeviceTypeVersionExport, State
 from lom.files import node_file_uri
 from lom.node import NodeCreate
-from models3d import elma as geometry
-from models3d import gltf
+from models3d import elma_body, gltf
 from models3d import meshes as solids
 
 HEAD: Final = "elma-head"
@@ -114,7 +113,7 @@ def meshes() -> dict[str, tuple[str, bytes]]:
     out = {HEAD: (MESH_NAMES["head"], glb("chassis", solids.chassis(), CHASSIS_COLOUR))}
     for side in ("l", "r"):
         data = glb(f"leg-{side}", solids.mounted_leg(side), LEG_COLOUR)
-        for leg in geometry.LEGS:
+        for leg in elma_body.LEGS:
             if leg[0] == side:
                 out[leg_id(leg)] = (MESH_NAMES[side], data)
     return out
@@ -342,7 +341,7 @@ def leg_blocks() -> list[dict[str, Any]]:
 
 def brain_control() -> dict[str, Any]:
     commands = []
-    for leg in geometry.LEGS:
+    for leg in elma_body.LEGS:
         s, target = leg.upper(), leg_id(leg)
         commands += [
             _nv(
@@ -361,7 +360,7 @@ def brain_control() -> dict[str, Any]:
             ),
         ]
     balance = []
-    for leg in geometry.LEGS:
+    for leg in elma_body.LEGS:
         s, target = leg.upper(), leg_id(leg)
         balance += [
             _nv(f"nviAlphaPos{s}", "in", "SNVT_angle_deg", f"Alpha of {s}"),
@@ -381,13 +380,13 @@ def brain_control() -> dict[str, Any]:
             f"Up-leg trigger to {leg.upper()}",
             [{"node": leg_id(leg), "nv": "nviLegTrigger"}],
         )
-        for leg in geometry.LEGS
+        for leg in elma_body.LEGS
     ]
     walk += [
         _nv(
             f"nviLegState{leg.upper()}", "in", "SNVT_count", f"Leg machines' state of {leg.upper()}"
         )
-        for leg in geometry.LEGS
+        for leg in elma_body.LEGS
     ]
     walk += [
         _nv(
@@ -395,14 +394,14 @@ def brain_control() -> dict[str, Any]:
             "out",
             "SNVT_count",
             "Sequence count",
-            [{"node": leg_id(leg), "nv": "nviSeqCount"} for leg in geometry.LEGS],
+            [{"node": leg_id(leg), "nv": "nviSeqCount"} for leg in elma_body.LEGS],
         ),
         _nv(
             "nvoHeartbeat",
             "out",
             "SNVT_count",
             "Heartbeat",
-            [{"node": leg_id(leg), "nv": "nviHeartbeat"} for leg in geometry.LEGS],
+            [{"node": leg_id(leg), "nv": "nviHeartbeat"} for leg in elma_body.LEGS],
         ),
         _nv("nviWalk", "in", "SNVT_switch", "Walk on or off"),
         _nv("nviGait", "in", "SNVT_count", "Gait: 0 tripod, 1 pair, 2 single"),
@@ -433,7 +432,7 @@ def brain_control() -> dict[str, Any]:
 
 
 def brain_blocks() -> list[dict[str, Any]]:
-    legs = [leg.upper() for leg in geometry.LEGS]
+    legs = [leg.upper() for leg in elma_body.LEGS]
     return [
         {
             "name": "alphaBalance",
@@ -589,9 +588,9 @@ def nodes(shas: dict[str, str]) -> list[NodeCreate]:
         }
     )
     legs = []
-    for leg in geometry.LEGS:
-        w, x, y, z = geometry.hip_quaternion(leg)
-        tx, ty, tz = geometry.hip_translation(leg)
+    for leg in elma_body.LEGS:
+        w, x, y, z = elma_body.hip_quaternion(leg)
+        tx, ty, tz = elma_body.hip_translation(leg)
         legs.append(
             NodeCreate.model_validate(
                 {

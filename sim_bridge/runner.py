@@ -656,7 +656,7 @@ class Runs:
     # -- rows ------------------------------------------------------------------------------
 
     def _row(self, run_id: str) -> orm.SimRunRow:
-        n = _number(run_id)
+        n = _run_number(run_id)
         with self.database.read() as session:
             row = session.get(orm.SimRunRow, n) if n is not None else None
             if row is None:
@@ -1010,7 +1010,7 @@ class _NoAnswer(Exception):
     """No process answered a forwarded call in time."""
 
 
-def _number(run_id: str) -> int | None:
+def _run_number(run_id: str) -> int | None:
     head, _, tail = run_id.partition("-")
     return (
         int(tail)

@@ -6,9 +6,9 @@ import json
 
 from sqlalchemy.orm import Session
 
+from lom.bundle import Bundle, ImportReport
 from lom.errors import Invalid
 from lom.node import NodeCreate
-from lom.transfer import Bundle, ImportReport
 from models3d.validate import inspect_mesh
 from sim_bridge import elma, laboratory
 from storage import bundle, files, nodes

@@ -24,13 +24,13 @@ from sqlalchemy.orm import Session
 
 from lom import rules
 from lom.access import SYSTEM
+from lom.bundle import ImportReport
 from lom.control import NvRef
 from lom.device_types import DeviceTypeExport
 from lom.errors import Duplicate, Issue, Loc, LomError, UnresolvedReference
 from lom.features import Tag
 from lom.node import SERVER_FIELDS, NodeCreate, NodePublic
 from lom.performance import VirtualReference
-from lom.transfer import ImportReport
 from storage import adjacency, nodes, orm, registry, rows
 from storage.db import Database
 from storage.types import utcnow

@@ -16,10 +16,10 @@ from typing import Any
 import simdjson
 from pydantic import TypeAdapter, ValidationError
 
+from lom.bundle import MAX_IMPORT_NODES
 from lom.device_types import DeviceTypeExport
 from lom.errors import Invalid, LimitExceeded, Malformed, from_validation
 from lom.node import NodeCreate
-from lom.transfer import MAX_IMPORT_NODES
 
 TOP_LEVEL = frozenset({"device_types", "nodes"})
 _DEVICE_TYPES = TypeAdapter(list[DeviceTypeExport])

@@ -17,16 +17,13 @@ from datetime import datetime
 from typing import Any, cast
 
 import orjson
-from pydantic import TypeAdapter
 from sqlalchemy import Table, bindparam, select, update
 from sqlalchemy.orm import Session
 
 from lom import snvt
 from lom.errors import NotFound, PreconditionFailed
 from storage import nodes, orm, rows
-
-_WHEN = TypeAdapter(datetime)
-
+from storage.types import json_datetime
 
 _NODES = cast(Table, orm.Node.__table__)
 _VARIABLES = cast(Table, orm.NetworkVariable.__table__)
@@ -60,7 +57,7 @@ def write_values(
     """Set ``values[node][variable]`` (inputs or outputs) as of ``at``; the nodes' new ETags."""
     if not values:
         return {}
-    stamp = _WHEN.dump_python(at, mode="json")
+    stamp = json_datetime(at)
     # locked in id order, as every writer of several nodes must, so two never deadlock
     found = session.execute(_LOCK, {"ids": list(values)}).all()
     if len(found) != len(values):

@@ -16,7 +16,6 @@ from datetime import datetime
 from typing import Any
 
 import orjson
-from pydantic import TypeAdapter
 from sqlalchemy import (
     ColumnElement,
     Row,
@@ -62,10 +61,9 @@ from lom.node import (
 from lom.pages import decode_cursor, decode_int_cursor, encode_cursor
 from lom.types import Model
 from storage import adjacency, events, orm, registry, rows, tokens
-from storage.types import utcnow
+from storage.types import json_datetime, utcnow
 
 ANY = "*"
-_DATETIME = TypeAdapter(datetime)
 
 
 @dataclass(frozen=True, slots=True)
@@ -1020,7 +1018,7 @@ def _stamped_control(control: ControlModel, names: set[str], now: datetime) -> C
 
 
 def _iso(value: datetime | None) -> str | None:
-    return None if value is None else str(_DATETIME.dump_python(value, mode="json"))
+    return None if value is None else json_datetime(value)
 
 
 def lock_for_write(session: Session, node_id: str, if_match: frozenset[str] | None) -> Stored:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any
 
+from pydantic import TypeAdapter
 from sqlalchemy import JSON, DateTime, Dialect, LargeBinary
 from sqlalchemy.dialects.postgresql import BYTEA, JSONB
 from sqlalchemy.types import TypeDecorator
@@ -38,3 +39,11 @@ class UTCDateTime(TypeDecorator[datetime]):
 
 def utcnow() -> datetime:
     return datetime.now(UTC)
+
+
+_DATETIME = TypeAdapter(datetime)
+
+
+def json_datetime(value: datetime) -> str:
+    """``value`` as a stored document writes it (pydantic's JSON form)."""
+    return str(_DATETIME.dump_python(value, mode="json"))

@@ -10,11 +10,11 @@ from api.auth import READ, CallerDep, require_nodes
 from api.deps import DatabaseDep, RouteGraphDep, SessionDep, SettingsDep
 from api.lane import run_costly
 from api.routes import resource_router
-from lom.routes import MAX_HOPS, MAX_K, RouteAnswer, RouteGraphPublic
+from lom.routing.answers import MAX_HOPS, MAX_K, RouteAnswer, RouteGraphPublic
 from lom.routing.budget import Budget
 from lom.routing.search import Constraints
 from lom.types import NodeId
-from storage import routes
+from storage import route_search
 from storage.config import Settings
 
 router = resource_router(prefix="/routes", tags=["routes"])
@@ -85,7 +85,7 @@ async def find_route(
         budget.check()  # it may have waited out its time, or its client, in the queue
         with database.read() as session:
             require_nodes(session, caller, {"from": start, "to": end})
-            return routes.route(
+            return route_search.route(
                 session, graphs, start, end, constraints, k=k, reach=caller.reach, budget=budget
             )
 

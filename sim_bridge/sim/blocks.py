@@ -11,7 +11,7 @@ architecture, each with its own time constant.  Times are in ticks.
 
 from __future__ import annotations
 
-from models3d import elma as geometry
+from models3d import elma_body
 
 CONTACT_TOLERANCE_M = 0.002
 """A foot within 2 mm of the ground counts as on it."""
@@ -77,11 +77,11 @@ class GroundContact:
     __slots__ = ("threshold_deg",)
 
     def __init__(self, leg: str, stand_beta_deg: float) -> None:
-        ground = float(geometry.foot_position(leg, 0.0, stand_beta_deg)[2])
+        ground = float(elma_body.foot_position(leg, 0.0, stand_beta_deg)[2])
         low, high = stand_beta_deg, stand_beta_deg + 90.0
         for _ in range(60):  # bisection: the foot's height rises with beta
             mid = (low + high) / 2
-            if float(geometry.foot_position(leg, 0.0, mid)[2]) - ground > CONTACT_TOLERANCE_M:
+            if float(elma_body.foot_position(leg, 0.0, mid)[2]) - ground > CONTACT_TOLERANCE_M:
                 high = mid
             else:
                 low = mid

@@ -1,6 +1,6 @@
 """Forward kinematics of the feet in plain floats: the simulation poses six legs every tick.
 
-``models3d.elma.foot_position`` composes ``(4, 4)`` matrices with numpy, some
+``models3d.elma_body.foot_position`` composes ``(4, 4)`` matrices with numpy, some
 20 µs a call; this closed form of the same chain,
 ``T_body_hip @ Rz(alpha) @ Ry(beta) @ mount @ FOOT_POINT``, costs a few
 trigonometric calls and agrees with it to rounding (tested).
@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from models3d import elma as geometry
+from models3d import elma_body
 
 
 class FootKinematics:
@@ -21,8 +21,8 @@ class FootKinematics:
     __slots__ = ("_q", "_r", "_t")
 
     def __init__(self, leg: str) -> None:
-        hip = geometry.hip_matrix(leg)
-        point = geometry.mount(geometry.side(leg)) @ np.array([*geometry.FOOT_POINT, 1.0])
+        hip = elma_body.hip_matrix(leg)
+        point = elma_body.mount(elma_body.side(leg)) @ np.array([*elma_body.FOOT_POINT, 1.0])
         self._q = tuple(float(v) for v in point[:3])
         self._r = tuple(tuple(float(v) for v in row) for row in hip[:3, :3])
         self._t = tuple(float(v) for v in hip[:3, 3])

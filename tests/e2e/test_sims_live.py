@@ -8,7 +8,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
-from models3d import elma as geometry
+from models3d import elma_body
 
 pytestmark = pytest.mark.e2e
 
@@ -56,7 +56,7 @@ def test_a_running_simulation_streams_poses_that_match_the_kinematics(api):
             poses += 1
             times.append(data["t"])
             for leg in data["legs"]:
-                expected = geometry.foot_position(leg["leg"], leg["alpha"], leg["beta"])
+                expected = elma_body.foot_position(leg["leg"], leg["alpha"], leg["beta"])
                 assert leg["foot"] == pytest.approx(list(expected), abs=1e-9)
         elif kind == "nv":
             nv_seen = True

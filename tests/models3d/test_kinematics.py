@@ -8,37 +8,39 @@ import pytest
 
 from lom.errors import Invalid
 from lom.localisation import Joint
-from models3d import elma, kinematics
+from models3d import elma_body, kinematics
 
 ALPHA = Joint(name="alpha", axis="z", min_deg=-35, max_deg=35, variable="nvoAlphaPos")
 BETA = Joint(name="beta", axis="y", min_deg=-40, max_deg=40)
 
 
-@pytest.mark.parametrize("leg", elma.LEGS)
+@pytest.mark.parametrize("leg", elma_body.LEGS)
 def test_positive_alpha_swings_forward_and_positive_beta_lifts(leg):
-    rest = elma.foot_position(leg, 0, 0)
-    assert elma.foot_position(leg, 20, 0)[0] > rest[0]
-    assert elma.foot_position(leg, -20, 0)[0] < rest[0]
-    assert elma.foot_position(leg, 0, 20)[2] > rest[2]
-    assert elma.foot_position(leg, 0, -20)[2] < rest[2]
+    rest = elma_body.foot_position(leg, 0, 0)
+    assert elma_body.foot_position(leg, 20, 0)[0] > rest[0]
+    assert elma_body.foot_position(leg, -20, 0)[0] < rest[0]
+    assert elma_body.foot_position(leg, 0, 20)[2] > rest[2]
+    assert elma_body.foot_position(leg, 0, -20)[2] < rest[2]
     assert math.copysign(1, rest[1]) == (1 if leg[0] == "l" else -1)
 
 
-@pytest.mark.parametrize("leg", elma.LEGS)
+@pytest.mark.parametrize("leg", elma_body.LEGS)
 def test_the_foot_circles_the_hip_at_its_reach(leg):
-    hip = np.array(elma.hip_translation(leg))
-    reach = math.hypot(elma.FOOT_POINT[0], elma.FOOT_POINT[2])
+    hip = np.array(elma_body.hip_translation(leg))
+    reach = math.hypot(elma_body.FOOT_POINT[0], elma_body.FOOT_POINT[2])
     for alpha, beta in itertools.product((-35, 0, 17.5, 35), (-40, 0, 40)):
-        foot = elma.foot_position(leg, alpha, beta)
+        foot = elma_body.foot_position(leg, alpha, beta)
         assert np.linalg.norm(foot - hip) == pytest.approx(reach, abs=1e-9)
 
 
 def test_the_formula_is_hip_then_alpha_then_beta():
-    for leg in elma.LEGS:
+    for leg in elma_body.LEGS:
         expected = (
-            elma.hip_matrix(leg) @ kinematics.rotation("z", 12.0) @ kinematics.rotation("y", -7.0)
+            elma_body.hip_matrix(leg)
+            @ kinematics.rotation("z", 12.0)
+            @ kinematics.rotation("y", -7.0)
         )
-        assert np.allclose(elma.leg_transform(leg, 12.0, -7.0), expected, atol=1e-12)
+        assert np.allclose(elma_body.leg_transform(leg, 12.0, -7.0), expected, atol=1e-12)
         assert np.allclose(
             kinematics.joint_matrix([ALPHA, BETA], {"alpha": 12.0, "beta": -7.0}),
             kinematics.rotation("z", 12.0) @ kinematics.rotation("y", -7.0),

@@ -5,7 +5,7 @@ import itertools
 import numpy as np
 import pytest
 
-from models3d import elma, meshes
+from models3d import elma_body, meshes
 
 
 @pytest.mark.parametrize("build", [meshes.chassis, meshes.leg])
@@ -19,31 +19,33 @@ def test_each_model_is_one_watertight_solid(build):
 
 def test_the_chassis_carries_head_body_and_eight_brackets():
     bounds = meshes.chassis().bounds
-    assert bounds[0][0] == pytest.approx(-elma.BODY_LENGTH / 2)
-    front = elma.BODY_LENGTH / 2 + elma.HEAD_GAP + elma.HEAD_LENGTH
+    assert bounds[0][0] == pytest.approx(-elma_body.BODY_LENGTH / 2)
+    front = elma_body.BODY_LENGTH / 2 + elma_body.HEAD_GAP + elma_body.HEAD_LENGTH
     assert bounds[1][0] == pytest.approx(front)
-    assert bounds[1][1] == pytest.approx(elma.BODY_WIDTH / 2 + elma.BRACKET_REACH)
-    assert len(elma.bracket_positions()) == 8
+    assert bounds[1][1] == pytest.approx(elma_body.BODY_WIDTH / 2 + elma_body.BRACKET_REACH)
+    assert len(elma_body.bracket_positions()) == 8
     # every hip lies between two brackets of its side
-    for leg in elma.LEGS:
-        x, y, _ = elma.hip_translation(leg)
-        same_side = sorted(bx for bx, by, _ in elma.bracket_positions() if by * y > 0)
+    for leg in elma_body.LEGS:
+        x, y, _ = elma_body.hip_translation(leg)
+        same_side = sorted(bx for bx, by, _ in elma_body.bracket_positions() if by * y > 0)
         assert any(a < x < b for a, b in itertools.pairwise(same_side))
 
 
 def test_the_leg_reaches_its_foot_point():
     mesh = meshes.leg()
     lowest = mesh.vertices[np.argmin(mesh.vertices[:, 2])]
-    assert lowest[2] == pytest.approx(elma.FOOT_POINT[2], abs=1e-6)
-    assert lowest[0] == pytest.approx(elma.FOOT_POINT[0], abs=1e-6)
-    assert mesh.bounds[1][0] == pytest.approx(elma.UPPER_LENGTH + elma.FOOT_RADIUS, abs=1e-3)
+    assert lowest[2] == pytest.approx(elma_body.FOOT_POINT[2], abs=1e-6)
+    assert lowest[0] == pytest.approx(elma_body.FOOT_POINT[0], abs=1e-6)
+    assert mesh.bounds[1][0] == pytest.approx(
+        elma_body.UPPER_LENGTH + elma_body.FOOT_RADIUS, abs=1e-3
+    )
 
 
 @pytest.mark.parametrize("side", ["l", "r"])
 def test_a_mounted_leg_hangs_down_in_the_body(side):
     leg = "l2" if side == "l" else "r2"
     placed = meshes.mounted_leg(side).copy()
-    placed.apply_transform(elma.hip_matrix(leg))
+    placed.apply_transform(elma_body.hip_matrix(leg))
     centre = placed.bounds.mean(axis=0)
     assert np.sign(centre[1]) == (1 if side == "l" else -1)  # outward
-    assert placed.bounds[0][2] == pytest.approx(elma.FOOT_POINT[2], abs=1e-6)  # down
+    assert placed.bounds[0][2] == pytest.approx(elma_body.FOOT_POINT[2], abs=1e-6)  # down

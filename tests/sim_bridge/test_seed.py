@@ -5,7 +5,7 @@ import json
 import pytest
 from sqlalchemy import select
 
-from models3d import elma as geometry
+from models3d import elma_body
 from sim_bridge.seed import seed
 from storage import nodes, orm, rows
 
@@ -38,7 +38,7 @@ async def test_seed_writes_the_robot_and_the_lab_once(database, app, seeded):
 
 
 async def test_each_leg_has_the_variables_the_simulation_drives(client, seeded):
-    for leg in geometry.LEGS:
+    for leg in elma_body.LEGS:
         names = {v["name"] for v in (await client.get(f"/nodes/elma-leg-{leg}/nv")).json()["items"]}
         assert names >= LEG_VARIABLES
         perf = (await client.get(f"/nodes/elma-leg-{leg}/lom/performance")).json()
@@ -46,13 +46,13 @@ async def test_each_leg_has_the_variables_the_simulation_drives(client, seeded):
         assert resolved.json()["sha256"] == perf["reference"]["sha256"]
         pose = (await client.get(f"/nodes/elma-leg-{leg}/lom/localisation")).json()["pose"]
         assert pose["parent"] == "elma-head"
-        assert tuple(pose["translation"]) == pytest.approx(geometry.hip_translation(leg))
+        assert tuple(pose["translation"]) == pytest.approx(elma_body.hip_translation(leg))
 
 
 async def test_brain_commands_reach_every_leg(client, seeded):
     head = (await client.get("/nodes/elma-head/nv")).json()["items"]
     targets = {c["node"] for v in head for c in v["connections"]}
-    assert targets == {f"elma-leg-{leg}" for leg in geometry.LEGS}
+    assert targets == {f"elma-leg-{leg}" for leg in elma_body.LEGS}
     assert len(head) <= 63
 
 
@@ -95,7 +95,7 @@ async def test_each_elma_node_holds_its_mesh_and_the_legs_their_joints(client, s
         ("beta", "y", 40.0),
     ]
     checked = set()
-    for node_id in ["elma-head", *(f"elma-leg-{leg}" for leg in geometry.LEGS)]:
+    for node_id in ["elma-head", *(f"elma-leg-{leg}" for leg in elma_body.LEGS)]:
         localisation = (await client.get(f"/nodes/{node_id}/lom/localisation")).json()
         (mesh,) = [r for r in localisation["representations"] if r["kind"] == "mesh"]
         got = await client.get(mesh["uri"].removeprefix("/api/v1"))

@@ -8,11 +8,11 @@ from sqlalchemy import select
 
 from lom.access import SYSTEM
 from lom.adjacency import MAX_DIFFICULTY
+from lom.bundle import Bundle
 from lom.errors import Invalid
 from lom.node import NodeCreate
 from lom.routing.search import Constraints
-from lom.transfer import Bundle
-from storage import adjacency, bundle, nodes, orm, routes, variables
+from storage import adjacency, bundle, nodes, orm, route_search, variables
 from storage.bundle_reader import read_bundle
 from storage.route_graph import RouteGraph
 
@@ -146,7 +146,7 @@ def test_the_largest_difficulties_add_up_without_overflow(database, session):
         )
     graphs = RouteGraph(database, landmarks=0, background=False)
     try:
-        found = routes.route(session, graphs, "c0", "c3", Constraints())
+        found = route_search.route(session, graphs, "c0", "c3", Constraints())
     finally:
         graphs.close()
     assert found.cost == 3 * MAX_DIFFICULTY

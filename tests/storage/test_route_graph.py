@@ -8,12 +8,12 @@ import pytest
 from sqlalchemy import update
 
 from lom.access import SYSTEM
+from lom.bundle import Bundle
 from lom.errors import Cancelled, NoRoute, OverBudget
 from lom.node import NodeCreate
 from lom.routing.budget import UNLIMITED, Budget
 from lom.routing.search import Constraints
-from lom.transfer import Bundle
-from storage import bundle, nodes, orm, routes
+from storage import bundle, nodes, orm, route_search
 from storage.route_graph import RouteGraph
 
 LINE = [f"p{i}" for i in range(12)]
@@ -42,7 +42,7 @@ def graphs(database):
 
 
 def cost(session, graphs, a, b, **constraints):
-    return routes.route(session, graphs, a, b, Constraints(**constraints)).cost
+    return route_search.route(session, graphs, a, b, Constraints(**constraints)).cost
 
 
 def wait_for(graphs, session, ready, seconds=30.0):
@@ -136,10 +136,10 @@ def test_many_new_edges_on_one_node_grow_its_run(session, graphs, line):
 
 def test_a_route_over_its_budget_is_refused_and_the_graph_stays_usable(session, graphs, line):
     needed = Budget(UNLIMITED, None)
-    routes.route(session, graphs, "p0", "p11", Constraints(), k=3, budget=needed)
+    route_search.route(session, graphs, "p0", "p11", Constraints(), k=3, budget=needed)
     short = Budget(needed.used - 1, None, work_setting="LOM_ROUTE_MAX_WORK", lower=("k",))
     with pytest.raises(OverBudget) as refused:
-        routes.route(session, graphs, "p0", "p11", Constraints(), k=3, budget=short)
+        route_search.route(session, graphs, "p0", "p11", Constraints(), k=3, budget=short)
     assert refused.value.extra["limit"] == "LOM_ROUTE_MAX_WORK"
     assert cost(session, graphs, "p0", "p11") == 11.0
 
@@ -147,12 +147,12 @@ def test_a_route_over_its_budget_is_refused_and_the_graph_stays_usable(session, 
 def test_the_searches_explaining_no_route_spend_from_the_same_budget(session, graphs, line):
     explained = Budget(UNLIMITED, None)
     with pytest.raises(NoRoute):
-        routes.route(session, graphs, "p0", "p11", Constraints(max_hops=3), budget=explained)
+        route_search.route(session, graphs, "p0", "p11", Constraints(max_hops=3), budget=explained)
     searched = Budget(UNLIMITED, None)
-    routes.route(session, graphs, "p0", "p3", Constraints(max_hops=3), budget=searched)
+    route_search.route(session, graphs, "p0", "p3", Constraints(max_hops=3), budget=searched)
     assert explained.used > searched.used
     with pytest.raises(OverBudget):
-        routes.route(
+        route_search.route(
             session,
             graphs,
             "p0",
@@ -178,7 +178,7 @@ def test_a_cancelled_search_stops_waiting_for_the_graph(database, session, graph
         budget = Budget(UNLIMITED, None)
         threading.Timer(0.1, budget.cancel).start()
         with pytest.raises(Cancelled):
-            routes.route(session, graphs, "p0", "p11", Constraints(), budget=budget)
+            route_search.route(session, graphs, "p0", "p11", Constraints(), budget=budget)
         assert holder.is_alive()  # it gave up while the graph was still held
     finally:
         release.set()

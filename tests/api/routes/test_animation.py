@@ -9,7 +9,7 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
-from models3d import elma
+from models3d import elma_body
 from sim_bridge.seed import seed
 from tests.factories import problem_fields
 from tests.gltf_validator import assert_valid
@@ -81,14 +81,18 @@ async def test_a_recorded_walk_replays_exactly(client, seeded):
         assert times == pytest.approx([k * 0.04 for k in range(TICKS)], abs=1e-6)  # from 0
         for k, sample in enumerate(s for s in walk() if s["node"] == name):
             hip = _matrix(moves[k], turns[k]) @ _matrix((0, 0, 0), lifts[k])
-            foot = hip @ elma.mount(elma.side(leg)) @ np.array([*elma.FOOT_POINT, 1.0])
-            expected = elma.foot_position(leg, sample["joints"]["alpha"], sample["joints"]["beta"])
+            foot = (
+                hip @ elma_body.mount(elma_body.side(leg)) @ np.array([*elma_body.FOOT_POINT, 1.0])
+            )
+            expected = elma_body.foot_position(
+                leg, sample["joints"]["alpha"], sample["joints"]["beta"]
+            )
             assert np.allclose(foot[:3], expected, atol=1e-6)
         # one axis a node: the viewer's slerp between two samples is linear in the angle
         q0, q1 = turns[0], turns[1]
         half = trimesh.transformations.quaternion_slerp((q0[3], *q0[:3]), (q1[3], *q1[:3]), 0.5)
         a0, a1 = [s["joints"]["alpha"] for s in walk() if s["node"] == name][:2]
-        mid = elma.hip_matrix(leg) @ trimesh.transformations.rotation_matrix(
+        mid = elma_body.hip_matrix(leg) @ trimesh.transformations.rotation_matrix(
             math.radians((a0 + a1) / 2), (0, 0, 1)
         )
         halfway = trimesh.transformations.quaternion_matrix(half)[:3, :3]
@@ -147,11 +151,11 @@ async def test_a_leg_first_sampled_later_starts_neutral_and_float32_instants_mer
     doc = pygltflib.GLTF2.load_from_bytes(got.content)
     times, turns = _sampled(doc, got.content, "elma-leg-r2", "rotation")
     assert times == pytest.approx([0.0, 1.0])
-    neutral = gltf_rotation(elma.hip_matrix("r2"))
+    neutral = gltf_rotation(elma_body.hip_matrix("r2"))
     assert np.allclose(turns[0], neutral, atol=1e-6)  # at rest until its first sample
     l1_times, l1_turns = _sampled(doc, got.content, "elma-leg-l1", "rotation")
     assert l1_times == [0.0, 20000.0]
-    later = gltf_rotation(elma.leg_transform("l1", 12.0, 0.0))  # the later of the two wins
+    later = gltf_rotation(elma_body.leg_transform("l1", 12.0, 0.0))  # the later of the two wins
     assert np.allclose(l1_turns[1], later, atol=1e-6)
 
 

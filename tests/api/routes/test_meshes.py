@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from lom.access import Scope
-from models3d import elma, kinematics
+from models3d import elma_body, kinematics
 from sim_bridge.seed import seed
 from storage import variables
 from tests.conftest import api_client, make_token
@@ -16,7 +16,7 @@ from tests.factories import problem_fields
 from tests.gltf_validator import assert_valid
 
 pytestmark = pytest.mark.anyio
-LEG_NODES = [f"elma-leg-{leg}" for leg in elma.LEGS]
+LEG_NODES = [f"elma-leg-{leg}" for leg in elma_body.LEGS]
 
 
 @pytest.fixture
@@ -58,8 +58,8 @@ async def test_the_scene_is_the_chassis_with_six_legs_at_their_current_poses(
     assert doc.nodes[root].children == [names.index("elma-head")]
     assert sorted(names[i] for i in head.children) == LEG_NODES
     angles = {"l1": (20.0, 10.0), "r3": (-30.0, -5.0)}
-    for leg, name in zip(elma.LEGS, LEG_NODES, strict=True):
-        expected = elma.leg_transform(leg, *angles.get(leg, (0.0, 0.0)))
+    for leg, name in zip(elma_body.LEGS, LEG_NODES, strict=True):
+        expected = elma_body.leg_transform(leg, *angles.get(leg, (0.0, 0.0)))
         assert np.allclose(_local(doc.nodes[names.index(name)]), expected, atol=1e-9)
     assert len(doc.meshes) == 3  # chassis, left leg, right leg: the vertices are not baked
 
@@ -98,7 +98,7 @@ async def test_other_formats(client, database, seeded, file_format):
         assert_valid(got.content, ".gltf")
         return
     mesh = trimesh.load(io.BytesIO(got.content), file_type=file_format)
-    foot = elma.foot_position("l1", 35.0, 40.0)
+    foot = elma_body.foot_position("l1", 35.0, 40.0)
     assert np.min(np.linalg.norm(mesh.vertices - foot, axis=1)) < 1e-5  # baked in
 
 

@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from lom.access import Scope
-from models3d import elma as geometry
+from models3d import elma_body
 from sim_bridge.seed import seed
 from tests.conftest import api_client, make_token, socket_answer, socket_close_code
 from tests.factories import problem_fields
@@ -43,7 +43,7 @@ async def test_a_stepped_run_poses_the_legs_in_their_localisation_models(client,
     for leg in state["legs"]:
         # the stream's and the state's feet are the kinematics of their angles
         assert leg["foot"] == pytest.approx(
-            list(geometry.foot_position(leg["leg"], leg["alpha"], leg["beta"])), abs=1e-9
+            list(elma_body.foot_position(leg["leg"], leg["alpha"], leg["beta"])), abs=1e-9
         )
         stored = (await client.get(f"/nodes/{leg['node']}/nv/nvoAlphaPos")).json()["value"]
         assert stored == pytest.approx(leg["alpha"], abs=0.01)  # SNVT_angle_deg's steps

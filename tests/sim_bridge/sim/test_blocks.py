@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from models3d import elma as geometry
+from models3d import elma_body
 from sim_bridge.sim.blocks import CONTACT_TOLERANCE_M, GroundContact, Inhibitor, Servo, Suppressor
 
 DT = 0.01
@@ -32,8 +32,8 @@ def test_a_servo_command_is_held_to_its_limit():
 
 def test_ground_contact_is_the_foot_within_tolerance_of_the_ground():
     sensor = GroundContact("l1", 0.0)
-    ground = geometry.foot_position("l1", 0, 0)[2]
-    lift = geometry.foot_position("l1", 0, sensor.threshold_deg)[2] - ground
+    ground = elma_body.foot_position("l1", 0, 0)[2]
+    lift = elma_body.foot_position("l1", 0, sensor.threshold_deg)[2] - ground
     assert lift == pytest.approx(CONTACT_TOLERANCE_M, abs=1e-9)
     assert sensor.contact(20.0, 0.0)
     assert sensor.contact(-20.0, sensor.threshold_deg)

@@ -14,7 +14,7 @@ from api.openapi import component
 from api.responses import streamed
 from api.routes import resource_router
 from lom.access import Scope, Spanning
-from lom.transfer import Bundle, ImportReport
+from lom.bundle import Bundle, ImportReport
 from storage import bundle
 from storage.bundle_reader import read_bundle
 

@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from lom.access import Reach
 from lom.adjacency import EDGE_KINDS
 from lom.errors import Invalid, Issue, NoRoute, NotFound
-from lom.routes import Route, RouteAnswer, RouteLeg, walk
+from lom.routing.answers import Route, RouteAnswer, RouteLeg, walk
 from lom.routing.budget import Budget
 from lom.routing.graph import Arc
 from lom.routing.search import Constraints, Router
