@@ -220,10 +220,10 @@ class _Stream:
     def _replacement(self, i: int, node: NodeCreate, stored: nodes.Stored) -> _Replacement:
         """A node that replaces a stored one, as :func:`storage.nodes.save` prepares it."""
         old = orjson.loads(stored.document)
-        if node.device_type == old["device_type"] and node.device_type_version is None:
-            node = node.model_copy(update={"device_type_version": old["device_type_version"]})
         try:
-            node, limit = nodes.pin_device_type(self.session, node, find=self._find_type)
+            node, limit = nodes.pin_device_type(
+                self.session, nodes.kept_version(old, node), find=self._find_type
+            )
             rules.check_node(node, nv_limit=limit)
         except LomError as exc:
             raise exc.at(("nodes", i)) from exc

@@ -98,7 +98,7 @@ def parsed(documents: list[dict[str, Any]]) -> list[NodeCreate]:
 @pytest.fixture
 def frozen(monkeypatch: pytest.MonkeyPatch) -> datetime:
     """One clock for both ways of writing, so that what they stamp can be compared."""
-    for module in (nodes, bundle):
+    for module in (nodes.write, bundle):
         monkeypatch.setattr(module, "utcnow", lambda: NOW)
     return NOW
 
