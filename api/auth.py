@@ -39,10 +39,10 @@ from api.rate import RateLimiter, SharedRate, extra_cost
 from lom.access import Act, Principal, RobotRef, allows
 from lom.access import Scope as Grant
 from lom.errors import Forbidden, LomError, RateLimited, Unauthenticated
-from sim_bridge.runner import no_run
 from storage import nodes
 from storage.config import Settings
 from storage.quotas import anonymous_key
+from storage.sim_runs import no_run
 
 bearer = HTTPBearer(
     auto_error=False,

@@ -81,6 +81,7 @@ def prepare(db: Path, robots: int) -> dict[str, str]:
 def persisting(db: Path, seconds: float) -> float:
     """The bridge at speed max over SQLite: simulated seconds per wall second."""
     from lom.sims import SimCreate
+    from sim_bridge.forwarding import RunOp
     from sim_bridge.runner import Runs
     from storage.config import Settings
     from storage.db import Database
@@ -97,9 +98,9 @@ def persisting(db: Path, seconds: float) -> float:
         try:
             run = await runs.create(SimCreate(robot="elma"))
             started = time.monotonic()
-            await runs.call(run.id, "start", {"speed": None})  # None: as fast as it goes
+            await runs.call(run.id, RunOp.start, {"speed": None})  # None: as fast as it goes
             await asyncio.sleep(seconds)
-            stopped = await runs.call(run.id, "stop")
+            stopped = await runs.call(run.id, RunOp.stop)
             return float(stopped["sim_time_s"]) / (time.monotonic() - started)
         finally:
             await runs.aclose()

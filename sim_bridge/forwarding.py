@@ -12,6 +12,7 @@ with that key answers from the log and does not do the op again.
 
 from __future__ import annotations
 
+from enum import StrEnum
 from typing import Any
 
 from lom import errors
@@ -19,8 +20,21 @@ from lom.errors import Issue, LomError, Unavailable
 
 CONTROL = "control/"
 REPLY = "reply/"
-OPS = frozenset({"start", "pause", "stop", "step", "delete", "bandwidth"})
-KEYED = frozenset({"start", "pause", "stop", "step"})
+
+
+class RunOp(StrEnum):
+    """What a caller may ask of a run; forwarded as the control entry's kind."""
+
+    start = "start"
+    pause = "pause"
+    stop = "stop"
+    step = "step"
+    delete = "delete"
+    bandwidth = "bandwidth"
+
+
+OPS = frozenset(RunOp)
+KEYED = frozenset({RunOp.start, RunOp.pause, RunOp.stop, RunOp.step})
 """The ops answered once per key: a repeat gets the stored answer."""
 
 

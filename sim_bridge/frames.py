@@ -17,12 +17,11 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import update
 from sqlalchemy.orm import Session
 
 from sim_bridge.sim.codec import Scalar
 from sim_bridge.sim_run import SimRun
-from storage import events, live, orm, pose_log
+from storage import events, live, pose_log, sim_runs
 from storage.types import utcnow
 
 
@@ -53,21 +52,6 @@ class FrameCounts:
             }
 
 
-class Fenced(Exception):
-    """A run's row names another leader: this process lost the run without knowing."""
-
-
-def fenced_update(session: Session, run: SimRun, leader: str, values: dict[str, Any]) -> None:
-    done = session.execute(
-        update(orm.SimRunRow)
-        .where(orm.SimRunRow.n == run.n, orm.SimRunRow.leader == leader)
-        .values(**values)
-        .execution_options(synchronize_session=False)
-    )
-    if done.rowcount != 1:  # type: ignore[attr-defined]
-        raise Fenced(run.id)
-
-
 @dataclass(slots=True)
 class Batch:
     """One run's share of a frame's transaction."""
@@ -86,7 +70,7 @@ class Batch:
         values: dict[str, Any] = {"public": self.public, "updated_at": utcnow()}
         if self.checkpoint is not None:
             values["checkpoint"] = self.checkpoint
-        fenced_update(session, run, leader, values)  # first: a lost run writes nothing
+        sim_runs.fenced_update(session, run.n, leader, values)  # first: a lost run writes nothing
         live.write_values(session, self.changed, utcnow())
         pose_log.append(session, run.robot, self.samples)
         if self.prune_before is not None:

@@ -43,24 +43,24 @@ import random
 import secrets
 import socket
 import time
+from collections.abc import Awaitable, Callable
 from typing import Any
 
 import anyio
 from anyio import to_thread
-from sqlalchemy import delete, func, select
 from sqlalchemy.exc import IntegrityError, OperationalError, SQLAlchemyError
 from sqlalchemy.orm import Session
 
-from lom.errors import Conflict, LomError, NotFound, TooMany, Unavailable
-from lom.sims import RunState, SimCreate, SimPublic
-from sim_bridge.forwarding import CONTROL, KEYED, OPS, REPLY, error_data, rebuilt
-from sim_bridge.frames import Batch, Fenced, FrameCounts, fenced_update
+from lom.errors import Conflict, LomError, NotFound, Unavailable
+from lom.sims import SimCreate, SimPublic
+from sim_bridge.forwarding import CONTROL, KEYED, OPS, REPLY, RunOp, error_data, rebuilt
+from sim_bridge.frames import Batch, FrameCounts
 from sim_bridge.sim import codec
 from sim_bridge.sim.fieldbus import Channel
 from sim_bridge.sim.run import NodeSpec, RunConfig, Simulation
 from sim_bridge.sim_run import SimRun, SimulationError, bandwidth_report, failing
 from sim_bridge.specs import robot_specs
-from storage import events, live, orm, pose_log
+from storage import events, live, orm, pose_log, sim_runs
 from storage.config import Settings
 from storage.db import Database
 from storage.events import Entry
@@ -82,8 +82,6 @@ CHUNK_TICKS = 200
 """Ticks stepped under a run's lock at a time: the event loop reads a run between chunks."""
 PACKET_WINDOW_S = 600.0
 """Simulated seconds of packets a run in the server keeps for its bandwidth reports."""
-LIVE: tuple[RunState, ...] = ("created", "running", "paused")
-ENDED: tuple[RunState, ...] = ("stopped", "failed")
 FORWARD_TRIES = 2
 """A forwarded call whose leader did not answer is sent again (same key) this many times in all."""
 
@@ -97,11 +95,6 @@ class Answer:
 
 
 _ANSWER: contextvars.ContextVar[Answer | None] = contextvars.ContextVar("lom_answer", default=None)
-
-
-def no_run(run_id: str) -> NotFound:
-    """What a run that does not exist answers: also a run the caller does not reach."""
-    return NotFound(f"no simulation run {run_id!r}", loc=("id",))
 
 
 class Runs:
@@ -158,14 +151,14 @@ class Runs:
 
     async def get(self, run_id: str) -> SimPublic:
         run = self.runs.get(run_id)
-        if run is not None and run.state in LIVE:
+        if run is not None and run.state in sim_runs.LIVE:
             return run.public()
         # an ended run's row holds its last state, and says whether it is deleted yet
         return SimPublic.model_validate((await to_thread.run_sync(self._row, run_id)).public)
 
     async def robot_of(self, run_id: str) -> str | None:
         run = self.runs.get(run_id)
-        if run is not None and run.state in LIVE:
+        if run is not None and run.state in sim_runs.LIVE:
             return run.robot
         try:
             return (await to_thread.run_sync(self._row, run_id)).robot
@@ -173,7 +166,7 @@ class Runs:
             return None
 
     async def call(
-        self, run_id: str, op: str, args: dict[str, Any] | None = None, key: str | None = None
+        self, run_id: str, op: RunOp, args: dict[str, Any] | None = None, key: str | None = None
     ) -> Any:
         """Do ``op`` to the run here if this process leads it, else have its leader do it.
 
@@ -182,7 +175,9 @@ class Runs:
         the same call again, here or at a new leader, gets that answer instead of
         doing it twice.  A leader that does not answer is asked again, same key.
         """
-        args = args or {}
+        if op not in OPS:
+            raise NotFound(f"no operation {op!r}", loc=("op",))
+        op, args = RunOp(op), args or {}
         key = key or secrets.token_hex(12)
         for attempt in range(1, FORWARD_TRIES + 1):
             try:
@@ -193,18 +188,18 @@ class Runs:
                 log.warning("%s; asking again with the same key", exc)
         raise AssertionError("unreachable")
 
-    async def _call_once(self, run_id: str, op: str, args: dict[str, Any], key: str) -> Any:
+    async def _call_once(self, run_id: str, op: RunOp, args: dict[str, Any], key: str) -> Any:
         run = self.runs.get(run_id)
         if run is not None:
             return await self._do(run, op, args, key)
         row = await to_thread.run_sync(self._row, run_id)
-        if row.state in ENDED:  # nobody leads it: the row answers
-            if op == "delete":
+        if row.state in sim_runs.ENDED:  # nobody leads it: the row answers
+            if op is RunOp.delete:
                 await to_thread.run_sync(self._delete_row, row.n)
                 return None
-            if op == "stop":
+            if op is RunOp.stop:
                 return row.public
-            if op != "bandwidth":
+            if op is not RunOp.bandwidth:
                 raise Conflict(f"{run_id} has {row.state}; create a new run", loc=("id",))
         elif (taken := await self._lead_now(row.n)) is not None:
             return await self._do(taken, op, args, key)  # nobody led it: this process does now
@@ -215,7 +210,7 @@ class Runs:
     async def _do(
         self,
         run: SimRun,
-        op: str,
+        op: RunOp,
         args: dict[str, Any],
         key: str | None = None,
         answer: Answer | None = None,
@@ -235,7 +230,7 @@ class Runs:
                 self._calls.pop(key, None)
 
     async def _do_once(
-        self, run: SimRun, op: str, args: dict[str, Any], key: str, answer: Answer | None
+        self, run: SimRun, op: RunOp, args: dict[str, Any], key: str, answer: Answer | None
     ) -> Any:
         stored = await to_thread.run_sync(self._stored_reply, key)
         if stored is not None:
@@ -262,36 +257,36 @@ class Runs:
         return result
 
     def _stored_reply(self, key: str) -> dict[str, Any] | None:
-        """The reply stored for ``key`` (kind ``reply``; a ``passing`` one is not kept)."""
         with self.database.read() as session:
-            found = session.execute(
-                select(orm.Event.data)
-                .where(orm.Event.topic == REPLY + key, orm.Event.kind == "reply")
-                .limit(1)
-            ).scalar_one_or_none()
-        return found if isinstance(found, dict) else None
+            return sim_runs.stored_reply(session, REPLY + key)
 
-    async def _op(self, run: SimRun, op: str, args: dict[str, Any]) -> Any:
+    async def _op(self, run: SimRun, op: RunOp, args: dict[str, Any]) -> Any:
         await self.hub.sync()  # inputs committed before this call reach the run first
-        if op == "start":
-            return (await self.start_run(run, args.get("speed"))).public().model_dump(mode="json")
-        if op == "pause":
-            return (await self.pause(run)).public().model_dump(mode="json")
-        if op == "stop":
-            return (await self.stop(run)).public().model_dump(mode="json")
-        if op == "step":
-            return (await self.step(run, int(args["ticks"]))).public().model_dump(mode="json")
-        if op == "delete":
-            await self.delete(run)
-            return None
-        if op == "bandwidth":
-            return await to_thread.run_sync(
-                bandwidth_report, run, float(args["window_s"]), float(args["since_s"])
-            )
-        raise NotFound(f"no operation {op!r}", loc=("op",))
+        return await _DOING[op](self, run, args)
+
+    async def _start_op(self, run: SimRun, args: dict[str, Any]) -> Any:
+        return (await self.start_run(run, args.get("speed"))).public().model_dump(mode="json")
+
+    async def _pause_op(self, run: SimRun, args: dict[str, Any]) -> Any:
+        return (await self.pause(run)).public().model_dump(mode="json")
+
+    async def _stop_op(self, run: SimRun, args: dict[str, Any]) -> Any:
+        return (await self.stop(run)).public().model_dump(mode="json")
+
+    async def _step_op(self, run: SimRun, args: dict[str, Any]) -> Any:
+        return (await self.step(run, int(args["ticks"]))).public().model_dump(mode="json")
+
+    async def _delete_op(self, run: SimRun, args: dict[str, Any]) -> Any:
+        await self.delete(run)
+        return None
+
+    async def _bandwidth_op(self, run: SimRun, args: dict[str, Any]) -> Any:
+        return await to_thread.run_sync(
+            bandwidth_report, run, float(args["window_s"]), float(args["since_s"])
+        )
 
     def live(self, run: SimRun) -> SimRun:
-        if run.state in ENDED:
+        if run.state in sim_runs.ENDED:
             raise Conflict(f"{run.id} has {run.state}; create a new run", loc=("id",))
         return run
 
@@ -317,7 +312,7 @@ class Runs:
         return run
 
     async def stop(self, run: SimRun) -> SimRun:
-        if run.state not in ENDED:
+        if run.state not in sim_runs.ENDED:
             run.state = "stopped"
             await self._settled()
             async with run.guard:  # a step in progress ends at its next chunk
@@ -341,7 +336,7 @@ class Runs:
         async with run.guard:
             chunk = max(1, round(STEP_CHUNK_S / run.sim.clock.dt))
             left = ticks
-            while left > 0 and run.state not in ENDED:
+            while left > 0 and run.state not in sim_runs.ENDED:
                 plan: list[tuple[SimRun, int | None]] = [(run, min(left, chunk))]
                 left -= min(left, chunk)
                 try:
@@ -357,7 +352,7 @@ class Runs:
                 # a chunk the database did not take is held: the next write carries it
             if run.state == "created":
                 run.state = "paused"
-            if run.state not in ENDED:
+            if run.state not in sim_runs.ENDED:
                 await to_thread.run_sync(self._save_state, run, True, True)
         return run
 
@@ -379,7 +374,7 @@ class Runs:
 
     # -- forwarding ------------------------------------------------------------------------
 
-    async def _forward(self, run_id: str, op: str, args: dict[str, Any], key: str) -> Any:
+    async def _forward(self, run_id: str, op: RunOp, args: dict[str, Any], key: str) -> Any:
         subscription = await self.hub.subscribe(frozenset({REPLY + key}))
         try:
             # answered already (a repeat of a call whose answer was lost on its way)?
@@ -418,17 +413,16 @@ class Runs:
         run = self.runs.get(entry.topic[len(CONTROL) :])
         if run is None or entry.kind not in OPS:
             return
+        op = RunOp(entry.kind)
         key = str(entry.data["reply"])
         answer = Answer(key)
         try:
-            data: dict[str, Any] = {
-                "ok": await self._do(run, entry.kind, entry.data["args"], key, answer)
-            }
+            data: dict[str, Any] = {"ok": await self._do(run, op, entry.data["args"], key, answer)}
         except LomError as exc:
             data = {"error": error_data(exc)}
         if not answer.stored:  # a keyed op's reply was written with its effect
             # a repeat's or a passing error's answer: for the caller, not kept as the reply
-            kind = "passing" if entry.kind in KEYED else "reply"
+            kind = "passing" if op in KEYED else "reply"
             await to_thread.run_sync(self._emit, REPLY + key, kind, data)
 
     def _emit(self, topic: str, kind: str, data: dict[str, Any]) -> None:
@@ -451,7 +445,7 @@ class Runs:
     def _on_input(self, entry: Entry) -> None:
         for node, values in entry.data.get("values", {}).items():
             for run in self.runs.values():
-                if run.state in ENDED:
+                if run.state in sim_runs.ENDED:
                     continue
                 bus = run.sim.bus
                 for name, value in values.items():
@@ -477,7 +471,7 @@ class Runs:
         healthy = await to_thread.run_sync(self.leases.healthy)
         held = self.leases.held()
         for run in list(self.runs.values()):
-            if run.state in LIVE and (not healthy or run.n not in held):
+            if run.state in sim_runs.LIVE and (not healthy or run.n not in held):
                 self._abandon(run, "its lease was lost")
         for n in await to_thread.run_sync(self._unled):
             await self._lead_now(n)
@@ -509,17 +503,14 @@ class Runs:
 
     def _unled(self) -> list[int]:
         with self.database.read() as session:
-            found = session.scalars(
-                select(orm.SimRunRow.n).where(orm.SimRunRow.state.in_(LIVE)).order_by("n")
-            )
-            return [n for n in found if f"sim-{n}" not in self.runs]
+            return [n for n in sim_runs.live_numbers(session) if f"sim-{n}" not in self.runs]
 
     def _take_over(self, n: int) -> SimRun | None:
         """Lead run ``n`` from its last saved state: the samples after it are dropped, and
         the inputs written since reach the model before its first step."""
         with self.database.write() as session:
-            row = session.get(orm.SimRunRow, n, with_for_update=True)
-            if row is None or row.state not in LIVE:
+            row = sim_runs.claim(session, n)
+            if row is None or row.state not in sim_runs.LIVE:  # (claim's rows are live)
                 return None
             try:
                 if row.checkpoint is None:  # never stepped: as it was made
@@ -533,15 +524,7 @@ class Runs:
                     run = SimRun.restored(row)
             except LomError as exc:  # its robot is gone, say: the run ends, the claims go on
                 log.warning("%s cannot be led again: %s", row.id, exc)
-                row.state, row.error, row.leader = "failed", f"cannot be resumed: {exc}", None
-                row.public = {**row.public, "state": "failed", "error": row.error}
-                row.updated_at = utcnow()
-                events.emit(
-                    session,
-                    events.run_topic(row.id),
-                    "state",
-                    {"state": "failed", "t": row.public.get("sim_time_s"), "error": row.error},
-                )
+                sim_runs.fail(session, row, f"cannot be resumed: {exc}")
                 return None
             pose_log.drop_after(session, row.robot, run.sampled_to)
             bus = run.sim.bus
@@ -594,27 +577,19 @@ class Runs:
         run = self._new_run(request, specs, 0.0 if last is None else float(last) + 1.0)
         try:
             with self.database.write() as session:
-                if self.database.postgres:  # one creator at a time counts the runs
-                    key = func.hashtext(LEASE_CREATE + func.current_schema())
-                    session.execute(select(func.pg_advisory_xact_lock(key)))
-                self._check_room(session, request)
-                row = orm.SimRunRow(
-                    robot=run.robot,
-                    request=request.model_dump(mode="json"),
-                    state="created",
+                row = sim_runs.add(
+                    session,
+                    request,
                     speed=run.speed,
                     log_offset_s=run.log_offset_s,
-                    public={},
                     leader=self.identity,
                     created_at=run.created_at,
-                    updated_at=run.created_at,
+                    max_runs=self.settings.sim_max_runs,
                 )
-                session.add(row)
-                session.flush()
                 run.id, run.n = row.id, row.n
                 if not self.leases.acquire(run.n):  # cannot be: the row is not committed yet
                     raise Unavailable("the new run's lease is taken; try again")
-                row.public = run._public().model_dump(mode="json")
+                row.public = run.public_under_lock().model_dump(mode="json")
                 events.emit(
                     session,
                     events.run_topic(run.id),
@@ -633,57 +608,25 @@ class Runs:
         self.runs[run.id] = run
         return run
 
-    def _check_room(self, session: Session, request: SimCreate) -> None:
-        live_rows = session.execute(
-            select(orm.SimRunRow.n, orm.SimRunRow.robot, orm.SimRunRow.state).where(
-                orm.SimRunRow.state.in_(LIVE)
-            )
-        ).all()
-        if len(live_rows) >= self.settings.sim_max_runs:
-            raise TooMany(
-                f"{len(live_rows)} runs exist already, the most this server keeps "
-                f"(LOM_SIM_MAX_RUNS); stop or delete one first"
-            )
-        taken = next((r for r in live_rows if r.robot == request.robot), None)
-        if taken is not None:
-            # two runs would write the same nodes' variables and pose log over each other
-            raise Conflict(
-                f"robot {request.robot!r} has a run already (sim-{taken.n}, {taken.state}); "
-                "stop it first",
-                loc=("robot",),
-            )
-
     # -- rows ------------------------------------------------------------------------------
 
     def _row(self, run_id: str) -> orm.SimRunRow:
-        n = _run_number(run_id)
         with self.database.read() as session:
-            row = session.get(orm.SimRunRow, n) if n is not None else None
-            if row is None:
-                raise no_run(run_id)
-            session.expunge(row)
-            return row
+            return sim_runs.get(session, run_id)
 
     def _rows(self, sites: tuple[str, ...] | None) -> list[orm.SimRunRow]:
         with self.database.read() as session:
-            query = select(orm.SimRunRow).order_by(orm.SimRunRow.n)
-            if sites is not None:
-                query = query.where(orm.SimRunRow.robot.in_(sites))
-            found = list(session.scalars(query))
-            session.expunge_all()
-            return found
+            return sim_runs.listing(session, sites)
 
     def _public_of(self, row: orm.SimRunRow) -> SimPublic:
         run = self.runs.get(row.id)
-        if run is not None and run.state in LIVE:
+        if run is not None and run.state in sim_runs.LIVE:
             return run.public()
         return SimPublic.model_validate(row.public)
 
     def _delete_row(self, n: int) -> None:
         with self.database.write() as session:
-            session.execute(delete(orm.SimRunRow).where(orm.SimRunRow.n == n))
-            # whichever process still holds the ended run lets it go
-            events.emit(session, events.run_topic(f"sim-{n}"), "state", {"state": "deleted"})
+            sim_runs.remove(session, n)
 
     def _save_state(self, run: SimRun, checkpoint: bool = False, answers: bool = False) -> None:
         """Write the run's state (and with ``checkpoint``, its whole model) and say so; with
@@ -691,8 +634,8 @@ class Runs:
         together)."""
         answer = _ANSWER.get() if answers else None
         with run.lock:
-            public = run._public().model_dump(mode="json")
-            saved = run.checkpoint() if checkpoint and run.state in LIVE else None
+            public = run.public_under_lock().model_dump(mode="json")
+            saved = run.checkpoint() if checkpoint and run.state in sim_runs.LIVE else None
         values: dict[str, Any] = {
             "state": run.state,
             "speed": run.speed,
@@ -702,7 +645,7 @@ class Runs:
         }
         if saved is not None:
             values["checkpoint"] = saved
-        elif run.state in ENDED:
+        elif run.state in sim_runs.ENDED:
             values["checkpoint"] = None  # never resumed: no need to keep it
         held = self._held.pop(run.id, None)
         written = False
@@ -710,7 +653,7 @@ class Runs:
             with self.database.write() as session:
                 if held is not None:  # the frames not written yet go first, in this transaction
                     written = self._write_held(session, held)
-                fenced_update(session, run, self.identity, values)
+                sim_runs.fenced_update(session, run.n, self.identity, values)
                 events.emit(
                     session,
                     events.run_topic(run.id),
@@ -719,7 +662,7 @@ class Runs:
                 )
                 if answer is not None:
                     events.emit(session, REPLY + answer.key, "reply", {"ok": public})
-        except Fenced:
+        except sim_runs.Fenced:
             if held is not None:
                 self._held[run.id] = held  # counted lost with the run
             self._abandon(run, "another process leads it")
@@ -764,7 +707,7 @@ class Runs:
             try:
                 with self.database.write() as session:
                     held.write(session, self.identity)
-            except (LomError, SQLAlchemyError, Fenced) as exc:
+            except (LomError, SQLAlchemyError, sim_runs.Fenced) as exc:
                 log.warning(
                     "simulation %s lost %d frames at shutdown: %s", run_id, held.frames, exc
                 )
@@ -874,7 +817,7 @@ class Runs:
             for _, batch in pending:
                 self._hold(batch)
             return [(run, batch.frame) for run, batch in pending]
-        except (LomError, SQLAlchemyError, Fenced):
+        except (LomError, SQLAlchemyError, sim_runs.Fenced):
             return self._frames_apart(pending)
         for _, batch in pending:
             batch.done()
@@ -895,7 +838,7 @@ class Runs:
                 self._hold(batch)
                 out.append((run, batch.frame))
                 continue
-            except Fenced:
+            except sim_runs.Fenced:
                 self._held[run.id] = batch  # counted lost with the run
                 self._abandon(run, "another process leads it")
                 out.append((run, batch.frame))
@@ -916,7 +859,7 @@ class Runs:
         sim = run.sim
         every = max(1, round(1.0 / (self.settings.sim_persist_hz * sim.clock.dt)))
         with run.lock, failing(run):
-            run._apply_inbox()
+            run.apply_inbox()
             left = ticks
             while left > 0:
                 if run.pose_next <= sim.clock.tick:
@@ -958,7 +901,7 @@ class Runs:
             saved = None
             if checkpoints and time.monotonic() - run.saved_at >= self.settings.sim_checkpoint_s:
                 saved = run.checkpoint()
-            public = run._public().model_dump(mode="json")
+            public = run.public_under_lock().model_dump(mode="json")
         batch = Batch(run, changed, marks, samples, prune_before, frame, public, saved)
         held = self._held.pop(run.id, None)
         if held is None:
@@ -975,7 +918,7 @@ class Runs:
             "pose": {
                 "t": sim.now,
                 "log_t": run.log_offset_s + sim.now,
-                "legs": [leg.model_dump(mode="json") for leg in run._legs()],
+                "legs": [leg.model_dump(mode="json") for leg in run.legs_under_lock()],
             }
         }
         if changed:
@@ -1002,18 +945,16 @@ class Runs:
         return frame
 
 
-LEASE_CREATE = "lom-create:"
-"""With the schema, the key of the transaction lock one creator of runs holds at a time."""
+_DOING: dict[RunOp, Callable[[Runs, SimRun, dict[str, Any]], Awaitable[Any]]] = {
+    RunOp.start: Runs._start_op,
+    RunOp.pause: Runs._pause_op,
+    RunOp.stop: Runs._stop_op,
+    RunOp.step: Runs._step_op,
+    RunOp.delete: Runs._delete_op,
+    RunOp.bandwidth: Runs._bandwidth_op,
+}
+"""What each op does to a run this process leads."""
 
 
 class _NoAnswer(Exception):
     """No process answered a forwarded call in time."""
-
-
-def _run_number(run_id: str) -> int | None:
-    head, _, tail = run_id.partition("-")
-    return (
-        int(tail)
-        if head == "sim" and tail.isascii() and tail.isdigit() and len(tail) < 10
-        else None
-    )

@@ -70,9 +70,10 @@ class SimRun:
 
     def public(self) -> SimPublic:
         with self.lock:
-            return self._public()
+            return self.public_under_lock()
 
-    def _public(self) -> SimPublic:
+    def public_under_lock(self) -> SimPublic:
+        """:meth:`public` for a caller that holds ``lock`` already."""
         sim, req = self.sim, self.request
         # the last ten simulated seconds: a report since t = 0 grows with the run
         recent = max(0.0, sim.now - RECENT_S)
@@ -92,7 +93,7 @@ class SimRun:
             ticks=sim.clock.tick,
             log_offset_s=self.log_offset_s,
             nodes=sorted({v.node for v in sim.bus.variables}),
-            legs=self._legs(),
+            legs=self.legs_under_lock(),
             bandwidth=BandwidthPublic(
                 window_s=RECENT_S,
                 packets_per_s=report.total.packets_per_s if report else 0.0,
@@ -103,7 +104,8 @@ class SimRun:
             error=self.error,
         )
 
-    def _legs(self) -> list[LegPublic]:
+    def legs_under_lock(self) -> list[LegPublic]:
+        """Each leg's joints, contact, state and foot (the caller holds ``lock``)."""
         out = []
         for leg in self.sim.legs:
             alpha, beta = leg.alpha.position, leg.beta.position
@@ -120,7 +122,7 @@ class SimRun:
             )
         return out
 
-    def _apply_inbox(self) -> None:
+    def apply_inbox(self) -> None:
         """Hand the inputs written since the last step to the model (under ``lock``)."""
         bus = self.sim.bus
         while self.inbox:

@@ -24,9 +24,11 @@ from api.streams import (
 from lom.access import Act, Principal, RobotRef, allows
 from lom.errors import Conflict, Invalid, LomError, NotFound
 from lom.sims import LegName, LesionSet, SimCreate, SimPublic, SimStart, SimStep
-from sim_bridge.runner import Runs, no_run
+from sim_bridge.forwarding import RunOp
+from sim_bridge.runner import Runs
 from storage import events, variables
 from storage.events import Entry
+from storage.sim_runs import no_run
 
 router = resource_router(prefix="/sims", tags=["simulation"])
 RunId = Annotated[str, Path(pattern=r"^sim-[0-9]{1,9}$", examples=["sim-1"])]
@@ -88,7 +90,7 @@ async def get_run(runs: RunsDep, run_id: RunId) -> SimPublic:
 
 @router.delete("/{run_id}", status_code=204, dependencies=[SIM])
 async def delete_run(runs: RunsDep, run_id: RunId) -> Response:
-    await runs.call(run_id, "delete")
+    await runs.call(run_id, RunOp.delete)
     return Response(status_code=204)
 
 
@@ -101,16 +103,16 @@ async def start_run(
 ) -> SimPublic:
     """Run in real time times ``speed``, or as fast as the machine allows (``"max"``)."""
     speed = (body or SimStart()).factor()
-    key = call_key(run_id, "start", idempotency_key)
-    return SimPublic.model_validate(await runs.call(run_id, "start", {"speed": speed}, key))
+    key = call_key(run_id, RunOp.start, idempotency_key)
+    return SimPublic.model_validate(await runs.call(run_id, RunOp.start, {"speed": speed}, key))
 
 
 @router.post("/{run_id}/pause", dependencies=[SIM])
 async def pause_run(
     runs: RunsDep, run_id: RunId, idempotency_key: IdempotencyKey = None
 ) -> SimPublic:
-    key = call_key(run_id, "pause", idempotency_key)
-    return SimPublic.model_validate(await runs.call(run_id, "pause", None, key))
+    key = call_key(run_id, RunOp.pause, idempotency_key)
+    return SimPublic.model_validate(await runs.call(run_id, RunOp.pause, None, key))
 
 
 @router.post("/{run_id}/stop", dependencies=[SIM])
@@ -118,8 +120,8 @@ async def stop_run(
     runs: RunsDep, run_id: RunId, idempotency_key: IdempotencyKey = None
 ) -> SimPublic:
     """Stop for good: the last frame is persisted, the run can be read but not restarted."""
-    key = call_key(run_id, "stop", idempotency_key)
-    return SimPublic.model_validate(await runs.call(run_id, "stop", None, key))
+    key = call_key(run_id, RunOp.stop, idempotency_key)
+    return SimPublic.model_validate(await runs.call(run_id, RunOp.stop, None, key))
 
 
 @router.post("/{run_id}/step", dependencies=[SIM, *JSON_ONLY])
@@ -128,11 +130,11 @@ async def step_run(
 ) -> SimPublic:
     """Advance a run that is not running by ``ticks`` and persist where it ends (with an
     ``Idempotency-Key``, once: the same step again answers as the first did)."""
-    key = call_key(run_id, "step", idempotency_key)
-    return SimPublic.model_validate(await runs.call(run_id, "step", {"ticks": body.ticks}, key))
+    key = call_key(run_id, RunOp.step, idempotency_key)
+    return SimPublic.model_validate(await runs.call(run_id, RunOp.step, {"ticks": body.ticks}, key))
 
 
-def call_key(run_id: str, op: str, given: str | None) -> str | None:
+def call_key(run_id: str, op: RunOp, given: str | None) -> str | None:
     """A client's key, kept to its run and op (another run's answer is never returned)."""
     if given is None:
         return None
@@ -158,7 +160,7 @@ async def get_run_bandwidth(
             loc=("window_s",),
         )
     found: dict[str, Any] = await runs.call(
-        run_id, "bandwidth", {"window_s": window_s, "since_s": since_s}
+        run_id, RunOp.bandwidth, {"window_s": window_s, "since_s": since_s}
     )
     return found
 
