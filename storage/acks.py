@@ -21,14 +21,15 @@ from datetime import datetime
 from typing import Any
 
 from anyio import to_thread
+from sqlalchemy import bindparam, update
 from sqlalchemy.exc import OperationalError
 
 from lom.access import Principal
 from lom.errors import NotFound
 from lom.file_transfer import FileStatusBody, acknowledgement
-from storage import transfers
+from storage import orm, rows, transfers
 from storage.db import Database
-from storage.sqlite_loop import LoopConnection, storable_datetime, stored_datetime
+from storage.sqlite_loop import LoopConnection, loop_sql, storable_datetime, stored_datetime
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,9 +91,23 @@ _COLUMNS = (
     "name",
     "expires_at",
 )
-_SESSION = transfers.sqlite_probe(_COLUMNS)
-_FILES = "SELECT count(*) FROM node_files WHERE node_pk = ?"
+_SESSION = transfers.loop_probe(_COLUMNS)
+_FILES = loop_sql(transfers.FILE_COUNT)
 _WRITABLE = frozenset({"acked_window", "expires_at"})
+_SESSIONS = rows.table_of(orm.TransferSession)
+_UPDATES = {
+    columns: loop_sql(
+        update(_SESSIONS)
+        .where(_SESSIONS.c.id == bindparam("sid"))
+        .values({c: bindparam(c) for c in sorted(columns)})
+    )
+    for columns in (
+        frozenset({"acked_window"}),
+        frozenset({"expires_at"}),
+        _WRITABLE,
+    )
+}
+"""What an acknowledgement may change, each set of columns compiled once."""
 _BUSY = frozenset({"SQLITE_BUSY", "SQLITE_LOCKED"})
 
 
@@ -150,7 +165,9 @@ class SqliteAcks(Acks):
         self, connection: sqlite3.Connection, ack: WindowAck, caller: Principal
     ) -> FileStatusBody:
         sid = ack.sid
-        found = connection.execute(_SESSION, (sid, ack.index, ack.node_id)).fetchone()
+        found = connection.execute(
+            _SESSION, {"sid": sid, "index": ack.index, "node_id": ack.node_id}
+        ).fetchone()
         if found is None:
             raise NotFound(f"no node {ack.node_id!r}", loc=("id",))
         values: dict[str, Any] = dict(zip(_COLUMNS, found, strict=True))
@@ -165,13 +182,9 @@ class SqliteAcks(Acks):
                 k: storable_datetime(v) if isinstance(v, datetime) else v
                 for k, v in changes.items()
             }
-            assignments = ", ".join(f"{column} = ?" for column in stored)
-            connection.execute(
-                f"UPDATE transfer_sessions SET {assignments} WHERE id = ?",
-                (*stored.values(), sid),
-            )
+            connection.execute(_UPDATES[frozenset(stored)], {**stored, "sid": sid})
             values.update(changes)
-        (count,) = connection.execute(_FILES, (values["node_pk"],)).fetchone()
+        (count,) = connection.execute(_FILES, {"node_pk": values["node_pk"]}).fetchone()
         return transfers.status_body(values, count)
 
     def close(self) -> None:

@@ -21,10 +21,9 @@ from psycopg_pool import AsyncConnectionPool
 from lom.errors import NotFound, Unavailable
 from storage import nodes, rows
 from storage.db import Database
-from storage.sqlite_loop import LoopConnection, stored_datetime
+from storage.sqlite_loop import LoopConnection, loop_sql, stored_datetime
 
-_SQLITE_BY_ID = "SELECT document, lom_offset, revision, created_at FROM nodes WHERE id = ?"
-_PG_BY_ID = "SELECT document, lom_offset, revision, created_at FROM nodes WHERE id = %s"
+_SQLITE_BY_ID = loop_sql(nodes.CACHED)
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +63,8 @@ class PostgresDocumentReader(DocumentReader):
 
     def __init__(self, database: Database, size: int) -> None:
         super().__init__(database)
+        self.by_id = str(nodes.CACHED.compile(dialect=database.engine.dialect))
+        """The cached-document read, compiled once for the database's psycopg."""
         url = database.engine.url.set(drivername="postgresql")
         self.pool = AsyncConnectionPool(
             url.render_as_string(hide_password=False),
@@ -83,7 +84,7 @@ class PostgresDocumentReader(DocumentReader):
                     self._open = True
         try:
             async with self.pool.connection() as connection:
-                cursor = await connection.execute(_PG_BY_ID, (node_id,))
+                cursor = await connection.execute(self.by_id, {"node_id": node_id})
                 found = await cursor.fetchone()
         except psycopg.OperationalError as exc:  # the database is away or the pool exhausted
             raise Unavailable("the database cannot be read now") from exc
@@ -105,7 +106,7 @@ class SqliteDocumentReader(DocumentReader):
         self.connection = LoopConnection(path)
 
     async def get(self, node_id: str) -> Document:
-        found = self.connection.get().execute(_SQLITE_BY_ID, (node_id,)).fetchone()
+        found = self.connection.get().execute(_SQLITE_BY_ID, {"node_id": node_id}).fetchone()
         if found is None:
             raise NotFound(f"no node {node_id!r}", loc=("id",))
         body, offset, revision, created = found

@@ -18,14 +18,15 @@ from datetime import datetime
 
 import orjson
 from anyio import to_thread
+from sqlalchemy import ColumnElement, and_, bindparam, func, literal_column, select
 
 from lom.access import Principal
 from lom.errors import NotFound
-from lom.file_transfer import FileRequest, FileStatus, SessionState, check_alive, slice_span
-from storage import files, transfers
+from lom.file_transfer import check_alive, slice_span
+from storage import files, orm, transfers
 from storage.blobs import BlobStore, DatabaseBlobs
 from storage.db import Database
-from storage.sqlite_loop import LoopConnection, stored_datetime
+from storage.sqlite_loop import LoopConnection, loop_sql, stored_datetime
 
 Read = Callable[[files.Stored, int, int], Iterator[bytes]]
 """Bytes ``start`` to ``stop`` of a stored file, a chunk at a time."""
@@ -83,36 +84,61 @@ class FileReads:
             )
 
 
-_ENTRY = """
-SELECT f.name, f.media_type, f.sha256, f.size, f.created_at, f.mesh
-FROM nodes AS n LEFT JOIN node_files AS f ON f.node_pk = n.pk AND f.idx = ?
-WHERE n.id = ?
-"""
-_SESSION = transfers.sqlite_probe(
-    (
-        "id",
-        "token_id",
-        "request",
-        "status",
-        "slice_size",
-        "window",
-        "acked_window",
-        "next_slice",
-        "rw_ptr",
-        "rw_length",
-        "receive_timeout_ms",
-        "expires_at",
-        "sha256",
+_NODES, _FILES, _CHUNK = orm.Node.__table__, orm.NodeFile.__table__, orm.BlobChunk.__table__
+_ENTRY = loop_sql(
+    select(
+        _FILES.c.name,
+        _FILES.c.media_type,
+        _FILES.c.sha256,
+        _FILES.c.size,
+        _FILES.c.created_at,
+        _FILES.c.mesh,
     )
+    .select_from(
+        _NODES.outerjoin(
+            _FILES, and_(_FILES.c.node_pk == _NODES.c.pk, _FILES.c.idx == bindparam("index"))
+        )
+    )
+    .where(_NODES.c.id == bindparam("node_id"))
 )
-# each chunk row gives only its part of [start, stop): a 32-byte slice copies 32 bytes
-_CHUNKS = """
-SELECT seq, substr(data, max(:start - seq * :size, 0) + 1,
-                   min(:stop - seq * :size, :size) - max(:start - seq * :size, 0))
-FROM blob_chunks
-WHERE sha256 = :sha256 AND seq BETWEEN :first AND :last
-ORDER BY seq
-"""
+"""A row for a node (none: no node); its file's columns, null when it has no such file."""
+_SLICE_COLUMNS = (
+    "id",
+    "token_id",
+    "request",
+    "status",
+    "slice_size",
+    "window",
+    "acked_window",
+    "next_slice",
+    "rw_ptr",
+    "rw_length",
+    "receive_timeout_ms",
+    "expires_at",
+    "sha256",
+)
+_SESSION = transfers.loop_probe(_SLICE_COLUMNS)
+_SKIP: ColumnElement[int] = func.max(
+    bindparam("start") - _CHUNK.c.seq * bindparam("size"), literal_column("0")
+)
+"""Where [start, stop) begins in a chunk (0: before it), of ``size`` bytes a chunk."""
+_CHUNKS = loop_sql(
+    select(
+        _CHUNK.c.seq,
+        func.substr(
+            _CHUNK.c.data,
+            _SKIP + literal_column("1"),
+            func.min(bindparam("stop") - _CHUNK.c.seq * bindparam("size"), bindparam("size"))
+            - _SKIP,
+        ),
+    )
+    .where(
+        _CHUNK.c.sha256 == bindparam("sha256"),
+        _CHUNK.c.seq.between(bindparam("first"), bindparam("last")),
+    )
+    .order_by(_CHUNK.c.seq)
+)
+"""Each chunk row's part of [start, stop) alone: a 32-byte slice copies 32 bytes."""
 
 
 class SqliteFileReads(FileReads):
@@ -126,7 +152,8 @@ class SqliteFileReads(FileReads):
     async def find(self, node_id: str, index: int) -> files.Stored:
         if index in files.GENERATED:
             return await super().find(node_id, index)  # rendered from the document
-        found = self.connection.get().execute(_ENTRY, (index, node_id)).fetchone()
+        found = self.connection.get().execute(_ENTRY, {"index": index, "node_id": node_id})
+        found = found.fetchone()
         if found is None:
             raise NotFound(f"no node {node_id!r}", loc=("id",))
         name, media_type, digest, size, created, mesh = found
@@ -146,31 +173,23 @@ class SqliteFileReads(FileReads):
     async def slice(
         self, node_id: str, index: int, sid: str, n: int, now: datetime, *, caller: Principal
     ) -> tuple[bytes, dict[str, str]]:
-        found = self.connection.get().execute(_SESSION, (sid, index, node_id)).fetchone()
+        found = (
+            self.connection.get()
+            .execute(_SESSION, {"sid": sid, "index": index, "node_id": node_id})
+            .fetchone()
+        )
         if found is None:
             raise NotFound(f"no node {node_id!r}", loc=("id",))
-        if found[0] is None:
+        values = dict(zip(_SLICE_COLUMNS, found, strict=True))
+        if values["id"] is None:
             raise transfers.no_session(sid)
-        transfers.require_opener(caller, found[1], transfers.no_session(sid))
-        request, status, slice_size, window, acked, next_slice, ptr, length, timeout = found[2:11]
-        expires, digest = found[11:]
-        state = SessionState(
-            id=sid,
-            request=FileRequest(request),
-            status=FileStatus(status),
-            slice_size=slice_size,
-            window=window,
-            acked_window=acked,
-            next_slice=next_slice,
-            rw_ptr=ptr,
-            rw_length=length,
-            receive_timeout_ms=timeout,
-            expires_at=stored_datetime(expires),
-        )
+        transfers.require_opener(caller, values["token_id"], transfers.no_session(sid))
+        values["expires_at"] = stored_datetime(values["expires_at"])
+        state = transfers.state_of(values)
         check_alive(state, now)
         span = slice_span(state, n)
-        data = self._bytes(digest, span.start, span.stop)
-        return data, span.headers(len(data), slice_size)
+        data = self._bytes(values["sha256"], span.start, span.stop)
+        return data, span.headers(len(data), state.slice_size)
 
     def _bytes(self, digest: str, start: int, stop: int) -> bytes:
         if stop <= start:

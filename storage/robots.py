@@ -8,18 +8,19 @@ the answer is a 304 and no document is read.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Protocol
 
-from sqlalchemy import select
+from sqlalchemy import bindparam, func, select
 from sqlalchemy.orm import Session
 
 from lom.errors import NotFound
 from storage import files, nodes, orm
 from storage.blobs import BlobStore
-from storage.sqlite_loop import LoopConnection, stored_datetime
+from storage.sqlite_loop import LoopConnection, loop_sql, stored_datetime
 
 
 @dataclass(frozen=True, slots=True)
@@ -29,18 +30,37 @@ class Member:
     document: bytes
 
 
+# The statements, spelled once; the session runs them as they are, the event loop's
+# connection compiled for sqlite3 (storage.sqlite_loop.loop_sql).
+_VERSIONS = (
+    select(orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.NodeFile.sha256)
+    .outerjoin(orm.NodeFile, orm.NodeFile.node_pk == orm.Node.pk)
+    .where(orm.Node.site == bindparam("site"))
+    .order_by(orm.Node.id, orm.NodeFile.idx)
+)
+_MEMBERS = select(orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document)
+_FILE_COLUMNS = (
+    orm.NodeFile.idx,
+    orm.NodeFile.name,
+    orm.NodeFile.media_type,
+    orm.NodeFile.sha256,
+    orm.NodeFile.size,
+    orm.NodeFile.created_at,
+)
+_FILES_OF = (
+    select(orm.Node.id, *_FILE_COLUMNS)
+    .join(orm.NodeFile, orm.NodeFile.node_pk == orm.Node.pk)
+    .where(orm.Node.site == bindparam("site"))
+)
+
+
 def versions(session: Session, site: str) -> list[tuple[str, str, tuple[str, ...]]]:
     """``(node id, ETag, sha256 of each file)`` of every node of ``site``, by id.
 
     Files are versioned apart from their node (writing one does not bump the
     node's revision), so a validator of the robot's look needs both.
     """
-    found = session.execute(
-        select(orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.NodeFile.sha256)
-        .outerjoin(orm.NodeFile, orm.NodeFile.node_pk == orm.Node.pk)
-        .where(orm.Node.site == site)
-        .order_by(orm.Node.id, orm.NodeFile.idx)
-    )
+    found = session.execute(_VERSIONS, {"site": site})
     return _grouped((i, nodes.etag(r, c), d) for i, r, c, d in found)
 
 
@@ -58,11 +78,7 @@ def _grouped(
 
 def members(session: Session, site: str) -> list[Member]:
     """Every node of ``site`` with its document, by id."""
-    found = session.execute(
-        select(orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document)
-        .where(orm.Node.site == site)
-        .order_by(orm.Node.id)
-    )
+    found = session.execute(_MEMBERS.where(orm.Node.site == site).order_by(orm.Node.id))
     return [Member(i, nodes.etag(r, c), bytes(d)) for i, r, c, d in found]
 
 
@@ -70,11 +86,7 @@ def documents(session: Session, node_ids: list[str]) -> list[Member]:
     """The named nodes with their documents (the ones a caller has not parsed yet)."""
     if not node_ids:
         return []
-    found = session.execute(
-        select(orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document).where(
-            orm.Node.id.in_(node_ids)
-        )
-    )
+    found = session.execute(_MEMBERS.where(orm.Node.id.in_(node_ids)))
     return [Member(i, nodes.etag(r, c), bytes(d)) for i, r, c, d in found]
 
 
@@ -85,19 +97,7 @@ def member(session: Session, node_id: str) -> Member:
 
 def files_of(session: Session, site: str) -> dict[tuple[str, int], FileColumns]:
     """The stored files of the site's nodes, by (node id, index): one query for a scene."""
-    found = session.execute(
-        select(
-            orm.Node.id,
-            orm.NodeFile.idx,
-            orm.NodeFile.name,
-            orm.NodeFile.media_type,
-            orm.NodeFile.sha256,
-            orm.NodeFile.size,
-            orm.NodeFile.created_at,
-        )
-        .join(orm.NodeFile, orm.NodeFile.node_pk == orm.Node.pk)
-        .where(orm.Node.site == site)
-    )
+    found = session.execute(_FILES_OF, {"site": site})
     return {(row[0], row[1]): FileColumns(*row) for row in found}
 
 
@@ -154,23 +154,22 @@ class SessionStore:
         return b"".join(files.read(self.session, self.blobs, stored, 0, stored.size))
 
 
-_VERSIONS = """
-SELECT n.id, n.revision, n.created_at, f.sha256
-FROM nodes AS n LEFT JOIN node_files AS f ON f.node_pk = n.pk
-WHERE n.site = ? ORDER BY n.id, f.idx
-"""
-_DOCUMENTS = "SELECT id, revision, created_at, document FROM nodes WHERE id IN ({})"
-_FILES = """
-SELECT n.id, f.idx, f.name, f.media_type, f.sha256, f.size, f.created_at
-FROM nodes AS n JOIN node_files AS f ON f.node_pk = n.pk
-WHERE n.site = ?
-"""
-_FILE = """
-SELECT f.idx, f.name, f.media_type, f.sha256, f.size, f.created_at
-FROM nodes AS n JOIN node_files AS f ON f.node_pk = n.pk
-WHERE n.id = ? AND f.idx = ?
-"""
-_CHUNKS = "SELECT data FROM blob_chunks WHERE sha256 = ? ORDER BY seq"
+_IDS = select(func.json_each(bindparam("ids")).table_valued("value").c.value)
+"""The ids of a JSON array (``ids``): SQLite's one statement for any number of them."""
+_LOOP_VERSIONS = loop_sql(_VERSIONS)
+_LOOP_DOCUMENTS = loop_sql(_MEMBERS.where(orm.Node.id.in_(_IDS)))
+_LOOP_FILES = loop_sql(_FILES_OF)
+_LOOP_FILE = loop_sql(
+    select(*_FILE_COLUMNS)
+    .select_from(orm.Node)
+    .join(orm.NodeFile, orm.NodeFile.node_pk == orm.Node.pk)
+    .where(orm.Node.id == bindparam("node_id"), orm.NodeFile.idx == bindparam("index"))
+)
+_LOOP_CHUNKS = loop_sql(
+    select(orm.BlobChunk.data)
+    .where(orm.BlobChunk.sha256 == bindparam("sha256"))
+    .order_by(orm.BlobChunk.seq)
+)
 
 
 class SqliteSiteStore:
@@ -180,17 +179,14 @@ class SqliteSiteStore:
         self.connection = LoopConnection(path)
 
     def versions(self, site: str) -> list[tuple[str, str, tuple[str, ...]]]:
-        rows = self.connection.get().execute(_VERSIONS, (site,))
+        rows = self.connection.get().execute(_LOOP_VERSIONS, {"site": site})
         return _grouped((i, nodes.etag(r, stored_datetime(c)), d) for i, r, c, d in rows)
 
     def documents(self, node_ids: list[str]) -> list[Member]:
         if not node_ids:
             return []
-        query = _DOCUMENTS.format(", ".join("?" * len(node_ids)))
-        return [
-            Member(i, nodes.etag(r, stored_datetime(c)), bytes(d))
-            for i, r, c, d in self.connection.get().execute(query, node_ids)
-        ]
+        found = self.connection.get().execute(_LOOP_DOCUMENTS, {"ids": json.dumps(node_ids)})
+        return [Member(i, nodes.etag(r, stored_datetime(c)), bytes(d)) for i, r, c, d in found]
 
     def member(self, node_id: str) -> Member:
         found = self.documents([node_id])
@@ -201,7 +197,7 @@ class SqliteSiteStore:
     def files_of(self, site: str) -> dict[tuple[str, int], FileColumns]:
         out = {}
         for node_id, idx, name, media, digest, size, created in self.connection.get().execute(
-            _FILES, (site,)
+            _LOOP_FILES, {"site": site}
         ):
             out[(node_id, idx)] = FileColumns(
                 node_id, idx, name, media, digest, size, stored_datetime(created)
@@ -209,7 +205,11 @@ class SqliteSiteStore:
         return out
 
     def file(self, node_id: str, index: int) -> files.Stored:
-        row = self.connection.get().execute(_FILE, (node_id, index)).fetchone()
+        row = (
+            self.connection.get()
+            .execute(_LOOP_FILE, {"node_id": node_id, "index": index})
+            .fetchone()
+        )
         if row is None:
             raise NotFound(f"node {node_id!r} has no file {index}", loc=("index",))
         idx, name, media, digest, size, created = row
@@ -218,7 +218,7 @@ class SqliteSiteStore:
         )
 
     def content(self, stored: files.Stored) -> bytes:
-        rows = self.connection.get().execute(_CHUNKS, (stored.info.sha256,))
+        rows = self.connection.get().execute(_LOOP_CHUNKS, {"sha256": stored.info.sha256})
         return b"".join(bytes(data) for (data,) in rows)
 
     def close(self) -> None:

@@ -23,7 +23,6 @@ from datetime import datetime, timedelta
 from typing import Any
 
 from sqlalchemy import and_, bindparam, delete, func, select, update
-from sqlalchemy.dialects import sqlite
 from sqlalchemy.orm import Session
 
 from lom.access import Principal
@@ -46,6 +45,7 @@ from lom.file_transfer import (
 from lom.files import FIRST_FREE, Inspector, check_name
 from storage import files, nodes, orm
 from storage.blobs import BlobStore
+from storage.sqlite_loop import loop_sql
 
 PURGE_AFTER = timedelta(days=1)
 """How long a timed-out session still answers 410 before it is forgotten (then 404)."""
@@ -61,8 +61,9 @@ def no_session(sid: str) -> NotFound:
     return NotFound(f"no transfer session {sid!r}", loc=("session",))
 
 
-def sqlite_probe(columns: Sequence[str]) -> str:
-    """The SQLite fast paths' one probe for a session, binding (sid, index, node id).
+def loop_probe(columns: Sequence[str]) -> str:
+    """The SQLite fast paths' one probe for a session, binding ``sid``, ``index`` and
+    ``node_id``.
 
     A row whatever is missing (none: no node; one without a session: no
     session), so a stranger's session and a missing one cost the same.
@@ -76,9 +77,15 @@ def sqlite_probe(columns: Sequence[str]) -> str:
         _SESSIONS.c.file_index == bindparam("index"),
     )
     probe = select(*picked).select_from(node.outerjoin(_SESSIONS, on))
-    compiled = probe.where(node.c.id == bindparam("node_id")).compile(dialect=sqlite.dialect())
-    assert compiled.positiontup == ["sid", "index", "node_id"], compiled.positiontup
-    return str(compiled)
+    return loop_sql(probe.where(node.c.id == bindparam("node_id")))
+
+
+FILE_COUNT = (
+    select(func.count())
+    .select_from(orm.NodeFile.__table__)
+    .where(orm.NodeFile.__table__.c.node_pk == bindparam("node_pk"))
+)
+"""How many files the node (``node_pk``) has: a status body says it."""
 
 
 def require_opener(caller: Principal, owner: str | None, missing: NotFound) -> None:
@@ -424,12 +431,7 @@ def state_of(values: Mapping[str, Any]) -> SessionState:
 
 def _body(session: Session, row: orm.TransferSession | Mapping[str, Any]) -> FileStatusBody:
     values = row if isinstance(row, Mapping) else _values(row)
-    files_table = orm.NodeFile.__table__
-    count = session.execute(
-        select(func.count())
-        .select_from(files_table)
-        .where(files_table.c.node_pk == values["node_pk"])
-    ).scalar_one()
+    count = session.execute(FILE_COUNT, {"node_pk": values["node_pk"]}).scalar_one()
     return status_body(values, int(count))
 
 

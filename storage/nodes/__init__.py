@@ -19,6 +19,7 @@ from storage.nodes.checks import (
     reached,
 )
 from storage.nodes.reads import (
+    CACHED,
     NodeFilters,
     count,
     existing_ids,
@@ -71,6 +72,7 @@ from storage.nodes.write import (
 
 __all__ = [
     "ANY",
+    "CACHED",
     "NodeFilters",
     "Stored",
     "TypeFinder",

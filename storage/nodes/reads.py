@@ -59,9 +59,11 @@ def get_document(session: Session, node_id: str) -> tuple[bytes, str]:
     return row.document, etag(row.revision, row.created_at)
 
 
-_CACHED = select(
+CACHED = select(
     orm.Node.document, orm.Node.lom_offset, orm.Node.revision, orm.Node.created_at
 ).where(orm.Node.id == bindparam("node_id"))
+"""The one statement that reads a node's cached document (``node_id``): by sessions here,
+and compiled for the event loop's own connections in :mod:`storage.documents`."""
 
 
 def reaches(reach: Reach) -> ColumnElement[bool]:
@@ -81,7 +83,7 @@ def site_of(session: Session, node_id: str) -> str | None:
 
 def get_cached(session: Session, node_id: str) -> tuple[bytes, int, str]:
     """The cached document, where its LOM starts, and its ETag."""
-    row = session.execute(_CACHED, {"node_id": node_id}).one_or_none()
+    row = session.execute(CACHED, {"node_id": node_id}).one_or_none()
     if row is None:
         raise NotFound(f"no node {node_id!r}", loc=("id",))
     return row.document, row.lom_offset, etag(row.revision, row.created_at)
