@@ -85,8 +85,7 @@ def write_values(
             name = sorted(left)[0]
             raise NotFound(f"node {node_id!r} has no network variable {name!r}", loc=(node_id,))
         doc["revision"], doc["updated_at"] = revision + 1, stamp
-        rendered = orjson.dumps(doc)
-        offset = rows.lom_offset(rendered)
+        rendered, offset = rows.render_edited(doc)
         node_rows.append(
             {"p": pk, "r": revision, "nr": revision + 1, "u": at, "d": rendered, "o": offset}
         )

@@ -11,6 +11,7 @@ from collections.abc import Iterable, Iterator, Mapping, Sequence
 from datetime import datetime
 from typing import Any, TypeVar, cast
 
+import orjson
 from sqlalchemy import Table, delete, func, select
 from sqlalchemy.orm import Session
 
@@ -62,6 +63,17 @@ def render(node: NodePublic) -> tuple[bytes, int]:
     """
     document = node.model_dump_json().encode()
     return document, lom_offset(document)
+
+
+def render_edited(document: dict[str, Any]) -> tuple[bytes, int]:
+    """A stored document edited in place (its values coerced already: storage.live), written
+    as :func:`render` writes a validated node, byte for byte, and where its LOM starts.
+
+    orjson and pydantic's serialiser write JSON alike (compact, keys in their
+    order, shortest floats, UTF-8 unescaped): tests/storage/test_rows.py holds
+    them to the same bytes."""
+    rendered = orjson.dumps(document)
+    return rendered, lom_offset(rendered)
 
 
 def lom_offset(document: bytes) -> int:
