@@ -102,8 +102,8 @@ def find_for_node(session: Session, name: str, version: str | None) -> orm.Devic
     )
     released = [r for r in rows if r.state == State.RELEASED]
     if not released:
-        what = "no released version" if rows else "not registered"
-        raise UnresolvedReference(f"device type {name!r} is {what}", loc=("device_type",))
+        what = "has no released version" if rows else "is not registered"
+        raise UnresolvedReference(f"device type {name!r} {what}", loc=("device_type",))
     return max(released, key=lambda r: versions.sort_key(r.version))
 
 
