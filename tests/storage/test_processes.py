@@ -73,7 +73,9 @@ def test_the_deadline_stops_the_work_and_names_the_setting(worker):
     started = time.monotonic()
     with pytest.raises(OutOfTime) as late:
         worker.call(spin, (), budget)
-    assert time.monotonic() - started < 3
+    # spin never ends by itself: any bound proves the deadline stopped it; a loaded machine
+    # (a second suite beside this one) took more than 3 s to hand the call over and back
+    assert time.monotonic() - started < 10
     assert late.value.extra["seconds"] == 0.5
     assert late.value.extra["limit"] == "LOM_Y"
     assert worker.call(count, (1,), Budget.unlimited())  # still serving
