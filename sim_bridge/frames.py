@@ -12,6 +12,7 @@ many frames were merged, how many samples thinned, and how many frames lost
 
 from __future__ import annotations
 
+import bisect
 import threading
 import time
 from dataclasses import dataclass, field
@@ -19,9 +20,11 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
+from sim_bridge.sim import codec
 from sim_bridge.sim.codec import Scalar
-from sim_bridge.sim_run import SimRun
+from sim_bridge.sim_run import SimRun, failing
 from storage import events, live, pose_log, sim_runs
+from storage.config import Settings
 from storage.types import utcnow
 
 
@@ -157,3 +160,97 @@ def thinned_samples(samples: list[Sample], cap: int) -> tuple[list[Sample], int]
     if len(kept) > cap:  # the newest half alone does not fit: keep the newest
         kept = kept[-cap:]
     return kept, len(samples) - len(kept)
+
+
+# -- composing a frame (on a worker thread, each run under its lock) -----------------------
+
+PRUNE_EVERY_S = 60.0
+"""How often (simulated) a run prunes its pose log and packet log."""
+PACKET_WINDOW_S = 600.0
+"""Simulated seconds of packets a run in the server keeps for its bandwidth reports."""
+
+
+def step_and_sample(run: SimRun, ticks: int, every: int) -> int:
+    """Step up to ``ticks``, stopping every ``every`` ticks to take the legs' angles."""
+    sim = run.sim
+    with run.lock, failing(run):
+        run.apply_inbox()
+        left = ticks
+        while left > 0:
+            if run.pose_next <= sim.clock.tick:
+                _sample(run)
+                run.pose_next = sim.clock.tick + every
+            chunk = min(left, run.pose_next - sim.clock.tick)
+            sim.step(chunk)
+            left -= chunk
+    return ticks
+
+
+def _sample(run: SimRun) -> None:
+    t = run.log_offset_s + run.sim.now
+    for leg in run.sim.legs:
+        joints = {"alpha": round(leg.alpha.position, 4), "beta": round(leg.beta.position, 4)}
+        run.samples.append((t, leg.node, joints))
+    run.sampled_to = t
+
+
+def collect(run: SimRun, settings: Settings, *, checkpoints: bool = True) -> Batch:
+    """What a frame writes for ``run``: its changed variables, pose samples, pruning,
+    events, its state, and now and then (with ``checkpoints``) its whole model."""
+    with run.lock:
+        sim = run.sim
+        bus = sim.bus
+        changed: dict[str, dict[str, Any]] = {}
+        marks = []
+        for i, (v, value) in enumerate(zip(bus.variables, bus.values, strict=True)):
+            if v.simulated and value != run.persisted[i]:
+                changed.setdefault(v.node, {})[v.name] = codec.to_json(v.type, value)
+                marks.append((i, value))
+        samples, run.samples = run.samples, []
+        prune_before = None
+        if sim.now - run.pruned_at >= PRUNE_EVERY_S:
+            run.pruned_at = sim.now
+            prune_before = run.log_offset_s + sim.now - settings.sim_pose_retention_s
+            # the packet log too: a run may go on for days; its bandwidth is of the window
+            keep = round(PACKET_WINDOW_S / sim.clock.dt)
+            run.log_seen = max(0, run.log_seen - bus.forget_before(sim.clock.tick - keep))
+        frame = _events(run, changed)
+        saved = None
+        if checkpoints and time.monotonic() - run.saved_at >= settings.sim_checkpoint_s:
+            saved = run.checkpoint()
+        public = run.public_under_lock().model_dump(mode="json")
+    return Batch(run, changed, marks, samples, prune_before, frame, public, saved)
+
+
+def _events(run: SimRun, changed: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The frame's events: poses, changed values, every bandwidth window completed."""
+    sim = run.sim
+    frame: dict[str, Any] = {
+        "pose": {
+            "t": sim.now,
+            "log_t": run.log_offset_s + sim.now,
+            "legs": [leg.model_dump(mode="json") for leg in run.legs_under_lock()],
+        }
+    }
+    if changed:
+        frame["nv"] = {"t": sim.now, "values": changed}
+    window = round(1.0 / sim.clock.dt)
+    windows = []
+    ticks = sim.bus.log_ticks
+    while sim.clock.tick - run.window_start >= window:  # every window a frame completed
+        end = run.window_start + window  # window k holds ticks (k * w, (k + 1) * w]
+        seen = bisect.bisect_right(ticks, end, lo=min(run.log_seen, len(ticks)))
+        packets = seen - run.log_seen
+        bits = packets * sim.bus.channel.packet_bits
+        windows.append(
+            {
+                "t": end * sim.clock.dt,
+                "window_s": 1.0,
+                "packets": packets,
+                "utilisation_pct": 100.0 * bits / sim.bus.channel.bit_rate,
+            }
+        )
+        run.window_start, run.log_seen = end, seen
+    if windows:
+        frame["bandwidth"] = windows
+    return frame

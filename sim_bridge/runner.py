@@ -35,7 +35,6 @@ when the run was made, so successive runs never overlap in an animation.
 from __future__ import annotations
 
 import asyncio
-import bisect
 import contextvars
 import logging
 import os
@@ -54,11 +53,11 @@ from sqlalchemy.orm import Session
 from lom.errors import Conflict, LomError, NotFound, Unavailable
 from lom.sims import SimCreate, SimPublic
 from sim_bridge.forwarding import CONTROL, KEYED, OPS, REPLY, RunOp, error_data, rebuilt
-from sim_bridge.frames import Batch, FrameCounts
+from sim_bridge.frames import Batch, FrameCounts, collect, step_and_sample
 from sim_bridge.sim import codec
 from sim_bridge.sim.fieldbus import Channel
 from sim_bridge.sim.run import NodeSpec, RunConfig, Simulation
-from sim_bridge.sim_run import SimRun, SimulationError, bandwidth_report, failing
+from sim_bridge.sim_run import SimRun, SimulationError, bandwidth_report
 from sim_bridge.specs import robot_specs
 from storage import events, live, orm, pose_log, sim_runs
 from storage.config import Settings
@@ -77,11 +76,8 @@ STEP_CHUNK_S = 30.0
 """A manual step persists every this many simulated seconds: one transaction each."""
 MAX_SPEED_BUDGET = 0.5
 """At speed max, the share of each frame's wall time spent stepping."""
-PRUNE_EVERY_S = 60.0
 CHUNK_TICKS = 200
 """Ticks stepped under a run's lock at a time: the event loop reads a run between chunks."""
-PACKET_WINDOW_S = 600.0
-"""Simulated seconds of packets a run in the server keeps for its bandwidth reports."""
 FORWARD_TRIES = 2
 """A forwarded call whose leader did not answer is sent again (same key) this many times in all."""
 
@@ -855,54 +851,13 @@ class Runs:
         return out
 
     def _step_and_sample(self, run: SimRun, ticks: int) -> int:
-        """Step up to ``ticks``, stopping at each pose-sample time to take the legs' angles."""
-        sim = run.sim
-        every = max(1, round(1.0 / (self.settings.sim_persist_hz * sim.clock.dt)))
-        with run.lock, failing(run):
-            run.apply_inbox()
-            left = ticks
-            while left > 0:
-                if run.pose_next <= sim.clock.tick:
-                    self._sample(run)
-                    run.pose_next = sim.clock.tick + every
-                chunk = min(left, run.pose_next - sim.clock.tick)
-                sim.step(chunk)
-                left -= chunk
-        return ticks
-
-    def _sample(self, run: SimRun) -> None:
-        t = run.log_offset_s + run.sim.now
-        for leg in run.sim.legs:
-            joints = {"alpha": round(leg.alpha.position, 4), "beta": round(leg.beta.position, 4)}
-            run.samples.append((t, leg.node, joints))
-        run.sampled_to = t
+        every = max(1, round(1.0 / (self.settings.sim_persist_hz * run.sim.clock.dt)))
+        return step_and_sample(run, ticks, every)
 
     def _collect(self, run: SimRun, checkpoints: bool = True) -> Batch:
-        """What a frame writes for ``run``: its changed variables, pose samples, pruning,
-        events, its state, and now and then its whole model."""
-        with run.lock:
-            sim = run.sim
-            bus = sim.bus
-            changed: dict[str, dict[str, Any]] = {}
-            marks = []
-            for i, (v, value) in enumerate(zip(bus.variables, bus.values, strict=True)):
-                if v.simulated and value != run.persisted[i]:
-                    changed.setdefault(v.node, {})[v.name] = codec.to_json(v.type, value)
-                    marks.append((i, value))
-            samples, run.samples = run.samples, []
-            prune_before = None
-            if sim.now - run.pruned_at >= PRUNE_EVERY_S:
-                run.pruned_at = sim.now
-                prune_before = run.log_offset_s + sim.now - self.settings.sim_pose_retention_s
-                # the packet log too: a run may go on for days; its bandwidth is of the window
-                keep = round(PACKET_WINDOW_S / sim.clock.dt)
-                run.log_seen = max(0, run.log_seen - bus.forget_before(sim.clock.tick - keep))
-            frame = self._frame(run, changed)
-            saved = None
-            if checkpoints and time.monotonic() - run.saved_at >= self.settings.sim_checkpoint_s:
-                saved = run.checkpoint()
-            public = run.public_under_lock().model_dump(mode="json")
-        batch = Batch(run, changed, marks, samples, prune_before, frame, public, saved)
+        """What a frame writes for ``run`` (:func:`sim_bridge.frames.collect`), carrying what
+        the database did not take of its last frames."""
+        batch = collect(run, self.settings, checkpoints=checkpoints)
         held = self._held.pop(run.id, None)
         if held is None:
             return batch
@@ -910,39 +865,6 @@ class Runs:
         if thinned:
             self.frame_counts.add(thinned=thinned)
         return merged
-
-    def _frame(self, run: SimRun, changed: dict[str, dict[str, Any]]) -> dict[str, Any]:
-        """The frame's events: poses, changed values, every bandwidth window completed."""
-        sim = run.sim
-        frame: dict[str, Any] = {
-            "pose": {
-                "t": sim.now,
-                "log_t": run.log_offset_s + sim.now,
-                "legs": [leg.model_dump(mode="json") for leg in run.legs_under_lock()],
-            }
-        }
-        if changed:
-            frame["nv"] = {"t": sim.now, "values": changed}
-        window = round(1.0 / sim.clock.dt)
-        windows = []
-        ticks = sim.bus.log_ticks
-        while sim.clock.tick - run.window_start >= window:  # every window a frame completed
-            end = run.window_start + window  # window k holds ticks (k * w, (k + 1) * w]
-            seen = bisect.bisect_right(ticks, end, lo=min(run.log_seen, len(ticks)))
-            packets = seen - run.log_seen
-            bits = packets * sim.bus.channel.packet_bits
-            windows.append(
-                {
-                    "t": end * sim.clock.dt,
-                    "window_s": 1.0,
-                    "packets": packets,
-                    "utilisation_pct": 100.0 * bits / sim.bus.channel.bit_rate,
-                }
-            )
-            run.window_start, run.log_seen = end, seen
-        if windows:
-            frame["bandwidth"] = windows
-        return frame
 
 
 _DOING: dict[RunOp, Callable[[Runs, SimRun, dict[str, Any]], Awaitable[Any]]] = {
