@@ -21,7 +21,6 @@ from storage.documents import DocumentReader
 from storage.file_reads import FileReads
 from storage.hub import Hub
 from storage.route_graph import RouteGraph
-from storage.tokens import TokenBook
 
 if TYPE_CHECKING:  # api.services imports what imports this module
     from api.services import Services
@@ -67,7 +66,6 @@ FileReadsDep = Annotated[FileReads, _service(lambda s: s.file_reads)]
 AcksDep = Annotated[Acks, _service(lambda s: s.acks)]
 BlobsDep = Annotated[BlobStore, _service(lambda s: s.blobs)]
 DocumentsDep = Annotated[DocumentReader, _service(lambda s: s.documents)]
-TokensDep = Annotated[TokenBook, _service(lambda s: s.tokens)]
 SettingsDep = Annotated[Settings, _service(lambda s: s.settings)]
 PAGE_CEILING = 10_000
 """What the schema allows; LOM_MAX_PAGE (at most this) is what the server allows."""
