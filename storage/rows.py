@@ -12,8 +12,9 @@ from datetime import datetime
 from typing import Any, TypeVar, cast
 
 import orjson
-from sqlalchemy import Table, delete, func, select
+from sqlalchemy import Table, bindparam, delete, func, insert, select
 from sqlalchemy.orm import Session
+from sqlalchemy.sql.compiler import SQLCompiler
 
 from lom.features import Tag
 from lom.node import NodeCreate, NodePublic
@@ -120,9 +121,10 @@ def allocate_pks(session: Session, model: type[orm.Base], count: int) -> list[in
 def insert_rows(session: Session, model: type[orm.Base], values: Sequence[dict[str, Any]]) -> None:
     """Insert many rows with the driver's executemany.
 
-    The values go through the columns' own bind processors (the JSON
-    serialiser, the UTC datetime type), exactly as a Core insert would
-    prepare them, but without compiling parameters row by row: for the
+    The statement is a Core insert on the ORM's table, compiled once for the
+    session's dialect; the values go through the columns' own bind processors
+    (the JSON serialiser, the UTC datetime type), exactly as a Core insert
+    would prepare them, but without compiling parameters row by row: for the
     900,000 rows of bench/import.py that saved about 10 s.  Every row must
     have the keys of the first.
     """
@@ -132,23 +134,24 @@ def insert_rows(session: Session, model: type[orm.Base], values: Sequence[dict[s
     connection = session.connection()
     dialect = connection.dialect
     names = list(values[0])
-    processors = [
-        table.c[name].type.dialect_impl(dialect).bind_processor(dialect) for name in names
+    # inline: no RETURNING of the keys, which the caller gave or does not need
+    statement = insert(table).inline().values({name: bindparam(name) for name in names})
+    compiled = statement.compile(dialect=dialect)
+    assert isinstance(compiled, SQLCompiler)
+    sql = str(compiled)
+    order = compiled.positiontup  # SQLite's ? marks in order; None for psycopg's named ones
+    pairs = [
+        (name, table.c[name].type.dialect_impl(dialect).bind_processor(dialect))
+        for name in (order or names)
     ]
-    mark = "?" if dialect.paramstyle == "qmark" else "%s"
-    preparer = dialect.identifier_preparer
-    sql = (
-        f"INSERT INTO {preparer.format_table(table)} "
-        f"({', '.join(preparer.quote(name) for name in names)}) "
-        f"VALUES ({', '.join([mark] * len(names))})"
-    )
-    pairs = list(zip(names, processors, strict=True))
     for chunk in chunks(values):
-        params = [
-            tuple(row[name] if process is None else process(row[name]) for name, process in pairs)
+        prepared = [
+            {name: row[name] if process is None else process(row[name]) for name, process in pairs}
             for row in chunk
         ]
-        connection.exec_driver_sql(sql, params)
+        connection.exec_driver_sql(
+            sql, prepared if order is None else [tuple(row.values()) for row in prepared]
+        )
 
 
 def lom_slice(document: bytes, offset: int) -> bytes:
