@@ -10,7 +10,7 @@ BROWSERS := /usr/bin/chromium /usr/bin/firefox-esr /usr/bin/Xvfb
 KERNELS := lom/routing/__pycache__/.kernels-stamp
 OPENAPI_CLIENT := .venv-openapi-client/bin/openapi-python-client
 
-.PHONY: run test lint bench bench-smoke clean
+.PHONY: run test lint bench bench-tools bench-smoke clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -62,7 +62,8 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-BENCHES := import lom_read transfer mesh sim live routes load scale abuse rate_share
+# every script in bench/ but its helpers (_*.py): a new one is run without being listed
+BENCHES := $(patsubst bench/%.py,%,$(filter-out bench/_%,$(wildcard bench/*.py)))
 WRK := command -v wrk >/dev/null || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null \
 	&& apt-get install -y -q wrk >/dev/null; } || echo "no wrk: the benches that need it stop"
 
@@ -70,8 +71,10 @@ bench: $(STAMP) $(KERNELS)  ## every bench/ script in full, each printing its ra
 	$(WRK)
 	set -e; for b in $(BENCHES); do $(BIN)/python bench/$$b.py; done
 
-bench-smoke: $(STAMP) $(KERNELS)  ## every bench/ script at tiny sizes, so none rots (CI runs it)
+bench-tools: $(STAMP) $(KERNELS)  ## what the benches need: wrk (installed if it can be), the kernels
 	$(WRK)
+
+bench-smoke: bench-tools  ## every bench/ script at tiny sizes, so none rots (CI runs them too)
 	set -e; for b in $(BENCHES); do echo "== bench/$$b.py --smoke"; $(BIN)/python bench/$$b.py --smoke; done
 
 clean:
