@@ -106,7 +106,7 @@ class Services:
                 database=self.database,
                 hub=self.hub,
                 tokens=self.tokens,
-                leases=self.runs.leases,
+                leases=self.runs.leadership.leases,
                 settings=settings,
             )
             await self.bridge.start()
@@ -140,7 +140,7 @@ class Services:
         if self.route_graph is not None:
             self.route_graph.close()
         if "runs" not in self._started:  # a started runs closes its leases itself
-            self.runs.leases.close()
+            self.runs.leadership.leases.close()
         self.agent_jobs.close()
         self.experiment_runs.close()
         self.acks.close()

@@ -25,6 +25,23 @@ MAX_STEP_TICKS = 360_000
 MAX_SPEED = 1000.0
 
 
+RUN_PREFIX = "sim-"
+"""A run's id is this and its row's number: ``sim-12``."""
+
+
+def run_id(n: int) -> str:
+    """The id of run number ``n``."""
+    return f"{RUN_PREFIX}{n}"
+
+
+def run_number(run_id: str) -> int | None:
+    """The number in a run id (``sim-12``: 12); None for anything else."""
+    digits = run_id.removeprefix(RUN_PREFIX)
+    if digits == run_id or not (digits.isascii() and digits.isdigit()) or len(digits) >= 10:
+        return None
+    return int(digits)
+
+
 class SimCreate(Model):
     robot: Annotated[Slug, Field(description="The robot's site: its nodes are the run's")] = "elma"
     controller: Controller = "afsm"

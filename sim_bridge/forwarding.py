@@ -38,6 +38,14 @@ KEYED = frozenset({RunOp.start, RunOp.pause, RunOp.stop, RunOp.step})
 """The ops answered once per key: a repeat gets the stored answer."""
 
 
+class Answer:
+    """The idempotency key of a call in hand, and whether its reply is written yet."""
+
+    def __init__(self, key: str) -> None:
+        self.key = key
+        self.stored = False
+
+
 def error_data(exc: LomError) -> dict[str, Any]:
     """``exc`` as a reply carries it."""
     return {

@@ -145,6 +145,31 @@ class SimRun:
         return checkpoint.dumps(self.sim, extra, packets_from=keep)
 
     @classmethod
+    def fresh(
+        cls,
+        request: SimCreate,
+        specs: list[NodeSpec],
+        *,
+        log_offset_s: float,
+        created_at: datetime,
+        id: str = "",
+        n: int = 0,
+    ) -> SimRun:
+        """A run at power-up, as :class:`lom.sims.SimCreate` asks for it: standing with its
+        legs centred, whatever its nodes' variables held."""
+        run = cls(
+            id=id,
+            n=n,
+            robot=request.robot,
+            request=request,
+            sim=fresh_simulation(request, specs),
+            log_offset_s=log_offset_s,
+            created_at=created_at,
+        )
+        run.persisted = [None] * len(run.sim.bus.variables)  # the first frame writes them all
+        return run
+
+    @classmethod
     def restored(cls, row: orm.SimRunRow) -> SimRun:
         """The run as its last saved state left it.  A state this server cannot read (a
         pickle of an older server's) is dropped with a warning: the run starts again from
@@ -198,8 +223,11 @@ def run_config(request: SimCreate) -> RunConfig:
 
 
 def fresh_simulation(request: SimCreate, specs: list[NodeSpec]) -> Simulation:
-    """A server's run at t = 0: seeded by the request, without a record (it keeps a pose log)."""
-    return Simulation(run_config(request), specs, random.Random(request.seed), record=False)
+    """A server's run at t = 0: seeded by the request, without a record (a run in the server
+    may go on for days, and it keeps a pose log instead)."""
+    config = run_config(request)
+    config.check()
+    return Simulation(config, specs, random.Random(request.seed), record=False)
 
 
 def bandwidth_report(run: SimRun, window_s: float, since_s: float) -> dict[str, Any]:

@@ -28,6 +28,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
+from lom.sims import run_id
 from storage.types import Bytes, Json, UTCDateTime
 
 intpk = Annotated[int, mapped_column(Integer, primary_key=True, autoincrement=True)]
@@ -562,10 +563,10 @@ class SimRunRow(Base):
 
     @property
     def id(self) -> str:
-        return f"sim-{self.n}"
+        return run_id(self.n)
 
     def __repr__(self) -> str:
-        return f"SimRunRow(sim-{self.n} {self.robot} {self.state})"
+        return f"SimRunRow({self.id} {self.robot} {self.state})"
 
 
 class RateBucket(Base):

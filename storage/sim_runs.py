@@ -16,6 +16,7 @@ from typing import Any, Final
 from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
+from lom import sims
 from lom.errors import Conflict, NotFound, TooMany
 from lom.sims import RunState, SimCreate
 from storage import events, orm
@@ -29,14 +30,6 @@ CREATING: Final = "lom-create:"
 
 class Fenced(Exception):
     """A run's row names another leader: this process lost the run without knowing."""
-
-
-def number(run_id: str) -> int | None:
-    """The row's key in a run id (``sim-12``: 12); None for anything else."""
-    head, _, digits = run_id.partition("-")
-    if head != "sim" or not (digits.isascii() and digits.isdigit()) or len(digits) >= 10:
-        return None
-    return int(digits)
 
 
 def no_run(run_id: str) -> NotFound:
@@ -90,14 +83,14 @@ def _check_room(session: Session, robot: str, max_runs: int) -> None:
     if taken is not None:
         # two runs would write the same nodes' variables and pose log over each other
         raise Conflict(
-            f"robot {robot!r} has a run already (sim-{taken.n}, {taken.state}); stop it first",
+            f"robot {robot!r} has a run already ({sims.run_id(taken.n)}, {taken.state}); stop it first",
             loc=("robot",),
         )
 
 
 def get(session: Session, run_id: str) -> orm.SimRunRow:
     """The run's row, detached from ``session``."""
-    n = number(run_id)
+    n = sims.run_number(run_id)
     row = session.get(orm.SimRunRow, n) if n is not None else None
     if row is None:
         raise no_run(run_id)
@@ -118,7 +111,7 @@ def listing(session: Session, sites: Sequence[str] | None) -> list[orm.SimRunRow
 def remove(session: Session, n: int) -> None:
     """Delete run ``n``'s row; whichever process still holds the ended run lets it go."""
     session.execute(delete(orm.SimRunRow).where(orm.SimRunRow.n == n))
-    events.emit(session, events.run_topic(f"sim-{n}"), "state", {"state": "deleted"})
+    events.emit(session, events.run_topic(sims.run_id(n)), "state", {"state": "deleted"})
 
 
 def live_numbers(session: Session) -> list[int]:
@@ -159,7 +152,7 @@ def fenced_update(session: Session, n: int, leader: str, values: dict[str, Any])
         .execution_options(synchronize_session=False)
     )
     if done.rowcount != 1:  # type: ignore[attr-defined]
-        raise Fenced(f"sim-{n}")
+        raise Fenced(sims.run_id(n))
 
 
 def stored_reply(session: Session, topic: str) -> dict[str, Any] | None:

@@ -93,8 +93,8 @@ def get_health(database: DatabaseDep, request: Request) -> dict[str, Any]:
     bridge, runs = services.bridge, services.runs
     gate = database.gate
     losses: dict[str, Any] = {
-        "process": None if runs is None else runs.identity,
-        **(FrameCounts() if runs is None else runs.frame_counts).public(),
+        "process": None if runs is None else runs.leadership.identity,
+        **(FrameCounts() if runs is None else runs.driver.frame_counts).public(),
         "mqtt_outbox_dropped": None if bridge is None else bridge.dropped,
         "mqtt_sets_rejected": None if bridge is None else bridge.rejected,
         "sqlite_write_timeouts": None if gate is None else gate.timeouts,

@@ -7,7 +7,7 @@ from typing import Any
 import pytest
 
 from lom.errors import Conflict, NotFound, TooMany
-from lom.sims import SimCreate
+from lom.sims import SimCreate, run_number
 from storage import events, orm, sim_runs
 from storage.types import utcnow
 
@@ -73,7 +73,7 @@ def test_a_failed_take_over_ends_the_run_and_says_so(session):
     "run_id", ["sim-x", "job-1", "sim-", "sim-1234567890", "sim-\u0661"]
 )  # an Arabic-Indic one: a digit, not ASCII
 def test_what_is_not_a_run_id_is_no_run(session, run_id):
-    assert sim_runs.number(run_id) is None
+    assert run_number(run_id) is None
     with pytest.raises(NotFound, match="no simulation run"):
         sim_runs.get(session, run_id)
 

@@ -1,0 +1,120 @@
+"""Leading runs: two ``Runs`` over one database stand for two server processes.
+
+Each holds its own leases (a flock of its own on SQLite, a connection of its
+own on PostgreSQL), so they elect leaders as two processes would.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator, Callable
+from typing import Any
+
+import pytest
+
+from lom.errors import Unavailable
+from lom.sims import SimCreate, SimPublic, run_number
+from sim_bridge.forwarding import RunOp
+from sim_bridge.runner import Runs
+from sim_bridge.seed import seed
+from storage import events, orm, pose_log
+
+pytestmark = pytest.mark.anyio
+
+
+@pytest.fixture
+async def process(database: Any, app: Any) -> AsyncIterator[Callable[[], Runs]]:
+    """Make another process's share of the runs, over the app's database and hub."""
+    with database.write() as session:
+        seed(session, app.state.services.blobs)
+    made: list[Runs] = []
+
+    def make() -> Runs:
+        made.append(Runs(database, app.state.settings, app.state.services.hub))
+        return made[-1]
+
+    yield make
+    for runs in made:
+        await runs.aclose()
+
+
+def row_of(database: Any, run: SimPublic) -> orm.SimRunRow:
+    with database.read() as session:
+        row = session.get(orm.SimRunRow, run_number(run.id))
+        assert row is not None
+        session.expunge(row)
+        return row
+
+
+async def stepped(runs: Runs, ticks: int = 40) -> SimPublic:
+    made = await runs.create(SimCreate(controller="afsm", seed=1))
+    return SimPublic.model_validate(await runs.call(made.id, RunOp.step, {"ticks": ticks}))
+
+
+async def test_a_run_led_by_one_process_is_not_taken_by_another(database, process):
+    first, second = process(), process()
+    made = await stepped(first)
+    n = run_number(made.id)
+    assert n is not None
+
+    await second.leadership.claim_once()
+    assert await second.leadership.lead_now(n) is None
+    assert made.id not in second.leadership.led
+    assert row_of(database, made).leader == first.leadership.identity
+
+
+async def test_the_next_process_goes_on_from_the_last_saved_state(database, process):
+    first, second = process(), process()
+    made = await stepped(first)
+    values = list(first.leadership.led[made.id].sim.bus.values)
+    await first.aclose()  # the first process goes; its run stays live, unled
+
+    await second.leadership.claim_once()
+    taken = second.leadership.led[made.id]
+    assert (taken.sim.clock.tick, taken.sim.now) == (made.ticks, made.sim_time_s)
+    assert list(taken.sim.bus.values) == values
+    row = row_of(database, made)
+    assert (row.state, row.leader) == ("paused", second.leadership.identity)
+    with database.read() as session:  # the pose log ends where the saved state does
+        last = pose_log.last_t(session, made.robot)
+        said = events.after(session, 0, topics=frozenset({events.run_topic(made.id)}))
+    assert last is not None and last <= taken.sampled_to
+    states = [entry.data for entry in said if entry.kind == "state"]
+    assert states[-1] == {"state": "paused", "t": made.sim_time_s, "error": None, "resumed": True}
+
+    later = SimPublic.model_validate(await second.call(made.id, RunOp.step, {"ticks": 10}))
+    assert later.ticks == made.ticks + 10
+
+
+async def test_a_leader_that_lost_its_lease_unknowingly_writes_nothing_over_its_successor(
+    database, process
+):
+    first, second = process(), process()
+    made = await stepped(first)
+    n = run_number(made.id)
+    assert n is not None
+    first.leadership.leases.release(n)  # lost, say, with a connection it has not noticed
+    taken = await second.leadership.lead_now(n)
+    assert taken is not None
+
+    with pytest.raises(Unavailable, match="moved to another process"):
+        await first.call(made.id, RunOp.step, {"ticks": 10})
+    assert made.id not in first.leadership.led  # it gave the run up
+    assert first.driver.frame_counts.lost == 1
+    row = row_of(database, made)
+    assert row.leader == second.leadership.identity
+    assert row.public["ticks"] == made.ticks  # the lost frames did not reach the row
+
+
+async def test_a_process_that_lost_a_lease_gives_the_run_up_and_claims_it_afresh(database, process):
+    only = process()
+    made = await stepped(only)
+    before = only.leadership.led[made.id]
+    n = run_number(made.id)
+    assert n is not None
+    only.leadership.leases.release(n)
+
+    await only.leadership.claim_once()  # not its lease any more: rebuilt from the row
+    again = only.leadership.led[made.id]
+    assert again is not before
+    assert (again.sim.clock.tick, again.state) == (made.ticks, "paused")
+    assert n in only.leadership.leases.held()
