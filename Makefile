@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 # the route search's numba kernels, compiled into numba's cache once (10-15 s) so that
 # a server or a test loads them in half a second rather than compiling on its first search
 $(KERNELS): $(STAMP) lom/routing/kernels.py
-	$(BIN)/python -c 'from storage.route_graph import warm_kernels; warm_kernels()'
+	$(BIN)/python -c 'from storage.runtime.route_graph import warm_kernels; warm_kernels()'
 	touch $(KERNELS)
 
 # openapi-python-client, which tests/e2e/test_generated_client.py generates a client with, in
@@ -61,6 +61,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache
 
 # every script in bench/ but its helpers (_*.py): a new one is run without being listed
 BENCHES := $(patsubst bench/%.py,%,$(filter-out bench/_%,$(wildcard bench/*.py)))

@@ -112,7 +112,7 @@ def seed_elma(
 ) -> None:
     """Register ELMA's device types and nodes and the laboratory building (empty database only)."""
     from sim_bridge.seed import seed, seed_copies
-    from storage.blobs import BlobStore
+    from storage.files.blobs import BlobStore
 
     blobs = BlobStore.from_settings(get_settings())
     try:
@@ -248,10 +248,10 @@ def nodes_show(node_id: str) -> None:
 
     try:
         with database() as opened, opened.read() as session:
-            document, _ = nodes.get_document(session, node_id)
+            found = nodes.document(session, node_id)
     except LomError as exc:
         fail(exc)
-    typer.echo(json.dumps(json.loads(document), indent=2))
+    typer.echo(json.dumps(json.loads(found.body), indent=2))
 
 
 @app.command()

@@ -27,8 +27,8 @@ def animate(
     """Turn a recorded pose log into a glTF animation any glTF viewer can replay."""
     from lom.poses import read_lines
     from sim_bridge import posing
-    from storage import robots
-    from storage.blobs import BlobStore
+    from storage.files.blobs import BlobStore
+    from storage.runtime.loop import robots
 
     settings = get_settings()
     try:

@@ -39,8 +39,8 @@ def route(
 ) -> None:
     """The least-difficulty route between two nodes, in words."""
     from lom.routing.search import Constraints
-    from storage import route_search
-    from storage.route_graph import RouteGraph
+    from storage.runtime import route_search
+    from storage.runtime.route_graph import RouteGraph
 
     kinds = frozenset(a.strip() for a in avoid.split(",") if a.strip())
     with database() as opened:
@@ -69,8 +69,8 @@ def route(
 
 def _send(task: AgentTask, as_json: bool) -> None:
     from lom.access import SYSTEM
-    from storage import agents
-    from storage.agents import AgentJobs
+    from storage.runtime import agents
+    from storage.runtime.agents import AgentJobs
 
     settings = get_settings()
     try:

@@ -12,15 +12,15 @@ from lom.errors import Invalid, Unavailable
 from lom.types import NO_NUL
 from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
-from storage.acks import Acks
-from storage.agents import AgentJobs
-from storage.blobs import BlobStore
 from storage.config import Settings
 from storage.db import Database
-from storage.documents import DocumentReader
-from storage.file_reads import FileReads
-from storage.hub import Hub
-from storage.route_graph import RouteGraph
+from storage.files.blobs import BlobStore
+from storage.runtime.agents import AgentJobs
+from storage.runtime.hub import Hub
+from storage.runtime.loop.acks import AckWriter
+from storage.runtime.loop.documents import DocumentSource
+from storage.runtime.loop.file_reads import FileSource
+from storage.runtime.route_graph import RouteGraph
 
 if TYPE_CHECKING:  # api.services imports what imports this module
     from api.services import Services
@@ -62,10 +62,10 @@ AgentJobsDep = Annotated[AgentJobs, _service(lambda s: s.agent_jobs)]
 RouteGraphDep = Annotated[RouteGraph, _service(_route_graph)]
 RunsDep = Annotated[Runs, _service(lambda s: s.runs)]
 HubDep = Annotated[Hub, _service(lambda s: s.hub)]
-FileReadsDep = Annotated[FileReads, _service(lambda s: s.file_reads)]
-AcksDep = Annotated[Acks, _service(lambda s: s.acks)]
+FileReadsDep = Annotated[FileSource, _service(lambda s: s.file_reads)]
+AcksDep = Annotated[AckWriter, _service(lambda s: s.acks)]
 BlobsDep = Annotated[BlobStore, _service(lambda s: s.blobs)]
-DocumentsDep = Annotated[DocumentReader, _service(lambda s: s.documents)]
+DocumentsDep = Annotated[DocumentSource, _service(lambda s: s.documents)]
 SettingsDep = Annotated[Settings, _service(lambda s: s.settings)]
 PAGE_CEILING = 10_000
 """What the schema allows; LOM_MAX_PAGE (at most this) is what the server allows."""

@@ -26,8 +26,8 @@ from lom.file_transfer import Ack
 from lom.files import FileInfo
 from sim_bridge.posing import Posed
 from storage import files
-from storage.acks import Acks, WindowAck
-from storage.file_reads import FileReads
+from storage.runtime.loop.acks import AckWriter, WindowAck
+from storage.runtime.loop.file_reads import FileSource
 
 EAGER_BYTES = 1024 * 1024
 """A body (one range, or the whole file) up to this size is read at once, not streamed."""
@@ -65,7 +65,7 @@ def file_headers(info: FileInfo) -> dict[str, str]:
 
 
 async def slice_response(
-    reads: FileReads, caller: Principal, node_id: str, index: int, sid: str, n: int, now: datetime
+    reads: FileSource, caller: Principal, node_id: str, index: int, sid: str, n: int, now: datetime
 ) -> Response:
     """Slice ``n`` of ``caller``'s send session; never cached, since a session is one client's.
 
@@ -77,7 +77,7 @@ async def slice_response(
 
 
 async def ack_response(
-    acks: Acks, caller: Principal, node_id: str, index: int, sid: str, ack: Ack, now: datetime
+    acks: AckWriter, caller: Principal, node_id: str, index: int, sid: str, ack: Ack, now: datetime
 ) -> Response:
     """``caller``'s acknowledgement of a window, in a writing transaction of its own.
 
@@ -103,11 +103,11 @@ def generated(posed: Posed, name: str, path: str) -> files.Stored:
     return files.Stored(info, posed.data)
 
 
-async def respond(reads: FileReads, node_id: str, index: int, request: Request) -> Response:
+async def respond(reads: FileSource, node_id: str, index: int, request: Request) -> Response:
     return await serve(reads, await reads.find(node_id, index), request)
 
 
-async def serve(reads: FileReads, stored: files.Stored, request: Request) -> Response:
+async def serve(reads: FileSource, stored: files.Stored, request: Request) -> Response:
     """``stored`` (a node file, or bytes made for this request) with validators and ranges."""
     method, headers, path = request.method, request.headers, request.url.path
     max_ranges = services_of(request.app).settings.max_ranges
@@ -196,7 +196,7 @@ def _if_range_holds(headers: Headers, tag: str, info: FileInfo) -> bool:
 
 
 def _stream(
-    reads: FileReads, stored: files.Stored, wanted: list[ranges.ByteRange]
+    reads: FileSource, stored: files.Stored, wanted: list[ranges.ByteRange]
 ) -> Iterator[bytes]:
     with reads.reading() as read:
         for r in wanted:
@@ -204,7 +204,7 @@ def _stream(
 
 
 def _multipart(
-    reads: FileReads, stored: files.Stored, wanted: list[ranges.ByteRange], boundary: str
+    reads: FileSource, stored: files.Stored, wanted: list[ranges.ByteRange], boundary: str
 ) -> Iterator[bytes]:
     media, size = stored.info.media_type, stored.size
     with reads.reading() as read:

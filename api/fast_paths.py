@@ -39,8 +39,8 @@ from lom.file_transfer import Ack
 from lom.files import MAX_INDEX
 from lom.types import NODE_ID_PATTERN
 from sim_bridge import posing
-from storage.documents import DocumentReader
-from storage.robots import SiteStore
+from storage.runtime.loop.documents import DocumentSource
+from storage.runtime.loop.robots import SiteStore
 from storage.types import utcnow
 
 _NODE_ID = re.compile(NODE_ID_PATTERN)
@@ -52,7 +52,7 @@ Part = Literal["node", "lom"]
 
 
 async def respond(
-    documents: DocumentReader, node_id: str, if_none_match: frozenset[str] | None, part: Part
+    documents: DocumentSource, node_id: str, if_none_match: frozenset[str] | None, part: Part
 ) -> Response:
     """The node's document (or its LOM), or 304 when the client's copy is current."""
     found = await documents.get(node_id)

@@ -4,7 +4,7 @@ A request that may cost seconds of CPU waits here for one of
 ``LOM_EXPENSIVE_THREADS`` turns (experiments: one) and runs on the lane's
 own threads, not on the worker threads every plain request and ``/health``
 need, so a crowd of heavy requests queues up behind each other and nothing
-else.  The lane's threads run at a lower priority (``storage.threads.NICE``), so when they
+else.  The lane's threads run at a lower priority (``storage.runtime.threads.NICE``), so when they
 and the event loop both want a core, the event loop gets it.  The wait is part
 of the request's wall-time budget: one that waits past its deadline ends
 with the budget's 503 without having run.
@@ -32,7 +32,7 @@ from fastapi import Request
 
 from api.deps import services_of
 from lom.routing.budget import Budget
-from storage.threads import costly_pool
+from storage.runtime.threads import costly_pool
 
 T = TypeVar("T")
 

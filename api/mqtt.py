@@ -67,12 +67,12 @@ from api.problems import problem_body
 from lom.access import Principal, Scope
 from lom.errors import LomError, Malformed, Unauthenticated, Unavailable
 from lom.types import IDENTIFIER_PATTERN, NODE_ID_PATTERN
-from storage import variables
 from storage.config import Settings
 from storage.db import Database
 from storage.events import Entry
-from storage.hub import Hub
-from storage.leases import Leases
+from storage.nodes import variables
+from storage.runtime.hub import Hub
+from storage.runtime.leases import Leases
 from storage.tokens import TokenBook
 
 log = logging.getLogger(__name__)

@@ -19,19 +19,24 @@ from models3d import loader
 from sim_bridge.experiment_runs import ExperimentRuns
 from sim_bridge.runner import Runs
 from storage import events
-from storage.acks import Acks, SqliteAcks
-from storage.agents import AgentJobs
-from storage.blobs import BlobStore, DatabaseBlobs
 from storage.config import Settings
 from storage.db import Database
-from storage.documents import DocumentReader, PostgresDocumentReader, SqliteDocumentReader
-from storage.file_reads import FileReads, SqliteFileReads
-from storage.housekeeping import Housekeeper
-from storage.hub import Hub
-from storage.processes import BudgetedWorker
-from storage.robots import SqliteSiteStore
-from storage.route_graph import RouteGraph
-from storage.sqlite_loop import sqlite_path
+from storage.files.blobs import BlobStore, DatabaseBlobs
+from storage.runtime.agents import AgentJobs
+from storage.runtime.housekeeping import Housekeeper
+from storage.runtime.hub import Hub
+from storage.runtime.loop.acks import Acks, AckWriter, SqliteAcks
+from storage.runtime.loop.documents import (
+    DocumentSource,
+    PostgresDocumentReader,
+    SessionDocumentReader,
+    SqliteDocumentReader,
+)
+from storage.runtime.loop.file_reads import FileReads, FileSource, SqliteFileReads
+from storage.runtime.loop.robots import SqliteSiteStore
+from storage.runtime.loop.sqlite_loop import sqlite_path
+from storage.runtime.processes import BudgetedWorker
+from storage.runtime.route_graph import RouteGraph
 from storage.tokens import TokenBook
 
 log = logging.getLogger(__name__)
@@ -59,9 +64,9 @@ class Services:
     database: Database
     wiring: Wiring
     blobs: BlobStore
-    documents: DocumentReader
-    file_reads: FileReads
-    acks: Acks
+    documents: DocumentSource
+    file_reads: FileSource
+    acks: AckWriter
     site_store: SqliteSiteStore | None
     """The event loop's reader of posed scenes (SQLite with database blobs), else None."""
     hub: Hub
@@ -176,7 +181,7 @@ def build(
             database=database,
             wiring=wiring,
             blobs=blobs,
-            documents=DocumentReader(database),
+            documents=SessionDocumentReader(database),
             file_reads=FileReads(database, blobs),
             acks=Acks(database),
             site_store=None,
@@ -194,13 +199,13 @@ def build(
     site_store = None
     if path is not None and isinstance(blobs, DatabaseBlobs):  # files the loop can read
         file_reads, site_store = SqliteFileReads(database, blobs, path), SqliteSiteStore(path)
-    documents: DocumentReader
+    documents: DocumentSource
     if database.postgres:
         documents = PostgresDocumentReader(database, settings.db_read_pool_size)
     elif path is not None:
-        documents = SqliteDocumentReader(database, path)
+        documents = SqliteDocumentReader(path)
     else:
-        documents = DocumentReader(database)
+        documents = SessionDocumentReader(database)
     return Services(
         settings=settings,
         database=database,

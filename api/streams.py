@@ -29,7 +29,7 @@ from lom.access import Principal
 from lom.access import Scope as Grant
 from lom.errors import Invalid, LomError
 from storage.events import Entry
-from storage.hub import Hub, Subscription
+from storage.runtime.hub import Hub, Subscription
 
 KEEPALIVE_S = 15.0
 RETRY_MS = 1000

@@ -109,33 +109,10 @@ def imported_rows(
     node: Any, pk: int, now: Any
 ) -> tuple[dict[str, Any], dict[str, Any], list[dict[str, Any]]]:
     """A validated ``NodeCreate``'s node row, history row and edge rows, as ``lom import``
-    writes them, for benches that fill a database faster than the import would."""
-    import orjson
+    writes them (:func:`storage.bundle.created_rows`), for benches that fill a database faster
+    than the import would."""
+    from storage.bundle import created_rows
+    from storage.nodes import rows
 
-    from lom.node import SERVER_FIELDS, NodePublic
-    from storage import nodes, rows
-
-    public = NodePublic.model_construct(
-        **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
-        revision=1,
-        created_at=now,
-        updated_at=now,
-    )
-    document, offset = rows.render(public)
-    node_row = {
-        **rows.node_columns(node),
-        "revision": 1,
-        "created_at": now,
-        "updated_at": now,
-        "document": document,
-        "lom_offset": offset,
-        "pk": pk,
-    }
-    history = {
-        "node_pk": pk,
-        "revision": 1,
-        "at": now,
-        "model": "import",
-        "change": nodes.editable(orjson.loads(document)),
-    }
+    node_row, history = created_rows(node, pk, now)
     return node_row, history, rows.edge_rows(node, pk)

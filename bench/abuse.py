@@ -69,9 +69,10 @@ def write_grid(database_url: str, side: int) -> None:
     Nodes are inserted before any edge, so each edge's far end exists.
     """
     from lom.node import NodeCreate
-    from storage import adjacency, orm, rows
+    from storage import orm
     from storage.config import Settings
     from storage.db import Database
+    from storage.nodes import adjacency, rows
     from storage.types import utcnow
 
     now = utcnow()

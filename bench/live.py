@@ -1,7 +1,7 @@
 """A simulation frame's writes: one robot's seven nodes, their moving variables, per transaction.
 
-Ours: ``storage.live.write_values`` (values edited in the stored documents and rows).  Peer,
-measured in the same run on the same database: ``storage.variables.report_outputs`` for each
+Ours: ``storage.nodes.live.write_values`` (values edited in the stored documents and rows).  Peer,
+measured in the same run on the same database: ``storage.nodes.variables.report_outputs`` for each
 leg (validated saves with history, each output delivered along its connections to the
 brain), the path a bridge would take through the ordinary services.
 
@@ -39,9 +39,9 @@ def main() -> None:
         env = {**os.environ, "LOM_DATABASE_URL": url}
         for step in (["db", "upgrade"], ["seed", "elma"]):
             subprocess.run([str(BIN / "lom"), *step], env=env, check=True, capture_output=True)
-        from storage import live, variables
         from storage.config import Settings
         from storage.db import Database
+        from storage.nodes import live, variables
         from storage.types import utcnow
 
         database = Database.open(Settings(database_url=url))
@@ -75,8 +75,8 @@ def main() -> None:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(f"One robot's frame (7 nodes) per transaction, SQLite, {args.frames} frames:")
-    print(f"  storage.live.write_values          {timings['ours']:7.2f} ms")
-    print(f"  storage.variables.report_outputs   {timings['peer']:7.2f} ms")
+    print(f"  storage.nodes.live.write_values          {timings['ours']:7.2f} ms")
+    print(f"  storage.nodes.variables.report_outputs   {timings['peer']:7.2f} ms")
     print(f"  ratio {timings['peer'] / timings['ours']:.1f} times faster")
 
 

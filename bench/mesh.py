@@ -7,7 +7,7 @@ once) with the legs' current transforms and calls its ``export`` for every
 request.  Both run under uvicorn with one worker and are loaded by wrk
 (8 connections) without If-None-Match, so every request renders.  A writer
 moves one leg every 40 ms (25 pose changes a second) through
-storage.variables.report_outputs, as the simulation will.  The latency is a
+storage.nodes.variables.report_outputs, as the simulation will.  The latency is a
 viewer's: one client polling at 25 Hz with If-None-Match while the legs
 move, as the viewer does.  Targets (issue 4): at least 5 times the peer's
 rate, p99 under 10 ms.
@@ -45,8 +45,9 @@ from starlette.responses import Response
 from starlette.routing import Route
 
 from sim_bridge import posing
-from storage import files, robots
-from storage.blobs import BlobStore
+from storage import files
+from storage.runtime.loop import robots
+from storage.files.blobs import BlobStore
 from storage.config import get_settings
 from storage.db import Database
 from models3d import kinematics
@@ -172,9 +173,9 @@ class Walker:
 
 def _walk(db: str, stop: Any, moves: Any) -> None:
     from models3d import elma_body
-    from storage import variables
     from storage.config import Settings
     from storage.db import Database
+    from storage.nodes import variables
 
     database = Database.open(Settings(database_url=f"sqlite:///{db}"))
     tick = 0

@@ -85,7 +85,7 @@ def persisting(db: Path, seconds: float) -> float:
     from sim_bridge.runner import Runs
     from storage.config import Settings
     from storage.db import Database
-    from storage.hub import Hub
+    from storage.runtime.hub import Hub
 
     settings = Settings(database_url=f"sqlite:///{db}")
     database = Database.open(settings)

@@ -124,7 +124,7 @@ def prepare(db: Path, files_dir: Path) -> None:
 import os
 from storage.config import Settings
 from storage.db import Database, make_engine
-from storage.blobs import DatabaseBlobs
+from storage.files.blobs import DatabaseBlobs
 from storage import files, nodes
 from lom.node import NodeCreate
 from lom.access import SYSTEM

@@ -15,7 +15,7 @@ A caller runs them only on a robot it reaches: one it does not is answered
 as a robot that is not stored (404), so no telling which robots exist.
 
 The server computes them in a worker process of their own
-(:class:`storage.processes.BudgetedWorker`): a simulation is Python from end
+(:class:`storage.runtime.processes.BudgetedWorker`): a simulation is Python from end
 to end, and on one of the server's threads it would take the interpreter's
 lock in turns with the event loop and slow every other request down.
 Without a worker (tests, the ``lom`` command) they compute in the calling
@@ -40,8 +40,8 @@ from lom.routing.budget import Budget
 from sim_bridge import experiments
 from sim_bridge.sim.run import NodeSpec
 from sim_bridge.specs import no_robot, robot_specs
-from storage import robots
-from storage.processes import BudgetedWorker
+from storage import nodes
+from storage.runtime.processes import BudgetedWorker
 
 KEPT: Final = 16
 """Results kept per process (a learning result with its surfaces is ~200 KB)."""
@@ -84,7 +84,7 @@ class ExperimentRuns:
             raise no_robot(query.robot)
         parameters = {"robot": query.robot, "seconds": query.seconds}
         specs = robot_specs(session, query.robot)  # 404 for an unknown robot
-        state = tuple((m.id, m.etag) for m in robots.members(session, query.robot))
+        state = tuple((m.id, m.etag) for m in nodes.site_documents(session, query.robot))
         key = (name, query.robot, query.seconds, state)
         return key, parameters, self._compute(SIMULATED[name], (specs, query.seconds), budget)
 

@@ -23,8 +23,9 @@ from sqlalchemy.orm import Session
 from sim_bridge.sim import codec
 from sim_bridge.sim.codec import Scalar
 from sim_bridge.sim_run import SimRun, failing
-from storage import events, live, pose_log, sim_runs
+from storage import events, pose_log, sim_runs
 from storage.config import Settings
+from storage.nodes import live
 from storage.types import utcnow
 
 

@@ -1,7 +1,7 @@
 """Which process leads each run, and how a run changes leader.
 
 Exactly one process leads a live run: the one holding its lease
-(storage.leases), taken when it makes the run or takes it over.  The leader
+(storage.runtime.leases), taken when it makes the run or takes it over.  The leader
 keeps the model in memory; every other process reaches it through the event
 log (sim_bridge.forwarding).  Every ``sim_claim_s`` each process checks its
 own leases (a broken lease connection loses them all) and looks for live runs
@@ -33,10 +33,11 @@ from sim_bridge.sim import codec
 from sim_bridge.sim.run import NodeSpec
 from sim_bridge.sim_run import SimRun
 from sim_bridge.specs import robot_specs
-from storage import events, live, pose_log, sim_runs
+from storage import events, pose_log, sim_runs
 from storage.config import Settings
 from storage.db import Database
-from storage.leases import Leases
+from storage.nodes import live
+from storage.runtime.leases import Leases
 from storage.types import utcnow
 
 log = logging.getLogger(__name__)

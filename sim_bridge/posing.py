@@ -37,8 +37,10 @@ from lom.localisation import Joint, LocalisationModel
 from lom.poses import PoseSample
 from models3d import gltf, kinematics, validate
 from models3d.cost import MeshLimits
-from storage import files, robots
+from storage import files
 from storage.config import get_settings
+from storage.nodes import Document
+from storage.runtime.loop import robots
 
 Format = Literal["glb", "gltf", "stl", "obj", "ply"]
 PoseMode = Literal["current", "neutral"]
@@ -197,8 +199,8 @@ class Posed:
     source_index: int
 
 
-def part_of(member: robots.Member) -> Part:
-    document = orjson.loads(member.document)
+def part_of(member: Document) -> Part:
+    document = orjson.loads(member.body)
     localisation = LocalisationModel.model_validate(document["lom"]["localisation"])
     values = {
         nv["name"]: nv.get("value")

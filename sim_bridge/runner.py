@@ -47,7 +47,7 @@ from storage import events, orm, pose_log, sim_runs
 from storage.config import Settings
 from storage.db import Database
 from storage.events import Entry
-from storage.hub import Hub
+from storage.runtime.hub import Hub
 from storage.types import utcnow
 
 log = logging.getLogger(__name__)

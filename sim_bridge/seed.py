@@ -12,7 +12,7 @@ from lom.node import NodeCreate
 from models3d.validate import inspect_mesh
 from sim_bridge import elma, laboratory
 from storage import bundle, files, nodes
-from storage.blobs import BlobStore
+from storage.files.blobs import BlobStore
 
 
 def demo_bundle() -> Bundle:

@@ -23,7 +23,7 @@ from lom.lom import LocalObjectModel
 from lom.performance import PerformanceBlock
 from sim_bridge import elma
 from sim_bridge.sim.run import LEG_CODES, NodeSpec
-from storage import registry, robots
+from storage import nodes, registry
 
 PERFORMANCE_FORMAT = "lom-performance/1"
 
@@ -76,12 +76,12 @@ def no_robot(robot: str) -> NotFound:
 
 def robot_specs(session: Session, robot: str) -> list[NodeSpec]:
     """The stored robot's nodes, each with the blocks its reference resolves to."""
-    members = robots.members(session, robot)
+    members = nodes.site_documents(session, robot)
     if not members:
         raise no_robot(robot)
     parsed = []
     for member in members:
-        doc = orjson.loads(member.document)
+        doc = orjson.loads(member.body)
         parsed.append((member.id, doc.get("kind"), LocalObjectModel.model_validate(doc["lom"])))
 
     def resolve(ref: str) -> bytes:

@@ -4,7 +4,7 @@ Import is all or nothing: it runs in the caller's one transaction and any
 broken rule raises before anything is committed.  Nodes are written in bulk,
 a batch at a time: the rules of :func:`storage.nodes.save` are checked
 against the bundle and the store together, and rows are built by
-:mod:`storage.rows` exactly as for a single write.  With ``upsert``, nodes
+:mod:`storage.nodes.rows` exactly as for a single write.  With ``upsert``, nodes
 that exist are replaced as a save would replace each (tests/storage/
 test_bundle.py holds the two to the same rows, history and events).
 """
@@ -16,6 +16,7 @@ import json
 from collections.abc import Generator, Iterable, Iterator, Sequence, Sized
 from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any, Literal, Protocol
 
 import orjson
@@ -31,8 +32,9 @@ from lom.errors import Duplicate, Issue, Loc, LomError, UnresolvedReference
 from lom.features import Tag
 from lom.node import SERVER_FIELDS, NodeCreate, NodePublic
 from lom.performance import VirtualReference
-from storage import adjacency, nodes, orm, registry, rows
+from storage import nodes, orm, registry
 from storage.db import Database
+from storage.nodes import adjacency, rows
 from storage.types import utcnow
 
 Mode = Literal["create", "upsert"]
@@ -381,31 +383,15 @@ class _Stream:
 
     def _write(self, fresh: list[tuple[int, NodeCreate]]) -> None:
         """Insert new nodes in bulk."""
-        node_rows = []
-        for _, node in fresh:
-            public = NodePublic.model_construct(
-                **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
-                revision=node.revision or 1,
-                created_at=node.created_at or self.now,
-                updated_at=node.updated_at or self.now,
-            )
-            document, offset = rows.render(public)
-            node_rows.append(
-                {
-                    **rows.node_columns(node),
-                    "revision": public.revision,
-                    "created_at": public.created_at,
-                    "updated_at": public.updated_at,
-                    "document": document,
-                    "lom_offset": offset,
-                }
-            )
-        pks = rows.allocate_pks(self.session, orm.Node, len(node_rows))
+        pks = rows.allocate_pks(self.session, orm.Node, len(fresh))
+        node_rows: list[dict[str, Any]] = []
         written: dict[type[orm.Base], list[dict[str, Any]]] = {t: [] for t in rows.CHILD_ORDER}
         history: list[dict[str, Any]] = []
         sightings: list[dict[str, Any]] = []
-        for pk, (i, node), row in zip(pks, fresh, node_rows, strict=True):
-            row["pk"] = pk
+        for pk, (i, node) in zip(pks, fresh, strict=True):
+            row, entry = created_rows(node, pk, self.now)
+            node_rows.append(row)
+            history.append(entry)
             for table, new_rows in self._children(i, node, pk, rows.CHILD_MODELS).items():
                 written[table] += new_rows
             nodes.announce(
@@ -415,15 +401,6 @@ class _Stream:
                 created_at=row["created_at"],
                 model="import",
                 created=True,
-            )
-            history.append(
-                {
-                    "node_pk": pk,
-                    "revision": row["revision"],
-                    "at": self.now,
-                    "model": "import",
-                    "change": nodes.editable(orjson.loads(row["document"])),
-                }
             )
             sightings += rows.sighting_rows(node.id, node.lom.dynamic_features.tags, self.now)
         rows.insert_rows(self.session, orm.Node, node_rows)
@@ -491,6 +468,36 @@ class _Stream:
                 raise nodes.in_use(repr(source), target, name, source_type).at(
                     ("nodes", self.rewired[target])
                 )
+
+
+def created_rows(node: NodeCreate, pk: int, now: datetime) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The node row and the first history row an import writes for a new ``node`` under
+    ``pk``: its revision and times as the bundle gives them, else 1 and ``now``.  (Its child
+    rows are :data:`storage.nodes.rows.CHILD_MODELS`'.)"""
+    public = NodePublic.model_construct(
+        **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
+        revision=node.revision or 1,
+        created_at=node.created_at or now,
+        updated_at=node.updated_at or now,
+    )
+    document, offset = rows.render(public)
+    row = {
+        **rows.node_columns(node),
+        "pk": pk,
+        "revision": public.revision,
+        "created_at": public.created_at,
+        "updated_at": public.updated_at,
+        "document": document,
+        "lom_offset": offset,
+    }
+    entry = {
+        "node_pk": pk,
+        "revision": public.revision,
+        "at": now,
+        "model": "import",
+        "change": nodes.editable(orjson.loads(document)),
+    }
+    return row, entry
 
 
 def _update_nodes(

@@ -9,9 +9,9 @@ it, whichever process wrote them.  That makes ``seq`` a resumable position
 after every row lock the transaction holds, means it can never close a
 deadlock cycle.
 
-On PostgreSQL the commit also NOTIFYs every process's hub (storage.hub);
+On PostgreSQL the commit also NOTIFYs every process's hub (storage.runtime.hub);
 the committing process wakes its own hub through ``Database.wake``.  Old
-entries are pruned by storage.housekeeping, from one process.
+entries are pruned by storage.runtime.housekeeping, from one process.
 
 Topics: ``node/<id>`` (``lom`` changes and ``nv`` values of one node),
 ``run/<id>`` (a simulation's ``pose``, ``bandwidth`` and ``state``),

@@ -2,7 +2,7 @@
 
 A run lives in the process that leads it (:mod:`sim_bridge.runner`); its row
 says which process that is, its state and public view, and the checkpoint a
-successor resumes from.  As :mod:`storage.agents` keeps the agents' jobs,
+successor resumes from.  As :mod:`storage.runtime.agents` keeps the agents' jobs,
 this module keeps these rows: every statement on them is here.  Functions
 take the caller's session and never commit.
 """
@@ -83,7 +83,8 @@ def _check_room(session: Session, robot: str, max_runs: int) -> None:
     if taken is not None:
         # two runs would write the same nodes' variables and pose log over each other
         raise Conflict(
-            f"robot {robot!r} has a run already ({sims.run_id(taken.n)}, {taken.state}); stop it first",
+            f"robot {robot!r} has a run already ({sims.run_id(taken.n)}, {taken.state}); "
+            "stop it first",
             loc=("robot",),
         )
 

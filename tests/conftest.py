@@ -32,9 +32,9 @@ from api.deps import services_of
 from api.main import create_app
 from lom.access import Scope, TokenCreate
 from storage import orm, tokens
-from storage.blobs import DatabaseBlobs
 from storage.config import Settings, get_settings
 from storage.db import Database, make_engine
+from storage.files.blobs import DatabaseBlobs
 from storage.migrate import upgrade
 from storage.types import utcnow
 

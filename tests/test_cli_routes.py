@@ -7,9 +7,10 @@ import pytest
 from api.cli import app
 from lom.access import SYSTEM, Principal
 from lom.errors import NotFound
-from storage import agents, orm
+from storage import orm
 from storage.config import get_settings
 from storage.db import Database
+from storage.runtime import agents
 from tests.test_cli import runner
 
 

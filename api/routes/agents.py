@@ -9,7 +9,8 @@ from api.deps import AgentJobsDep, DatabaseDep, SessionDep, SettingsDep
 from api.routes import links, location, resource_router
 from lom.agents import AgentPublic, AgentTask
 from lom.routing.budget import PER_REQUEST
-from storage import agents, quotas
+from storage import quotas
+from storage.runtime import agents
 
 router = resource_router(prefix="/agents", tags=["agents"])
 

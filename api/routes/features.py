@@ -20,7 +20,7 @@ from lom.features import (
     TagPage,
 )
 from lom.types import Guid, Slug
-from storage import features
+from storage.nodes import features
 
 router = resource_router(prefix="/features", tags=["features"])
 

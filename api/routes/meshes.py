@@ -20,7 +20,8 @@ from lom.errors import Invalid, NotFound
 from lom.poses import PoseRecording
 from lom.types import NodeId
 from sim_bridge import posing
-from storage import pose_log, robots
+from storage import pose_log
+from storage.runtime.loop import robots
 from storage.types import utcnow
 
 router = resource_router(tags=["meshes"])

@@ -23,7 +23,8 @@ from api.responses import document, page
 from api.routes import links, location, resource_router
 from lom.node import HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
 from lom.types import NO_NUL, NodeId
-from storage import nodes, rows
+from storage import nodes
+from storage.nodes import rows
 
 router = resource_router(prefix="/nodes", tags=["nodes"])
 

@@ -14,8 +14,8 @@ from lom.routing.answers import MAX_HOPS, MAX_K, RouteAnswer, RouteGraphPublic
 from lom.routing.budget import Budget
 from lom.routing.search import Constraints
 from lom.types import NodeId
-from storage import route_search
 from storage.config import Settings
+from storage.runtime import route_search
 
 router = resource_router(prefix="/routes", tags=["routes"])
 

@@ -26,8 +26,9 @@ from lom.errors import Conflict, Invalid, LomError, NotFound
 from lom.sims import LegName, LesionSet, SimCreate, SimPublic, SimStart, SimStep
 from sim_bridge.forwarding import RunOp
 from sim_bridge.runner import Runs
-from storage import events, variables
+from storage import events
 from storage.events import Entry
+from storage.nodes import variables
 from storage.sim_runs import no_run
 
 router = resource_router(prefix="/sims", tags=["simulation"])

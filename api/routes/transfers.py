@@ -21,7 +21,8 @@ from lom.errors import Invalid
 from lom.file_transfer import MAX_SLICE, Ack, FileRequest, FileStatusBody, Position, SessionOpen
 from lom.types import NodeId
 from models3d.validate import inspector
-from storage import quotas, transfers
+from storage import quotas
+from storage.files import transfers
 from storage.types import utcnow
 
 router = resource_router(prefix="/nodes/{node_id}/files/{index}/sessions", tags=["file transfer"])

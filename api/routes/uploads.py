@@ -20,7 +20,8 @@ from api.tus import TUS_VERSION
 from lom.errors import BadRequest, Invalid
 from lom.types import NodeId
 from models3d.validate import inspector
-from storage import quotas, uploads
+from storage import quotas
+from storage.files import uploads
 from storage.types import utcnow
 
 EXTENSIONS = "creation,checksum,termination,expiration"

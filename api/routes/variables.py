@@ -12,7 +12,7 @@ from api.media import JSON_ONLY
 from api.responses import json_body, matches, not_modified
 from api.routes import resource_router
 from lom.types import Identifier, Model, NodeId
-from storage import variables
+from storage.nodes import variables
 
 router = resource_router(prefix="/nodes/{node_id}/nv", tags=["network variables"])
 

@@ -23,7 +23,8 @@ from lom.errors import (
 from lom.node import (
     NodeCreate,
 )
-from storage import orm, registry, rows, tokens
+from storage import orm, registry, tokens
+from storage.nodes import rows
 from storage.nodes.reads import existing_ids, incoming_connections, reaches, variable_kinds
 from storage.types import utcnow
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import (
@@ -29,7 +30,8 @@ from lom.node import (
     NodeSummary,
 )
 from lom.pages import decode_cursor, decode_int_cursor, encode_cursor
-from storage import orm, rows
+from storage import orm
+from storage.nodes import rows
 from storage.nodes.stored import etag, pk_of
 
 
@@ -47,23 +49,63 @@ class NodeFilters:
     """Only nodes with one of these id prefixes or in one of these sites (a limited token)."""
 
 
-def get_document(session: Session, node_id: str) -> tuple[bytes, str]:
-    """The node's JSON document and its ETag, in one index probe."""
-    row = session.execute(
-        select(orm.Node.document, orm.Node.revision, orm.Node.created_at).where(
-            orm.Node.id == node_id
-        )
-    ).one_or_none()
+@dataclass(frozen=True, slots=True)
+class Document:
+    """A node's document as it is stored and served: its JSON, where its LOM starts in it,
+    and its ETag."""
+
+    id: str
+    body: bytes
+    lom_offset: int
+    etag: str
+
+    @property
+    def lom(self) -> bytes:
+        return rows.lom_slice(self.body, self.lom_offset)
+
+
+DOCUMENTS = select(
+    orm.Node.id, orm.Node.document, orm.Node.lom_offset, orm.Node.revision, orm.Node.created_at
+)
+"""The one read of node documents, its columns in :func:`document_of`'s order.  Sessions run
+it here; the event loop's readers (:mod:`storage.runtime.loop`) compile it once for their
+own connections, so every path reads a document alike."""
+BY_ID = DOCUMENTS.where(orm.Node.id == bindparam("node_id"))
+"""One node's document (``node_id``): one index probe."""
+
+
+def document_of(
+    node_id: str, body: bytes, lom_offset: int, revision: int, created_at: datetime
+) -> Document:
+    """A :data:`DOCUMENTS` row as a :class:`Document` (``created_at`` already a datetime)."""
+    return Document(node_id, bytes(body), lom_offset, etag(revision, created_at))
+
+
+def no_node(node_id: str) -> NotFound:
+    return NotFound(f"no node {node_id!r}", loc=("id",))
+
+
+def document(session: Session, node_id: str) -> Document:
+    """The node's document."""
+    row = session.execute(BY_ID, {"node_id": node_id}).one_or_none()
     if row is None:
-        raise NotFound(f"no node {node_id!r}", loc=("id",))
-    return row.document, etag(row.revision, row.created_at)
+        raise no_node(node_id)
+    return document_of(*row)
 
 
-CACHED = select(
-    orm.Node.document, orm.Node.lom_offset, orm.Node.revision, orm.Node.created_at
-).where(orm.Node.id == bindparam("node_id"))
-"""The one statement that reads a node's cached document (``node_id``): by sessions here,
-and compiled for the event loop's own connections in :mod:`storage.documents`."""
+def documents(session: Session, node_ids: Iterable[str]) -> list[Document]:
+    """The named nodes' documents, by id (those that exist)."""
+    wanted = sorted(set(node_ids))
+    if not wanted:
+        return []
+    found = session.execute(DOCUMENTS.where(orm.Node.id.in_(wanted)).order_by(orm.Node.id))
+    return [document_of(*row) for row in found]
+
+
+def site_documents(session: Session, site: str) -> list[Document]:
+    """Every node of ``site`` with its document, by id."""
+    found = session.execute(DOCUMENTS.where(orm.Node.site == site).order_by(orm.Node.id))
+    return [document_of(*row) for row in found]
 
 
 def reaches(reach: Reach) -> ColumnElement[bool]:
@@ -79,14 +121,6 @@ def reaches(reach: Reach) -> ColumnElement[bool]:
 def site_of(session: Session, node_id: str) -> str | None:
     """The node's site (None: it has none, or there is no such node)."""
     return session.scalar(select(orm.Node.site).where(orm.Node.id == node_id))
-
-
-def get_cached(session: Session, node_id: str) -> tuple[bytes, int, str]:
-    """The cached document, where its LOM starts, and its ETag."""
-    row = session.execute(CACHED, {"node_id": node_id}).one_or_none()
-    if row is None:
-        raise NotFound(f"no node {node_id!r}", loc=("id",))
-    return row.document, row.lom_offset, etag(row.revision, row.created_at)
 
 
 def list_nodes(
@@ -176,8 +210,8 @@ def history(session: Session, node_id: str, *, cursor: str | None, limit: int) -
 
 
 def get_model(session: Session, node_id: str, path: str) -> tuple[dict[str, Any], str]:
-    document, tag = get_document(session, node_id)
-    return json.loads(document)["lom"][MODEL_PATHS[path]], tag
+    found = document(session, node_id)
+    return json.loads(found.body)["lom"][MODEL_PATHS[path]], found.etag
 
 
 def referring_nodes(session: Session, node_id: str) -> set[str]:

@@ -23,7 +23,8 @@ from lom.errors import (
 from lom.node import (
     SERVER_FIELDS,
 )
-from storage import orm, rows
+from storage import orm
+from storage.nodes import rows
 
 ANY = "*"
 

@@ -25,7 +25,8 @@ from lom.node import (
     NodePublic,
 )
 from lom.types import Model
-from storage import adjacency, events, orm, rows
+from storage import events, orm
+from storage.nodes import adjacency, rows
 from storage.nodes.checks import check_placement, reachable, reached
 from storage.nodes.reads import referring_nodes
 from storage.nodes.stored import check_precondition, editable, etag, lock, lock_for_write

@@ -37,7 +37,8 @@ from lom.node import (
     NodeCreate,
     NodePublic,
 )
-from storage import adjacency, events, orm, registry, rows
+from storage import events, orm, registry
+from storage.nodes import adjacency, rows
 from storage.nodes.checks import (
     check_incoming,
     check_placement,

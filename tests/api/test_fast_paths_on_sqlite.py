@@ -14,13 +14,14 @@ import pytest
 from api import services
 from api.main import create_app
 from lom.access import Scope
-from storage import orm, robots
-from storage.acks import SqliteAcks
-from storage.blobs import DatabaseBlobs
+from storage import orm
 from storage.config import Settings
 from storage.db import Database
-from storage.documents import SqliteDocumentReader
-from storage.file_reads import SqliteFileReads
+from storage.files.blobs import DatabaseBlobs
+from storage.runtime.loop import robots
+from storage.runtime.loop.acks import SqliteAcks
+from storage.runtime.loop.documents import SqliteDocumentReader
+from storage.runtime.loop.file_reads import SqliteFileReads
 from tests.api.test_fast_paths import (  # noqa: F401  (collected here with these fixtures)
     test_a_scene_whose_mesh_is_a_generated_or_missing_file,
     test_a_token_without_read_is_refused_on_the_fast_paths_too,

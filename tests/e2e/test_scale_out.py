@@ -16,7 +16,7 @@ import pytest
 from sqlalchemy import create_engine, text
 from websockets.sync.client import connect
 
-from storage.leases import LEASE_CLASS
+from storage.runtime.leases import LEASE_CLASS
 from tests.e2e.conftest import Served, seeded_database, serving
 from tests.e2e.test_crash import kill
 from tests.e2e.test_sims_live import wait_for

@@ -111,8 +111,8 @@ def test_in_a_worker_process_the_same_results_and_the_same_stops(session):
     from lom.access import SYSTEM
     from lom.experiments import ExperimentQuery
     from sim_bridge.seed import seed
-    from storage.blobs import DatabaseBlobs
-    from storage.processes import BudgetedWorker
+    from storage.files.blobs import DatabaseBlobs
+    from storage.runtime.processes import BudgetedWorker
 
     seed(session, DatabaseBlobs(chunk_bytes=64 * 1024))
     here, there = ExperimentRuns(), ExperimentRuns(BudgetedWorker("experiments"))

@@ -77,7 +77,8 @@ async def test_the_next_process_goes_on_from_the_last_saved_state(database, proc
     with database.read() as session:  # the pose log ends where the saved state does
         last = pose_log.last_t(session, made.robot)
         said = events.after(session, 0, topics=frozenset({events.run_topic(made.id)}))
-    assert last is not None and last <= taken.sampled_to
+    assert last is not None
+    assert last <= taken.sampled_to
     states = [entry.data for entry in said if entry.kind == "state"]
     assert states[-1] == {"state": "paused", "t": made.sim_time_s, "error": None, "resumed": True}
 

@@ -7,7 +7,8 @@ import trimesh
 
 from sim_bridge import posing
 from sim_bridge.seed import seed
-from storage import files, robots
+from storage import files
+from storage.runtime.loop import robots
 
 
 @pytest.fixture

@@ -7,7 +7,8 @@ from sqlalchemy import select
 
 from models3d import elma_body
 from sim_bridge.seed import seed
-from storage import nodes, orm, rows
+from storage import nodes, orm
+from storage.nodes import rows
 
 pytestmark = pytest.mark.anyio
 LEG_VARIABLES = {
@@ -80,7 +81,8 @@ async def test_cached_documents_agree_with_the_rows(database, seeded):
     with database.read() as s:
         for node in s.scalars(select(orm.Node)):
             assert rows.document_from_rows(s, node) == json.loads(node.document), node.id
-            document, offset, _ = nodes.get_cached(s, node.id)
+            found = nodes.document(s, node.id)
+            document, offset = found.body, found.lom_offset
             lom = json.dumps(json.loads(node.document)["lom"], separators=(",", ":")).encode()
             assert rows.lom_slice(document, offset) == lom
 

@@ -9,7 +9,7 @@ import pytest
 
 from storage import events
 from storage.db import Database
-from storage.hub import Hub
+from storage.runtime.hub import Hub
 
 pytestmark = pytest.mark.anyio
 
@@ -75,7 +75,7 @@ async def test_a_subscription_after_an_id_replays_then_goes_live_without_a_gap(c
 
 
 async def test_a_subscriber_that_falls_behind_is_let_go_marked_lagged(committed, monkeypatch):
-    from storage import hub as hub_module
+    from storage.runtime import hub as hub_module
 
     monkeypatch.setattr(hub_module, "QUEUE", 3)
     hub = Hub(committed, poll_s=0.05)
@@ -113,7 +113,7 @@ async def test_listeners_hear_every_process_and_sync_is_a_barrier(committed, eng
 async def test_a_client_too_far_behind_gets_the_newest_entries_not_the_oldest(
     committed, monkeypatch
 ):
-    from storage import hub as hub_module
+    from storage.runtime import hub as hub_module
 
     monkeypatch.setattr(hub_module, "REPLAY_LIMIT", 3)
     emit(committed, *[("run/z", "pose", {"i": i}) for i in range(6)])

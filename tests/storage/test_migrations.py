@@ -91,9 +91,9 @@ def test_0012_takes_the_api_prefix_out_of_the_stored_mesh_uris(tmp_path):
     from sqlalchemy import select
 
     from sim_bridge.seed import seed
-    from storage.blobs import DatabaseBlobs
     from storage.config import Settings
     from storage.db import Database, make_engine
+    from storage.files.blobs import DatabaseBlobs
 
     engine = make_engine(Settings(database_url=f"sqlite:///{tmp_path / 'm.db'}"))
     upgrade(engine)

@@ -132,7 +132,8 @@ async def test_an_unknown_agent_is_404(client, lab):
 async def test_a_running_agent_reports_its_visits(client, lab, app, database, monkeypatch):
     from sqlalchemy import select
 
-    from storage import agents, orm
+    from storage import orm
+    from storage.runtime import agents
 
     seen: list[int] = []
     real_view = agents.view
@@ -326,7 +327,7 @@ async def test_a_job_whose_row_names_no_sender_is_nobodys(app, client, database)
 def test_a_job_is_never_anyones_by_omission():
     import inspect
 
-    from storage.agents import AgentJobs
+    from storage.runtime.agents import AgentJobs
 
     for method, name in ((AgentJobs.submit, "sender"), (AgentJobs.start, "reach")):
         parameter = inspect.signature(method).parameters[name]

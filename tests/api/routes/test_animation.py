@@ -168,9 +168,9 @@ def gltf_rotation(matrix: np.ndarray) -> tuple[float, float, float, float]:
 
 def test_lom_mesh_animate_turns_a_log_file_into_a_glb(tmp_path, monkeypatch):
     from api.cli import app as cli
-    from storage.blobs import BlobStore
     from storage.config import Settings, get_settings
     from storage.db import Database
+    from storage.files.blobs import BlobStore
     from storage.migrate import upgrade
 
     url = f"sqlite:///{tmp_path / 'cli.db'}"

@@ -227,7 +227,7 @@ async def test_delete_then_404(client):
 
 
 def test_filesystem_backend_reads_ranges(tmp_path, session):
-    from storage.blobs import FilesystemBlobs
+    from storage.files.blobs import FilesystemBlobs
 
     blobs = FilesystemBlobs(tmp_path, chunk_bytes=100)
     digest = blobs.put(session, DATA)

@@ -10,7 +10,7 @@ import trimesh
 from lom.access import Scope
 from models3d import elma_body, kinematics
 from sim_bridge.seed import seed
-from storage import variables
+from storage.nodes import variables
 from tests.conftest import api_client, make_token
 from tests.factories import problem_fields
 from tests.gltf_validator import assert_valid

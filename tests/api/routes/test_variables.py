@@ -165,7 +165,7 @@ async def test_a_fed_variable_cannot_be_removed_or_retyped(client, snapshot):
 
 
 async def test_a_node_reports_its_outputs_checked_and_delivered(client, database, snapshot):
-    from storage import variables
+    from storage.nodes import variables
 
     target = await create(client, blocks=[block("b", nv("nviLevel", "in", "SNVT_angle_deg"))])
     source = await create(

@@ -12,7 +12,8 @@ from sqlalchemy import select
 from lom.access import SYSTEM
 from lom.errors import Duplicate, UnresolvedReference
 from lom.node import NodeCreate
-from storage import events, nodes, orm, rows
+from storage import events, nodes, orm
+from storage.nodes import rows
 from tests.factories import block, feature, node, nv
 
 THEN = datetime(2026, 1, 1, tzinfo=UTC)
