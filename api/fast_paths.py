@@ -23,23 +23,22 @@ session's opener's alone here as there.
 from __future__ import annotations
 
 import re
-from typing import Literal, cast
+from typing import cast
 
 from pydantic import ValidationError
 from starlette.requests import Request
 from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from api import downloads, errors
+from api import document_responses, downloads, errors
 from api.auth import caller
 from api.deps import parse_etags, services_of
-from api.responses import document, matches, not_modified
+from api.responses import matches, not_modified
 from lom.access import Scope as Grant
 from lom.file_transfer import Ack
 from lom.files import MAX_INDEX
 from lom.types import NODE_ID_PATTERN
 from sim_bridge import posing
-from storage.runtime.loop.documents import DocumentSource
 from storage.runtime.loop.robots import SiteStore
 from storage.types import utcnow
 
@@ -48,19 +47,6 @@ _SESSION_ID = re.compile(r"[0-9a-f]{32}")
 _MAX_SLICE_NUMBER = 2**31 - 1
 _MAX_ACK_BYTES = 1024
 """A longer acknowledgement is left to the app, which applies the body limit."""
-Part = Literal["node", "lom"]
-
-
-async def respond(
-    documents: DocumentSource, node_id: str, if_none_match: frozenset[str] | None, part: Part
-) -> Response:
-    """The node's document (or its LOM), or 304 when the client's copy is current."""
-    found = await documents.get(node_id)
-    if matches(found.etag, if_none_match):
-        return not_modified(found.etag)
-    return document(found.body if part == "node" else found.lom, found.etag)
-
-
 ROUTES_SCOPE = Grant.read
 """The scope every route these paths stand in for requires (tests/api/test_fast_paths.py
 holds each route's declaration to it)."""
@@ -181,8 +167,9 @@ class FastPaths:
             if not _NODE_ID.fullmatch(node_id):
                 return None  # the app's validation says what is wrong
             etags = parse_etags(request.headers.get("if-none-match"), weak=True)
-            part: Part = "node" if len(parts) == 1 else "lom"
-            return await respond(services_of(request.app).documents, node_id, etags, part)
+            part: document_responses.Part = "node" if len(parts) == 1 else "lom"
+            source = services_of(request.app).documents
+            return await document_responses.respond(source, node_id, etags, part)
         if parts[1] != "files" or not _NODE_ID.fullmatch(node_id):
             return None
         index = _path_int(parts[2], MAX_INDEX)

@@ -145,7 +145,7 @@ class Services:
         if self.route_graph is not None:
             self.route_graph.close()
         if "runs" not in self._started:  # a started runs closes its leases itself
-            self.runs.leadership.leases.close()
+            self.runs.leadership.close()
         self.agent_jobs.close()
         self.experiment_runs.close()
         self.acks.close()

@@ -45,8 +45,7 @@ from starlette.responses import Response
 from starlette.routing import Route
 
 from sim_bridge import posing
-from storage import files
-from storage.runtime.loop import robots
+from storage import files, nodes
 from storage.files.blobs import BlobStore
 from storage.config import get_settings
 from storage.db import Database
@@ -69,7 +68,7 @@ def mesh_for(session, part):
 
 def render(site):
     with database.read() as session:
-        parts = [posing.part_of(m) for m in robots.members(session, site)]
+        parts = [posing.part_of(m) for m in nodes.site_documents(session, site)]
         ids = {p.id for p in parts}
         scene = trimesh.Scene()
         for p in parts:

@@ -25,6 +25,7 @@ from collections.abc import Callable
 
 import anyio
 from anyio import to_thread
+from pydantic import ValidationError
 from sqlalchemy.exc import IntegrityError, OperationalError
 
 from lom.errors import Conflict, LomError, Unavailable
@@ -77,6 +78,18 @@ class Leadership:
         if self._claimer is not None:
             self._claimer.cancel()
 
+    def close(self) -> None:
+        """Let every lease go (the process is going: its runs stay live for the next)."""
+        self.leases.close()
+
+    def release(self, run: SimRun) -> None:
+        """Let ``run``'s lease go: it ended, and nobody need lead it (on a worker thread)."""
+        self.leases.release(run.n)
+
+    def forget(self, run_id: str) -> None:
+        """``run_id`` is deleted: nothing of it stays here."""
+        self.led.pop(run_id, None)
+
     async def claim_once(self) -> None:
         """Give up the runs whose lease this process lost; take those nobody leads."""
         healthy = await to_thread.run_sync(self.leases.healthy)
@@ -95,7 +108,11 @@ class Leadership:
                 return held
             if not await to_thread.run_sync(self.leases.acquire, n):
                 return None
-            taken = await to_thread.run_sync(self._take_over, n)
+            try:
+                taken = await to_thread.run_sync(self._take_over, n)
+            except BaseException:  # the database went, say: the next claim tries again
+                await to_thread.run_sync(self.leases.release, n)
+                raise
             if taken is None:
                 await to_thread.run_sync(self.leases.release, n)
                 return None
@@ -175,9 +192,10 @@ class Leadership:
                 return None
             try:
                 if row.checkpoint is None:  # never stepped: as it was made
+                    specs = robot_specs(session, row.robot)
                     run = SimRun.fresh(
                         SimCreate.model_validate(row.request),
-                        robot_specs(session, row.robot),
+                        specs,
                         log_offset_s=row.log_offset_s,
                         created_at=row.created_at,
                         id=row.id,
@@ -187,7 +205,8 @@ class Leadership:
                     run.speed = row.speed
                 else:
                     run = SimRun.restored(row)
-            except LomError as exc:  # its robot is gone, say: the run ends, the claims go on
+            except (LomError, ValidationError) as exc:
+                # its robot is gone, or its request no longer valid: the run ends, claims go on
                 log.warning("%s cannot be led again: %s", row.id, exc)
                 sim_runs.fail(session, row, f"cannot be resumed: {exc}")
                 return None

@@ -79,7 +79,8 @@ class Driver:
             self._task.add_done_callback(self._driver_ended)
 
     def resume(self, run: SimRun) -> None:
-        """Pace ``run`` from now (just taken over, or started), and drive it if it runs."""
+        """Pace ``run`` from now (just taken over, started, or its speed changed), and drive it
+        if it runs."""
         run.wall0, run.sim0 = time.monotonic(), run.sim.now
         if run.state == "running":
             self.drive_soon()
@@ -99,7 +100,7 @@ class Driver:
             await to_thread.run_sync(self.save_state, run)
         except (Unavailable, OperationalError) as exc:
             log.warning("simulation %s ended but could not say so: %s", run.id, exc)
-        await to_thread.run_sync(self.leadership.leases.release, run.n)
+        await to_thread.run_sync(self.leadership.release, run)
 
     def forget(self, run_id: str) -> None:
         """A deleted run's held frames are wanted by nobody."""

@@ -29,7 +29,6 @@ import asyncio
 import contextvars
 import logging
 import secrets
-import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
@@ -105,7 +104,7 @@ class Runs:
             async with run.guard:
                 pass
         await to_thread.run_sync(self.driver.flush_held)
-        self.leadership.leases.close()
+        self.leadership.close()
 
     # -- what every process answers --------------------------------------------------------
 
@@ -261,14 +260,9 @@ class Runs:
 
     async def start_run(self, run: SimRun, speed: float | None) -> SimRun:
         self.live(run)
-        changed = run.state != "running" or speed != run.speed
-        if changed:
-            run.wall0, run.sim0 = time.monotonic(), run.sim.now  # pace from here
-        run.speed = speed
-        if run.state != "running":
-            run.state = "running"
-            self.driver.drive_soon()
-        if changed:
+        if run.state != "running" or speed != run.speed:
+            run.state, run.speed = "running", speed
+            self.driver.resume(run)  # paced from here
             await self._save(run)
         return run
 
@@ -287,12 +281,12 @@ class Runs:
             async with run.guard:  # a step in progress ends at its next chunk
                 pass
             await self._save(run)
-            await to_thread.run_sync(self.leadership.leases.release, run.n)
+            await to_thread.run_sync(self.leadership.release, run)
         return run
 
     async def delete(self, run: SimRun) -> None:
         await self.stop(run)
-        self.leadership.led.pop(run.id, None)
+        self.leadership.forget(run.id)
         await to_thread.run_sync(self._delete_row, run.n)
 
     async def step(self, run: SimRun, ticks: int) -> SimRun:
@@ -389,7 +383,7 @@ class Runs:
 
     def _on_deleted(self, entry: Entry) -> None:
         run_id = entry.topic.removeprefix(events.run_topic(""))
-        self.leadership.led.pop(run_id, None)
+        self.leadership.forget(run_id)
         self.driver.forget(run_id)
 
     # -- inputs from outside ---------------------------------------------------------------

@@ -225,9 +225,7 @@ def run_config(request: SimCreate) -> RunConfig:
 def fresh_simulation(request: SimCreate, specs: list[NodeSpec]) -> Simulation:
     """A server's run at t = 0: seeded by the request, without a record (a run in the server
     may go on for days, and it keeps a pose log instead)."""
-    config = run_config(request)
-    config.check()
-    return Simulation(config, specs, random.Random(request.seed), record=False)
+    return Simulation(run_config(request), specs, random.Random(request.seed), record=False)
 
 
 def bandwidth_report(run: SimRun, window_s: float, since_s: float) -> dict[str, Any]:

@@ -532,7 +532,8 @@ class Event(Base):
 
 
 class SimRunRow(Base):
-    """A simulation run as every process sees it; only its leader (sim_bridge.leases) writes it."""
+    """A simulation run as every process sees it; only its leader writes it
+    (sim_bridge.leadership)."""
 
     __tablename__ = "sim_runs"
     __table_args__ = (

@@ -1,6 +1,6 @@
 """Simulation runs' rows: what any process answers for a run, and its leader's fenced writes.
 
-A run lives in the process that leads it (:mod:`sim_bridge.runner`); its row
+A run lives in the process that leads it (:mod:`sim_bridge.leadership`); its row
 says which process that is, its state and public view, and the checkpoint a
 successor resumes from.  As :mod:`storage.runtime.agents` keeps the agents' jobs,
 this module keeps these rows: every statement on them is here.  Functions

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 from fastapi import Body, Request, Response
 
-from api import fast_paths
+from api import document_responses
 from api.auth import READ, WRITE, CallerDep
 from api.deps import DocumentsDep, IfMatchDep, IfNoneMatchDep, SessionDep
 from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
@@ -28,7 +28,7 @@ async def get_lom(
     documents: DocumentsDep, node_id: NodeId, if_none_match: IfNoneMatchDep
 ) -> Response:
     """The whole LOM: performance, control, localisation, features and adjacency."""
-    return await fast_paths.respond(documents, node_id, if_none_match, "lom")
+    return await document_responses.respond(documents, node_id, if_none_match, "lom")
 
 
 def _model_routes(path: str, model: type[Model]) -> None:

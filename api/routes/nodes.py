@@ -6,7 +6,7 @@ from typing import Annotated, Any
 
 from fastapi import Body, Query, Request, Response
 
-from api import fast_paths
+from api import document_responses
 from api.auth import ADMIN, READ, WRITE, CallerDep
 from api.deps import (
     Cursor,
@@ -100,7 +100,7 @@ async def get_node(
     documents: DocumentsDep, node_id: NodeIdPath, if_none_match: IfNoneMatchDep
 ) -> Response:
     """The node and its whole LOM."""
-    return await fast_paths.respond(documents, node_id, if_none_match, "node")
+    return await document_responses.respond(documents, node_id, if_none_match, "node")
 
 
 @router.put("/{node_id}", responses=DOCUMENT, dependencies=[WRITE, *JSON_ONLY])

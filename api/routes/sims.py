@@ -21,6 +21,7 @@ from api.streams import (
     refuse,
     socket_caller,
 )
+from lom import sims
 from lom.access import Act, Principal, RobotRef, allows
 from lom.errors import Conflict, Invalid, LomError, NotFound
 from lom.sims import LegName, LesionSet, SimCreate, SimPublic, SimStart, SimStep
@@ -32,7 +33,7 @@ from storage.nodes import variables
 from storage.sim_runs import no_run
 
 router = resource_router(prefix="/sims", tags=["simulation"])
-RunId = Annotated[str, Path(pattern=r"^sim-[0-9]{1,9}$", examples=["sim-1"])]
+RunId = Annotated[str, Path(pattern=rf"^{sims.RUN_PREFIX}[0-9]{{1,9}}$", examples=[sims.run_id(1)])]
 MAX_WINDOWS = 10_000
 IdempotencyKey = Annotated[
     str | None,

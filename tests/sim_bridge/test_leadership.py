@@ -9,7 +9,9 @@ from __future__ import annotations
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
+import anyio
 import pytest
+from anyio import to_thread
 
 from lom.errors import Unavailable
 from lom.sims import SimCreate, SimPublic, run_number
@@ -17,6 +19,10 @@ from sim_bridge.forwarding import RunOp
 from sim_bridge.runner import Runs
 from sim_bridge.seed import seed
 from storage import events, orm, pose_log
+from storage.db import Database
+from storage.files.blobs import DatabaseBlobs
+from storage.runtime.hub import Hub
+from tests.conftest import fresh_database_url, settings_for_tests
 
 pytestmark = pytest.mark.anyio
 
@@ -65,7 +71,13 @@ async def test_a_run_led_by_one_process_is_not_taken_by_another(database, proces
 async def test_the_next_process_goes_on_from_the_last_saved_state(database, process):
     first, second = process(), process()
     made = await stepped(first)
-    values = list(first.leadership.led[made.id].sim.bus.values)
+    run = first.leadership.led[made.id]
+    values = list(run.sim.bus.values)
+    saved_to = run.sampled_to
+    # frames written after the saved state (a checkpoint comes only every few seconds)
+    await to_thread.run_sync(first.driver.frames, [(run, 20)], 0.0, False)
+    with database.read() as session:
+        assert (pose_log.last_t(session, made.robot) or 0.0) > saved_to
     await first.aclose()  # the first process goes; its run stays live, unled
 
     await second.leadership.claim_once()
@@ -78,7 +90,7 @@ async def test_the_next_process_goes_on_from_the_last_saved_state(database, proc
         last = pose_log.last_t(session, made.robot)
         said = events.after(session, 0, topics=frozenset({events.run_topic(made.id)}))
     assert last is not None
-    assert last <= taken.sampled_to
+    assert last <= taken.sampled_to == saved_to  # the samples past the saved state are gone
     states = [entry.data for entry in said if entry.kind == "state"]
     assert states[-1] == {"state": "paused", "t": made.sim_time_s, "error": None, "resumed": True}
 
@@ -119,3 +131,64 @@ async def test_a_process_that_lost_a_lease_gives_the_run_up_and_claims_it_afresh
     assert again is not before
     assert (again.sim.clock.tick, again.state) == (made.ticks, "paused")
     assert n in only.leadership.leases.held()
+
+
+async def test_a_run_never_stepped_is_taken_over_as_it_was_made(database, process):
+    first, second = process(), process()
+    made = await first.create(SimCreate(controller="afsm", seed=1))
+    await first.aclose()
+
+    await second.leadership.claim_once()
+    taken = second.leadership.led[made.id]
+    row = row_of(database, made)
+    assert (taken.id, taken.n, taken.created_at) == (row.id, row.n, row.created_at)
+    assert (taken.log_offset_s, taken.state, taken.sim.clock.tick) == (
+        made.log_offset_s,
+        "created",
+        0,
+    )
+
+
+@pytest.fixture
+async def committed(backend: str, tmp_path: Any) -> AsyncIterator[Callable[[], Runs]]:
+    """Another process over a committed database: a driver's frames run on worker threads,
+    each on a connection of its own, which the test's one connection cannot stand for."""
+    with fresh_database_url(backend, tmp_path) as url:
+        settings = settings_for_tests(url)
+        database = Database.open(settings)
+        hub = Hub(database, poll_s=settings.event_poll_s)
+        await hub.start()
+        with database.write() as session:
+            seed(session, DatabaseBlobs(chunk_bytes=settings.blob_chunk_bytes))
+        made: list[Runs] = []
+
+        def make() -> Runs:
+            made.append(Runs(database, settings, hub))
+            return made[-1]
+
+        try:
+            yield make
+        finally:
+            for runs in made:
+                await runs.aclose()
+            await hub.aclose()
+            database.dispose()
+
+
+async def test_a_running_run_taken_over_is_driven_by_its_new_leader(committed):
+    first, second = committed(), committed()
+    made = await first.create(SimCreate(controller="afsm", seed=1))
+    await first.call(made.id, RunOp.step, {"ticks": 10})
+    await first.call(made.id, RunOp.start, {"speed": 1.0})
+    await first.aclose()  # its row still says running: the next leader goes on with it
+
+    await second.leadership.claim_once()
+    taken = second.leadership.led[made.id]
+    assert taken.state == "running"
+    from_tick = taken.sim.clock.tick
+    with anyio.fail_after(10):
+        while taken.sim.clock.tick < from_tick + 20:  # 0.2 simulated s at speed 1
+            await anyio.sleep(0.05)
+    paused = SimPublic.model_validate(await second.call(made.id, RunOp.pause))
+    assert paused.ticks >= from_tick + 20
+    assert (await committed().get(made.id)).ticks == paused.ticks  # its row, read elsewhere
