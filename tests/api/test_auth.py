@@ -258,15 +258,16 @@ async def test_reads_can_be_made_to_need_a_token(app_with, database):
 
 
 async def test_a_caller_over_its_rate_gets_429_with_retry_after(app_with, database):
-    app = app_with(rate_per_s=0.5, rate_burst=2)
+    # one token in 20 s: however slow the machine, the third request finds none refilled
+    app = app_with(rate_per_s=0.05, rate_burst=2)
     busy = make_token(database, "busy", [Scope.read])
     calm = make_token(database, "calm", [Scope.read])
     async with api_client(app, busy) as c, api_client(app, calm) as other:
         assert [(await c.get("/health")).status_code for _ in range(2)] == [200, 200]
         over = await c.get("/health")
         assert over.status_code == 429
-        # 2 s for a whole request at 0.5/s, less what refilled while the test ran
-        assert over.headers["retry-after"] in ("1", "2")
+        # 20 s for a whole request at 0.05/s, less what refilled while the test ran
+        assert 10 <= int(over.headers["retry-after"]) <= 20
         assert over.headers["content-type"] == "application/problem+json"
         assert (await other.get("/health")).status_code == 200  # a bucket each
 

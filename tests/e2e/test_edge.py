@@ -146,8 +146,8 @@ def _logged_clients(base: Served) -> list[str | None]:
 
 
 def test_a_rotating_forwarded_for_neither_dodges_the_rate_nor_forges_the_client(database):
-    env = {
-        "LOM_ANONYMOUS_RATE_PER_S": "0.5",
+    env = {  # one token in 20 s: however slow the machine, none refills during the ten
+        "LOM_ANONYMOUS_RATE_PER_S": "0.05",
         "LOM_ANONYMOUS_RATE_BURST": "3",
         "LOM_ACCESS_LOG": "true",
     }
@@ -158,8 +158,9 @@ def test_a_rotating_forwarded_for_neither_dodges_the_rate_nor_forges_the_client(
             ).status_code
             for i in range(10)
         ]
-        assert codes.count(200) <= 4, codes
-        assert codes.count(429) >= 6, codes
+        # at most the burst (the start-up's health checks may have spent some of it)
+        assert codes.count(200) <= 3, codes
+        assert codes.count(429) >= 7, codes
         time.sleep(0.5)  # the log lines are written after the answers
         assert _logged_clients(base)[-10:] == ["127.0.0.1"] * 10
 
