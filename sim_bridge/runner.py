@@ -81,9 +81,15 @@ class Runs:
 
     def listen(self) -> None:
         """Take calls forwarded here and inputs written anywhere, from the hub."""
-        self.hub.listen(self._wants_control, self._on_control)
-        self.hub.listen(self._wants_input, self._on_input)
-        self.hub.listen(self._wants_deleted, self._on_deleted)
+        for wants, listener in self._listeners():
+            self.hub.listen(wants, listener)
+
+    def _listeners(self) -> list[tuple[Callable[[Entry], bool], Callable[[Entry], None]]]:
+        return [
+            (self._wants_control, self._on_control),
+            (self._wants_input, self._on_input),
+            (self._wants_deleted, self._on_deleted),
+        ]
 
     async def start(self) -> None:
         """Listen, and lead the runs nobody leads, now and from time to time."""
@@ -91,6 +97,8 @@ class Runs:
         await self.leadership.start()
 
     async def aclose(self) -> None:
+        for wants, listener in self._listeners():  # a process going answers nothing more
+            self.hub.unlisten(wants, listener)
         self.leadership.stop_claiming()
         for task in list(self._answering):
             task.cancel()

@@ -155,6 +155,11 @@ class Hub:
         if (wants, listener) not in self._listeners:
             self._listeners.append((wants, listener))
 
+    def unlisten(self, wants: Callable[[Entry], bool], listener: Listener) -> None:
+        """Stop calling ``listener`` (its owner is closing); a pair not listening is let be."""
+        if (wants, listener) in self._listeners:
+            self._listeners.remove((wants, listener))
+
     async def sync(self) -> None:
         """Hand out every entry committed before this call: a barrier for read-your-writes."""
         await self._read_once()

@@ -37,6 +37,7 @@ class Leases:
         self._connection: psycopg.Connection[tuple[object, ...]] | None = None
         self._conninfo: str | None = None
         self._dir: Path | None = None
+        self._closed = False
         if url.get_backend_name() == "postgresql":
             self._conninfo = url.set(drivername="postgresql").render_as_string(hide_password=False)
         elif url.database and url.database != ":memory:":
@@ -47,6 +48,8 @@ class Leases:
         with self._lock:
             if n in self._held:
                 return True
+            if self._closed:
+                raise Unavailable("this process is closing: it takes no lease")
             if self._conninfo is not None:
                 try:
                     row = (
@@ -110,7 +113,10 @@ class Leases:
             return set(self._held)
 
     def close(self) -> None:
+        """Let every lease go; from now on none is taken (a claim still running on a worker
+        thread when its process closes would open a connection nobody closes)."""
         with self._lock:
+            self._closed = True
             for fd in self._held.values():
                 if fd is not None:
                     os.close(fd)
