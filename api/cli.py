@@ -26,6 +26,7 @@ from api.cli_common import database, err, fail
 from api.cli_files import app as files_app
 from api.cli_mesh import app as mesh_app
 from api.cli_routes import agent_app, route
+from api.cli_series import series
 from api.cli_sim import app as sim_app
 from api.cli_tokens import app as token_app
 from lom.errors import LomError
@@ -47,6 +48,7 @@ app.add_typer(sim_app, name="sim")
 app.add_typer(agent_app, name="agent")
 app.add_typer(token_app, name="token")
 app.command("route")(route)
+app.command("series")(series)
 
 
 def _version(asked: bool) -> None:

@@ -13,18 +13,16 @@ each command keeps to one token; a note left by another token's run is
 dropped and the upload starts afresh.
 
 Told 429 or 503, every command waits the answer's ``Retry-After`` and sends
-again (:data:`RETRIES` times at most): the server's rate limit paces the
-project's own client, it does not stop it.
+again (api.cli_http): the server's rate limit paces the project's own
+client, it does not stop it.
 """
 
 from __future__ import annotations
 
 import base64
 import hashlib
-import math
 import os
 import time
-from email.utils import parsedate_to_datetime
 from pathlib import Path
 from typing import Annotated, Any, Final
 
@@ -35,40 +33,11 @@ from rich.progress import BarColumn, DownloadColumn, Progress, TransferSpeedColu
 from rich.table import Table
 
 from api.cli_common import err
-from storage.config import get_settings
+from api.cli_http import RETRIES, Server, Token, client, fail_on_error, send, wait_as_told
 
 app = typer.Typer(help="A node's files, through a running server.", no_args_is_help=True)
 TUS = {"Tus-Resumable": "1.0.0"}
-RETRIES: Final = 30
-"""Times a request refused with 429 or 503, or cut off, is sent again."""
-LONGEST_WAIT_S: Final = 60.0
-"""The longest Retry-After honoured; a longer one is waited this long."""
 CHUNK: Final = 256 * 1024
-
-Server = Annotated[str | None, typer.Option(help="Base URL; defaults to LOM_HOST:LOM_PORT")]
-Token = Annotated[
-    str | None,
-    typer.Option(envvar="LOM_TOKEN", show_envvar=True, help="API token (put needs 'write')"),
-]
-
-
-def _client(server: str | None, token: str | None) -> httpx.Client:
-    settings = get_settings()
-    base = server or f"http://{settings.host}:{settings.port}"
-    headers = {"Authorization": f"Bearer {token}"} if token else {}
-    return httpx.Client(base_url=f"{base.rstrip('/')}/api/v1", headers=headers, timeout=30)
-
-
-def _fail(response: httpx.Response) -> None:
-    if response.is_error:
-        try:
-            detail = response.json().get("detail", response.text)
-        except ValueError:
-            detail = response.text
-        err.print(
-            f"[red]error {response.status_code}:[/red] {detail}", markup=True, highlight=False
-        )
-        raise typer.Exit(1)
 
 
 def _bar() -> Progress:
@@ -80,9 +49,9 @@ def _bar() -> Progress:
 @app.command("list")
 def list_files(node: str, server: Server = None, token: Token = None) -> None:
     """The node's files: index, name, type, size, sha256."""
-    with _client(server, token) as c:
-        response = _send(c, "GET", f"/nodes/{node}/files")
-        _fail(response)
+    with client(server, token) as c:
+        response = send(c, "GET", f"/nodes/{node}/files")
+        fail_on_error(response)
     table = Table("index", "name", "type", "size", "sha256")
     for f in response.json()["files"]:
         table.add_row(
@@ -112,9 +81,9 @@ def get_file(
     token: Token = None,
 ) -> None:
     """Download a file (resumably, with HTTP Range) and check its sha256."""
-    with _client(server, token) as c:
-        listed = _send(c, "GET", f"/nodes/{node}/files")
-        _fail(listed)
+    with client(server, token) as c:
+        listed = send(c, "GET", f"/nodes/{node}/files")
+        fail_on_error(listed)
         info = next((f for f in listed.json()["files"] if f["index"] == index), None)
         if info is None:
             err.print(f"[red]error 404:[/red] node {node!r} has no file {index}", highlight=False)
@@ -165,7 +134,7 @@ def _by_range(c: httpx.Client, node: str, index: int, info: dict[str, Any], part
             try:
                 with c.stream("GET", url, headers=headers) as r:
                     if r.status_code in (429, 503) and attempt < RETRIES:
-                        _wait(r)
+                        wait_as_told(r)
                         continue
                     resumed = r.status_code == 206 and r.headers.get(
                         "content-range", ""
@@ -177,7 +146,7 @@ def _by_range(c: httpx.Client, node: str, index: int, info: dict[str, Any], part
                         bar.update(task, completed=0)
                     elif not (r.status_code == 200 or (have and resumed)):
                         r.read()
-                        _fail(r)
+                        fail_on_error(r)
                         err.print(f"[red]unexpected answer {r.status_code}[/red] to a download")
                         raise typer.Exit(1)
                     for piece in r.iter_bytes(CHUNK):
@@ -204,58 +173,33 @@ def _by_sessions(
     window: int,
 ) -> str:
     """Fetch the file slice by slice, acknowledging each window; the sha256 of what came."""
-    opened = _send(
+    opened = send(
         c,
         "POST",
         f"/nodes/{node}/files/{index}/sessions",
         json={"request": "open_to_send", "slice_size": slice_size, "window": window},
     )
-    _fail(opened)
+    fail_on_error(opened)
     url = opened.headers["location"].removeprefix("/api/v1")
     digest = hashlib.sha256()
     with part.open("wb") as out, _bar() as bar:
         task = bar.add_task(f"{node}/{index}", total=opened.json()["size"])
         n = 0
         while True:
-            got = _send(c, "GET", f"{url}/slices/{n}")
-            _fail(got)
+            got = send(c, "GET", f"{url}/slices/{n}")
+            fail_on_error(got)
             out.write(got.content)
             digest.update(got.content)
             bar.advance(task, len(got.content))
             final = got.headers.get("slice-final") == "?1"
             if final or (n + 1) % window == 0:
                 ack = {"window": n // window, "next_packet": window}
-                _fail(_send(c, "POST", f"{url}/ack", json=ack))
+                fail_on_error(send(c, "POST", f"{url}/ack", json=ack))
             if final:
                 break
             n += 1
-    _fail(_send(c, "DELETE", url))
+    fail_on_error(send(c, "DELETE", url))
     return digest.hexdigest()
-
-
-def _send(c: httpx.Client, method: str, url: str, **kwargs: Any) -> httpx.Response:
-    """The request, sent again after its Retry-After while the server answers 429 or 503."""
-    for _ in range(RETRIES):
-        response = c.request(method, url, **kwargs)
-        if response.status_code not in (429, 503):
-            return response
-        _wait(response)
-    return c.request(method, url, **kwargs)
-
-
-def _wait(response: httpx.Response) -> None:
-    """Sleep as long as the answer's Retry-After says (seconds or a date; 1 s without)."""
-    value = response.headers.get("retry-after", "1").strip()
-    try:
-        seconds = float(value)
-    except ValueError:
-        try:
-            seconds = parsedate_to_datetime(value).timestamp() - time.time()
-        except (TypeError, ValueError):
-            seconds = 1.0
-    if not math.isfinite(seconds):
-        seconds = 1.0
-    time.sleep(min(max(seconds, 0.0), LONGEST_WAIT_S))
 
 
 @app.command("put")
@@ -275,16 +219,16 @@ def put_file(
         f"{k} {base64.b64encode(v.encode()).decode()}"
         for k, v in {"filename": name or file.name[:16], "index": str(index)}.items()
     )
-    with _client(server, token) as c:
+    with client(server, token) as c:
         url, offset = _resume(c, note)
         if url is None:
-            created = _send(
+            created = send(
                 c,
                 "POST",
                 f"/nodes/{node}/uploads",
                 headers={**TUS, "Upload-Length": str(len(data)), "Upload-Metadata": metadata},
             )
-            _fail(created)
+            fail_on_error(created)
             url, offset = created.headers["location"].removeprefix("/api/v1"), 0
             note.write_text(url)
         with _bar() as bar:
@@ -292,7 +236,7 @@ def put_file(
             while offset < len(data):
                 piece = data[offset : offset + chunk]
                 checksum = base64.b64encode(hashlib.sha256(piece).digest()).decode()
-                sent = _send(
+                sent = send(
                     c,
                     "PATCH",
                     url,
@@ -304,7 +248,7 @@ def put_file(
                         "content-type": "application/offset+octet-stream",
                     },
                 )
-                _fail(sent)
+                fail_on_error(sent)
                 offset = int(sent.headers["upload-offset"])
                 bar.update(task, completed=offset)
     note.unlink(missing_ok=True)
@@ -315,7 +259,7 @@ def _resume(c: httpx.Client, note: Path) -> tuple[str | None, int]:
     if not note.exists():
         return None, 0
     url = note.read_text().strip()
-    head = _send(c, "HEAD", url, headers=TUS)
+    head = send(c, "HEAD", url, headers=TUS)
     if head.status_code != 200:
         note.unlink()
         return None, 0

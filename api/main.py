@@ -37,10 +37,12 @@ from api.routes import (
     meshes,
     nodes,
     routing,
+    series,
     sims,
     tokens,
     transfers,
     uploads,
+    values,
     variables,
 )
 from api.routes import events as event_routes
@@ -120,6 +122,8 @@ def create_app(
         lom,
         nodes,
         variables,
+        values,
+        series,
         files,
         transfers,
         uploads,

@@ -12,15 +12,17 @@ In, taken by the same process, one message after another, so a device's
 writes land in the order it sent them (a shared subscription would spread
 them over processes, and a later write could commit first):
 
-    <prefix>/<node>/nv/<name>/set
+    <prefix>/<node>/nv/<name>/set       an input, set (the ``write`` scope)
+    <prefix>/<node>/nv/<name>/report    an output, reported by its device (``report``)
 
 The payload is the value as JSON, or ``{"value": ..., "token": "lom_..."}``;
 the token may instead come as the MQTT 5 user property ``authorization``
-(``Bearer lom_...``).  A write needs the ``write`` scope and the node within
-the token's reach, and is validated and delivered as ``PUT
-/nodes/{node}/nv/{name}`` does it, so a leg's ``nviGroundOvr`` sets a lesion
-on a run whichever process leads it.  The answer goes to the request's MQTT 5
-response topic (with its correlation data) or else to ``.../set/result``:
+(``Bearer lom_...``).  A message needs its scope and the node within the
+token's reach, and is validated, delivered and kept in the variable's series
+as an item of ``POST /values`` is (storage.values), so a leg's
+``nviGroundOvr`` sets a lesion on a run whichever process leads it.  The
+answer goes to the request's MQTT 5 response topic (with its correlation
+data) or else to ``.../set/result`` (``.../report/result``):
 ``{"ok": true, "value", "etag", "delivered_to"}`` or an RFC 9457 problem.
 
 Messages out are queued (``LOM_MQTT_OUTBOX`` at most, the oldest dropped and
@@ -50,6 +52,7 @@ import hashlib
 import logging
 import re
 import secrets
+from datetime import timedelta
 from typing import Any
 from urllib.parse import urlsplit
 
@@ -67,13 +70,15 @@ from api.problems import problem_body
 from lom.access import Principal, Scope
 from lom.errors import LomError, Malformed, Unauthenticated, Unavailable
 from lom.types import IDENTIFIER_PATTERN, NODE_ID_PATTERN
+from storage import values
 from storage.config import Settings
 from storage.db import Database
 from storage.events import Entry
-from storage.nodes import variables
 from storage.runtime.hub import Hub
 from storage.runtime.leases import Leases
 from storage.tokens import TokenBook
+from storage.types import utcnow
+from storage.values import Direction
 
 log = logging.getLogger(__name__)
 
@@ -111,13 +116,16 @@ class Bridge:
         self.rejected = 0
         """Set messages answered with a problem (refused, or the database away)."""
         self.session_expiry_s = settings.mqtt_session_expiry_s
+        self.max_future_s = settings.values_max_future_s
         self.inbox_id = "lom-inbox-" + hashlib.sha256(prefix.encode()).hexdigest()[:16]
         """The client id of the inbox, the same in every process serving this prefix."""
         self.connected = asyncio.Event()
         self.leading = False
         self._task: asyncio.Task[None] | None = None
         self._inbox: asyncio.Task[None] | None = None
-        self._set = re.compile(rf"^{re.escape(prefix)}/(?P<node>[^/]+)/nv/(?P<name>[^/]+)/set$")
+        self._set = re.compile(
+            rf"^{re.escape(prefix)}/(?P<node>[^/]+)/nv/(?P<name>[^/]+)/(?P<verb>set|report)$"
+        )
 
     def status(self) -> str:
         """``leading`` (publishing and taking writes), ``connected`` (another process leads),
@@ -203,8 +211,8 @@ class Bridge:
         p, data = self.prefix, entry.data
         out: list[tuple[str, dict[str, Any], bool]] = []
         if entry.kind == "nv":
-            for node, values in data.get("values", {}).items():
-                for name, value in values.items():
+            for node, of_node in data.get("values", {}).items():
+                for name, value in of_node.items():
                     body = {"value": value, "source": data.get("source"), "id": entry.seq}
                     if "t" in data:
                         body["t"] = data["t"]
@@ -243,7 +251,8 @@ class Bridge:
         )
         inbox._client.manual_ack_set(True)  # acknowledged once answered, not on arrival
         async with inbox:
-            await inbox.subscribe(f"{self.prefix}/+/nv/+/set", qos=1)
+            for verb in _VERBS:
+                await inbox.subscribe(f"{self.prefix}/+/nv/+/{verb}", qos=1)
             async for message in inbox.messages:
                 # a shutdown or a lost lease waits for the set in hand: written, answered
                 # and acknowledged, or (past ANSWER_S) not acknowledged, so it comes again
@@ -258,7 +267,12 @@ class Bridge:
             raw = message.payload
             payload = bytes(raw) if isinstance(raw, bytes | bytearray) else str(raw).encode()
             answer = await self.write(
-                found["node"], found["name"], payload, _user_token(properties), topic
+                found["node"],
+                found["name"],
+                payload,
+                _user_token(properties),
+                topic,
+                verb=found["verb"],
             )
             if answer.get("ok") is not True:
                 self.rejected += 1
@@ -272,16 +286,24 @@ class Bridge:
             client._client.ack(message.mid, message.qos)
 
     async def write(
-        self, node: str, name: str, payload: bytes, token: str | None, topic: str
+        self,
+        node: str,
+        name: str,
+        payload: bytes,
+        token: str | None,
+        topic: str,
+        *,
+        verb: str = "set",
     ) -> dict[str, Any]:
-        """One ``.../set`` message, checked and written as the REST write is; its answer."""
+        """One ``.../set`` or ``.../report`` message, checked and written as ``POST /values``
+        writes an item; its answer."""
         try:
             value, token = _parsed(payload, token)
             if not re.fullmatch(NODE_ID_PATTERN, node):
                 raise Malformed(f"{node!r} is not a node id", loc=("node",))
             if not re.fullmatch(IDENTIFIER_PATTERN, name):
                 raise Malformed(f"{name!r} is not a network variable's name", loc=("name",))
-            return await to_thread.run_sync(self._write, node, name, value, token)
+            return await to_thread.run_sync(self._write, node, name, value, token, _VERBS[verb])
         except LomError as exc:
             issues = list(exc.issues)
             return problem_body(
@@ -291,22 +313,43 @@ class Bridge:
             log.warning("an MQTT write to %s/%s failed: %s", node, name, exc)
             return problem_body(503, "the database cannot be written now", kind=Unavailable)
 
-    def _write(self, node: str, name: str, value: Any, token: str | None) -> dict[str, Any]:
+    def _write(
+        self,
+        node: str,
+        name: str,
+        value: Any,
+        token: str | None,
+        verb: tuple[Scope, Direction],
+    ) -> dict[str, Any]:
+        scope, direction = verb
         if token is None:
-            raise Unauthenticated("this needs a token with the 'write' scope")
+            raise Unauthenticated(f"this needs a token with the {scope.value!r} scope")
         principal: Principal = self.tokens.check(token)
-        demand(principal, Scope.write)
+        demand(principal, scope)
         with self.database.write() as session:
             require_nodes(session, principal, {"node": node})
-            written, tag = variables.write_input(
-                session, node, name, value, if_match=None, actor=principal, source="mqtt"
+            applied, tag = values.ingest_one(
+                session,
+                values.Value(node, name, value),
+                actor=principal,
+                direction=direction,
+                source="mqtt",
+                now=utcnow(),
+                max_future=timedelta(seconds=self.max_future_s),
             )
         return {
             "ok": True,
-            "value": written["value"],
+            "value": applied.value,
             "etag": tag,
-            "delivered_to": written["delivered_to"],
+            "delivered_to": [{"node": n, "nv": v} for n, v in applied.delivered_to],
         }
+
+
+_VERBS: dict[str, tuple[Scope, Direction]] = {
+    "set": (Scope.write, "in"),
+    "report": (Scope.report, "out"),
+}
+"""What each inbound topic does: set an input (``write``), or report an output (``report``)."""
 
 
 def _wanted(entry: Entry) -> bool:

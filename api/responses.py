@@ -43,9 +43,14 @@ def page(request: Request, found: Page) -> Response:
 def next_link(request: Request, found: Page) -> dict[str, str]:
     """``Link: <...>; rel="next"`` (RFC 8288) when there is more: the request's own URL
     with ``cursor`` set to the page's ``next_cursor``."""
-    if found.next_cursor is None:
+    return link_to(request, found.next_cursor)
+
+
+def link_to(request: Request, cursor: str | None) -> dict[str, str]:
+    """The ``Link: rel="next"`` header of an answer that goes on at ``cursor`` (none: {})."""
+    if cursor is None:
         return {}
-    query = urlencode({**request.query_params, CURSOR_FIELD: found.next_cursor})
+    query = urlencode({**request.query_params, CURSOR_FIELD: cursor})
     return {"Link": f'<{request.url.path}?{query}>; rel="next"'}
 
 

@@ -36,6 +36,7 @@ from storage.runtime.loop.file_reads import FileReads, FileSource, SqliteFileRea
 from storage.runtime.loop.robots import SqliteSiteStore
 from storage.runtime.loop.sqlite_loop import sqlite_path
 from storage.runtime.processes import BudgetedWorker
+from storage.runtime.refresher import Refresher
 from storage.runtime.route_graph import RouteGraph
 from storage.tokens import TokenBook
 
@@ -75,6 +76,8 @@ class Services:
     experiment_runs: ExperimentRuns
     agent_jobs: AgentJobs
     housekeeper: Housekeeper | None
+    refresher: Refresher | None
+    """Renders documents behind their values again (a server; inline reads lay them over)."""
     route_graph: RouteGraph | None = None
     """Built once the database answers (it may load the graph)."""
     bridge: Bridge | None = None
@@ -121,6 +124,8 @@ class Services:
             )
         if self.housekeeper is not None:
             await self.housekeeper.start()
+        if self.refresher is not None:
+            await self.refresher.start()
         self.ready = True
         # what start-up built lives as long as the process: keep it out of the
         # collector's full passes, which otherwise scan it all (tail latency)
@@ -128,6 +133,8 @@ class Services:
 
     async def aclose(self) -> None:
         """Stop what :meth:`start` started, then close the rest."""
+        if self.refresher is not None:
+            await self.refresher.aclose()
         if self.housekeeper is not None:
             await self.housekeeper.aclose()
         if self.bridge is not None:
@@ -191,6 +198,7 @@ def build(
             experiment_runs=ExperimentRuns(),
             agent_jobs=AgentJobs(database, max_budget=settings.agent_max_budget),
             housekeeper=None,
+            refresher=None,
             route_graph=RouteGraph(database, background=False),
             ready=True,
         )
@@ -226,4 +234,5 @@ def build(
             processes=settings.expensive_threads,
         ),
         housekeeper=Housekeeper(database, blobs, settings),
+        refresher=Refresher(database, settings.document_refresh_s, settings.document_refresh_batch),
     )

@@ -7,6 +7,8 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -81,3 +83,15 @@ def start(
             time.sleep(0.1)
     proc.kill()
     raise SystemExit(f"{target} did not start")
+
+
+@contextmanager
+def lom_server(env: dict[str, str]) -> Iterator[str]:
+    """The LOM server (one uvicorn worker) over ``env``'s database, once it answers
+    ``/health``: its base URL, the server stopped afterwards."""
+    proc, base = start(["api.main:create_app", "--factory"], env, "/api/v1/health")
+    try:
+        yield base
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)

@@ -1,9 +1,12 @@
 """A simulation frame's writes: one robot's seven nodes, their moving variables, per transaction.
 
-Ours: ``storage.nodes.live.write_values`` (values edited in the stored documents and rows).  Peer,
-measured in the same run on the same database: ``storage.nodes.variables.report_outputs`` for each
-leg (validated saves with history, each output delivered along its connections to the
-brain), the path a bridge would take through the ordinary services.
+Ours: ``storage.values.ingest``, as the simulation's frames call it (the
+variables' rows, one point a value in its series, each node's revision moved
+once; no document rendered, no history).  Peer, measured in the same run on
+the same database: the values written as model edits, a validated
+``storage.nodes.save`` of each node with its history, which is how values
+were written before they had a path of their own (and how a twin server
+that stores a thing whole writes them).
 
     python bench/live.py [--frames 200]
 """
@@ -39,9 +42,14 @@ def main() -> None:
         env = {**os.environ, "LOM_DATABASE_URL": url}
         for step in (["db", "upgrade"], ["seed", "elma"]):
             subprocess.run([str(BIN / "lom"), *step], env=env, check=True, capture_output=True)
+        from datetime import timedelta
+
+        from lom.access import SYSTEM
+        from lom.node import NodeCreate
+        from storage import nodes, values
         from storage.config import Settings
         from storage.db import Database
-        from storage.nodes import live, variables
+        from storage.nodes import rows
         from storage.types import utcnow
 
         database = Database.open(Settings(database_url=url))
@@ -55,14 +63,39 @@ def main() -> None:
             return out
 
         def ours(k: int) -> None:
+            items = [
+                values.Value(node, name, value)
+                for node, of_node in frame_values(k).items()
+                for name, value in of_node.items()
+            ]
             with database.write() as session:
-                live.write_values(session, frame_values(k), utcnow())
+                values.ingest(
+                    session,
+                    items,
+                    actor=SYSTEM,
+                    may_set=values.BOTH,
+                    source="sim",
+                    now=utcnow(),
+                    max_future=timedelta(0),
+                    deliver=False,
+                )
 
         def peer(k: int) -> None:
             with database.write() as session:
-                for node, values in frame_values(k).items():
-                    if node != "elma-head":  # the brain's inputs arrive by delivery
-                        variables.report_outputs(session, node, values, source="sim")
+                for node, of_node in frame_values(k).items():
+                    stored = nodes.lock(session, node)
+                    content = nodes.editable(stored.doc())
+                    for block in rows.blocks_of(content["lom"]["control"]):
+                        for variable in block["network_variables"]:
+                            if variable["name"] in of_node:
+                                variable["value"] = of_node[variable["name"]]
+                    nodes.save(
+                        session,
+                        stored,
+                        NodeCreate.model_validate(content),
+                        actor=SYSTEM,
+                        label="control",
+                    )
 
         timings = {}
         for name, write in (("ours", ours), ("peer", peer)):
@@ -75,8 +108,8 @@ def main() -> None:
     finally:
         shutil.rmtree(work, ignore_errors=True)
     print(f"One robot's frame (7 nodes) per transaction, SQLite, {args.frames} frames:")
-    print(f"  storage.nodes.live.write_values          {timings['ours']:7.2f} ms")
-    print(f"  storage.nodes.variables.report_outputs   {timings['peer']:7.2f} ms")
+    print(f"  storage.values.ingest                    {timings['ours']:7.2f} ms")
+    print(f"  storage.nodes.save of each node (peer)   {timings['peer']:7.2f} ms")
     print(f"  ratio {timings['peer'] / timings['ours']:.1f} times faster")
 
 

@@ -33,65 +33,19 @@ from pathlib import Path
 from typing import Any
 
 import httpx
-from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from bench import _smoke as smoke  # noqa: E402
+from bench._databases import drop_schema, postgres_url, sqlite_url  # noqa: E402
 from bench._servers import admin_token, start  # noqa: E402
-from bench._site import OUT, node_id, site_file  # noqa: E402
+from bench._site import node_id  # noqa: E402
 
 BIN = Path(sys.executable).parent
-PG_ADMIN = os.environ.get(
-    "LOM_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
-)
 WRITE_TOKENS = 8
 FILE_BYTES = 256 * 1024
 HOT = 32
-
-
-def lom(env: dict[str, str], *args: str) -> None:
-    subprocess.run(
-        [str(BIN / "lom"), *args], env={**os.environ, **env}, check=True, capture_output=True
-    )
-
-
-def prepared(url: str, nodes: int) -> None:
-    env = {"LOM_DATABASE_URL": url}
-    lom(env, "db", "upgrade")
-    lom(env, "seed", "elma")  # first: the seed only fills an empty database
-    lom(env, "import", str(site_file(nodes)))
-
-
-def sqlite_url(nodes: int, work: Path) -> str:
-    """A fresh copy of a cached, prepared SQLite database (the load writes to it)."""
-    pristine = OUT / f"load-{nodes}.db"
-    if not pristine.exists():
-        OUT.mkdir(parents=True, exist_ok=True)
-        prepared(f"sqlite:///{pristine}", nodes)
-    served = work / "load.db"
-    shutil.copyfile(pristine, served)
-    return f"sqlite:///{served}"
-
-
-def postgres_url(nodes: int) -> tuple[str, str]:
-    schema = f"lom_load_{secrets.token_hex(4)}"
-    admin = create_engine(PG_ADMIN, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.execute(text(f'CREATE SCHEMA "{schema}"'))
-    admin.dispose()
-    url = make_url(PG_ADMIN).update_query_dict({"options": f"-csearch_path={schema}"})
-    rendered = url.render_as_string(hide_password=False)
-    prepared(rendered, nodes)
-    return rendered, schema
-
-
-def drop_schema(schema: str) -> None:
-    admin = create_engine(PG_ADMIN, isolation_level="AUTOCOMMIT")
-    with admin.connect() as conn:
-        conn.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
-    admin.dispose()
 
 
 def tokens(url: str, count: int) -> list[str]:

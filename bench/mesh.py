@@ -7,7 +7,7 @@ once) with the legs' current transforms and calls its ``export`` for every
 request.  Both run under uvicorn with one worker and are loaded by wrk
 (8 connections) without If-None-Match, so every request renders.  A writer
 moves one leg every 40 ms (25 pose changes a second) through
-storage.nodes.variables.report_outputs, as the simulation will.  The latency is a
+storage.values.ingest, as the simulation's frames do.  The latency is a
 viewer's: one client polling at 25 Hz with If-None-Match while the legs
 move, as the viewer does.  Targets (issue 4): at least 5 times the peer's
 rate, p99 under 10 ms.
@@ -171,10 +171,14 @@ class Walker:
 
 
 def _walk(db: str, stop: Any, moves: Any) -> None:
+    from datetime import timedelta
+
+    from lom.access import SYSTEM
     from models3d import elma_body
+    from storage import values
     from storage.config import Settings
     from storage.db import Database
-    from storage.nodes import variables
+    from storage.types import utcnow
 
     database = Database.open(Settings(database_url=f"sqlite:///{db}"))
     tick = 0
@@ -182,12 +186,19 @@ def _walk(db: str, stop: Any, moves: Any) -> None:
     while not stop.is_set():
         leg = elma_body.LEGS[tick % 6]
         phase = tick * 0.04 * 2 * math.pi / 2.4
+        node = f"elma-leg-{leg}"
         with database.write() as session:
-            variables.report_outputs(
+            values.ingest(
                 session,
-                f"elma-leg-{leg}",
-                {"nvoAlphaPos": 30 * math.sin(phase), "nvoBetaPos": 20 * math.cos(phase)},
+                [
+                    values.Value(node, "nvoAlphaPos", 30 * math.sin(phase)),
+                    values.Value(node, "nvoBetaPos", 20 * math.cos(phase)),
+                ],
+                actor=SYSTEM,
+                may_set=values.BOTH,
                 source="sim",
+                now=utcnow(),
+                max_future=timedelta(0),
             )
         with moves.get_lock():
             moves.value += 1

@@ -5,9 +5,11 @@ finds its record, the secret is kept only as a SHA-256 digest.  The secret
 is 256 random bits, so a fast digest is enough (a slow password hash buys
 nothing against a search of 2**256 and would cost every request).
 
-Scopes nest: ``admin`` implies every other, ``write``, ``sim`` and
-``registry`` imply ``read``.  A token limited to node-id prefixes or sites
-reaches a node when either matches; with neither it reaches every node.
+Scopes nest: ``admin`` implies every other, ``write``, ``report``, ``sim``
+and ``registry`` imply ``read``.  ``write`` sets inputs; ``report`` reports
+outputs, as a device or its gateway does: neither implies the other.  A
+token limited to node-id prefixes or sites reaches a node when either
+matches; with neither it reaches every node.
 
 Whether a caller may touch a thing is decided here, by :func:`allows`, and
 nowhere else.  Scopes say what kind of act a token may do (a route declares
@@ -48,6 +50,8 @@ _TOKEN = re.compile(rf"^{TOKEN_PREFIX}([0-9a-f]{{{ID_HEX}}})_([A-Za-z0-9_-]{{43}
 class Scope(StrEnum):
     read = "read"
     write = "write"
+    report = "report"
+    """Reporting the outputs of the nodes a token reaches: a device's, or its gateway's."""
     sim = "sim"
     """Simulation control: runs, steps, lesions, recorded poses."""
     registry = "registry"
@@ -59,6 +63,7 @@ class Scope(StrEnum):
 IMPLIED: Final[dict[Scope, frozenset[Scope]]] = {
     Scope.read: frozenset({Scope.read}),
     Scope.write: frozenset({Scope.write, Scope.read}),
+    Scope.report: frozenset({Scope.report, Scope.read}),
     Scope.sim: frozenset({Scope.sim, Scope.read}),
     Scope.registry: frozenset({Scope.registry, Scope.read}),
     Scope.admin: frozenset(Scope),

@@ -270,6 +270,19 @@ def lookup(name: str) -> StandardType | None:
     return CATALOGUE.get(name)
 
 
+def as_stored(name: str, value: Any) -> Any:
+    """A value read back from storage in its type's form: a database that keeps JSON
+    numbers by their worth (SQLite) gives 11 for the 11.0 it was given.  A value its type
+    no longer takes is given as it is."""
+    standard = CATALOGUE.get(name)
+    if standard is None or value is None or isinstance(value, float | str):
+        return value
+    try:
+        return standard.coerce(value)
+    except Invalid:
+        return value
+
+
 def is_user_defined(name: str) -> bool:
     return name.startswith(USER_TYPE_PREFIX)
 

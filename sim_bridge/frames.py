@@ -16,17 +16,19 @@ import bisect
 import threading
 import time
 from dataclasses import dataclass, field
+from datetime import timedelta
 from typing import Any
 
 from sqlalchemy.orm import Session
 
+from lom.access import SYSTEM
 from sim_bridge.sim import codec
 from sim_bridge.sim.codec import Scalar
 from sim_bridge.sim_run import SimRun, failing
-from storage import events, pose_log, sim_runs
+from storage import events, pose_log, sim_runs, values
 from storage.config import Settings
-from storage.nodes import live
 from storage.types import utcnow
+from storage.values import BOTH, Value
 
 
 @dataclass
@@ -71,32 +73,34 @@ class Batch:
 
     def write(self, session: Session, leader: str) -> None:
         run = self.run
-        values: dict[str, Any] = {"public": self.public, "updated_at": utcnow()}
+        columns: dict[str, Any] = {"public": self.public, "updated_at": utcnow()}
         if self.checkpoint is not None:
-            values["checkpoint"] = self.checkpoint
-        sim_runs.fenced_update(session, run.n, leader, values)  # first: a lost run writes nothing
-        live.write_values(session, self.changed, utcnow())
+            columns["checkpoint"] = self.checkpoint
+        sim_runs.fenced_update(session, run.n, leader, columns)  # first: a lost run writes nothing
         pose_log.append(session, run.robot, self.samples)
         if self.prune_before is not None:
             pose_log.prune(session, run.robot, self.prune_before)
         topic = events.run_topic(run.id)
         # the wall time it was written (epoch seconds): how late a client hears of a frame
         events.emit(session, topic, "pose", {**self.frame["pose"], "at": time.time()})
-        t = self.frame["pose"]["t"]
-        for node, values_ in self.changed.items():
-            events.emit(
-                session,
-                events.node_topic(node),
-                "nv",
-                # the robot: GET /events names the run only to a caller that reaches it
-                {
-                    "t": t,
-                    "run": run.id,
-                    "robot": run.robot,
-                    "values": {node: values_},
-                    "source": "sim",
-                },
-            )
+        written = values.ingest(
+            session,
+            [
+                Value(node, name, value)
+                for node, of in self.changed.items()
+                for name, value in of.items()
+            ],
+            actor=SYSTEM,
+            may_set=BOTH,
+            source="sim",
+            now=utcnow(),
+            max_future=timedelta(0),
+            deliver=False,  # the simulated channel delivered them
+            # the robot: GET /events names the run only to a caller that reaches it
+            event_data={"t": self.frame["pose"]["t"], "run": run.id, "robot": run.robot},
+        )
+        if written.refused:  # its nodes are gone from under it, say: the frame is not written
+            raise written.refused[0][1]
         for window in self.frame.get("bandwidth", ()):
             events.emit(session, topic, "bandwidth", window)
 

@@ -34,10 +34,9 @@ from sim_bridge.sim import codec
 from sim_bridge.sim.run import NodeSpec
 from sim_bridge.sim_run import SimRun
 from sim_bridge.specs import robot_specs
-from storage import events, pose_log, sim_runs
+from storage import events, pose_log, sim_runs, values
 from storage.config import Settings
 from storage.db import Database
-from storage.nodes import live
 from storage.runtime.leases import Leases
 from storage.types import utcnow
 
@@ -213,7 +212,7 @@ class Leadership:
             pose_log.drop_after(session, row.robot, run.sampled_to)
             bus = run.sim.bus
             wanted = [v for v in bus.variables if v.simulated and v.direction == "in"]
-            for i, value in live.stored_values(session, [(v.node, v.name) for v in wanted]):
+            for i, value in values.current(session, [(v.node, v.name) for v in wanted]):
                 v = wanted[i]
                 if codec.to_scalar(v.type, value) != bus.values[v.index]:
                     run.inbox.append((v.node, v.name, value))

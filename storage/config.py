@@ -459,6 +459,60 @@ class Settings(BaseSettings):
             "patching; a graph older than that reloads whole",
         ),
     ] = 86400.0
+    values_max_future_s: Annotated[
+        float,
+        Field(
+            ge=0,
+            le=86400,
+            description="How far ahead of the server's clock a value's own time may be (a "
+            "device's clock runs fast): one further ahead is refused",
+        ),
+    ] = 60.0
+    values_max_batch: Annotated[
+        int,
+        Field(ge=1, le=100_000, description="Items one POST /values may carry"),
+    ] = 5000
+    series_max_points: Annotated[
+        int, Field(ge=1, le=1_000_000, description="Raw points one series read answers at most")
+    ] = 10_000
+    series_max_buckets: Annotated[
+        int,
+        Field(
+            ge=1,
+            le=1_000_000,
+            description="Buckets one series read may ask for (the range over the bucket width)",
+        ),
+    ] = 10_000
+    series_retention_s: Annotated[
+        float,
+        Field(
+            ge=60,
+            le=10 * 365 * 86400,
+            description="How long raw points are kept",
+        ),
+    ] = 30 * 86400.0
+    series_rollup_retention_s: Annotated[
+        float,
+        Field(
+            ge=60,
+            le=10 * 365 * 86400,
+            description="How long the 1 min and 1 h rollups are kept: wide buckets over "
+            "ranges whose points are gone",
+        ),
+    ] = 400 * 86400.0
+    document_refresh_s: Annotated[
+        float,
+        Field(
+            ge=0.01,
+            le=60,
+            description="How often a node document behind its values is rendered again; until "
+            "then a read lays the current values over it",
+        ),
+    ] = 0.25
+    document_refresh_batch: Annotated[
+        int,
+        Field(ge=1, le=100_000, description="Documents one refresh renders at most"),
+    ] = 200
     blob_grace_s: Annotated[
         float,
         Field(

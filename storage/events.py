@@ -52,9 +52,10 @@ def run_topic(run_id: str) -> str:
 
 
 TOKENS = "tokens"
-WriteSource = Literal["rest", "mqtt", "sim"]
-"""How a network variable's value came, in its ``nv`` event: an API call, a message to the
-MQTT bridge, or a simulation's frame."""
+WriteSource = Literal["rest", "mqtt", "sim", "emulated"]
+"""How a network variable's value came, in its ``nv`` event and its series: an API call, a
+message to the MQTT bridge, a simulation's frame, or a performance model running in a
+device's place."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -4,8 +4,11 @@ A node's edges, network variables, connections, static features and tags
 are indexed rows, so a lookup by neighbour, variable, guid, kind or tag is an
 index probe.  The parts nothing searches by (performance blocks, the shape of
 the control model, localisation) are JSON columns.  ``Node.document`` caches
-the node's rendered JSON at its current revision: it is written in the same
-transaction as the rows it is rendered from, so reads cost one probe.
+the node's rendered JSON: a model edit writes it in the same transaction as
+the rows it is rendered from, so reads cost one probe.  Values leave it
+behind (``rendered_revision``): a read lays the variables' current rows over
+it until it is rendered again (storage.nodes.current).  Every value is kept,
+by series and time, in ``series_points``.
 """
 
 from __future__ import annotations
@@ -86,6 +89,12 @@ class Node(Base):
     # false: out of service, so routes and agents go around it
     in_service: Mapped[bool] = mapped_column(server_default=true())
     revision: Mapped[int]
+    """The document's version: moves with every model edit and every ingest of values (an
+    ETag is this and ``created_at``); only model edits enter the history."""
+    rendered_revision: Mapped[int]
+    """The revision ``document`` was rendered at.  An ingest of values (storage.values)
+    updates the variables' rows and moves ``revision`` alone; a read of a document behind
+    lays the current values over it, and a refresh renders it again."""
     created_at: Mapped[datetime]
     updated_at: Mapped[datetime]
     document: Mapped[bytes]
@@ -115,6 +124,15 @@ class Node(Base):
 
     def __repr__(self) -> str:
         return f"Node(id={self.id!r}, revision={self.revision})"
+
+
+Index(
+    "ix_nodes_stale",
+    Node.pk,
+    postgresql_where=Node.rendered_revision != Node.revision,
+    sqlite_where=Node.rendered_revision != Node.revision,
+)
+"""The nodes whose document shows older values than their rows: few, and found at once."""
 
 
 class Edge(Base):
@@ -449,6 +467,76 @@ class PoseSample(Base):
 
     def __repr__(self) -> str:
         return f"PoseSample({self.site} t={self.t} {self.node_id})"
+
+
+class Series(Base):
+    """The time series of one network variable of one node.
+
+    Its own row, not the variable's: a model edit rewrites a node's variable rows, and a
+    series outlives that (it goes with its node)."""
+
+    __tablename__ = "series"
+    __table_args__ = (UniqueConstraint("node_pk", "name", name="uq_series_node_name"),)
+
+    pk: Mapped[intpk]
+    node_pk: Mapped[int] = mapped_column(ForeignKey("nodes.pk", ondelete="CASCADE"))
+    name: Mapped[str64]
+
+    def __repr__(self) -> str:
+        return f"Series({self.pk} node {self.node_pk} {self.name})"
+
+
+class SeriesPoint(Base):
+    """One value of a series at one instant (UTC microseconds since the epoch).
+
+    Keyed by (series, time), so a range of one series is one index range; on SQLite the
+    table is that key (``WITHOUT ROWID``).  ``num`` is the value as a number where it is
+    one (a scalar, or a structure's first field), what the aggregates read; ``value`` is
+    the value as it was stored."""
+
+    __tablename__ = "series_points"
+    __table_args__ = ({"sqlite_with_rowid": False},)
+
+    series: Mapped[int] = mapped_column(
+        ForeignKey("series.pk", ondelete="CASCADE"), primary_key=True
+    )
+    t_us: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    num: Mapped[float | None]
+    value: Mapped[Any]
+    source: Mapped[str] = mapped_column(String(8))
+
+    def __repr__(self) -> str:
+        return f"SeriesPoint({self.series} @{self.t_us} {self.value!r})"
+
+
+class SeriesRollup(Base):
+    """A series' points aggregated over one aligned window (``width_us`` wide, from ``t_us``,
+    a multiple of it since the epoch), kept up to date by each ingest (storage.values), so
+    a long range in wide buckets reads a row a window instead of every point.
+
+    ``n`` counts every point; the rest is over those with a number (``num``): their count,
+    sum, least and greatest, and the earliest and latest of them with their times."""
+
+    __tablename__ = "series_rollups"
+    __table_args__ = ({"sqlite_with_rowid": False},)
+
+    series: Mapped[int] = mapped_column(
+        ForeignKey("series.pk", ondelete="CASCADE"), primary_key=True
+    )
+    width_us: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    t_us: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    n: Mapped[int]
+    n_num: Mapped[int]
+    total: Mapped[float | None]
+    low: Mapped[float | None]
+    high: Mapped[float | None]
+    first_t: Mapped[int | None] = mapped_column(BigInteger)
+    first: Mapped[float | None]
+    last_t: Mapped[int | None] = mapped_column(BigInteger)
+    last: Mapped[float | None]
+
+    def __repr__(self) -> str:
+        return f"SeriesRollup({self.series} {self.width_us}us @{self.t_us} n={self.n})"
 
 
 class AdjacencyRevision(Base):

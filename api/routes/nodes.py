@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import Body, Query, Request, Response
+from pydantic import AwareDatetime
 
 from api import document_responses
 from api.auth import ADMIN, READ, WRITE, CallerDep
@@ -21,6 +22,7 @@ from api.media import JSON_ONLY, MERGE_PATCH, MERGE_PATCH_ONLY
 from api.openapi import component
 from api.responses import document, page
 from api.routes import links, location, resource_router
+from lom.errors import Invalid
 from lom.node import HistoryPage, NodeCreate, NodePage, NodePublic, NodeUpdate
 from lom.types import NO_NUL, NodeId
 from storage import nodes
@@ -157,9 +159,20 @@ def get_node_history(
     limit: PageSize,
     node_id: NodeIdPath,
     cursor: Cursor = None,
+    since: Annotated[
+        AwareDatetime | None, Query(alias="from", description="Entries made at or after this")
+    ] = None,
+    until: Annotated[
+        AwareDatetime | None, Query(alias="to", description="Entries made before this")
+    ] = None,
 ) -> Response:
-    """Every revision of the node, oldest first, with the merge patch that made it."""
-    return page(request, nodes.history(session, node_id, cursor=cursor, limit=limit))
+    """Every revision of the node made by a model edit, oldest first, with the merge patch
+    that made it; ``from`` and ``to`` keep those made in ``[from, to)``.  (Values move the
+    revision without an entry: they are in each variable's series.)"""
+    if since is not None and until is not None and since > until:
+        raise Invalid("from is after to", loc=("from",), part="query")
+    found = nodes.history(session, node_id, cursor=cursor, limit=limit, since=since, until=until)
+    return page(request, found)
 
 
 def _written(public: NodePublic) -> Response:

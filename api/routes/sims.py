@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from datetime import timedelta
 from typing import Annotated, Any
 
 from anyio import to_thread
@@ -190,7 +191,14 @@ async def set_lesion(
     def write() -> None:
         with database.write() as session:
             variables.write_input(
-                session, node, "nviGroundOvr", value, if_match=None, actor=caller, source="rest"
+                session,
+                node,
+                "nviGroundOvr",
+                value,
+                if_match=None,
+                actor=caller,
+                source="rest",
+                max_future=timedelta(0),  # at the server's time: no time of its own
             )
 
     await to_thread.run_sync(write)

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+from datetime import timedelta
 from typing import Any
 
 from fastapi import Response
 
 from api.auth import READ, WRITE, CallerDep
-from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep
+from api.deps import IfMatchDep, IfNoneMatchDep, SessionDep, SettingsDep
 from api.media import JSON_ONLY
 from api.responses import json_body, matches, not_modified
 from api.routes import resource_router
@@ -49,12 +50,21 @@ def write_variable(
     body: ValueWrite,
     if_match: IfMatchDep,
     caller: CallerDep,
+    settings: SettingsDep,
 ) -> Response:
-    """Write an input variable; the value is checked against its type and passed along.
+    """Set an input variable; the value is checked against its type, passed along its
+    connections and kept in its series (a value, not a model edit: no history entry).
 
     A simulation running the node gets it too (as an event, whichever process leads it), as
     a tool on its network would send it: writing a leg's ``nviGroundOvr`` induces a lesion."""
     written, tag = variables.write_input(
-        session, node_id, name, body.value, if_match=if_match, actor=caller, source="rest"
+        session,
+        node_id,
+        name,
+        body.value,
+        if_match=if_match,
+        actor=caller,
+        source="rest",
+        max_future=timedelta(seconds=settings.values_max_future_s),
     )
     return json_body(written, tag)

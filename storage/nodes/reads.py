@@ -32,6 +32,7 @@ from lom.node import (
 from lom.pages import decode_cursor, decode_int_cursor, encode_cursor
 from storage import orm
 from storage.nodes import rows
+from storage.nodes.current import CURRENT_VALUES, Current, overlay
 from storage.nodes.stored import etag, pk_of
 
 
@@ -65,19 +66,34 @@ class Document:
 
 
 DOCUMENTS = select(
-    orm.Node.id, orm.Node.document, orm.Node.lom_offset, orm.Node.revision, orm.Node.created_at
+    orm.Node.id,
+    orm.Node.document,
+    orm.Node.lom_offset,
+    orm.Node.revision,
+    orm.Node.created_at,
+    orm.Node.updated_at,
+    CURRENT_VALUES,
 )
 """The one read of node documents, its columns in :func:`document_of`'s order.  Sessions run
 it here; the event loop's readers (:mod:`storage.runtime.loop`) compile it once for their
-own connections, so every path reads a document alike."""
+own connections, so every path reads a document alike, current values and all."""
 BY_ID = DOCUMENTS.where(orm.Node.id == bindparam("node_id"))
 """One node's document (``node_id``): one index probe."""
 
 
 def document_of(
-    node_id: str, body: bytes, lom_offset: int, revision: int, created_at: datetime
+    node_id: str,
+    body: bytes,
+    lom_offset: int,
+    revision: int,
+    created_at: datetime,
+    updated_at: datetime,
+    current: Current | str | None,
 ) -> Document:
-    """A :data:`DOCUMENTS` row as a :class:`Document` (``created_at`` already a datetime)."""
+    """A :data:`DOCUMENTS` row as a :class:`Document` (its times already datetimes), with
+    the current values laid over a cached document that is behind them."""
+    if current is not None:
+        body, lom_offset = overlay(body, revision, updated_at, current)
     return Document(node_id, bytes(body), lom_offset, etag(revision, created_at))
 
 
@@ -194,9 +210,21 @@ def list_nodes(
     return NodePage(items=items, next_cursor=encode_cursor(items[-1].id) if more else None)
 
 
-def history(session: Session, node_id: str, *, cursor: str | None, limit: int) -> HistoryPage:
-    """History entries oldest first, a page at a time."""
+def history(
+    session: Session,
+    node_id: str,
+    *,
+    cursor: str | None,
+    limit: int,
+    since: datetime | None = None,
+    until: datetime | None = None,
+) -> HistoryPage:
+    """History entries oldest first, a page at a time; made in ``[since, until)`` if given."""
     query = select(orm.HistoryEntry).where(orm.HistoryEntry.node_pk == pk_of(session, node_id))
+    if since is not None:
+        query = query.where(orm.HistoryEntry.at >= since)
+    if until is not None:
+        query = query.where(orm.HistoryEntry.at < until)
     if cursor is not None:
         query = query.where(orm.HistoryEntry.revision > decode_int_cursor(cursor))
     found = session.scalars(query.order_by(orm.HistoryEntry.revision).limit(limit + 1)).all()

@@ -25,6 +25,7 @@ from lom.node import (
 )
 from storage import orm
 from storage.nodes import rows
+from storage.nodes.current import CURRENT_VALUES, overlay
 
 ANY = "*"
 
@@ -98,9 +99,15 @@ def lock_many(session: Session, node_ids: Iterable[str]) -> dict[str, Stored]:
     return found
 
 
-def _select_stored() -> Select[int, str, int, datetime, bytes]:
+def _select_stored() -> Select[int, str, int, datetime, bytes, datetime, Any]:
     return select(
-        orm.Node.pk, orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.Node.document
+        orm.Node.pk,
+        orm.Node.id,
+        orm.Node.revision,
+        orm.Node.created_at,
+        orm.Node.document,
+        orm.Node.updated_at,
+        CURRENT_VALUES,
     )
 
 
@@ -112,8 +119,12 @@ def _stored(session: Session, node_id: str, *, for_update: bool = False) -> Stor
     return _as_stored(row)
 
 
-def _as_stored(row: Row[int, str, int, datetime, bytes]) -> Stored:
-    return Stored(row.pk, row.id, row.revision, row.created_at, row.document)
+def _as_stored(row: Row[int, str, int, datetime, bytes, datetime, Any]) -> Stored:
+    """The row, its document as of its current values: a write edits what a read shows."""
+    pk, node_id, revision, created_at, document, updated_at, current = row
+    if current is not None:
+        document, _ = overlay(document, revision, updated_at, current)
+    return Stored(pk, node_id, revision, created_at, document)
 
 
 def check_precondition(stored: Stored, if_match: frozenset[str] | None, body_revision: Any) -> None:

@@ -199,6 +199,7 @@ def _write_row(
     columns = {
         **rows.node_columns(data),
         "revision": public.revision,
+        "rendered_revision": public.revision,
         "updated_at": public.updated_at,
         "document": document,
         "lom_offset": lom_offset,

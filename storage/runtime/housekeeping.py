@@ -9,6 +9,8 @@ Every ``housekeeping_every_s`` each process tries the housekeeping lease
   rows go, a whole-graph mark is written at the newest revision pruned: a
   graph older than that reloads, never patches from a partial list;
 * agent jobs finished more than ``agent_job_retention_s`` ago;
+* series points past ``series_retention_s``, their rollups past
+  ``series_rollup_retention_s``, series by series;
 * transfer sessions and tus uploads a day past their expiry (their slices
   and chunks go with them);
 * shared rate buckets (api.rate) untouched for :data:`RATE_BUCKET_IDLE`: by
@@ -29,8 +31,6 @@ process has pruned since it started.
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import logging
 import re
 import threading
@@ -40,15 +40,15 @@ from typing import Any
 
 from anyio import to_thread
 from sqlalchemy import delete, exists, func, insert, select
-from sqlalchemy.exc import IntegrityError, OperationalError
+from sqlalchemy.exc import IntegrityError
 
-from lom.errors import Unavailable
-from storage import orm
+from storage import orm, rollups, series, values
 from storage.config import Settings
 from storage.db import Database
 from storage.files import transfers, uploads
 from storage.files.blobs import BlobStore, FilesystemBlobs, lock
 from storage.runtime.leases import Leases
+from storage.runtime.periodic import Periodic
 from storage.types import utcnow
 
 log = logging.getLogger(__name__)
@@ -84,26 +84,14 @@ class Housekeeper:
         self.batch = settings.housekeeping_batch
         url = database.engine.url.render_as_string(hide_password=False)
         self.leases = Leases(url)
-        self._task: asyncio.Task[None] | None = None
+        self._passes = Periodic(settings.housekeeping_every_s, self.run_once, "housekeeping")
 
     async def start(self) -> None:
-        self._task = asyncio.create_task(self._forever())
+        self._passes.start()
 
     async def aclose(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-            self._task = None
+        await self._passes.aclose()
         await to_thread.run_sync(self.leases.close)
-
-    async def _forever(self) -> None:
-        while True:
-            await asyncio.sleep(self.settings.housekeeping_every_s)
-            try:
-                await to_thread.run_sync(self.run_once)
-            except (OperationalError, OSError, Unavailable) as exc:
-                log.warning("housekeeping could not run: %s", exc)
 
     def run_once(self, now: datetime | None = None) -> dict[str, int] | None:
         """One pass, if this process holds (or takes) the lease; what it removed, else None."""
@@ -126,6 +114,7 @@ class Housekeeper:
                 orm.RateBucket.key, orm.RateBucket.at < (now - RATE_BUCKET_IDLE).timestamp()
             ),
         }
+        done.update(self._series(now))
         blobs, blob_bytes = self._blobs(now - timedelta(seconds=s.blob_grace_s))
         done["blobs"], done["blob_bytes"] = blobs, blob_bytes
         done["blob_files"] = self._stray_files(now - timedelta(seconds=s.blob_grace_s))
@@ -153,6 +142,34 @@ class Housekeeper:
             if len(keys) < self.batch:
                 break
         return total
+
+    def _series(self, now: datetime) -> dict[str, int]:
+        """Points past ``series_retention_s``, rollup windows past
+        ``series_rollup_retention_s``: series by series, each a range of its key."""
+        raw = values.micros(now - timedelta(seconds=self.settings.series_retention_s))
+        long = values.micros(now - timedelta(seconds=self.settings.series_rollup_retention_s))
+        done = {"series_points": 0, "series_rollups": 0}
+        after, budget = 0, MAX_BATCHES
+        while budget > 0:
+            with self.database.read() as session:
+                found = series.all_series(session, after, self.batch)
+            for number in found:
+                while budget > 0:
+                    budget -= 1
+                    with self.database.write() as session:
+                        points = series.prune_points(session, number, raw, self.batch)
+                        windows = sum(
+                            rollups.prune(session, number, width, long, self.batch)
+                            for width in rollups.WIDTHS_US
+                        )
+                    done["series_points"] += points
+                    done["series_rollups"] += windows
+                    if points < self.batch and windows < self.batch:
+                        break
+            if len(found) < self.batch:
+                break
+            after = found[-1]
+        return done
 
     def _events(self, before: datetime) -> int:
         return self._by_key(orm.Event.seq, orm.Event.at < before)

@@ -27,6 +27,8 @@ READ_WRITES = {
     ("put", "/nodes/{node_id}/files/{index}/sessions/{sid}/position"),
     ("post", "/nodes/{node_id}/files/{index}/sessions/{sid}/ack"),
     ("delete", "/nodes/{node_id}/files/{index}/sessions/{sid}"),
+    # a batch of values: each item's variable asks write (an input) or report (an output)
+    ("post", "/values"),
 }
 PARAMS = {
     "node_id": "lab-office",

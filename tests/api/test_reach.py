@@ -504,9 +504,11 @@ AIMS: dict[tuple[str, str], dict[str, Any]] = {
     # operations whose path names no target: how to aim each outside
     ("post", "/nodes"): {"json": {"id": "out.x", "name": "x"}},
     ("post", "/sims"): {"json": {"robot": "elma"}},
+    ("post", "/values"): {"json": [{"node": OUTSIDE, "nv": "nviAnything", "value": 1}]},
     ("post", "/agents"): {"json": {"task": "nearest", "from": OUTSIDE, "kind": "telephone"}},
     ("get", "/routes"): {"params": {"from": IN, "to": OUTSIDE}},
     ("get", "/events"): {"params": {"node": OUTSIDE}},
+    ("get", "/series"): {"params": {"node": OUTSIDE, "nv": "nvoAnything"}},
     ("get", "/experiments/{name}"): {"params": {"robot": "elma"}},
     ("post", "/device-types"): {"json": {"name": "walk-dt", "version": "1.0.0"}},
     ("post", "/import"): {"json": {"nodes": [{"id": "in.imported", "name": "x"}]}},

@@ -135,9 +135,11 @@ def test_an_sse_client_of_one_process_sees_writes_through_the_others_in_order(th
     listener = Listener(c, "/events?node=lab-light-1")
     try:
         with client(a) as ca, client(b) as cb:
+            before = ca.get("/nodes/lab-light-1").json()["revision"]
             levels = [1.0, 2.0, 3.0, 4.0]
             for i, level in enumerate(levels):
                 assert lamp_write(ca if i % 2 else cb, level).status_code == 200
+            after_writes = cb.get("/nodes/lab-light-1").json()["revision"]
         seen = listener.wait(
             lambda got: (nv := [e for e in got if e[1] == "nv"]) and len(nv) >= 4 and nv,
             "four nv events",
@@ -146,9 +148,9 @@ def test_an_sse_client_of_one_process_sees_writes_through_the_others_in_order(th
         ids = [e[0] for e in listener.got]
         assert ids == sorted(ids)
         assert len(set(ids)) == len(ids)
-        lom = [e for e in listener.got if e[1] == "lom"]
-        assert len(lom) == 4
-        assert lom[-1][2]["revision"] > lom[0][2]["revision"]
+        # values are not model edits: no lom event, the revision moved all the same
+        assert [e for e in listener.got if e[1] == "lom"] == []
+        assert after_writes == before + len(levels)
     finally:
         listener.close()
     # resumed after the second nv event, from another process: the rest, then live

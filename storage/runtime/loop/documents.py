@@ -109,8 +109,16 @@ class SqliteDocumentReader:
         found = self.connection.get().execute(_SQLITE_BY_ID, {"node_id": node_id}).fetchone()
         if found is None:
             raise nodes.no_node(node_id)
-        node, body, offset, revision, created = found
-        return nodes.document_of(node, body, offset, revision, stored_datetime(created))
+        node, body, offset, revision, created, updated, current = found
+        return nodes.document_of(
+            node,
+            body,
+            offset,
+            revision,
+            stored_datetime(created),
+            stored_datetime(updated),
+            current,
+        )
 
     def close(self) -> None:
         self.connection.close()

@@ -161,7 +161,10 @@ class SqliteSiteStore:
         if not node_ids:
             return []
         found = self.connection.get().execute(_LOOP_DOCUMENTS, {"ids": json.dumps(node_ids)})
-        return [nodes.document_of(i, b, o, r, stored_datetime(c)) for i, b, o, r, c in found]
+        return [
+            nodes.document_of(i, b, o, r, stored_datetime(c), stored_datetime(u), v)
+            for i, b, o, r, c, u, v in found
+        ]
 
     def member(self, node_id: str) -> Document:
         found = self.documents([node_id])

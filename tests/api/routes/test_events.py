@@ -215,9 +215,9 @@ async def test_a_limited_stream_ends_when_a_followed_node_may_leave_its_reach(
         Follower(app, transport, "node=shed-1", yard) as limited,
         Follower(app, transport, "node=shed-1", admin_token) as unlimited,
     ):
-        # a variable written: lom of model control, which moves nothing, and nv
+        # a variable written: a value, not a model edit, so nv alone
         assert (await client.put("/nodes/shed-1/nv/nviLamp", json=ON)).status_code == 200
-        told = ["lom control", "nv"]
+        told = ["nv"]
         for follower in (limited, unlimited):
             await heard(app, follower, lambda sent: kinds(sent) == told)
             assert not follower.ended
@@ -236,7 +236,7 @@ async def test_a_limited_stream_ends_when_a_followed_node_may_leave_its_reach(
         assert not unlimited.ended
         if change == "moved":  # the node's events flow on, to the unlimited alone
             assert (await client.put("/nodes/shed-1/nv/nviLamp", json=ON)).status_code == 200
-            await heard(app, unlimited, lambda sent: kinds(sent) == [*told, "lom control", "nv"])
+            await heard(app, unlimited, lambda sent: kinds(sent) == [*told, "nv"])
             assert kinds(limited.events()) == told
             assert not unlimited.ended
     if change == "moved":  # the reconnection is checked again, and refused

@@ -9,7 +9,7 @@ import anyio
 import pytest
 
 from tests.api.test_auth import operations, url
-from tests.factories import create
+from tests.factories import block, create, nv
 
 pytestmark = pytest.mark.anyio
 STREAMS = {"/events", "/sims/{run_id}/stream"}
@@ -125,7 +125,10 @@ async def test_every_paged_list_is_walked_through_its_link_headers(app, client):
             name=f"Page {i}",
             features=[{"guid": f"urn:page:{i}", "kind": "door", "label": "Door"}],
             tags=[{"tag": f"tag-page-{i}", "kind": "person"}],
+            blocks=[block("meter", nv("nvoTemp", "out", "SNVT_temp_p"))],
         )
+        reported = [{"node": f"page-{i}", "nv": "nvoTemp", "value": 20.0 + k} for k in range(3)]
+        assert (await client.post("/values", json=reported)).status_code == 200
         for name in ("Page", "Page!"):
             changed = await client.patch(f"/nodes/page-{i}", json={"name": f"{name} {i}"})
             changed.raise_for_status()
@@ -162,7 +165,13 @@ async def test_every_paged_list_is_walked_through_its_link_headers(app, client):
         assert seen == everything, path
         walked[path] = pages
     many = [path for path, pages in walked.items() if pages >= 3]
-    assert {"/nodes", "/nodes/page-0/history", "/features/static", "/device-types"} <= set(many)
+    assert {
+        "/nodes",
+        "/nodes/page-0/history",
+        "/nodes/page-0/nv/nvoTemp/series",
+        "/features/static",
+        "/device-types",
+    } <= set(many)
     assert "/snvt" in many, walked
     assert len(walked) >= 7, walked
 

@@ -1,16 +1,19 @@
 """Posed meshes and robot scenes over the API: valid glTF, the kinematics' transforms, 304s."""
 
 import io
+from datetime import timedelta
 
 import numpy as np
 import pygltflib
 import pytest
 import trimesh
 
-from lom.access import Scope
+from lom.access import SYSTEM, Scope
 from models3d import elma_body, kinematics
 from sim_bridge.seed import seed
-from storage.nodes import variables
+from storage import values
+from storage.types import utcnow
+from storage.values import BOTH, Value
 from tests.conftest import api_client, make_token
 from tests.factories import problem_fields
 from tests.gltf_validator import assert_valid
@@ -25,12 +28,17 @@ def seeded(database, app):
         seed(s, app.state.services.blobs)
 
 
+NOW = timedelta(0)
+
+
 def _set_angles(database, node_id: str, alpha: float, beta: float) -> None:
     """The leg reports new servo positions, as the simulation will."""
+    reported = [Value(node_id, "nvoAlphaPos", alpha), Value(node_id, "nvoBetaPos", beta)]
     with database.write() as s:
-        variables.report_outputs(
-            s, node_id, {"nvoAlphaPos": alpha, "nvoBetaPos": beta}, source="sim"
+        done = values.ingest(
+            s, reported, actor=SYSTEM, may_set=BOTH, source="sim", now=utcnow(), max_future=NOW
         )
+    assert not done.refused
 
 
 def _local(node: pygltflib.Node) -> np.ndarray:

@@ -201,6 +201,26 @@ async def test_history_records_each_revision_with_its_merge_patch(client):
     assert history["items"][1]["change"] == {"name": "Two"}
 
 
+async def test_history_takes_a_time_range(client):
+    a = await create(client, name="One")
+    for name in ("Two", "Three"):
+        await client.patch(
+            f"/nodes/{a['id']}", json={"name": name}, headers={"content-type": "application/json"}
+        )
+    every = (await client.get(f"/nodes/{a['id']}/history")).json()["items"]
+    second = every[1]["at"]
+    path = f"/nodes/{a['id']}/history"
+    since = (await client.get(path, params={"from": second})).json()["items"]
+    assert [h["revision"] for h in since] == [2, 3]
+    before = (await client.get(path, params={"to": second})).json()["items"]
+    assert [h["revision"] for h in before] == [1]
+    both = (await client.get(path, params={"from": second, "to": every[2]["at"]})).json()
+    assert [h["revision"] for h in both["items"]] == [2]
+    backwards = await client.get(path, params={"from": every[2]["at"], "to": second})
+    assert backwards.status_code == 422
+    assert problem_fields(backwards) == ["from"]
+
+
 async def test_history_pages(client):
     a = await create(client)
     for i in range(4):

@@ -2,7 +2,6 @@
 
 import pytest
 
-from lom.errors import LomError
 from tests.factories import block, create, nv, problem_fields
 
 pytestmark = pytest.mark.anyio
@@ -32,8 +31,12 @@ async def test_write_an_input_validates_quantises_and_stamps(client):
     assert body["value"] == {"value": 50.5, "state": 1}
     assert body["updated_at"] is not None
     assert body["delivered_to"] == []
+    # a value, not a model edit: the history holds the node's making alone
     history = (await client.get(f"/nodes/{light['id']}/history")).json()["items"]
-    assert history[-1]["model"] == "control"
+    assert [entry["model"] for entry in history] == ["node"]
+    read = await client.get(f"/nodes/{light['id']}")
+    assert read.headers["etag"] == response.headers["etag"]
+    assert read.json()["revision"] == light["revision"] + 1
 
 
 async def test_output_variables_refuse_writes(client, snapshot):
@@ -164,8 +167,9 @@ async def test_a_fed_variable_cannot_be_removed_or_retyped(client, snapshot):
     assert snapshot() == before
 
 
-async def test_a_node_reports_its_outputs_checked_and_delivered(client, database, snapshot):
-    from storage.nodes import variables
+async def test_a_node_reports_its_outputs_checked_and_delivered(client, database, app, snapshot):
+    from lom.access import Scope
+    from tests.conftest import api_client, make_token
 
     target = await create(client, blocks=[block("b", nv("nviLevel", "in", "SNVT_angle_deg"))])
     source = await create(
@@ -183,21 +187,38 @@ async def test_a_node_reports_its_outputs_checked_and_delivered(client, database
             )
         ],
     )
-    with database.write() as s:
-        tag = variables.report_outputs(s, source["id"], {"nvoLevel": 12.345}, source="rest")
-    got = await client.get(f"/nodes/{source['id']}/nv/nvoLevel")
-    assert got.json()["value"] == pytest.approx(12.34)  # quantised to the type's 0.02
-    assert got.headers["etag"] == f'"{tag}"'
-    assert (await client.get(f"/nodes/{target['id']}/nv/nviLevel")).json()[
-        "value"
-    ] == pytest.approx(12.34)
-    before = snapshot()
-    for bad, field in (
-        ({"nviCmd": 1.0}, "nviCmd"),
-        ({"nvoLevel": 999.0}, "nvoLevel"),
-        ({"nope": 1}, "nope"),
-    ):
-        with pytest.raises(LomError) as refused, database.write() as s:
-            variables.report_outputs(s, source["id"], bad, source="rest")
-        assert refused.value.issues[0].loc[0] == field
-    assert snapshot() == before
+    # a gateway's token: it reports the outputs of its node, and reaches nothing else
+    gateway = make_token(database, "gw", [Scope.report], node_prefixes=[source["id"]])
+    async with api_client(app, gateway) as device:
+        answer = await device.post(
+            "/values", json=[{"node": source["id"], "nv": "nvoLevel", "value": 12.345}]
+        )
+        assert answer.status_code == 200, answer.text
+        assert answer.json()["applied"] == 1
+        got = await device.get(f"/nodes/{source['id']}/nv/nvoLevel")
+        assert got.json()["value"] == pytest.approx(12.34)  # quantised to the type's 0.02
+        assert got.headers["etag"] == f'"{answer.json()["etags"][source["id"]]}"'
+        # delivered by the network, beyond the gateway's reach
+        delivered = await client.get(f"/nodes/{target['id']}/nv/nviLevel")
+        assert delivered.json()["value"] == pytest.approx(12.34)
+        before = snapshot()
+        refused = await device.post(
+            "/values",
+            json=[
+                {"node": source["id"], "nv": "nviCmd", "value": 1.0},
+                {"node": source["id"], "nv": "nvoLevel", "value": 999.0},
+                {"node": source["id"], "nv": "nope", "value": 1},
+                {"node": target["id"], "nv": "nviLevel", "value": 1.0},
+            ],
+        )
+        # nothing applied: one problem, each item's own under refused
+        assert refused.status_code == 422, refused.text
+        assert refused.headers["content-type"] == "application/problem+json"
+        assert problem_fields(refused) == ["[0].nv", "[1].value", "[2].nv", "[3].node"]
+        assert [(r["index"], r["status"], r["field"]) for r in refused.json()["refused"]] == [
+            (0, 403, "[0].nv"),
+            (1, 422, "[1].value"),
+            (2, 404, "[2].nv"),
+            (3, 404, "[3].node"),
+        ]
+        assert snapshot() == before

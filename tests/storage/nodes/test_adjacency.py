@@ -2,6 +2,7 @@
 
 import itertools
 import json
+from datetime import timedelta
 
 import pytest
 from sqlalchemy import select
@@ -78,6 +79,7 @@ def test_other_changes_leave_it_alone(session):
         if_match=None,
         actor=SYSTEM,
         source="rest",
+        max_future=timedelta(0),
     )
     nodes.patch_node(session, "lamp", {"name": "Reading lamp"}, if_match=None, actor=SYSTEM)
     assert adjacency.changes_since(session, before) == (before, set())

@@ -15,7 +15,7 @@ from sqlalchemy import func, insert, select, update
 from lom.access import SYSTEM
 from lom.file_transfer import FileRequest, SessionOpen
 from lom.node import NodeCreate
-from storage import events, files, nodes, orm
+from storage import events, files, nodes, orm, values
 from storage.config import Settings
 from storage.db import Database, make_engine
 from storage.files import transfers
@@ -112,6 +112,67 @@ def test_rate_buckets_idle_for_a_day_go_and_busy_ones_stay(database, keeper):
     assert done["rate_buckets"] == 1
     with database.read() as s:
         assert list(s.scalars(select(orm.RateBucket.key))) == ["busy"]
+
+
+def test_series_keep_their_points_and_windows_as_long_as_the_settings_say(database, keeper):
+    """Raw points past series_retention_s go, series by series, in batches; their rollup
+    windows stay until series_rollup_retention_s; nothing younger goes."""
+    from sim_bridge.seed import seed
+
+    with database.write() as s:
+        seed(s, DatabaseBlobs(64 * 1024))
+    now = utcnow()
+    day = timedelta(days=1)
+    times = [now - 40 * day + k * timedelta(seconds=30) for k in range(20)]  # old: 10 min
+    times += [now - day + k * timedelta(seconds=30) for k in range(4)]  # young
+    with database.write() as s:
+        for node in ("elma-leg-l1", "elma-leg-l2"):
+            values.ingest(
+                s,
+                [values.Value(node, "nvoAlphaPos", float(k), t) for k, t in enumerate(times)],
+                actor=SYSTEM,
+                may_set=values.BOTH,
+                source="sim",
+                now=now,
+                max_future=timedelta(0),
+                deliver=False,
+            )
+
+    def kept() -> tuple[int, dict[int, int]]:
+        with database.read() as s:
+            points = int(s.scalar(select(func.count()).select_from(orm.SeriesPoint)) or 0)
+            widths = dict(
+                s.execute(
+                    select(orm.SeriesRollup.width_us, func.count()).group_by(
+                        orm.SeriesRollup.width_us
+                    )
+                ).all()
+            )
+        return points, widths
+
+    points, widths = kept()
+    assert points == 48
+    first = keeper(
+        database,
+        DatabaseBlobs(64),
+        housekeeping_batch=10,
+        series_retention_s=30 * 86400,
+        series_rollup_retention_s=60 * 86400,
+    )
+    done = first.run_once(now)
+    first.leases.close()  # the lease goes to the next housekeeper
+    assert done is not None
+    assert done["series_points"] == 40
+    after, after_widths = kept()
+    assert after == 8
+    assert after_widths == widths  # the windows are kept longer
+    again = keeper(database, DatabaseBlobs(64), series_rollup_retention_s=7 * 86400).run_once(now)
+    assert again is not None
+    young = [values.micros(t) for t in times[20:]]
+    assert kept()[1] == {  # the young points' windows, of each of the two series
+        width: 2 * len({t // width for t in young}) for width in (60_000_000, 3_600_000_000)
+    }
+    assert kept()[0] == 8
 
 
 def test_nothing_young_is_pruned(database, keeper):

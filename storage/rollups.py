@@ -1,0 +1,211 @@
+"""Rollups: each series aggregated over aligned windows of 1 min and 1 h, kept as values come.
+
+A day of a variable reporting every second, in 1-minute buckets, would read
+86,400 points; from the 1-minute rollup it reads 1,440 rows, and a week in
+1-hour buckets reads 168 rows of the 1-hour one.  Each ingest adds its
+points to the windows they fall in, with one upsert a batch (:func:`add`):
+counts and sums add up, the least and greatest are kept, the first and last
+by time.  A point sent again at a time its
+series holds replaces the old one, which no sum can take back, so the
+windows holding such points are computed again from the raw points.
+
+:func:`covering` says which rollup answers a bucket query exactly: one whose
+width divides the buckets' and the range's ends.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, cast
+
+from sqlalchemy import ColumnElement, Insert, Table, and_, case, delete, func, or_, select, tuple_
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.orm import Session
+
+from storage import orm
+from storage.nodes import rows
+
+WIDTHS_US: tuple[int, ...] = (60_000_000, 3_600_000_000)
+"""The rollups kept: 1 min and 1 h windows, aligned to the epoch.  (1 s windows would
+hold as many rows as a variable reporting every second has points.)"""
+
+_ROLLUPS = cast(Table, orm.SeriesRollup.__table__)
+_POINTS = cast(Table, orm.SeriesPoint.__table__)
+_KEY = ("series", "width_us", "t_us")
+
+
+@dataclass(slots=True)
+class Window:
+    """A window's aggregates as they are summed up."""
+
+    n: int = 0
+    n_num: int = 0
+    total: float = 0.0
+    low: float | None = None
+    high: float | None = None
+    first_t: int | None = None
+    first: float | None = None
+    last_t: int | None = None
+    last: float | None = None
+
+    def add(self, t_us: int, num: float | None) -> None:
+        self.n += 1
+        if num is None:
+            return
+        self.n_num += 1
+        self.total += num
+        self.low = num if self.low is None else min(self.low, num)
+        self.high = num if self.high is None else max(self.high, num)
+        if self.first_t is None or t_us < self.first_t:
+            self.first_t, self.first = t_us, num
+        if self.last_t is None or t_us >= self.last_t:
+            self.last_t, self.last = t_us, num
+
+    def row(self, series: int, width_us: int, t_us: int) -> dict[str, Any]:
+        return {
+            "series": series,
+            "width_us": width_us,
+            "t_us": t_us,
+            "n": self.n,
+            "n_num": self.n_num,
+            "total": self.total if self.n_num else None,
+            "low": self.low,
+            "high": self.high,
+            "first_t": self.first_t,
+            "first": self.first,
+            "last_t": self.last_t,
+            "last": self.last,
+        }
+
+
+def _merging(insert: Any, least: Callable[..., Any], greatest: Callable[..., Any]) -> Insert:
+    """The upsert that adds a batch's windows to those stored (the dialect's own insert)."""
+    statement = insert(_ROLLUPS)
+    new, old = statement.excluded, _ROLLUPS.c
+    earlier = or_(old.first_t.is_(None), and_(new.first_t.is_not(None), new.first_t < old.first_t))
+    later = or_(old.last_t.is_(None), and_(new.last_t.is_not(None), new.last_t >= old.last_t))
+    merged: dict[str, ColumnElement[Any]] = {
+        "n": old.n + new.n,
+        "n_num": old.n_num + new.n_num,
+        "total": case(
+            (old.total.is_(None), new.total),
+            (new.total.is_(None), old.total),
+            else_=old.total + new.total,
+        ),
+        "low": least(func.coalesce(old.low, new.low), func.coalesce(new.low, old.low)),
+        "high": greatest(func.coalesce(old.high, new.high), func.coalesce(new.high, old.high)),
+        "first_t": case((earlier, new.first_t), else_=old.first_t),
+        "first": case((earlier, new.first), else_=old.first),
+        "last_t": case((later, new.last_t), else_=old.last_t),
+        "last": case((later, new.last), else_=old.last),
+    }
+    return cast(Insert, statement.on_conflict_do_update(index_elements=list(_KEY), set_=merged))
+
+
+def _replacing(insert: Any) -> Insert:
+    """The upsert that puts windows computed again in place of those stored."""
+    statement = insert(_ROLLUPS)
+    columns = [c.name for c in _ROLLUPS.c if c.name not in _KEY]
+    return cast(
+        Insert,
+        statement.on_conflict_do_update(
+            index_elements=list(_KEY), set_={c: statement.excluded[c] for c in columns}
+        ),
+    )
+
+
+_MERGE: dict[str, Insert] = {
+    "postgresql": _merging(postgresql.insert, func.least, func.greatest),
+    "sqlite": _merging(sqlite.insert, func.min, func.max),  # SQLite's min(a, b) is scalar
+}
+_REPLACE: dict[str, Insert] = {
+    "postgresql": _replacing(postgresql.insert),
+    "sqlite": _replacing(sqlite.insert),
+}
+
+
+def stored_keys(session: Session, keys: Sequence[tuple[int, int]]) -> set[tuple[int, int]]:
+    """Which ``(series, t_us)`` of ``keys`` hold a point already."""
+    found: set[tuple[int, int]] = set()
+    for chunk in rows.chunks(keys, 2000):
+        found.update(
+            (series, t_us)
+            for series, t_us in session.execute(
+                select(_POINTS.c.series, _POINTS.c.t_us).where(
+                    tuple_(_POINTS.c.series, _POINTS.c.t_us).in_(chunk)
+                )
+            )
+        )
+    return found
+
+
+def add(
+    session: Session, points: Iterable[Mapping[str, Any]], replaced: set[tuple[int, int]]
+) -> None:
+    """Add ``points`` (``series``, ``t_us``, ``num``), just written, to their windows;
+    those holding a point in ``replaced`` (one that took the place of another) are
+    computed again from the raw points."""
+    windows: dict[tuple[int, int, int], Window] = {}
+    for point in points:
+        series, t_us = point["series"], point["t_us"]
+        for width in WIDTHS_US:
+            key = (series, width, t_us - t_us % width)
+            windows.setdefault(key, Window()).add(t_us, point["num"])
+    again = {(s, w, t - t % w) for s, t in replaced for w in WIDTHS_US}
+    dialect = session.get_bind().dialect.name
+    merged = [w.row(*key) for key, w in windows.items() if key not in again]
+    if merged:
+        session.execute(_MERGE[dialect], merged)
+    if again:
+        session.execute(_REPLACE[dialect], [_computed(session, *key).row(*key) for key in again])
+
+
+def _computed(session: Session, series: int, width_us: int, t_us: int) -> Window:
+    window = Window()
+    for t, num in session.execute(
+        select(_POINTS.c.t_us, _POINTS.c.num)
+        .where(
+            _POINTS.c.series == series,
+            _POINTS.c.t_us >= t_us,
+            _POINTS.c.t_us < t_us + width_us,
+        )
+        .order_by(_POINTS.c.t_us)
+    ):
+        window.add(t, num)
+    return window
+
+
+def covering(from_us: int, to_us: int, every_us: int) -> int | None:
+    """The widest rollup that answers buckets of ``every_us`` over ``[from_us, to_us)``
+    exactly (its width divides all three), or None: read the raw points."""
+    for width in sorted(WIDTHS_US, reverse=True):
+        if every_us % width == 0 and from_us % width == 0 and to_us % width == 0:
+            return width
+    return None
+
+
+def prune(session: Session, series: int, width_us: int, before_us: int, limit: int) -> int:
+    """Delete up to ``limit`` windows of ``series`` and ``width_us`` that end by
+    ``before_us``, the earliest first (one range of the key); how many went."""
+    doomed = (
+        select(_ROLLUPS.c.t_us)
+        .where(
+            _ROLLUPS.c.series == series,
+            _ROLLUPS.c.width_us == width_us,
+            _ROLLUPS.c.t_us <= before_us - width_us,
+        )
+        .order_by(_ROLLUPS.c.t_us)
+        .limit(limit)
+    )
+    starts = session.scalars(doomed).all()
+    if not starts:
+        return 0
+    session.execute(
+        delete(_ROLLUPS).where(
+            _ROLLUPS.c.series == series,
+            _ROLLUPS.c.width_us == width_us,
+            _ROLLUPS.c.t_us <= starts[-1],
+        )
+    )
+    return len(starts)

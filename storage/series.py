@@ -1,0 +1,225 @@
+"""Reading time series: a variable's raw points over a time range, or aligned buckets of them.
+
+Points are keyed by (series, time), so each read is one index range.  Times
+are UTC microseconds; a range is ``[from, to)``.  Buckets are aligned to
+``from``: bucket k holds ``[from + k*every, from + (k+1)*every)``; every
+bucket of the range is answered, the empty ones with a count of 0.  The
+aggregates are computed by the database over ``num``, the value as a number
+(storage.values.number_of: a structure's first numeric field), ``first``
+and ``last`` included (the earliest and latest points with a number); the
+raw points hold the values as they came.  An aligned query reads the
+rollups (storage.rollups) instead of the points, with the same answer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+from sqlalchemy import ColumnElement, Select, and_, case, delete, func, select
+from sqlalchemy.orm import Session, aliased
+
+from lom import snvt
+from lom.errors import NotFound
+from storage import orm, rollups
+
+
+class Agg(Enum):
+    mean = "mean"
+    min = "min"
+    max = "max"
+    first = "first"
+    last = "last"
+    count = "count"
+
+
+@dataclass(frozen=True, slots=True)
+class Point:
+    t_us: int
+    value: Any
+    source: str
+
+
+@dataclass(frozen=True, slots=True)
+class Bucket:
+    t_us: int
+    """Where the bucket starts."""
+    values: dict[Agg, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class Found:
+    """A variable's series (None: nothing was ever stored) and its type."""
+
+    series: int | None
+    type: str | None
+    """None for a series whose variable is no longer in its node's model."""
+
+
+def series_of(session: Session, node_id: str, name: str) -> Found:
+    """The series of variable ``name`` of ``node_id``.
+
+    Raises NotFound for a node, or a variable, that does not exist."""
+    nv = orm.NetworkVariable
+    found = session.execute(
+        select(orm.Node.pk, nv.type, orm.Series.pk)
+        .outerjoin(nv, (nv.node_pk == orm.Node.pk) & (nv.name == name))
+        .outerjoin(orm.Series, (orm.Series.node_pk == orm.Node.pk) & (orm.Series.name == name))
+        .where(orm.Node.id == node_id)
+    ).first()
+    if found is None:
+        raise NotFound(f"no node {node_id!r}", loc=("node_id",), part="path")
+    _, kind, series = found
+    if kind is None and series is None:
+        raise NotFound(
+            f"node {node_id!r} has no network variable {name!r}", loc=("name",), part="path"
+        )
+    return Found(series, kind)
+
+
+def points(session: Session, found: Found, from_us: int, to_us: int, limit: int) -> list[Point]:
+    """The first ``limit`` points of ``found`` in ``[from_us, to_us)``, in time order, each
+    value in its type's form."""
+    if found.series is None:
+        return []
+    p = orm.SeriesPoint
+    rows = session.execute(
+        select(p.t_us, p.value, p.source)
+        .where(p.series == found.series, p.t_us >= from_us, p.t_us < to_us)
+        .order_by(p.t_us)
+        .limit(limit)
+    )
+    kind = found.type or ""
+    return [Point(t, snvt.as_stored(kind, value), source) for t, value, source in rows]
+
+
+def buckets(
+    session: Session,
+    series: int | None,
+    from_us: int,
+    to_us: int,
+    every_us: int,
+    aggs: Sequence[Agg],
+) -> list[Bucket]:
+    """Every bucket of ``[from_us, to_us)``, ``every_us`` wide, with ``aggs`` of each: from
+    the widest rollup that answers exactly (storage.rollups.covering), else the points."""
+    found: dict[int, dict[str, Any]] = {}
+    if series is not None:
+        width = rollups.covering(from_us, to_us, every_us)
+        query = (
+            _from_points(series, from_us, to_us, every_us)
+            if width is None
+            else _from_rollups(series, width, from_us, to_us, every_us)
+        )
+        found = {int(row["k"]): dict(row) for row in session.execute(query).mappings()}
+    out = []
+    for k, start in enumerate(range(from_us, to_us, every_us)):
+        row = found.get(k)
+        out.append(Bucket(start, {agg: _READ[agg](row) for agg in aggs}))
+    return out
+
+
+def _from_points(series: int, from_us: int, to_us: int, every_us: int) -> Select[Any]:
+    p = orm.SeriesPoint
+    k: ColumnElement[int] = ((p.t_us - from_us) // every_us).label("k")
+    numbered = case((p.num.is_not(None), p.t_us))
+    grouped = (
+        select(
+            k,
+            func.count().label("n"),
+            func.count(p.num).label("n_num"),
+            func.sum(p.num).label("total"),
+            func.min(p.num).label("low"),
+            func.max(p.num).label("high"),
+            func.min(numbered).label("first_t"),
+            func.max(numbered).label("last_t"),
+        )
+        .where(p.series == series, p.t_us >= from_us, p.t_us < to_us)
+        .group_by(k)
+        .subquery()
+    )
+    first, last = aliased(orm.SeriesPoint), aliased(orm.SeriesPoint)
+    return (
+        select(grouped, first.num.label("first"), last.num.label("last"))
+        .outerjoin(first, (first.series == series) & (first.t_us == grouped.c.first_t))
+        .outerjoin(last, (last.series == series) & (last.t_us == grouped.c.last_t))
+    )
+
+
+def _from_rollups(
+    series: int, width_us: int, from_us: int, to_us: int, every_us: int
+) -> Select[Any]:
+    r = orm.SeriesRollup
+    k: ColumnElement[int] = ((r.t_us - from_us) // every_us).label("k")
+    grouped = (
+        select(
+            k,
+            func.sum(r.n).label("n"),
+            func.sum(r.n_num).label("n_num"),
+            func.sum(r.total).label("total"),
+            func.min(r.low).label("low"),
+            func.max(r.high).label("high"),
+            func.min(r.first_t).label("first_t"),
+            func.max(r.last_t).label("last_t"),
+        )
+        .where(r.series == series, r.width_us == width_us, r.t_us >= from_us, r.t_us < to_us)
+        .group_by(k)
+        .subquery()
+    )
+    first, last = aliased(orm.SeriesRollup), aliased(orm.SeriesRollup)
+
+    def holding(window: Any, t: Any, column: Any) -> ColumnElement[bool]:
+        """The window of the rollup that holds time ``t``, and ``t`` its first or last."""
+        return and_(
+            window.series == series,
+            window.width_us == width_us,
+            window.t_us == t - t % width_us,
+            column == t,
+        )
+
+    return (
+        select(grouped, first.first.label("first"), last.last.label("last"))
+        .outerjoin(first, holding(first, grouped.c.first_t, first.first_t))
+        .outerjoin(last, holding(last, grouped.c.last_t, last.last_t))
+    )
+
+
+def _number(value: Any) -> float | None:
+    return None if value is None else float(value)
+
+
+_READ: dict[Agg, Callable[[dict[str, Any] | None], Any]] = {
+    Agg.count: lambda row: int(row["n"]) if row else 0,
+    Agg.mean: lambda row: float(row["total"]) / int(row["n_num"]) if row and row["n_num"] else None,
+    Agg.min: lambda row: _number(row["low"]) if row else None,
+    Agg.max: lambda row: _number(row["high"]) if row else None,
+    Agg.first: lambda row: _number(row["first"]) if row else None,
+    Agg.last: lambda row: _number(row["last"]) if row else None,
+}
+"""Each aggregate of a bucket from its grouped row (None: the bucket holds no point)."""
+
+
+# -- retention ----------------------------------------------------------------------------
+
+
+def all_series(session: Session, after: int, limit: int) -> list[int]:
+    """Up to ``limit`` series numbers past ``after``, in order: retention walks them all."""
+    return list(
+        session.scalars(
+            select(orm.Series.pk).where(orm.Series.pk > after).order_by(orm.Series.pk).limit(limit)
+        )
+    )
+
+
+def prune_points(session: Session, series: int, before_us: int, limit: int) -> int:
+    """Delete up to ``limit`` points of ``series`` before ``before_us``, the earliest first
+    (one range of the key); how many went."""
+    p = orm.SeriesPoint
+    times = session.scalars(
+        select(p.t_us).where(p.series == series, p.t_us < before_us).order_by(p.t_us).limit(limit)
+    ).all()
+    if times:
+        session.execute(delete(p).where(p.series == series, p.t_us <= times[-1]))
+    return len(times)

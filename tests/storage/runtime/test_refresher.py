@@ -1,0 +1,102 @@
+"""The refresher: documents behind their values rendered again, in the background, a batch at
+a time, and exactly the bytes a read showed meanwhile."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from datetime import timedelta
+from pathlib import Path
+
+import anyio
+import orjson
+import pytest
+from sqlalchemy import func, select
+
+from lom.access import SYSTEM
+from sim_bridge.seed import seed
+from storage import nodes, orm, values
+from storage.config import Settings
+from storage.db import Database, make_engine
+from storage.files.blobs import DatabaseBlobs
+from storage.nodes import rows
+from storage.runtime.refresher import Refresher
+from storage.types import utcnow
+from tests.conftest import fresh_database_url
+
+pytestmark = pytest.mark.anyio
+
+
+@pytest.fixture
+def database(backend: str, tmp_path: Path) -> Iterator[Database]:
+    with fresh_database_url(backend, tmp_path) as url:
+        db = Database(make_engine(Settings(database_url=url)))
+        with db.write() as session:
+            seed(session, DatabaseBlobs(chunk_bytes=64 * 1024))
+        yield db
+        db.dispose()
+
+
+def behind(database: Database) -> int:
+    with database.read() as session:
+        return int(
+            session.scalar(
+                select(func.count())
+                .select_from(orm.Node)
+                .where(orm.Node.rendered_revision != orm.Node.revision)
+            )
+            or 0
+        )
+
+
+def report(database: Database, k: float) -> None:
+    legs = [f"elma-leg-{leg}" for leg in ("l1", "l2", "l3", "r1", "r2", "r3")]
+    with database.write() as session:
+        values.ingest(
+            session,
+            [values.Value(leg, "nvoAlphaPos", k) for leg in legs],
+            actor=SYSTEM,
+            may_set=values.BOTH,
+            source="sim",
+            now=utcnow(),
+            max_future=timedelta(0),
+        )
+
+
+def test_a_pass_renders_every_document_behind_in_batches(database):
+    report(database, 1.0)
+    assert behind(database) > 6  # the legs, and the head their outputs reach
+    with database.read() as session:
+        shown = {d.id: d for d in nodes.documents(session, ["elma-leg-l1", "elma-head"])}
+    refresher = Refresher(database, every_s=60, batch=2)
+    assert refresher.run_once() == refresher.rendered >= 7
+    assert behind(database) == 0
+    with database.read() as session:
+        stored = {d.id: d for d in nodes.documents(session, ["elma-leg-l1", "elma-head"])}
+    assert stored == shown
+    assert refresher.run_once() == 0
+
+
+async def test_in_the_background_it_keeps_up_with_values(database):
+    refresher = Refresher(database, every_s=0.05, batch=200)
+    await refresher.start()
+    try:
+        for k in range(5):
+            await anyio.to_thread.run_sync(report, database, float(k))
+        with anyio.fail_after(10):
+            while behind(database):
+                await anyio.sleep(0.05)
+    finally:
+        await refresher.aclose()
+    with database.read() as session:
+        row = session.execute(
+            select(orm.Node.document).where(orm.Node.id == "elma-leg-l1")
+        ).scalar_one()
+    stored = orjson.loads(row)  # as stored, not laid over: rendered again at the last value
+    alpha = [
+        nv["value"]
+        for block in rows.blocks_of(stored["lom"]["control"])
+        for nv in block["network_variables"]
+        if nv["name"] == "nvoAlphaPos"
+    ]
+    assert alpha == [4.0]
+    assert refresher.rendered >= 7
