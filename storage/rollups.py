@@ -24,6 +24,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from storage import orm
+from storage.compiled import Compiled
 from storage.nodes import rows
 
 WIDTHS_US: tuple[int, ...] = (60_000_000, 3_600_000_000)
@@ -115,14 +116,15 @@ def _replacing(insert: Any) -> Insert:
     )
 
 
-_MERGE: dict[str, Insert] = {
-    "postgresql": _merging(postgresql.insert, func.least, func.greatest),
-    "sqlite": _merging(sqlite.insert, func.min, func.max),  # SQLite's min(a, b) is scalar
-}
-_REPLACE: dict[str, Insert] = {
-    "postgresql": _replacing(postgresql.insert),
-    "sqlite": _replacing(sqlite.insert),
-}
+_MERGE = Compiled(
+    {
+        "postgresql": _merging(postgresql.insert, func.least, func.greatest),
+        "sqlite": _merging(sqlite.insert, func.min, func.max),  # SQLite's min(a, b) is scalar
+    }
+)
+_REPLACE = Compiled(
+    {"postgresql": _replacing(postgresql.insert), "sqlite": _replacing(sqlite.insert)}
+)
 
 
 def stored_keys(session: Session, keys: Sequence[tuple[int, int]]) -> set[tuple[int, int]]:
@@ -153,12 +155,8 @@ def add(
             key = (series, width, t_us - t_us % width)
             windows.setdefault(key, Window()).add(t_us, point["num"])
     again = {(s, w, t - t % w) for s, t in replaced for w in WIDTHS_US}
-    dialect = session.get_bind().dialect.name
-    merged = [w.row(*key) for key, w in windows.items() if key not in again]
-    if merged:
-        session.execute(_MERGE[dialect], merged)
-    if again:
-        session.execute(_REPLACE[dialect], [_computed(session, *key).row(*key) for key in again])
+    _MERGE.run(session, [w.row(*key) for key, w in windows.items() if key not in again])
+    _REPLACE.run(session, [_computed(session, *key).row(*key) for key in again])
 
 
 def _computed(session: Session, series: int, width_us: int, t_us: int) -> Window:

@@ -39,6 +39,7 @@ from sqlalchemy import (
     Table,
     and_,
     bindparam,
+    literal_column,
     or_,
     select,
     tuple_,
@@ -51,6 +52,7 @@ from lom import snvt
 from lom.access import Principal
 from lom.errors import Forbidden, Invalid, Issue, LomError, NotFound, ReadOnly
 from storage import events, nodes, orm, rollups
+from storage.compiled import Compiled, json_param, time_param
 from storage.events import WriteSource
 from storage.nodes import rows
 from storage.nodes.current import CURRENT_VALUES, overlay
@@ -434,12 +436,12 @@ _LOCK = (
     .order_by(_NODES.c.pk)
     .with_for_update()
 )
-_MOVE = (
+_MOVE = Compiled(
     update(_NODES)
     .where(_NODES.c.pk == bindparam("p"))
-    .values(revision=_NODES.c.revision + 1, updated_at=bindparam("u"))
+    .values(revision=_NODES.c.revision + literal_column("1"), updated_at=bindparam("u"))
 )
-_CURRENT = (
+_CURRENT = Compiled(
     update(_VARIABLES)
     .where(
         _VARIABLES.c.node_pk == bindparam("p"),
@@ -467,7 +469,7 @@ def _upsert_sqlite() -> Insert:
     )
 
 
-_APPEND: dict[str, Insert] = {"postgresql": _upsert_postgresql(), "sqlite": _upsert_sqlite()}
+_APPEND = Compiled({"postgresql": _upsert_postgresql(), "sqlite": _upsert_sqlite()})
 """A point at a time its series holds already replaces it (the last one sent wins)."""
 _NEW_SERIES: dict[str, Insert] = {
     "postgresql": postgresql.insert(_SERIES).on_conflict_do_nothing(),
@@ -533,17 +535,24 @@ def _write(
         held = newest.get(key)
         if held is None or point.t_us >= held.t_us:
             newest[key] = point
+    dialect = session.get_bind().dialect.name
     replaced = rollups.stored_keys(session, list(appended))
-    session.execute(_APPEND[session.get_bind().dialect.name], list(appended.values()))
+    _APPEND.run(session, [row | {"value": json_param(row["value"])} for row in appended.values()])
     rollups.add(session, appended.values(), replaced)
-    session.execute(
-        _CURRENT,
+    _CURRENT.run(
+        session,
         [
-            {"p": p.variable.node_pk, "n": p.variable.name, "v": p.value, "u": from_micros(p.t_us)}
+            {
+                "p": p.variable.node_pk,
+                "n": p.variable.name,
+                "v": json_param(p.value),
+                "u": time_param(dialect, from_micros(p.t_us)),
+            }
             for p in newest.values()
         ],
     )
-    session.execute(_MOVE, [{"p": pk, "u": now} for pk in sorted(by_pk)])
+    moved = time_param(dialect, now)
+    _MOVE.run(session, [{"p": pk, "u": moved} for pk in sorted(by_pk)])
     changed: dict[str, dict[str, Any]] = {}
     for point in sorted(newest.values(), key=lambda p: p.t_us):
         changed.setdefault(point.variable.node, {})[point.variable.name] = point.value

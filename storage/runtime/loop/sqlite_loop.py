@@ -16,27 +16,17 @@ import sqlite3
 from datetime import UTC, datetime
 from pathlib import Path
 
-from sqlalchemy.dialects import sqlite
 from sqlalchemy.sql import ClauseElement
-from sqlalchemy.sql.compiler import SQLCompiler
 
+from storage.compiled import driver_sql, time_param
 from storage.db import Database
-
-_DIALECT = sqlite.dialect(paramstyle="named")
 
 
 def loop_sql(statement: ClauseElement) -> str:
     """``statement``, built from the ORM's tables, as the loop's own sqlite3 connections run
-    it: compiled once, where it is defined, its parameters named (``:name``, from a dict).
-
-    Every parameter must be a named ``bindparam``: a constant written as a plain
-    value would become one nobody passes (write it as ``literal_column``).
-    """
-    compiled = statement.compile(dialect=_DIALECT)
-    assert isinstance(compiled, SQLCompiler)
-    unnamed = [name for name, bind in compiled.binds.items() if bind.unique]
-    assert not unnamed, f"constants compiled as parameters: {unnamed}"
-    return str(compiled)
+    it: compiled once, where it is defined, its parameters named (``:name``, from a dict;
+    storage.compiled)."""
+    return driver_sql(statement, "sqlite")
 
 
 def sqlite_path(database: Database) -> str | None:
@@ -93,4 +83,4 @@ def stored_datetime(value: str) -> datetime:
 
 def storable_datetime(value: datetime) -> str:
     """The text SQLAlchemy would write for ``value`` in a UTC column."""
-    return value.astimezone(UTC).replace(tzinfo=None).isoformat(sep=" ", timespec="microseconds")
+    return str(time_param("sqlite", value))
