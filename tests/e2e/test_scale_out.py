@@ -9,6 +9,7 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import httpx
@@ -118,6 +119,37 @@ def test_a_write_through_one_process_is_read_through_the_others_at_once(clients)
         for reader in clients:
             assert reader.get("/nodes/lab-light-1").headers["etag"] == put.headers["etag"]
             assert reader.get("/nodes/lab-light-1/nv/nviLamp").json()["value"]["value"] == 10.0 * i
+
+
+def test_values_through_every_process_make_one_series_read_alike_through_each(clients):
+    """Batches of a leg's alpha through each of three processes, interleaved in time: every
+    process reads the whole series back, points and rollup buckets alike."""
+    start = datetime(2026, 11, 2, 9, 0, tzinfo=UTC)
+    sent = []
+    for k in range(30):
+        t = start + timedelta(seconds=2 * k)
+        sent.append((t, float(k)))
+        answer = clients[k % 3].post(
+            "/values",
+            json=[
+                {"node": "elma-leg-r2", "nv": "nvoAlphaPos", "value": float(k), "t": t.isoformat()}
+            ],
+        )
+        assert answer.status_code == 200, answer.text
+        assert answer.json()["applied"] == 1
+    span = {"from": start.isoformat(), "to": (start + timedelta(minutes=1)).isoformat()}
+    path = "/nodes/elma-leg-r2/nv/nvoAlphaPos/series"
+    reads = [c.get(path, params=span).json()["items"] for c in clients]
+    assert reads[0] == reads[1] == reads[2]
+    assert [p["value"] for p in reads[0]] == [v for _, v in sent]
+    buckets = [
+        c.get(path, params={**span, "every": "1m", "agg": "count,mean,first,last"}).json()
+        for c in clients
+    ]
+    assert buckets[0] == buckets[1] == buckets[2]
+    (bucket,) = buckets[0]["buckets"]
+    assert (bucket["count"], bucket["first"], bucket["last"]) == (30, 0.0, 29.0)
+    assert bucket["mean"] == pytest.approx(14.5)
 
 
 def test_a_route_after_an_adjacency_change_through_one_is_right_through_the_others(clients):
