@@ -63,9 +63,11 @@ def wanted(
     agg: str,
     limit: int | None,
     after_us: int | None = None,
+    count: int = 1,
 ) -> Wanted:
-    """The read's range and shape, checked against the settings' bounds; ``after_us``: a
-    cursor's point, the range starting just after it."""
+    """The read's range and shape for ``count`` series, checked against the settings'
+    bounds (which hold for the whole read); ``after_us``: a cursor's point, the range
+    starting just after it."""
     for name, moment in (("from", from_), ("to", to)):
         if moment is not None and moment.tzinfo is None:
             raise Invalid(f"{name} needs a time zone (Z or +00:00)", loc=(name,), part="query")
@@ -81,10 +83,10 @@ def wanted(
         found = _EVERY.fullmatch(every)
         assert found is not None  # the query's pattern
         every_us = int(found["n"]) * _UNITS_US[found["unit"]]
-        count = -(-(micros(end) - micros(start)) // every_us)
-        if count > settings.series_max_buckets:
+        asked = count * -(-(micros(end) - micros(start)) // every_us)
+        if asked > settings.series_max_buckets:
             raise OverBudget(
-                f"{count} buckets asked; at most {settings.series_max_buckets} "
+                f"{asked} buckets asked; at most {settings.series_max_buckets} a read "
                 "(LOM_SERIES_MAX_BUCKETS): widen every or narrow the range",
                 loc=("every",),
                 part="query",
@@ -97,7 +99,8 @@ def wanted(
         )
     aggs = tuple(dict.fromkeys(Agg(a) for a in agg.split(",")))
     from_us = micros(start) if after_us is None else max(micros(start), after_us + 1)
-    return Wanted(from_us, micros(end), every_us, aggs, limit or settings.series_max_points)
+    each = limit or max(1, settings.series_max_points // count)
+    return Wanted(from_us, micros(end), every_us, aggs, each)
 
 
 def after_cursor(cursor: str | None) -> int | None:
@@ -171,12 +174,13 @@ def get_many_series(
     agg: Aggs = "mean",
 ) -> Response:
     """Several series at once, the n-th ``node`` with the n-th ``nv``, each as
-    ``GET /nodes/{node}/nv/{nv}/series`` answers it (at most ``LOM_SERIES_MAX_POINTS``
-    points each: a ``next_cursor`` goes on there)."""
+    ``GET /nodes/{node}/nv/{nv}/series`` answers it.  ``LOM_SERIES_MAX_POINTS`` and
+    ``LOM_SERIES_MAX_BUCKETS`` bound the whole read, shared by the series: a series cut
+    short has a ``next_cursor`` to go on with there."""
     if len(node) != len(nv):
         raise Invalid("give one nv for each node", loc=("nv",), part="query")
     if len(node) > MAX_SERIES:
         raise OverBudget(f"at most {MAX_SERIES} series a read", loc=("node",), part="query")
-    want = wanted(settings, from_, to, every, agg, None)
+    want = wanted(settings, from_, to, every, agg, None, count=len(node))
     reads = [read(session, caller, n, v, want) for n, v in zip(node, nv, strict=True)]
     return answer(request, reads, want, single=False)

@@ -9,6 +9,7 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
+from tests.conftest import api_client
 from tests.factories import block, create, nv, problem_fields
 
 pytestmark = pytest.mark.anyio
@@ -194,6 +195,27 @@ async def test_several_series_at_once(client, reported):
     assert got.status_code == 200, got.text
     items = got.json()["items"]
     assert [len(i["items"]) for i in items] == [len(points), 1]
+
+
+async def test_the_bounds_hold_for_a_read_of_several_series_together(
+    app_with, admin_token, database
+):
+    app = app_with(series_max_points=10, series_max_buckets=20)
+    async with api_client(app, admin_token) as c:
+        sensor = await _sensor(c)
+        await _report(c, sensor["id"], [(T0 + timedelta(seconds=k), 20.0) for k in range(12)])
+        span = {"from": iso(T0), "to": iso(T0 + timedelta(minutes=1))}
+        both = {"node": [sensor["id"]] * 2, "nv": ["nvoTemp"] * 2, **span}
+        got = (await c.get("/series", params=both)).json()["items"]
+        assert [len(i["items"]) for i in got] == [5, 5]  # the read's 10, shared
+        assert all(i["next_cursor"] is not None for i in got)
+        one = await c.get(
+            f"/nodes/{sensor['id']}/nv/nvoTemp/series", params={**span, "every": "3s"}
+        )
+        assert one.status_code == 200
+        refused = await c.get("/series", params={**both, "every": "3s"})  # 2 x 20 buckets
+        assert refused.status_code == 422
+        assert problem_fields(refused) == ["every"]
 
 
 @pytest.mark.parametrize(
