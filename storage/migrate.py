@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from alembic import command
 from alembic.config import Config
 from sqlalchemy import Column, Engine, MetaData, String, Table, inspect, select
 from sqlalchemy.orm import Session
+
+from storage import partitions
 
 MIGRATIONS = Path(__file__).parent / "migrations"
 APPLIED = Table("alembic_version", MetaData(), Column("version_num", String(32), primary_key=True))
@@ -20,6 +24,22 @@ def alembic_config(url: str | None = None) -> Config:
     if url is not None:
         config.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
     return config
+
+
+def comparing(dialect: str) -> Callable[[Any, str | None, str, bool, Any], bool]:
+    """What a comparison of a ``dialect`` database with the ORM's schema looks at (Alembic's
+    ``include_object``): not the points' partitions, which storage.partitions makes as the
+    days come, nor an index of an access method only PostgreSQL has (a BRIN) elsewhere."""
+
+    def include(item: Any, name: str | None, kind: str, reflected: bool, other: Any) -> bool:
+        table = item.table.name if kind == "index" else name if kind == "table" else None
+        if reflected and table is not None and partitions.is_partition(table):
+            return False
+        if kind == "index" and not reflected and other is None and dialect != "postgresql":
+            return item.dialect_options["postgresql"].get("using") is None
+        return True
+
+    return include
 
 
 def upgrade(engine: Engine, revision: str = "head") -> None:

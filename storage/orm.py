@@ -490,12 +490,19 @@ class SeriesPoint(Base):
     """One value of a series at one instant (UTC microseconds since the epoch).
 
     Keyed by (series, time), so a range of one series is one index range; on SQLite the
-    table is that key (``WITHOUT ROWID``).  ``num`` is the value as a number where it is
+    table is that key (``WITHOUT ROWID``); on PostgreSQL it is partitioned by the UTC day,
+    so retention drops whole days.  ``num`` is the value as a number where it is
     one (a scalar, or a structure's first field), what the aggregates read; ``value`` is
     the value as it was stored."""
 
     __tablename__ = "series_points"
-    __table_args__ = ({"sqlite_with_rowid": False},)
+    __table_args__ = (
+        # PostgreSQL: one partition a UTC day (storage.partitions), found by a BRIN on time
+        Index("ix_series_points_t_us", "t_us", postgresql_using="brin").ddl_if(
+            dialect="postgresql"
+        ),
+        {"sqlite_with_rowid": False, "postgresql_partition_by": "RANGE (t_us)"},
+    )
 
     series: Mapped[int] = mapped_column(
         ForeignKey("series.pk", ondelete="CASCADE"), primary_key=True

@@ -7,6 +7,7 @@ from sqlalchemy import Connection
 
 from storage.config import Settings
 from storage.db import make_engine
+from storage.migrate import comparing
 from storage.orm import Base
 
 config = context.config
@@ -19,6 +20,7 @@ def _run(connection: Connection) -> None:
         target_metadata=target_metadata,
         render_as_batch=connection.dialect.name == "sqlite",
         compare_type=True,
+        include_object=comparing(connection.dialect.name),
     )
     with context.begin_transaction():
         context.run_migrations()

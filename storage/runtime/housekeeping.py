@@ -35,14 +35,14 @@ import logging
 import re
 import threading
 import time
-from datetime import datetime, timedelta
+from datetime import date, datetime, timedelta
 from typing import Any
 
 from anyio import to_thread
 from sqlalchemy import delete, exists, func, insert, select
 from sqlalchemy.exc import IntegrityError
 
-from storage import orm, rollups, series, values
+from storage import orm, partitions, rollups, series, values
 from storage.config import Settings
 from storage.db import Database
 from storage.files import transfers, uploads
@@ -87,7 +87,17 @@ class Housekeeper:
         self._passes = Periodic(settings.housekeeping_every_s, self.run_once, "housekeeping")
 
     async def start(self) -> None:
+        """Make the days' partitions now, so the first values land in their own (PostgreSQL),
+        then pass every ``housekeeping_every_s``."""
+        await to_thread.run_sync(self.prepare)
         self._passes.start()
+
+    def prepare(self, today: date | None = None) -> int:
+        """The partitions of today and the days ahead, if this process holds the lease."""
+        if not self.leases.healthy() or not self.leases.acquire(LEASE):
+            return 0
+        with self.database.write() as session:
+            return partitions.ensure(session, today or utcnow().date())
 
     async def aclose(self) -> None:
         await self._passes.aclose()
@@ -145,10 +155,20 @@ class Housekeeper:
 
     def _series(self, now: datetime) -> dict[str, int]:
         """Points past ``series_retention_s``, rollup windows past
-        ``series_rollup_retention_s``: series by series, each a range of its key."""
-        raw = values.micros(now - timedelta(seconds=self.settings.series_retention_s))
+        ``series_rollup_retention_s``: on PostgreSQL the days wholly past go as partitions
+        (and the days ahead get theirs), then series by series, each a range of its key."""
+        cut = now - timedelta(seconds=self.settings.series_retention_s)
+        with self.database.write() as session:
+            dropped = partitions.drop_before(session, cut.date())
+            if made := partitions.ensure(session, now.date()):
+                log.info("housekeeping made %d days' partitions of the series points", made)
+        raw = values.micros(cut)
         long = values.micros(now - timedelta(seconds=self.settings.series_rollup_retention_s))
-        done = {"series_points": 0, "series_rollups": 0}
+        done = {
+            "series_points": 0,
+            "series_rollups": 0,
+            "series_days": dropped,
+        }
         after, budget = 0, MAX_BATCHES
         while budget > 0:
             with self.database.read() as session:

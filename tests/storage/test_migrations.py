@@ -6,12 +6,15 @@ from alembic.migration import MigrationContext
 from sqlalchemy import inspect
 
 from storage import orm
-from storage.migrate import alembic_config, upgrade
+from storage.migrate import alembic_config, comparing, upgrade
 
 
 def test_migrated_schema_matches_the_models(engine):
     with engine.connect() as connection:
-        context = MigrationContext.configure(connection, opts={"compare_type": True})
+        include = comparing(connection.dialect.name)
+        context = MigrationContext.configure(
+            connection, opts={"compare_type": True, "include_object": include}
+        )
         assert compare_metadata(context, orm.Base.metadata) == []
 
 

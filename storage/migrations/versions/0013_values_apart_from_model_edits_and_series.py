@@ -3,7 +3,8 @@
 A value ingested (storage.values) moves the node's revision and updates its
 variables' rows, but no longer re-renders the cached document:
 ``rendered_revision`` says which revision the document shows.  Every value is kept in ``series_points``,
-keyed by (series, time), without a rowid on SQLite, and rolled up into
+keyed by (series, time), without a rowid on SQLite and partitioned by day
+(with a default partition and a BRIN index on time) on PostgreSQL, and rolled up into
 aligned windows (1 min and 1 h) in ``series_rollups`` as it comes.
 
 Revision ID: 0013
@@ -57,7 +58,12 @@ def upgrade() -> None:
         sa.ForeignKeyConstraint(["series"], ["series.pk"], ondelete="CASCADE"),
         sa.PrimaryKeyConstraint("series", "t_us"),
         sqlite_with_rowid=False,
+        postgresql_partition_by="RANGE (t_us)",
     )
+    if op.get_bind().dialect.name == "postgresql":
+        # the days to come get partitions of their own (storage.partitions); the rest lands here
+        op.execute("CREATE TABLE series_points_default PARTITION OF series_points DEFAULT")
+        op.create_index("ix_series_points_t_us", "series_points", ["t_us"], postgresql_using="brin")
     op.create_table(
         "series_rollups",
         sa.Column("series", sa.Integer(), nullable=False),
