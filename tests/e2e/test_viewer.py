@@ -1,6 +1,7 @@
 """The web viewer in headless Chromium (Debian's, driven by Playwright) against a real server."""
 
 import os
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import httpx
@@ -321,4 +322,59 @@ def test_a_run_already_going_is_shown_on_load_and_its_recording_replays(page, se
         assert page.evaluate("() => window.lomViewer.robot.world.visible") is True
     finally:
         api.post(f"/sims/{made['id']}/stop")
+    assert page.errors == []
+
+
+def test_a_variable_is_plotted_over_a_range_and_follows_new_values_live(page, server, api):
+    made = api.post(
+        "/nodes",
+        json={
+            "id": "viewer-meter",
+            "name": "A meter",
+            "lom": {
+                "control": {
+                    "blocks": [
+                        {
+                            "name": "meter",
+                            "network_variables": [
+                                {"name": "nvoTemp", "direction": "out", "type": "SNVT_temp_p"}
+                            ],
+                        }
+                    ]
+                }
+            },
+        },
+    )
+    assert made.status_code in (201, 409), made.text  # 409: made by an earlier backend's run
+    now = datetime.now(UTC)
+    values = [
+        {
+            "node": "viewer-meter",
+            "nv": "nvoTemp",
+            "value": -5 + k,
+            "t": (now - timedelta(seconds=10 * k)).isoformat(),
+        }
+        for k in range(20)
+    ]
+    assert api.post("/values", json=values).json()["applied"] == 20
+    page.goto(f"{server}/viewer/#series")
+    form = page.locator("#series-controls")
+    form.get_by_role("textbox", name="Node").fill("viewer-meter")
+    form.get_by_role("textbox", name="Variable").fill("nvoTemp")
+    form.get_by_label("Range").select_option("5m")
+    form.get_by_role("button", name="Plot").click()
+    page.wait_for_function("() => window.lomViewer.series.shown?.count >= 20")
+    shown = page.evaluate("() => window.lomViewer.series.shown")
+    assert shown["node"] == "viewer-meter"
+    assert "values in" in page.locator("#series-summary").inner_text()
+    # drawn: the chart holds more than its axes (a band and a line of the values)
+    inked = page.evaluate(
+        "() => { const c = document.getElementById('series-chart');"
+        " const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"
+        " let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i]) n++; return n; }"
+    )
+    assert inked > 2000
+    before = shown["count"]
+    api.post("/values", json=[{"node": "viewer-meter", "nv": "nvoTemp", "value": 30.0}])
+    page.wait_for_function(f"() => window.lomViewer.series.shown.count > {before}", timeout=15_000)
     assert page.errors == []

@@ -1,30 +1,38 @@
 // Small canvas charts: lines over a shared x, an optional band, and heat maps of counts.
 
-export function lineChart(canvas, { x, lines, band = null, yLabel = "", xLabel = "" }) {
+export function lineChart(
+  canvas,
+  { x, lines, band = null, yLabel = "", xLabel = "", fitY = false, xText = (v) => `${v}` },
+) {
+  // fitY: the y axis spans the values (which may be negative), else it starts at 0;
+  // xText: how the x axis's ends are written
   const g = canvas.getContext("2d");
   const { width: w, height: h } = canvas;
   const left = 52;
   const bottom = 22;
   g.clearRect(0, 0, w, h);
-  const ys = lines.flatMap((l) => l.y).concat(band ? band.high : []);
-  const top = Math.max(1e-9, ...ys) * 1.08;
+  const ys = lines.flatMap((l) => l.y).concat(band ? [...band.high, ...band.low] : []);
+  const low = fitY && ys.length ? Math.min(...ys) : 0;
+  const spread = Math.max(1e-9, (ys.length ? Math.max(...ys) : 0) - low);
+  const top = low + spread * 1.08;
   const x0 = x.length ? Math.min(...x) : 0;
   const x1 = Math.max(...x, x0 + 1);
   const px = (v) => left + ((v - x0) / (x1 - x0)) * (w - left - 8);
-  const py = (v) => h - bottom - (v / top) * (h - bottom - 8);
+  const py = (v) => h - bottom - ((v - low) / (top - low)) * (h - bottom - 8);
   g.font = "11px system-ui";
   g.fillStyle = "#5c6670";
   g.strokeStyle = "#d5dae0";
   for (const f of [0, 0.5, 1]) {
-    const v = top * f;
+    const v = low + (top - low) * f;
     g.beginPath();
     g.moveTo(left, py(v));
     g.lineTo(w, py(v));
     g.stroke();
-    g.fillText(v.toPrecision(2), 16, py(v) + 4);
+    g.fillText(v.toPrecision(2), 14, py(v) + 4);
   }
-  g.fillText(`${x0}`, left, h - 6);
-  g.fillText(`${x1} ${xLabel}`, w - 80, h - 6);
+  g.fillText(xText(x0), left, h - 6);
+  const end = `${xText(x1)} ${xLabel}`.trim();
+  g.fillText(end, w - 8 - g.measureText(end).width, h - 6);
   g.save();
   g.translate(10, h / 2 + 30);
   g.rotate(-Math.PI / 2);

@@ -1,8 +1,9 @@
-// The viewer: three views behind keyboard-reachable tabs; each loads when first shown.
+// The viewer: four views behind keyboard-reachable tabs; each loads when first shown.
 import { adoptToken, say, setToken, token } from "./api.js";
 import { Building } from "./building.js";
 import { Experiments } from "./experiments.js";
 import { Robot } from "./robot.js";
+import { Series } from "./series.js";
 
 adoptToken(); // before the tabs read the address's fragment
 
@@ -25,11 +26,12 @@ tokenForm.elements.forget.addEventListener("click", () => {
 });
 held();
 
-const views = { robot: null, building: null, experiments: null };
+const views = { robot: null, building: null, experiments: null, series: null };
 const make = {
   robot: () => new Robot(document.getElementById("robot")),
   building: () => new Building(document.getElementById("building")),
   experiments: () => new Experiments(document.getElementById("experiments")),
+  series: () => new Series(document.getElementById("series")),
 };
 window.lomViewer = views; // tests and the curious read the live state here
 
