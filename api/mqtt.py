@@ -75,15 +75,13 @@ from storage.config import Settings
 from storage.db import Database
 from storage.events import Entry
 from storage.runtime.hub import Hub
-from storage.runtime.leases import Leases
+from storage.runtime.leases import BRIDGE, Leases
 from storage.tokens import TokenBook
 from storage.types import utcnow
 from storage.values import Direction
 
 log = logging.getLogger(__name__)
 
-BRIDGE_LEASE = 0
-"""The lease of the one publishing process (run numbers start at 1)."""
 RECONNECT_S = 1.0
 LEASE_EVERY_S = 1.0
 ANSWER_S = 10.0
@@ -179,7 +177,7 @@ class Bridge:
     async def _lead(self) -> None:
         while True:
             try:
-                leading = await to_thread.run_sync(self.leases.acquire, BRIDGE_LEASE)
+                leading = await to_thread.run_sync(self.leases.acquire, BRIDGE)
             except Unavailable as exc:  # the database is away: lead nothing until it is back
                 log.warning("the MQTT bridge's lease cannot be checked: %s", exc)
                 leading = False

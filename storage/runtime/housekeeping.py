@@ -47,14 +47,12 @@ from storage.config import Settings
 from storage.db import Database
 from storage.files import transfers, uploads
 from storage.files.blobs import BlobStore, FilesystemBlobs, lock
-from storage.runtime.leases import Leases
+from storage.runtime.leases import HOUSEKEEPING, Leases
 from storage.runtime.periodic import Periodic
 from storage.types import utcnow
 
 log = logging.getLogger(__name__)
 
-LEASE = 0
-"""The housekeeping lease's number among the run leases: runs are numbered from 1."""
 MAX_BATCHES = 200
 RATE_BUCKET_IDLE = timedelta(days=1)
 """A shared rate bucket untouched this long goes (it has refilled long since)."""
@@ -94,7 +92,7 @@ class Housekeeper:
 
     def prepare(self, today: date | None = None) -> int:
         """The partitions of today and the days ahead, if this process holds the lease."""
-        if not self.leases.healthy() or not self.leases.acquire(LEASE):
+        if not self.leases.healthy() or not self.leases.acquire(HOUSEKEEPING):
             return 0
         with self.database.write() as session:
             return partitions.ensure(session, today or utcnow().date())
@@ -105,7 +103,7 @@ class Housekeeper:
 
     def run_once(self, now: datetime | None = None) -> dict[str, int] | None:
         """One pass, if this process holds (or takes) the lease; what it removed, else None."""
-        if not self.leases.healthy() or not self.leases.acquire(LEASE):
+        if not self.leases.healthy() or not self.leases.acquire(HOUSEKEEPING):
             return None
         now = now or utcnow()
         s = self.settings

@@ -27,6 +27,11 @@ from lom.errors import Unavailable
 LEASE_CLASS = "lom-run:"
 """A run's advisory-lock key is (hash of this and the schema, the run's number): servers
 sharing a database in two schemas do not meet."""
+BRIDGE = 0
+"""The lease of the process that runs the MQTT bridge.  Runs are numbered from 1; the
+server's own roles take the numbers below, each its own."""
+HOUSEKEEPING = -1
+"""The lease of the process that keeps house (storage.runtime.housekeeping)."""
 
 
 class Leases:

@@ -87,6 +87,9 @@ def bridged(backend, tmp_path_factory) -> Iterator[tuple[Any, str, dict[str, str
             "write": make_token(database, "mqtt writer", [Scope.write]),
             "read": make_token(database, "mqtt reader", [Scope.read]),
             "lab": make_token(database, "lab only", [Scope.write], node_prefixes=["lab-"]),
+            "gateway": make_token(
+                database, "r3's gateway", [Scope.report], node_prefixes=["elma-leg-r3"]
+            ),
         }
         database.dispose()
         yield s, prefix, tokens
@@ -139,6 +142,36 @@ def test_a_set_message_lesions_a_leg_as_the_rest_write_would(bridged):
             stored = api.get("/nodes/elma-leg-r2/nv/nviGroundOvr").json()["value"]
             assert stored == {"value": 0.0, "state": 0}
             api.delete(f"/sims/{run}")
+    finally:
+        broker.close()
+
+
+def test_a_gateway_reports_an_output_into_its_series(bridged):
+    server, prefix, tokens = bridged
+    reply = f"{prefix}/replies/{secrets.token_hex(3)}"
+    broker = Broker(reply)
+    topic = f"{prefix}/elma-leg-r3/nv/nvoAlphaPos/report"
+    try:
+        broker.set(topic, 12.345, token=tokens["gateway"], reply=reply)
+        _, answer, _ = broker.wait(lambda t, p, c: t == reply, "the answer")
+        assert answer["ok"] is True
+        assert answer["value"] == 12.34  # quantised by its type
+        with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as api:
+            read = api.get("/nodes/elma-leg-r3/nv/nvoAlphaPos")
+            assert read.json()["value"] == 12.34
+            assert read.headers["etag"] == f'"{answer["etag"]}"'
+            points = api.get("/nodes/elma-leg-r3/nv/nvoAlphaPos/series").json()["items"]
+            assert points[-1]["value"] == 12.34
+            assert points[-1]["source"] == "mqtt"
+        for token, where, status, field in (
+            ("write", "elma-leg-r3/nv/nvoAlphaPos", 403, None),  # reporting asks report
+            ("gateway", "elma-leg-r3/nv/nviGroundOvr", 403, "name"),  # an input is set
+            ("gateway", "elma-leg-r2/nv/nvoAlphaPos", 403, "node"),  # beyond its reach
+        ):
+            broker.seen.clear()  # what came before is another message's answer
+            broker.set(f"{prefix}/{where}/report", 1.0, token=tokens[token], reply=reply)
+            _, answer, _ = broker.wait(lambda t, p, c: t == reply, f"{where} by {token}")
+            assert (answer.get("status"), answer.get("field")) == (status, field), answer
     finally:
         broker.close()
 
