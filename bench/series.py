@@ -70,9 +70,11 @@ def fill(url: str, args: argparse.Namespace) -> None:
     from lom.access import SYSTEM
     from lom.node import NodeCreate
     from storage import nodes, orm, rollups, values
+    from storage.compiled import Compiled
     from storage.config import Settings
     from storage.db import Database
 
+    append = Compiled(insert(orm.SeriesPoint))
     lom({"LOM_DATABASE_URL": url}, "db", "upgrade")
     database = Database.open(Settings(database_url=url))
     try:
@@ -87,16 +89,15 @@ def fill(url: str, args: argparse.Namespace) -> None:
         for k in range(args.series):
             number = made[(pk, f"nvoV{k}")]
             t_us, num = points(k, args.days)
-            for start in range(0, t_us.size, CHUNK):
+            for first in range(0, t_us.size, CHUNK):
+                day = slice(first, first + CHUNK)
                 rows = [
-                    {"series": number, "t_us": int(t), "num": float(n), "value": float(n)}
+                    {"series": number, "t_us": int(t), "num": float(n), "value": str(float(n))}
                     | {"source": "rest"}
-                    for t, n in zip(
-                        t_us[start : start + CHUNK], num[start : start + CHUNK], strict=True
-                    )
+                    for t, n in zip(t_us[day], num[day], strict=True)
                 ]
                 with database.write() as session:
-                    session.execute(insert(orm.SeriesPoint), rows)
+                    append.run(session, rows)  # the value as the driver takes a JSON one
                     rollups.add(session, rows, set())
     finally:
         database.dispose()
