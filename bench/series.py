@@ -123,6 +123,11 @@ def parquet(args: argparse.Namespace, path: Path) -> None:
     pq.write_table(pa.concat_tables(tables), path)
 
 
+def queried(args: argparse.Namespace) -> int:
+    """The variable every query reads: the fourth (any would do), or the last of fewer."""
+    return min(3, args.series - 1)
+
+
 def timed(call: Any, reps: int) -> tuple[float, float]:
     call()  # warm
     took = []
@@ -163,7 +168,7 @@ def ours(base: str, args: argparse.Namespace) -> list[tuple[float, float]]:
             }
 
             def ask(params: dict[str, str] = params) -> None:
-                answer = c.get(f"/nodes/{NODE}/nv/nvoV3/series", params=params)
+                answer = c.get(f"/nodes/{NODE}/nv/nvoV{queried(args)}/series", params=params)
                 answer.raise_for_status()
 
             out.append(timed(ask, args.reps))
@@ -176,7 +181,8 @@ def duckdb_peer(path: Path, args: argparse.Namespace) -> list[tuple[float, float
     con = duckdb.connect()
     sql = (
         f"SELECT (t_us - $from) // $every AS k, avg(num), min(num), max(num) "
-        f"FROM read_parquet('{path}') WHERE series = 3 AND t_us >= $from AND t_us < $to "
+        f"FROM read_parquet('{path}') WHERE series = {queried(args)} "
+        "AND t_us >= $from AND t_us < $to "
         "GROUP BY k ORDER BY k"
     )
     out = []

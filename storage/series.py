@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
-from sqlalchemy import ColumnElement, Select, and_, case, delete, func, select
+from sqlalchemy import ColumnElement, Select, and_, case, delete, func, null, select
 from sqlalchemy.orm import Session, aliased
 
 from lom import snvt
@@ -108,10 +108,11 @@ def buckets(
     found: dict[int, dict[str, Any]] = {}
     if series is not None:
         width = rollups.covering(from_us, to_us, every_us)
+        ends = Agg.first in aggs or Agg.last in aggs  # the joins that find them cost most
         query = (
-            _from_points(series, from_us, to_us, every_us)
+            _from_points(series, from_us, to_us, every_us, ends)
             if width is None
-            else _from_rollups(series, width, from_us, to_us, every_us)
+            else _from_rollups(series, width, from_us, to_us, every_us, ends)
         )
         found = {int(row["k"]): dict(row) for row in session.execute(query).mappings()}
     out = []
@@ -121,7 +122,7 @@ def buckets(
     return out
 
 
-def _from_points(series: int, from_us: int, to_us: int, every_us: int) -> Select[Any]:
+def _from_points(series: int, from_us: int, to_us: int, every_us: int, ends: bool) -> Select[Any]:
     p = orm.SeriesPoint
     k: ColumnElement[int] = ((p.t_us - from_us) // every_us).label("k")
     numbered = case((p.num.is_not(None), p.t_us))
@@ -140,6 +141,8 @@ def _from_points(series: int, from_us: int, to_us: int, every_us: int) -> Select
         .group_by(k)
         .subquery()
     )
+    if not ends:
+        return select(grouped, null().label("first"), null().label("last"))
     first, last = aliased(orm.SeriesPoint), aliased(orm.SeriesPoint)
     return (
         select(grouped, first.num.label("first"), last.num.label("last"))
@@ -149,7 +152,7 @@ def _from_points(series: int, from_us: int, to_us: int, every_us: int) -> Select
 
 
 def _from_rollups(
-    series: int, width_us: int, from_us: int, to_us: int, every_us: int
+    series: int, width_us: int, from_us: int, to_us: int, every_us: int, ends: bool
 ) -> Select[Any]:
     r = orm.SeriesRollup
     k: ColumnElement[int] = ((r.t_us - from_us) // every_us).label("k")
@@ -168,6 +171,8 @@ def _from_rollups(
         .group_by(k)
         .subquery()
     )
+    if not ends:
+        return select(grouped, null().label("first"), null().label("last"))
     first, last = aliased(orm.SeriesRollup), aliased(orm.SeriesRollup)
 
     def holding(window: Any, t: Any, column: Any) -> ColumnElement[bool]:
