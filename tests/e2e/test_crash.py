@@ -44,7 +44,9 @@ def integrity_problems(url: str) -> list[str]:
                     "SELECT c.oid, c.relname FROM pg_index i"
                     " JOIN pg_class c ON c.oid = i.indexrelid"
                     " JOIN pg_am a ON a.oid = c.relam"
-                    " WHERE a.amname = 'btree' AND c.relnamespace = current_schema()::regnamespace"
+                    # a partitioned table's index (relkind I) is checked through its partitions'
+                    " WHERE a.amname = 'btree' AND c.relkind = 'i'"
+                    " AND c.relnamespace = current_schema()::regnamespace"
                 )
             ).all()
             assert indexes, "no indexes found in the test's schema"

@@ -20,6 +20,7 @@ from typer.testing import CliRunner
 
 from api.cli import app as cli
 from bench import load
+from bench._databases import prepared
 from storage import events, orm
 from storage.config import Settings
 from storage.db import Database
@@ -35,7 +36,7 @@ USERS = 12
 
 def test_the_mixed_load_gets_no_503_and_loses_no_frame(backend, tmp_path):
     with fresh_database_url(backend, tmp_path) as url:
-        load.prepared(url, NODES)
+        prepared(url, NODES)
         args = argparse.Namespace(nodes=NODES, seconds=SECONDS, users=USERS, rate=500)
         rows, end = load.loaded(url, args, tmp_path)
     total = load.total(rows)
