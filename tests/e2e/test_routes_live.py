@@ -7,6 +7,7 @@ import psutil
 import pytest
 
 from tests.e2e.conftest import seeded_database, serving
+from tests.e2e.test_sims_live import wait_for
 
 pytestmark = pytest.mark.e2e
 TO_SEMINAR = {"from": "lab-access", "to": "seminar-room"}
@@ -72,13 +73,22 @@ def test_a_dead_agent_worker_is_replaced_and_workers_end_with_their_server(backe
         httpx.Client(base_url=f"{base}/api/v1", headers=base.headers) as c,
     ):
         server = psutil.Process(base.process.pid)
-        assert c.post("/agents", json=locate).json()["status"] == "done"
+
+        def walked() -> dict:
+            """A job sent and followed to its end: a worker's first walk (its start, its
+            imports) may take longer than POST /agents waits, which is no failure."""
+            job = c.post("/agents", json=locate).json()
+            return wait_for(
+                lambda: (now := c.get(f"/agents/{job['id']}").json())["status"] != "running" and now
+            )
+
+        assert walked()["status"] == "done"
         workers = agent_workers(server)
         assert workers, "agents walk in worker processes"
         for worker in workers:
             worker.kill()
         psutil.wait_procs(workers, timeout=10)
-        job = c.post("/agents", json=locate).json()
+        job = walked()
         assert (job["status"], job["result"]["found"]["node"]) == ("done", "lab-store")
         workers = agent_workers(server)
         assert workers
