@@ -37,7 +37,7 @@ or, when its :data:`Part` says so, a query parameter or a header by its name.
 from __future__ import annotations
 
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -89,6 +89,11 @@ class LomError(Exception):
         )
         self.extra: dict[str, Any] = extra or {}
         """Further members for the problem body (a LonMark file status, an expected offset)."""
+
+    def renamed(self, rename: Callable[[Loc], Loc]) -> LomError:
+        """The same error with every issue's path as ``rename`` makes it."""
+        issues = [Issue(rename(i.loc), i.message, i.part) for i in self.issues]
+        return type(self)(self.message, issues=issues)
 
     def at(self, prefix: Loc) -> LomError:
         """The same error with every issue's path under ``prefix`` (a list item, say)."""

@@ -25,10 +25,11 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal, cast
 
-from sqlalchemy import Table, event, func, insert, select
+from sqlalchemy import Table, bindparam, event, func, insert, select
 from sqlalchemy.orm import Session
 
 from storage import orm
+from storage.compiled import Bulk, json_param, time_param, unnested_rows
 from storage.types import utcnow
 
 CHANNEL = "lom_events"
@@ -41,6 +42,12 @@ WAKE = "lom_wake"
 """``session.info`` key of the callable that wakes this process's hub after a commit."""
 
 _EVENTS = cast(Table, orm.Event.__table__)
+_FIELDS = ("topic", "kind", "data", "at")
+_INSERT = Bulk(
+    insert(_EVENTS).values({c: bindparam(c) for c in _FIELDS}),
+    insert(_EVENTS).from_select(_FIELDS, unnested_rows(_EVENTS, _FIELDS)),  # seq in order
+    _FIELDS,
+)
 
 
 def node_topic(node_id: str) -> str:
@@ -83,9 +90,10 @@ def _append(session: Session) -> None:
         connection.execute(
             select(func.pg_advisory_xact_lock(LOCK_KEY, func.hashtext(func.current_schema())))
         )
-    at = utcnow()
-    connection.execute(
-        insert(_EVENTS), [{"topic": t, "kind": k, "data": d, "at": at} for t, k, d in pending]
+    at = time_param(connection.dialect.name, utcnow())
+    _INSERT.run(
+        session,
+        [{"topic": t, "kind": k, "data": json_param(d), "at": at} for t, k, d in pending],
     )
     if postgres:  # delivered at commit; one a transaction, whatever it appended
         connection.execute(select(func.pg_notify(CHANNEL + ":" + func.current_schema(), "")))

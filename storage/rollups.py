@@ -19,13 +19,24 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
 
-from sqlalchemy import ColumnElement, Insert, Table, and_, case, delete, func, or_, select, tuple_
+from sqlalchemy import (
+    ColumnElement,
+    Insert,
+    Select,
+    Table,
+    and_,
+    case,
+    delete,
+    func,
+    or_,
+    select,
+    tuple_,
+)
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from storage import orm
-from storage.compiled import Compiled
-from storage.nodes import rows
+from storage.compiled import DIALECTS, Bulk, Compiled, each, keys_param, unnested_rows
 
 WIDTHS_US: tuple[int, ...] = (60_000_000, 3_600_000_000)
 """The rollups kept: 1 min and 1 h windows, aligned to the epoch.  (1 s windows would
@@ -116,30 +127,38 @@ def _replacing(insert: Any) -> Insert:
     )
 
 
-_MERGE = Compiled(
-    {
-        "postgresql": _merging(postgresql.insert, func.least, func.greatest),
-        "sqlite": _merging(sqlite.insert, func.min, func.max),  # SQLite's min(a, b) is scalar
-    }
+_COLUMNS = tuple(c.name for c in _ROLLUPS.c)
+
+
+def _merging_postgresql(table: Table) -> Any:
+    """PostgreSQL's insert, its rows passed as arrays (storage.compiled.Bulk)."""
+    return postgresql.insert(table).from_select(_COLUMNS, unnested_rows(table, _COLUMNS))
+
+
+_MERGE = Bulk(
+    _merging(sqlite.insert, func.min, func.max),  # SQLite's min(a, b) is scalar
+    _merging(_merging_postgresql, func.least, func.greatest),
+    _COLUMNS,
 )
 _REPLACE = Compiled(
     {"postgresql": _replacing(postgresql.insert), "sqlite": _replacing(sqlite.insert)}
 )
 
 
+def _stored(dialect: str) -> Select[Any]:
+    return select(_POINTS.c.series, _POINTS.c.t_us).where(
+        tuple_(_POINTS.c.series, _POINTS.c.t_us).in_(each("keys", dialect, int, int))
+    )
+
+
+_STORED = Compiled({dialect: _stored(dialect) for dialect in DIALECTS})
+
+
 def stored_keys(session: Session, keys: Sequence[tuple[int, int]]) -> set[tuple[int, int]]:
     """Which ``(series, t_us)`` of ``keys`` hold a point already."""
-    found: set[tuple[int, int]] = set()
-    for chunk in rows.chunks(keys, 2000):
-        found.update(
-            (series, t_us)
-            for series, t_us in session.execute(
-                select(_POINTS.c.series, _POINTS.c.t_us).where(
-                    tuple_(_POINTS.c.series, _POINTS.c.t_us).in_(chunk)
-                )
-            )
-        )
-    return found
+    if not keys:
+        return set()
+    return {(s, t) for s, t in _STORED.fetch(session, {"keys": keys_param(keys)})}
 
 
 def add(

@@ -47,12 +47,24 @@ from sqlalchemy import (
 )
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
+from sqlalchemy.sql import ClauseElement
 
 from lom import snvt
 from lom.access import Principal
-from lom.errors import Forbidden, Invalid, Issue, LomError, NotFound, ReadOnly
+from lom.errors import Forbidden, Invalid, LomError, NotFound, ReadOnly
 from storage import events, nodes, orm, rollups
-from storage.compiled import Compiled, json_param, time_param
+from storage.compiled import (
+    DIALECTS,
+    Bulk,
+    Compiled,
+    each,
+    json_param,
+    keys_param,
+    time_param,
+    typed,
+    unnested,
+    unnested_rows,
+)
 from storage.events import WriteSource
 from storage.nodes import rows
 from storage.nodes.current import CURRENT_VALUES, overlay
@@ -230,14 +242,15 @@ def ingest_one(
         max_future=max_future,
     )
     if outcome.refused:
-        error = outcome.refused[0][1]
-        issues = [
-            Issue(_LONE.get(issue.loc[1:], issue.loc[1:]), issue.message, issue.part)
-            for issue in error.issues
-        ]
-        raise type(error)(error.message, issues=issues)
+        raise lone(outcome.refused[0][1])
     (applied,) = outcome.applied
     return applied, outcome.etags[item.node]
+
+
+def lone(error: LomError) -> LomError:
+    """An item's refusal (its fields under its index) as a lone write names its fields:
+    ``value``, and the variable as ``name``."""
+    return error.renamed(lambda loc: _LONE.get(loc[1:], loc[1:]))
 
 
 _LONE: dict[tuple[str | int, ...], tuple[str | int, ...]] = {("nv",): ("name",)}
@@ -307,42 +320,49 @@ def _coerced(variable: _Variable, value: Any, loc: tuple[str, ...]) -> Any:
 
 
 _NV = orm.NetworkVariable
-_OF_NODES = (
-    select(orm.Node.pk, orm.Node.id, _NV.name, _NV.direction, _NV.type, orm.Series.pk)
-    .outerjoin(_NV, _NV.node_pk == orm.Node.pk)
-    .outerjoin(orm.Series, (orm.Series.node_pk == orm.Node.pk) & (orm.Series.name == _NV.name))
-    .where(orm.Node.id.in_(bindparam("ids", expanding=True)))
-)
-"""The variables of some nodes, with their series: built once, compiled once."""
+
+
+def _of_nodes(dialect: str) -> ClauseElement:
+    return (
+        select(orm.Node.pk, orm.Node.id, _NV.name, _NV.direction, _NV.type, orm.Series.pk)
+        .outerjoin(_NV, _NV.node_pk == orm.Node.pk)
+        .outerjoin(orm.Series, (orm.Series.node_pk == orm.Node.pk) & (orm.Series.name == _NV.name))
+        .where(orm.Node.id.in_(each("ids", dialect, str)))
+    )
+
+
+_OF_NODES = Compiled({dialect: _of_nodes(dialect) for dialect in DIALECTS})
+"""The variables of some nodes, with their series."""
 
 
 def _variables(session: Session, node_ids: set[str]) -> dict[str, dict[str, _Variable]]:
     """The variables of ``node_ids`` (those that exist), by node id and name."""
     found: dict[str, dict[str, _Variable]] = {}
-    for chunk in rows.chunks(sorted(node_ids)):
-        for pk, node_id, name, direction, kind, series in session.execute(
-            _OF_NODES, {"ids": list(chunk)}
-        ):
-            by_name = found.setdefault(node_id, {})
-            if name is not None:
-                by_name[name] = _Variable(pk, node_id, name, direction, kind, series)
+    if not node_ids:
+        return found
+    for pk, node_id, name, direction, kind, series in _OF_NODES.fetch(
+        session, {"ids": keys_param(sorted(node_ids))}
+    ):
+        by_name = found.setdefault(node_id, {})
+        if name is not None:
+            by_name[name] = _Variable(pk, node_id, name, direction, kind, series)
     return found
 
 
-_LINKS = (
-    select(
-        orm.Connection.node_pk,
-        orm.Connection.source_nv,
-        orm.Connection.target_node,
-        orm.Connection.target_nv,
-    )
-    .where(
-        tuple_(orm.Connection.node_pk, orm.Connection.source_nv).in_(
-            bindparam("sources", expanding=True)
+def _links(dialect: str) -> ClauseElement:
+    connection = orm.Connection
+    return (
+        select(
+            connection.node_pk, connection.source_nv, connection.target_node, connection.target_nv
         )
+        .where(
+            tuple_(connection.node_pk, connection.source_nv).in_(each("sources", dialect, int, str))
+        )
+        .order_by(connection.node_pk, connection.source_nv, connection.position)
     )
-    .order_by(orm.Connection.node_pk, orm.Connection.source_nv, orm.Connection.position)
-)
+
+
+_LINKS = Compiled({dialect: _links(dialect) for dialect in DIALECTS})
 
 
 class _Links:
@@ -354,10 +374,11 @@ class _Links:
 
     def fetch(self, sources: set[tuple[int, str]]) -> None:
         wanted = sorted(sources - set(self.known))
-        for chunk in rows.chunks(wanted, 2000):
-            self.known.update((source, []) for source in chunk)
-            for pk, name, node, nv in self.session.execute(_LINKS, {"sources": list(chunk)}):
-                self.known[(pk, name)].append((node, nv))
+        if not wanted:
+            return
+        self.known.update((source, []) for source in wanted)
+        for pk, name, node, nv in _LINKS.fetch(self.session, {"sources": keys_param(wanted)}):
+            self.known[(pk, name)].append((node, nv))
 
     def of(self, node_pk: int, name: str) -> list[tuple[str, str]]:
         if (node_pk, name) not in self.known:
@@ -430,46 +451,73 @@ _NODES = cast(Table, orm.Node.__table__)
 _VARIABLES = cast(Table, orm.NetworkVariable.__table__)
 _SERIES = cast(Table, orm.Series.__table__)
 _POINTS = cast(Table, orm.SeriesPoint.__table__)
-_LOCK = (
-    select(_NODES.c.pk, _NODES.c.id, _NODES.c.revision, _NODES.c.created_at)
-    .where(_NODES.c.pk.in_(bindparam("pks", expanding=True)))
+_LOCK = {
+    dialect: select(_NODES.c.pk, _NODES.c.id, _NODES.c.revision, _NODES.c.created_at)
+    .where(_NODES.c.pk.in_(each("pks", dialect, int)))
     .order_by(_NODES.c.pk)
     .with_for_update()
-)
-_MOVE = Compiled(
-    update(_NODES)
-    .where(_NODES.c.pk == bindparam("p"))
-    .values(revision=_NODES.c.revision + literal_column("1"), updated_at=bindparam("u"))
-)
-_CURRENT = Compiled(
-    update(_VARIABLES)
-    .where(
-        _VARIABLES.c.node_pk == bindparam("p"),
-        _VARIABLES.c.name == bindparam("n"),
-        # a late value joins the series; the current value is the latest
-        or_(_VARIABLES.c.updated_at.is_(None), _VARIABLES.c.updated_at <= bindparam("u")),
+    for dialect in DIALECTS
+}
+"""The nodes a batch writes, locked (read through the session: their times as times)."""
+_MOVE = {
+    dialect: Compiled(
+        update(_NODES)
+        .where(_NODES.c.pk.in_(each("pks", dialect, int)))
+        .values(revision=_NODES.c.revision + literal_column("1"), updated_at=bindparam("u"))
     )
-    .values(value=bindparam("v"), updated_at=bindparam("u"))
-)
+    for dialect in DIALECTS
+}
+"""Each node's revision moved, once a batch."""
+_NEWER = {"p": _VARIABLES.c.node_pk, "n": _VARIABLES.c.name, "v": _VARIABLES.c.value}
 
 
-def _upsert_postgresql() -> Insert:
-    statement = postgresql.insert(_POINTS)
-    return statement.on_conflict_do_update(
-        index_elements=[_POINTS.c.series, _POINTS.c.t_us],
-        set_={c: statement.excluded[c] for c in ("num", "value", "source")},
-    )
-
-
-def _upsert_sqlite() -> Insert:
-    statement = sqlite.insert(_POINTS)
-    return statement.on_conflict_do_update(
-        index_elements=[_POINTS.c.series, _POINTS.c.t_us],
-        set_={c: statement.excluded[c] for c in ("num", "value", "source")},
+def _current(p: Any, n: Any, v: Any, u: Any) -> ClauseElement:
+    return (
+        update(_VARIABLES)
+        .where(
+            _VARIABLES.c.node_pk == p,
+            _VARIABLES.c.name == n,
+            # a late value joins the series; the current value is the latest
+            or_(_VARIABLES.c.updated_at.is_(None), _VARIABLES.c.updated_at <= u),
+        )
+        .values(value=v, updated_at=u)
     )
 
 
-_APPEND = Compiled({"postgresql": _upsert_postgresql(), "sqlite": _upsert_sqlite()})
+def _current_postgresql() -> ClauseElement:
+    columns = {**_NEWER, "u": _VARIABLES.c.updated_at}
+    rows = unnested(columns)
+    return _current(*(typed(rows, name, column) for name, column in columns.items()))
+
+
+_CURRENT = Bulk(
+    _current(bindparam("p"), bindparam("n"), bindparam("v"), bindparam("u")),
+    _current_postgresql(),
+    ["p", "n", "v", "u"],
+)
+_POINT_COLUMNS = ("series", "t_us", "num", "value", "source")
+
+
+def _upsert(statement: Any) -> Insert:
+    """``statement`` (the dialect's own insert) as the upsert of points."""
+    return cast(
+        Insert,
+        statement.on_conflict_do_update(
+            index_elements=[_POINTS.c.series, _POINTS.c.t_us],
+            set_={c: statement.excluded[c] for c in ("num", "value", "source")},
+        ),
+    )
+
+
+_APPEND = Bulk(
+    _upsert(sqlite.insert(_POINTS)),
+    _upsert(
+        postgresql.insert(_POINTS).from_select(
+            _POINT_COLUMNS, unnested_rows(_POINTS, _POINT_COLUMNS)
+        )
+    ),
+    _POINT_COLUMNS,
+)
 """A point at a time its series holds already replaces it (the last one sent wins)."""
 _NEW_SERIES: dict[str, Insert] = {
     "postgresql": postgresql.insert(_SERIES).on_conflict_do_nothing(),
@@ -514,7 +562,8 @@ def _write(
     """Write ``points``: series, current values, each node's revision and ``nv`` event."""
     by_pk: dict[int, str] = {p.variable.node_pk: p.variable.node for p in points}
     # locked in pk order, as every writer of several nodes' values is, so two never deadlock
-    locked = session.execute(_LOCK, {"pks": sorted(by_pk)}).all()
+    dialect = session.get_bind().dialect.name
+    locked = session.execute(_LOCK[dialect], {"pks": keys_param(sorted(by_pk))}).all()
     known: dict[tuple[int, str], int | None] = {
         (p.variable.node_pk, p.variable.name): p.variable.series for p in points
     }
@@ -535,7 +584,6 @@ def _write(
         held = newest.get(key)
         if held is None or point.t_us >= held.t_us:
             newest[key] = point
-    dialect = session.get_bind().dialect.name
     replaced = rollups.stored_keys(session, list(appended))
     _APPEND.run(session, [row | {"value": json_param(row["value"])} for row in appended.values()])
     rollups.add(session, appended.values(), replaced)
@@ -552,7 +600,7 @@ def _write(
         ],
     )
     moved = time_param(dialect, now)
-    _MOVE.run(session, [{"p": pk, "u": moved} for pk in sorted(by_pk)])
+    _MOVE[dialect].once(session, {"pks": keys_param(sorted(by_pk)), "u": moved})
     changed: dict[str, dict[str, Any]] = {}
     for point in sorted(newest.values(), key=lambda p: p.t_us):
         changed.setdefault(point.variable.node, {})[point.variable.name] = point.value
