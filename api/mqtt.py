@@ -8,7 +8,8 @@ subscriber gets each message once however many processes serve:
                                  "state", "foot", "run", "id"}         retained
     <prefix>/<node>/lom         {"revision", "etag", "model", "id"} or {"deleted": true}
 
-In, taken by the same process, one message after another, so a device's
+In, taken by the same process, in the order they came (those that have come
+together, up to ``TAKE_AT_ONCE``, written in one transaction), so a device's
 writes land in the order it sent them (a shared subscription would spread
 them over processes, and a later write could commit first):
 
@@ -37,8 +38,9 @@ the prefix), ``clean_start`` off and a session expiry
 session while nobody holds the lease (a leader just died, the next one has
 not come yet), queues the sets sent meanwhile, and hands them, in the order
 they came, to whichever process connects with that id next.  A set is
-acknowledged to the broker only once it is written and answered, so one
-taken by a process that died before answering comes again to the next.
+acknowledged to the broker only once it is written and its answer sent
+ahead of the acknowledgement, so one taken by a process that died before
+answering comes again to the next.
 (A shared subscription would spread one device's writes over processes, and
 a table in the database would need the broker's messages taken by someone
 first: neither keeps a device's order through a lease change by itself.)
@@ -52,6 +54,8 @@ import hashlib
 import logging
 import re
 import secrets
+from collections.abc import Iterator
+from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any
 from urllib.parse import urlsplit
@@ -60,6 +64,7 @@ import aiomqtt
 import anyio
 import orjson
 from anyio import to_thread
+from paho.mqtt import client as mqtt
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
 from sqlalchemy.exc import SQLAlchemyError
@@ -85,7 +90,15 @@ log = logging.getLogger(__name__)
 RECONNECT_S = 1.0
 LEASE_EVERY_S = 1.0
 ANSWER_S = 10.0
-"""The longest one set's write and answer may hold up a shutdown."""
+"""The longest the messages in hand may hold up a shutdown, written and answered."""
+PUBLISH_AT_ONCE = 1000
+"""Events taken from the outbox to publish together (:func:`_publish_all`): a batch of
+values is an event a node."""
+TAKE_AT_ONCE = 500
+"""Messages the inbox takes together, those that have come: written in one transaction,
+answered, then acknowledged, in order.  One message at a time would wait a round trip
+to the broker each (it sends the next once the last is acknowledged, or its window of
+unacknowledged messages is full)."""
 
 
 class Bridge:
@@ -198,11 +211,14 @@ class Bridge:
 
     async def _publish(self, client: aiomqtt.Client) -> None:
         while True:
-            entry = await self.outbox.get()
+            entries = [await self.outbox.get()]
+            while len(entries) < PUBLISH_AT_ONCE and not self.outbox.empty():
+                entries.append(self.outbox.get_nowait())
             if not self.leading:
                 continue  # another process publishes
-            for topic, payload, retain in self.messages(entry):
-                await client.publish(topic, orjson.dumps(payload), qos=0, retain=retain)
+            messages = [message for entry in entries for message in self.messages(entry)]
+            if messages:
+                await _publish_all(client, messages)
 
     def messages(self, entry: Entry) -> list[tuple[str, dict[str, Any], bool]]:
         """The MQTT messages an event becomes: ``(topic, payload, retain)``."""
@@ -246,101 +262,199 @@ class Bridge:
             protocol=aiomqtt.ProtocolVersion.V5,
             clean_start=False,
             properties=connect,
+            max_inflight_messages=TAKE_AT_ONCE,
         )
         inbox._client.manual_ack_set(True)  # acknowledged once answered, not on arrival
         async with inbox:
             for verb in _VERBS:
                 await inbox.subscribe(f"{self.prefix}/+/nv/+/{verb}", qos=1)
-            async for message in inbox.messages:
-                # a shutdown or a lost lease waits for the set in hand: written, answered
-                # and acknowledged, or (past ANSWER_S) not acknowledged, so it comes again
+            messages = inbox.messages
+            async for message in messages:
+                taken = [message]
+                while len(taken) < TAKE_AT_ONCE and len(messages):
+                    taken.append(await anext(messages))
+                # a shutdown or a lost lease waits for the messages in hand: written,
+                # answered and acknowledged, or (past ANSWER_S) not acknowledged, so they
+                # come again
                 with anyio.move_on_after(ANSWER_S, shield=True):
-                    await self._answer(inbox, message)
+                    await self._answer(inbox, taken)
 
-    async def _answer(self, client: aiomqtt.Client, message: aiomqtt.Message) -> None:
-        topic = message.topic.value
-        found = self._set.match(topic)
-        if found is not None:
-            properties = message.properties
-            raw = message.payload
-            payload = bytes(raw) if isinstance(raw, bytes | bytearray) else str(raw).encode()
-            answer = await self.write(
-                found["node"],
-                found["name"],
-                payload,
-                _user_token(properties),
-                topic,
-                verb=found["verb"],
-            )
+    async def _answer(self, client: aiomqtt.Client, messages: list[aiomqtt.Message]) -> None:
+        writes: list[tuple[aiomqtt.Message, _Write]] = []
+        for message in messages:
+            found = self._set.match(message.topic.value)
+            if found is not None:
+                raw = message.payload
+                payload = bytes(raw) if isinstance(raw, bytes | bytearray) else str(raw).encode()
+                writes.append(
+                    (
+                        message,
+                        _Write(
+                            found["node"],
+                            found["name"],
+                            payload,
+                            _user_token(message.properties),
+                            message.topic.value,
+                            found["verb"],
+                        ),
+                    )
+                )
+        answers = await self.write([write for _, write in writes])
+        replies = []
+        for (message, _), answer in zip(writes, answers, strict=True):
             if answer.get("ok") is not True:
                 self.rejected += 1
+            properties = message.properties
             reply = Properties(PacketTypes.PUBLISH)  # type: ignore[no-untyped-call]
+            topic = message.topic.value
             where = str(getattr(properties, "ResponseTopic", "") or f"{topic}/result")
             correlation = getattr(properties, "CorrelationData", None)
             if correlation:
                 reply.CorrelationData = correlation
-            await client.publish(where, orjson.dumps(answer), qos=1, properties=reply)
-        if message.qos > 0:
-            client._client.ack(message.mid, message.qos)
-
-    async def write(
-        self,
-        node: str,
-        name: str,
-        payload: bytes,
-        token: str | None,
-        topic: str,
-        *,
-        verb: str = "set",
-    ) -> dict[str, Any]:
-        """One ``.../set`` or ``.../report`` message, checked and written as ``POST /values``
-        writes an item; its answer."""
-        try:
-            value, token = _parsed(payload, token)
-            if not re.fullmatch(NODE_ID_PATTERN, node):
-                raise Malformed(f"{node!r} is not a node id", loc=("node",))
-            if not re.fullmatch(IDENTIFIER_PATTERN, name):
-                raise Malformed(f"{name!r} is not a network variable's name", loc=("name",))
-            return await to_thread.run_sync(self._write, node, name, value, token, _VERBS[verb])
-        except LomError as exc:
-            issues = list(exc.issues)
-            return problem_body(
-                status_for(exc), exc.message, kind=type(exc), issues=issues, instance=topic
+            replies.append(
+                asyncio.ensure_future(
+                    client.publish(where, orjson.dumps(answer), qos=1, properties=reply)
+                )
             )
-        except SQLAlchemyError as exc:  # the database is away: the device may try again
-            log.warning("an MQTT write to %s/%s failed: %s", node, name, exc)
-            return problem_body(503, "the database cannot be written now", kind=Unavailable)
+        # each reply's task hands it to the client, which sends it at once (its window of
+        # replies unacknowledged is as wide as a take); each message's acknowledgement
+        # follows them on the connection, so the broker holds a reply before it drops a set
+        await asyncio.sleep(0)
+        for message in messages:
+            if message.qos > 0:
+                client._client.ack(message.mid, message.qos)
+        await asyncio.gather(*replies)
+
+    async def write(self, writes: list[_Write]) -> list[dict[str, Any]]:
+        """``.../set`` and ``.../report`` messages, each checked and written as ``POST
+        /values`` writes an item, all in one transaction: each one's answer."""
+        answers: list[dict[str, Any] | None] = [None] * len(writes)
+        parsed: list[tuple[int, _Write, Any, str | None]] = []
+        for index, write in enumerate(writes):
+            try:
+                value, token = _parsed(write.payload, write.token)
+                if not re.fullmatch(NODE_ID_PATTERN, write.node):
+                    raise Malformed(f"{write.node!r} is not a node id", loc=("node",))
+                if not re.fullmatch(IDENTIFIER_PATTERN, write.name):
+                    raise Malformed(
+                        f"{write.name!r} is not a network variable's name", loc=("name",)
+                    )
+                parsed.append((index, write, value, token))
+            except LomError as exc:
+                answers[index] = _problem(exc, write.topic)
+        if parsed:
+            try:
+                written = await to_thread.run_sync(self._write, parsed)
+            except SQLAlchemyError as exc:  # the database is away: the devices may try again
+                log.warning("%d MQTT writes failed: %s", len(parsed), exc)
+                refused = problem_body(503, "the database cannot be written now", kind=Unavailable)
+                written = [(index, refused) for index, *_ in parsed]
+            for index, answer in written:
+                answers[index] = answer
+        return [answer for answer in answers if answer is not None]
 
     def _write(
-        self,
-        node: str,
-        name: str,
-        value: Any,
-        token: str | None,
-        verb: tuple[Scope, Direction],
-    ) -> dict[str, Any]:
-        scope, direction = verb
+        self, parsed: list[tuple[int, _Write, Any, str | None]]
+    ) -> list[tuple[int, dict[str, Any]]]:
+        """Write the messages ``parsed`` in one transaction: ``(index, answer)`` for each.
+
+        Messages in a row of one token and verb go as one batch, unless one sets a
+        variable again: each value set then stays an event (and a message out) of its
+        own, at a time of its own, as it would have been alone."""
+        out: list[tuple[int, dict[str, Any]]] = []
+        now = utcnow()
+        with self.database.write() as session:
+            for (token, verb), group in _batches(parsed):
+                scope, direction = _VERBS[verb]
+                kept: list[tuple[int, _Write, Any, str | None]] = []
+                for item in group:
+                    index, write, _, _ = item
+                    try:
+                        principal = self._principal(token, scope)
+                        require_nodes(session, principal, {"node": write.node})
+                    except LomError as exc:
+                        out.append((index, _problem(exc, write.topic)))
+                        continue
+                    kept.append(item)
+                if not kept:
+                    continue
+                now = max(utcnow(), now + timedelta(microseconds=1))  # the next batch's later
+                outcome = values.ingest(
+                    session,
+                    [values.Value(write.node, write.name, value) for _, write, value, _ in kept],
+                    actor=principal,
+                    may_set=frozenset({direction}),
+                    source="mqtt",
+                    now=now,
+                    max_future=timedelta(seconds=self.max_future_s),
+                )
+                for k, error in outcome.refused:
+                    index, write, _, _ = kept[k]
+                    out.append((index, _problem(values.lone(error), write.topic)))
+                for applied in outcome.applied:
+                    out.append(
+                        (
+                            kept[applied.index][0],
+                            {
+                                "ok": True,
+                                "value": applied.value,
+                                "etag": outcome.etags[applied.node],
+                                "delivered_to": [
+                                    {"node": n, "nv": v} for n, v in applied.delivered_to
+                                ],
+                            },
+                        )
+                    )
+        return out
+
+    def _principal(self, token: str | None, scope: Scope) -> Principal:
         if token is None:
             raise Unauthenticated(f"this needs a token with the {scope.value!r} scope")
         principal: Principal = self.tokens.check(token)
         demand(principal, scope)
-        with self.database.write() as session:
-            require_nodes(session, principal, {"node": node})
-            applied, tag = values.ingest_one(
-                session,
-                values.Value(node, name, value),
-                actor=principal,
-                direction=direction,
-                source="mqtt",
-                now=utcnow(),
-                max_future=timedelta(seconds=self.max_future_s),
-            )
-        return {
-            "ok": True,
-            "value": applied.value,
-            "etag": tag,
-            "delivered_to": [{"node": n, "nv": v} for n, v in applied.delivered_to],
-        }
+        return principal
+
+
+def _batches(
+    parsed: list[tuple[int, _Write, Any, str | None]],
+) -> Iterator[tuple[tuple[str | None, str], list[tuple[int, _Write, Any, str | None]]]]:
+    """``parsed`` cut into runs of one token and verb, none setting a variable twice."""
+    batch: list[tuple[int, _Write, Any, str | None]] = []
+    key: tuple[str | None, str] | None = None
+    variables: set[tuple[str, str]] = set()
+    for item in parsed:
+        _, write, _, token = item
+        variable = (write.node, write.name)
+        if batch and ((token, write.verb) != key or variable in variables):
+            assert key is not None
+            yield key, batch
+            batch, variables = [], set()
+        key = (token, write.verb)
+        batch.append(item)
+        variables.add(variable)
+    if batch:
+        assert key is not None
+        yield key, batch
+
+
+@dataclass(frozen=True, slots=True)
+class _Write:
+    """One ``.../set`` or ``.../report`` message, as it came."""
+
+    node: str
+    name: str
+    payload: bytes
+    token: str | None
+    """Given as the MQTT 5 user property (the payload may carry one instead)."""
+    topic: str
+    verb: str
+
+
+def _problem(error: LomError, topic: str) -> dict[str, Any]:
+    issues = list(error.issues)
+    return problem_body(
+        status_for(error), error.message, kind=type(error), issues=issues, instance=topic
+    )
 
 
 _VERBS: dict[str, tuple[Scope, Direction]] = {
@@ -348,6 +462,24 @@ _VERBS: dict[str, tuple[Scope, Direction]] = {
     "report": (Scope.report, "out"),
 }
 """What each inbound topic does: set an input (``write``), or report an output (``report``)."""
+
+
+async def _publish_all(
+    client: aiomqtt.Client, messages: list[tuple[str, dict[str, Any], bool]]
+) -> None:
+    """Publish ``messages`` (at QoS 0) in order, returning once the last is written.
+
+    aiomqtt awaits each publish on its own, a future and a wake-up a message, which cost
+    more than the message.  All but the last are handed to its paho client (which
+    queues them, in order, for the socket); the last goes through aiomqtt and is
+    awaited, and once it is written every one before it is."""
+    paho = client._client  # aiomqtt's own paho client: QoS 0 asks nothing back
+    *first, (topic, payload, retain) = messages
+    for each_topic, each_payload, each_retain in first:
+        info = paho.publish(each_topic, orjson.dumps(each_payload), qos=0, retain=each_retain)
+        if info.rc != mqtt.MQTT_ERR_SUCCESS:
+            raise aiomqtt.MqttCodeError(info.rc, "Could not publish message")
+    await client.publish(topic, orjson.dumps(payload), qos=0, retain=retain)
 
 
 def _wanted(entry: Entry) -> bool:

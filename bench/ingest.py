@@ -8,7 +8,7 @@ value and appended to its series and rollups); the latency of each batch,
 from sending it to its answer, is how long its values take to be readable
 (they are committed when it is answered).  Then the MQTT bridge (if a broker
 answers on 127.0.0.1:1883): ``--messages`` report messages at QoS 1, timed
-from the first sent to the last answered.
+from the first sent to the last answered, at most 500 unanswered at a time.
 
 The floor, measured in the same run on the same machine: the same rows
 (series, time, number, value, source) written into a bare table, by psycopg's
@@ -48,6 +48,9 @@ from bench._site import OUT, node_id  # noqa: E402
 
 VARIABLE = "nvoTemp"
 BROKER = ("127.0.0.1", 1883)
+WINDOW = 500
+"""Reports one MQTT client keeps unanswered at most: a broker queues a client's messages
+up to a limit (mosquitto's ``max_queued_messages``, 1,000) and drops the rest."""
 
 
 def batches(nodes: int, size: int, start_t: datetime, seed: int) -> Any:
@@ -148,6 +151,8 @@ def mqtt_values(base: str, token: str, prefix: str, args: argparse.Namespace) ->
     time.sleep(0.5)
     began = time.perf_counter()
     for k in range(args.messages):
+        while k - got[0] >= WINDOW and time.monotonic() < deadline + 60:
+            time.sleep(0.001)  # a gateway's window of reports unanswered
         node = node_id(k % args.nodes)
         payload = json.dumps({"value": round(18 + (k % 60) / 10, 2), "token": token})
         client.publish(f"{prefix}/{node}/nv/{VARIABLE}/report", payload, qos=1)

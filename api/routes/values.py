@@ -15,7 +15,7 @@ from api.media import JSON_ONLY
 from api.problems import Problem, problem_body
 from api.routes import resource_router
 from lom.access import Principal, Scope
-from lom.errors import Forbidden, Invalid, Issue, LomError, Unauthenticated, from_validation
+from lom.errors import Forbidden, Invalid, LomError, Unauthenticated, from_validation
 from lom.types import Identifier, Model, NodeId
 from storage import values
 from storage.types import utcnow
@@ -127,8 +127,7 @@ def _nothing_applied(refused: list[tuple[int, LomError]], answers: list[RefusedV
 
 def _renumbered(error: LomError, index: int) -> LomError:
     """``error`` of the service's item, its fields under ``index``, the item's in the batch."""
-    issues = [Issue((index, *issue.loc[1:]), issue.message, issue.part) for issue in error.issues]
-    return type(error)(error.message, issues=issues)
+    return error.renamed(lambda loc: (index, *loc[1:]))
 
 
 def _refusal(index: int, error: LomError) -> RefusedValue:

@@ -176,6 +176,52 @@ def test_a_gateway_reports_an_output_into_its_series(bridged):
         broker.close()
 
 
+def test_a_burst_of_reports_is_answered_each_in_order_and_kept_each(bridged):
+    """Messages that come together are written together: each still answered in the
+    order sent, a bad one refused alone, and a variable reported twice kept twice, each
+    value published on its own."""
+    server, prefix, tokens = bridged
+    reply = f"{prefix}/replies/{secrets.token_hex(3)}"
+    out = f"{prefix}/elma-leg-r3/nv/nvoBetaPos"
+    broker = Broker(reply, out)
+    legs = ["nvoAlphaPos", "nvoBetaPos"]
+    burst = [(legs[k % 2], float(k)) for k in range(40)] + [("nvoAlphaPos", "high")]
+    burst += [("nvoBetaPos", 100.0)]
+    try:
+        with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as api:
+            before = len(api.get("/nodes/elma-leg-r3/nv/nvoBetaPos/series").json()["items"])
+            sent = [
+                broker.set(
+                    f"{prefix}/elma-leg-r3/nv/{nv}/report",
+                    value,
+                    token=tokens["gateway"],
+                    reply=reply,
+                )
+                for nv, value in burst
+            ]
+
+            def answered() -> int:
+                while not broker.got.empty():
+                    broker.seen.append(broker.got.get())
+                return sum(1 for t, _, _ in broker.seen if t == reply)
+
+            wait_for(lambda: answered() >= len(burst))
+            answers = [(p, c) for t, p, c in broker.seen if t == reply]
+            assert [c for _, c in answers] == sent  # each once, in the order sent
+            assert [p.get("ok") for p, _ in answers] == [True] * 40 + [None, True]
+            assert (answers[40][0]["status"], answers[40][0]["field"]) == (422, "value")
+            points = api.get("/nodes/elma-leg-r3/nv/nvoBetaPos/series").json()["items"]
+            kept = [p["value"] for p in points[before:]]
+            assert kept == [float(k) for k in range(1, 40, 2)] + [100.0]
+            times = [p["t"] for p in points[before:]]
+            assert times == sorted(set(times))  # a time of its own each
+            broker.wait(lambda t, p, c: t == out and p["value"] == 100.0, "the last value out")
+            published = [p["value"] for t, p, _ in broker.seen if t == out]
+            assert published[-21:] == kept  # each value out on its own, in order
+    finally:
+        broker.close()
+
+
 @pytest.mark.parametrize(
     ("token", "topic", "payload", "status", "field"),
     [
