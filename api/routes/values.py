@@ -6,7 +6,7 @@ from datetime import timedelta
 from typing import Annotated, Any
 
 from fastapi import Body
-from pydantic import AwareDatetime, Field, ValidationError
+from pydantic import AwareDatetime, Field, TypeAdapter, ValidationError
 
 from api.auth import READ, CallerDep
 from api.deps import SessionDep, SettingsDep
@@ -82,17 +82,7 @@ def write_values(
             loc=(settings.values_max_batch,),
         )
     directions = settable(caller)
-    parsed: list[values.Value] = []
-    at: list[int] = []
-    refused: list[tuple[int, LomError]] = []
-    for index, item in enumerate(items):
-        try:
-            valid = ValueItem.model_validate(item)
-        except ValidationError as exc:
-            refused.append((index, from_validation(exc, (index,))))
-            continue
-        parsed.append(values.Value(valid.node, valid.nv, valid.value, valid.t))
-        at.append(index)
+    parsed, at, refused = _parsed(items)
     outcome = values.ingest(
         session,
         parsed,
@@ -109,6 +99,37 @@ def write_values(
     if refused and not outcome.applied:
         raise _nothing_applied(refused, answers)
     return ValuesAnswer(applied=len(outcome.applied), refused=answers, etags=outcome.etags)
+
+
+_ITEMS = TypeAdapter(list[ValueItem])
+"""The whole batch validated at once (several times faster than an item at a time)."""
+
+
+def _parsed(items: list[Any]) -> tuple[list[values.Value], list[int], list[tuple[int, LomError]]]:
+    """The items that are well formed, the index of each in the batch, and why each other
+    one is not."""
+    try:
+        valid = _ITEMS.validate_python(items)
+    except ValidationError:  # one item or more is not: each is told on its own
+        pass
+    else:
+        return (
+            [values.Value(v.node, v.nv, v.value, v.t) for v in valid],
+            list(range(len(valid))),
+            [],
+        )
+    parsed: list[values.Value] = []
+    at: list[int] = []
+    refused: list[tuple[int, LomError]] = []
+    for index, item in enumerate(items):
+        try:
+            one = ValueItem.model_validate(item)
+        except ValidationError as exc:
+            refused.append((index, from_validation(exc, (index,))))
+            continue
+        parsed.append(values.Value(one.node, one.nv, one.value, one.t))
+        at.append(index)
+    return parsed, at, refused
 
 
 def _nothing_applied(refused: list[tuple[int, LomError]], answers: list[RefusedValue]) -> LomError:
