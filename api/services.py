@@ -23,6 +23,7 @@ from storage.config import Settings
 from storage.db import Database
 from storage.files.blobs import BlobStore, DatabaseBlobs
 from storage.runtime.agents import AgentJobs
+from storage.runtime.checkpointer import Checkpointer
 from storage.runtime.housekeeping import Housekeeper
 from storage.runtime.hub import Hub
 from storage.runtime.loop.acks import Acks, AckWriter, SqliteAcks
@@ -78,6 +79,9 @@ class Services:
     housekeeper: Housekeeper | None
     refresher: Refresher | None
     """Renders documents behind their values again (a server; inline reads lay them over)."""
+    checkpointer: Checkpointer | None = None
+    """Copies SQLite's write-ahead log into the database in the background (a server on a
+    SQLite file, ``LOM_SQLITE_CHECKPOINT_S`` above 0)."""
     route_graph: RouteGraph | None = None
     """Built once the database answers (it may load the graph)."""
     bridge: Bridge | None = None
@@ -126,6 +130,8 @@ class Services:
             await self.housekeeper.start()
         if self.refresher is not None:
             await self.refresher.start()
+        if self.checkpointer is not None:
+            await self.checkpointer.start()
         self.ready = True
         # what start-up built lives as long as the process: keep it out of the
         # collector's full passes, which otherwise scan it all (tail latency)
@@ -133,6 +139,8 @@ class Services:
 
     async def aclose(self) -> None:
         """Stop what :meth:`start` started, then close the rest."""
+        if self.checkpointer is not None:
+            await self.checkpointer.aclose()
         if self.refresher is not None:
             await self.refresher.aclose()
         if self.housekeeper is not None:
@@ -235,4 +243,9 @@ def build(
         ),
         housekeeper=Housekeeper(database, blobs, settings),
         refresher=Refresher(database, settings.document_refresh_s, settings.document_refresh_batch),
+        checkpointer=(
+            Checkpointer(database, settings.sqlite_checkpoint_s)
+            if path is not None and settings.sqlite_checkpoint_s > 0
+            else None
+        ),
     )

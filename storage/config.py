@@ -50,6 +50,16 @@ class Settings(BaseSettings):
         int, Field(ge=1, description="Agents one token may have searching at once")
     ] = 4
     sqlite_busy_timeout_ms: Annotated[int, Field(ge=0)] = 5000
+    sqlite_checkpoint_s: Annotated[
+        float,
+        Field(
+            ge=0,
+            le=3600,
+            description="SQLite: how often a server copies the write-ahead log into the "
+            "database in the background, so that no commit waits for it (0: SQLite does it "
+            "itself, within the commit that fills 1,000 pages)",
+        ),
+    ] = 1.0
     db_pool_size: Annotated[int, Field(ge=1)] = 10
     db_read_pool_size: Annotated[
         int,

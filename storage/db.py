@@ -67,11 +67,24 @@ def make_engine(settings: Settings, **kwargs: Any) -> Engine:
     if (path := sqlite_file(settings.database_url)) is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
     engine = create_engine(url, **kwargs)
-    _configure_sqlite(engine, settings.sqlite_busy_timeout_ms)
+    backstop = WAL_BACKSTOP_PAGES if settings.sqlite_checkpoint_s > 0 else 1000
+    _configure_sqlite(engine, settings.sqlite_busy_timeout_ms, backstop)
     return engine
 
 
-def _configure_sqlite(engine: Engine, busy_timeout_ms: int) -> None:
+WAL_BACKSTOP_PAGES = 25_000
+"""SQLite: the write-ahead log's size (pages of 4 KiB, about 100 MB) at which a commit
+copies it into the database itself, when a background checkpoint
+(storage.runtime.checkpointer) is meant to: a process without one, or one that falls
+behind, still keeps the log bounded."""
+
+
+WAL_KEPT_BYTES = 64 * 1024 * 1024
+"""SQLite: the write-ahead log's file is cut back to this once the log starts again (it
+keeps the size it reached otherwise)."""
+
+
+def _configure_sqlite(engine: Engine, busy_timeout_ms: int, autocheckpoint_pages: int) -> None:
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_connection: Any, _record: Any) -> None:
         # hand transaction control to SQLAlchemy's "begin" event below
@@ -81,6 +94,8 @@ def _configure_sqlite(engine: Engine, busy_timeout_ms: int) -> None:
         cursor.execute("PRAGMA foreign_keys=ON")
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.execute(f"PRAGMA busy_timeout={int(busy_timeout_ms)}")
+        cursor.execute(f"PRAGMA wal_autocheckpoint={int(autocheckpoint_pages)}")
+        cursor.execute(f"PRAGMA journal_size_limit={WAL_KEPT_BYTES}")
         cursor.close()
 
     @event.listens_for(engine, "begin")

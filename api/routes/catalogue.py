@@ -82,7 +82,9 @@ def resolve_reference(
 @router.get("/health", tags=["health"], dependencies=[READ])
 def get_health(database: DatabaseDep, request: Request) -> dict[str, Any]:
     """Liveness, the database's schema revision, the MQTT bridge's connection (null: off),
-    and what this process has not written as it came (``losses``).
+    what this process has not written as it came (``losses``), and what its background
+    work has done (``background``: documents rendered again after their values moved,
+    SQLite checkpoints and the pages they copied; null where it does not run).
 
     ``losses`` are this process's counters since it started (``losses.process`` names it):
     behind a load balancer, each process answers for its own, so ask each of them.
@@ -99,10 +101,17 @@ def get_health(database: DatabaseDep, request: Request) -> dict[str, Any]:
         "mqtt_sets_rejected": None if bridge is None else bridge.rejected,
         "sqlite_write_timeouts": None if gate is None else gate.timeouts,
     }
+    refresher, checkpointer = services.refresher, services.checkpointer
+    background: dict[str, Any] = {
+        "documents_rendered": None if refresher is None else refresher.rendered,
+        "sqlite_checkpoints": None if checkpointer is None else checkpointer.passes,
+        "sqlite_pages_checkpointed": None if checkpointer is None else checkpointer.pages,
+    }
     return {
         "status": "ok",
         "database": database.engine.dialect.name,
         "schema_revision": revision,
         "mqtt": None if bridge is None else bridge.status(),
         "losses": losses,
+        "background": background,
     }

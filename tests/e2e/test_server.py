@@ -7,6 +7,7 @@ import pytest
 from alembic.script import ScriptDirectory
 
 from storage.migrate import alembic_config
+from tests.e2e.test_sims_live import wait_for
 
 pytestmark = pytest.mark.e2e
 STARTUP_SECONDS = 30
@@ -22,6 +23,22 @@ def test_health_docs_and_openapi(server):
     assert httpx.get(f"{server}/docs").status_code == 200
     spec = httpx.get(f"{server}/openapi.json").json()
     assert "/api/v1/nodes/{node_id}/lom" in spec["paths"]
+
+
+def test_health_tells_what_the_background_work_has_done(server, backend):
+    with httpx.Client(base_url=f"{server}/api/v1", headers=server.headers) as c:
+        body = [{"node": "elma-leg-l1", "nv": "nvoAlphaPos", "value": float(k)} for k in range(5)]
+        assert c.post("/values", json=body).json()["applied"] == 5
+
+        def background() -> dict:
+            return c.get("/health").json()["background"]
+
+        wait_for(lambda: background()["documents_rendered"] > 0)  # behind its values, once
+        if backend == "sqlite":
+            wait_for(lambda: background()["sqlite_pages_checkpointed"] > 0)
+            assert background()["sqlite_checkpoints"] > 0
+        else:
+            assert background()["sqlite_checkpoints"] is None
 
 
 def test_read_lom_and_revalidate(server):
