@@ -265,6 +265,7 @@ class Bridge:
             max_inflight_messages=TAKE_AT_ONCE,
         )
         inbox._client.manual_ack_set(True)  # acknowledged once answered, not on arrival
+        inbox.pending_calls_threshold = 2 * TAKE_AT_ONCE  # a take's replies: not a backlog
         async with inbox:
             for verb in _VERBS:
                 await inbox.subscribe(f"{self.prefix}/+/nv/+/{verb}", qos=1)
