@@ -90,7 +90,9 @@ class Compiled:
 
     def fetch(self, session: Session, params: dict[str, Any]) -> Sequence[Any]:
         """The rows a query answers, as the driver gives them (no result processing:
-        numbers and text come as themselves, a JSON column as its text on SQLite)."""
+        numbers and text come as themselves, a JSON column as its text on SQLite).  The
+        session's pending changes are flushed first, as its own queries would."""
+        session.flush()
         connection = session.connection()
         result = connection.exec_driver_sql(self.sql[connection.dialect.name], params)
         return result.all()

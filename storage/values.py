@@ -459,16 +459,22 @@ _LOCK = {
     for dialect in DIALECTS
 }
 """The nodes a batch writes, locked (read through the session: their times as times)."""
-_MOVE = {
-    dialect: Compiled(
-        update(_NODES)
+_MOVE = Compiled(
+    {
+        dialect: update(_NODES)
         .where(_NODES.c.pk.in_(each("pks", dialect, int)))
         .values(revision=_NODES.c.revision + literal_column("1"), updated_at=bindparam("u"))
-    )
-    for dialect in DIALECTS
-}
+        for dialect in DIALECTS
+    }
+)
 """Each node's revision moved, once a batch."""
-_NEWER = {"p": _VARIABLES.c.node_pk, "n": _VARIABLES.c.name, "v": _VARIABLES.c.value}
+_CURRENT_COLUMNS = {
+    "p": _VARIABLES.c.node_pk,
+    "n": _VARIABLES.c.name,
+    "v": _VARIABLES.c.value,
+    "u": _VARIABLES.c.updated_at,
+}
+"""The parameters of a current value's update, and the columns they are typed as."""
 
 
 def _current(p: Any, n: Any, v: Any, u: Any) -> ClauseElement:
@@ -485,15 +491,14 @@ def _current(p: Any, n: Any, v: Any, u: Any) -> ClauseElement:
 
 
 def _current_postgresql() -> ClauseElement:
-    columns = {**_NEWER, "u": _VARIABLES.c.updated_at}
-    rows = unnested(columns)
-    return _current(*(typed(rows, name, column) for name, column in columns.items()))
+    rows = unnested(_CURRENT_COLUMNS)
+    return _current(*(typed(rows, name, c) for name, c in _CURRENT_COLUMNS.items()))
 
 
 _CURRENT = Bulk(
     _current(bindparam("p"), bindparam("n"), bindparam("v"), bindparam("u")),
     _current_postgresql(),
-    ["p", "n", "v", "u"],
+    list(_CURRENT_COLUMNS),
 )
 _POINT_COLUMNS = ("series", "t_us", "num", "value", "source")
 
@@ -600,7 +605,7 @@ def _write(
         ],
     )
     moved = time_param(dialect, now)
-    _MOVE[dialect].once(session, {"pks": keys_param(sorted(by_pk)), "u": moved})
+    _MOVE.once(session, {"pks": keys_param(sorted(by_pk)), "u": moved})
     changed: dict[str, dict[str, Any]] = {}
     for point in sorted(newest.values(), key=lambda p: p.t_us):
         changed.setdefault(point.variable.node, {})[point.variable.name] = point.value
