@@ -48,13 +48,15 @@ class Checkpointer:
         """One passive checkpoint: the pages it copied (0 if another process's was running)."""
         gate = self.database.gate
         try:
-            turn = gate.held(self.database.write_queue_s) if gate else nullcontext()
-            with turn, self.database.engine.connect() as connection:
-                # on the driver's own connection, which is in no transaction (SQLAlchemy's
-                # would begin one, and a reader's snapshot holds back the copy)
+            # a connection first, then the writers' turn: holding the turn while waiting for
+            # the pool would stall every writer behind connections that wait for the turn
+            with self.database.engine.connect() as connection:
+                # the driver's own connection, in no transaction (SQLAlchemy's would begin
+                # one, and a reader's snapshot holds back the copy)
                 driver = connection.connection.driver_connection
                 assert driver is not None
-                found = driver.execute(PASSIVE).fetchone()
+                with gate.held(self.database.write_queue_s) if gate else nullcontext():
+                    found = driver.execute(PASSIVE).fetchone()
         except OperationalError as exc:  # another checkpoint holds the log: as good as ours
             if "locked" not in str(exc) and "busy" not in str(exc):
                 raise

@@ -7,6 +7,7 @@ import pytest
 from alembic.script import ScriptDirectory
 
 from storage.migrate import alembic_config
+from tests.e2e.conftest import seeded_database, serving
 from tests.e2e.test_sims_live import wait_for
 
 pytestmark = pytest.mark.e2e
@@ -34,11 +35,19 @@ def test_health_tells_what_the_background_work_has_done(server, backend):
             return c.get("/health").json()["background"]
 
         wait_for(lambda: background()["documents_rendered"] > 0)  # behind its values, once
-        if backend == "sqlite":
-            wait_for(lambda: background()["sqlite_pages_checkpointed"] > 0)
-            assert background()["sqlite_checkpoints"] > 0
-        else:
-            assert background()["sqlite_checkpoints"] is None
+        assert background()["sqlite_checkpoints"] is None  # off unless asked for
+
+
+def test_a_server_asked_to_checkpoint_sqlite_does_it_in_the_background(tmp_path):
+    with (
+        seeded_database("sqlite", tmp_path) as url,
+        serving(url, LOM_SQLITE_CHECKPOINT_S="0.2") as base,
+        httpx.Client(base_url=f"{base}/api/v1", headers=base.headers) as c,
+    ):
+        body = [{"node": "elma-leg-l1", "nv": "nvoAlphaPos", "value": float(k)} for k in range(5)]
+        assert c.post("/values", json=body).json()["applied"] == 5
+        wait_for(lambda: c.get("/health").json()["background"]["sqlite_pages_checkpointed"] > 0)
+        assert c.get("/health").json()["background"]["sqlite_checkpoints"] > 0
 
 
 def test_read_lom_and_revalidate(server):
