@@ -37,12 +37,14 @@ from storage.db import Database, make_engine
 from storage.files.blobs import DatabaseBlobs
 from storage.migrate import upgrade
 from storage.types import utcnow
+from tests.connection_origins import remember_origins
 
 PG_ADMIN_URL = os.environ.get(
     "LOM_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test"
 )
 REQUIRE_PG = os.environ.get("LOM_REQUIRE_POSTGRES") == "1"
 BACKENDS = ["sqlite", "postgresql"]
+remember_origins()  # a leaked connection is reported with the stack that opened it
 
 
 def _postgres_reachable() -> str | None:
