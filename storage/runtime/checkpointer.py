@@ -16,10 +16,10 @@ while it works.  The commit's own checkpoint stays as a backstop
 
 from __future__ import annotations
 
+import sqlite3
 from contextlib import nullcontext
 
-from sqlalchemy.exc import OperationalError
-
+from lom.errors import Unavailable
 from storage.db import Database
 from storage.runtime.periodic import Periodic
 
@@ -45,22 +45,21 @@ class Checkpointer:
         await self._passes.aclose()
 
     def run_once(self) -> int:
-        """One passive checkpoint: the pages it copied (0 if another process's was running)."""
+        """One passive checkpoint: the pages it copied (none while another process's runs:
+        SQLite answers busy rather than wait, and nothing new is copied)."""
         gate = self.database.gate
-        try:
-            # a connection first, then the writers' turn: holding the turn while waiting for
-            # the pool would stall every writer behind connections that wait for the turn
-            with self.database.engine.connect() as connection:
-                # the driver's own connection, in no transaction (SQLAlchemy's would begin
-                # one, and a reader's snapshot holds back the copy)
-                driver = connection.connection.driver_connection
-                assert driver is not None
-                with gate.held(self.database.write_queue_s) if gate else nullcontext():
+        # a connection first, then the writers' turn: holding the turn while waiting for
+        # the pool would stall every writer behind connections that wait for the turn
+        with self.database.engine.connect() as connection:
+            # the driver's own connection, in no transaction (SQLAlchemy's would begin
+            # one, and a reader's snapshot holds back the copy)
+            driver = connection.connection.driver_connection
+            assert driver is not None
+            with gate.held(self.database.write_queue_s) if gate else nullcontext():
+                try:
                     found = driver.execute(PASSIVE).fetchone()
-        except OperationalError as exc:  # another checkpoint holds the log: as good as ours
-            if "locked" not in str(exc) and "busy" not in str(exc):
-                raise
-            return 0
+                except sqlite3.OperationalError as exc:  # the driver's own, not SQLAlchemy's
+                    raise Unavailable(f"the checkpoint could not run: {exc}") from exc
         _busy, frames, backfilled = (max(int(n), 0) for n in found)
         # SQLite tells how much of the log is copied in all: new since the last pass,
         # unless the log has started again meanwhile (it is shorter, or copied less)
