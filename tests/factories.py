@@ -117,3 +117,28 @@ def wipe(database: Any) -> None:
         for table in reversed(orm.Base.metadata.sorted_tables):
             if table.name != "api_tokens":
                 s.execute(delete(table))
+
+
+ELMA_LEGS = [f"elma-leg-{leg}" for leg in ("l1", "l2", "l3", "r1", "r2", "r3")]
+"""The seeded robot's leg nodes."""
+
+
+def report_legs(database: Any, position: float) -> None:
+    """Every leg of the seeded robot reports ``position`` as its alpha angle, now, in one
+    transaction of its own (as the simulation writes them)."""
+    from datetime import timedelta
+
+    from lom.access import SYSTEM
+    from storage import values
+    from storage.types import utcnow
+
+    with database.write() as session:
+        values.ingest(
+            session,
+            [values.Value(leg, "nvoAlphaPos", position) for leg in ELMA_LEGS],
+            actor=SYSTEM,
+            may_set=values.BOTH,
+            source="sim",
+            now=utcnow(),
+            max_future=timedelta(0),
+        )

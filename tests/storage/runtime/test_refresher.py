@@ -4,7 +4,6 @@ a time, and exactly the bytes a read showed meanwhile."""
 from __future__ import annotations
 
 from collections.abc import Iterator
-from datetime import timedelta
 from pathlib import Path
 
 import anyio
@@ -12,16 +11,15 @@ import orjson
 import pytest
 from sqlalchemy import func, select
 
-from lom.access import SYSTEM
 from sim_bridge.seed import seed
-from storage import nodes, orm, values
+from storage import nodes, orm
 from storage.config import Settings
 from storage.db import Database, make_engine
 from storage.files.blobs import DatabaseBlobs
 from storage.nodes import rows
 from storage.runtime.refresher import Refresher
-from storage.types import utcnow
 from tests.conftest import fresh_database_url
+from tests.factories import report_legs
 
 pytestmark = pytest.mark.anyio
 
@@ -48,22 +46,8 @@ def behind(database: Database) -> int:
         )
 
 
-def report(database: Database, k: float) -> None:
-    legs = [f"elma-leg-{leg}" for leg in ("l1", "l2", "l3", "r1", "r2", "r3")]
-    with database.write() as session:
-        values.ingest(
-            session,
-            [values.Value(leg, "nvoAlphaPos", k) for leg in legs],
-            actor=SYSTEM,
-            may_set=values.BOTH,
-            source="sim",
-            now=utcnow(),
-            max_future=timedelta(0),
-        )
-
-
 def test_a_pass_renders_every_document_behind_in_batches(database):
-    report(database, 1.0)
+    report_legs(database, 1.0)
     assert behind(database) > 6  # the legs, and the head their outputs reach
     with database.read() as session:
         shown = {d.id: d for d in nodes.documents(session, ["elma-leg-l1", "elma-head"])}
@@ -81,7 +65,7 @@ async def test_in_the_background_it_keeps_up_with_values(database):
     await refresher.start()
     try:
         for k in range(5):
-            await anyio.to_thread.run_sync(report, database, float(k))
+            await anyio.to_thread.run_sync(report_legs, database, float(k))
         with anyio.fail_after(10):
             while behind(database):
                 await anyio.sleep(0.05)
