@@ -352,7 +352,9 @@ class Bridge:
                 written = [(index, refused) for index, *_ in parsed]
             for index, answer in written:
                 answers[index] = answer
-        return [answer for answer in answers if answer is not None]
+        done = [answer for answer in answers if answer is not None]
+        assert len(done) == len(writes), "every write is answered, in its place"
+        return done
 
     def _write(
         self, parsed: list[tuple[int, _Write, Any, str | None]]
