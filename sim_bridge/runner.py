@@ -183,7 +183,7 @@ class Runs:
                 raise Conflict(f"{run_id} has {row.state}; create a new run", loc=("id",))
         elif (taken := await self.leadership.lead_now(row.n)) is not None:
             return await self._do(taken, op, args, key)  # nobody led it: this process does now
-        return await self._forward(run_id, op, args, key)
+        return await self._forward(run_id, op, args, key, row.leader)
 
     # -- the ops, done to a run this process leads -----------------------------------------
 
@@ -333,7 +333,11 @@ class Runs:
 
     # -- forwarding ------------------------------------------------------------------------
 
-    async def _forward(self, run_id: str, op: RunOp, args: dict[str, Any], key: str) -> Any:
+    async def _forward(
+        self, run_id: str, op: RunOp, args: dict[str, Any], key: str, leader: str | None
+    ) -> Any:
+        """Ask the process that leads ``run_id`` (the row names ``leader``, and this process
+        could not take its lease) to do ``op``, and wait for its reply."""
         subscription = await self.hub.subscribe(frozenset({REPLY + key}))
         try:
             # answered already (a repeat of a call whose answer was lost on its way)?
@@ -349,7 +353,8 @@ class Runs:
         except TimeoutError:
             raise _NoAnswer(
                 f"no process answered for {run_id} within "
-                f"{self.settings.sim_forward_timeout_s:g} s (its leader may be changing); "
+                f"{self.settings.sim_forward_timeout_s:g} s (its leader may be changing: "
+                f"its row names {leader or 'none'}, and this process could not take it over); "
                 "try again"
             ) from None
         finally:
