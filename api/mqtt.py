@@ -63,7 +63,6 @@ from urllib.parse import urlsplit
 import aiomqtt
 import anyio
 import orjson
-from anyio import to_thread
 from paho.mqtt import client as mqtt
 from paho.mqtt.packettypes import PacketTypes
 from paho.mqtt.properties import Properties
@@ -81,6 +80,7 @@ from storage.db import Database
 from storage.events import Entry
 from storage.runtime.hub import Hub
 from storage.runtime.leases import BRIDGE, Leases
+from storage.runtime.waited import run_to_end
 from storage.tokens import TokenBook
 from storage.types import utcnow
 from storage.values import Direction
@@ -190,7 +190,7 @@ class Bridge:
     async def _lead(self) -> None:
         while True:
             try:
-                leading = await to_thread.run_sync(self.leases.acquire, BRIDGE)
+                leading = await run_to_end(self.leases.acquire, BRIDGE)
             except Unavailable as exc:  # the database is away: lead nothing until it is back
                 log.warning("the MQTT bridge's lease cannot be checked: %s", exc)
                 leading = False
@@ -345,7 +345,7 @@ class Bridge:
                 answers[index] = _problem(exc, write.topic)
         if parsed:
             try:
-                written = await to_thread.run_sync(self._write, parsed)
+                written = await run_to_end(self._write, parsed)
             except SQLAlchemyError as exc:  # the database is away: the devices may try again
                 log.warning("%d MQTT writes failed: %s", len(parsed), exc)
                 refused = problem_body(503, "the database cannot be written now", kind=Unavailable)

@@ -30,12 +30,12 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Final
 
-from anyio import to_thread
 from sqlalchemy import Float, String, bindparam, func
 from sqlalchemy.dialects.postgresql import insert
 
 from storage import orm
 from storage.db import Database
+from storage.runtime.waited import run_to_end
 
 log = logging.getLogger(__name__)
 MAX_BUCKETS = 65_536
@@ -188,7 +188,7 @@ class SharedRate:
         """Take the next share (and tell the debt) for ``key``; the bucket's level after."""
         debt, share.debt = share.debt, 0.0
         try:
-            granted, level = await to_thread.run_sync(self._settle, key, self.chunk + debt)
+            granted, level = await run_to_end(self._settle, key, self.chunk + debt)
         except BaseException:
             share.debt += debt
             raise
@@ -303,7 +303,7 @@ class SharedRate:
                     unused, debt = share.left, share.debt
                     share.left = share.debt = 0.0
                     try:
-                        await to_thread.run_sync(self._give_back, key, unused, debt)
+                        await run_to_end(self._give_back, key, unused, debt)
                     except Exception:  # the database away: keep the share for next time
                         share.left, share.debt = share.left + unused, share.debt + debt
                         log.warning("could not settle the rate bucket", exc_info=True)

@@ -23,13 +23,13 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 
 import psycopg
-from anyio import to_thread
 from psycopg import sql
 from sqlalchemy.exc import OperationalError
 
 from storage import events
 from storage.db import Database
 from storage.events import Entry
+from storage.runtime.waited import run_to_end
 
 log = logging.getLogger(__name__)
 
@@ -102,7 +102,7 @@ class Hub:
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
-        self.last = await to_thread.run_sync(self._last_seq)
+        self.last = await run_to_end(self._last_seq)
         self.database.on_events.append(self.wake)
         self._tasks.append(asyncio.create_task(self._read_forever()))
         if self.database.postgres:
@@ -136,7 +136,7 @@ class Hub:
                 subscription = Subscription(topics, self.last if after is None else after)
             else:
                 start = max(after, 0)
-                found = await to_thread.run_sync(self._replay, start, topics)
+                found = await run_to_end(self._replay, start, topics)
                 queue: asyncio.Queue[Entry | None] = asyncio.Queue(QUEUE + len(found))
                 subscription = Subscription(topics, start, queue)
                 for entry in found:
@@ -180,7 +180,7 @@ class Hub:
 
     async def _read_once(self) -> int:
         async with self._handing:
-            found = await to_thread.run_sync(self._read, self.last)
+            found = await run_to_end(self._read, self.last)
             for entry in found:
                 self.last = entry.seq
                 for subscription in list(self._subscriptions):

@@ -12,10 +12,10 @@ import logging
 from collections.abc import Callable
 from typing import Any
 
-from anyio import to_thread
 from sqlalchemy.exc import OperationalError
 
 from lom.errors import Unavailable
+from storage.runtime.waited import run_to_end
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +44,6 @@ class Periodic:
         while True:
             await asyncio.sleep(self.every_s)
             try:
-                await to_thread.run_sync(self.work)
+                await run_to_end(self.work)
             except (OperationalError, OSError, Unavailable) as exc:
                 log.warning("%s could not run: %s", self.what, exc)
