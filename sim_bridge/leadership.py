@@ -16,6 +16,7 @@ knowing cannot write over its successor.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import os
 import secrets
@@ -24,7 +25,6 @@ import time
 from collections.abc import Callable
 
 import anyio
-from anyio import to_thread
 from pydantic import ValidationError
 from sqlalchemy.exc import IntegrityError, OperationalError
 
@@ -38,6 +38,7 @@ from storage import events, pose_log, sim_runs, values
 from storage.config import Settings
 from storage.db import Database
 from storage.runtime.leases import Leases
+from storage.runtime.waited import run_to_end
 from storage.types import utcnow
 
 log = logging.getLogger(__name__)
@@ -73,9 +74,14 @@ class Leadership:
         await self.claim_once()  # runs left by a process that went while none served
         self._claimer = asyncio.get_running_loop().create_task(self._claim_forever())
 
-    def stop_claiming(self) -> None:
+    async def stop_claiming(self) -> None:
+        """Claim nothing more, once a claim under way has ended: its worker thread holds a
+        connection, which must be back before the database is disposed of."""
         if self._claimer is not None:
             self._claimer.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._claimer
+            self._claimer = None
 
     def close(self) -> None:
         """Let every lease go (the process is going: its runs stay live for the next)."""
@@ -91,12 +97,12 @@ class Leadership:
 
     async def claim_once(self) -> None:
         """Give up the runs whose lease this process lost; take those nobody leads."""
-        healthy = await to_thread.run_sync(self.leases.healthy)
+        healthy = await run_to_end(self.leases.healthy)
         held = self.leases.held()
         for run in list(self.led.values()):
             if run.state in sim_runs.LIVE and (not healthy or run.n not in held):
                 self.abandon(run, "its lease was lost")
-        for n in await to_thread.run_sync(self._unled):
+        for n in await run_to_end(self._unled):
             await self.lead_now(n)
 
     async def lead_now(self, n: int) -> SimRun | None:
@@ -105,15 +111,15 @@ class Leadership:
         async with self._taking:  # one take-over at a time: a run is never made twice
             if (held := self.led.get(run_id(n))) is not None:
                 return held
-            if not await to_thread.run_sync(self.leases.acquire, n):
+            if not await run_to_end(self.leases.acquire, n):
                 return None
             try:
-                taken = await to_thread.run_sync(self._take_over, n)
+                taken = await run_to_end(self._take_over, n)
             except BaseException:  # the database went, say: the next claim tries again
-                await to_thread.run_sync(self.leases.release, n)
+                await run_to_end(self.leases.release, n)
                 raise
             if taken is None:
-                await to_thread.run_sync(self.leases.release, n)
+                await run_to_end(self.leases.release, n)
                 return None
             self.led[taken.id] = taken
         log.info("%s now leads %s, from t=%.2f s", self.identity, taken.id, taken.sim.now)

@@ -53,6 +53,8 @@ log = logging.getLogger(__name__)
 
 STEP_CHUNK_S = 30.0
 """A manual step persists every this many simulated seconds: one transaction each."""
+ANSWER_GRACE_S = 10.0
+"""How long a process closing waits for the forwarded calls it is answering."""
 FORWARD_TRIES = 2
 """A forwarded call whose leader did not answer is sent again (same key) this many times in all."""
 
@@ -99,7 +101,11 @@ class Runs:
     async def aclose(self) -> None:
         for wants, listener in self._listeners():  # a process going answers nothing more
             self.hub.unlisten(wants, listener)
-        self.leadership.stop_claiming()
+        await self.leadership.stop_claiming()
+        # the calls in hand are answered (their writes hold connections of the database's,
+        # which its owner disposes of next); one that takes too long is given up
+        if self._answering:
+            await asyncio.wait(set(self._answering), timeout=ANSWER_GRACE_S)
         for task in list(self._answering):
             task.cancel()
         # a process shutting down hands its runs on: they stay live, the next leader resumes

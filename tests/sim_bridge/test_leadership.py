@@ -6,6 +6,8 @@ own on PostgreSQL), so they elect leaders as two processes would.
 
 from __future__ import annotations
 
+import asyncio
+import threading
 from collections.abc import AsyncIterator, Callable
 from typing import Any
 
@@ -192,3 +194,26 @@ async def test_a_running_run_taken_over_is_driven_by_its_new_leader(committed):
     paused = SimPublic.model_validate(await second.call(made.id, RunOp.pause))
     assert paused.ticks >= from_tick + 20
     assert (await committed().get(made.id)).ticks == paused.ticks  # its row, read elsewhere
+
+
+async def test_a_process_closing_waits_for_the_claim_under_way(committed):
+    """A claim runs on a worker thread, on a connection of the database's: a process that
+    closed without waiting for it would dispose of the database under it."""
+    runs = committed()
+    await runs.start()
+    entered, release = threading.Event(), threading.Event()
+    healthy = runs.leadership.leases.healthy
+
+    def slow_check() -> bool:
+        entered.set()
+        release.wait(10)
+        return healthy()
+
+    runs.leadership.leases.healthy = slow_check  # type: ignore[method-assign]
+    assert await to_thread.run_sync(entered.wait, 10)  # the next claim is under way
+    closing = asyncio.get_running_loop().create_task(runs.aclose())
+    await anyio.sleep(0.3)
+    assert not closing.done()
+    release.set()
+    with anyio.fail_after(10):
+        await closing
