@@ -135,16 +135,17 @@ class Driver:
                 return
             plan = self._plan(running, time.monotonic())
             self._idle.clear()
-            try:
-                frames = await to_thread.run_sync(self.frames, plan, period * MAX_SPEED_BUDGET)
-            except SimulationError as exc:  # a model could not go on: its run fails, not all
-                await self.fail(exc.run, str(exc))
-                continue
+            try:  # the frame is in progress until the runs it ended have said so
+                try:
+                    frames = await to_thread.run_sync(self.frames, plan, period * MAX_SPEED_BUDGET)
+                except SimulationError as exc:  # a model could not go on: it fails, not all
+                    await self.fail(exc.run, str(exc))
+                    continue
+                for run, frame in frames:
+                    if frame is None:
+                        await self.end(run)
             finally:
                 self._idle.set()
-            for run, frame in frames:
-                if frame is None:
-                    await self.end(run)
             next_at += period
             delay = next_at - time.monotonic()
             if delay < -BEHIND_S:
