@@ -15,6 +15,7 @@ from typing import Any
 import httpx
 import pytest
 from sqlalchemy import create_engine, text
+from sqlalchemy.pool import NullPool
 from websockets.sync.client import connect
 
 from storage.runtime.leases import LEASE_CLASS
@@ -31,6 +32,14 @@ WAIT_S = 30.0
 @pytest.fixture(scope="module")
 def postgres_url(tmp_path_factory) -> Iterator[str]:
     with seeded_database("postgresql", tmp_path_factory.mktemp("scale")) as url:
+        yield url
+
+
+@pytest.fixture
+def own_url(tmp_path) -> Iterator[str]:
+    """A database of the test's own: no server of the module's three leads its runs, nor
+    claims one whose leader died (they claim every second)."""
+    with seeded_database("postgresql", tmp_path) as url:
         yield url
 
 
@@ -244,8 +253,8 @@ def test_a_run_is_led_by_one_process_and_driven_through_any(three):
             stream.close()
 
 
-def test_killing_the_leader_moves_the_run_to_another_process(postgres_url):
-    engine = create_engine(postgres_url)
+def test_killing_the_leader_moves_the_run_to_another_process(own_url):
+    engine = create_engine(own_url)
 
     def samples() -> list[tuple[float, str]]:
         with engine.connect() as conn:
@@ -261,8 +270,8 @@ def test_killing_the_leader_moves_the_run_to_another_process(postgres_url):
 
     try:
         with (
-            serving(postgres_url) as leader,
-            serving(postgres_url, LOM_SIM_CLAIM_S="0.5") as heir,
+            serving(own_url) as leader,
+            serving(own_url, LOM_SIM_CLAIM_S="0.5") as heir,
             client(leader) as cl,
             client(heir) as ch,
         ):
@@ -296,11 +305,10 @@ def test_killing_the_leader_moves_the_run_to_another_process(postgres_url):
         engine.dispose()
 
 
-def test_a_call_to_a_run_whose_leader_died_is_answered_at_once(postgres_url):
-    """No process has claimed the run yet (claims every 30 s): the call takes it itself."""
-    engine = create_engine(postgres_url)
-
-    def leased(n: int) -> bool:
+def leased(url: str, n: int) -> bool:
+    """Whether some process holds the lease of run ``n`` over the database at ``url``."""
+    engine = create_engine(url, poolclass=NullPool)
+    try:
         with engine.connect() as conn:
             found = conn.execute(
                 # this schema's lease of run n only: pg_locks is the whole cluster's, and a
@@ -313,33 +321,35 @@ def test_a_call_to_a_run_whose_leader_died_is_answered_at_once(postgres_url):
                 {"n": n, "lease": LEASE_CLASS},
             )
             return bool(found.scalar_one())
-
-    try:
-        with (
-            serving(postgres_url) as leader,
-            serving(postgres_url, LOM_SIM_CLAIM_S="30") as heir,
-            client(leader) as cl,
-            client(heir) as ch,
-        ):
-            run = cl.post("/sims", json={"robot": "elma-2"}).json()["id"]
-            n = int(run.removeprefix("sim-"))
-            assert cl.post(f"/sims/{run}/start", json={"speed": 1}).status_code == 200
-            wait_for(lambda: ch.get(f"/sims/{run}").json()["sim_time_s"] > 1)
-            assert leased(n)  # the leader's lease, as the query below looks for it
-            kill(leader)
-            wait_for(lambda: not leased(n))  # the database has seen the leader go
-            paused = ch.post(f"/sims/{run}/pause")
-            assert paused.status_code == 200, paused.text
-            assert paused.json()["state"] == "paused"
-            assert ch.get(f"/sims/{run}").json()["state"] == "paused"
-            assert ch.delete(f"/sims/{run}").status_code == 204
     finally:
         engine.dispose()
 
 
-def test_uvicorn_workers_behind_one_port_drive_a_run_between_them(postgres_url):
+def test_a_call_to_a_run_whose_leader_died_is_answered_at_once(own_url):
+    """No process has claimed the run yet (claims every 30 s): the call takes it itself."""
+    with (
+        serving(own_url) as leader,
+        serving(own_url, LOM_SIM_CLAIM_S="30") as heir,
+        client(leader) as cl,
+        client(heir) as ch,
+    ):
+        run = cl.post("/sims", json={"robot": "elma-2"}).json()["id"]
+        n = int(run.removeprefix("sim-"))
+        assert cl.post(f"/sims/{run}/start", json={"speed": 1}).status_code == 200
+        wait_for(lambda: ch.get(f"/sims/{run}").json()["sim_time_s"] > 1)
+        assert leased(own_url, n)  # the leader's lease, as the query looks for it
+        kill(leader)
+        wait_for(lambda: not leased(own_url, n))  # the database has seen the leader go
+        paused = ch.post(f"/sims/{run}/pause")
+        assert paused.status_code == 200, paused.text
+        assert paused.json()["state"] == "paused"
+        assert ch.get(f"/sims/{run}").json()["state"] == "paused"
+        assert ch.delete(f"/sims/{run}").status_code == 204
+
+
+def test_uvicorn_workers_behind_one_port_drive_a_run_between_them(own_url):
     """Two workers share a socket, so each request lands on either: half are forwarded."""
-    with serving(postgres_url, workers=2) as both, client(both) as c:
+    with serving(own_url, workers=2) as both, client(both) as c:
         run = c.post("/sims", json={"robot": "elma-2"}).json()["id"]
         for _ in range(4):
             stepped = c.post(f"/sims/{run}/step", json={"ticks": 25})
@@ -378,15 +388,16 @@ def test_a_websocket_client_of_one_process_sees_writes_through_another_and_resum
 
 
 def test_a_step_sent_again_with_its_idempotency_key_runs_once_even_at_a_new_leader(
-    postgres_url,
+    own_url,
 ):
     with (
-        serving(postgres_url) as leader,
-        serving(postgres_url, LOM_SIM_CLAIM_S="30") as heir,
+        serving(own_url) as leader,
+        serving(own_url, LOM_SIM_CLAIM_S="30") as heir,
         client(leader) as cl,
         client(heir) as ch,
     ):
         run = cl.post("/sims", json={"robot": "elma-2"}).json()["id"]
+        n = int(run.removeprefix("sim-"))
         once = {"Idempotency-Key": "step-one"}
         first = ch.post(f"/sims/{run}/step", json={"ticks": 50}, headers=once)  # forwarded
         assert first.status_code == 200, first.text
@@ -400,6 +411,7 @@ def test_a_step_sent_again_with_its_idempotency_key_runs_once_even_at_a_new_lead
         stepped = ch.post(f"/sims/{run}/step", json={"ticks": 50}, headers=second)
         assert stepped.json()["sim_time_s"] == pytest.approx(1.0)  # another key: another step
         kill(leader)
+        wait_for(lambda: not leased(own_url, n))  # else the heir forwards to nobody, once
         # the heir takes the run from its last saved state, which the step saved with its answer
         repeat = ch.post(f"/sims/{run}/step", json={"ticks": 50}, headers=second)
         assert repeat.status_code == 200, repeat.text
