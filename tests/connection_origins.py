@@ -3,13 +3,14 @@
 psycopg warns when a connection it did not close is collected, and the
 suite turns that warning into an error.  The collection may come long after
 the leak, in an unrelated test, and the warning names only the object, so
-its origin would be lost.  Each connection here remembers the stack that
-opened it, and the warning carries that stack.  A stack costs a few tens of
+its origin would be lost.  Each connection here remembers the test and the
+stack that opened it, and the warning carries both.  A stack costs a few tens of
 microseconds, and the suite opens a few thousand connections.
 """
 
 from __future__ import annotations
 
+import os
 import traceback
 import warnings
 from typing import Any
@@ -30,7 +31,9 @@ def _remember(cls: Any) -> None:
 
     def remembering(self: Any, *args: Any, **kwargs: Any) -> None:
         opened(self, *args, **kwargs)
-        self.lom_opened_at = "".join(traceback.format_stack(limit=FRAMES)[:-1])
+        test = os.environ.get("PYTEST_CURRENT_TEST", "no test")  # pytest's: the test and phase
+        stack = "".join(traceback.format_stack(limit=FRAMES)[:-1])
+        self.lom_opened_at = f"during {test}, by\n{stack}"
 
     def reporting(self: Any) -> None:
         # psycopg's own test, with the origin added: a connection whose opening failed,
