@@ -8,7 +8,7 @@ import json
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
@@ -325,15 +325,22 @@ def leased(url: str, n: int) -> bool:
         engine.dispose()
 
 
-def test_a_call_to_a_run_whose_leader_died_is_answered_at_once(own_url):
-    """No process has claimed the run yet (claims every 30 s): the call takes it itself."""
+@contextmanager
+def leader_and_heir(url: str) -> Iterator[tuple[Served, httpx.Client, httpx.Client, str]]:
+    """A leader with a new run of elma-2, its client, and the client of an heir that claims
+    only every 30 s (a call to the run after the leader died makes it take the run)."""
     with (
-        serving(own_url) as leader,
-        serving(own_url, LOM_SIM_CLAIM_S="30") as heir,
+        serving(url) as leader,
+        serving(url, LOM_SIM_CLAIM_S="30") as heir,
         client(leader) as cl,
         client(heir) as ch,
     ):
-        run = cl.post("/sims", json={"robot": "elma-2"}).json()["id"]
+        yield leader, cl, ch, cl.post("/sims", json={"robot": "elma-2"}).json()["id"]
+
+
+def test_a_call_to_a_run_whose_leader_died_is_answered_at_once(own_url):
+    """No process has claimed the run yet (claims every 30 s): the call takes it itself."""
+    with leader_and_heir(own_url) as (leader, cl, ch, run):
         n = int(run.removeprefix("sim-"))
         assert cl.post(f"/sims/{run}/start", json={"speed": 1}).status_code == 200
         wait_for(lambda: ch.get(f"/sims/{run}").json()["sim_time_s"] > 1)
@@ -390,13 +397,7 @@ def test_a_websocket_client_of_one_process_sees_writes_through_another_and_resum
 def test_a_step_sent_again_with_its_idempotency_key_runs_once_even_at_a_new_leader(
     own_url,
 ):
-    with (
-        serving(own_url) as leader,
-        serving(own_url, LOM_SIM_CLAIM_S="30") as heir,
-        client(leader) as cl,
-        client(heir) as ch,
-    ):
-        run = cl.post("/sims", json={"robot": "elma-2"}).json()["id"]
+    with leader_and_heir(own_url) as (leader, cl, ch, run):
         n = int(run.removeprefix("sim-"))
         once = {"Idempotency-Key": "step-one"}
         first = ch.post(f"/sims/{run}/step", json={"ticks": 50}, headers=once)  # forwarded
