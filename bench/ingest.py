@@ -17,6 +17,12 @@ table keyed the same way, without a rowid), in transactions of one batch.
 Targets (issue 21): 50,000 values/s on PostgreSQL and 30,000 on SQLite, at
 least 0.3 of the floor, and a p99 from acceptance to readable under 100 ms.
 
+After the server, one writer in this process calls the storage service
+(storage.values.ingest) for ``--seconds``, a batch at a time, each in a
+transaction of its own: HTTP, JSON and the server's other work left out.
+Its figures move with the storage work alone, and vary less from run to
+run, so they are the ones to compare before and after a change to it.
+
     python bench/ingest.py [--nodes 2000] [--seconds 10] [--batch 500] [--clients 4]
                            [--messages 2000] [--backend both]
 """
@@ -112,6 +118,53 @@ def post_values(base: str, token: str, args: argparse.Namespace) -> dict[str, fl
         "p50_ms": 1000 * statistics.median(latencies) if latencies else float("nan"),
         "p99_ms": 1000 * latencies[int(0.99 * (len(latencies) - 1))] if latencies else float("nan"),
         "errors": float(errors[0]),
+    }
+
+
+def ingest_in_process(url: str, args: argparse.Namespace) -> dict[str, float]:
+    """One writer calling the storage service for ``--seconds``: values/s, and the time of
+    a batch's transaction, from its start to its commit."""
+    from lom.access import SYSTEM
+    from storage import values
+    from storage.config import Settings
+    from storage.db import Database
+
+    database = Database.open(Settings(database_url=url))
+    # months after the clients' values: none of theirs is written again
+    made = batches(args.nodes, args.batch, datetime(2026, 6, 1, tzinfo=UTC), 0)
+    took: list[float] = []
+    applied = 0
+    try:
+        deadline = time.monotonic() + args.seconds
+        began = time.perf_counter()
+        while time.monotonic() < deadline:
+            items = [
+                values.Value(i["node"], i["nv"], i["value"], datetime.fromisoformat(i["t"]))
+                for i in next(made)
+            ]
+            start = time.perf_counter()
+            with database.write() as session:
+                outcome = values.ingest(
+                    session,
+                    items,
+                    actor=SYSTEM,
+                    may_set=values.BOTH,
+                    source="rest",
+                    now=datetime.now(UTC),
+                    max_future=timedelta(seconds=60),
+                )
+            took.append(time.perf_counter() - start)
+            if outcome.refused:
+                raise SystemExit(f"values.ingest refused {outcome.refused[0]}")
+            applied += len(outcome.applied)
+        elapsed = time.perf_counter() - began
+    finally:
+        database.dispose()
+    took.sort()
+    return {
+        "values_per_s": applied / elapsed,
+        "p50_ms": 1000 * statistics.median(took),
+        "p99_ms": 1000 * took[int(0.99 * (len(took) - 1))],
     }
 
 
@@ -250,6 +303,8 @@ def main() -> None:
                 results[backend] = post_values(base, token, args)
                 if mqtt:
                     results[backend]["mqtt_values_per_s"] = mqtt_values(base, token, prefix, args)
+            alone = ingest_in_process(url, args)
+            results[backend] |= {f"alone_{name}": figure for name, figure in alone.items()}
         count = max(args.batch * 4, min(200_000, int(results[backend]["values_per_s"] * 3)))
         results[backend]["floor_per_s"] = (
             floor_sqlite(work, count, args.batch)
@@ -272,6 +327,11 @@ def main() -> None:
             print(f"    MQTT reports        {r['mqtt_values_per_s']:10,.0f} values/s")
         else:
             print("    MQTT reports        (no broker on 127.0.0.1:1883)")
+        print(
+            f"    values.ingest       {r['alone_values_per_s']:10,.0f} values/s   "
+            f"p50 {r['alone_p50_ms']:.1f} ms, p99 {r['alone_p99_ms']:.1f} ms "
+            "(one writer in process, a batch's transaction)"
+        )
         floor = "psycopg COPY" if backend == "postgresql" else "sqlite3 executemany"
         print(f"    floor ({floor:19}) {r['floor_per_s']:10,.0f} values/s")
         print(f"    ratio {ratio:.2f} of the floor")
