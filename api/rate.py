@@ -187,9 +187,11 @@ class SharedRate:
     async def _fetch(self, key: str, share: _Share) -> float:
         """Take the next share (and tell the debt) for ``key``; the bucket's level after."""
         debt, share.debt = share.debt, 0.0
+        # a cancelled caller goes only once its settlement has ended, which took the debt:
+        # only a failed settlement leaves it owed
         try:
             granted, level = await run_to_end(self._settle, key, self.chunk + debt)
-        except BaseException:
+        except Exception:
             share.debt += debt
             raise
         share.left += granted
