@@ -11,10 +11,12 @@ named, and run with rows its caller has already put in the driver's form
 A read of many keys takes them as one parameter, a JSON array the database
 unpacks (:func:`each`), not as an ``IN`` list expanded into a parameter per
 key for every call.  A :class:`Bulk` write on PostgreSQL takes its rows as
-one array a column (:func:`unnested`): one statement, one round trip and one
-plan, where running a statement a row costs the server a round of parse,
-bind and execute each.  SQLite runs in the process: its prepared statement
-over the rows is already the cheapest.
+one JSON document the server unpacks (:func:`unnested`): one statement, one
+round trip and one plan, where running a statement a row costs the server a
+round of parse, bind and execute each.  (An array a column cost as much
+again on the client: psycopg quotes each element of a text array with a
+regular expression, and inspects each element's type.)  SQLite runs in the
+process: its prepared statement over the rows is already the cheapest.
 """
 
 from __future__ import annotations
@@ -38,9 +40,10 @@ from sqlalchemy import (
     func,
     literal_column,
 )
+from sqlalchemy import column as column_
 from sqlalchemy import select as select_
 from sqlalchemy.dialects import sqlite
-from sqlalchemy.dialects.postgresql import ARRAY, JSONB, psycopg
+from sqlalchemy.dialects.postgresql import JSONB, psycopg
 from sqlalchemy.engine import Dialect
 from sqlalchemy.orm import Session
 from sqlalchemy.sql import ClauseElement
@@ -99,7 +102,7 @@ class Compiled:
 
 
 class Bulk(Compiled):
-    """A write of many rows: on PostgreSQL one statement over the rows as arrays
+    """A write of many rows: on PostgreSQL one statement over the rows as one parameter
     (``postgresql`` built over :func:`unnested` of ``names``), on SQLite one statement
     run for each row."""
 
@@ -114,26 +117,31 @@ class Bulk(Compiled):
         if connection.dialect.name != "postgresql":
             connection.exec_driver_sql(self.sql[connection.dialect.name], list(rows))
             return
-        columns = {name: [row[name] for row in rows] for name in self.names}
-        connection.exec_driver_sql(self.sql["postgresql"], columns)
+        names = self.names
+        carried = [{**{n: row[n] for n in names}, ORDINALITY: i} for i, row in enumerate(rows, 1)]
+        connection.exec_driver_sql(self.sql["postgresql"], {ROWS: orjson.dumps(carried).decode()})
 
 
 ORDINALITY = "ordinality"
 """The column of :func:`unnested` that numbers its rows from 1, in the order given."""
+ROWS = "rows"
+"""The parameter of :func:`unnested`: the rows, one JSON array of objects."""
 
 
 def unnested(columns: Mapping[str, Column[Any]]) -> TableValuedAlias:
-    """PostgreSQL: rows passed as one array parameter a column, named as the keys of
-    ``columns`` and typed as their columns, as ``r`` (numbered in :data:`ORDINALITY`).
-    A JSON column's array holds its text (:func:`json_param`): read it through
-    :func:`typed`."""
+    """PostgreSQL: rows passed as one parameter (:data:`ROWS`), a JSON array of objects
+    keyed as ``columns`` and typed as their columns, as ``r`` (numbered in
+    :data:`ORDINALITY`).  A JSON column's value is its text (:func:`json_param`): read it
+    through :func:`typed`."""
 
     def carried(column: Column[Any]) -> TypeEngine[Any]:
         return Text() if isinstance(column.type, JSON) else column.type
 
-    arrays = [cast(bindparam(name), ARRAY(carried(c))) for name, c in columns.items()]
-    rows = func.unnest(*arrays).table_valued(*columns, with_ordinality=ORDINALITY)
-    return rows.render_derived(name="r")
+    rows = func.json_to_recordset(cast(bindparam(ROWS), JSON)).table_valued(
+        *(column_(name, carried(c)) for name, c in columns.items()),
+        column_(ORDINALITY, BigInteger()),
+    )
+    return rows.render_derived(name="r", with_types=True)
 
 
 def typed(rows: TableValuedAlias, name: str, column: Column[Any]) -> ColumnElement[Any]:
