@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from alembic import command
 from alembic.config import Config
-from sqlalchemy import Column, Engine, MetaData, String, Table, inspect, select
+from sqlalchemy import Column, Connection, Engine, MetaData, String, Table, inspect, select
 from sqlalchemy.orm import Session
 
 from storage import partitions
@@ -42,12 +43,52 @@ def comparing(dialect: str) -> Callable[[Any, str | None, str, bool, Any], bool]
     return include
 
 
+@contextmanager
+def migrating(engine: Engine) -> Iterator[Connection]:
+    """A connection of ``engine`` in the transaction that migrations run in.
+
+    On SQLite the foreign keys are not enforced meanwhile, and checked before the
+    commit instead.  A migration that alters a table there copies it and drops the
+    original (Alembic's batch mode), and with the keys enforced, dropping ``nodes``
+    deleted every row that references a node: edges, variables, files and the rest
+    (0013's upgrade did, on every database that held nodes).  Migrations that would
+    leave a key broken fail, and leave the database as it was.
+    """
+    with engine.connect() as connection:
+        sqlite = connection.dialect.name == "sqlite"
+        driver = connection.connection.driver_connection if sqlite else None
+        if driver is not None:  # outside any transaction: SQLite ignores the pragma in one
+            driver.execute("PRAGMA foreign_keys=OFF")
+        try:
+            with connection.begin():
+                yield connection
+                if driver is not None:
+                    broken = connection.exec_driver_sql("PRAGMA foreign_key_check").all()
+                    if broken:
+                        raise RuntimeError(
+                            f"{len(broken)} foreign keys would be broken after migrating, "
+                            f"as (table, row, referred table, key): {broken[:5]}; "
+                            "nothing was changed"
+                        )
+        finally:
+            if driver is not None:  # the pool hands the connection on: as it was made
+                driver.execute("PRAGMA foreign_keys=ON")
+
+
 def upgrade(engine: Engine, revision: str = "head") -> None:
     """Migrate ``engine``'s database to ``revision`` (the newest by default)."""
     config = alembic_config()
-    with engine.begin() as connection:
+    with migrating(engine) as connection:
         config.attributes["connection"] = connection
         command.upgrade(config, revision)
+
+
+def downgrade(engine: Engine, revision: str) -> None:
+    """Take ``engine``'s database back to ``revision``, keeping what that schema holds."""
+    config = alembic_config()
+    with migrating(engine) as connection:
+        config.attributes["connection"] = connection
+        command.downgrade(config, revision)
 
 
 def applied(session: Session) -> str | None:

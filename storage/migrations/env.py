@@ -7,7 +7,7 @@ from sqlalchemy import Connection
 
 from storage.config import Settings
 from storage.db import make_engine
-from storage.migrate import comparing
+from storage.migrate import comparing, migrating
 from storage.orm import Base
 
 config = context.config
@@ -33,7 +33,7 @@ def run_migrations_online() -> None:
         return
     url = config.get_main_option("sqlalchemy.url")
     engine = make_engine(Settings(database_url=url))
-    with engine.connect() as conn:
+    with migrating(engine) as conn:  # alembic's own command line: the same safeguards
         _run(conn)
     engine.dispose()
 

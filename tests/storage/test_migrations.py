@@ -1,12 +1,17 @@
-"""The migrations build exactly the schema the ORM models declare, and go down again."""
+"""The migrations build exactly the schema the ORM models declare, and go down again,
+keeping what each schema holds."""
 
-from alembic import command
+import itertools
+
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
-from sqlalchemy import inspect
+from alembic.script import ScriptDirectory
+from sqlalchemy import Engine, func, inspect, select
 
 from storage import orm
-from storage.migrate import alembic_config, comparing, upgrade
+from storage.migrate import alembic_config, comparing, downgrade, upgrade
+
+SCRIPT = ScriptDirectory.from_config(alembic_config())
 
 
 def test_migrated_schema_matches_the_models(engine):
@@ -24,10 +29,7 @@ def test_every_migration_goes_down_and_up_again(tmp_path):
 
     engine = make_engine(Settings(database_url=f"sqlite:///{tmp_path / 'm.db'}"))
     upgrade(engine)
-    config = alembic_config()
-    with engine.begin() as connection:
-        config.attributes["connection"] = connection
-        command.downgrade(config, "base")
+    downgrade(engine, "base")
     assert inspect(engine).get_table_names() == ["alembic_version"]
     upgrade(engine)
     assert "uploads" in inspect(engine).get_table_names()
@@ -58,10 +60,7 @@ def test_unlimited_writers_keep_writing_the_registry_after_0010(tmp_path):
     with engine.connect() as connection:
         scopes = dict(connection.execute(select(tokens.c.id, tokens.c.scopes)).all())
     assert scopes == {"a" * 12: ["registry", "write"], "b" * 12: ["write"], "c" * 12: ["read"]}
-    config = alembic_config()
-    with engine.begin() as connection:
-        config.attributes["connection"] = connection
-        command.downgrade(config, "0009")
+    downgrade(engine, "0009")
     with engine.connect() as connection:
         assert connection.execute(
             select(tokens.c.scopes).where(tokens.c.id == "a" * 12)
@@ -70,7 +69,6 @@ def test_unlimited_writers_keep_writing_the_registry_after_0010(tmp_path):
 
 
 def test_the_applied_revision_read_in_a_session_is_alembics_own(tmp_path):
-    from alembic.script import ScriptDirectory
     from sqlalchemy.orm import Session
 
     from storage.config import Settings
@@ -78,14 +76,11 @@ def test_the_applied_revision_read_in_a_session_is_alembics_own(tmp_path):
     from storage.migrate import applied, current
 
     engine = make_engine(Settings(database_url=f"sqlite:///{tmp_path / 'm.db'}"))
-    config = alembic_config()
-    head = ScriptDirectory.from_config(config).get_current_head()
+    head = SCRIPT.get_current_head()
     upgrade(engine)
     with Session(engine) as session:
         assert applied(session) == current(engine) == head
-    with engine.begin() as connection:
-        config.attributes["connection"] = connection
-        command.downgrade(config, "-1")
+    downgrade(engine, "-1")
     with Session(engine) as session:
         assert applied(session) == current(engine) != head
 
@@ -117,10 +112,7 @@ def test_0012_takes_the_api_prefix_out_of_the_stored_mesh_uris(tmp_path):
     documents, localisations, templates = stored()
     leg = documents["elma-leg-l1"]
     assert b'"uri":"nodes/elma-leg-l1/files/2"' in leg
-    config = alembic_config()
-    with engine.begin() as connection:
-        config.attributes["connection"] = connection
-        command.downgrade(config, "0011")
+    downgrade(engine, "0011")
     old_documents, old_localisations, _ = stored()
     assert b'"uri":"/api/v1/nodes/elma-leg-l1/files/2"' in old_documents["elma-leg-l1"]
     assert old_documents["elma-leg-l1"].replace(b"/api/v1/nodes/", b"nodes/") == leg
@@ -128,3 +120,86 @@ def test_0012_takes_the_api_prefix_out_of_the_stored_mesh_uris(tmp_path):
     upgrade(engine)
     assert stored() == (documents, localisations, templates)
     engine.dispose()
+
+
+def test_a_database_keeps_every_row_down_through_each_migration_and_up_again(backend, tmp_path):
+    """SQLite alters a table by copying it and dropping the original: with the foreign keys
+    enforced, that drop deleted every row referring to the table (0013's upgrade emptied
+    the edges, variables and files of every database that held nodes)."""
+    from sim_bridge.seed import seed
+    from storage.config import Settings
+    from storage.db import Database, make_engine
+    from storage.files.blobs import DatabaseBlobs
+    from tests.conftest import fresh_database_url
+
+    with fresh_database_url(backend, tmp_path) as url:
+        engine = make_engine(Settings(database_url=url))
+        try:
+            with Database(engine).write() as session:
+                seed(session, DatabaseBlobs(64 * 1024))
+            walk_down_and_up(engine)
+        finally:
+            engine.dispose()
+
+
+def walk_down_and_up(engine: Engine) -> None:
+    """Take ``engine``'s database down one migration at a time to the first and up again,
+    checking at each step that every table still there holds as many rows as before."""
+    steps = list(itertools.pairwise(s.revision for s in SCRIPT.walk_revisions()))  # newest first
+    seen = {steps[0][0]: table_rows(engine)}
+    assert seen[steps[0][0]]["edges"] > 0
+    assert seen[steps[0][0]]["network_variables"] > 0
+    for above, below in steps:
+        downgrade(engine, below)
+        seen[below] = table_rows(engine)
+        assert kept(seen[above], seen[below]), f"rows lost going down to {below}"
+    last = seen[steps[-1][1]]
+    for above, _ in reversed(steps):
+        upgrade(engine, above)
+        now = table_rows(engine)
+        assert kept(last, now), f"rows lost going up to {above}"
+        assert set(now) == set(seen[above])
+        last = now
+
+
+def table_rows(engine: Engine) -> dict[str, int]:
+    """The rows of each table of the ORM's that the database holds now."""
+    present = set(inspect(engine).get_table_names())
+    with engine.connect() as connection:
+        return {
+            table.name: connection.scalar(select(func.count()).select_from(table)) or 0
+            for table in orm.Base.metadata.sorted_tables
+            if table.name in present
+        }
+
+
+def kept(before: dict[str, int], after: dict[str, int]) -> bool:
+    """Whether every table of ``before`` that is still there holds as many rows."""
+    return all(after[table] == n for table, n in before.items() if table in after)
+
+
+def test_migrations_that_would_leave_a_key_broken_change_nothing(tmp_path):
+    """The keys SQLite does not enforce while migrations run are checked before the commit."""
+    import sqlite3
+
+    import pytest
+
+    from storage.config import Settings
+    from storage.db import make_engine
+    from storage.migrate import current
+
+    path = tmp_path / "m.db"
+    engine = make_engine(Settings(database_url=f"sqlite:///{path}"))
+    try:
+        upgrade(engine, "0012")
+        with sqlite3.connect(path) as other:  # keys not enforced: an edge from no node
+            other.execute(
+                "INSERT INTO edges (src_pk, position, dst_id, difficulty, kind, step_free,"
+                " direction) VALUES (999, 0, 'nowhere', 1.0, 'corridor', 1, 'both')"
+            )
+        with pytest.raises(RuntimeError, match="2 foreign keys would be broken"):
+            upgrade(engine)
+        assert current(engine) == "0012"
+        assert "series" not in inspect(engine).get_table_names()
+    finally:
+        engine.dispose()
