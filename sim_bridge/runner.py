@@ -46,7 +46,7 @@ from storage import events, orm, pose_log, sim_runs
 from storage.config import Settings
 from storage.db import Database
 from storage.events import Entry
-from storage.runtime.hub import Hub
+from storage.runtime.hub import Hub, Subscription
 from storage.types import utcnow
 
 log = logging.getLogger(__name__)
@@ -56,6 +56,8 @@ STEP_CHUNK_S = 30.0
 ANSWER_GRACE_S = 10.0
 """How long a process closing waits for the forwarded calls it is answering."""
 FORWARD_TRIES = 2
+LEADER_CHECK_S = 1.0
+"""How often a forwarded call not yet answered looks whether its run changed hands."""
 """A forwarded call whose leader did not answer is sent again (same key) this many times in all."""
 
 _ANSWER: contextvars.ContextVar[Answer | None] = contextvars.ContextVar("lom_answer", default=None)
@@ -352,10 +354,7 @@ class Runs:
             if stored is not None:
                 entry = Entry(0, REPLY + key, "reply", stored, utcnow())
             else:
-                await to_thread.run_sync(
-                    self._emit, CONTROL + run_id, op, {"args": args, "reply": key}
-                )
-                entry = await subscription.get(self.settings.sim_forward_timeout_s)
+                entry = await self._sent_until_answered(subscription, run_id, op, args, key, leader)
         except TimeoutError:
             raise _NoAnswer(
                 f"no process answered for {run_id} within "
@@ -370,6 +369,32 @@ class Runs:
         if "error" in entry.data:
             raise rebuilt(entry.data["error"])
         return entry.data.get("ok")
+
+    async def _sent_until_answered(
+        self,
+        subscription: Subscription,
+        run_id: str,
+        op: RunOp,
+        args: dict[str, Any],
+        key: str,
+        leader: str | None,
+    ) -> Entry | None:
+        """Send the call and wait for its reply, up to ``sim_forward_timeout_s``; sent again
+        each time the run's row names another leader meanwhile (a process taking the run
+        over does not see a call that came before it led the run)."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.settings.sim_forward_timeout_s
+        while True:
+            await to_thread.run_sync(self._emit, CONTROL + run_id, op, {"args": args, "reply": key})
+            sent_to = leader
+            while sent_to == leader:
+                left = deadline - loop.time()
+                if left <= 0:
+                    raise TimeoutError
+                try:
+                    return await subscription.get(min(left, LEADER_CHECK_S))
+                except TimeoutError:
+                    leader = (await to_thread.run_sync(self._row, run_id)).leader
 
     def _wants_control(self, entry: Entry) -> bool:
         return (

@@ -217,3 +217,23 @@ async def test_a_process_closing_waits_for_the_claim_under_way(committed):
     release.set()
     with anyio.fail_after(10):
         await closing
+
+
+async def test_a_call_forwarded_while_the_run_changes_hands_reaches_the_new_leader(committed):
+    """The heir holds the lease but does not lead the run yet when the call is sent, so it
+    does not take the call; once the row names it, the call is sent to it again."""
+    first, caller, heir = committed(), committed(), committed()
+    made = await first.create(SimCreate(controller="afsm", seed=1))
+    await first.call(made.id, RunOp.step, {"ticks": 10})
+    await first.aclose()  # the leader goes: its run stays live
+    n = run_number(made.id)
+    assert await to_thread.run_sync(heir.leadership.leases.acquire, n)  # taking it over
+    heir.listen()
+    calling = asyncio.get_running_loop().create_task(caller.call(made.id, RunOp.pause))
+    await anyio.sleep(0.3)  # sent to a leader that is gone, and to no one else
+    assert not calling.done()
+    assert await heir.leadership.lead_now(n) is not None
+    with anyio.fail_after(10):  # well within the forward timeout
+        paused = SimPublic.model_validate(await calling)
+    assert paused.state == "paused"
+    assert paused.ticks == 10
