@@ -56,9 +56,9 @@ STEP_CHUNK_S = 30.0
 ANSWER_GRACE_S = 10.0
 """How long a process closing waits for the forwarded calls it is answering."""
 FORWARD_TRIES = 2
+"""A forwarded call whose leader did not answer is sent again (same key) this many times in all."""
 LEADER_CHECK_S = 1.0
 """How often a forwarded call not yet answered looks whether its run changed hands."""
-"""A forwarded call whose leader did not answer is sent again (same key) this many times in all."""
 
 _ANSWER: contextvars.ContextVar[Answer | None] = contextvars.ContextVar("lom_answer", default=None)
 """The keyed call in hand: the op's state save writes its reply in the same transaction."""
