@@ -1,9 +1,11 @@
 """The mixed load of bench/load.py, for locust: each user as fast as it can, no think time.
 
-Weights: LOM reads 50, slice reads (with a window's acknowledgement every 16) 20, routes
-10, merge patches with If-Match on a small hot set of nodes 10 (a 412 is the race lost,
-as intended), a running simulation's state 5.  A 429 (a token over its rate) is intended
-too.  Both are recorded under their own names, so the report keeps them apart from errors.
+Weights: LOM reads 50, value batches (``BENCH_BATCH`` rooms' temperatures reported in
+one ``POST /values``, a fifth of the mix) 24, slice reads (with a window's
+acknowledgement every 16) 20, routes 10, merge patches with If-Match on a small hot set
+of nodes 10 (a 412 is the race lost, as intended), a running simulation's state 5.  A 429
+(a token over its rate) is intended too.  Both are recorded under their own names, so the
+report keeps them apart from errors.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ import itertools
 import json
 import os
 import random
+from collections.abc import Callable
+from typing import Any
 
 from locust import FastHttpUser, constant, task
 
@@ -21,9 +25,15 @@ HOT = int(os.environ.get("BENCH_HOT", "32"))
 RUN = os.environ.get("BENCH_RUN", "")
 FILE = os.environ.get("BENCH_FILE", "")  # /api/v1/nodes/{id}/files/{index}
 READS_ONLY = os.environ.get("BENCH_READS_ONLY") == "1"
+BATCH = int(os.environ.get("BENCH_BATCH", "50"))
 WINDOW = 16
 INTENDED = {412, 429}
 _users = itertools.count()
+
+
+def _all_applied(answer: Any) -> str | None:
+    refused = answer.json()["refused"]
+    return f"items refused: {refused[:1]}" if refused else None
 
 
 def node(i: int) -> str:
@@ -46,8 +56,10 @@ class Mixed(FastHttpUser):
         path: str,
         name: str,
         headers: dict[str, str] | None = None,
+        check: Callable[[Any], str | None] | None = None,
         **kwargs: object,
     ) -> object:
+        """``check``: what is wrong with a success's answer, if anything (a failure then)."""
         headers = {**self.auth, **(headers or {})}
         with self.client.request(
             method, path, name=name, catch_response=True, headers=headers, **kwargs
@@ -57,11 +69,28 @@ class Mixed(FastHttpUser):
                 r.success()
             elif r.status_code >= 400 or r.status_code == 0:
                 r.failure(f"{r.status_code}: {(r.text or '')[:200]}")
+            elif check is not None and (wrong := check(r)) is not None:
+                r.failure(wrong)
             return r
 
     @task(50)
     def lom(self) -> None:
         self._call("GET", f"/api/v1/nodes/{node(self.rng.randrange(NODES))}/lom", "GET lom")
+
+    @task(24)
+    def values(self) -> None:
+        if READS_ONLY:
+            return self.lom()
+        batch = [
+            {
+                "node": node(self.rng.randrange(NODES)),
+                "nv": "nvoTemp",
+                "value": round(self.rng.uniform(18, 24), 2),
+            }
+            for _ in range(BATCH)
+        ]
+        self._call("POST", "/api/v1/values", "POST values", json=batch, check=_all_applied)
+        return None
 
     @task(20)
     def slices(self) -> None:

@@ -24,7 +24,10 @@ Its figures move with the storage work alone, and vary less from run to
 run, so they are the ones to compare before and after a change to it.
 
     python bench/ingest.py [--nodes 2000] [--seconds 10] [--batch 500] [--clients 4]
-                           [--messages 2000] [--backend both]
+                           [--messages 2000] [--backend both] [--no-mqtt]
+
+``--no-mqtt`` serves without the bridge (and sends no MQTT): its client
+shares the worker's CPU, so POST /values alone is measured that way.
 """
 
 from __future__ import annotations
@@ -285,11 +288,16 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=4)
     parser.add_argument("--messages", type=int, default=2000)
     parser.add_argument("--backend", choices=["sqlite", "postgresql", "both"], default="both")
+    parser.add_argument(
+        "--no-mqtt",
+        action="store_true",
+        help="serve without the MQTT bridge, which shares the worker's CPU with POST /values",
+    )
     args = smoke.parse(parser, nodes=50, seconds=1, batch=50, clients=1, messages=20)
     backends = ["sqlite", "postgresql"] if args.backend == "both" else [args.backend]
     OUT.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(dir=OUT))
-    mqtt = broker_answers()
+    mqtt = not args.no_mqtt and broker_answers()
     results: dict[str, dict[str, float]] = {}
     for backend in backends:
         prefix = f"lom-bench-{secrets.token_hex(3)}"
@@ -325,6 +333,8 @@ def main() -> None:
         )
         if "mqtt_values_per_s" in r:
             print(f"    MQTT reports        {r['mqtt_values_per_s']:10,.0f} values/s")
+        elif args.no_mqtt:
+            print("    MQTT reports        (the bridge was off: --no-mqtt)")
         else:
             print("    MQTT reports        (no broker on 127.0.0.1:1883)")
         print(

@@ -3,12 +3,14 @@
 The site is the ELMA demo plus a synthetic building of ``--nodes`` nodes
 (bench/_site.py); a simulation of ELMA runs in real time throughout,
 writing its poses and values.  Locust (bench/_locustfile.py) drives
-``--users`` users with no think time: LOM reads, slice reads with window
-acknowledgements, routes, merge patches with If-Match on a hot set of
-nodes, and the run's state; each user holds one of eight write tokens, and
-the per-token rate limit is on (``--rate`` a second per token).  A 412 (a
-race lost) and a 429 (a token over its rate) are intended; anything else
-at or above 400 is an error, and the target is none.  The server's own
+``--users`` users with no think time: LOM reads, value batches (a fifth of
+the requests, ``--batch`` rooms' temperatures reported in each ``POST
+/values``), slice reads with window acknowledgements, routes, merge patches
+with If-Match on a hot set of nodes, and the run's state; each user holds
+one of eight write tokens, and the per-token rate limit is on (``--rate`` a
+second per token).  A 412 (a race lost) and a 429 (a token over its rate)
+are intended; anything else at or above 400 is an error, and the target is
+none.  The server's own
 count of frames lost (the target is none) and merged is read from
 ``GET /api/v1/health`` at the end.
 
@@ -16,7 +18,12 @@ Peer, measured in the same run with the same locust: bare Starlette serving
 the LOM bytes from memory (bench/_bare.py) under LOM reads only, the most
 this load tool can drive on this machine.
 
-    python bench/load.py [--nodes 10000] [--seconds 60] [--users 32] [--backend both]
+Targets (issue 21): the ratio to the peer at least 0.4 on SQLite and 0.3 on
+PostgreSQL, LOM reads' p99 under 50 ms, no error but 412 and 429, and the
+simulation at 0.95 of real time or better with no frame lost.
+
+    python bench/load.py [--nodes 10000] [--seconds 60] [--users 32] [--batch 50]
+                         [--backend both]
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -131,8 +139,9 @@ def loaded(
             run = api.post("/sims", json={"robot": "elma"})
             run.raise_for_status()
             run_id = run.json()["id"]
-            api.post(f"/sims/{run_id}/start", json={"speed": 1}).raise_for_status()
             api.get("/routes", params={"from": node_id(0), "to": node_id(1)})  # load the graph
+            api.post(f"/sims/{run_id}/start", json={"speed": 1}).raise_for_status()
+            began = time.monotonic(), api.get(f"/sims/{run_id}").json()["sim_time_s"]
             rows = locust(
                 base,
                 {
@@ -141,12 +150,14 @@ def loaded(
                     "BENCH_HOT": str(HOT),
                     "BENCH_RUN": run_id,
                     "BENCH_FILE": f"/api/v1{path}",
+                    "BENCH_BATCH": str(args.batch),
                 },
                 args.users,
                 args.seconds,
                 work,
             )
             state = api.get(f"/sims/{run_id}").json()
+            wall_s = time.monotonic() - began[0]
             api.post(f"/sims/{run_id}/stop")
             health = api.get("/health").json()
     finally:
@@ -154,6 +165,7 @@ def loaded(
         proc.wait(timeout=30)
     return rows, {
         "sim_time_s": state["sim_time_s"],
+        "real_time": (state["sim_time_s"] - began[1]) / wall_s,
         "state": state["state"],
         "losses": health.get("losses", {}),
     }
@@ -170,6 +182,14 @@ def peer(args: argparse.Namespace, work: Path) -> list[dict[str, str]]:
     finally:
         proc.terminate()
         proc.wait(timeout=30)
+
+
+RATIO_TARGET = {"sqlite": 0.4, "postgresql": 0.3}
+READ_P99_MS = 50
+
+
+def met(ok: bool) -> str:
+    return " [ok]" if ok else " [MISS]"
 
 
 def total(rows: list[dict[str, str]]) -> dict[str, str]:
@@ -201,6 +221,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=int, default=60)
     parser.add_argument("--users", type=int, default=32)
     parser.add_argument("--rate", type=int, default=500, help="LOM_RATE_PER_S for each token")
+    parser.add_argument("--batch", type=int, default=50, help="values in each POST /values")
     parser.add_argument("--backend", choices=["sqlite", "postgresql", "both"], default="both")
     args = smoke.parse(parser, nodes=300, seconds=3, users=4)
     backends = ["sqlite", "postgresql"] if args.backend == "both" else [args.backend]
@@ -218,10 +239,21 @@ def main() -> None:
                 f"lom server on {backend} (the run reached t = {sim['sim_time_s']:.1f} s)", rows
             )
             errors += failed
-            print(f"    ratio to the peer: {rate / peer_rate:.2f}")
+            reads = next(r for r in rows if r["Name"] == "GET lom")
             losses = sim["losses"]
             print(
-                f"    frames lost: {losses.get('frames_lost')}, "
+                f"    ratio to the peer: {rate / peer_rate:.2f}"
+                f"{met(rate / peer_rate >= RATIO_TARGET[backend])} "
+                f"(target >= {RATIO_TARGET[backend]})"
+            )
+            print(
+                f"    LOM reads p99: {float(reads['99%']):.0f} ms"
+                f"{met(float(reads['99%']) < READ_P99_MS)} (target < {READ_P99_MS} ms)"
+            )
+            kept = sim["real_time"]
+            print(
+                f"    simulation: {kept:.2f} of real time{met(kept >= 0.95)}"
+                f"; frames lost: {losses.get('frames_lost')}{met(losses.get('frames_lost') == 0)}, "
                 f"merged: {losses.get('frames_merged')}, "
                 f"samples thinned: {losses.get('samples_thinned')}"
             )

@@ -1,7 +1,7 @@
 """Nothing lost under load: bench/load.py's mixed load, shortened, through a real server.
 
-The load (LOM reads, slice reads with acknowledgements, routes, If-Match
-patches on a hot set of nodes, a running simulation) is bench/load.py's own,
+The load (LOM reads, value batches, slice reads with acknowledgements, routes,
+If-Match patches on a hot set of nodes, a running simulation) is bench/load.py's own,
 with its locust users; only the site and the time are smaller.
 """
 
@@ -37,12 +37,13 @@ USERS = 12
 def test_the_mixed_load_gets_no_503_and_loses_no_frame(backend, tmp_path):
     with fresh_database_url(backend, tmp_path) as url:
         prepared(url, NODES)
-        args = argparse.Namespace(nodes=NODES, seconds=SECONDS, users=USERS, rate=500)
+        args = argparse.Namespace(nodes=NODES, seconds=SECONDS, users=USERS, rate=500, batch=20)
         rows, end = load.loaded(url, args, tmp_path)
     total = load.total(rows)
     by_name = {r["Name"]: r for r in rows}
     assert int(total["Request Count"]) > 100, "the load did not run"
     assert int(by_name["PATCH If-Match"]["Request Count"]) > 0
+    assert int(by_name["POST values"]["Request Count"]) > 0  # each applied whole, or a failure
     assert int(total["Failure Count"]) == 0, rows  # a 503 (or any unintended error) fails
     assert end["losses"]["frames_lost"] == 0
     assert end["sim_time_s"] > 0
