@@ -56,11 +56,10 @@ class Settings(BaseSettings):
             ge=0,
             le=3600,
             description="SQLite: how often a server copies the write-ahead log into the "
-            "database in the background, so that no commit waits for it (0, the default "
-            "until it has run under the whole suite: SQLite does it itself, within the "
-            "commit that fills 1,000 pages)",
+            "database in the background, so that no commit waits for it (0: SQLite does it "
+            "itself, within the commit that fills 1,000 pages)",
         ),
-    ] = 0.0
+    ] = 1.0
     db_pool_size: Annotated[int, Field(ge=1)] = 10
     db_read_pool_size: Annotated[
         int,
