@@ -108,9 +108,9 @@ def site_file(n: int, seed: int = 7) -> Path:
 def imported_rows(
     node: Any, pk: int, now: Any
 ) -> tuple[dict[str, Any], dict[str, Any], list[dict[str, Any]]]:
-    """A validated ``NodeCreate``'s node row, history row and edge rows, as ``lom import``
-    writes them (:func:`storage.bundle.created_rows`), for benches that fill a database faster
-    than the import would."""
+    """A validated ``NodeCreate``'s node columns (``rows.insert_nodes`` writes them), history
+    row and edge rows, as ``lom import`` writes them (:func:`storage.bundle.created_rows`),
+    for benches that fill a database faster than the import would."""
     from storage.bundle import created_rows
     from storage.nodes import rows
 

@@ -89,7 +89,7 @@ def write_grid(database_url: str, side: int) -> None:
                 node_rows.append(node_row)
                 history.append(entry)
                 edges += node_edges
-            rows.insert_rows(s, orm.Node, node_rows)
+            rows.insert_nodes(s, node_rows)
             rows.insert_rows(s, orm.HistoryEntry, history)
             rows.insert_rows(s, orm.Edge, edges)
             adjacency.bump(s, adjacency.WHOLE_GRAPH)

@@ -404,7 +404,7 @@ class _Stream:
                 created=True,
             )
             sightings += rows.sighting_rows(node.id, node.lom.dynamic_features.tags, self.now)
-        rows.insert_rows(self.session, orm.Node, node_rows)
+        rows.insert_nodes(self.session, node_rows)
         for table in rows.CHILD_ORDER:
             rows.insert_rows(self.session, table, written[table])
         rows.insert_rows(self.session, orm.HistoryEntry, history)
@@ -472,9 +472,10 @@ class _Stream:
 
 
 def created_rows(node: NodeCreate, pk: int, now: datetime) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The node row and the first history row an import writes for a new ``node`` under
-    ``pk``: its revision and times as the bundle gives them, else 1 and ``now``.  (Its child
-    rows are :data:`storage.nodes.rows.CHILD_MODELS`'.)"""
+    """The node's columns (:func:`storage.nodes.rows.insert_nodes` writes them) and the first
+    history row an import writes for a new ``node`` under ``pk``: its revision and times as
+    the bundle gives them, else 1 and ``now``.  (Its child rows are
+    :data:`storage.nodes.rows.CHILD_MODELS`'.)"""
     public = NodePublic.model_construct(
         **{k: getattr(node, k) for k in type(node).model_fields if k not in SERVER_FIELDS},
         revision=node.revision or 1,
@@ -512,16 +513,22 @@ def _update_nodes(
     neuron id changes), so the order of the updates cannot make a clash that
     the end state does not have.
     """
-    table = rows.table_of(orm.Node)
+    table, versions = rows.table_of(orm.Node), rows.table_of(orm.NodeVersion)
     for chunk in rows.chunks(new_neuron_ids):
         session.execute(update(table).where(table.c.pk.in_(chunk)).values(neuron_id=None))
-    columns = [name for name in updates[0] if name != "b_pk"]
+    columns = [name for name in updates[0] if name != "b_pk" and name not in rows.VERSION_COLUMNS]
     statement = (
         update(table)
         .where(table.c.pk == bindparam("b_pk"))
         .values({name: bindparam(name) for name in columns})
     )
     session.execute(statement, updates)
+    moved = (
+        update(versions)
+        .where(versions.c.node_pk == bindparam("b_pk"))
+        .values({name: bindparam(name) for name in rows.VERSION_COLUMNS})
+    )
+    session.execute(moved, updates)
 
 
 MAX_ISSUES = 100

@@ -7,8 +7,10 @@ the control model, localisation) are JSON columns.  ``Node.document`` caches
 the node's rendered JSON: a model edit writes it in the same transaction as
 the rows it is rendered from, so reads cost one probe.  Values leave it
 behind (``rendered_revision``): a read lays the variables' current rows over
-it until it is rendered again (storage.nodes.current).  Every value is kept,
-by series and time, in ``series_points``.
+it until it is rendered again (storage.nodes.current).  A node's revision
+lives apart from its wide row, in ``node_versions``: values move it many times
+a second, and each move then rewrites a few bytes, not the node's document.
+Every value is kept, by series and time, in ``series_points``.
 """
 
 from __future__ import annotations
@@ -88,17 +90,14 @@ class Node(Base):
     localisation: Mapped[dict[str, Any]]
     # false: out of service, so routes and agents go around it
     in_service: Mapped[bool] = mapped_column(server_default=true())
-    revision: Mapped[int]
-    """The document's version: moves with every model edit and every ingest of values (an
-    ETag is this and ``created_at``); only model edits enter the history."""
-    rendered_revision: Mapped[int]
-    """The revision ``document`` was rendered at.  An ingest of values (storage.values)
-    updates the variables' rows and moves ``revision`` alone; a read of a document behind
-    lays the current values over it, and a refresh renders it again."""
     created_at: Mapped[datetime]
-    updated_at: Mapped[datetime]
     document: Mapped[bytes]
+    """The node's JSON as it reads at ``version.rendered_revision``."""
     lom_offset: Mapped[int]
+
+    version: Mapped[NodeVersion] = relationship(
+        cascade="all, delete-orphan", passive_deletes=True, lazy="joined", innerjoin=True
+    )
 
     edges: Mapped[list[Edge]] = relationship(
         back_populates="source",
@@ -123,16 +122,39 @@ class Node(Base):
     )
 
     def __repr__(self) -> str:
-        return f"Node(id={self.id!r}, revision={self.revision})"
+        return f"Node(id={self.id!r})"
+
+
+class NodeVersion(Base):
+    """A node's revision and times, one narrow row a node beside its wide one."""
+
+    __tablename__ = "node_versions"
+
+    node_pk: Mapped[int] = mapped_column(
+        ForeignKey("nodes.pk", ondelete="CASCADE"), primary_key=True
+    )
+    revision: Mapped[int]
+    """The document's version: moves with every model edit and every ingest of values (an
+    ETag is this and the node's ``created_at``); only model edits enter the history."""
+    rendered_revision: Mapped[int]
+    """The revision the node's ``document`` was rendered at.  An ingest of values
+    (storage.values) updates the variables' rows and moves ``revision`` alone; a read of a
+    document behind lays the current values over it, and a refresh renders it again."""
+    updated_at: Mapped[datetime]
+
+    def __repr__(self) -> str:
+        return f"NodeVersion({self.node_pk}, r{self.revision})"
 
 
 Index(
-    "ix_nodes_stale",
-    Node.pk,
-    postgresql_where=Node.rendered_revision != Node.revision,
-    sqlite_where=Node.rendered_revision != Node.revision,
+    "ix_node_versions_stale",
+    NodeVersion.node_pk,
+    postgresql_where=NodeVersion.rendered_revision != NodeVersion.revision,
+    sqlite_where=NodeVersion.rendered_revision != NodeVersion.revision,
 )
 """The nodes whose document shows older values than their rows: few, and found at once."""
+VERSIONED = Node.__table__.join(NodeVersion.__table__)
+"""A node's row beside its version: what every read of a document or an ETag selects from."""
 
 
 class Edge(Base):

@@ -448,26 +448,30 @@ def _deliveries(
 # -- writing ----------------------------------------------------------------------------
 
 _NODES = cast(Table, orm.Node.__table__)
+_VERSIONS = cast(Table, orm.NodeVersion.__table__)
 _VARIABLES = cast(Table, orm.NetworkVariable.__table__)
 _SERIES = cast(Table, orm.Series.__table__)
 _POINTS = cast(Table, orm.SeriesPoint.__table__)
 _LOCK = {
-    dialect: select(_NODES.c.pk, _NODES.c.id, _NODES.c.revision, _NODES.c.created_at)
-    .where(_NODES.c.pk.in_(each("pks", dialect, int)))
-    .order_by(_NODES.c.pk)
-    .with_for_update()
+    dialect: select(_VERSIONS.c.node_pk, _NODES.c.id, _VERSIONS.c.revision, _NODES.c.created_at)
+    .select_from(orm.VERSIONED)
+    .where(_VERSIONS.c.node_pk.in_(each("pks", dialect, int)))
+    .order_by(_VERSIONS.c.node_pk)
+    .with_for_update(of=_VERSIONS)
     for dialect in DIALECTS
 }
-"""The nodes a batch writes, locked (read through the session: their times as times)."""
+"""The versions of the nodes a batch writes, locked (read through the session: their times
+as times).  A model edit locks the version too (storage.nodes.lock), so the two queue;
+the wide row is left alone."""
 _MOVE = Compiled(
     {
-        dialect: update(_NODES)
-        .where(_NODES.c.pk.in_(each("pks", dialect, int)))
-        .values(revision=_NODES.c.revision + literal_column("1"), updated_at=bindparam("u"))
+        dialect: update(_VERSIONS)
+        .where(_VERSIONS.c.node_pk.in_(each("pks", dialect, int)))
+        .values(revision=_VERSIONS.c.revision + literal_column("1"), updated_at=bindparam("u"))
         for dialect in DIALECTS
     }
 )
-"""Each node's revision moved, once a batch."""
+"""Each node's revision moved, once a batch: a narrow row rewritten, not the node's."""
 _CURRENT_COLUMNS = {
     "p": _VARIABLES.c.node_pk,
     "n": _VARIABLES.c.name,
@@ -643,19 +647,26 @@ _BEHIND = (
     select(
         _NODES.c.pk,
         _NODES.c.document,
-        _NODES.c.revision,
-        _NODES.c.updated_at,
+        _VERSIONS.c.revision,
+        _VERSIONS.c.updated_at,
         CURRENT_VALUES,
     )
-    .where(_NODES.c.rendered_revision != _NODES.c.revision)
-    .order_by(_NODES.c.pk)
+    .select_from(orm.VERSIONED)
+    .where(_VERSIONS.c.rendered_revision != _VERSIONS.c.revision)
+    .order_by(_VERSIONS.c.node_pk)
     .limit(bindparam("n"))
-    .with_for_update(skip_locked=True)
+    .with_for_update(of=_VERSIONS, skip_locked=True)
 )
+"""Documents behind their values, their versions locked: no ingest moves them meanwhile."""
 _RENDERED = (
     update(_NODES)
-    .where(and_(_NODES.c.pk == bindparam("p"), _NODES.c.revision == bindparam("r")))
-    .values(document=bindparam("d"), lom_offset=bindparam("o"), rendered_revision=bindparam("r"))
+    .where(_NODES.c.pk == bindparam("p"))
+    .values(document=bindparam("d"), lom_offset=bindparam("o"))
+)
+_RENDERED_AT = (
+    update(_VERSIONS)
+    .where(and_(_VERSIONS.c.node_pk == bindparam("p"), _VERSIONS.c.revision == bindparam("r")))
+    .values(rendered_revision=bindparam("r"))
 )
 
 
@@ -672,4 +683,5 @@ def refresh(session: Session, limit: int) -> int:
         body, offset = overlay(document, revision, updated_at, current or [])
         written.append({"p": pk, "r": revision, "d": body, "o": offset})
     session.execute(_RENDERED, written)
+    session.execute(_RENDERED_AT, written)
     return len(written)

@@ -134,7 +134,7 @@ def fill(path: Path, b: Building) -> None:
             assert rows.allocate_pks(s, orm.Node, b.n)[:1] == [1], "the database is not empty"
             edges: list[dict[str, Any]] = []
             for done, (node_rows, history, edge_rows) in enumerate(pool.map(_render, spans)):
-                rows.insert_rows(s, orm.Node, node_rows)
+                rows.insert_nodes(s, node_rows)
                 rows.insert_rows(s, orm.HistoryEntry, history)
                 edges += edge_rows
                 progress(f"writing {b.n:,} nodes: {min(1, (done + 1) * chunk / b.n):4.0%}")

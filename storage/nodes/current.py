@@ -51,14 +51,15 @@ def _sqlite(element: _ValueTriples, compiler: SQLCompiler, **kw: Any) -> str:
 _NV = orm.NetworkVariable
 CURRENT_VALUES: ColumnElement[Any] = case(
     (
-        orm.Node.rendered_revision != orm.Node.revision,
+        orm.NodeVersion.rendered_revision != orm.NodeVersion.revision,
         select(_ValueTriples(_NV.name, _NV.value, _NV.updated_at))
         .where(_NV.node_pk == orm.Node.pk)
         .scalar_subquery(),
     ),
     else_=null(),
 )
-"""NULL when the node's cached document is up to date; else its variables' current values."""
+"""NULL when the node's cached document is up to date; else its variables' current values.
+(Selected from :data:`storage.orm.VERSIONED`.)"""
 
 
 def overlay(

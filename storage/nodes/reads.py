@@ -69,11 +69,11 @@ DOCUMENTS = select(
     orm.Node.id,
     orm.Node.document,
     orm.Node.lom_offset,
-    orm.Node.revision,
+    orm.NodeVersion.revision,
     orm.Node.created_at,
-    orm.Node.updated_at,
+    orm.NodeVersion.updated_at,
     CURRENT_VALUES,
-)
+).select_from(orm.VERSIONED)
 """The one read of node documents, its columns in :func:`document_of`'s order.  Sessions run
 it here; the event loop's readers (:mod:`storage.runtime.loop`) compile it once for their
 own connections, so every path reads a document alike, current values and all."""
@@ -143,7 +143,7 @@ def list_nodes(
     session: Session, filters: NodeFilters, *, limit: int, cursor: str | None
 ) -> NodePage:
     """One page of nodes ordered by id; ``next_cursor`` continues after it."""
-    node = orm.Node
+    node, version = orm.Node, orm.NodeVersion
     query = select(
         node.id,
         node.neuron_id,
@@ -159,9 +159,9 @@ def list_nodes(
         node.y,
         node.z,
         node.in_service,
-        node.revision,
-        node.updated_at,
-    )
+        version.revision,
+        version.updated_at,
+    ).select_from(orm.VERSIONED)
     for column, value in (
         (node.device_type, filters.device_type),
         (node.device_type_version, filters.device_type_version),

@@ -154,6 +154,25 @@ def insert_rows(session: Session, model: type[orm.Base], values: Sequence[dict[s
         )
 
 
+VERSION_COLUMNS = ("revision", "rendered_revision", "updated_at")
+"""A node's columns kept in ``node_versions``, apart from its wide row."""
+
+
+def split_version(row: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A node's columns as one dict (``pk`` among them) as its ``nodes`` row and its
+    ``node_versions`` row."""
+    node = {k: v for k, v in row.items() if k not in VERSION_COLUMNS}
+    return node, {"node_pk": row["pk"], **{k: row[k] for k in VERSION_COLUMNS}}
+
+
+def insert_nodes(session: Session, values: Sequence[Mapping[str, Any]]) -> None:
+    """Insert nodes given as dicts of all their columns, pks given (:func:`allocate_pks`),
+    into both of their tables."""
+    split = [split_version(row) for row in values]
+    insert_rows(session, orm.Node, [node for node, _ in split])
+    insert_rows(session, orm.NodeVersion, [version for _, version in split])
+
+
 def lom_slice(document: bytes, offset: int) -> bytes:
     return document[offset:-1]
 
@@ -391,9 +410,9 @@ def document_from_rows(session: Session, node: orm.Node) -> dict[str, Any]:
             "z": node.z,
         },
         "in_service": node.in_service,
-        "revision": node.revision,
+        "revision": node.version.revision,
         "created_at": node.created_at,
-        "updated_at": node.updated_at,
+        "updated_at": node.version.updated_at,
         "lom": {
             "performance": node.performance,
             "control": control,

@@ -103,12 +103,12 @@ def _select_stored() -> Select[int, str, int, datetime, bytes, datetime, Any]:
     return select(
         orm.Node.pk,
         orm.Node.id,
-        orm.Node.revision,
+        orm.NodeVersion.revision,
         orm.Node.created_at,
         orm.Node.document,
-        orm.Node.updated_at,
+        orm.NodeVersion.updated_at,
         CURRENT_VALUES,
-    )
+    ).select_from(orm.VERSIONED)
 
 
 def _stored(session: Session, node_id: str, *, for_update: bool = False) -> Stored:

@@ -196,28 +196,33 @@ def _write_row(
 ) -> tuple[int, set[str], dict[str, Any]]:
     """Insert or update the node's row; its pk, the models whose child rows changed, and
     the change as a merge patch."""
-    columns = {
-        **rows.node_columns(data),
+    columns = {**rows.node_columns(data), "document": document, "lom_offset": lom_offset}
+    version = {
         "revision": public.revision,
         "rendered_revision": public.revision,
         "updated_at": public.updated_at,
-        "document": document,
-        "lom_offset": lom_offset,
     }
     if stored is None:
         pk = session.execute(
             insert(orm.Node).returning(orm.Node.pk),
             [{**columns, "created_at": public.created_at}],
         ).scalar_one()
+        session.execute(insert(orm.NodeVersion), [{"node_pk": pk, **version}])
         return pk, set(rows.CHILD_MODELS), editable(orjson.loads(document))
     done = session.execute(
-        update(orm.Node)
-        .where(orm.Node.pk == stored.pk, orm.Node.revision == stored.revision)
-        .values(**columns)
+        update(orm.NodeVersion)
+        .where(orm.NodeVersion.node_pk == stored.pk, orm.NodeVersion.revision == stored.revision)
+        .values(**version)
         .execution_options(synchronize_session=False)
     )
     if done.rowcount != 1:  # type: ignore[attr-defined]
         raise PreconditionFailed(f"node {data.id!r} changed while this request ran")
+    session.execute(
+        update(orm.Node)
+        .where(orm.Node.pk == stored.pk)
+        .values(**columns)
+        .execution_options(synchronize_session=False)
+    )
     changed, change = changes(stored, document, old)
     return stored.pk, changed, change
 

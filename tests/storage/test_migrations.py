@@ -203,3 +203,76 @@ def test_migrations_that_would_leave_a_key_broken_change_nothing(tmp_path):
         assert "series" not in inspect(engine).get_table_names()
     finally:
         engine.dispose()
+
+
+def test_0014_moves_each_nodes_versions_apart_and_back_keeping_every_etag(backend, tmp_path):
+    """A document behind its values stays behind, at the same revision, both ways: every
+    read answers the same body under the same ETag after the move and after the move
+    back."""
+    from datetime import timedelta
+
+    import sqlalchemy as sa
+
+    from lom.access import SYSTEM
+    from sim_bridge.seed import seed
+    from storage import nodes, values
+    from storage.config import Settings
+    from storage.db import Database, make_engine
+    from storage.files.blobs import DatabaseBlobs
+    from storage.types import utcnow
+    from tests.conftest import fresh_database_url
+
+    with fresh_database_url(backend, tmp_path) as url:
+        engine = make_engine(Settings(database_url=url))
+        database = Database(engine)
+        try:
+            with database.write() as session:
+                seed(session, DatabaseBlobs(64 * 1024))
+            with database.write() as session:
+                values.ingest(
+                    session,
+                    [values.Value("elma-leg-l1", "nvoAlphaPos", 12.0)],
+                    actor=SYSTEM,
+                    may_set=values.BOTH,
+                    source="rest",
+                    now=utcnow(),
+                    max_future=timedelta(seconds=1),
+                )
+
+            def read() -> dict[str, tuple[bytes, str]]:
+                with database.read() as session:
+                    ids = session.scalars(select(orm.Node.id)).all()
+                    return {d.id: (d.body, d.etag) for d in nodes.documents(session, ids)}
+
+            documents = read()
+            with engine.connect() as connection:
+                versions = dict(
+                    (i, (r, shown))
+                    for i, r, shown in connection.execute(
+                        select(
+                            orm.Node.id,
+                            orm.NodeVersion.revision,
+                            orm.NodeVersion.rendered_revision,
+                        ).select_from(orm.VERSIONED)
+                    )
+                )
+            downgrade(engine, "0013")
+            old = sa.table(
+                "nodes",
+                sa.column("id"),
+                sa.column("revision"),
+                sa.column("rendered_revision"),
+            )
+            with engine.connect() as connection:
+                found = {
+                    i: (r, shown)
+                    for i, r, shown in connection.execute(
+                        select(old.c.id, old.c.revision, old.c.rendered_revision)
+                    )
+                }
+            assert found == versions
+            assert found["elma-leg-l1"][1] == found["elma-leg-l1"][0] - 1  # still behind
+            upgrade(engine)
+            assert read() == documents
+        finally:
+            engine.dispose()

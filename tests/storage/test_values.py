@@ -85,7 +85,7 @@ def test_a_value_lands_in_its_row_its_series_and_the_read_document_not_the_histo
     assert after.lom == after.body[after.lom_offset : -1]
     assert points(session, LEG, "nvoAlphaPos") == [(micros(at), 12.34, "rest")]
     assert session.scalar(select(func.count()).select_from(orm.HistoryEntry)) == history
-    row = session.get(orm.Node, nodes.pk_of(session, LEG))
+    row = session.get(orm.NodeVersion, nodes.pk_of(session, LEG))
     assert row.rendered_revision == row.revision - 1  # the cached document is behind
 
 
@@ -99,7 +99,8 @@ def test_a_refresh_stores_the_very_bytes_a_read_laid_over(session, seeded):
     assert stored == shown  # one ETag, one body
     row = session.get(orm.Node, nodes.pk_of(session, LEG))
     session.refresh(row)
-    assert row.rendered_revision == row.revision
+    session.refresh(row.version)
+    assert row.version.rendered_revision == row.version.revision
     assert orjson.loads(row.document) == rows.document_from_rows(session, row)
 
 
@@ -110,7 +111,7 @@ def test_a_model_edit_keeps_the_current_values(session, seeded):
     content["name"] = "Leg L1, renamed"
     nodes.save(session, stored, NodeCreate.model_validate(content), actor=SYSTEM, label="node")
 
-    row = session.get(orm.Node, stored.pk)
+    row = session.get(orm.NodeVersion, stored.pk)
     session.refresh(row)
     assert row.rendered_revision == row.revision
     assert variables_of(nodes.document(session, LEG))["nvoAlphaPos"]["value"] == 7.0

@@ -26,7 +26,8 @@ from storage.runtime.loop.sqlite_loop import LoopConnection, loop_sql, stored_da
 # The statements, spelled once; the session runs them as they are, the event loop's
 # connection compiled for sqlite3 (storage.runtime.loop.sqlite_loop.loop_sql).
 _VERSIONS = (
-    select(orm.Node.id, orm.Node.revision, orm.Node.created_at, orm.NodeFile.sha256)
+    select(orm.Node.id, orm.NodeVersion.revision, orm.Node.created_at, orm.NodeFile.sha256)
+    .select_from(orm.VERSIONED)
     .outerjoin(orm.NodeFile, orm.NodeFile.node_pk == orm.Node.pk)
     .where(orm.Node.site == bindparam("site"))
     .order_by(orm.Node.id, orm.NodeFile.idx)

@@ -39,8 +39,8 @@ def behind(database: Database) -> int:
         return int(
             session.scalar(
                 select(func.count())
-                .select_from(orm.Node)
-                .where(orm.Node.rendered_revision != orm.Node.revision)
+                .select_from(orm.NodeVersion)
+                .where(orm.NodeVersion.rendered_revision != orm.NodeVersion.revision)
             )
             or 0
         )
