@@ -35,19 +35,23 @@ def test_health_tells_what_the_background_work_has_done(server, backend):
             return c.get("/health").json()["background"]
 
         wait_for(lambda: background()["documents_rendered"] > 0)  # behind its values, once
-        assert background()["sqlite_checkpoints"] is None  # off unless asked for
+        if backend == "postgresql":
+            assert background()["sqlite_checkpoints"] is None  # no SQLite log to copy
+        else:  # SQLite's log is copied in the background, every second by default
+            wait_for(lambda: background()["sqlite_pages_checkpointed"] > 0)
+            assert background()["sqlite_checkpoints"] > 0
 
 
-def test_a_server_asked_to_checkpoint_sqlite_does_it_in_the_background(tmp_path):
+def test_a_server_told_not_to_checkpoint_sqlite_leaves_it_to_sqlite(tmp_path):
     with (
         seeded_database("sqlite", tmp_path) as url,
-        serving(url, LOM_SQLITE_CHECKPOINT_S="0.2") as base,
+        serving(url, LOM_SQLITE_CHECKPOINT_S="0") as base,
         httpx.Client(base_url=f"{base}/api/v1", headers=base.headers) as c,
     ):
         body = [{"node": "elma-leg-l1", "nv": "nvoAlphaPos", "value": float(k)} for k in range(5)]
         assert c.post("/values", json=body).json()["applied"] == 5
-        wait_for(lambda: c.get("/health").json()["background"]["sqlite_pages_checkpointed"] > 0)
-        assert c.get("/health").json()["background"]["sqlite_checkpoints"] > 0
+        wait_for(lambda: c.get("/health").json()["background"]["documents_rendered"] > 0)
+        assert c.get("/health").json()["background"]["sqlite_checkpoints"] is None
 
 
 def test_read_lom_and_revalidate(server):
