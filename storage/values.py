@@ -655,9 +655,12 @@ _BEHIND = (
     .where(_VERSIONS.c.rendered_revision != _VERSIONS.c.revision)
     .order_by(_VERSIONS.c.node_pk)
     .limit(bindparam("n"))
-    .with_for_update(of=_VERSIONS, skip_locked=True)
+    .with_for_update(key_share=True, skip_locked=True)
 )
-"""Documents behind their values, their versions locked: no ingest moves them meanwhile."""
+"""Documents behind their values, each node's row and version locked as a model edit locks
+them (storage.nodes.lock), those free now: no ingest moves them meanwhile.  Holding the
+version alone, a refresh writing the document would wait for an edit that holds the row
+and waits for the version."""
 _RENDERED = (
     update(_NODES)
     .where(_NODES.c.pk == bindparam("p"))

@@ -80,12 +80,17 @@ def pk_of(session: Session, node_id: str) -> int:
 
 
 def lock(session: Session, node_id: str) -> Stored:
-    """The node's row, locked FOR UPDATE until the transaction ends."""
+    """The node's row and version, locked until the transaction ends.
+
+    FOR NO KEY UPDATE, as PostgreSQL's own update of a row's other columns takes: it
+    holds off every other writer of the node, and lets a batch of values that holds the
+    version's lock check a new series' key against the row.  FOR UPDATE would hold that
+    check off while this waits for the version: a deadlock."""
     return _stored(session, node_id, for_update=True)
 
 
 def lock_many(session: Session, node_ids: Iterable[str]) -> dict[str, Stored]:
-    """The rows of those of ``node_ids`` that exist, by id, each locked FOR UPDATE.
+    """The rows of those of ``node_ids`` that exist, by id, each locked as :func:`lock` locks.
 
     They are locked in id order, as every writer of several nodes does, so two
     such writers wait for each other instead of deadlocking.
@@ -93,7 +98,10 @@ def lock_many(session: Session, node_ids: Iterable[str]) -> dict[str, Stored]:
     found: dict[str, Stored] = {}
     for chunk in rows.chunks(sorted(set(node_ids))):
         query = (
-            _select_stored().where(orm.Node.id.in_(chunk)).order_by(orm.Node.id).with_for_update()
+            _select_stored()
+            .where(orm.Node.id.in_(chunk))
+            .order_by(orm.Node.id)
+            .with_for_update(key_share=True)
         )
         found.update((row.id, _as_stored(row)) for row in session.execute(query))
     return found
@@ -113,7 +121,9 @@ def _select_stored() -> Select[int, str, int, datetime, bytes, datetime, Any]:
 
 def _stored(session: Session, node_id: str, *, for_update: bool = False) -> Stored:
     query = _select_stored().where(orm.Node.id == node_id)
-    row = session.execute(query.with_for_update() if for_update else query).one_or_none()
+    if for_update:
+        query = query.with_for_update(key_share=True)  # as lock() tells
+    row = session.execute(query).one_or_none()
     if row is None:
         raise NotFound(f"no node {node_id!r}", loc=("id",))
     return _as_stored(row)
