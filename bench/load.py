@@ -62,7 +62,8 @@ def tokens(url: str, count: int) -> list[str]:
 
 def locust(
     base: str, env: dict[str, str], users: int, seconds: int, work: Path
-) -> list[dict[str, str]]:
+) -> tuple[list[dict[str, str]], list[str]]:
+    """Locust's rows, one an operation, and each kind of failure it saw."""
     prefix = work / f"locust-{secrets.token_hex(3)}"
     subprocess.run(
         [
@@ -92,11 +93,12 @@ def locust(
         cwd=ROOT,
     )
     with open(f"{prefix}_failures.csv", newline="") as f:
-        for row in csv.DictReader(f):
-            said = row["Error"][:160]
-            print(f"    error: {row['Method']} {row['Name']}: {said} ({row['Occurrences']}x)")
+        failures = [
+            f"{row['Name']}: {row['Error'][:300]} ({row['Occurrences']}x)"
+            for row in csv.DictReader(f)
+        ]
     with open(f"{prefix}_stats.csv", newline="") as f:
-        return list(csv.DictReader(f))
+        return list(csv.DictReader(f)), failures
 
 
 def ours(
@@ -142,7 +144,7 @@ def loaded(
             api.get("/routes", params={"from": node_id(0), "to": node_id(1)})  # load the graph
             api.post(f"/sims/{run_id}/start", json={"speed": 1}).raise_for_status()
             began = time.monotonic(), api.get(f"/sims/{run_id}").json()["sim_time_s"]
-            rows = locust(
+            rows, failures = locust(
                 base,
                 {
                     "BENCH_TOKENS": ",".join(writers),
@@ -168,6 +170,7 @@ def loaded(
         "real_time": (state["sim_time_s"] - began[1]) / wall_s,
         "state": state["state"],
         "losses": health.get("losses", {}),
+        "failures": failures,
     }
 
 
@@ -178,7 +181,10 @@ def peer(args: argparse.Namespace, work: Path) -> list[dict[str, str]]:
     )
     try:
         env = {"BENCH_TOKENS": "none", "BENCH_NODES": str(args.nodes), "BENCH_READS_ONLY": "1"}
-        return locust(base, env, args.users, args.seconds, work)
+        rows, failures = locust(base, env, args.users, args.seconds, work)
+        for failure in failures:
+            print(f"    peer's error: {failure}")
+        return rows
     finally:
         proc.terminate()
         proc.wait(timeout=30)
@@ -239,6 +245,8 @@ def main() -> None:
                 f"lom server on {backend} (the run reached t = {sim['sim_time_s']:.1f} s)", rows
             )
             errors += failed
+            for failure in sim["failures"]:
+                print(f"    error: {failure}")
             reads = next(r for r in rows if r["Name"] == "GET lom")
             losses = sim["losses"]
             print(
