@@ -144,6 +144,7 @@ def loaded(
             api.get("/routes", params={"from": node_id(0), "to": node_id(1)})  # load the graph
             api.post(f"/sims/{run_id}/start", json={"speed": 1}).raise_for_status()
             began = time.monotonic(), api.get(f"/sims/{run_id}").json()["sim_time_s"]
+            writer_before = api.get("/health").json().get("sqlite_writer")
             rows, failures = locust(
                 base,
                 {
@@ -171,6 +172,25 @@ def loaded(
         "state": state["state"],
         "losses": health.get("losses", {}),
         "failures": failures,
+        "writer": writer_use(writer_before, health.get("sqlite_writer"), wall_s),
+    }
+
+
+def writer_use(
+    before: dict[str, float] | None, after: dict[str, float] | None, wall_s: float
+) -> dict[str, float] | None:
+    """SQLite's one writer over the load, from ``GET /health`` before and after: turns
+    taken a second, the share of the time one held it, the mean turn in ms (None on
+    PostgreSQL, which has no such gate)."""
+    if before is None or after is None:
+        return None
+    writes = after["writes"] - before["writes"]
+    held = after["held_s"] - before["held_s"]
+    return {
+        "per_s": writes / wall_s,
+        "busy": held / wall_s,
+        "mean_ms": 1000 * held / writes if writes else 0.0,
+        "longest_ms": after["longest_held_ms"],
     }
 
 
@@ -247,6 +267,12 @@ def main() -> None:
             errors += failed
             for failure in sim["failures"]:
                 print(f"    error: {failure}")
+            if (writer := sim["writer"]) is not None:
+                print(
+                    f"    SQLite's writer: {writer['per_s']:.0f} turns/s, held "
+                    f"{writer['busy']:.0%} of the time, {writer['mean_ms']:.1f} ms a turn "
+                    f"(longest {writer['longest_ms']:.0f} ms)"
+                )
             reads = next(r for r in rows if r["Name"] == "GET lom")
             losses = sim["losses"]
             print(

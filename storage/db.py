@@ -130,6 +130,13 @@ class WriteGate:
         self.timeouts = 0
         """Writers that gave up waiting."""
         self.longest_wait_s = 0.0
+        self.writes = 0
+        """Turns taken, at once or after waiting (a nested entry is not one)."""
+        self.held_s = 0.0
+        """How long the turns taken have held the gate, in all: against the time they
+        took, how busy this process's one writer is."""
+        self.longest_held_s = 0.0
+        self._since = 0.0
 
     @property
     def waiting(self) -> int:
@@ -144,8 +151,14 @@ class WriteGate:
                 return True
             if self._owner is None and not self._queue:
                 self._owner, self._depth = me, 1
+                self._taken()
                 return True
             return False
+
+    def _taken(self) -> None:
+        """A turn begins (under ``_lock``)."""
+        self.writes += 1
+        self._since = time.monotonic()
 
     def enter(self, timeout_s: float) -> None:
         """Wait for this thread's turn; :class:`WriteQueueTimeout` after ``timeout_s``."""
@@ -173,17 +186,33 @@ class WriteGate:
         with self._lock:  # handed over by leave(): this thread owns the gate now
             self._owner, self._depth = me, 1
             self.longest_wait_s = max(self.longest_wait_s, time.monotonic() - started)
+            self._taken()
 
     def leave(self) -> None:
         with self._lock:
             self._depth -= 1
             if self._depth > 0:
                 return
+            held = time.monotonic() - self._since
+            self.held_s += held
+            self.longest_held_s = max(self.longest_held_s, held)
             self._owner = None
             if self._queue:
                 # the next in line owns it from now: nobody can slip in between
                 self._owner = -1
                 self._queue.popleft().set()
+
+    def counts(self) -> dict[str, float]:
+        """What the gate has seen since the process started, as ``GET /health`` shows it."""
+        with self._lock:
+            return {
+                "writes": self.writes,
+                "held_s": round(self.held_s, 3),
+                "longest_held_ms": round(self.longest_held_s * 1000, 1),
+                "waited": self.turns,
+                "longest_wait_ms": round(self.longest_wait_s * 1000, 1),
+                "timeouts": self.timeouts,
+            }
 
     @contextmanager
     def held(self, timeout_s: float) -> Iterator[None]:

@@ -82,9 +82,12 @@ def resolve_reference(
 @router.get("/health", tags=["health"], dependencies=[READ])
 def get_health(database: DatabaseDep, request: Request) -> dict[str, Any]:
     """Liveness, the database's schema revision, the MQTT bridge's connection (null: off),
-    what this process has not written as it came (``losses``), and what its background
+    what this process has not written as it came (``losses``), what its background
     work has done (``background``: documents rendered again after their values moved,
-    SQLite checkpoints and the pages they copied; null where it does not run).
+    SQLite checkpoints and the pages they copied; null where it does not run), and on
+    SQLite how busy its one writer is (``sqlite_writer``: turns taken, the seconds they
+    held it in all and the longest, the turns that waited, the longest wait, the writers
+    that gave up).
 
     ``losses`` are this process's counters since it started (``losses.process`` names it):
     behind a load balancer, each process answers for its own, so ask each of them.
@@ -114,4 +117,5 @@ def get_health(database: DatabaseDep, request: Request) -> dict[str, Any]:
         "mqtt": None if bridge is None else bridge.status(),
         "losses": losses,
         "background": background,
+        "sqlite_writer": None if gate is None else gate.counts(),
     }

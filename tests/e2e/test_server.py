@@ -35,11 +35,16 @@ def test_health_tells_what_the_background_work_has_done(server, backend):
             return c.get("/health").json()["background"]
 
         wait_for(lambda: background()["documents_rendered"] > 0)  # behind its values, once
+        writer = c.get("/health").json()["sqlite_writer"]
         if backend == "postgresql":
             assert background()["sqlite_checkpoints"] is None  # no SQLite log to copy
+            assert writer is None  # nor one writer at a time
         else:  # SQLite's log is copied in the background, every second by default
             wait_for(lambda: background()["sqlite_pages_checkpointed"] > 0)
             assert background()["sqlite_checkpoints"] > 0
+            assert writer["writes"] >= 2  # the batch, and the refresh after it
+            assert 0 < writer["held_s"] < 60
+            assert writer["timeouts"] == 0
 
 
 def test_a_server_told_not_to_checkpoint_sqlite_leaves_it_to_sqlite(tmp_path):

@@ -88,6 +88,30 @@ def test_a_holder_may_write_again_inside_its_turn() -> None:
     gate.leave()
 
 
+def test_the_gate_counts_its_turns_and_how_long_they_held_it() -> None:
+    gate = WriteGate()
+    with gate.held(1.0), gate.held(1.0):  # one turn, entered twice
+        time.sleep(0.05)
+    gate.enter(1.0)
+    seen = gate.counts()
+    assert seen["writes"] == 2
+    assert seen["held_s"] >= 0.05
+    assert seen["longest_held_ms"] >= 50
+    assert seen["waited"] == 0
+    waited = threading.Thread(target=lambda: (gate.enter(10.0), gate.leave()))
+    waited.start()
+    _queued(gate, 1)
+    time.sleep(0.02)
+    gate.leave()
+    waited.join(10)
+    seen = gate.counts()
+    assert seen["writes"] == 3  # the one that waited took its turn too
+    assert seen["waited"] == 1
+    assert seen["longest_wait_ms"] >= 20
+    assert seen["timeouts"] == 0
+    assert gate.waiting == 0
+
+
 def test_one_process_writers_never_meet_the_busy_handler(tmp_path) -> None:
     """With no busy timeout at all, every concurrent SQLite write would fail on contention
     but for the gate: sixteen threads writing at once all succeed."""
