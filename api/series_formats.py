@@ -19,7 +19,7 @@ from starlette.responses import Response
 from lom.types import Model
 from storage import series
 from storage.series import Agg
-from storage.types import json_datetime
+from storage.types import JSON_TIMES, json_datetime
 from storage.values import from_micros, number_of
 
 ARROW = "application/vnd.apache.arrow.stream"
@@ -86,7 +86,7 @@ class Read:
     node: str
     nv: str
     points: list[series.Point] | None = None
-    buckets: list[series.Bucket] | None = None
+    buckets: series.Buckets | None = None
     next_cursor: str | None = None
     """Points past the limit remain: the read that goes on from the last one (its ``cursor``)."""
 
@@ -97,12 +97,14 @@ def _columns(reads: list[Read], want: Wanted) -> dict[str, list[Any]]:
     if want.every_us is not None:
         columns.update({agg.value: [] for agg in want.aggs})
         for r in reads:
-            for b in r.buckets or ():
-                columns["node"].append(r.node)
-                columns["nv"].append(r.nv)
-                columns["t"].append(b.t_us)
-                for agg in want.aggs:
-                    columns[agg.value].append(b.values[agg])
+            if r.buckets is None:
+                continue
+            count = len(r.buckets)
+            columns["node"] += [r.node] * count
+            columns["nv"] += [r.nv] * count
+            columns["t"] += r.buckets.t_us
+            for agg, values in r.buckets.columns.items():
+                columns[agg.value] += values
         return columns
     columns.update({"value": [], "source": []})
     for r in reads:
@@ -125,12 +127,11 @@ def _json(reads: list[Read], want: Wanted, single: bool) -> bytes:
         }
         if r.buckets is not None:
             body["every_s"] = (want.every_us or 0) / 1e6
+            keys = ("t", *(agg.value for agg in r.buckets.columns))
+            times = r.buckets.times()  # orjson writes them
             body["buckets"] = [
-                {
-                    "t": json_datetime(from_micros(b.t_us)),
-                    **{a.value: v for a, v in b.values.items()},
-                }
-                for b in r.buckets
+                dict(zip(keys, row, strict=True))
+                for row in zip(times, *r.buckets.columns.values(), strict=True)
             ]
         else:
             body["items"] = [
@@ -140,7 +141,8 @@ def _json(reads: list[Read], want: Wanted, single: bool) -> bytes:
             body["next_cursor"] = r.next_cursor
         return body
 
-    return orjson.dumps(one(reads[0]) if single else {"items": [one(r) for r in reads]})
+    body = one(reads[0]) if single else {"items": [one(r) for r in reads]}
+    return orjson.dumps(body, option=JSON_TIMES)
 
 
 def _csv(reads: list[Read], want: Wanted, single: bool) -> bytes:

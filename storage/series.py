@@ -13,17 +13,34 @@ rollups (storage.rollups) instead of the points, with the same answer.
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from datetime import datetime, timedelta
 from enum import Enum
+from itertools import accumulate, repeat
 from typing import Any
 
-from sqlalchemy import ColumnElement, Select, and_, case, delete, func, null, select
+from sqlalchemy import (
+    BigInteger,
+    ColumnElement,
+    Select,
+    and_,
+    bindparam,
+    case,
+    delete,
+    func,
+    null,
+    select,
+)
 from sqlalchemy.orm import Session, aliased
+from sqlalchemy.sql import ClauseElement
 
 from lom import snvt
 from lom.errors import NotFound
 from storage import orm, rollups
+from storage.compiled import Compiled
+from storage.values import from_micros
 
 
 class Agg(Enum):
@@ -43,10 +60,30 @@ class Point:
 
 
 @dataclass(frozen=True, slots=True)
-class Bucket:
-    t_us: int
-    """Where the bucket starts."""
-    values: dict[Agg, Any]
+class Buckets:
+    """``count`` aligned buckets, ``every_us`` wide from ``from_us``, as columns: each
+    aggregate's values in turn (None where a bucket holds no number; a count of 0 where
+    it holds no point)."""
+
+    from_us: int
+    every_us: int
+    count: int
+    columns: dict[Agg, list[Any]]
+
+    def __len__(self) -> int:
+        return self.count
+
+    @property
+    def t_us(self) -> list[int]:
+        """Where each starts (µs)."""
+        return list(range(self.from_us, self.from_us + self.count * self.every_us, self.every_us))
+
+    def times(self) -> list[datetime]:
+        """Where each starts, as a time (UTC)."""
+        if not self.count:
+            return []
+        step, first = timedelta(microseconds=self.every_us), from_micros(self.from_us)
+        return list(accumulate(repeat(step, self.count - 1), operator.add, initial=first))
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,24 +139,36 @@ def buckets(
     to_us: int,
     every_us: int,
     aggs: Sequence[Agg],
-) -> list[Bucket]:
+) -> Buckets:
     """Every bucket of ``[from_us, to_us)``, ``every_us`` wide, with ``aggs`` of each: from
     the widest rollup that answers exactly (storage.rollups.covering), else the points."""
-    found: dict[int, dict[str, Any]] = {}
+    found: Sequence[Sequence[Any]] = []
     if series is not None:
         width = rollups.covering(from_us, to_us, every_us)
         ends = Agg.first in aggs or Agg.last in aggs  # the joins that find them cost most
-        query = (
-            _from_points(series, from_us, to_us, every_us, ends)
-            if width is None
-            else _from_rollups(series, width, from_us, to_us, every_us, ends)
-        )
-        found = {int(row["k"]): dict(row) for row in session.execute(query).mappings()}
-    out = []
-    for k, start in enumerate(range(from_us, to_us, every_us)):
-        row = found.get(k)
-        out.append(Bucket(start, {agg: _READ[agg](row) for agg in aggs}))
-    return out
+        if width == every_us:  # a bucket is a window: its row as it is stored
+            found = _WINDOWS.fetch(
+                session, {"series": series, "width": width, "from_us": from_us, "to_us": to_us}
+            )
+        else:
+            query = (
+                _from_points(series, from_us, to_us, every_us, ends)
+                if width is None
+                else _from_rollups(series, width, from_us, to_us, every_us, ends)
+            )
+            found = session.execute(query).all()
+    count = len(range(from_us, to_us, every_us))
+    held = [int(row[0]) for row in found]
+    columns: dict[Agg, list[Any]] = {}
+    for agg in aggs:
+        column = columns[agg] = [_EMPTY[agg]] * count
+        for k, value in zip(held, _READ[agg](found), strict=True):
+            column[k] = value
+    return Buckets(from_us, every_us, count, columns)
+
+
+_COLUMNS = ("k", "n", "n_num", "total", "low", "high", "first", "last")
+"""The columns of each grouped row, in this order (the readers of :data:`_READ` index it)."""
 
 
 def _from_points(series: int, from_us: int, to_us: int, every_us: int, ends: bool) -> Select[Any]:
@@ -141,14 +190,33 @@ def _from_points(series: int, from_us: int, to_us: int, every_us: int, ends: boo
         .group_by(k)
         .subquery()
     )
+    c = grouped.c
+    head = (c.k, c.n, c.n_num, c.total, c.low, c.high)
     if not ends:
-        return select(grouped, null().label("first"), null().label("last"))
+        return select(*head, null().label("first"), null().label("last"))
     first, last = aliased(orm.SeriesPoint), aliased(orm.SeriesPoint)
     return (
-        select(grouped, first.num.label("first"), last.num.label("last"))
-        .outerjoin(first, (first.series == series) & (first.t_us == grouped.c.first_t))
-        .outerjoin(last, (last.series == series) & (last.t_us == grouped.c.last_t))
+        select(*head, first.num.label("first"), last.num.label("last"))
+        .outerjoin(first, (first.series == series) & (first.t_us == c.first_t))
+        .outerjoin(last, (last.series == series) & (last.t_us == c.last_t))
     )
+
+
+def _windows() -> ClauseElement:
+    r = orm.SeriesRollup
+    start, width = bindparam("from_us", type_=BigInteger), bindparam("width", type_=BigInteger)
+    k: ColumnElement[int] = (r.t_us - start) // width
+    return select(k, r.n, r.n_num, r.total, r.low, r.high, r.first, r.last).where(
+        r.series == bindparam("series"),
+        r.width_us == width,
+        r.t_us >= start,
+        r.t_us < bindparam("to_us", type_=BigInteger),
+    )
+
+
+_WINDOWS = Compiled(_windows())
+"""A rollup's windows over a range, one a bucket: nothing to group or join (read as the
+driver gives the rows: the numbers as they are)."""
 
 
 def _from_rollups(
@@ -171,8 +239,10 @@ def _from_rollups(
         .group_by(k)
         .subquery()
     )
+    c = grouped.c
+    head = (c.k, c.n, c.n_num, c.total, c.low, c.high)
     if not ends:
-        return select(grouped, null().label("first"), null().label("last"))
+        return select(*head, null().label("first"), null().label("last"))
     first, last = aliased(orm.SeriesRollup), aliased(orm.SeriesRollup)
 
     def holding(window: Any, t: Any, column: Any) -> ColumnElement[bool]:
@@ -185,25 +255,39 @@ def _from_rollups(
         )
 
     return (
-        select(grouped, first.first.label("first"), last.last.label("last"))
-        .outerjoin(first, holding(first, grouped.c.first_t, first.first_t))
-        .outerjoin(last, holding(last, grouped.c.last_t, last.last_t))
+        select(*head, first.first.label("first"), last.last.label("last"))
+        .outerjoin(first, holding(first, c.first_t, first.first_t))
+        .outerjoin(last, holding(last, c.last_t, last.last_t))
     )
 
 
-def _number(value: Any) -> float | None:
-    return None if value is None else float(value)
+_N, _N_NUM, _TOTAL, _LOW, _HIGH, _FIRST, _LAST = range(1, len(_COLUMNS))
+_Rows = Sequence[Sequence[Any]]
 
 
-_READ: dict[Agg, Callable[[dict[str, Any] | None], Any]] = {
-    Agg.count: lambda row: int(row["n"]) if row else 0,
-    Agg.mean: lambda row: float(row["total"]) / int(row["n_num"]) if row and row["n_num"] else None,
-    Agg.min: lambda row: _number(row["low"]) if row else None,
-    Agg.max: lambda row: _number(row["high"]) if row else None,
-    Agg.first: lambda row: _number(row["first"]) if row else None,
-    Agg.last: lambda row: _number(row["last"]) if row else None,
+def _numbers(column: int) -> Callable[[_Rows], list[float | None]]:
+    def read(rows: _Rows) -> list[float | None]:
+        return [None if row[column] is None else float(row[column]) for row in rows]
+
+    return read
+
+
+def _means(rows: _Rows) -> list[float | None]:
+    return [float(row[_TOTAL]) / int(row[_N_NUM]) if row[_N_NUM] else None for row in rows]
+
+
+_READ: dict[Agg, Callable[[_Rows], list[Any]]] = {
+    Agg.count: lambda rows: [int(row[_N]) for row in rows],
+    Agg.mean: _means,
+    Agg.min: _numbers(_LOW),
+    Agg.max: _numbers(_HIGH),
+    Agg.first: _numbers(_FIRST),
+    Agg.last: _numbers(_LAST),
 }
-"""Each aggregate of a bucket from its grouped row (None: the bucket holds no point)."""
+"""Each aggregate of the buckets that hold a point, from their rows (columns as
+:data:`_COLUMNS` names them; a sum may come as a Decimal)."""
+_EMPTY: dict[Agg, Any] = {agg: 0 if agg is Agg.count else None for agg in Agg}
+"""Each aggregate of a bucket that holds no point."""
 
 
 # -- retention ----------------------------------------------------------------------------

@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any
 
-from pydantic import TypeAdapter
+import orjson
 from sqlalchemy import JSON, DateTime, Dialect, LargeBinary
 from sqlalchemy.dialects.postgresql import BYTEA, JSONB
 from sqlalchemy.types import TypeDecorator
@@ -41,9 +41,11 @@ def utcnow() -> datetime:
     return datetime.now(UTC)
 
 
-_DATETIME = TypeAdapter(datetime)
+JSON_TIMES = orjson.OPT_UTC_Z
+"""orjson's option that writes a time as a stored document does (pydantic's JSON form:
+UTC as ``Z``, microseconds when there are any): a body holding times as they are."""
 
 
 def json_datetime(value: datetime) -> str:
     """``value`` as a stored document writes it (pydantic's JSON form)."""
-    return str(_DATETIME.dump_python(value, mode="json"))
+    return orjson.dumps(value, option=JSON_TIMES)[1:-1].decode()
