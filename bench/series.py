@@ -36,7 +36,10 @@ from bench._servers import lom_server  # noqa: E402
 from bench._site import OUT  # noqa: E402
 
 NODE = "meter"
-T0 = datetime(2026, 1, 5, tzinfo=UTC)  # a Monday, midnight: aligned to every rollup
+_TODAY = datetime.now(UTC).replace(hour=0, minute=0, second=0, microsecond=0)
+T0 = _TODAY - timedelta(days=14 + _TODAY.weekday())
+"""A Monday at midnight, two weeks or so ago: aligned to every rollup, and its week within
+the raw points' retention (LOM_SERIES_RETENTION_S, 30 days), as a running server keeps."""
 CHUNK = 86_400
 
 
@@ -99,6 +102,12 @@ def fill(url: str, args: argparse.Namespace) -> None:
                 with database.write() as session:
                     append.run(session, rows)  # the value as the driver takes a JSON one
                     rollups.add(session, rows, set())
+        if database.postgres:  # as a server running for days has it: vacuumed, analysed
+            with database.engine.connect() as conn:
+                tables = ", ".join(t.__tablename__ for t in (orm.SeriesPoint, orm.SeriesRollup))
+                conn.execution_options(isolation_level="AUTOCOMMIT").exec_driver_sql(
+                    f"VACUUM ANALYZE {tables}"
+                )
     finally:
         database.dispose()
 
@@ -204,20 +213,23 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=30)
     parser.add_argument("--backend", choices=["sqlite", "postgresql", "both"], default="both")
     args = smoke.parse(parser, series=4, days=0.05, reps=3)
+    if not 0 < args.days <= 14 or args.series < 1 or args.reps < 1:
+        parser.error("--days is over (0, 14] (the points end by today), --series and --reps >= 1")
     backends = ["sqlite", "postgresql"] if args.backend == "both" else [args.backend]
     OUT.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(dir=OUT))
-    path = work / "points.parquet"
-    parquet(args, path)
-    peer = duckdb_peer(path, args)
     results = {}
-    for backend in backends:
-        with database(backend, work, nodes=None, name="series") as url:
-            began = time.perf_counter()
-            fill(url, args)
-            filled = time.perf_counter() - began
-            with lom_server({"LOM_DATABASE_URL": url}) as base:
-                results[backend] = (ours(base, args), filled)
+    with tempfile.TemporaryDirectory(dir=OUT) as kept:  # a week of points: gone after
+        work = Path(kept)
+        path = work / "points.parquet"
+        parquet(args, path)
+        peer = duckdb_peer(path, args)
+        for backend in backends:
+            with database(backend, work, nodes=None, name="series") as url:
+                began = time.perf_counter()
+                fill(url, args)
+                filled = time.perf_counter() - began
+                with lom_server({"LOM_DATABASE_URL": url}) as base:
+                    results[backend] = (ours(base, args), filled)
     points_count = int(args.series * args.days * 86_400)
     print(
         f"Series reads, {args.series} variables x {args.days:g} days at 1 Hz "
