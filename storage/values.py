@@ -172,7 +172,7 @@ def ingest(
     simulated channel).  ``event_data`` joins each node's ``nv`` event.
     """
     outcome = Outcome()
-    known = _variables(session, {item.node for item in items})
+    known = _variables(session, {item.node for item in items}, {item.nv for item in items})
     reached = nodes.reached(session, actor, {item.node for item in items if item.node in known})
     latest = micros(now + max_future)
     stamped: dict[tuple[str, str], int] = {}
@@ -323,26 +323,31 @@ _NV = orm.NetworkVariable
 
 
 def _of_nodes(dialect: str) -> ClauseElement:
+    named = (_NV.node_pk == orm.Node.pk) & _NV.name.in_(each("names", dialect, str))
     return (
         select(orm.Node.pk, orm.Node.id, _NV.name, _NV.direction, _NV.type, orm.Series.pk)
-        .outerjoin(_NV, _NV.node_pk == orm.Node.pk)
+        .select_from(orm.Node)
+        .outerjoin(_NV, named)
         .outerjoin(orm.Series, (orm.Series.node_pk == orm.Node.pk) & (orm.Series.name == _NV.name))
         .where(orm.Node.id.in_(each("ids", dialect, str)))
     )
 
 
 _OF_NODES = Compiled({dialect: _of_nodes(dialect) for dialect in DIALECTS})
-"""The variables of some nodes, with their series."""
+"""Some nodes, each with those of its variables that have one of some names, and their
+series: a batch names a few variables of each node, which may have dozens."""
 
 
-def _variables(session: Session, node_ids: set[str]) -> dict[str, dict[str, _Variable]]:
-    """The variables of ``node_ids`` (those that exist), by node id and name."""
+def _variables(
+    session: Session, node_ids: set[str], names: set[str]
+) -> dict[str, dict[str, _Variable]]:
+    """The nodes of ``node_ids`` that exist, by id, each with its variables named in
+    ``names``, by name."""
     found: dict[str, dict[str, _Variable]] = {}
     if not node_ids:
         return found
-    for pk, node_id, name, direction, kind, series in _OF_NODES.fetch(
-        session, {"ids": keys_param(sorted(node_ids))}
-    ):
+    wanted = {"ids": keys_param(sorted(node_ids)), "names": keys_param(sorted(names))}
+    for pk, node_id, name, direction, kind, series in _OF_NODES.fetch(session, wanted):
         by_name = found.setdefault(node_id, {})
         if name is not None:
             by_name[name] = _Variable(pk, node_id, name, direction, kind, series)
@@ -406,9 +411,11 @@ def _deliveries(
         links = connections.of(source.node_pk, source.name)
         if not links:
             continue
-        targets = {node for node, _ in links} - set(known)
-        if targets:
-            known.update(_variables(session, targets))
+        unread = {(node, name) for node, name in links if name not in known.get(node, {})}
+        if unread:  # the variables of the batch's nodes it named are known; not these
+            more = _variables(session, {node for node, _ in unread}, {n for _, n in unread})
+            for node_id, by_name in more.items():
+                known.setdefault(node_id, {}).update(by_name)
         if limited is not None:
             reached = nodes.reached(session, limited, {node for node, _ in links})
             for node_id, name in links:

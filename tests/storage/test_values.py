@@ -206,6 +206,33 @@ def test_an_output_is_delivered_along_its_connections(session, seeded):
     assert points(session, target, target_nv)[-1][1] == 4.0
 
 
+def test_a_delivery_reaches_a_variable_the_batch_does_not_name_of_a_node_it_does(session, seeded):
+    """The batch's variables are read by name; a connection's target among the batch's
+    nodes, but not among its variables, is read when the value is delivered."""
+    name, target, target_nv = session.execute(
+        select(orm.Connection.source_nv, orm.Connection.target_node, orm.Connection.target_nv)
+        .join(orm.Node, orm.Node.pk == orm.Connection.node_pk)
+        .where(orm.Node.id == LEG)
+        .order_by(orm.Connection.position)
+    ).first()
+    other = session.scalar(
+        select(orm.NetworkVariable.name)
+        .join(orm.Node, orm.Node.pk == orm.NetworkVariable.node_pk)
+        .where(
+            orm.Node.id == target,
+            orm.NetworkVariable.name != target_nv,
+            orm.NetworkVariable.type == "SNVT_angle_deg",
+        )
+        .order_by(orm.NetworkVariable.name)
+    )
+    assert other is not None, "the seeded head has outputs of its own"
+    done = ingest(session, [Value(target, other, 1.0), Value(LEG, name, 4.0)])
+    assert done.refused == []
+    assert (target, target_nv) in done.applied[1].delivered_to
+    assert points(session, target, target_nv)[-1][1] == 4.0
+    assert points(session, target, other)[-1][1] == 1.0
+
+
 def test_a_limited_writer_cannot_deliver_beyond_its_reach(session, seeded, snapshot):
     inputs = session.execute(
         select(orm.Node.id, orm.Connection.source_nv)
