@@ -191,9 +191,15 @@ class Authenticate:
         await response(scope, receive, send)
 
 
-def caller(request: Request) -> Principal:
+def principal_of(request: Request) -> Principal:
+    """Who sent ``request``, as the authentication middleware found."""
     principal: Principal = request.scope["state"]["principal"]
     return principal
+
+
+async def caller(request: Request) -> Principal:
+    """The caller as a dependency: on the event loop, so it costs a route no thread hop."""
+    return principal_of(request)
 
 
 async def authorize(
@@ -202,7 +208,7 @@ async def authorize(
     _: Annotated[HTTPAuthorizationCredentials | None, Security(bearer)],
 ) -> Principal:
     """The caller, if it holds every scope the route declares and reaches its node."""
-    principal = caller(request)
+    principal = principal_of(request)
     for name in security_scopes.scopes:
         demand(principal, Grant(name))
     if principal.limited:

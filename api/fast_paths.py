@@ -31,7 +31,7 @@ from starlette.responses import Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import document_responses, downloads, errors
-from api.auth import caller
+from api.auth import principal_of
 from api.deps import parse_etags, services_of
 from api.responses import matches, not_modified
 from lom.access import Scope as Grant
@@ -150,7 +150,13 @@ class FastPaths:
         node_id, index, sid, _ = target
         try:
             response = await downloads.ack_response(
-                services_of(request.app).acks, caller(request), node_id, index, sid, ack, utcnow()
+                services_of(request.app).acks,
+                principal_of(request),
+                node_id,
+                index,
+                sid,
+                ack,
+                utcnow(),
             )
         except errors.HANDLED as exc:
             response = await errors.handle(request, exc)
@@ -183,7 +189,7 @@ class FastPaths:
             return None
         _, _, sid, n = target
         return await downloads.slice_response(
-            reads, caller(request), node_id, index, sid, n, utcnow()
+            reads, principal_of(request), node_id, index, sid, n, utcnow()
         )
 
 

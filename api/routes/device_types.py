@@ -33,7 +33,7 @@ router = resource_router(prefix="/device-types", tags=["device types"])
 ARTEFACT = "/{name}/performance-models/{model}/versions/{version}"
 
 
-def unlimited(caller: CallerDep) -> None:
+async def unlimited(caller: CallerDep) -> None:
     """Refuse a token limited to some nodes: what the registry holds reaches every node."""
     caller.require_unlimited("the device-type registry", Spanning.registry)
 

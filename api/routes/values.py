@@ -9,7 +9,7 @@ from fastapi import Body
 from pydantic import AwareDatetime, Field, TypeAdapter, ValidationError
 
 from api.auth import READ, CallerDep
-from api.deps import SessionDep, SettingsDep
+from api.deps import DatabaseDep, SettingsDep
 from api.errors import status_for
 from api.media import JSON_ONLY
 from api.problems import Problem, problem_body
@@ -62,7 +62,7 @@ def settable(caller: Principal) -> frozenset[values.Direction]:
 
 @router.post("", dependencies=[READ, *JSON_ONLY])
 def write_values(
-    session: SessionDep,
+    database: DatabaseDep,
     caller: CallerDep,
     settings: SettingsDep,
     items: Annotated[list[Any], Body(description="The values, each a ValueItem")],
@@ -83,15 +83,19 @@ def write_values(
         )
     directions = settable(caller)
     parsed, at, refused = _parsed(items)
-    outcome = values.ingest(
-        session,
-        parsed,
-        actor=caller,
-        may_set=directions,
-        source="rest",
-        now=utcnow(),
-        max_future=timedelta(seconds=settings.values_max_future_s),
-    )
+    # the request's transaction, opened here once the batch is parsed, and committed in
+    # this thread before the answer: SQLite's turn at the write gate (storage.db) holds
+    # the batch's statements alone, neither its parsing nor a hop to another thread
+    with database.write() as session:
+        outcome = values.ingest(
+            session,
+            parsed,
+            actor=caller,
+            may_set=directions,
+            source="rest",
+            now=utcnow(),
+            max_future=timedelta(seconds=settings.values_max_future_s),
+        )
     # the service numbered the items it was given: back to their places in the batch
     refused += [(at[i], _renumbered(error, at[i])) for i, error in outcome.refused]
     refused.sort(key=lambda r: r[0])
