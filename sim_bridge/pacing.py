@@ -300,7 +300,7 @@ class Driver:
         """Write ``held`` in a savepoint of ``session``; whether it could be (if not, because
         a node went under the run, its frames are counted lost)."""
         try:
-            with session.begin_nested():
+            with events.savepoint(session):  # its events go with it
                 held.write(session, self.leadership.identity)
         except LomError as exc:
             log.warning("simulation %s lost %d frames: %s", held.run.id, held.frames, exc.message)

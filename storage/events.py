@@ -21,6 +21,8 @@ forwarded to a run's leader).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any, Literal, cast
@@ -79,8 +81,23 @@ def emit(session: Session, topic: str, kind: str, data: dict[str, Any]) -> None:
     session.info.setdefault(PENDING, []).append((topic, kind, data))
 
 
+@contextmanager
+def savepoint(session: Session) -> Iterator[None]:
+    """A savepoint of ``session`` whose rollback also forgets the entries emitted in it (a
+    savepoint's rollback is not the transaction's: :func:`_forget` does not hear it)."""
+    mark = len(session.info.get(PENDING, ()))
+    try:
+        with session.begin_nested():
+            yield
+    except BaseException:
+        del session.info.get(PENDING, [])[mark:]
+        raise
+
+
 @event.listens_for(Session, "before_commit")
 def _append(session: Session) -> None:
+    if session.in_nested_transaction():  # a savepoint released: the entries wait for the
+        return  # transaction's commit (the lock below would be held from here until then)
     pending = session.info.pop(PENDING, None)
     if not pending:
         return
@@ -108,6 +125,8 @@ def _wake(session: Session) -> None:
 
 @event.listens_for(Session, "after_rollback")
 def _forget(session: Session) -> None:
+    if session.in_nested_transaction():  # a savepoint's: :func:`savepoint` forgets its own
+        return
     session.info.pop(PENDING, None)
     session.info.pop(EMITTED, None)
 
