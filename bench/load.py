@@ -250,6 +250,8 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=50, help="values in each POST /values")
     parser.add_argument("--backend", choices=["sqlite", "postgresql", "both"], default="both")
     args = smoke.parse(parser, nodes=300, seconds=3, users=4)
+    if min(args.nodes, args.seconds, args.users, args.rate, args.batch) < 1:
+        parser.error("--nodes, --seconds, --users, --rate and --batch are each at least 1")
     backends = ["sqlite", "postgresql"] if args.backend == "both" else [args.backend]
     work = Path(tempfile.mkdtemp(prefix="load-"))
     try:

@@ -194,8 +194,9 @@ def _write_row(
     document: bytes,
     lom_offset: int,
 ) -> tuple[int, set[str], dict[str, Any]]:
-    """Insert or update the node's row; its pk, the models whose child rows changed, and
-    the change as a merge patch."""
+    """Insert or update the node's row and its version (``node_versions``, the revision
+    checked against the stored one); its pk, the models whose child rows changed, and the
+    change as a merge patch."""
     columns = {**rows.node_columns(data), "document": document, "lom_offset": lom_offset}
     version = {
         "revision": public.revision,
