@@ -98,10 +98,16 @@ def serve(
 @db_app.command("upgrade")
 def db_upgrade(revision: Annotated[str, typer.Argument()] = "head") -> None:
     """Apply the migrations up to REVISION (the newest by default)."""
+    from alembic.util import CommandError
+
     from storage import migrate
 
     with database(migrated=False) as opened:
-        migrate.upgrade(opened.engine, revision)
+        try:
+            migrate.upgrade(opened.engine, revision)
+        except CommandError as exc:  # alembic's word for a revision it does not know
+            err.print(f"[red]lom db upgrade: {exc} (the newest is {migrate.head()})[/red]")
+            raise typer.Exit(2) from None
         err.print(f"database at revision {migrate.current(opened.engine)}")
 
 

@@ -17,7 +17,6 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from alembic.script import ScriptDirectory
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
@@ -43,9 +42,9 @@ def prepared(url: str, nodes: int) -> None:
 
 
 def _head() -> str:
-    from storage.migrate import alembic_config
+    from storage import migrate
 
-    return str(ScriptDirectory.from_config(alembic_config()).get_current_head())
+    return migrate.head()
 
 
 def sqlite_url(nodes: int, work: Path, name: str = "load") -> str:

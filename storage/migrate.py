@@ -102,6 +102,13 @@ def schema_present(session: Session) -> bool:
     return inspect(session.connection()).has_table(APPLIED.name, schema=APPLIED.schema)
 
 
+def head() -> str:
+    """The newest revision the migrations reach (what ``lom db upgrade`` goes to)."""
+    from alembic.script import ScriptDirectory
+
+    return str(ScriptDirectory.from_config(alembic_config()).get_current_head())
+
+
 def current(engine: Engine) -> str | None:
     from alembic.runtime.migration import MigrationContext
 

@@ -16,6 +16,19 @@ def run(*args):
     return result
 
 
+def test_an_unknown_revision_is_one_line_naming_the_newest(cli_db):
+    from storage import migrate
+
+    refused = run("db", "upgrade", "9999")
+    assert refused.exit_code == 2
+    assert "Can't locate revision identified by '9999'" in refused.output
+    assert f"the newest is {migrate.head()}" in refused.output
+    assert "Traceback" not in refused.output
+    upgraded = run("db", "upgrade")
+    assert upgraded.exit_code == 0
+    assert f"database at revision {migrate.head()}" in upgraded.output
+
+
 def test_upgrade_seed_list_show_export_import(cli_db, tmp_path):
     assert run("db", "upgrade").exit_code == 0
     seeded = run("seed", "elma")

@@ -58,13 +58,11 @@ def _render(span: tuple[int, int, Any]) -> tuple[list[dict[str, Any]], ...]:
 
 def schema_key() -> str:
     """Alembic's head and the shape of a rendered node: a cached database must match both."""
-    from alembic.script import ScriptDirectory
-
     from lom.node import NodePublic
     from storage import migrate
     from storage.nodes import rows
 
-    head = ScriptDirectory.from_config(migrate.alembic_config()).get_current_head()
+    head = migrate.head()
     at = datetime(2000, 1, 1, tzinfo=UTC)
     probe = NodePublic.model_validate(
         {
