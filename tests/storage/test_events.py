@@ -127,21 +127,27 @@ async def test_a_client_too_far_behind_gets_the_newest_entries_not_the_oldest(
         await hub.aclose()
 
 
+SAVED = "node/savepoints"
+
+
 def failing_savepoint(session: Any) -> None:
     with events.savepoint(session):
-        events.emit(session, "node/a", "nv", {"n": "in the failed savepoint"})
+        events.emit(session, SAVED, "nv", {"n": "in the failed savepoint"})
         raise RuntimeError("this batch alone")
+
+
+def told(session: Any) -> list[str]:
+    return [e.data["n"] for e in events.after(session, 0, topics=frozenset({SAVED}))]
 
 
 def test_a_savepoint_keeps_the_entries_around_it_and_forgets_its_own(committed):
     with committed.write() as s:
-        events.emit(s, "node/a", "nv", {"n": "before"})
+        events.emit(s, SAVED, "nv", {"n": "before"})
         with pytest.raises(RuntimeError):
             failing_savepoint(s)
         with events.savepoint(s):
-            events.emit(s, "node/a", "nv", {"n": "in a released savepoint"})
+            events.emit(s, SAVED, "nv", {"n": "in a released savepoint"})
         # a released savepoint appends nothing yet (nor takes the log's lock): the commit does
-        assert events.after(s, 0) == []
+        assert told(s) == []
     with committed.read() as s:
-        told = [e.data["n"] for e in events.after(s, 0)]
-    assert told == ["before", "in a released savepoint"]
+        assert told(s) == ["before", "in a released savepoint"]
