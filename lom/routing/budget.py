@@ -103,8 +103,13 @@ class Budget:
         self.stop[0] = CANCELLED
 
     def time_up(self) -> None:
-        if self.stop[0] == RUNNING:
+        if self.deadline is not None and self.stop[0] == RUNNING:
             self.stop[0] = OUT_OF_TIME
+
+    def release(self) -> None:
+        """The work is over: its deadline, passing later, leaves the flag alone (a flag that
+        outlives the work, as a worker's shared one does, serves the next call)."""
+        self.deadline = None
 
     def spend(self, units: int) -> None:
         """Count ``units`` of work done; raise when over the budget, out of time or cancelled."""

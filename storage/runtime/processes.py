@@ -204,11 +204,15 @@ def _serve(conn: Connection, stop: Any, parent: int) -> None:
         try:
             answer = fn(*args, budget=budget)
         except LomError as exc:
-            conn.send(("error", exc, budget.used))
+            outcome: tuple[str, Any, int] = ("error", exc, budget.used)
         except Exception as exc:  # a bug in the work: the server's 500, not the worker's end
-            conn.send(("bug", repr(exc), budget.used))
+            outcome = ("bug", repr(exc), budget.used)
         else:
-            conn.send(("ok", answer, budget.used))
+            outcome = ("ok", answer, budget.used)
+        # before answering: its deadline (this clock's, later than the server's) must not
+        # stop the next call, which shares the flag
+        budget.release()
+        conn.send(outcome)
 
 
 def _watch_parent(parent: int) -> None:

@@ -116,6 +116,21 @@ def test_the_deadline_stops_a_long_k_best_search_midway():
     assert timed.used < full.used / 2
 
 
+def test_a_released_budget_leaves_a_shared_flag_to_the_next_work():
+    """A worker process's flag serves call after call: the deadline of work that is over,
+    passing while the next runs, must not stop it."""
+    flag = np.zeros(1, np.uint8)
+    done = Budget(UNLIMITED, 0.05, stop=flag)
+    done.release()
+    following = Budget(UNLIMITED, None, stop=flag)
+    time.sleep(0.2)  # past the first deadline: the watchdog has woken for it
+    following.spend(1)  # not stopped
+    assert int(flag[0]) == 0
+    live = Budget(UNLIMITED, 0.05, stop=np.zeros(1, np.uint8))
+    time.sleep(0.2)
+    assert int(live.stop[0]) != 0  # an unreleased one is stopped by the watchdog
+
+
 def test_another_thread_can_stop_a_search_inside_a_kernel():
     router = grid(side=90, weight=1.0)
     full = Budget(UNLIMITED, None)
