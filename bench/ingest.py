@@ -62,14 +62,16 @@ WINDOW = 500
 up to a limit (mosquitto's ``max_queued_messages``, 1,000) and drops the rest."""
 
 
-def batches(nodes: int, size: int, start_t: datetime, seed: int) -> Any:
-    """Endless batches of values: each node's temperature, one second apart per node."""
+def batches(nodes: int, size: int, seed: int) -> Any:
+    """Endless batches of values: each node's temperature, stamped when its batch is made
+    (as a gateway stamps its readings; ``seed`` microseconds apart from another client's)."""
     k = 0
     while True:
+        now = datetime.now(UTC) + timedelta(microseconds=seed)
         items = []
         for j in range(size):
             i = (k * size + j) % nodes
-            t = start_t + timedelta(seconds=(k * size + j) // nodes, microseconds=seed)
+            t = now + timedelta(microseconds=j // nodes * 10)  # a node twice: apart
             items.append(
                 {
                     "node": node_id(i),
@@ -89,10 +91,9 @@ def post_values(base: str, token: str, args: argparse.Namespace) -> dict[str, fl
     errors = [0]
     lock = threading.Lock()
     deadline = time.monotonic() + args.seconds
-    start_t = datetime(2026, 1, 1, tzinfo=UTC)
 
     def client(seed: int) -> None:
-        made = batches(args.nodes, args.batch, start_t + timedelta(days=seed), seed)
+        made = batches(args.nodes, args.batch, seed)
         with httpx.Client(
             base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=60
         ) as c:
@@ -133,8 +134,7 @@ def ingest_in_process(url: str, args: argparse.Namespace) -> dict[str, float]:
     from storage.db import Database
 
     database = Database.open(Settings(database_url=url))
-    # months after the clients' values: none of theirs is written again
-    made = batches(args.nodes, args.batch, datetime(2026, 6, 1, tzinfo=UTC), 0)
+    made = batches(args.nodes, args.batch, args.clients)  # apart from the clients' times
     took: list[float] = []
     applied = 0
     try:

@@ -510,6 +510,26 @@ class Settings(BaseSettings):
             "ranges whose points are gone",
         ),
     ] = 400 * 86400.0
+    series_rollup_every_s: Annotated[
+        float,
+        Field(
+            gt=0,
+            le=3600,
+            description="How often the rollups catch up with the points that came since (by "
+            "the process holding the housekeeping lease); until then a bucket read takes "
+            "them from the raw points",
+        ),
+    ] = 2.0
+    series_rollup_lag_s: Annotated[
+        float,
+        Field(
+            ge=0,
+            le=3600,
+            description="How far behind now the rollups catch up: a point older than their "
+            "mark is added to its windows as it is written, a dearer write, so a value "
+            "reported this late still waits for the catch-up",
+        ),
+    ] = 10.0
     document_refresh_s: Annotated[
         float,
         Field(

@@ -540,8 +540,8 @@ class SeriesPoint(Base):
 
 class SeriesRollup(Base):
     """A series' points aggregated over one aligned window (``width_us`` wide, from ``t_us``,
-    a multiple of it since the epoch), kept up to date by each ingest (storage.values), so
-    a long range in wide buckets reads a row a window instead of every point.
+    a multiple of it since the epoch), so a long range in wide buckets reads a row a window
+    instead of every point.  Which points it holds yet is :class:`RollupMark`'s to say.
 
     ``n`` counts every point; the rest is over those with a number (``num``): their count,
     sum, least and greatest, and the earliest and latest of them with their times."""
@@ -566,6 +566,21 @@ class SeriesRollup(Base):
 
     def __repr__(self) -> str:
         return f"SeriesRollup({self.series} {self.width_us}us @{self.t_us} n={self.n})"
+
+
+class RollupMark(Base):
+    """How far the rollups hold the points: every point at or before ``t_us`` is in its
+    windows, added as it came (storage.rollups.add); those after it are added later, in a
+    batch of the stretch (storage.rollups.catch_up), and read from the raw points until
+    then.  One row."""
+
+    __tablename__ = "series_rollup_marks"
+
+    pk: Mapped[int] = mapped_column(primary_key=True, autoincrement=False)
+    t_us: Mapped[int] = mapped_column(BigInteger)
+
+    def __repr__(self) -> str:
+        return f"RollupMark(@{self.t_us})"
 
 
 class AdjacencyRevision(Base):

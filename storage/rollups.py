@@ -1,13 +1,25 @@
-"""Rollups: each series aggregated over aligned windows of 1 min and 1 h, kept as values come.
+"""Rollups: each series aggregated over aligned windows of 1 min and 1 h.
 
 A day of a variable reporting every second, in 1-minute buckets, would read
 86,400 points; from the 1-minute rollup it reads 1,440 rows, and a week in
-1-hour buckets reads 168 rows of the 1-hour one.  Each ingest adds its
-points to the windows they fall in, with one upsert a batch (:func:`add`):
-counts and sums add up, the least and greatest are kept, the first and last
-by time.  A point sent again at a time its
-series holds replaces the old one, which no sum can take back, so the
-windows holding such points are computed again from the raw points.
+1-hour buckets reads 168 rows of the 1-hour one.
+
+A mark (:class:`storage.orm.RollupMark`) says how far the windows hold every
+point.  Points after it, as live values are, go into the raw points alone:
+every so often :func:`catch_up` adds those that came since, a stretch of time
+in one statement a width, and moves the mark (a series reporting every second
+gets one upsert of its 1 min window per stretch, not sixty).  A point at or
+before the mark, sent late or again, is added as it is written (:func:`add`):
+counts and sums add up, the least and greatest are kept, the first and last by
+time.  A point sent again at a time its series holds replaces the old one,
+which no sum can take back, so the windows holding such points are computed
+again from the raw points.  Readers take the windows before the mark's and the
+raw points after (storage.series), so an answer never depends on how far the
+mark has come.
+
+On PostgreSQL a writer reads the mark under a shared advisory lock that
+:func:`catch_up` takes alone ("LOMR"): the mark cannot pass a point that a
+transaction still open has written after it.  SQLite has one writer at a time.
 
 :func:`covering` says which rollup answers a bucket query exactly: one whose
 width divides the buckets' and the range's ends.
@@ -20,17 +32,21 @@ from dataclasses import dataclass
 from typing import Any, cast
 
 from sqlalchemy import (
+    BigInteger,
     ColumnElement,
     Insert,
     Select,
     Table,
     and_,
+    bindparam,
     case,
     delete,
     func,
     or_,
     select,
+    true,
     tuple_,
+    update,
 )
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
@@ -44,6 +60,8 @@ hold as many rows as a variable reporting every second has points.)"""
 
 _ROLLUPS = cast(Table, orm.SeriesRollup.__table__)
 _POINTS = cast(Table, orm.SeriesPoint.__table__)
+_SERIES = cast(Table, orm.Series.__table__)
+_MARK = cast(Table, orm.RollupMark.__table__)
 _KEY = ("series", "width_us", "t_us")
 
 
@@ -159,6 +177,134 @@ def stored_keys(session: Session, keys: Sequence[tuple[int, int]]) -> set[tuple[
     if not keys:
         return set()
     return {(s, t) for s, t in _STORED.fetch(session, {"keys": keys_param(keys)})}
+
+
+LOCK_KEY = 0x4C4F4D52
+"""The advisory lock around the mark ("LOMR"): shared by writers, :func:`catch_up`'s alone."""
+
+
+def _lock(session: Session, *, shared: bool) -> None:
+    if session.get_bind().dialect.name == "postgresql":
+        lock = func.pg_advisory_xact_lock_shared if shared else func.pg_advisory_xact_lock
+        session.execute(select(lock(LOCK_KEY, func.hashtext(func.current_schema()))))
+
+
+def mark(session: Session) -> int:
+    """How far the windows hold every point (µs), for a writer of points: one written at or
+    before it is added to its windows by that writer (:func:`add`), one after it by
+    :func:`catch_up`.  On PostgreSQL the mark stays put until the transaction ends."""
+    _lock(session, shared=True)
+    return int(session.execute(_READ_MARK).scalar_one())
+
+
+def read_mark(session: Session) -> int:
+    """The mark, for a reader: the windows before the one holding it hold all their points."""
+    return int(session.execute(_READ_MARK).scalar_one())
+
+
+def _next_point(dialect: str) -> Select[Any]:
+    """The earliest time after ``after`` that any series holds a point at."""
+    p, after = _POINTS.c, bindparam("after", type_=BigInteger)
+    if dialect == "postgresql":  # the days' partitions after it, by the BRIN on time
+        return select(func.min(p.t_us)).where(p.t_us > after)
+    # SQLite: one seek of the key a series (its time alone is in no index)
+    earliest = (
+        select(func.min(p.t_us)).where(p.series == _SERIES.c.pk, p.t_us > after).scalar_subquery()
+    )
+    return select(func.min(earliest)).select_from(_SERIES)
+
+
+def aggregates(t_us: Any, num: Any) -> list[Any]:
+    """A group of points' aggregates, as a window holds them (``first_t`` and ``last_t``:
+    the times of the earliest and latest with a number; their numbers are joined after)."""
+    numbered = case((num.is_not(None), t_us))
+    return [
+        func.count().label("n"),
+        func.count(num).label("n_num"),
+        func.sum(num).label("total"),
+        func.min(num).label("low"),
+        func.max(num).label("high"),
+        func.min(numbered).label("first_t"),
+        func.max(numbered).label("last_t"),
+    ]
+
+
+def _catching_up(dialect: str) -> Insert:
+    """The upsert that adds the points in ``(after, through]`` to their ``width`` windows."""
+    p = _POINTS.c
+    width = bindparam("width", type_=BigInteger)
+    after, through = bindparam("after", type_=BigInteger), bindparam("through", type_=BigInteger)
+    # each series' range of the key (SQLite: as a join it would read the whole table, no
+    # index holding time alone)
+    inside = (
+        select(p.series, (p.t_us - p.t_us % width).label("w"), p.t_us, p.num)
+        .where(p.series.in_(select(_SERIES.c.pk)), p.t_us > after, p.t_us <= through)
+        .subquery()
+    )
+    c = inside.c
+    grouped = select(c.series, c.w, *aggregates(c.t_us, c.num)).group_by(c.series, c.w).subquery()
+    g = grouped.c
+    first, last = _POINTS.alias("first_point"), _POINTS.alias("last_point")
+    windows = (
+        select(
+            g.series,
+            width,
+            g.w,
+            g.n,
+            g.n_num,
+            g.total,
+            g.low,
+            g.high,
+            g.first_t,
+            first.c.num,
+            g.last_t,
+            last.c.num,
+        )
+        .select_from(grouped)
+        .outerjoin(first, and_(first.c.series == g.series, first.c.t_us == g.first_t))
+        .outerjoin(last, and_(last.c.series == g.series, last.c.t_us == g.last_t))
+        .where(true())  # SQLite: an upsert's select needs a WHERE, or ON CONFLICT is misread
+    )
+    upsert = (
+        _merging(
+            lambda table: postgresql.insert(table).from_select(_COLUMNS, windows),
+            func.least,
+            func.greatest,
+        )
+        if dialect == "postgresql"
+        else _merging(
+            lambda table: sqlite.insert(table).from_select(_COLUMNS, windows), func.min, func.max
+        )
+    )
+    return upsert.returning(_ROLLUPS.c.t_us)  # a row a window written
+
+
+_READ_MARK = select(_MARK.c.t_us)
+_NEXT = {dialect: _next_point(dialect) for dialect in DIALECTS}
+_CATCH_UP = {dialect: _catching_up(dialect) for dialect in DIALECTS}
+
+
+def catch_up(session: Session, through_us: int, span_us: int) -> tuple[int, bool]:
+    """Add the points after the mark to their windows, up to ``through_us`` and at most
+    ``span_us`` past the first of them, and move the mark there: how many windows were
+    written, and whether the mark reached ``through_us``.  Alone on PostgreSQL: it waits
+    for the writers of points to commit, and they for it."""
+    _lock(session, shared=False)
+    done = int(session.execute(_READ_MARK).scalar_one())
+    if through_us <= done:
+        return 0, True
+    dialect = session.get_bind().dialect.name
+    first = session.execute(_NEXT[dialect], {"after": done}).scalar()
+    end = through_us if first is None else min(through_us, max(done, int(first) - 1) + span_us)
+    written = 0
+    if first is not None and first <= end:
+        for width in WIDTHS_US:
+            result = session.execute(
+                _CATCH_UP[dialect], {"width": width, "after": done, "through": end}
+            )
+            written += len(result.all())
+    session.execute(update(_MARK).values(t_us=end))
+    return written, end == through_us
 
 
 def add(

@@ -8,7 +8,9 @@ aggregates are computed by the database over ``num``, the value as a number
 (storage.values.number_of: a structure's first numeric field), ``first``
 and ``last`` included (the earliest and latest points with a number); the
 raw points hold the values as they came.  An aligned query reads the
-rollups (storage.rollups) instead of the points, with the same answer.
+rollups (storage.rollups) instead of the points, with the same answer: their
+windows up to the rollups' mark, and the points after it (the bucket across
+the mark from both).
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ from sqlalchemy import (
     Select,
     and_,
     bindparam,
-    case,
     delete,
     func,
     null,
@@ -146,17 +147,24 @@ def buckets(
     if series is not None:
         width = rollups.covering(from_us, to_us, every_us)
         ends = Agg.first in aggs or Agg.last in aggs  # the joins that find them cost most
-        if width == every_us:  # a bucket is a window: its row as it is stored
-            found = _WINDOWS.fetch(
-                session, {"series": series, "width": width, "from_us": from_us, "to_us": to_us}
+        split = from_us if width is None else _complete(rollups.read_mark(session), width)
+        split = min(max(split, from_us), to_us)
+        if width is not None and split > from_us:  # the windows that hold all their points
+            found = (
+                _WINDOWS.fetch(  # a bucket is a window: its row as it is stored
+                    session, {"series": series, "width": width, "from_us": from_us, "to_us": split}
+                )
+                if width == every_us
+                else session.execute(
+                    _from_rollups(series, width, from_us, split, every_us, ends)
+                ).all()
             )
-        else:
-            query = (
-                _from_points(series, from_us, to_us, every_us, ends)
-                if width is None
-                else _from_rollups(series, width, from_us, to_us, every_us, ends)
+        if split < to_us:  # the rest from the points, the bucket across the split joined
+            found = _joined(
+                found,
+                session.execute(_from_points(series, from_us, split, to_us, every_us, ends)).all(),
+                (split - from_us) // every_us,
             )
-            found = session.execute(query).all()
     count = len(range(from_us, to_us, every_us))
     held = [int(row[0]) for row in found]
     columns: dict[Agg, list[Any]] = {}
@@ -171,22 +179,48 @@ _COLUMNS = ("k", "n", "n_num", "total", "low", "high", "first", "last")
 """The columns of each grouped row, in this order (the readers of :data:`_READ` index it)."""
 
 
-def _from_points(series: int, from_us: int, to_us: int, every_us: int, ends: bool) -> Select[Any]:
+def _complete(mark_us: int, width_us: int) -> int:
+    """Where the windows of ``width_us`` that hold every point end: those that start before
+    it end at or before the rollups' mark (storage.rollups)."""
+    after = mark_us + 1
+    return after - after % width_us
+
+
+def _joined(before: _Rows, after: _Rows, k: int) -> _Rows:
+    """Rows of buckets before a time and after it, the bucket ``k`` across it (in both, its
+    earlier part in ``before``) made one."""
+    early = next((row for row in before if row[0] == k), None)
+    late = next((row for row in after if row[0] == k), None)
+    if early is None or late is None:
+        return [*before, *after]
+    _, n, n_num, total, low, high, first, last = early
+    _, n2, n_num2, total2, low2, high2, first2, last2 = late
+    merged = (
+        k,
+        int(n) + int(n2),
+        int(n_num) + int(n_num2),
+        _either(total, total2, lambda a, b: float(a) + float(b)),
+        _either(low, low2, min),
+        _either(high, high2, max),
+        first if first is not None else first2,
+        last2 if last2 is not None else last,
+    )
+    return [*(row for row in before if row[0] != k), merged, *(row for row in after if row[0] != k)]
+
+
+def _either(a: Any, b: Any, both: Callable[[Any, Any], Any]) -> Any:
+    return b if a is None else a if b is None else both(a, b)
+
+
+def _from_points(
+    series: int, from_us: int, since_us: int, to_us: int, every_us: int, ends: bool
+) -> Select[Any]:
+    """Buckets aligned to ``from_us`` of the points in ``[since_us, to_us)``."""
     p = orm.SeriesPoint
     k: ColumnElement[int] = ((p.t_us - from_us) // every_us).label("k")
-    numbered = case((p.num.is_not(None), p.t_us))
     grouped = (
-        select(
-            k,
-            func.count().label("n"),
-            func.count(p.num).label("n_num"),
-            func.sum(p.num).label("total"),
-            func.min(p.num).label("low"),
-            func.max(p.num).label("high"),
-            func.min(numbered).label("first_t"),
-            func.max(numbered).label("last_t"),
-        )
-        .where(p.series == series, p.t_us >= from_us, p.t_us < to_us)
+        select(k, *rollups.aggregates(p.t_us, p.num))
+        .where(p.series == series, p.t_us >= since_us, p.t_us < to_us)
         .group_by(k)
         .subquery()
     )

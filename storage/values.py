@@ -12,8 +12,9 @@ frame, :func:`ingest` takes it the same way:
    writer's reach, or that its target's type refuses, refuses the item);
 3. everything accepted is written in the caller's transaction, with a few
    statements whatever the batch's size: the variables' current values, each
-   value appended to its time series and added to its rollups
-   (storage.rollups), and each node's revision moved once.
+   value appended to its time series (and added to its rollups if it is
+   older than their mark; a live value waits for their catch-up:
+   storage.rollups), and each node's revision moved once.
 
 No document is re-rendered and no history is written: a read of a node whose
 cached document is behind lays the current values over it
@@ -600,9 +601,12 @@ def _write(
         held = newest.get(key)
         if held is None or point.t_us >= held.t_us:
             newest[key] = point
-    replaced = rollups.stored_keys(session, list(appended))
+    # live points wait for the rollups' catch-up; those at or before its mark join now
+    mark = rollups.mark(session)
+    late = [key for key in appended if key[1] <= mark]
+    replaced = rollups.stored_keys(session, late)
     _APPEND.run(session, [row | {"value": json_param(row["value"])} for row in appended.values()])
-    rollups.add(session, appended.values(), replaced)
+    rollups.add(session, [appended[key] for key in late], replaced)
     _CURRENT.run(
         session,
         [

@@ -1,7 +1,9 @@
 """Housekeeping: old rows pruned and unreferenced blobs collected, by one process at a time.
 
-Every ``housekeeping_every_s`` each process tries the housekeeping lease
-(storage.runtime.leases, a number no run uses); the one holding it makes a pass:
+Every ``series_rollup_every_s`` the process holding the housekeeping lease
+(storage.runtime.leases, a number no run uses) catches the rollups up with
+the points (storage.rollups.catch_up).  Every ``housekeeping_every_s`` each
+process tries the lease; the one holding it makes a pass:
 
 * the event log past ``event_retention_s``;
 * adjacency changes past ``adjacency_retention_s``.  A route graph catches up
@@ -9,8 +11,8 @@ Every ``housekeeping_every_s`` each process tries the housekeeping lease
   rows go, a whole-graph mark is written at the newest revision pruned: a
   graph older than that reloads, never patches from a partial list;
 * agent jobs finished more than ``agent_job_retention_s`` ago;
-* series points past ``series_retention_s``, their rollups past
-  ``series_rollup_retention_s``, series by series;
+* series points past ``series_retention_s`` (and in their rollups' windows
+  already), their rollups past ``series_rollup_retention_s``, series by series;
 * transfer sessions and tus uploads a day past their expiry (their slices
   and chunks go with them);
 * shared rate buckets (api.rate) untouched for :data:`RATE_BUCKET_IDLE`: by
@@ -54,9 +56,12 @@ from storage.types import utcnow
 log = logging.getLogger(__name__)
 
 MAX_BATCHES = 200
+"""Batches one kind gets in a pass; the rest waits for the next pass."""
 RATE_BUCKET_IDLE = timedelta(days=1)
 """A shared rate bucket untouched this long goes (it has refilled long since)."""
-"""Batches one kind gets in a pass; the rest waits for the next pass."""
+ROLLUP_STEP_US = 10_000_000
+"""The stretch of time one transaction of the rollups' catch-up adds at most (past the
+first point after the mark): a backlog is caught up in short steps, not one long write."""
 _DIGEST = re.compile(r"[0-9a-f]{64}")
 
 _counts: dict[str, int | float] = {}
@@ -83,12 +88,14 @@ class Housekeeper:
         url = database.engine.url.render_as_string(hide_password=False)
         self.leases = Leases(url)
         self._passes = Periodic(settings.housekeeping_every_s, self.run_once, "housekeeping")
+        self._rollups = Periodic(settings.series_rollup_every_s, self.roll_up, "rollups")
 
     async def start(self) -> None:
         """Make the days' partitions now, so the first values land in their own (PostgreSQL),
         then pass every ``housekeeping_every_s``."""
         await to_thread.run_sync(self.prepare)
         self._passes.start()
+        self._rollups.start()
 
     def prepare(self, today: date | None = None) -> int:
         """The partitions of today and the days ahead, if this process holds the lease."""
@@ -98,6 +105,7 @@ class Housekeeper:
             return partitions.ensure(session, today or utcnow().date())
 
     async def aclose(self) -> None:
+        await self._rollups.aclose()
         await self._passes.aclose()
         await to_thread.run_sync(self.leases.close)
 
@@ -135,6 +143,24 @@ class Housekeeper:
             log.info("housekeeping removed %s", {k: v for k, v in done.items() if v})
         return done
 
+    def roll_up(self, now: datetime | None = None) -> int | None:
+        """Catch the rollups up with the points up to ``series_rollup_lag_s`` before now, a
+        stretch of :data:`ROLLUP_STEP_US` a transaction, if this process holds (or takes) the
+        lease: how many windows were written, else None."""
+        if not self.leases.healthy() or not self.leases.acquire(HOUSEKEEPING):
+            return None
+        now = now or utcnow()
+        through = values.micros(now - timedelta(seconds=self.settings.series_rollup_lag_s))
+        written = 0
+        for _ in range(MAX_BATCHES):
+            with self.database.write() as session:
+                windows, reached = rollups.catch_up(session, through, ROLLUP_STEP_US)
+            written += windows
+            if reached:
+                break
+        _count("series_rollup_windows", written)
+        return written
+
     # -- rows ------------------------------------------------------------------------------
 
     def _by_key(self, key: Any, where: Any) -> int:
@@ -160,7 +186,8 @@ class Housekeeper:
             dropped = partitions.drop_before(session, cut.date())
             if made := partitions.ensure(session, now.date()):
                 log.info("housekeeping made %d days' partitions of the series points", made)
-        raw = values.micros(cut)
+        with self.database.read() as session:  # a point goes only once its windows hold it
+            raw = min(values.micros(cut), rollups.read_mark(session) + 1)
         long = values.micros(now - timedelta(seconds=self.settings.series_rollup_retention_s))
         done = {
             "series_points": 0,

@@ -175,6 +175,50 @@ def test_series_keep_their_points_and_windows_as_long_as_the_settings_say(databa
     assert kept()[0] == 8
 
 
+def test_rollups_catch_up_and_points_not_yet_in_them_outlive_their_retention(database, keeper):
+    """A server whose rollups fell behind (the mark 41 days back) keeps the raw points after
+    the mark, however old, until the catch-up has added them to their windows."""
+    from sim_bridge.seed import seed
+
+    with database.write() as s:
+        seed(s, DatabaseBlobs(64 * 1024))
+    now = utcnow()
+    old = [now - timedelta(days=40) + k * timedelta(seconds=30) for k in range(20)]
+    with database.write() as s:
+        s.execute(update(orm.RollupMark).values(t_us=values.micros(now - timedelta(days=41))))
+        values.ingest(
+            s,
+            [values.Value("elma-leg-l1", "nvoAlphaPos", float(k), t) for k, t in enumerate(old)],
+            actor=SYSTEM,
+            may_set=values.BOTH,
+            source="sim",
+            now=now,
+            max_future=timedelta(0),
+            deliver=False,
+        )
+    first = keeper(database, DatabaseBlobs(64), series_retention_s=30 * 86400)
+    done = first.run_once(now)
+    assert done is not None
+    assert done["series_points"] == 0  # in no window yet: kept
+    assert count(database, orm.SeriesRollup.t_us) == 0
+    windows = sum(len({values.micros(t) // w for t in old}) for w in (60_000_000, 3_600_000_000))
+    written = first.roll_up(now)
+    assert written is not None
+    assert written >= windows  # and those of the seed's own values, after the mark too
+    with database.read() as s:
+        old_windows = s.scalar(
+            select(func.count()).where(
+                orm.SeriesRollup.t_us < values.micros(now - timedelta(days=1))
+            )
+        )
+        assert old_windows == windows  # ten minutes' 1 min windows, and their hours'
+        assert s.scalar(select(orm.RollupMark.t_us)) == values.micros(now - timedelta(seconds=10))
+    done = first.run_once(now)
+    assert done is not None
+    assert done["series_points"] == 20
+    assert housekeeping.counters()["series_rollup_windows"] >= written
+
+
 def test_nothing_young_is_pruned(database, keeper):
     with database.write() as s:
         events.emit(s, "node/a", "lom", {})
