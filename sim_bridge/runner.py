@@ -434,7 +434,7 @@ class Runs:
 
     def _wants_input(self, entry: Entry) -> bool:
         return (
-            entry.kind == "nv" and entry.data.get("source") != "sim" and bool(self.leadership.led)
+            entry.kind == "nv" and bool(self.leadership.led) and entry.data.get("source") != "sim"
         )
 
     def _on_input(self, entry: Entry) -> None:

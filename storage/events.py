@@ -23,11 +23,12 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any, Literal, cast
 
-from sqlalchemy import Table, bindparam, event, func, insert, select
+import orjson
+from sqlalchemy import String, Table, Text, bindparam, event, func, insert, select, type_coerce
+from sqlalchemy import cast as sql_cast
 from sqlalchemy.orm import Session
 
 from storage import orm
@@ -67,13 +68,44 @@ message to the MQTT bridge, a simulation's frame, or a performance model running
 device's place."""
 
 
-@dataclass(frozen=True, slots=True)
 class Entry:
-    seq: int
-    topic: str
-    kind: str
-    data: dict[str, Any]
-    at: datetime
+    """One entry of the log.  Its data and time may come as the driver read them (SQLite's
+    text) and are decoded when first asked for: every process reads every entry, and most
+    of them nothing in it wants (a batch of values is an entry a node)."""
+
+    __slots__ = ("_at", "_data", "kind", "seq", "topic")
+
+    def __init__(
+        self, seq: int, topic: str, kind: str, data: dict[str, Any] | str, at: datetime | str
+    ) -> None:
+        self.seq, self.topic, self.kind = seq, topic, kind
+        self._data, self._at = data, at
+
+    @property
+    def data(self) -> dict[str, Any]:
+        if isinstance(self._data, str):
+            self._data = orjson.loads(self._data)
+        return cast(dict[str, Any], self._data)
+
+    @property
+    def at(self) -> datetime:
+        """When it was written (UTC)."""
+        if isinstance(self._at, str):  # SQLite's text, as SQLAlchemy writes a UTC time
+            self._at = datetime.fromisoformat(self._at).replace(tzinfo=UTC)
+        elif self._at.tzinfo is not UTC:
+            self._at = self._at.astimezone(UTC)
+        return self._at
+
+    def _key(self) -> tuple[Any, ...]:
+        return (self.seq, self.topic, self.kind, self.data, self.at)
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Entry) and self._key() == other._key()
+
+    __hash__ = None  # type: ignore[assignment]  # its data is a dict
+
+    def __repr__(self) -> str:
+        return f"Entry({self.seq}, {self.topic!r}, {self.kind!r}, {self.data!r}, {self.at!r})"
 
 
 def emit(session: Session, topic: str, kind: str, data: dict[str, Any]) -> None:
@@ -131,26 +163,37 @@ def _forget(session: Session) -> None:
     session.info.pop(EMITTED, None)
 
 
+_READ = select(
+    _EVENTS.c.seq,
+    _EVENTS.c.topic,
+    _EVENTS.c.kind,
+    # as text (PostgreSQL's driver would decode the JSON of every entry), the time as the
+    # driver gives it: no result processing (Entry decodes what is asked for)
+    sql_cast(_EVENTS.c.data, Text),
+    type_coerce(_EVENTS.c.at, String),
+)
+
+
 def after(
     session: Session, seq: int, *, topics: frozenset[str] | None = None, limit: int = 1000
 ) -> list[Entry]:
     """Entries past ``seq`` (of ``topics``, or all), in order, at most ``limit``."""
-    query = select(_EVENTS).where(_EVENTS.c.seq > seq)
+    query = _READ.where(_EVENTS.c.seq > seq)
     if topics is not None:
         query = query.where(_EVENTS.c.topic.in_(sorted(topics)))
     found = session.execute(query.order_by(_EVENTS.c.seq).limit(limit))
-    return [Entry(r.seq, r.topic, r.kind, r.data, r.at) for r in found]
+    return [Entry(*row) for row in found]
 
 
 def newest(
     session: Session, seq: int, upto: int, *, topics: frozenset[str] | None, limit: int
 ) -> list[Entry]:
     """The last ``limit`` entries in ``(seq, upto]`` (of ``topics``, or all), in order."""
-    query = select(_EVENTS).where(_EVENTS.c.seq > seq, _EVENTS.c.seq <= upto)
+    query = _READ.where(_EVENTS.c.seq > seq, _EVENTS.c.seq <= upto)
     if topics is not None:
         query = query.where(_EVENTS.c.topic.in_(sorted(topics)))
     found = session.execute(query.order_by(_EVENTS.c.seq.desc()).limit(limit))
-    return [Entry(r.seq, r.topic, r.kind, r.data, r.at) for r in reversed(found.all())]
+    return [Entry(*row) for row in reversed(found.all())]
 
 
 def last_seq(session: Session) -> int:
